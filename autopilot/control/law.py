@@ -1,0 +1,404 @@
+"""The 3P-MAV6 control law (MODEL.md "Control law", paper §IV), vectorised over N.
+
+Conventions: NED inertial, FRD body, ZYX Euler angles (roll φ, pitch θ,
+yaw ψ). The law works in the paper's altitude ``h = -z_NED``. Every array
+has a leading batch axis N.
+
+Structure
+---------
+* Altitude (eqs. 33–35): ``u = (m·g + d1) / max(cosθ·cosφ, c_min)``,
+  ``d1 = -a_z1·(ḣ - ḣ_d) - a_z2·(h - h_d) + I``, ``|d1| ≤ d1_max``,
+  ``u ∈ [0, u_max]``. ``I = -a_zI·∫(h - h_d) dt`` is the integral extension
+  (``CTL_AZ_I = 0`` is the paper's PD law); it is clamped to ``±CTL_AZ_I_MAX``
+  and frozen (conditional integration) while d1 or u saturate, while the
+  allocator reported thrust saturation on the previous step, or while the
+  altitude loop is off.
+* Yaw (eqs. 36–37): ``τ̃ψ = -a_ψ1·ψ̇ - a_ψ2·wrap(ψ - ψ_d)``.
+* Roll/y (eq. 43) and pitch/x (eq. 47): the nested saturations of
+  :func:`nested_saturation`. Pitch is roll's law fed with ``-e_x``
+  (``ẍ = -g·θ`` while ``ÿ = +g·φ``).
+* Feedback linearisation (eq. 24): τ̃ is the desired η̈; the body torque is
+  ``τ_body = I·(W·τ̃ + Ẇ·η̇) + ω × I·ω`` with ``ω = W(η)·η̇``. This equals
+  ``W⁻ᵀ·(J·τ̃ + C·η̇)`` with ``J = Wᵀ·I·W`` (tested).
+
+Time scale (optional extension, ``CTL_TSCALE = λ``, 1 = the paper): the
+nested laws run on scaled states ``φ/λ²``, ``φ̇/λ³``, ``ė/λ``, ``e`` and the
+output is multiplied by ``λ⁴``; the linearised chain then has its four
+poles at ``-λ`` and every closed-loop trajectory is the paper's one run
+``λ`` times faster (tilt bound ×λ², speed bound ×λ, angular-acceleration
+bound ×λ⁴).
+
+Manual and semi-automatic axes (:class:`AxisOverrides`): a roll/pitch
+axis can take an angle setpoint instead of its translational loop; it then
+runs the same nested chain with the translational terms dropped and the
+angle replaced by the angle error, whose linearisation is the PD
+``φ̈ = -4·φ̇ - 6·(φ - φ_d)`` (poles -2 ± 1.41j, ×λ with the time scale). Yaw
+can take a rate setpoint (``τ̃ψ = -a_ψ1·(ψ̇ - ψ̇_d)``), and the collective
+thrust can be given directly (N, no tilt compensation; the integrator is
+frozen there). Orientation stays stabilised in every case.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from autopilot.messages import EstimatedState
+from autopilot.params import ParamDef
+from mav6.quat import wrap_pi
+from mav6.vehicle import RotorSpec, thrust_coeffs
+
+__all__ = [
+    "G_M_S2",
+    "MODEL_PARAMS",
+    "LAW_PARAMS",
+    "Setpoint",
+    "LoopMasks",
+    "AxisOverrides",
+    "LawGains",
+    "LawOutput",
+    "ControlLaw",
+    "sat",
+    "nested_saturation",
+    "euler_rates_from_body_rates",
+    "body_torque_from_euler_accel",
+]
+
+G_M_S2 = 9.80665  # standard gravity (MODEL.md), m/s²
+
+# Column order of the stacked horizontal chains: (roll ↔ y, pitch ↔ x).
+CHAIN_ROLL_Y = 0
+CHAIN_PITCH_X = 1
+N_CHAINS = 2
+N_SAT_LEVELS = 4
+
+# --- parameters ---------------------------------------------------------------
+# The autopilot's own model of the vehicle (defaults = sitl/vehicles/mav6.toml),
+# so a test can fly a model that is wrong on purpose.
+MODEL_PARAMS: tuple[ParamDef, ...] = (
+    ParamDef("MDL_MASS", 1.6, 0.1, 20.0, "kg", "Vehicle mass the law assumes"),
+    ParamDef("MDL_IXX", 0.030, 1e-4, 5.0, "kg·m²", "Roll inertia the law assumes (body FRD)"),
+    ParamDef("MDL_IYY", 0.030, 1e-4, 5.0, "kg·m²", "Pitch inertia the law assumes (body FRD)"),
+    ParamDef("MDL_IZZ", 0.055, 1e-4, 5.0, "kg·m²", "Yaw inertia the law assumes (body FRD)"),
+    ParamDef("MDL_ARM", 0.30, 0.05, 2.0, "m", "Centroid-to-pair distance R_arm the allocator assumes"),
+    ParamDef("MDL_K", 6.0e-6, 1e-8, 1e-3, "N·s²", "Rotor thrust coefficient k (f = k·ω²)"),
+    ParamDef("MDL_B", 9.6e-8, 1e-10, 1e-4, "N·m·s²", "Rotor drag-torque coefficient b (τ = b·ω²)"),
+    ParamDef("MDL_ETA", 1.0, 0.1, 1.0, "", "Thrust efficiency of a bottom rotor (k_low = η·k)"),
+    ParamDef("MDL_OMEGA_MAX", 1100.0, 10.0, 1e4, "rad/s", "Rotor speed at full motor command"),
+)
+
+LAW_PARAMS: tuple[ParamDef, ...] = (
+    ParamDef("CTL_AZ1", 3.2, 0.0, 100.0, "N·s/m", "Altitude rate gain a_z1 (paper eq. 34)"),
+    ParamDef("CTL_AZ2", 1.6, 0.0, 100.0, "N/m", "Altitude gain a_z2 (paper eq. 34)"),
+    ParamDef("CTL_AZ_I", 0.4, 0.0, 50.0, "N/(m·s)", "Altitude integral gain; 0 = the paper's PD law"),
+    ParamDef("CTL_AZ_I_MAX", 5.0, 0.0, 100.0, "N", "Bound on the altitude integral term"),
+    ParamDef("CTL_D1_MAX", 8.0, 0.1, 200.0, "N", "Bound on the altitude correction d1"),
+    ParamDef("CTL_TILT_CMIN", 0.5, 0.05, 1.0, "", "Lower clamp of cosθ·cosφ in the tilt compensation"),
+    ParamDef("CTL_APSI1", 4.0, 0.0, 100.0, "1/s", "Yaw rate gain a_ψ1 (paper eq. 36)"),
+    ParamDef("CTL_APSI2", 4.0, 0.0, 100.0, "1/s²", "Yaw angle gain a_ψ2 (paper eq. 36)"),
+    ParamDef("CTL_ROLL_SAT1", 2.0, 1e-3, 100.0, "rad/s²", "Roll/y nested saturation level 1 (outer)"),
+    ParamDef("CTL_ROLL_SAT2", 1.0, 1e-3, 100.0, "", "Roll/y nested saturation level 2"),
+    ParamDef("CTL_ROLL_SAT3", 0.5, 1e-3, 100.0, "", "Roll/y nested saturation level 3"),
+    ParamDef("CTL_ROLL_SAT4", 0.25, 1e-3, 100.0, "", "Roll/y nested saturation level 4 (inner)"),
+    ParamDef("CTL_PITCH_SAT1", 2.0, 1e-3, 100.0, "rad/s²", "Pitch/x nested saturation level 1 (outer)"),
+    ParamDef("CTL_PITCH_SAT2", 1.0, 1e-3, 100.0, "", "Pitch/x nested saturation level 2"),
+    ParamDef("CTL_PITCH_SAT3", 0.5, 1e-3, 100.0, "", "Pitch/x nested saturation level 3"),
+    ParamDef("CTL_PITCH_SAT4", 0.25, 1e-3, 100.0, "", "Pitch/x nested saturation level 4 (inner)"),
+    ParamDef("CTL_TSCALE", 1.0, 0.25, 4.0, "rad/s",
+             "Time scale λ of the nested laws: poles at -λ; 1 = the paper"),
+)
+
+
+# --- messages -----------------------------------------------------------------
+@dataclass(frozen=True)
+class Setpoint:
+    """Position/yaw setpoint of the law, NED.
+
+    ``vel_ned_m_s`` is the setpoint's own velocity (feed-forward, 0 for a fixed
+    point); the law regulates ``e = x - x_d`` and ``ė = ẋ - ẋ_d``.
+    """
+
+    pos_ned_m: np.ndarray  # (N, 3)
+    vel_ned_m_s: np.ndarray  # (N, 3)
+    yaw_rad: np.ndarray  # (N,)
+
+
+@dataclass(frozen=True)
+class LoopMasks:
+    """Which loops are closed (from :mod:`autopilot.control.phases`).
+
+    ``alt`` False: no thrust and no torque (not flying). ``yaw`` False: yaw
+    rate damping only (heading error dropped). ``lateral[:, CHAIN_ROLL_Y]`` /
+    ``lateral[:, CHAIN_PITCH_X]`` False: the y / x terms are dropped and the
+    roll / pitch axis only holds its angle at zero.
+    """
+
+    alt: np.ndarray  # (N,) bool
+    yaw: np.ndarray  # (N,) bool
+    lateral: np.ndarray  # (N, 2) bool, columns (roll↔y, pitch↔x)
+
+    @staticmethod
+    def all_on(n: int) -> LoopMasks:
+        return LoopMasks(np.ones(n, bool), np.ones(n, bool), np.ones((n, N_CHAINS), bool))
+
+
+@dataclass(frozen=True)
+class AxisOverrides:
+    """Per-axis manual/semi-automatic commands (see the module docstring).
+
+    Where a ``*_on`` flag is False the automatic law of that axis applies.
+    """
+
+    tilt_sp_rad: np.ndarray  # (N, 2) commanded (roll, pitch), rad
+    tilt_on: np.ndarray  # (N, 2) bool
+    yaw_rate_sp_rad_s: np.ndarray  # (N,) commanded ψ̇, rad/s
+    yaw_rate_on: np.ndarray  # (N,) bool
+    thrust_n: np.ndarray  # (N,) commanded collective thrust, N
+    thrust_on: np.ndarray  # (N,) bool
+
+
+@dataclass(frozen=True)
+class LawOutput:
+    """One step of the law."""
+
+    thrust_n: np.ndarray  # (N,) collective thrust u along body -z, N
+    torque_frd_n_m: np.ndarray  # (N, 3) body torque, FRD
+    tau_tilde: np.ndarray  # (N, 3) desired Euler accelerations (φ̈, θ̈, ψ̈), rad/s²
+    d1_n: np.ndarray  # (N,) altitude correction after its bound, N
+    alt_int_n: np.ndarray  # (N,) integral part of d1, N
+    d1_limited: np.ndarray  # (N,) bool: d1 hit ±d1_max
+    thrust_clamped: np.ndarray  # (N,) bool: u hit 0 or u_max
+    chain_saturated: np.ndarray  # (N, 2) bool: outer σ1 of the (roll, pitch) chain saturated
+
+
+@dataclass(frozen=True)
+class LawGains:
+    """Gains and model constants of the law (build with :meth:`from_params`)."""
+
+    mass_kg: float
+    inertia_diag_kg_m2: np.ndarray  # (3,) Ixx, Iyy, Izz (body FRD)
+    thrust_max_n: float  # u_max: all rotors at omega_max
+    az1_n_s_m: float
+    az2_n_m: float
+    az_i_n_m_s: float
+    az_i_max_n: float
+    d1_max_n: float
+    tilt_cos_min: float
+    apsi1_1_s: float
+    apsi2_1_s2: float
+    sat_levels: np.ndarray  # (2, 4) rows (roll, pitch), columns σ1..σ4
+    time_scale: float  # λ, rad/s
+
+    @staticmethod
+    def from_params(params: Mapping[str, float], rotors: tuple[RotorSpec, ...]) -> LawGains:
+        """Gains from a parameter mapping (a ParamRegistry or a dict of every
+        name in :data:`MODEL_PARAMS` + :data:`LAW_PARAMS`) and the rotor table
+        (which gives u_max)."""
+        k_i = thrust_coeffs(rotors, params["MDL_K"], params["MDL_ETA"])
+        levels = np.array([[params[f"CTL_{ax}_SAT{j + 1}"] for j in range(N_SAT_LEVELS)]
+                           for ax in ("ROLL", "PITCH")])
+        levels.setflags(write=False)
+        inertia = np.array([params["MDL_IXX"], params["MDL_IYY"], params["MDL_IZZ"]])
+        inertia.setflags(write=False)
+        return LawGains(
+            mass_kg=float(params["MDL_MASS"]),
+            inertia_diag_kg_m2=inertia,
+            thrust_max_n=float(np.sum(k_i) * params["MDL_OMEGA_MAX"] ** 2),
+            az1_n_s_m=float(params["CTL_AZ1"]),
+            az2_n_m=float(params["CTL_AZ2"]),
+            az_i_n_m_s=float(params["CTL_AZ_I"]),
+            az_i_max_n=float(params["CTL_AZ_I_MAX"]),
+            d1_max_n=float(params["CTL_D1_MAX"]),
+            tilt_cos_min=float(params["CTL_TILT_CMIN"]),
+            apsi1_1_s=float(params["CTL_APSI1"]),
+            apsi2_1_s2=float(params["CTL_APSI2"]),
+            sat_levels=levels,
+            time_scale=float(params["CTL_TSCALE"]),
+        )
+
+
+# --- pure functions -----------------------------------------------------------
+def sat(s: np.ndarray, level) -> np.ndarray:
+    """σ_a(s) = clip(s, -a, a) (paper eq. 44); ``level`` broadcasts against ``s``."""
+    return np.minimum(np.maximum(s, -level), level)
+
+
+def nested_saturation(angle_rad, rate_rad_s, pos_over_g, vel_over_g, levels) -> np.ndarray:
+    """The nested-saturation law of one chain (MODEL.md eq. 43).
+
+    ``τ̃ = -σ1(r + σ2(a + r + σ3(2a + r + v + σ4(r + 3a + 3v + p))))`` with
+    a = angle, r = its rate, p = position error / g, v = velocity error / g.
+    Roll/y: ``p = e_y/g``; pitch/x: ``p = -e_x/g`` (eq. 47). Inputs broadcast
+    together, shape (..., k); ``levels`` is (..., 4) or (k, 4) with columns
+    σ1..σ4. Returns τ̃ (desired angular acceleration, rad/s²), shape (..., k).
+    """
+    lv = np.asarray(levels)
+    s4 = sat(rate_rad_s + 3.0 * angle_rad + 3.0 * vel_over_g + pos_over_g, lv[..., 3])
+    s3 = sat(2.0 * angle_rad + rate_rad_s + vel_over_g + s4, lv[..., 2])
+    s2 = sat(angle_rad + rate_rad_s + s3, lv[..., 1])
+    return -sat(rate_rad_s + s2, lv[..., 0])
+
+
+def euler_rates_from_body_rates(euler_rad: np.ndarray, omega_frd_rad_s: np.ndarray) -> np.ndarray:
+    """η̇ = W⁻¹(η)·ω for ZYX angles: (N, 3) (φ̇, θ̇, ψ̇), rad/s. Valid for |θ| < 90°."""
+    phi, theta = euler_rad[..., 0], euler_rad[..., 1]
+    p, q, r = omega_frd_rad_s[..., 0], omega_frd_rad_s[..., 1], omega_frd_rad_s[..., 2]
+    sphi, cphi, ctheta = np.sin(phi), np.cos(phi), np.cos(theta)
+    t = q * sphi + r * cphi
+    return np.stack((p + t * np.tan(theta), q * cphi - r * sphi, t / ctheta), axis=-1)
+
+
+def body_torque_from_euler_accel(euler_rad, omega_frd_rad_s, tau_tilde, inertia_diag_kg_m2) -> np.ndarray:
+    """Body torque (N, 3) FRD, N·m, that gives η̈ = τ̃ on the rigid body.
+
+    ``τ_body = I·(W·τ̃ + Ẇ·η̇) + ω × I·ω`` (eq. 24 mapped to the body), with a
+    diagonal inertia ``inertia_diag_kg_m2`` (3,).
+    """
+    eta_dot = euler_rates_from_body_rates(euler_rad, omega_frd_rad_s)
+    return _body_torque(np.sin(euler_rad[..., 0]), np.cos(euler_rad[..., 0]),
+                        np.sin(euler_rad[..., 1]), np.cos(euler_rad[..., 1]),
+                        omega_frd_rad_s, eta_dot[..., 0], eta_dot[..., 1], eta_dot[..., 2],
+                        tau_tilde, np.asarray(inertia_diag_kg_m2, dtype=float))
+
+
+def _body_torque(sphi, cphi, stheta, ctheta, omega, phid, thetad, psid, tau_tilde, inertia):
+    q, r = omega[..., 1], omega[..., 2]
+    t_phi, t_theta, t_psi = tau_tilde[..., 0], tau_tilde[..., 1], tau_tilde[..., 2]
+    # ω̇ = W·τ̃ + Ẇ·η̇, written with ω = W·η̇ to share terms (see the module docstring)
+    thpsi = thetad * psid
+    omega_dot = np.stack((
+        t_phi - stheta * t_psi - ctheta * thpsi,
+        cphi * t_theta + sphi * ctheta * t_psi + phid * r - sphi * stheta * thpsi,
+        -sphi * t_theta + cphi * ctheta * t_psi - phid * q - cphi * stheta * thpsi,
+    ), axis=-1)
+    i_omega = omega * inertia
+    return omega_dot * inertia + np.cross(omega, i_omega)
+
+
+# --- the law ------------------------------------------------------------------
+class ControlLaw:
+    """The control law with its one piece of state: the altitude integral.
+
+    Call :meth:`update` once per control step. Constant matrices are built
+    in :meth:`set_gains` (call it when a parameter changes).
+    """
+
+    def __init__(self, gains: LawGains, n: int) -> None:
+        self.n = n
+        self.alt_int_n = np.zeros(n)  # (N,) integral part of d1, N
+        self.set_gains(gains)
+
+    def set_gains(self, gains: LawGains) -> None:
+        self.gains = gains
+        lam = gains.time_scale
+        self._mg = gains.mass_kg * G_M_S2
+        self._ang_scale = 1.0 / lam**2
+        self._rate_scale = 1.0 / lam**3
+        self._out_scale = lam**4
+        # (3, 2) projections of NED errors onto the chains' p = (e_y, -e_x)/g
+        # and v = (ė_y, -ė_x)/(λ·g) (eqs. 43, 47, time-scaled).
+        proj = np.zeros((3, N_CHAINS))
+        proj[1, CHAIN_ROLL_Y] = 1.0 / G_M_S2
+        proj[0, CHAIN_PITCH_X] = -1.0 / G_M_S2
+        self._pos_proj = proj
+        self._vel_proj = proj / lam
+        self._levels = np.ascontiguousarray(gains.sat_levels.T)  # (4, 2): row j = σ_{j+1}
+        self._int_gain = gains.az_i_n_m_s
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """Zero the altitude integral where ``mask`` (N,) is True (all if None)."""
+        if mask is None:
+            self.alt_int_n[:] = 0.0
+        else:
+            self.alt_int_n[mask] = 0.0
+
+    def update(self, est: EstimatedState, sp: Setpoint, masks: LoopMasks, dt_s: float,
+               thrust_limited: np.ndarray | None = None,
+               overrides: AxisOverrides | None = None) -> LawOutput:
+        """One step of the law.
+
+        Parameters
+        ----------
+        est : EstimatedState
+            Uses pos_ned_m, vel_ned_m_s (N, 3), euler_rad, omega_frd_rad_s (N, 3).
+        sp : Setpoint
+        masks : LoopMasks
+            Loops closed (from the phases).
+        dt_s : float
+            Step of the integral term, s.
+        thrust_limited : (N,) bool, optional
+            The allocator's ``thrust_limited`` of the previous step: freezes
+            the altitude integral (anti-windup).
+        overrides : AxisOverrides, optional
+            Manual/semi-automatic axes.
+        """
+        g = self.gains
+        eul, omega = est.euler_rad, est.omega_frd_rad_s
+        sph, sth = np.sin(eul[:, 0]), np.sin(eul[:, 1])
+        cph, cth = np.cos(eul[:, 0]), np.cos(eul[:, 1])
+        p, q, r = omega.T
+        t = q * sph + r * cph
+        phid = p + t * (sth / cth)
+        thetad = q * cph - r * sph
+        psid = t / cth
+
+        e_pos = est.pos_ned_m - sp.pos_ned_m
+        e_vel = est.vel_ned_m_s - sp.vel_ned_m_s
+
+        # -- altitude (h = -z): d1 = -a_z1·ė_h - a_z2·e_h + I, e_h = -e_z
+        eh = -e_pos[:, 2]
+        d1_raw = g.az1_n_s_m * e_vel[:, 2] + (g.az2_n_m * e_pos[:, 2] + self.alt_int_n)
+        d1 = sat(d1_raw, g.d1_max_n)
+        u_raw = (self._mg + d1) / np.maximum(cph * cth, g.tilt_cos_min)
+        u = np.minimum(np.maximum(u_raw, 0.0), g.thrust_max_n)
+        d1_limited = d1 != d1_raw
+        clamped = u != u_raw
+
+        # -- yaw PD
+        yaw_err = wrap_pi(eul[:, 2] - sp.yaw_rad) * masks.yaw
+        t_psi = -g.apsi1_1_s * psid - g.apsi2_1_s2 * yaw_err
+
+        # -- roll/y and pitch/x nested chains, stacked (N, 2)
+        lat = masks.lateral
+        ang = eul[:, :2]
+        if overrides is not None:
+            lat = lat & ~overrides.tilt_on
+            ang = ang - np.where(overrides.tilt_on, overrides.tilt_sp_rad, 0.0)
+            t_psi = np.where(overrides.yaw_rate_on,
+                             -g.apsi1_1_s * (psid - overrides.yaw_rate_sp_rad_s), t_psi)
+            u = np.where(overrides.thrust_on, overrides.thrust_n, u)
+        a = ang * self._ang_scale
+        rate = np.stack((phid, thetad), axis=-1) * self._rate_scale
+        pg = (e_pos @ self._pos_proj) * lat
+        vg = (e_vel @ self._vel_proj) * lat
+        lv = self._levels
+        s4 = sat(rate + 3.0 * (a + vg) + pg, lv[3])
+        s3 = sat(2.0 * a + rate + vg + s4, lv[2])
+        s2 = sat(a + rate + s3, lv[1])
+        inner = rate + s2
+        chain = sat(inner, lv[0])
+        t_lat = chain * -self._out_scale
+
+        tau_tilde = np.column_stack((t_lat, t_psi))
+        torque = _body_torque(sph, cph, sth, cth, omega, phid, thetad, psid, tau_tilde,
+                              g.inertia_diag_kg_m2)
+
+        # -- altitude integral, conditional integration (anti-windup)
+        if self._int_gain > 0.0:
+            run = masks.alt & ~(d1_limited | clamped)
+            if thrust_limited is not None:
+                run &= ~thrust_limited
+            if overrides is not None:
+                run &= ~overrides.thrust_on
+            ai = self.alt_int_n - (self._int_gain * dt_s) * eh * run
+            self.alt_int_n = sat(ai, g.az_i_max_n)
+
+        alt = masks.alt
+        if not alt.all():
+            u = u * alt
+            torque = torque * alt[:, None]
+        return LawOutput(thrust_n=u, torque_frd_n_m=torque, tau_tilde=tau_tilde, d1_n=d1,
+                         alt_int_n=self.alt_int_n, d1_limited=d1_limited, thrust_clamped=clamped,
+                         chain_saturated=chain != inner)

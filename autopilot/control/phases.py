@@ -1,0 +1,123 @@
+"""The phases of the paper's Table I as a small vectorised state machine.
+
+Phase 0: not flying (every loop off). 1: altitude. 2: yaw. 3: roll and y.
+4: pitch and x. Phase p+1 begins when the goals of phases 1..p are all
+settled at once (tolerances are parameters); a phase, once begun, stays
+(latches) until :meth:`Phases.restart` (the setpoint changed) sends the
+vehicle back to phase 1. Several phases may begin in the same step when
+their goals already hold. With ``CTL_PHASED = 0`` every loop is on while
+flying and the phase is reported as 4.
+
+The caller calls :meth:`Phases.restart` when it jumps the setpoint, not
+when it moves a setpoint smoothly (landing, semi-automatic flight).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from autopilot.control.law import N_CHAINS, LoopMasks, Setpoint
+from autopilot.messages import EstimatedState
+from autopilot.params import ParamDef
+from mav6.quat import wrap_pi
+
+__all__ = [
+    "PHASE_OFF", "PHASE_ALT", "PHASE_YAW", "PHASE_ROLL_Y", "PHASE_PITCH_X",
+    "PHASE_PARAMS", "PhaseConfig", "Phases",
+]
+
+PHASE_OFF = 0
+PHASE_ALT = 1
+PHASE_YAW = 2
+PHASE_ROLL_Y = 3
+PHASE_PITCH_X = 4
+
+PHASE_PARAMS: tuple[ParamDef, ...] = (
+    ParamDef("CTL_PHASED", 1, 0, 1, "", "1: close the loops in Table I's order; 0: all at once", "int"),
+    ParamDef("PH_ALT_TOL", 0.5, 0.01, 50.0, "m", "Altitude error at which phase 1 has settled"),
+    ParamDef("PH_VZ_TOL", 0.2, 0.01, 10.0, "m/s", "Vertical speed error at which phase 1 has settled"),
+    ParamDef("PH_YAW_TOL", 5.0, 0.1, 180.0, "deg", "Yaw error at which phase 2 has settled"),
+    ParamDef("PH_YAWR_TOL", 5.0, 0.1, 360.0, "deg/s", "Yaw rate at which phase 2 has settled"),
+    ParamDef("PH_Y_TOL", 0.5, 0.01, 100.0, "m", "East (y) error at which phase 3 has settled"),
+    ParamDef("PH_VY_TOL", 0.2, 0.01, 10.0, "m/s", "East (y) speed error at which phase 3 has settled"),
+)
+
+
+@dataclass(frozen=True)
+class PhaseConfig:
+    """Tolerances of the phases, SI units (build with :meth:`from_params`)."""
+
+    phased: bool
+    alt_tol_m: float
+    vz_tol_m_s: float
+    yaw_tol_rad: float
+    yaw_rate_tol_rad_s: float
+    y_tol_m: float
+    vy_tol_m_s: float
+
+    @staticmethod
+    def from_params(params: Mapping[str, float]) -> PhaseConfig:
+        return PhaseConfig(
+            phased=bool(params["CTL_PHASED"]),
+            alt_tol_m=float(params["PH_ALT_TOL"]),
+            vz_tol_m_s=float(params["PH_VZ_TOL"]),
+            yaw_tol_rad=math.radians(params["PH_YAW_TOL"]),
+            yaw_rate_tol_rad_s=math.radians(params["PH_YAWR_TOL"]),
+            y_tol_m=float(params["PH_Y_TOL"]),
+            vy_tol_m_s=float(params["PH_VY_TOL"]),
+        )
+
+
+class Phases:
+    """Table I state machine for N vehicles; ``phase`` (N,) int is its state."""
+
+    def __init__(self, config: PhaseConfig, n: int) -> None:
+        self.config = config
+        self.phase = np.full(n, PHASE_OFF, dtype=np.int64)
+
+    def restart(self, mask: np.ndarray | None = None) -> None:
+        """Back to phase 1 where ``mask`` (N,) is True (all if None), e.g. on a new setpoint.
+        Vehicles not flying stay in phase 0 at the next :meth:`update`."""
+        if mask is None:
+            self.phase[:] = np.minimum(self.phase, PHASE_ALT)
+        else:
+            self.phase[mask] = np.minimum(self.phase[mask], PHASE_ALT)
+
+    def update(self, est: EstimatedState, sp: Setpoint, flying: np.ndarray) -> tuple[np.ndarray, LoopMasks]:
+        """Advance the phases.
+
+        Parameters
+        ----------
+        est : EstimatedState
+            Uses pos_ned_m, vel_ned_m_s, euler_rad (N, 3) and omega_frd_rad_s[:, 2]
+            (the body z rate stands for ψ̇: equal when level, close enough for a tolerance).
+        sp : Setpoint
+        flying : (N,) bool
+            False: phase 0 (motors off, every loop off).
+
+        Returns
+        -------
+        phase : (N,) int
+        masks : LoopMasks
+        """
+        c = self.config
+        if not c.phased:
+            self.phase = np.where(flying, PHASE_PITCH_X, PHASE_OFF)
+            n = flying.shape[0]
+            return self.phase, LoopMasks(flying.copy(), flying.copy(),
+                                         np.broadcast_to(flying[:, None], (n, N_CHAINS)))
+        e_pos = est.pos_ned_m - sp.pos_ned_m
+        e_vel = est.vel_ned_m_s - sp.vel_ned_m_s
+        alt_ok = (np.abs(e_pos[:, 2]) < c.alt_tol_m) & (np.abs(e_vel[:, 2]) < c.vz_tol_m_s)
+        yaw_ok = alt_ok & (np.abs(wrap_pi(est.euler_rad[:, 2] - sp.yaw_rad)) < c.yaw_tol_rad) \
+            & (np.abs(est.omega_frd_rad_s[:, 2]) < c.yaw_rate_tol_rad_s)
+        y_ok = yaw_ok & (np.abs(e_pos[:, 1]) < c.y_tol_m) & (np.abs(e_vel[:, 1]) < c.vy_tol_m_s)
+        reached = PHASE_ALT + alt_ok.astype(np.int64) + yaw_ok + y_ok
+        self.phase = np.where(flying, np.maximum(np.maximum(self.phase, PHASE_ALT), reached), PHASE_OFF)
+        ph = self.phase
+        lateral = np.stack((ph >= PHASE_ROLL_Y, ph >= PHASE_PITCH_X), axis=-1)
+        return ph, LoopMasks(ph >= PHASE_ALT, ph >= PHASE_YAW, lateral)

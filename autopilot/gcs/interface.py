@@ -1,0 +1,405 @@
+"""The seam between the ground-station link and the vehicle (the commander).
+
+The link (``autopilot.gcs.link``) speaks MAVLink; the commander implements
+:class:`VehicleInterface` and never sees a MAVLink message. Everything that
+crosses is a frozen dataclass or a plain enum defined here, with units and
+frames in the names:
+
+* NED: local north-east-down about home (the NED origin), metres.
+* FRD: body forward-right-down.
+* Quaternions ``[w, x, y, z]``, ``q_ned_frd`` rotates FRD vectors into NED
+  (``mav6.quat``).
+* Altitudes: ``_amsl_m`` above mean sea level, ``_rel_m`` above home.
+* Times: ``time_boot_ms`` counts *simulated* time since the autopilot
+  started; ``*_wall_s`` is the wall-clock time the runner passes to the link.
+
+Integers that MAVLink defines (MAV_RESULT, MAV_LANDED_STATE, MAV_SEVERITY,
+FAILURE_UNIT, FAILURE_TYPE) are mirrored by small ``IntEnum``s so the
+commander does not import pymavlink (STYLE.md §7).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+from autopilot.mission import MissionItem
+from autopilot.params import ParamRegistry
+
+RC_CHANNEL_COUNT = 18  # RC_CHANNELS_OVERRIDE / RC_CHANNELS carry 18 channels
+
+
+class FlightMode(enum.Enum):
+    """The flight modes, named after PX4's (``px4_modes`` maps them to the wire)."""
+
+    MANUAL = "MANUAL"
+    STABILIZED = "STABILIZED"
+    ALTCTL = "ALTCTL"
+    POSCTL = "POSCTL"
+    AUTO_TAKEOFF = "AUTO_TAKEOFF"
+    AUTO_LOITER = "AUTO_LOITER"
+    AUTO_MISSION = "AUTO_MISSION"
+    AUTO_RTL = "AUTO_RTL"
+    AUTO_LAND = "AUTO_LAND"
+    OFFBOARD = "OFFBOARD"
+
+
+class MavResult(enum.IntEnum):
+    """MAV_RESULT: the answer to a command (COMMAND_ACK.result)."""
+
+    ACCEPTED = 0
+    TEMPORARILY_REJECTED = 1
+    DENIED = 2
+    UNSUPPORTED = 3
+    FAILED = 4
+    IN_PROGRESS = 5
+    CANCELLED = 6
+
+
+class LandedState(enum.IntEnum):
+    """MAV_LANDED_STATE (EXTENDED_SYS_STATE.landed_state)."""
+
+    UNDEFINED = 0
+    ON_GROUND = 1
+    IN_AIR = 2
+    TAKEOFF = 3
+    LANDING = 4
+
+
+class Severity(enum.IntEnum):
+    """MAV_SEVERITY (RFC-5424) of a STATUSTEXT."""
+
+    EMERGENCY = 0
+    ALERT = 1
+    CRITICAL = 2
+    ERROR = 3
+    WARNING = 4
+    NOTICE = 5
+    INFO = 6
+    DEBUG = 7
+
+
+class FailureUnit(enum.IntEnum):
+    """FAILURE_UNIT of MAV_CMD_INJECT_FAILURE (param1)."""
+
+    SENSOR_GYRO = 0
+    SENSOR_ACCEL = 1
+    SENSOR_MAG = 2
+    SENSOR_BARO = 3
+    SENSOR_GPS = 4
+    SENSOR_OPTICAL_FLOW = 5
+    SENSOR_VIO = 6
+    SENSOR_DISTANCE_SENSOR = 7
+    SENSOR_AIRSPEED = 8
+    SYSTEM_BATTERY = 100
+    SYSTEM_MOTOR = 101
+    SYSTEM_SERVO = 102
+    SYSTEM_AVOIDANCE = 103
+    SYSTEM_RC_SIGNAL = 104
+    SYSTEM_MAVLINK_SIGNAL = 105
+
+
+class FailureType(enum.IntEnum):
+    """FAILURE_TYPE of MAV_CMD_INJECT_FAILURE (param2)."""
+
+    OK = 0
+    OFF = 1
+    STUCK = 2
+    GARBAGE = 3
+    WRONG = 4
+    SLOW = 5
+    DELAYED = 6
+    INTERMITTENT = 7
+
+
+# --- what the vehicle reports ------------------------------------------------
+
+
+@dataclass(frozen=True)
+class HomePosition:
+    """Home: the NED origin the vehicle returns to. ``pos_ned_m`` is home in the
+    local frame (normally (0, 0, 0), since NED is centred on home)."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_amsl_m: float
+    pos_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class GpsRaw:
+    """The last raw GPS fix, as the receiver gave it (not the estimate)."""
+
+    fix_type: int = 0  # GPS_FIX_TYPE: 0 no GPS, 1 no fix, 2 2D, 3 3D
+    satellites: int = 0
+    eph_m: float = math.nan  # horizontal accuracy
+    epv_m: float = math.nan  # vertical accuracy
+    lat_deg: float = 0.0
+    lon_deg: float = 0.0
+    alt_amsl_m: float = 0.0
+    vel_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class BatteryState:
+    """Battery as measured / estimated. NaN means unknown."""
+
+    voltage_v: float = math.nan
+    current_a: float = math.nan  # positive when discharging
+    remaining_pct: float = math.nan  # 0..100
+    consumed_mah: float = math.nan
+    cells: int = 0  # number of cells in series (0 = unknown)
+
+
+@dataclass(frozen=True)
+class SensorHealth:
+    """Presence and health of each sensor and of the estimator (SYS_STATUS bits)."""
+
+    gyro_present: bool = True
+    gyro_healthy: bool = True
+    accel_present: bool = True
+    accel_healthy: bool = True
+    mag_present: bool = True
+    mag_healthy: bool = True
+    baro_present: bool = True
+    baro_healthy: bool = True
+    gps_present: bool = True
+    gps_healthy: bool = True
+    estimator_ok: bool = True  # attitude and position estimate usable (AHRS bit)
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """One snapshot of everything the link's streams need (single vehicle).
+
+    Positions and velocities are the autopilot's *estimate* (STYLE.md §6).
+    ``euler_rad`` is (roll, pitch, yaw) ZYX; yaw in [-pi, pi].
+    """
+
+    time_boot_ms: int  # simulated time since autopilot start
+    armed: bool
+    mode: FlightMode
+    landed_state: LandedState
+    pos_ned_m: tuple[float, float, float]
+    vel_ned_m_s: tuple[float, float, float]
+    euler_rad: tuple[float, float, float]
+    omega_frd_rad_s: tuple[float, float, float]
+    q_ned_frd: tuple[float, float, float, float]
+    lat_deg: float
+    lon_deg: float
+    alt_amsl_m: float
+    alt_rel_m: float  # above home
+    home: HomePosition | None  # None until home is set
+    gps: GpsRaw = field(default_factory=GpsRaw)
+    battery: BatteryState = field(default_factory=BatteryState)
+    motor_outputs: tuple[float, ...] = ()  # one per motor, in [0, 1] (0 when disarmed)
+    phase: int = 0  # active Table I phase: 0 before take-off, 1..4
+    axmode: int = 0  # 2 bits an axis: 0-1 altitude, 2-3 yaw, 4-5 roll/y, 6-7 pitch/x; 0 auto 1 semi 2 manual
+    mission_seq: int = 0  # current mission item
+    sensors: SensorHealth = field(default_factory=SensorHealth)
+    throttle_pct: float = 0.0  # collective thrust, 0..100
+    rc_channels_us: tuple[int, ...] = (0,) * RC_CHANNEL_COUNT  # 18 values, 0 = none
+    prearm_ok: bool = False  # arming would be accepted now
+
+
+# --- what crosses from the link to the vehicle ---------------------------------
+
+
+@dataclass(frozen=True)
+class CommandOutcome:
+    """The vehicle's answer to a command. ``reason`` (one sentence) is sent as a
+    STATUSTEXT of ``severity`` when the command is refused."""
+
+    result: MavResult
+    reason: str = ""
+    severity: Severity = Severity.WARNING
+
+    @property
+    def accepted(self) -> bool:
+        return self.result in (MavResult.ACCEPTED, MavResult.IN_PROGRESS)
+
+    @classmethod
+    def ok(cls) -> CommandOutcome:
+        return cls(MavResult.ACCEPTED)
+
+    @classmethod
+    def denied(cls, reason: str, severity: Severity = Severity.WARNING) -> CommandOutcome:
+        return cls(MavResult.DENIED, reason, severity)
+
+    @classmethod
+    def unsupported(cls, reason: str = "") -> CommandOutcome:
+        return cls(MavResult.UNSUPPORTED, reason)
+
+
+@dataclass(frozen=True)
+class OffboardSetpoint:
+    """A position setpoint from SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT.
+
+    ``pos_ned_m`` is about home. ``yaw_rad`` NaN keeps the current heading.
+    ``vel_ned_m_s`` is an optional velocity feed-forward (None = none).
+    ``received_wall_s`` is when it arrived (wall clock), for the setpoint timeout.
+    """
+
+    pos_ned_m: tuple[float, float, float]
+    yaw_rad: float
+    vel_ned_m_s: tuple[float, float, float] | None
+    received_wall_s: float
+
+
+@dataclass(frozen=True)
+class RcOverride:
+    """RC_CHANNELS_OVERRIDE decoded (PROTOCOL.md "RC").
+
+    ``channels_us`` has 18 entries: None = leave that channel unchanged,
+    0 = released (back to the flight mode), else a pulse width in µs.
+    ``received_wall_s`` is when it arrived (wall clock), for the RC timeout.
+    """
+
+    channels_us: tuple[int | None, ...]
+    received_wall_s: float
+
+
+@dataclass(frozen=True)
+class AutopilotVersion:
+    """What AUTOPILOT_VERSION reports. ``flight_sw`` is (major, minor, patch)."""
+
+    flight_sw: tuple[int, int, int] = (1, 15, 0)
+    vendor_id: int = 0
+    product_id: int = 0
+    uid: int = 0
+    board_version: int = 0
+    flight_custom_version: bytes = b"\0" * 8  # first 8 bytes of the git hash
+
+
+# --- events from the vehicle to the link ---------------------------------------
+
+
+@dataclass(frozen=True)
+class StatusTextEvent:
+    """A message for the user (sent as STATUSTEXT on every link)."""
+
+    severity: Severity
+    text: str
+
+
+@dataclass(frozen=True)
+class MissionItemReachedEvent:
+    """The vehicle reached mission item ``seq`` (MISSION_ITEM_REACHED)."""
+
+    seq: int
+
+
+@dataclass(frozen=True)
+class MissionCurrentChangedEvent:
+    """The current mission item changed (MISSION_CURRENT at once)."""
+
+    seq: int
+
+
+VehicleEvent = StatusTextEvent | MissionItemReachedEvent | MissionCurrentChangedEvent
+
+
+@runtime_checkable
+class VehicleInterface(Protocol):
+    """What the link needs from the vehicle. Implemented by the commander.
+
+    Every method is called from the runner's single thread, between simulator
+    steps, and must return at once (no blocking, no sleeping). Commands return
+    a :class:`CommandOutcome`; the link turns it into a COMMAND_ACK (and a
+    STATUSTEXT with ``reason`` when refused). Altitude and coordinate
+    conventions have been resolved by the link: the vehicle never sees a
+    MAVLink frame number.
+    """
+
+    params: ParamRegistry  # the one registry (it holds GCS_PX4_PARAMS too)
+    autopilot_version: AutopilotVersion
+
+    def telemetry(self) -> Telemetry:
+        """A snapshot of the current state."""
+        ...
+
+    def arm(self, arm: bool, force: bool) -> CommandOutcome:
+        """Arm (``arm`` True) or disarm. ``force`` skips the pre-arm checks
+        (arming) or the in-air check (disarming), as PX4's 21196."""
+        ...
+
+    def set_mode(self, mode: FlightMode) -> CommandOutcome:
+        """Change the flight mode."""
+        ...
+
+    def takeoff(
+        self,
+        alt_rel_m: float | None,
+        lat_deg: float | None = None,
+        lon_deg: float | None = None,
+        yaw_rad: float | None = None,
+    ) -> CommandOutcome:
+        """Switch to AUTO_TAKEOFF and climb to ``alt_rel_m`` above home (None =
+        MIS_TAKEOFF_ALT) over ``lat/lon`` (None = here), heading ``yaw_rad`` (None
+        = keep). Like PX4 it does not arm: the client arms afterwards."""
+        ...
+
+    def land(self) -> CommandOutcome:
+        """Switch to AUTO_LAND (land here)."""
+        ...
+
+    def return_to_launch(self) -> CommandOutcome:
+        """Switch to AUTO_RTL."""
+        ...
+
+    def reposition(
+        self, lat_deg: float, lon_deg: float, alt_amsl_m: float, yaw_rad: float, speed_m_s: float
+    ) -> CommandOutcome:
+        """Go to a point and hold there (AUTO_LOITER), as PX4's DO_REPOSITION.
+        Every argument may be NaN: lat/lon/alt NaN keep the current coordinate
+        (all NaN = hold here), yaw NaN keeps the heading, speed NaN the default."""
+        ...
+
+    def change_speed(self, speed_m_s: float) -> CommandOutcome:
+        """Set the horizontal cruise speed for missions and repositions."""
+        ...
+
+    def start_mission(self, first_seq: int, last_seq: int) -> CommandOutcome:
+        """Switch to AUTO_MISSION starting at ``first_seq`` (0, 0 = the whole mission)."""
+        ...
+
+    def set_mission_current(self, seq: int) -> CommandOutcome:
+        """Make ``seq`` the current mission item."""
+        ...
+
+    def inject_failure(self, unit: int, failure_type: int, instance: int) -> CommandOutcome:
+        """Inject a failure (FAILURE_UNIT, FAILURE_TYPE, instance; 0 = all).
+        The link has already checked SYS_FAILURE_EN."""
+        ...
+
+    def set_offboard_target(self, setpoint: OffboardSetpoint) -> bool:
+        """Store an offboard position setpoint; False if it was not accepted."""
+        ...
+
+    def rc_override(self, override: RcOverride) -> None:
+        """Apply RC_CHANNELS_OVERRIDE values (already decoded, for our system)."""
+        ...
+
+    def mission_items(self) -> list[MissionItem]:
+        """The stored mission (seq 0..n-1), as it was uploaded."""
+        ...
+
+    def replace_mission(self, items: Sequence[MissionItem]) -> CommandOutcome:
+        """Replace the mission by a fully received, validated one ([] clears it).
+        A refusal keeps the old mission and is reported as MISSION_ACK DENIED."""
+        ...
+
+    def mission_current(self) -> int:
+        """The current mission item."""
+        ...
+
+    def drain_events(self) -> list[VehicleEvent]:
+        """Events since the last call (the link set calls this once per tick)."""
+        ...
+
+    def on_param_changed(self, name: str) -> None:
+        """Called after a PARAM_SET changed ``name`` in ``params``."""
+        ...

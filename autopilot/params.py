@@ -1,0 +1,173 @@
+"""The one parameter registry (STYLE.md §5).
+
+Every tunable number of the autopilot is a :class:`ParamDef` declared beside
+the code that uses it (each module exports a ``PARAMS`` tuple), collected
+here into one :class:`ParamRegistry`. The same registry answers the MAVLink
+parameter protocol, loads and saves the parameter file, and refuses values
+that are of the wrong type, NaN or out of range. The set of names never
+changes after start-up.
+
+Names follow MAVLink's limit of 16 characters; PX4 names are used where PX4
+has the same meaning, since ground stations read them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+PARAM_ID_MAX_LEN = 16
+
+
+class ParamError(ValueError):
+    """A parameter name or value was refused; the message is one sentence for a user."""
+
+
+@dataclass(frozen=True)
+class ParamDef:
+    """Declaration of one parameter.
+
+    ``kind`` is ``"float"`` (MAV_PARAM_TYPE_REAL32) or ``"int"``
+    (MAV_PARAM_TYPE_INT32). ``unit`` is SI-style text shown to users.
+    """
+
+    name: str
+    default: float
+    min: float
+    max: float
+    unit: str
+    description: str
+    kind: str = "float"
+
+    def __post_init__(self) -> None:
+        if not (0 < len(self.name) <= PARAM_ID_MAX_LEN):
+            raise ValueError(f"parameter name {self.name!r} must be 1-16 characters")
+        if self.kind not in ("float", "int"):
+            raise ValueError(f"parameter {self.name}: kind must be 'float' or 'int'")
+        if not (self.min <= self.default <= self.max):
+            raise ValueError(f"parameter {self.name}: default {self.default} outside [{self.min}, {self.max}]")
+
+    def check(self, value: float) -> float:
+        """Return ``value`` as this parameter's type, or raise :class:`ParamError`."""
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            raise ParamError(f"{self.name}: {value!r} is not a number") from None
+        if math.isnan(v) or math.isinf(v):
+            raise ParamError(f"{self.name}: {value!r} is not a finite number")
+        if self.kind == "int":
+            if v != int(v):
+                raise ParamError(f"{self.name} takes an integer, not {value!r}")
+            v = float(int(v))
+        if not (self.min <= v <= self.max):
+            raise ParamError(f"{self.name}={value:g} is outside its range [{self.min:g}, {self.max:g}] {self.unit}")
+        return v
+
+
+class ParamRegistry:
+    """Name → value store over a fixed set of :class:`ParamDef`.
+
+    Keeps a counter ``version`` that grows on every accepted change, so a
+    loop can cache derived gains and rebuild them only when it moves.
+    """
+
+    def __init__(self, defs: Iterable[ParamDef]) -> None:
+        self._defs: dict[str, ParamDef] = {}
+        for d in defs:
+            if d.name in self._defs:
+                raise ValueError(f"parameter {d.name} declared twice")
+            self._defs[d.name] = d
+        self._order = sorted(self._defs)  # index order of PARAM_VALUE: stable, alphabetical
+        self._values = {n: float(d.default) for n, d in self._defs.items()}
+        self.version = 0
+
+    # --- lookup -------------------------------------------------------------
+    def __contains__(self, name: str) -> bool:
+        return name in self._defs
+
+    def __getitem__(self, name: str) -> float:
+        return self._values[name]
+
+    def __len__(self) -> int:
+        return len(self._order)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._order)
+
+    def definition(self, name: str) -> ParamDef:
+        return self._defs[name]
+
+    def index(self, name: str) -> int:
+        return self._order.index(name)
+
+    def name_at(self, index: int) -> str:
+        return self._order[index]
+
+    def values(self) -> dict[str, float]:
+        return dict(self._values)
+
+    def changed_from_default(self) -> dict[str, float]:
+        return {n: v for n, v in self._values.items() if v != self._defs[n].default}
+
+    # --- change -------------------------------------------------------------
+    def set(self, name: str, value: float) -> float:
+        """Set a known parameter; raises :class:`ParamError` (and changes nothing) when refused."""
+        d = self._defs.get(name)
+        if d is None:
+            raise ParamError(f"no parameter named {name!r}")
+        v = d.check(value)
+        if v != self._values[name]:
+            self._values[name] = v
+            self.version += 1
+        return v
+
+    def reset_defaults(self) -> None:
+        self._values = {n: float(d.default) for n, d in self._defs.items()}
+        self.version += 1
+
+    # --- file ---------------------------------------------------------------
+    # The file is QGroundControl's parameter-file text (tab separated:
+    # sysid, compid, name, value, type), which QGC and MAVProxy can load too.
+    def save(self, path: str | Path, sysid: int = 1, compid: int = 1) -> None:
+        lines = ["# 3P-MAV6 autopilot parameters", "# Vehicle-Id\tComponent-Id\tName\tValue\tType"]
+        for n in self._order:
+            d = self._defs[n]
+            v = self._values[n]
+            text = str(int(v)) if d.kind == "int" else repr(v)
+            lines.append(f"{sysid}\t{compid}\t{n}\t{text}\t{6 if d.kind == 'int' else 9}")
+        tmp = Path(str(path) + ".tmp")
+        tmp.write_text("\n".join(lines) + "\n")
+        tmp.replace(path)  # atomic: a crash mid-write never leaves half a file
+
+    def load(self, path: str | Path) -> list[str]:
+        """Load a parameter file; return warnings (unknown names are skipped, bad
+        values refused). Raises :class:`ParamError` if the file cannot be parsed at all."""
+        warnings: list[str] = []
+        try:
+            text = Path(path).read_text()
+        except OSError as e:
+            raise ParamError(f"cannot read parameter file {path}: {e.strerror}") from None
+        pending: dict[str, float] = {}
+        for lineno, raw in enumerate(text.splitlines(), 1):
+            line = raw.strip()
+            if not line or line.startswith("#"):
+                continue
+            fields = line.split("\t") if "\t" in line else line.split()
+            if len(fields) >= 4:
+                name, value = fields[2], fields[3]
+            elif len(fields) >= 2:
+                name, value = fields[0], fields[1]
+            else:
+                raise ParamError(f"{path}:{lineno}: expected 'name value' or QGC's 5 tab-separated fields")
+            if name not in self._defs:
+                warnings.append(f"{path}:{lineno}: unknown parameter {name} ignored")
+                continue
+            try:
+                pending[name] = self._defs[name].check(value)
+            except ParamError as e:
+                warnings.append(f"{path}:{lineno}: {e}")
+        for name, v in pending.items():
+            self.set(name, v)
+        return warnings

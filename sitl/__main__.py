@@ -1,0 +1,115 @@
+"""``python -m sitl``: the 3P-MAV6 physics process (see ``--help``)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+from mav6.ports import Ports
+from mav6.urls import AddressError, parse_udp_url
+from mav6.vehicle import DEFAULT_VEHICLE, VehicleFileError, load_vehicle
+from mav6.geo import GeoOrigin
+
+
+def parse_speed(text: str) -> float:
+    if text.strip().lower() == "max":
+        return math.inf
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"speed must be a number or 'max', not {text!r}") from None
+    if not (v > 0 and math.isfinite(v)):
+        raise argparse.ArgumentTypeError(f"speed must be positive, not {text!r}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m sitl",
+        description="Physics of the 3P-MAV6 hexarotor in lockstep with an autopilot over MAVLink "
+                    "(HIL_SENSOR/HIL_GPS out, HIL_ACTUATOR_CONTROLS in). The SITL is the clock: it "
+                    "advances only when the autopilot has answered the current step.",
+    )
+    p.add_argument("--vehicle", default=str(DEFAULT_VEHICLE),
+                   help="vehicle file (TOML) with mass, inertia, rotor table, sensors, home "
+                        "(default: the 3P-MAV6, sitl/vehicles/mav6.toml)")
+    p.add_argument("--autopilot", metavar="URL", default=None,
+                   help="where the autopilot listens, pymavlink style (default udpout:127.0.0.1:4560, "
+                        "plus the instance number)")
+    p.add_argument("-i", "--instance", type=int, default=0, metavar="N",
+                   help="instance number: adds N to every port, to run N vehicles side by side")
+    p.add_argument("--rate", type=float, default=250.0, metavar="HZ",
+                   help="sensor and lockstep rate in Hz of simulated time (default 250)")
+    p.add_argument("--physics-rate", type=float, default=500.0, metavar="HZ",
+                   help="integrator rate in Hz, a whole multiple of --rate (default 500)")
+    p.add_argument("--speed", type=parse_speed, default=1.0, metavar="1|N|max",
+                   help="pacing: 1 = real time (for a person with QGroundControl), N = N times faster, "
+                        "max = as fast as lockstep allows (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the one random generator (sensor noise, "
+                                                       "turbulence); same seed and inputs, same flight")
+    p.add_argument("--wind", default=None, metavar="SPEED[,FROM_DEG[,TURB]]",
+                   help="steady wind in m/s blowing from FROM_DEG (0 = from the north), plus turbulence "
+                        "standard deviation in m/s (default: no wind)")
+    p.add_argument("--duration", type=float, default=0.0, metavar="S",
+                   help="stop after S seconds of simulated time (default: run until stopped)")
+    p.add_argument("--log", default=None, metavar="FILE",
+                   help="write truth and motor commands at every step to FILE (.csv or .npz)")
+    p.add_argument("--resend-ms", type=float, default=20.0, metavar="MS",
+                   help="wall-clock wait before resending an unanswered step, at most 100 (default 20)")
+    p.add_argument("--no-ground", action="store_true", help="no ground contact (free fall checks)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    # imports that compile or allocate come after argument parsing, so --help is instant
+    from sitl.environment import WindConfig
+    from sitl.hil_link import HilLink
+    from sitl.log import TruthLog
+    from sitl.runner import RunConfig, run_lockstep
+    from sitl.sensors import SensorRateError
+    from sitl.simulation import SimConfig, Simulation
+
+    def fail(msg: str) -> int:
+        print(f"sitl: error: {msg}", file=sys.stderr)
+        return 2
+
+    if args.instance < 0 or args.instance > 1000:
+        return fail(f"-i must be between 0 and 1000, not {args.instance}")
+    if not 0 < args.resend_ms <= 100:
+        return fail(f"--resend-ms must be in (0, 100], not {args.resend_ms:g}")
+    if args.duration < 0:
+        return fail("--duration must not be negative")
+    try:
+        vehicle = load_vehicle(args.vehicle)
+        wind = WindConfig.parse(args.wind) if args.wind else WindConfig()
+        url = args.autopilot or f"udpout:127.0.0.1:{Ports(args.instance).sim}"
+        address = parse_udp_url(url, default_mode="out")
+        sim = Simulation(vehicle, SimConfig(sensor_rate_hz=args.rate, physics_rate_hz=args.physics_rate,
+                                            seed=args.seed, wind=wind, ground=not args.no_ground))
+        log = TruthLog(args.log, sim.model.n_rotors) if args.log else None
+    except (VehicleFileError, AddressError, SensorRateError, ValueError) as e:
+        return fail(str(e))
+    except OSError as e:
+        return fail(f"cannot open {args.log}: {e.strerror}")
+    try:
+        link = HilLink(address, GeoOrigin(vehicle.home.lat_deg, vehicle.home.lon_deg, vehicle.home.alt_amsl_m))
+    except OSError as e:
+        return fail(f"cannot open the simulator socket: {e.strerror}")
+    config = RunConfig(speed=args.speed, duration_s=args.duration, resend_s=args.resend_ms / 1000.0)
+    try:
+        stats = run_lockstep(sim, link, config, log)
+        print(f"sitl: ran {stats.ticks} steps ({stats.ticks * sim.period_us * 1e-6:.1f} s simulated) in "
+              f"{stats.wall_s:.1f} s wall, {stats.resends} resends", file=sys.stderr)
+    except KeyboardInterrupt:
+        print(f"sitl: stopped at t = {sim.time_us * 1e-6:.3f} s", file=sys.stderr)
+    finally:
+        if log is not None:
+            log.close()
+        link.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

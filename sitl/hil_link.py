@@ -1,0 +1,188 @@
+"""The SITL's side of the simulator link (PROTOCOL.md "Simulator link").
+
+Encodes one lockstep tick (HIL_SENSOR, HIL_GPS when due, HIL_STATE_QUATERNION,
+HEARTBEAT once a simulated second, BATTERY_STATUS of the simulated pack) as
+MAVLink 2 frames from system 1, component 200, all in ONE UDP datagram:
+a lost datagram then loses the whole tick, and resending it restores the
+tick exactly, so losses can never make the autopilot see a tick without its
+GPS fix (the rule "a lost datagram changes nothing"). Decodes
+HIL_ACTUATOR_CONTROLS. This is the only SITL module that imports pymavlink.
+"""
+
+from __future__ import annotations
+
+import math
+import select
+import socket
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from mav6.geo import GeoOrigin, ned_to_lla
+from mav6.mavlink_io import new_codec, parse_datagram
+from mav6.ports import SITL_COMPONENT_ID, SYSTEM_ID
+from mav6.urls import UdpAddress
+from sitl.sensors import SensorFrame
+
+# fields_updated bits of HIL_SENSOR (common.xml HIL_SENSOR_UPDATED_FLAGS)
+ACCEL_BITS = 0b111
+GYRO_BITS = 0b111 << 3
+MAG_BITS = 0b111 << 6
+ABS_PRESSURE_BIT = 1 << 9
+PRESSURE_ALT_BIT = 1 << 11
+TEMPERATURE_BIT = 1 << 12
+
+HIL_ACTUATOR_LOCKSTEP_FLAG = 1
+ARMED_MODE_FLAG = mavlink.MAV_MODE_FLAG_SAFETY_ARMED  # 128
+
+# HIL_GPS carries UNIX time: the simulated clock starts at this fixed instant
+# (2026-01-01T00:00:00Z) so that two runs with one seed are bit-identical.
+UNIX_EPOCH_START_US = 1_767_225_600_000_000
+
+
+@dataclass(frozen=True)
+class ActuatorCommand:
+    """One decoded HIL_ACTUATOR_CONTROLS."""
+
+    time_us: int
+    motor_cmd: np.ndarray  # (n_rotors,) in [0, 1]
+    armed: bool
+    lockstep: bool
+
+
+@dataclass(frozen=True)
+class Truth:
+    """Ground truth of one vehicle at a tick (for HIL_STATE_QUATERNION)."""
+
+    pos_ned_m: np.ndarray
+    vel_ned_m_s: np.ndarray
+    q_ned_frd: np.ndarray
+    omega_frd_rad_s: np.ndarray
+    accel_ned_m_s2: np.ndarray
+
+
+@dataclass(frozen=True)
+class BatteryReading:
+    voltage_v: float
+    current_a: float
+    consumed_mah: float
+    remaining: float  # [0, 1]
+    cells: int
+
+
+def _i16(x: float) -> int:
+    return int(max(-32768, min(32767, round(x))))
+
+
+class HilLink:
+    """UDP socket plus codec. Sends to the autopilot, reads its answers."""
+
+    def __init__(self, autopilot: UdpAddress, origin: GeoOrigin, bind_port: int = 0) -> None:
+        self.autopilot = autopilot
+        self.origin = origin
+        self.mav = new_codec(SYSTEM_ID, SITL_COMPONENT_ID)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        self.sock.bind(("0.0.0.0", bind_port))
+        self.sock.setblocking(False)
+        self.bad_datagrams = 0
+
+    def close(self) -> None:
+        self.sock.close()
+
+    # --- encode ---------------------------------------------------------------
+    def encode_tick(self, frame: SensorFrame, truth: Truth, heartbeat: bool,
+                    battery: BatteryReading | None) -> bytes:
+        """The datagram of one tick for vehicle 0 of the frame."""
+        mav = self.mav
+        t = frame.time_us
+        a = frame.imu.accel_frd_m_s2[0]
+        g = frame.imu.gyro_frd_rad_s[0]
+        m = frame.mag_frd_gauss[0]
+        updated = ACCEL_BITS | GYRO_BITS
+        if frame.mag_updated:
+            updated |= MAG_BITS
+        if frame.baro_updated:
+            updated |= ABS_PRESSURE_BIT | PRESSURE_ALT_BIT | TEMPERATURE_BIT
+        out = bytearray()
+        if heartbeat:
+            out += mav.heartbeat_encode(mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                        mavlink.MAV_STATE_ACTIVE).pack(mav)
+        out += mav.hil_sensor_encode(
+            t, float(a[0]), float(a[1]), float(a[2]), float(g[0]), float(g[1]), float(g[2]),
+            float(m[0]), float(m[1]), float(m[2]), float(frame.pressure_hpa[0]), 0.0,
+            float(frame.pressure_alt_m[0]), float(frame.temperature_c[0]), updated, 0,
+        ).pack(mav)
+        gps = frame.gps
+        if gps is not None:
+            vn, ve, vd = (float(v) for v in gps.vel_ned_m_s[0])
+            ground_speed = math.hypot(vn, ve)
+            cog = (math.degrees(math.atan2(ve, vn)) % 360.0) * 100 if ground_speed > 0.2 else 65535
+            out += mav.hil_gps_encode(
+                UNIX_EPOCH_START_US + t, gps.fix_type,
+                int(round(float(gps.lat_deg[0]) * 1e7)), int(round(float(gps.lon_deg[0]) * 1e7)),
+                int(round(float(gps.alt_amsl_m[0]) * 1000)),
+                int(round(gps.eph_m * 100)), int(round(gps.epv_m * 100)),  # cm, as PX4 reads them
+                int(round(ground_speed * 100)), _i16(vn * 100), _i16(ve * 100), _i16(vd * 100),
+                int(cog) % 65536 if cog != 65535 else 65535, gps.satellites, 0, 0,
+            ).pack(mav)
+        lat, lon, alt = ned_to_lla(self.origin, truth.pos_ned_m)
+        w = truth.omega_frd_rad_s
+        v = truth.vel_ned_m_s
+        acc_mg = (truth.accel_ned_m_s2 - (0.0, 0.0, 9.80665)) / 9.80665e-3
+        out += mav.hil_state_quaternion_encode(
+            t, [float(c) for c in truth.q_ned_frd], float(w[0]), float(w[1]), float(w[2]),
+            int(round(float(lat) * 1e7)), int(round(float(lon) * 1e7)), int(round(float(alt) * 1000)),
+            _i16(v[0] * 100), _i16(v[1] * 100), _i16(v[2] * 100), 0, 0,
+            _i16(acc_mg[0]), _i16(acc_mg[1]), _i16(acc_mg[2]),
+        ).pack(mav)
+        if battery is not None:
+            volts = [65535] * 10
+            cell_mv = int(min(65534, battery.voltage_v * 1000 / max(battery.cells, 1)))
+            for i in range(min(battery.cells, 10)):
+                volts[i] = cell_mv
+            out += mav.battery_status_encode(
+                0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767, volts,
+                int(min(32767, battery.current_a * 100)), int(battery.consumed_mah), -1,
+                int(round(battery.remaining * 100)),
+            ).pack(mav)
+        return bytes(out)
+
+    # --- transport --------------------------------------------------------------
+    def send(self, datagram: bytes) -> None:
+        try:
+            self.sock.sendto(datagram, self.autopilot.sockaddr)
+        except (BlockingIOError, ConnectionRefusedError):
+            pass  # nobody listening yet, or buffer full: the resend covers it
+        except OSError:
+            pass
+
+    def wait(self, timeout_s: float) -> bool:
+        r, _, _ = select.select([self.sock], [], [], max(timeout_s, 0.0))
+        return bool(r)
+
+    def receive(self) -> list[ActuatorCommand]:
+        """Every HIL_ACTUATOR_CONTROLS waiting in the socket (others dropped)."""
+        out: list[ActuatorCommand] = []
+        while True:
+            try:
+                data, _ = self.sock.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                return out
+            except OSError:  # e.g. ICMP port unreachable reported on a later call
+                return out
+            msgs = parse_datagram(self.mav, data)
+            if not msgs:
+                self.bad_datagrams += 1
+            for msg in msgs:
+                if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
+                    continue
+                controls = np.array(msg.controls, dtype=float)
+                if not np.all(np.isfinite(controls)):
+                    self.bad_datagrams += 1
+                    continue
+                out.append(ActuatorCommand(
+                    time_us=int(msg.time_usec), motor_cmd=controls,
+                    armed=bool(msg.mode & ARMED_MODE_FLAG), lockstep=bool(msg.flags & HIL_ACTUATOR_LOCKSTEP_FLAG),
+                ))

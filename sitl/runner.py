@@ -1,0 +1,102 @@
+"""The SITL's lockstep loop over MAVLink (PROTOCOL.md "Lockstep").
+
+The SITL is the clock. Each tick it sends the sensors for time t_k and
+advances physics only when the autopilot's HIL_ACTUATOR_CONTROLS for t_k
+has arrived. If no answer arrives within ``resend_s`` of wall-clock time it
+resends the very same datagram; answers for other times are ignored. So a
+lost datagram in either direction costs a little wall time and changes
+nothing, and the run cannot deadlock. Pacing (``speed``) only delays
+sending; it never alters what is computed.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from sitl.hil_link import BatteryReading, HilLink, Truth
+from sitl.log import TruthLog
+from sitl.simulation import Simulation
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    speed: float = 1.0  # wall-clock pacing: 1 real time, N times faster, inf = as fast as lockstep allows
+    duration_s: float = 0.0  # simulated seconds to run; 0 = until stopped
+    resend_s: float = 0.02  # wall-clock wait before resending a tick (≤ 0.1 s, PROTOCOL.md)
+    silent_warn_s: float = 2.0  # say so when the autopilot has not answered for this long
+
+
+@dataclass
+class RunStats:
+    ticks: int = 0
+    resends: int = 0
+    wall_s: float = 0.0
+
+
+def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLog | None = None,
+                 say: Callable[[str], None] = lambda s: print(s, file=sys.stderr, flush=True),
+                 should_stop: Callable[[], bool] = lambda: False,
+                 on_tick: Callable[[Simulation], None] | None = None) -> RunStats:
+    """Run until ``duration_s`` of simulated time (or forever); returns counters."""
+    stats = RunStats()
+    end_us = int(round(config.duration_s * 1e6)) if config.duration_s > 0 else None
+    ticks_per_s = int(round(1e6 / sim.period_us))
+    wall0 = time.monotonic()
+    connected = False
+    say(f"sitl: sending sensors to {link.autopilot}, waiting for the autopilot")
+    while (end_us is None or sim.time_us < end_us) and not should_stop():
+        if on_tick is not None:
+            on_tick(sim)
+        frame = sim.sense()
+        truth = Truth(sim.pos_ned_m[0], sim.vel_ned_m_s[0], sim.q_ned_frd[0], sim.omega_frd_rad_s[0],
+                      sim.accel_ned_m_s2[0])
+        b = sim.battery
+        battery = BatteryReading(float(b.voltage_v[0]), float(b.current_a[0]), float(b.consumed_mah[0]),
+                                 float(b.remaining[0]), sim.vehicle.battery.cells)
+        datagram = link.encode_tick(frame, truth, heartbeat=sim.tick % ticks_per_s == 0, battery=battery)
+        if config.speed != float("inf"):
+            ahead = wall0 + sim.time_us * 1e-6 / config.speed - time.monotonic()
+            if ahead > 0:
+                time.sleep(ahead)
+        link.send(datagram)
+        t_us = sim.time_us
+        sent_at = time.monotonic()
+        last_answer_wall = sent_at
+        warned = False
+        reply = None
+        while reply is None:
+            if should_stop():
+                return stats
+            if link.wait(config.resend_s - (time.monotonic() - sent_at)):
+                for cmd in link.receive():
+                    if cmd.time_us == t_us:
+                        reply = cmd
+            if reply is None and time.monotonic() - sent_at >= config.resend_s:
+                link.send(datagram)
+                stats.resends += 1
+                sent_at = time.monotonic()
+                if connected and not warned and sent_at - last_answer_wall > config.silent_warn_s:
+                    say(f"sitl: no answer from the autopilot for {config.silent_warn_s:g} s; "
+                        f"holding the clock at t = {t_us * 1e-6:.3f} s and resending")
+                    warned = True
+        if not connected:
+            connected = True
+            say(f"sitl: autopilot connected at t = {t_us * 1e-6:.3f} s")
+        elif warned:
+            say("sitl: autopilot answering again")
+        n_rot = sim.model.n_rotors
+        cmd = np.zeros(n_rot)
+        cmd[: min(n_rot, len(reply.motor_cmd))] = reply.motor_cmd[:n_rot]
+        if not reply.armed:
+            cmd[:] = 0.0  # PROTOCOL.md: all zero when disarmed; never spin a disarmed vehicle
+        if log is not None:
+            log.record(t_us, sim.x[0], np.clip(cmd, 0.0, 1.0), reply.armed, bool(sim.on_ground[0]))
+        sim.advance(cmd[None, :])
+        stats.ticks += 1
+    stats.wall_s = time.monotonic() - wall0
+    return stats
