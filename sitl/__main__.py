@@ -6,10 +6,10 @@ import argparse
 import math
 import sys
 
+from mav6.geo import GeoOrigin
 from mav6.ports import Ports
 from mav6.urls import AddressError, parse_udp_url
 from mav6.vehicle import DEFAULT_VEHICLE, VehicleFileError, load_vehicle
-from mav6.geo import GeoOrigin
 
 
 def parse_speed(text: str) -> float:

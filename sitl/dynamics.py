@@ -234,7 +234,11 @@ def _step_period(x, cmd, wind, tscale, dt, substeps, ground, on_ground, accel_ou
         if tau_m <= 0.0:
             for i in range(n_rot):
                 xv[ROTORS + i] = omega_max * cmd[v, i]
+        if not ground:
+            on_ground[v] = False
         for _ in range(substeps):
+            x_before = xv[POS]
+            y_before = xv[POS + 1]
             _derivative_one(xv, cmd[v], wind[v], tscale[v], mass, inertia, inertia_inv, wrench, omega_max,
                             tau_m, drag_lin, drag_ang, g, k1)
             for j in range(s):
@@ -254,12 +258,15 @@ def _step_period(x, cmd, wind, tscale, dt, substeps, ground, on_ground, accel_ou
             qn = np.sqrt(xv[QUAT] ** 2 + xv[QUAT + 1] ** 2 + xv[QUAT + 2] ** 2 + xv[QUAT + 3] ** 2)
             for j in range(4):
                 xv[QUAT + j] /= qn
-            on_ground[v] = False
             if ground:
                 thrust = 0.0
                 for i in range(n_rot):
                     thrust += wrench[0, i] * xv[ROTORS + i] * xv[ROTORS + i] * tscale[v, i]
+                was_resting = on_ground[v]
                 on_ground[v] = _ground_one(xv, thrust, weight)
+                if on_ground[v] and was_resting:  # static friction: a resting vehicle does not creep
+                    xv[POS] = x_before
+                    xv[POS + 1] = y_before
         # kinematic acceleration at the end of the period (what the IMU feels)
         _derivative_one(xv, cmd[v], wind[v], tscale[v], mass, inertia, inertia_inv, wrench, omega_max,
                         tau_m, drag_lin, drag_ang, g, k1)

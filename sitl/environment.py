@@ -12,7 +12,6 @@ from dataclasses import dataclass
 import numpy as np
 
 
-
 @dataclass(frozen=True)
 class WindConfig:
     """Steady wind plus first-order Gauss–Markov turbulence per NED axis.

@@ -11,8 +11,10 @@ Structure
   ``u ∈ [0, u_max]``. ``I = -a_zI·∫(h - h_d) dt`` is the integral extension
   (``CTL_AZ_I = 0`` is the paper's PD law); it is clamped to ``±CTL_AZ_I_MAX``
   and frozen (conditional integration) while d1 or u saturate, while the
-  allocator reported thrust saturation on the previous step, or while the
-  altitude loop is off.
+  allocator reported thrust saturation on the previous step, while the
+  altitude loop is off, and while the climb-rate error exceeds
+  ``CTL_AZ_I_VZ`` (so it does not wind up during a climb, yet always runs
+  at a steady offset).
 * Yaw (eqs. 36–37): ``τ̃ψ = -a_ψ1·ψ̇ - a_ψ2·wrap(ψ - ψ_d)``.
 * Roll/y (eq. 43) and pitch/x (eq. 47): the nested saturations of
   :func:`nested_saturation`. Pitch is roll's law fed with ``-e_x``
@@ -47,7 +49,6 @@ import numpy as np
 
 from autopilot.messages import EstimatedState
 from autopilot.params import ParamDef
-from mav6.quat import wrap_pi
 from mav6.vehicle import RotorSpec, thrust_coeffs
 
 __all__ = [
@@ -90,10 +91,12 @@ MODEL_PARAMS: tuple[ParamDef, ...] = (
 )
 
 LAW_PARAMS: tuple[ParamDef, ...] = (
-    ParamDef("CTL_AZ1", 3.2, 0.0, 100.0, "N·s/m", "Altitude rate gain a_z1 (paper eq. 34)"),
-    ParamDef("CTL_AZ2", 1.6, 0.0, 100.0, "N/m", "Altitude gain a_z2 (paper eq. 34)"),
-    ParamDef("CTL_AZ_I", 0.4, 0.0, 50.0, "N/(m·s)", "Altitude integral gain; 0 = the paper's PD law"),
+    ParamDef("CTL_AZ1", 4.8, 0.0, 100.0, "N·s/m", "Altitude rate gain a_z1 (paper eq. 34)"),
+    ParamDef("CTL_AZ2", 3.6, 0.0, 100.0, "N/m", "Altitude gain a_z2 (paper eq. 34)"),
+    ParamDef("CTL_AZ_I", 1.0, 0.0, 50.0, "N/(m·s)", "Altitude integral gain; 0 = the paper's PD law"),
     ParamDef("CTL_AZ_I_MAX", 5.0, 0.0, 100.0, "N", "Bound on the altitude integral term"),
+    ParamDef("CTL_AZ_I_VZ", 0.3, 0.0, 10.0, "m/s",
+             "Altitude integral runs only while the climb-rate error is below this"),
     ParamDef("CTL_D1_MAX", 8.0, 0.1, 200.0, "N", "Bound on the altitude correction d1"),
     ParamDef("CTL_TILT_CMIN", 0.5, 0.05, 1.0, "", "Lower clamp of cosθ·cosφ in the tilt compensation"),
     ParamDef("CTL_APSI1", 4.0, 0.0, 100.0, "1/s", "Yaw rate gain a_ψ1 (paper eq. 36)"),
@@ -184,6 +187,7 @@ class LawGains:
     az2_n_m: float
     az_i_n_m_s: float
     az_i_max_n: float
+    az_i_vz_m_s: float
     d1_max_n: float
     tilt_cos_min: float
     apsi1_1_s: float
@@ -210,6 +214,7 @@ class LawGains:
             az2_n_m=float(params["CTL_AZ2"]),
             az_i_n_m_s=float(params["CTL_AZ_I"]),
             az_i_max_n=float(params["CTL_AZ_I_MAX"]),
+            az_i_vz_m_s=float(params["CTL_AZ_I_VZ"]),
             d1_max_n=float(params["CTL_D1_MAX"]),
             tilt_cos_min=float(params["CTL_TILT_CMIN"]),
             apsi1_1_s=float(params["CTL_APSI1"]),
@@ -264,17 +269,18 @@ def body_torque_from_euler_accel(euler_rad, omega_frd_rad_s, tau_tilde, inertia_
 
 
 def _body_torque(sphi, cphi, stheta, ctheta, omega, phid, thetad, psid, tau_tilde, inertia):
-    q, r = omega[..., 1], omega[..., 2]
+    p, q, r = omega[..., 0], omega[..., 1], omega[..., 2]
     t_phi, t_theta, t_psi = tau_tilde[..., 0], tau_tilde[..., 1], tau_tilde[..., 2]
-    # ω̇ = W·τ̃ + Ẇ·η̇, written with ω = W·η̇ to share terms (see the module docstring)
+    i_x, i_y, i_z = inertia[0], inertia[1], inertia[2]
+    # ω̇ = W·τ̃ + Ẇ·η̇, written with ω = W·η̇ to share terms; then I·ω̇ + ω × I·ω
     thpsi = thetad * psid
-    omega_dot = np.stack((
-        t_phi - stheta * t_psi - ctheta * thpsi,
-        cphi * t_theta + sphi * ctheta * t_psi + phid * r - sphi * stheta * thpsi,
-        -sphi * t_theta + cphi * ctheta * t_psi - phid * q - cphi * stheta * thpsi,
-    ), axis=-1)
-    i_omega = omega * inertia
-    return omega_dot * inertia + np.cross(omega, i_omega)
+    out = np.empty(omega.shape)
+    out[..., 0] = i_x * (t_phi - stheta * t_psi - ctheta * thpsi) + (i_z - i_y) * (q * r)
+    out[..., 1] = i_y * (cphi * t_theta + sphi * (ctheta * t_psi - stheta * thpsi) + phid * r) \
+        + (i_x - i_z) * (r * p)
+    out[..., 2] = i_z * (cphi * (ctheta * t_psi - stheta * thpsi) - sphi * t_theta - phid * q) \
+        + (i_y - i_x) * (p * q)
+    return out
 
 
 # --- the law ------------------------------------------------------------------
@@ -336,29 +342,30 @@ class ControlLaw:
         """
         g = self.gains
         eul, omega = est.euler_rad, est.omega_frd_rad_s
-        sph, sth = np.sin(eul[:, 0]), np.sin(eul[:, 1])
-        cph, cth = np.cos(eul[:, 0]), np.cos(eul[:, 1])
-        p, q, r = omega.T
+        s_rp, c_rp = np.sin(eul[:, :2]), np.cos(eul[:, :2])  # (N, 2) of (φ, θ)
+        sph, sth = s_rp[:, 0], s_rp[:, 1]
+        cph, cth = c_rp[:, 0], c_rp[:, 1]
+        p, q, r = omega[:, 0], omega[:, 1], omega[:, 2]
         t = q * sph + r * cph
-        phid = p + t * (sth / cth)
-        thetad = q * cph - r * sph
-        psid = t / cth
+        psid = t / cth  # η̇ = W⁻¹·ω
+        rate = np.empty(s_rp.shape)  # (φ̇, θ̇)
+        rate[:, 0] = p + sth * psid
+        rate[:, 1] = q * cph - r * sph
+        phid, thetad = rate[:, 0], rate[:, 1]
 
         e_pos = est.pos_ned_m - sp.pos_ned_m
         e_vel = est.vel_ned_m_s - sp.vel_ned_m_s
+        ez, evz = e_pos[:, 2], e_vel[:, 2]
 
-        # -- altitude (h = -z): d1 = -a_z1·ė_h - a_z2·e_h + I, e_h = -e_z
-        eh = -e_pos[:, 2]
-        d1_raw = g.az1_n_s_m * e_vel[:, 2] + (g.az2_n_m * e_pos[:, 2] + self.alt_int_n)
+        # -- altitude (h = -z): d1 = -a_z1·ė_h - a_z2·e_h + I, with e_h = -e_z
+        d1_raw = g.az1_n_s_m * evz + g.az2_n_m * ez + self.alt_int_n
         d1 = sat(d1_raw, g.d1_max_n)
         u_raw = (self._mg + d1) / np.maximum(cph * cth, g.tilt_cos_min)
         u = np.minimum(np.maximum(u_raw, 0.0), g.thrust_max_n)
-        d1_limited = d1 != d1_raw
-        clamped = u != u_raw
 
-        # -- yaw PD
-        yaw_err = wrap_pi(eul[:, 2] - sp.yaw_rad) * masks.yaw
-        t_psi = -g.apsi1_1_s * psid - g.apsi2_1_s2 * yaw_err
+        # -- yaw PD, heading error wrapped to (-π, π]
+        yaw_err = np.pi - (np.pi - (eul[:, 2] - sp.yaw_rad)) % (2.0 * np.pi)
+        t_psi = -g.apsi1_1_s * psid - g.apsi2_1_s2 * (yaw_err * masks.yaw)
 
         # -- roll/y and pitch/x nested chains, stacked (N, 2)
         lat = masks.lateral
@@ -369,30 +376,31 @@ class ControlLaw:
             t_psi = np.where(overrides.yaw_rate_on,
                              -g.apsi1_1_s * (psid - overrides.yaw_rate_sp_rad_s), t_psi)
             u = np.where(overrides.thrust_on, overrides.thrust_n, u)
-        a = ang * self._ang_scale
-        rate = np.stack((phid, thetad), axis=-1) * self._rate_scale
-        pg = (e_pos @ self._pos_proj) * lat
-        vg = (e_vel @ self._vel_proj) * lat
         lv = self._levels
-        s4 = sat(rate + 3.0 * (a + vg) + pg, lv[3])
-        s3 = sat(2.0 * a + rate + vg + s4, lv[2])
-        s2 = sat(a + rate + s3, lv[1])
-        inner = rate + s2
+        a = ang * self._ang_scale
+        rs = rate * self._rate_scale
+        vg = (e_vel @ self._vel_proj) * lat
+        s4 = sat(rs + 3.0 * (a + vg) + (e_pos @ self._pos_proj) * lat, lv[3])
+        s3 = sat(2.0 * a + rs + vg + s4, lv[2])
+        inner = rs + sat(a + rs + s3, lv[1])
         chain = sat(inner, lv[0])
-        t_lat = chain * -self._out_scale
 
-        tau_tilde = np.column_stack((t_lat, t_psi))
+        tau_tilde = np.empty(omega.shape)
+        tau_tilde[:, :N_CHAINS] = chain * -self._out_scale
+        tau_tilde[:, N_CHAINS] = t_psi
         torque = _body_torque(sph, cph, sth, cth, omega, phid, thetad, psid, tau_tilde,
                               g.inertia_diag_kg_m2)
+        d1_limited = d1 != d1_raw
+        clamped = u != u_raw
 
         # -- altitude integral, conditional integration (anti-windup)
         if self._int_gain > 0.0:
-            run = masks.alt & ~(d1_limited | clamped)
+            run = masks.alt & ~(d1_limited | clamped) & (np.abs(evz) < g.az_i_vz_m_s)
             if thrust_limited is not None:
                 run &= ~thrust_limited
             if overrides is not None:
                 run &= ~overrides.thrust_on
-            ai = self.alt_int_n - (self._int_gain * dt_s) * eh * run
+            ai = self.alt_int_n + (self._int_gain * dt_s) * ez * run  # -a_zI·∫e_h dt
             self.alt_int_n = sat(ai, g.az_i_max_n)
 
         alt = masks.alt

@@ -616,7 +616,7 @@ class Estimator:
         self._q = q
         self._bg += dx[:, GYRO_BIAS]
         self._ba += dx[:, ACCEL_BIAS]
-        np.add(self._P, self._FT.__class__(self._P.transpose(0, 2, 1)), out=self._tmp)
+        np.add(self._P, self._P.transpose(0, 2, 1), out=self._tmp)
         np.multiply(self._tmp, 0.5, out=self._P)
 
     # ------------------------------------------------------------------ output

@@ -1,0 +1,165 @@
+"""The SITL over real UDP, driven by a stand-in autopilot written with pymavlink."""
+
+from __future__ import annotations
+
+import random
+import select
+import socket
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from mav6.geo import GeoOrigin, lla_to_ned
+from mav6.ports import Ports
+from mav6.vehicle import load_vehicle
+from tests.support import free_instance, start, stop
+
+VEHICLE = load_vehicle()
+HOVER_CMD = float(np.sqrt(VEHICLE.body.mass_kg * 9.80665 / 6 / VEHICLE.rotor.thrust_coeff_n_s2)
+                  / VEHICLE.rotor.omega_max_rad_s)
+
+
+def reply(mav, msg, cmd: float) -> bytes:
+    controls = [cmd] * 6 + [0.0] * 10
+    return mav.hil_actuator_controls_encode(msg.time_usec, controls, 1 | 128, 1).pack(mav)
+
+
+def standin_autopilot(port: int, sitl: object, policy) -> dict:
+    """Answer every HIL_SENSOR until the SITL exits; return what was received.
+
+    ``policy(msg) -> command`` must depend on the message only, so a repeated
+    time_usec gets the same answer (PROTOCOL.md).
+    """
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", port))
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    mav.robust_parsing = True
+    seen = {"HIL_SENSOR": {}, "HIL_GPS": {}, "HIL_STATE_QUATERNION": 0, "HEARTBEAT": 0, "BATTERY_STATUS": 0}
+    try:
+        while sitl.poll() is None:
+            r, _, _ = select.select([sock], [], [], 0.2)
+            if not r:
+                continue
+            data, addr = sock.recvfrom(65536)
+            mav.buf, mav.buf_index = bytearray(), 0
+            for msg in mav.parse_buffer(data) or []:
+                t = msg.get_type()
+                if t == "HIL_SENSOR":
+                    seen["HIL_SENSOR"][msg.time_usec] = msg
+                    sock.sendto(reply(mav, msg, policy(msg)), addr)
+                elif t == "HIL_GPS":
+                    seen["HIL_GPS"][msg.time_usec] = msg
+                elif t in seen:
+                    seen[t] += 1
+    finally:
+        sock.close()
+    return seen
+
+
+def test_sensor_stream_rates_units_signs_and_gps_at_home():
+    n = free_instance()
+    sitl = start("sitl", "-i", str(n), "--speed", "max", "--duration", "3", "--seed", "7")
+    seen = standin_autopilot(Ports(n).sim, sitl, lambda msg: HOVER_CMD)
+    _, err = stop(sitl)
+    assert sitl.returncode == 0, err
+    sensors = seen["HIL_SENSOR"]
+    times = np.array(sorted(sensors))
+    # 250 Hz of simulated time: one HIL_SENSOR every 4000 µs, none missing
+    assert len(times) == 750
+    assert set(np.diff(times)) == {4000}
+    first = sensors[times[0]]
+    # at rest, level: specific force points up, so the FRD accelerometer reads z ≈ -g
+    assert abs(first.zacc + 9.81) < 0.1 and abs(first.xacc) < 0.2 and abs(first.yacc) < 0.2
+    assert abs(first.xgyro) < 0.05
+    # ISA at 488 m: 1013.25·(1 − 0.0065·488/288.15)^5.2559 = 955.97 hPa
+    assert abs(first.abs_pressure - 955.97) < 0.1
+    # level and facing north, the magnetometer reads the home field: 0.215 N, 0.011 E, 0.430 down (gauss)
+    assert abs(first.xmag - 0.2147) < 0.02 and abs(first.ymag - 0.0113) < 0.02 and abs(first.zmag - 0.4296) < 0.02
+    # magnetometer and barometer at 50 Hz: every 5th message says updated
+    mag_updates = [sensors[t].fields_updated & (0b111 << 6) != 0 for t in times]
+    assert sum(mag_updates) == 150
+    # GPS at 10 Hz of simulated time, at home within its noise
+    gps = seen["HIL_GPS"]
+    assert len(gps) == 30
+    home = GeoOrigin(VEHICLE.home.lat_deg, VEHICLE.home.lon_deg, VEHICLE.home.alt_amsl_m)
+    for g in list(gps.values())[:5]:  # before the hover command lifts it off
+        ned = lla_to_ned(home, g.lat * 1e-7, g.lon * 1e-7, g.alt * 1e-3)
+        assert np.hypot(ned[0], ned[1]) < 3.0 and abs(ned[2]) < 4.0
+        assert g.fix_type == 3 and g.satellites_visible >= 6
+    assert seen["HEARTBEAT"] == 3 and seen["HIL_STATE_QUATERNION"] == 750 and seen["BATTERY_STATUS"] == 750
+
+
+class LossyRelay:
+    """Forwards datagrams between the SITL and an autopilot, dropping a seeded 5% each way."""
+
+    def __init__(self, listen_port: int, autopilot_port: int, loss: float, seed: int) -> None:
+        self.front = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.front.bind(("127.0.0.1", listen_port))
+        self.back = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.back.bind(("127.0.0.1", 0))
+        self.autopilot = ("127.0.0.1", autopilot_port)
+        self.sitl_addr = None
+        self.loss, self.rng = loss, random.Random(seed)
+        self.dropped = [0, 0]
+
+    def pump(self, timeout: float) -> None:
+        r, _, _ = select.select([self.front, self.back], [], [], timeout)
+        for s in r:
+            data, addr = s.recvfrom(65536)
+            up = s is self.front
+            if up:
+                self.sitl_addr = addr
+            if self.rng.random() < self.loss:
+                self.dropped[0 if up else 1] += 1
+                continue
+            if up:
+                self.back.sendto(data, self.autopilot)
+            elif self.sitl_addr is not None:
+                self.front.sendto(data, self.sitl_addr)
+
+
+def feedback_policy(msg) -> float:
+    """A command that depends on what was sensed, so any lost or repeated
+    sensor message that changed the flight would show in the log."""
+    return HOVER_CMD * (1.0 + 0.02 * np.tanh(-(msg.zacc + 9.80665))) + 1e-3 * np.sin(msg.time_usec * 1e-6)
+
+
+def run_flight(tmp_path, name: str, loss: float) -> tuple[bytes, list[int]]:
+    import threading
+
+    n = free_instance()
+    ports = Ports(n)
+    log = tmp_path / f"{name}.csv"
+    relay = None
+    target = ports.sim
+    if loss > 0:
+        relay = LossyRelay(ports.sim, ports.sim + 1, loss, seed=3)  # the autopilot listens one port up
+        target = ports.sim + 1
+    sitl = start("sitl", "--autopilot", f"udpout:127.0.0.1:{ports.sim}", "--speed", "max", "--duration", "4",
+                 "--seed", "11", "--log", str(log), "--resend-ms", "5")
+    if relay is not None:
+        done = threading.Event()
+
+        def pump():
+            while not done.is_set():
+                relay.pump(0.05)
+
+        th = threading.Thread(target=pump, daemon=True)
+        th.start()
+    try:
+        standin_autopilot(target, sitl, feedback_policy)
+    finally:
+        if relay is not None:
+            done.set()
+            th.join()
+    _, err = stop(sitl)
+    assert sitl.returncode == 0, err
+    return log.read_bytes(), (relay.dropped if relay else [0, 0])
+
+
+def test_five_percent_loss_each_way_gives_a_bit_identical_flight(tmp_path):
+    clean, _ = run_flight(tmp_path, "clean", 0.0)
+    lossy, dropped = run_flight(tmp_path, "lossy", 0.05)
+    assert dropped[0] > 20 and dropped[1] > 20  # losses really happened, both ways
+    assert len(clean.splitlines()) == 1001  # header + 1000 ticks
+    assert lossy == clean
