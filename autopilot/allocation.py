@@ -116,7 +116,9 @@ class Allocator:
         self._pt = np.ascontiguousarray(self.pinv[:, WRENCH_TX:].T)  # (3, n)
         # flag tolerances per wrench row: 1e-6 of what all rotors at f_max could give
         self._tol = 1e-6 * np.max(np.abs(self.B), axis=1) * float(np.sum(self.f_max_n))
-        self._yaw_reg = 1e-12 * float(np.sum(self.B**2) * np.max(self.f_max_n))
+        yaw_reg = 1e-12 * float(np.sum(self.B**2) * np.max(self.f_max_n))
+        self._yaw_reg_eye = yaw_reg * np.eye(N_WRENCH)
+        self._e_yaw = np.eye(N_WRENCH)[:, WRENCH_TZ, None]  # (4, 1)
 
     @staticmethod
     def from_params(rotors: tuple[RotorSpec, ...], params: Mapping[str, float]) -> Allocator:
@@ -154,12 +156,8 @@ class Allocator:
         n_veh = thrust_n.shape[0]
         if available is None or available.all():
             avail = None
-            f = thrust_n[:, None] * self._pu + torque_frd_n_m @ self._pt
-            ok = np.abs(f - self._f_half) <= self._f_half
-            if ok.all():
-                return self._result(f, thrust_n, torque_frd_n_m, thrust_n, torque_frd_n_m,
-                                    np.ones(n_veh), np.ones(n_veh))
             pinv = self.pinv
+            f = thrust_n[:, None] * self._pu + torque_frd_n_m @ self._pt
         else:
             avail = np.asarray(available, dtype=bool)
             codes = avail.astype(np.int64) @ self._bits
@@ -168,18 +166,37 @@ class Allocator:
             pinv = table[inverse]  # (N, n, 4)
             f = np.einsum("vik,vk->vi", pinv[..., WRENCH_TX:], torque_frd_n_m) \
                 + thrust_n[:, None] * pinv[..., WRENCH_U]
-        return self._saturate(f, pinv, avail, thrust_n, torque_frd_n_m)
+        fits = np.all(np.abs(f - self._f_half) <= self._f_half, axis=1)  # 0 ≤ f ≤ f_max
+        if fits.all():
+            ones = np.ones(n_veh)
+            if avail is None:
+                return self._result(f, thrust_n, torque_frd_n_m, thrust_n, torque_frd_n_m, ones, ones)
+            return self._result(f, thrust_n, torque_frd_n_m, None, None, ones, ones)
+        # Saturated vehicles only: the rest keep the pseudo-inverse solution.
+        sel = np.flatnonzero(~fits)
+        f_sel, yaw_sel, tilt_sel = self._saturate(
+            thrust_n[sel], torque_frd_n_m[sel],
+            pinv if avail is None else pinv[sel], None if avail is None else avail[sel])
+        f = f.copy()
+        f[sel] = f_sel
+        yaw_scale, tilt_scale = np.ones(n_veh), np.ones(n_veh)
+        yaw_scale[sel] = yaw_sel
+        tilt_scale[sel] = tilt_sel
+        return self._result(f, thrust_n, torque_frd_n_m, None, None, yaw_scale, tilt_scale)
 
     # --- saturation -------------------------------------------------------------
-    def _saturate(self, f_pinv, pinv, avail, thrust_n, torque):
+    def _saturate(self, thrust_n, torque, pinv, avail):
+        """Prioritised solution for vehicles whose pseudo-inverse solution does not fit.
+        Returns f (M, n), yaw_scale (M,), tilt_scale (M,)."""
         n_veh = thrust_n.shape[0]
         fmax = self.f_max_n
+        shape = (n_veh, self.n_rotors)
         if avail is None:
-            lo = np.zeros_like(f_pinv)
-            hi = np.broadcast_to(fmax, f_pinv.shape)
+            lo = np.zeros(shape)
+            hi = np.broadcast_to(fmax, shape)
             c_tilt = pinv[:, _TILT]  # (n, 2)
             f_tilt = torque[:, _TQ_TILT] @ c_tilt.T
-            c_u = np.broadcast_to(pinv[:, WRENCH_U], f_pinv.shape)
+            c_u = np.broadcast_to(pinv[:, WRENCH_U], shape)
         else:
             lo = np.where(avail, 0.0, -np.inf)
             hi = np.where(avail, fmax, np.inf)
@@ -218,31 +235,27 @@ class Allocator:
         # Yaw: margin-weighted least-norm direction, then the largest scale that fits.
         margin = np.minimum(base - lo, hi - base)
         margin = np.where(np.isfinite(margin), margin, 0.0)
-        bmb = np.einsum("ki,vi,li->vkl", self.B, margin, self.B)
-        bmb += self._yaw_reg * np.eye(N_WRENCH)
-        lam = np.linalg.solve(bmb, np.broadcast_to(np.eye(N_WRENCH)[WRENCH_TZ], (n_veh, N_WRENCH))[..., None])
-        yaw_dir = margin * (lam[..., 0] @ self.B)  # (N, n): f change per N·m of τz
+        bm = self.B * margin[:, None, :]  # (M, 4, n) = B·M
+        bmb = bm @ self.B.T + self._yaw_reg_eye
+        lam = np.linalg.solve(bmb, self._e_yaw)  # (M, 4, 1)
+        yaw_dir = margin * (lam[..., 0] @ self.B)  # (M, n): f change per N·m of τz
         step = yaw_dir * torque[:, _TQ_Z, None]
-        with np.errstate(divide="ignore", invalid="ignore"):
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             room = np.where(step > 0, (hi - base) / step, np.where(step < 0, (lo - base) / step, np.inf))
         yaw_scale = np.clip(np.min(room, axis=1), 0.0, 1.0)
-        f = base + step * yaw_scale[:, None]
-
-        # Vehicles whose pseudo-inverse solution already fitted keep it.
-        fits = np.all((f_pinv >= lo) & (f_pinv <= hi), axis=1)
-        f = np.where(fits[:, None], f_pinv, f)
-        yaw_scale = np.where(fits, 1.0, yaw_scale)
-        tilt_scale = np.where(fits, 1.0, tilt_scale)
-        f = np.minimum(np.maximum(f, 0.0), fmax)
+        f = np.minimum(np.maximum(base + step * yaw_scale[:, None], 0.0), fmax)
         if avail is not None:
             f = f * avail
-        w = f @ self.B.T
-        return self._result(f, thrust_n, torque, w[:, WRENCH_U], w[:, WRENCH_TX:], yaw_scale, tilt_scale)
+        return f, yaw_scale, tilt_scale
 
     def _result(self, f, thrust_asked, torque_asked, thrust_del, torque_del, yaw_scale, tilt_scale):
+        """Commands and the unmet record; ``thrust_del`` None: compute the delivered wrench."""
         f = np.minimum(np.maximum(f, 0.0), self.f_max_n)
         cmd = np.sqrt(f * self._inv_f_max)
-        if thrust_del is thrust_asked:
+        if thrust_del is None:
+            w = f @ self.B.T
+            thrust_del, torque_del = w[:, WRENCH_U], w[:, WRENCH_TX:]
+        elif thrust_del is thrust_asked:
             no = np.zeros(thrust_asked.shape[0], dtype=bool)
             return AllocationResult(cmd, f, thrust_asked, torque_asked, thrust_del, torque_del,
                                     no, no, no, yaw_scale, tilt_scale)

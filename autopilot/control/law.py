@@ -315,10 +315,8 @@ class ControlLaw:
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         """Zero the altitude integral where ``mask`` (N,) is True (all if None)."""
-        if mask is None:
-            self.alt_int_n[:] = 0.0
-        else:
-            self.alt_int_n[mask] = 0.0
+        # new arrays: outputs already handed out keep their values
+        self.alt_int_n = np.zeros(self.n) if mask is None else np.where(mask, 0.0, self.alt_int_n)
 
     def update(self, est: EstimatedState, sp: Setpoint, masks: LoopMasks, dt_s: float,
                thrust_limited: np.ndarray | None = None,
@@ -362,6 +360,8 @@ class ControlLaw:
         d1 = sat(d1_raw, g.d1_max_n)
         u_raw = (self._mg + d1) / np.maximum(cph * cth, g.tilt_cos_min)
         u = np.minimum(np.maximum(u_raw, 0.0), g.thrust_max_n)
+        d1_limited = d1 != d1_raw
+        clamped = u != u_raw
 
         # -- yaw PD, heading error wrapped to (-π, π]
         yaw_err = np.pi - (np.pi - (eul[:, 2] - sp.yaw_rad)) % (2.0 * np.pi)
@@ -390,8 +390,6 @@ class ControlLaw:
         tau_tilde[:, N_CHAINS] = t_psi
         torque = _body_torque(sph, cph, sth, cth, omega, phid, thetad, psid, tau_tilde,
                               g.inertia_diag_kg_m2)
-        d1_limited = d1 != d1_raw
-        clamped = u != u_raw
 
         # -- altitude integral, conditional integration (anti-windup)
         if self._int_gain > 0.0:

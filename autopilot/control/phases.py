@@ -82,10 +82,8 @@ class Phases:
     def restart(self, mask: np.ndarray | None = None) -> None:
         """Back to phase 1 where ``mask`` (N,) is True (all if None), e.g. on a new setpoint.
         Vehicles not flying stay in phase 0 at the next :meth:`update`."""
-        if mask is None:
-            self.phase[:] = np.minimum(self.phase, PHASE_ALT)
-        else:
-            self.phase[mask] = np.minimum(self.phase[mask], PHASE_ALT)
+        low = np.minimum(self.phase, PHASE_ALT)
+        self.phase = low if mask is None else np.where(mask, low, self.phase)
 
     def update(self, est: EstimatedState, sp: Setpoint, flying: np.ndarray) -> tuple[np.ndarray, LoopMasks]:
         """Advance the phases.

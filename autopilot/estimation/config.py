@@ -42,7 +42,8 @@ ESTIMATOR_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("EKF_GPS_Z_NOISE", 0.8, 0.01, 20.0, "m",
              "GPS vertical position noise floor (1-sigma); the fix's epv is used when larger."),
     ParamDef("EKF_GPS_V_NOISE", 0.1, 0.01, 5.0, "m/s", "GPS velocity noise per axis (1-sigma)."),
-    ParamDef("EKF_GPS_DELAY", 0.1, 0.0, 0.5, "s", "GPS receiver latency: a fix describes the vehicle this long before it arrives."),
+    ParamDef("EKF_GPS_DELAY", 0.1, 0.0, 0.5, "s",
+             "GPS receiver latency: a fix describes the vehicle this long before it arrives."),
     # --- innovation gates (in standard deviations, PX4 style) ----------------------------
     ParamDef("EKF_GPS_P_GATE", 5.0, 1.0, 100.0, "SD", "GPS position innovation gate."),
     ParamDef("EKF_GPS_V_GATE", 5.0, 1.0, 100.0, "SD", "GPS velocity innovation gate."),
@@ -62,7 +63,8 @@ ESTIMATOR_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("EKF_NOAID_NOISE", 10.0, 0.5, 1000.0, "m",
              "1-sigma of the fake position fused at 10 Hz when nothing aids position (keeps tilt bounded)."),
     # --- timeouts ------------------------------------------------------------------------
-    ParamDef("EKF_AID_TOUT", 1.0, 0.05, 60.0, "s", "A sensor not fused for this long no longer aids (health flag false)."),
+    ParamDef("EKF_AID_TOUT", 1.0, 0.05, 60.0, "s",
+             "A sensor not fused for this long no longer aids (health flag false)."),
     ParamDef("EKF_RESET_TOUT", 5.0, 0.1, 600.0, "s",
              "GPS position/velocity or mag heading rejected continuously this long: reset that state to the sensor."),
     # --- health thresholds --------------------------------------------------------------

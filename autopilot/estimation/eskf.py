@@ -73,7 +73,15 @@ position and baro are fused. While position is not aided for
 ``EKF_AID_TOUT`` a fake position (the last aided one) is fused at 10 Hz with
 ``EKF_NOAID_NOISE`` (PX4's trick to keep tilt and velocity bounded). GPS
 position or velocity rejected for ``EKF_RESET_TOUT`` resets that state to the
-fix.
+fix. Until the tilt is aligned the accel-bias states, and until the yaw is
+aligned the yaw error state, are decorrelated before every aiding update so
+that GPS cannot move them (a large tilt error would otherwise be learnt as
+accel bias, and yaw would look observable through the wrong specific force).
+
+Limitations: no baro-offset state, so a GPS-vs-baro height offset (e.g. the
+0.18 m 1-sigma error of the averaged origin altitude) stays in the vertical
+(the baro, much the stronger, wins); no lever arm; the reset Jacobian is
+neglected; the delayed-fix correction uses the current covariance.
 
 Health flags: ``attitude_ok`` = aligned and tilt 1-sigma < ``EKF_OK_TILT``;
 ``heading_ok`` = yaw aligned, yaw 1-sigma < ``EKF_OK_YAW`` and heading fused
@@ -149,7 +157,6 @@ class Estimator:
         if n < 1:
             raise ValueError(f"Estimator needs n >= 1 vehicles, not {n}")
         self.n = n
-        self.config = c = config
         # nominal state
         self._pos = np.zeros((n, 3))
         self._vel = np.zeros((n, 3))
@@ -165,18 +172,10 @@ class Estimator:
         self._FT = self._F.transpose(0, 2, 1)
         self._tmp = np.empty_like(self._P)
         self._dt_in_F = math.nan
-        q_rate = np.zeros(ERROR_STATE_DIM)
-        q_rate[VEL] = c.accel_noise_m_s2_rthz**2
-        q_rate[ATT] = c.gyro_noise_rad_s_rthz**2
-        q_rate[GYRO_BIAS] = c.gyro_bias_rw_rad_s2_rthz**2
-        q_rate[ACCEL_BIAS] = c.accel_bias_rw_m_s3_rthz**2
-        self._q_rate = q_rate  # variance per second of each error state
-        self._p0_diag = np.zeros(ERROR_STATE_DIM)
-        self._p0_diag[POS] = c.init_pos_m**2
-        self._p0_diag[VEL] = c.init_vel_m_s**2
-        self._p0_diag[ATT] = c.init_tilt_rad**2
-        self._p0_diag[GYRO_BIAS] = c.gyro_bias_init_rad_s**2
-        self._p0_diag[ACCEL_BIAS] = c.accel_bias_init_m_s2**2
+        self._buf_t = np.zeros(0, np.int64)  # sized by the config setter
+        self._buf_pos = self._buf_vel = np.zeros((0, n, 3))
+        self._buf_head = 0
+        self.config = config  # derives the constants below (and again on every later assignment)
         self._P_diag[:] = self._p0_diag
         # time and last inputs
         self._t_us: int | None = None
@@ -188,13 +187,7 @@ class Estimator:
         self._aligned = np.zeros(n, bool)
         self._yaw_aligned = np.zeros(n, bool)
         self._t_aligned = np.full(n, _NEVER_US, np.int64)
-        # delay buffer of (state − cumulative correction)
-        self._delay_us = int(round(c.gps_delay_s * _US))
-        length = int(math.ceil(c.gps_delay_s * _BUFFER_RATE_MAX_HZ)) + _BUFFER_MARGIN
-        self._buf_t = np.full(length, _NEVER_US, np.int64)
-        self._buf_pos = np.zeros((length, n, 3))
-        self._buf_vel = np.zeros((length, n, 3))
-        self._buf_head = 0
+        # delay buffer holds (state − cumulative correction): see the module docstring
         self._corr_pos = np.zeros((n, 3))
         self._corr_vel = np.zeros((n, 3))
         # origin and baro reference
@@ -221,14 +214,6 @@ class Estimator:
         self._last_gps_us: int | None = None
         self._last_mag_us: int | None = None
         self._last_baro_us: int | None = None
-        self._aid_tout_us = int(round(c.aid_timeout_s * _US))
-        self._reset_tout_us = int(round(c.reset_timeout_s * _US))
-        # gates (chi-square thresholds)
-        self._gate_vel = chi2_gate(c.gps_vel_gate_sd, 3)
-        self._gate_pos_h = chi2_gate(c.gps_pos_gate_sd, 2)
-        self._gate_pos_v = c.gps_pos_gate_sd**2
-        self._gate_baro = c.baro_gate_sd**2
-        self._gate_hdg = c.hdg_gate_sd**2
         # diagnostics of the last fusion of each kind (NaN where not fused)
         self.gps_vel_innov_m_s = np.full((n, 3), np.nan)
         self.gps_pos_innov_m = np.full((n, 3), np.nan)
@@ -237,6 +222,43 @@ class Estimator:
         self.gps_accepted = np.zeros(n, bool)
         self.hdg_innov_rad = np.full(n, np.nan)
         self.baro_innov_m = np.full(n, np.nan)
+
+    # ------------------------------------------------------------------ configuration
+    @property
+    def config(self) -> EstimatorConfig:
+        """The configuration; assigning a new one (e.g. after PARAM_SET) takes effect at once."""
+        return self._config
+
+    @config.setter
+    def config(self, c: EstimatorConfig) -> None:
+        self._config = c
+        q_rate = np.zeros(ERROR_STATE_DIM)
+        q_rate[VEL] = c.accel_noise_m_s2_rthz**2
+        q_rate[ATT] = c.gyro_noise_rad_s_rthz**2
+        q_rate[GYRO_BIAS] = c.gyro_bias_rw_rad_s2_rthz**2
+        q_rate[ACCEL_BIAS] = c.accel_bias_rw_m_s3_rthz**2
+        self._q_rate = q_rate  # variance per second of each error state
+        self._p0_diag = np.zeros(ERROR_STATE_DIM)
+        self._p0_diag[POS] = c.init_pos_m**2
+        self._p0_diag[VEL] = c.init_vel_m_s**2
+        self._p0_diag[ATT] = c.init_tilt_rad**2
+        self._p0_diag[GYRO_BIAS] = c.gyro_bias_init_rad_s**2
+        self._p0_diag[ACCEL_BIAS] = c.accel_bias_init_m_s2**2
+        self._delay_us = int(round(c.gps_delay_s * _US))
+        length = int(math.ceil(c.gps_delay_s * _BUFFER_RATE_MAX_HZ)) + _BUFFER_MARGIN
+        if length > self._buf_t.shape[0]:  # grow (history lost: fixes wait until it refills)
+            self._buf_t = np.full(length, _NEVER_US, np.int64)
+            self._buf_pos = np.zeros((length, self.n, 3))
+            self._buf_vel = np.zeros((length, self.n, 3))
+            self._buf_head = 0
+        self._aid_tout_us = int(round(c.aid_timeout_s * _US))
+        self._reset_tout_us = int(round(c.reset_timeout_s * _US))
+        # gates (chi-square thresholds on the normalised innovation squared)
+        self._gate_vel = chi2_gate(c.gps_vel_gate_sd, 3)
+        self._gate_pos_h = chi2_gate(c.gps_pos_gate_sd, 2)
+        self._gate_pos_v = c.gps_pos_gate_sd**2
+        self._gate_baro = c.baro_gate_sd**2
+        self._gate_hdg = c.hdg_gate_sd**2
 
     # ------------------------------------------------------------------ properties
     @property
@@ -310,7 +332,9 @@ class Estimator:
         q = kernels.quat_mul(self._q, kernels.quat_exp(dt * (self._gyro_frd - self._bg)))
         q /= np.sqrt(np.einsum("ni,ni->n", q, q))[:, None]
         self._q = q
-        # error-state transition F = I + A dt (identity elsewhere, set at construction)
+        # error-state transition F = I + G dt, G: dp/dv = I, dv/dθ = −[f]ₓ, dv/dba = dθ/dbg = −R
+        # (two dense batched 15×15 products: a block-sparse product needs more numpy calls
+        # and measured slower at N = 1 and at N = 1000)
         F = self._F
         if dt != self._dt_in_F:
             F[:, POS, VEL] = dt * _I3
@@ -515,6 +539,7 @@ class Estimator:
         acc_pos_h = fuse_pos & (nis_pos_h <= self._gate_pos_h)
         acc_pos_v = fuse_pos & (y_pos[:, NED_D] ** 2 <= self._gate_pos_v * (self._P[:, POS_D, POS_D] + r_pos[:, NED_D]))
 
+        self._inhibit_unaligned()
         dx = np.zeros((self.n, ERROR_STATE_DIM))
         for axis in range(3):
             self._scalar_update(VEL.start + axis, y_vel[:, axis], r_vel[:, axis], acc_vel, dx)
@@ -527,6 +552,7 @@ class Estimator:
             dx[:, POS] = np.where(reset_pos[:, None], y_pos, dx[:, POS])
             self._reset_block(POS, reset_pos, r_pos)
         self._inject(dx)
+        self._symmetrize()
 
         vel_aided = acc_vel | reset_vel
         pos_aided = acc_pos_h | reset_pos
@@ -572,12 +598,36 @@ class Estimator:
         no_v = no_h & ((t - self._t_baro_fused) > self._aid_tout_us)
         innov = self._pos_last_aided - self._pos
         r_var = c.noaid_noise_m**2
+        self._inhibit_unaligned()
         dx = np.zeros((self.n, ERROR_STATE_DIM))
         for axis, mask in ((NED_N, no_h), (NED_E, no_h), (NED_D, no_v)):
             self._scalar_update(POS.start + axis, innov[:, axis], r_var, mask, dx)
         self._inject(dx)
 
     # ------------------------------------------------------------------ update kernels
+    def _inhibit_unaligned(self) -> None:
+        """Keep aiding updates off states that are not yet aligned, by decorrelating them
+        (their variance stays): yaw (``dθ_D``) until it is aligned to the magnetometer,
+        and the accel bias until the tilt is aligned. With a large tilt error the wrong
+        horizontal specific force would otherwise make yaw look observable from GPS
+        velocity, and in hover a tilt error would be learnt partly as accel bias (the two
+        look alike); PX4 inhibits the same states."""
+        P = self._P
+        tilt_var = P[:, ATT_N, ATT_N] + P[:, ATT_E, ATT_E]
+        self._decorrelate(ACCEL_BIAS, self._aligned & (tilt_var > self.config.tilt_align_rad**2))
+        self._decorrelate(slice(ATT_D, ATT_D + 1), self._aligned & ~self._yaw_aligned)
+
+    def _decorrelate(self, block: slice, mask: np.ndarray) -> None:
+        """Zero the covariances of error states ``block`` with all others (variances kept)."""
+        if not mask.any():
+            return
+        P = self._P
+        var = P[:, block, block].copy()
+        keep = (~mask).astype(float)[:, None, None]
+        P[:, block, :] *= keep
+        P[:, :, block] *= keep
+        P[:, block, block] = np.where(mask[:, None, None], var, P[:, block, block])
+
     def _nis(self, block: slice, innov: np.ndarray, r_var: np.ndarray) -> np.ndarray:
         """Normalised innovation squared ``yᵀ S⁻¹ y`` of a unit-``H`` block; ``(N,)``."""
         s = self._P[:, block, block].copy()
@@ -592,9 +642,11 @@ class Estimator:
         """
         P = self._P
         resid = innov - dx[:, idx]
-        gain = P[:, :, idx] * (mask / (P[:, idx, idx] + r_var))[:, None]
-        dx += gain * resid[:, None]
-        P -= gain[:, :, None] * P[:, idx, None, :]
+        col = P[:, :, idx].copy()  # P Hᵀ
+        w = mask / (col[:, idx] + r_var)  # 1/S, 0 where not fused
+        dx += col * (w * resid)[:, None]
+        # P −= K S Kᵀ = c cᵀ / S: symmetric to the last bit when P is
+        P -= (col * w[:, None])[:, :, None] * col[:, None, :]
 
     def _reset_block(self, block: slice, mask: np.ndarray, var: np.ndarray) -> None:
         """Decorrelate error states ``block`` of vehicles in ``mask`` and set their variance ``var``."""
@@ -606,7 +658,7 @@ class Estimator:
         P[:, block, block] += (mask[:, None] * var)[:, :, None] * np.eye(width)
 
     def _inject(self, dx: np.ndarray) -> None:
-        """Add the error-state estimate ``dx`` ``(N, 15)`` to the nominal state; symmetrise P."""
+        """Add the error-state estimate ``dx`` ``(N, 15)`` to the nominal state."""
         self._pos += dx[:, POS]
         self._vel += dx[:, VEL]
         self._corr_pos += dx[:, POS]
@@ -616,6 +668,9 @@ class Estimator:
         self._q = q
         self._bg += dx[:, GYRO_BIAS]
         self._ba += dx[:, ACCEL_BIAS]
+
+    def _symmetrize(self) -> None:
+        """Remove the rounding asymmetry that propagation accumulates (called at the GPS rate)."""
         np.add(self._P, self._P.transpose(0, 2, 1), out=self._tmp)
         np.multiply(self._tmp, 0.5, out=self._P)
 

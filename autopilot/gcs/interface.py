@@ -56,7 +56,6 @@ class MavResult(enum.IntEnum):
     UNSUPPORTED = 3
     FAILED = 4
     IN_PROGRESS = 5
-    CANCELLED = 6
 
 
 class LandedState(enum.IntEnum):
@@ -402,4 +401,8 @@ class VehicleInterface(Protocol):
 
     def on_param_changed(self, name: str) -> None:
         """Called after a PARAM_SET changed ``name`` in ``params``."""
+        ...
+
+    def gcs_heartbeat(self, received_wall_s: float) -> None:
+        """A ground station's HEARTBEAT arrived (for the data-link-loss failsafe, NAV_DLL_ACT)."""
         ...

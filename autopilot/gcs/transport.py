@@ -40,8 +40,8 @@ def parse_udp_address(text: str, default_host: str = "127.0.0.1") -> Address:
         p = int(port)
     except ValueError:
         raise LinkError(f"{text!r} is not a UDP address (host:port)") from None
-    if not 0 < p < 65536:
-        raise LinkError(f"port {p} in {text!r} is outside 1-65535")
+    if not 0 <= p < 65536:  # 0 binds an ephemeral port
+        raise LinkError(f"port {p} in {text!r} is outside 0-65535")
     return (host or default_host, p)
 
 

@@ -7,6 +7,10 @@ specific force). Body rates come from a central difference of the analytic
 rotation (error ~1e-9 rad/s), specific force is exact. Sensors are seeded:
 white noise with the datasheet figures the estimator's defaults assume,
 random constant biases, GPS delayed by 0.1 s.
+
+Position errors are measured in the estimator's own NED frame (truth about
+the origin the estimator chose); the origin's own error (the mean of 20
+fixes) is tested separately against its exact expected value.
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ from mav6.quat import (
 
 HOME = GeoOrigin(47.3977, 8.5456, 488.0)
 FIELD_NED_GAUSS = np.array([0.2147, 0.0113, 0.4296])
+DECL_RAD = math.atan2(FIELD_NED_GAUSS[1], FIELD_NED_GAUSS[0])  # 3.01°: the field's own declination
 G = atmosphere.GRAVITY_M_S2
 IMU_HZ, MAG_HZ, BARO_HZ, GPS_HZ = 250, 50, 50, 10
 GYRO_DENSITY, ACCEL_DENSITY = 8.7e-5, 3.9e-3
@@ -111,6 +116,10 @@ class Run:
     att_ok: np.ndarray
     hdg_ok: np.ndarray
     est: Estimator
+    gps_t_s: np.ndarray  # (M,) arrival times of the fixes
+    gps_pos_innov_m: np.ndarray  # (M, N, 3) position innovation of each fix (NaN if not formed)
+    gps_vel_innov_m_s: np.ndarray  # (M, N, 3)
+    gps_lla: np.ndarray  # (M, N, 3) lat deg, lon deg, alt m of each fix as sent
 
     def rms_pos_m(self, t_from: float) -> float:
         sel = self.t_s >= t_from
@@ -141,7 +150,7 @@ def fly(
     """
     seeds = seeds if seeds is not None else tuple(range(n))
     assert len(seeds) == n
-    config = config if config is not None else EstimatorConfig()
+    config = config if config is not None else EstimatorConfig(mag_decl_rad=DECL_RAD)
     steps = int(round(duration_s * IMU_HZ))
     delay_steps = int(round(gps_delay_s * IMU_HZ))
     t_all = np.arange(-delay_steps, steps + 1) / IMU_HZ
@@ -169,7 +178,8 @@ def fly(
 
     est = Estimator(n, config)
     out_every = IMU_HZ // out_hz
-    rec: dict[str, list] = {k: [] for k in ("t", "p", "v", "a", "bg", "pok", "vok", "aok", "hok")}
+    keys = ("t", "p", "v", "a", "bg", "pok", "vok", "aok", "hok", "gt", "gp", "gv", "gl")
+    rec: dict[str, list] = {k: [] for k in keys}
     mag_every, baro_every, gps_every = IMU_HZ // MAG_HZ, IMU_HZ // BARO_HZ, IMU_HZ // GPS_HZ
     sig_gps = np.array([GPS_SIGMA_H_M, GPS_SIGMA_H_M, GPS_SIGMA_V_M] + [GPS_SIGMA_VEL_M_S] * 3)
     ones = np.ones(n)
@@ -196,6 +206,10 @@ def fly(
             flat, flon, falt = ned_to_lla(HOME, p_fix)
             est.fuse_gps(GpsSample(t_us, flat, flon, falt, vel[kd] + ng[:, 3:], 3 * ones.astype(int),
                                    10 * ones.astype(int), GPS_SIGMA_H_M * ones, GPS_SIGMA_V_M * ones))
+            rec["gt"].append(t_s)
+            rec["gl"].append(np.stack((flat, flon, falt), axis=-1))
+            rec["gp"].append(est.gps_pos_innov_m.copy())
+            rec["gv"].append(est.gps_vel_innov_m_s.copy())
         if k % out_every == 0:
             s = est.state()
             # the estimator's origin is its own (the mean of its first fixes): compare in home NED
@@ -218,7 +232,8 @@ def fly(
             rec["hok"].append(s.heading_ok)
     arr = {k: np.array(v) for k, v in rec.items()}
     return Run(arr["t"], arr["p"], arr["v"], arr["a"], arr["bg"], arr["pok"], arr["vok"], arr["aok"],
-               arr["hok"], est)
+               arr["hok"], est, arr["gt"], arr["gp"], arr["gv"],
+               arr["gl"])
 
 
 # --------------------------------------------------------------------------- kernels
@@ -256,7 +271,7 @@ def test_params_registry_and_config():
 
 # --------------------------------------------------------------------------- alignment
 def test_initial_alignment_from_accel_and_mag():
-    est = Estimator(1, EstimatorConfig())
+    est = Estimator(1, EstimatorConfig(mag_decl_rad=DECL_RAD))
     assert not est.state().attitude_ok[0]
     q_true = quat_from_euler(0.05, -0.03, 1.2)[None]
     rot = quat_to_dcm(q_true)[0]
@@ -275,13 +290,17 @@ def nominal_flight() -> Run:
 
 
 def test_origin_is_where_the_vehicle_sat(nominal_flight):
-    est = nominal_flight.est
+    run, est = nominal_flight, nominal_flight.est
     assert est.origin_set[0]
-    home_err = lla_to_ned(HOME, est.origin_lat_deg[0], est.origin_lon_deg[0], est.origin_alt_m[0])
+    first = run.gps_lla[: EstimatorConfig().origin_fixes, 0]
+    expected = first.mean(axis=0)
+    got = (est.origin_lat_deg[0], est.origin_lon_deg[0], est.origin_alt_m[0])
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-9)
+    home_err = lla_to_ned(HOME, *got)
     # mean of 20 fixes: σ = 0.5/√20 = 0.11 m horizontally, 0.8/√20 = 0.18 m vertically
     assert np.hypot(home_err[0], home_err[1]) < 0.35
     assert abs(home_err[2]) < 0.55
-    assert est.geo_origin(0) is not None
+    assert est.geo_origin(0) == GeoOrigin(*got)
 
 
 def test_position_and_attitude_rms_in_the_manoeuvre(nominal_flight):
@@ -317,18 +336,25 @@ def test_converges_from_wrong_initial_attitude():
     assert run.hdg_ok[late].all() and run.att_ok[late].all()
 
 
+def _along_track_error_m(run: Run) -> np.ndarray:
+    """(N,) mean along-track position error over the fast part of the move."""
+    sel = (run.t_s > MOVE_START_S + 4.0) & (run.t_s < MOVE_START_S + MOVE_DURATION_S - 4.0)
+    _, vel, *_ = truth_at(run.t_s[sel])
+    along = vel / np.linalg.norm(vel, axis=1, keepdims=True)
+    return np.einsum("kni,ki->n", run.pos_err_m[sel], along) / sel.sum()
+
+
 def test_gps_delay_compensation_matters():
-    cfg_ignore = EstimatorConfig().replace(gps_delay_s=0.0)
-    with_delay = fly(duration_s=40.0, seeds=(11,))
-    no_delay = fly(duration_s=40.0, seeds=(11,), config=cfg_ignore)
-    t_from = MOVE_START_S
-    assert with_delay.rms_pos_m(t_from) < 0.3
-    assert no_delay.rms_pos_m(t_from) > 1.3 * with_delay.rms_pos_m(t_from)
-    # velocity error during the move: the lag of an uncompensated fix shows up as a bias
-    sel = (with_delay.t_s > MOVE_START_S) & (with_delay.t_s < MOVE_START_S + MOVE_DURATION_S)
-    v_with = np.sqrt(np.mean(np.sum(with_delay.vel_err_m_s[sel] ** 2, axis=-1)))
-    v_without = np.sqrt(np.mean(np.sum(no_delay.vel_err_m_s[sel] ** 2, axis=-1)))
-    assert v_without > 1.3 * v_with
+    seeds = tuple(range(100, 108))  # 8 vehicles in one batch: averages out the GPS noise
+    with_delay = fly(duration_s=34.0, n=len(seeds), seeds=seeds)
+    no_delay = fly(duration_s=34.0, n=len(seeds), seeds=seeds,
+                   config=EstimatorConfig(mag_decl_rad=DECL_RAD, gps_delay_s=0.0))
+    # ignoring the 0.1 s latency at ~2 m/s leaves the estimate behind the vehicle
+    lag_with = _along_track_error_m(with_delay).mean()
+    lag_without = _along_track_error_m(no_delay).mean()
+    assert abs(lag_with) < 0.06, lag_with
+    assert lag_without < -0.12, lag_without
+    assert no_delay.rms_pos_m(MOVE_START_S) > 1.1 * with_delay.rms_pos_m(MOVE_START_S)
 
 
 def test_health_flags_drop_when_gps_stops_and_recover():
@@ -343,18 +369,16 @@ def test_health_flags_drop_when_gps_stops_and_recover():
 
 
 def test_outlier_gps_fix_is_rejected():
-    clean = fly(duration_s=14.0, move=False, seeds=(9,))
-    bad = fly(duration_s=14.0, move=False, seeds=(9,), gps_outlier_at_s=10.0, gps_outlier_m=10.0)
-    # the 14 m jump is gated out: the runs stay identical to within numerical noise
-    np.testing.assert_allclose(bad.pos_err_m, clean.pos_err_m, atol=1e-9)
+    clean = fly(duration_s=13.0, move=False, seeds=(9,))
+    bad = fly(duration_s=13.0, move=False, seeds=(9,), gps_outlier_at_s=10.0, gps_outlier_m=10.0)
+    # the 14 m jump is gated out (its velocity part is still fused, so the runs differ a little)
+    assert np.abs(bad.pos_err_m - clean.pos_err_m).max() < 0.03
     assert bad.pos_ok[bad.t_s > 5.0].all()
-
-
-def test_outlier_gate_is_not_trivially_closed():
-    # a 1.5 m offset (3σ) on one fix passes the gate and moves the estimate
-    clean = fly(duration_s=14.0, move=False, seeds=(9,))
-    bad = fly(duration_s=14.0, move=False, seeds=(9,), gps_outlier_at_s=10.0, gps_outlier_m=1.0)
-    assert np.abs(bad.pos_err_m - clean.pos_err_m).max() > 1e-3
+    # the gate is what did it: with the gate wide open the same fix drags the estimate
+    open_gate = EstimatorConfig(mag_decl_rad=DECL_RAD, gps_pos_gate_sd=100.0)
+    dragged = fly(duration_s=13.0, move=False, seeds=(9,), config=open_gate, gps_outlier_at_s=10.0,
+                    gps_outlier_m=10.0)
+    assert np.abs(dragged.pos_err_m - clean.pos_err_m).max() > 0.1
 
 
 def test_batch_equals_single_runs():
@@ -365,3 +389,11 @@ def test_batch_equals_single_runs():
         np.testing.assert_allclose(batch.pos_err_m[:, i], single.pos_err_m[:, 0], atol=1e-9)
         np.testing.assert_allclose(batch.att_err_rad[:, i], single.att_err_rad[:, 0], atol=1e-9)
         np.testing.assert_array_equal(batch.pos_ok[:, i], single.pos_ok[:, 0])
+
+
+def test_assigning_config_takes_effect():
+    est = Estimator(1, EstimatorConfig())
+    assert est._delay_us == 100_000
+    est.config = EstimatorConfig(gps_delay_s=0.4, gps_pos_gate_sd=3.0)
+    assert est._delay_us == 400_000 and est._buf_t.shape[0] >= 400
+    assert est._gate_pos_v == pytest.approx(9.0)

@@ -1,0 +1,124 @@
+"""``python -m autopilot``: the 3P-MAV6 flight process (see ``--help``)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+from mav6.ports import Ports
+from mav6.urls import AddressError, parse_udp_url
+from mav6.vehicle import DEFAULT_VEHICLE, VehicleFileError, load_vehicle
+
+
+def parse_goto(text: str) -> tuple[float, float, float, float]:
+    try:
+        v = [float(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--goto wants X,Y,H[,YAW_DEG] in numbers, not {text!r}") from None
+    if len(v) not in (3, 4) or not all(math.isfinite(x) for x in v):
+        raise argparse.ArgumentTypeError(f"--goto wants X,Y,H[,YAW_DEG], not {text!r}")
+    return v[0], v[1], v[2], (v[3] if len(v) == 4 else 0.0)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m autopilot",
+        description="Flight software of the 3P-MAV6: estimation from the HIL sensors, the paper's phased "
+                    "control law, allocation to six motors, PX4-style modes and the MAVLink link to ground "
+                    "stations (QGroundControl on UDP 14550, MAVSDK on 14540).")
+    p.add_argument("-i", "--instance", type=int, default=0, metavar="N",
+                   help="instance number: adds N to every port, to run N vehicles side by side")
+    p.add_argument("--sim", metavar="URL", default=None,
+                   help="where to listen for the SITL (default udpin:127.0.0.1:4560 + N)")
+    p.add_argument("--gcs", metavar="URL", default=None,
+                   help="ground station (QGroundControl) address (default udpout:127.0.0.1:14550 + N)")
+    p.add_argument("--api", metavar="URL", default=None,
+                   help="API/offboard client (MAVSDK) address (default udpout:127.0.0.1:14540 + N)")
+    p.add_argument("--params", metavar="FILE", default=None,
+                   help="parameter file: loaded at start, saved on every change; a missing file means "
+                        "defaults, then saved there")
+    p.add_argument("--estimator", choices=("ekf", "truth"), default="ekf",
+                   help="ekf (default): estimate from HIL_SENSOR/HIL_GPS; truth: use the SITL's ground truth "
+                        "(debugging only)")
+    p.add_argument("--vehicle", default=str(DEFAULT_VEHICLE),
+                   help="vehicle file whose rotor table the allocator uses (model constants are parameters)")
+    p.add_argument("--goto", type=parse_goto, default=None, metavar="X,Y,H[,YAW_DEG]",
+                   help="scripted flight: arm as soon as the estimator is ready and fly to local NED x, y "
+                        "(m) at height H (m) above home, heading YAW_DEG (reproducible in simulated time)")
+    p.add_argument("--no-gcs", action="store_true", help="no ground-station or API link (simulator only)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from autopilot.hil_link import SimLink, SimLinkError
+    from autopilot.params import ParamError
+    from autopilot.registry import build_registry
+    from autopilot.runner import FlightProcess, run
+
+    def fail(msg: str) -> int:
+        print(f"autopilot: error: {msg}", file=sys.stderr)
+        return 2
+
+    if not 0 <= args.instance <= 1000:
+        return fail(f"-i must be between 0 and 1000, not {args.instance}")
+    ports = Ports(args.instance)
+    try:
+        vehicle = load_vehicle(args.vehicle)
+        sim_addr = parse_udp_url(args.sim or f"udpin:127.0.0.1:{ports.sim}", default_mode="in")
+        gcs_addr = parse_udp_url(args.gcs or f"udpout:127.0.0.1:{ports.gcs_remote}", default_mode="out")
+        api_addr = parse_udp_url(args.api or f"udpout:127.0.0.1:{ports.api_remote}", default_mode="out")
+    except (VehicleFileError, AddressError) as e:
+        return fail(str(e))
+    params = build_registry()
+    params_file = Path(args.params) if args.params else None
+    if params_file is not None:
+        if params_file.exists():
+            try:
+                for w in params.load(params_file):
+                    print(f"autopilot: warning: {w}", file=sys.stderr)
+            except ParamError as e:
+                return fail(str(e))
+        else:
+            try:
+                params.save(params_file)
+            except OSError as e:
+                return fail(f"cannot write parameter file {params_file}: {e.strerror}")
+    process = FlightProcess(vehicle.rotors, params, args.estimator, params_file)
+    if args.goto is not None:
+        x, y, h, yaw = args.goto
+        process.commander.script_goto((x, y, -h), math.radians(yaw))
+    try:
+        sim = SimLink(sim_addr)
+    except SimLinkError as e:
+        return fail(str(e))
+    links = []
+    if not args.no_gcs:
+        try:
+            from autopilot.gcs.link import GcsLink, default_stream_rates
+        except ImportError:
+            GcsLink = None  # noqa: N806
+        if GcsLink is not None:
+            try:
+                links.append(GcsLink(process.commander, ports.gcs_local, gcs_addr.sockaddr,
+                                     default_stream_rates("gcs"), name="gcs"))
+                links.append(GcsLink(process.commander, ports.api_local, api_addr.sockaddr,
+                                     default_stream_rates("api"), name="api"))
+            except OSError as e:
+                return fail(f"cannot open the ground-station ports: {e.strerror}")
+    print(f"autopilot: listening for the SITL on udp {sim_addr.host}:{sim_addr.port}; "
+          f"ground station {gcs_addr.host}:{gcs_addr.port}, API {api_addr.host}:{api_addr.port}",
+          file=sys.stderr, flush=True)
+    try:
+        run(process, sim, links)
+    except KeyboardInterrupt:
+        print("autopilot: stopped", file=sys.stderr)
+    finally:
+        sim.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

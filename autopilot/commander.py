@@ -1,0 +1,571 @@
+"""The commander: arming, flight modes, navigation and the land detector.
+
+One vehicle (the flight process). It implements the ground-station seam
+(:class:`autopilot.gcs.interface.VehicleInterface`) and, once per simulator
+tick, turns the estimate and the active mode into a :class:`Setpoint` and
+a decision of who flies, which the :class:`autopilot.core.FlightCore`
+flies. No sockets, no clocks: the runner passes the simulated time of the
+tick and the wall-clock time (for link timeouts, which count wall time).
+
+PX4 semantics, since clients assume them:
+
+- NAV_TAKEOFF while disarmed switches to AUTO_TAKEOFF and waits; arming
+  then climbs to MIS_TAKEOFF_ALT above home, and the mode becomes
+  AUTO_LOITER (hold) once there.
+- Arming in OFFBOARD on the ground with a setpoint streaming takes off to
+  it. OFFBOARD needs a setpoint newer than COM_OF_LOSS_T to be entered; when
+  the stream stops in flight the vehicle holds (AUTO_LOITER).
+- AUTO_LAND descends at MPC_LAND_SPEED over where it is; the land detector
+  sees it down; it disarms after COM_DISARM_LAND seconds and the mode goes
+  back to AUTO_LOITER so it can be armed again.
+- AUTO_RTL climbs to RTL_RETURN_ALT (if lower), flies home, descends to
+  RTL_DESCEND_ALT, waits RTL_LAND_DELAY, lands and disarms.
+- DO_REPOSITION flies to a point and holds there (AUTO_LOITER).
+- Home is the estimator's NED origin until arming, then where it armed.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from autopilot.control import AxisOverrides, Setpoint
+from autopilot.core import CoreOutput
+from autopilot.gcs.interface import (
+    AutopilotVersion,
+    BatteryState,
+    CommandOutcome,
+    FlightMode,
+    GpsRaw,
+    HomePosition,
+    LandedState,
+    MavResult,
+    MissionCurrentChangedEvent,
+    MissionItemReachedEvent,
+    OffboardSetpoint,
+    RcOverride,
+    SensorHealth,
+    Severity,
+    StatusTextEvent,
+    Telemetry,
+    VehicleEvent,
+)
+from autopilot.messages import EstimatedState
+from autopilot.mission import MissionItem
+from autopilot.params import ParamDef, ParamRegistry
+from mav6.geo import GeoOrigin, lla_to_ned, ned_to_lla
+
+COMMANDER_PARAMS: tuple[ParamDef, ...] = (
+    ParamDef("COM_DISARM_PRFLT", 10.0, -1.0, 60.0, "s",
+             "Disarm when armed on the ground this long without taking off (-1: never)"),
+    ParamDef("LNDMC_Z_VEL_MAX", 0.25, 0.05, 2.0, "m/s", "Land detector: vertical speed below this"),
+    ParamDef("LNDMC_XY_VEL_MAX", 0.5, 0.05, 5.0, "m/s", "Land detector: horizontal speed below this"),
+    ParamDef("LNDMC_TRIG_TIME", 1.0, 0.1, 10.0, "s", "Land detector: conditions held this long"),
+    ParamDef("NAV_ALT_TOL", 0.5, 0.05, 10.0, "m", "Altitude error at which a climb or descent target is reached"),
+)
+
+# Modes a pilot may arm in (PX4 refuses arming in LAND and RTL).
+_ARMABLE = frozenset({FlightMode.MANUAL, FlightMode.STABILIZED, FlightMode.ALTCTL, FlightMode.POSCTL,
+                      FlightMode.AUTO_TAKEOFF, FlightMode.AUTO_LOITER, FlightMode.AUTO_MISSION,
+                      FlightMode.OFFBOARD})
+
+
+class RtlStage(enum.Enum):
+    CLIMB = 1
+    RETURN = 2
+    DESCEND = 3
+    WAIT = 4
+    LAND = 5
+
+
+@dataclass
+class _Nav:
+    """Where the commander wants the vehicle: NED position, heading, feed-forward."""
+
+    pos_ned_m: np.ndarray
+    yaw_rad: float
+    vel_ned_m_s: np.ndarray
+
+
+@dataclass(frozen=True)
+class TickDecision:
+    """What the commander decided for one tick (N = 1 arrays, for the core)."""
+
+    setpoint: Setpoint
+    flying: np.ndarray  # (1,) bool
+    armed: np.ndarray  # (1,) bool
+    overrides: AxisOverrides | None
+    available: np.ndarray | None  # (1, n) bool
+
+
+class Commander:
+    """One vehicle's state machine. See the module docstring."""
+
+    def __init__(self, params: ParamRegistry, n_rotors: int, version: AutopilotVersion | None = None) -> None:
+        self.params = params
+        self.autopilot_version = version or AutopilotVersion()
+        self.n_rotors = n_rotors
+        self.armed = False
+        self.mode = FlightMode.AUTO_LOITER
+        self.landed = True
+        self.time_us = 0
+        self._dt_s = 0.0
+        self._t0_us: int | None = None
+        self.now_wall_s = 0.0
+        self.est: EstimatedState | None = None
+        self.origin: GeoOrigin | None = None
+        self.home: HomePosition | None = None
+        self.nav = _Nav(np.zeros(3), 0.0, np.zeros(3))
+        self._events: list[VehicleEvent] = []
+        self._offboard: OffboardSetpoint | None = None
+        self._rc: list[int] = [0] * 18
+        self._rc_wall_s = -math.inf
+        self._mission: list[MissionItem] = []
+        self._mission_seq = 0
+        self._takeoff_alt_rel_m = math.nan
+        self._rtl_stage = RtlStage.CLIMB
+        self._stage_since_us = 0
+        self._land_candidate_since_us: int | None = None
+        self._landed_since_us = 0
+        self._has_flown = False
+        self._armed_since_us = 0
+        self._landing = False
+        self._thrust_n = 0.0
+        self._hover_thrust_n = params["MDL_MASS"] * 9.80665
+        self.last_output: CoreOutput | None = None
+        self.gps = GpsRaw()
+        self.battery = BatteryState()
+        self.cruise_speed_m_s = math.nan
+        self._scripted_goto: tuple[np.ndarray, float] | None = None
+
+    def script_goto(self, pos_ned_m, yaw_rad: float) -> None:
+        """Arm as soon as the pre-arm checks pass and fly to ``pos_ned_m`` (``--goto``).
+
+        For scripted and batch-comparable runs: the arming instant then depends
+        only on simulated time, so a flight is reproducible bit for bit."""
+        self._scripted_goto = (np.asarray(pos_ned_m, dtype=float), float(yaw_rad))
+
+    # --- helpers -------------------------------------------------------------
+    def say(self, text: str, severity: Severity = Severity.INFO) -> None:
+        self._events.append(StatusTextEvent(severity, text[:50]))
+
+    def _est_pos(self) -> np.ndarray:
+        return self.est.pos_ned_m[0].copy() if self.est is not None else np.zeros(3)
+
+    def _est_yaw(self) -> float:
+        return float(self.est.euler_rad[0, 2]) if self.est is not None else 0.0
+
+    def _hold_here(self) -> None:
+        self.nav = _Nav(self._est_pos(), self._est_yaw(), np.zeros(3))
+        if self.landed:
+            self.nav.pos_ned_m[2] = self._est_pos()[2]
+
+    def _set_target(self, pos_ned_m, yaw_rad: float | None = None) -> None:
+        yaw = self._est_yaw() if yaw_rad is None or not math.isfinite(yaw_rad) else float(yaw_rad)
+        self.nav = _Nav(np.asarray(pos_ned_m, dtype=float).copy(), yaw, np.zeros(3))
+
+    def _home_ned(self) -> np.ndarray:
+        return np.array(self.home.pos_ned_m) if self.home is not None else np.zeros(3)
+
+    def _estimator_ready(self) -> tuple[bool, str]:
+        e = self.est
+        if e is None:
+            return False, "no sensor data yet"
+        if not e.attitude_ok[0]:
+            return False, "attitude estimate not ready"
+        if not e.heading_ok[0]:
+            return False, "heading estimate not ready"
+        if not (e.position_ok[0] and e.velocity_ok[0]) and self.params["COM_ARM_WO_GPS"] == 0:
+            return False, "no position estimate (waiting for GPS)"
+        return True, ""
+
+    def _reached(self, target: np.ndarray, xy_tol: float | None = None) -> bool:
+        p = self._est_pos()
+        v = self.est.vel_ned_m_s[0] if self.est is not None else np.zeros(3)
+        xy = self.params["NAV_ACC_RAD"] if xy_tol is None else xy_tol
+        return bool(np.hypot(*(p[:2] - target[:2])) < xy and abs(p[2] - target[2]) < self.params["NAV_ALT_TOL"]
+                    and np.linalg.norm(v) < 0.5)
+
+    def _switch(self, mode: FlightMode, announce: bool = True) -> None:
+        if mode != self.mode and announce:
+            self.say(f"Mode {mode.value}")
+        self.mode = mode
+
+    # --- the tick ------------------------------------------------------------
+    def on_estimate(self, est: EstimatedState, origin: GeoOrigin | None, time_us: int, now_wall_s: float,
+                    gps: GpsRaw | None = None, battery: BatteryState | None = None) -> TickDecision:
+        """Decide this tick's setpoint from the estimate (called by the runner)."""
+        if self._t0_us is None:
+            self._t0_us = time_us
+        self._dt_s = min(max((time_us - self.time_us) * 1e-6, 0.0), 0.1) if self.time_us else 0.0
+        self.time_us, self.now_wall_s, self.est = time_us, now_wall_s, est
+        if gps is not None:
+            self.gps = gps
+        if battery is not None:
+            self.battery = battery
+        if origin is not None and self.origin is None:
+            self.origin = origin
+            self.home = HomePosition(origin.lat_deg, origin.lon_deg, origin.alt_m, (0.0, 0.0, 0.0))
+            self.say("Home set")
+        if self._scripted_goto is not None and not self.armed and self._estimator_ready()[0]:
+            target, yaw = self._scripted_goto
+            self._scripted_goto = None
+            if self.arm(True, False).accepted:
+                self.say("Scripted goto started")
+                self._set_target(target, yaw)
+        self._update_mode()
+        flying = self.armed and self._wants_air()
+        if flying and self.landed:
+            self.landed = False
+            self._has_flown = True
+            self._land_candidate_since_us = None
+        self._land_detector(flying)
+        self._auto_disarm()
+        flying = self.armed and not self.landed
+        sp = Setpoint(self.nav.pos_ned_m[None, :].copy(), self.nav.vel_ned_m_s[None, :].copy(),
+                      np.array([self.nav.yaw_rad]))
+        return TickDecision(sp, np.array([flying]), np.array([self.armed]), None, None)
+
+    def on_output(self, out: CoreOutput) -> None:
+        self.last_output = out
+        self._thrust_n = float(out.law.thrust_n[0])
+
+    def _wants_air(self) -> bool:
+        """Is the target above where the vehicle is (so the law should fly)?"""
+        if not self.landed:
+            return True
+        return bool(self.nav.pos_ned_m[2] < self._est_pos()[2] - 0.3)
+
+    def _update_mode(self) -> None:
+        m = self.mode
+        if m == FlightMode.AUTO_TAKEOFF:
+            if self.armed and self._reached(self.nav.pos_ned_m, xy_tol=1e9):
+                self.say("Takeoff complete")
+                self._switch(FlightMode.AUTO_LOITER)
+        elif m == FlightMode.OFFBOARD:
+            sp = self._offboard
+            if sp is None or self.now_wall_s - sp.received_wall_s > self.params["COM_OF_LOSS_T"]:
+                if self.armed and not self.landed:
+                    self.say("Offboard setpoints lost: holding", Severity.WARNING)
+                    self._hold_here()
+                    self._switch(FlightMode.AUTO_LOITER)
+            else:
+                yaw = sp.yaw_rad if math.isfinite(sp.yaw_rad) else self.nav.yaw_rad
+                vel = np.zeros(3) if sp.vel_ned_m_s is None else np.array(sp.vel_ned_m_s, dtype=float)
+                self.nav = _Nav(np.array(sp.pos_ned_m, dtype=float), yaw, vel)
+        elif m == FlightMode.AUTO_LAND:
+            self._descend()
+        elif m == FlightMode.AUTO_RTL:
+            self._rtl()
+        elif m == FlightMode.AUTO_MISSION:
+            self._mission_step()
+
+    def _descend(self) -> None:
+        """Move the altitude setpoint down at the landing speed, never more than 1 m below the vehicle."""
+        if not self.armed or self.landed:
+            return
+        self._landing = True
+        v = self.params["MPC_LAND_SPEED"]
+        z_sp = self.nav.pos_ned_m[2] + v * self._dt_s
+        self.nav.pos_ned_m[2] = min(z_sp, self._est_pos()[2] + 1.0)
+        self.nav.vel_ned_m_s = np.array([0.0, 0.0, v])
+
+    def _rtl(self) -> None:
+        if not self.armed or self.landed:
+            return
+        home = self._home_ned()
+        ret_alt = self.params["RTL_RETURN_ALT"]
+        desc_alt = self.params["RTL_DESCEND_ALT"]
+        p = self._est_pos()
+        s = self._rtl_stage
+        if s == RtlStage.CLIMB:
+            target = np.array([self.nav.pos_ned_m[0], self.nav.pos_ned_m[1], min(p[2], home[2] - ret_alt)])
+            self.nav.pos_ned_m = target
+            if self._reached(target):
+                self._rtl_stage = RtlStage.RETURN
+                self._set_target([home[0], home[1], target[2]], self.nav.yaw_rad)
+        elif s == RtlStage.RETURN:
+            if self._reached(self.nav.pos_ned_m):
+                self._rtl_stage = RtlStage.DESCEND
+                self._set_target([home[0], home[1], max(self.nav.pos_ned_m[2], home[2] - desc_alt)],
+                                 self.nav.yaw_rad)
+        elif s == RtlStage.DESCEND:
+            if self._reached(self.nav.pos_ned_m):
+                self._rtl_stage = RtlStage.WAIT
+                self._stage_since_us = self.time_us
+        elif s == RtlStage.WAIT:
+            delay = self.params["RTL_LAND_DELAY"]
+            if delay >= 0 and self.time_us - self._stage_since_us >= delay * 1e6:
+                self._rtl_stage = RtlStage.LAND
+        elif s == RtlStage.LAND:
+            self._descend()
+
+    def _mission_step(self) -> None:
+        """Mission execution (issue: ground stations). Until then: hold."""
+        return
+
+    def _land_detector(self, flying: bool) -> None:
+        if self.landed or self.est is None:
+            return
+        v = self.est.vel_ned_m_s[0]
+        low_thrust = self._thrust_n < 0.85 * self._hover_thrust_n
+        wants_down = self.nav.pos_ned_m[2] > self._est_pos()[2] + 0.3
+        calm = abs(v[2]) < self.params["LNDMC_Z_VEL_MAX"] and np.hypot(v[0], v[1]) < self.params["LNDMC_XY_VEL_MAX"]
+        if calm and low_thrust and wants_down:
+            if self._land_candidate_since_us is None:
+                self._land_candidate_since_us = self.time_us
+            elif self.time_us - self._land_candidate_since_us >= self.params["LNDMC_TRIG_TIME"] * 1e6:
+                self.landed = True
+                self._landed_since_us = self.time_us
+                self.say("Landing detected")
+        else:
+            self._land_candidate_since_us = None
+
+    def _auto_disarm(self) -> None:
+        if not (self.armed and self.landed):
+            return
+        if self._has_flown:
+            if self.time_us - self._landed_since_us >= self.params["COM_DISARM_LAND"] * 1e6 \
+                    and self.params["COM_DISARM_LAND"] >= 0:
+                self._disarm("Disarmed after landing")
+        else:
+            t = self.params["COM_DISARM_PRFLT"]
+            if t >= 0 and self.time_us - self._armed_since_us >= t * 1e6 and not self._wants_air():
+                self._disarm("Disarmed: no takeoff")
+
+    def _disarm(self, why: str) -> None:
+        self.armed = False
+        self._landing = False
+        self.say(why)
+        if self.mode in (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL, FlightMode.AUTO_TAKEOFF):
+            self._switch(FlightMode.AUTO_LOITER)
+        self._hold_here()
+
+    # --- VehicleInterface ------------------------------------------------------
+    def telemetry(self) -> Telemetry:
+        e = self.est
+        if e is None:
+            pos = vel = eul = om = (0.0, 0.0, 0.0)
+            q = (1.0, 0.0, 0.0, 0.0)
+        else:
+            pos, vel, eul, om = (tuple(float(x) for x in a[0]) for a in
+                                 (e.pos_ned_m, e.vel_ned_m_s, e.euler_rad, e.omega_frd_rad_s))
+            q = tuple(float(x) for x in e.q_ned_frd[0])
+        lat = lon = alt = math.nan
+        if self.origin is not None:
+            la, lo, al = ned_to_lla(self.origin, np.array(pos))
+            lat, lon, alt = float(la), float(lo), float(al)
+        alt_rel = -pos[2] + (self._home_ned()[2] if self.home is not None else 0.0)
+        out = self.last_output
+        motors = tuple(float(c) for c in out.motor_cmd[0]) if out is not None else (0.0,) * self.n_rotors
+        phase = int(out.phase[0]) if out is not None else 0
+        thrust_max = self.params["MDL_K"] * self.params["MDL_OMEGA_MAX"] ** 2 * self.n_rotors
+        ok, _ = self._estimator_ready()
+        health = SensorHealth(estimator_ok=bool(e is not None and e.attitude_ok[0] and e.position_ok[0]),
+                              gps_healthy=self.gps.fix_type >= 3, mag_healthy=bool(e is not None and e.heading_ok[0]))
+        return Telemetry(
+            time_boot_ms=(self.time_us - (self._t0_us or 0)) // 1000, armed=self.armed, mode=self.mode,
+            landed_state=self._landed_state(), pos_ned_m=pos, vel_ned_m_s=vel, euler_rad=eul,
+            omega_frd_rad_s=om, q_ned_frd=q, lat_deg=lat, lon_deg=lon, alt_amsl_m=alt, alt_rel_m=alt_rel,
+            home=self.home, gps=self.gps, battery=self.battery, motor_outputs=motors, phase=phase, axmode=0,
+            mission_seq=self._mission_seq, sensors=health,
+            throttle_pct=100.0 * self._thrust_n / thrust_max if self.armed else 0.0,
+            rc_channels_us=tuple(self._rc), prearm_ok=ok and not self.armed,
+        )
+
+    def _landed_state(self) -> LandedState:
+        if self.landed:
+            return LandedState.ON_GROUND
+        if self._landing:
+            return LandedState.LANDING
+        if -self._est_pos()[2] < 1.0 and self.nav.pos_ned_m[2] < self._est_pos()[2]:
+            return LandedState.TAKEOFF
+        return LandedState.IN_AIR
+
+    def arm(self, arm: bool, force: bool) -> CommandOutcome:
+        if not arm:
+            if not self.armed:
+                return CommandOutcome.ok()
+            if not self.landed and not force:
+                return CommandOutcome.denied("Disarm refused: not landed")
+            self._disarm("Disarmed")
+            return CommandOutcome.ok()
+        if self.armed:
+            return CommandOutcome.ok()
+        if not force:
+            ok, why = self._estimator_ready()
+            if not ok:
+                return CommandOutcome.denied(f"Arming denied: {why}")
+            if self.mode not in _ARMABLE:
+                return CommandOutcome.denied(f"Arming denied: not in {self.mode.value}")
+            if self.mode == FlightMode.OFFBOARD and not self._offboard_fresh():
+                return CommandOutcome.denied("Arming denied: no offboard setpoint")
+            if self.mode == FlightMode.AUTO_MISSION and not self._mission:
+                return CommandOutcome.denied("Arming denied: no mission")
+            crit = self.params["BAT_CRIT_THR"] * 100.0
+            if math.isfinite(self.battery.remaining_pct) and self.battery.remaining_pct < crit:
+                return CommandOutcome.denied("Arming denied: battery critical")
+        self.armed = True
+        self._armed_since_us = self.time_us
+        self._has_flown = False
+        self._landing = False
+        if self.origin is not None:  # home is where it armed, as PX4
+            p = self._est_pos()
+            la, lo, al = ned_to_lla(self.origin, p)
+            self.home = HomePosition(float(la), float(lo), float(al), tuple(float(x) for x in p))
+        self.say("Armed")
+        if self.mode == FlightMode.AUTO_TAKEOFF:
+            self._start_takeoff()
+        elif self.mode == FlightMode.AUTO_LOITER:
+            self._hold_here()
+        elif self.mode == FlightMode.AUTO_MISSION:
+            self._mission_seq = 0
+        return CommandOutcome.ok()
+
+    def _offboard_fresh(self) -> bool:
+        sp = self._offboard
+        return sp is not None and self.now_wall_s - sp.received_wall_s <= self.params["COM_OF_LOSS_T"]
+
+    def set_mode(self, mode: FlightMode) -> CommandOutcome:
+        if mode == self.mode:
+            return CommandOutcome.ok()
+        if mode == FlightMode.OFFBOARD and not self._offboard_fresh():
+            return CommandOutcome.denied("Offboard refused: no setpoint stream")
+        if mode in (FlightMode.MANUAL, FlightMode.STABILIZED, FlightMode.ALTCTL, FlightMode.POSCTL):
+            self._hold_here()
+        if mode == FlightMode.AUTO_LOITER:
+            self._hold_here()
+        elif mode == FlightMode.AUTO_TAKEOFF:
+            self._takeoff_alt_rel_m = self.params["MIS_TAKEOFF_ALT"]
+            if self.armed:
+                self._start_takeoff()
+        elif mode == FlightMode.AUTO_LAND:
+            self._hold_here()
+        elif mode == FlightMode.AUTO_RTL:
+            if self.home is None:
+                return CommandOutcome.denied("RTL refused: no home position")
+            self._rtl_stage = RtlStage.CLIMB
+            self._hold_here()
+        elif mode == FlightMode.AUTO_MISSION:
+            if not self._mission:
+                return CommandOutcome.denied("Mission refused: no mission uploaded")
+        self._switch(mode)
+        return CommandOutcome.ok()
+
+    def _start_takeoff(self) -> None:
+        alt = self._takeoff_alt_rel_m if math.isfinite(self._takeoff_alt_rel_m) else self.params["MIS_TAKEOFF_ALT"]
+        p = self._est_pos()
+        self._set_target([p[0], p[1], self._home_ned()[2] - alt], self._est_yaw())
+
+    def takeoff(self, alt_rel_m: float | None, lat_deg: float | None = None, lon_deg: float | None = None,
+                yaw_rad: float | None = None) -> CommandOutcome:
+        if not self.landed:
+            return CommandOutcome.denied("Takeoff refused: already flying")
+        alt = self.params["MIS_TAKEOFF_ALT"] if alt_rel_m is None or not math.isfinite(alt_rel_m) else alt_rel_m
+        if not 0.5 <= alt <= 500.0:
+            return CommandOutcome(MavResult.DENIED, f"Takeoff refused: altitude {alt:g} m out of range")
+        self._takeoff_alt_rel_m = alt
+        self._switch(FlightMode.AUTO_TAKEOFF)
+        if self.armed:
+            self._start_takeoff()
+        return CommandOutcome.ok()
+
+    def land(self) -> CommandOutcome:
+        if not self.armed or self.landed:
+            return CommandOutcome.denied("Land refused: not flying")
+        self._hold_here()
+        self._switch(FlightMode.AUTO_LAND)
+        return CommandOutcome.ok()
+
+    def return_to_launch(self) -> CommandOutcome:
+        return self.set_mode(FlightMode.AUTO_RTL)
+
+    def reposition(self, lat_deg: float, lon_deg: float, alt_amsl_m: float, yaw_rad: float,
+                   speed_m_s: float) -> CommandOutcome:
+        if self.origin is None:
+            return CommandOutcome.denied("Reposition refused: no position estimate")
+        if not self.armed or self.landed:
+            return CommandOutcome.denied("Reposition refused: not flying")
+        here = self._est_pos()
+        la, lo, al = (float(x) for x in ned_to_lla(self.origin, here))
+        target = lla_to_ned(self.origin, lat_deg if math.isfinite(lat_deg) else la,
+                            lon_deg if math.isfinite(lon_deg) else lo,
+                            alt_amsl_m if math.isfinite(alt_amsl_m) else al)
+        if np.hypot(*(target[:2] - here[:2])) > 10_000:
+            return CommandOutcome.denied("Reposition refused: target over 10 km away")
+        self._set_target(target, yaw_rad)
+        if math.isfinite(speed_m_s) and speed_m_s > 0:
+            self.cruise_speed_m_s = speed_m_s
+        self._switch(FlightMode.AUTO_LOITER)
+        return CommandOutcome.ok()
+
+    def change_speed(self, speed_m_s: float) -> CommandOutcome:
+        if not (math.isfinite(speed_m_s) and 0 < speed_m_s <= self.params["MPC_XY_VEL_MAX"]):
+            return CommandOutcome.denied(f"Speed {speed_m_s:g} m/s out of range")
+        self.cruise_speed_m_s = speed_m_s
+        return CommandOutcome.ok()
+
+    def start_mission(self, first_seq: int, last_seq: int) -> CommandOutcome:
+        if not self._mission:
+            return CommandOutcome.denied("Mission refused: no mission uploaded")
+        if first_seq:
+            r = self.set_mission_current(first_seq)
+            if not r.accepted:
+                return r
+        return self.set_mode(FlightMode.AUTO_MISSION)
+
+    def set_mission_current(self, seq: int) -> CommandOutcome:
+        if not 0 <= seq < max(len(self._mission), 1):
+            return CommandOutcome.denied(f"Mission item {seq} does not exist")
+        if seq != self._mission_seq:
+            self._mission_seq = seq
+            self._events.append(MissionCurrentChangedEvent(seq))
+        return CommandOutcome.ok()
+
+    def inject_failure(self, unit: int, failure_type: int, instance: int) -> CommandOutcome:
+        return CommandOutcome.unsupported("Failure injection is not wired to the SITL yet")
+
+    def set_offboard_target(self, setpoint: OffboardSetpoint) -> bool:
+        if not all(math.isfinite(v) for v in setpoint.pos_ned_m):
+            return False
+        self._offboard = setpoint
+        return True
+
+    def rc_override(self, override: RcOverride) -> None:
+        for i, v in enumerate(override.channels_us[:18]):
+            if v is not None:
+                self._rc[i] = int(v)
+        self._rc_wall_s = override.received_wall_s
+
+    def mission_items(self) -> list[MissionItem]:
+        return list(self._mission)
+
+    def replace_mission(self, items: Sequence[MissionItem]) -> CommandOutcome:
+        if self.mode == FlightMode.AUTO_MISSION and self.armed and not self.landed and items:
+            pass  # PX4 accepts a new mission in flight and restarts it from item 0
+        self._mission = list(items)
+        self._mission_seq = 0
+        self._events.append(MissionCurrentChangedEvent(0))
+        return CommandOutcome.ok()
+
+    def mission_current(self) -> int:
+        return self._mission_seq
+
+    def drain_events(self) -> list[VehicleEvent]:
+        ev, self._events = self._events, []
+        return ev
+
+    def on_param_changed(self, name: str) -> None:
+        if name == "MDL_MASS":
+            self._hover_thrust_n = self.params["MDL_MASS"] * 9.80665
+
+    # for tests and tools
+    def event_reached(self, seq: int) -> None:
+        self._events.append(MissionItemReachedEvent(seq))
+
+
+__all__ = ["COMMANDER_PARAMS", "Commander", "TickDecision"]

@@ -1,0 +1,91 @@
+"""The flight core: Table I phases, control law and allocation for N vehicles.
+
+Pure: the runner (or a batch) hands it the estimate, the setpoint and what
+the commander decided (who is flying, which motors are usable); it returns
+motor commands. The same object serves the flight process (N = 1) and a
+batch of N vehicles.
+
+A setpoint *jump* larger than the phase tolerances (a new goto, the next
+waypoint) restarts Table I's sequence for that vehicle; a setpoint that
+moves smoothly (a landing descent, a semi-automatic stick, a streamed
+trajectory) does not, so its loops stay closed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from autopilot.allocation import AllocationResult, Allocator
+from autopilot.control import AxisOverrides, ControlLaw, LawGains, LawOutput, PhaseConfig, Phases, Setpoint
+from autopilot.messages import EstimatedState
+from autopilot.params import ParamDef
+from mav6.quat import wrap_pi
+from mav6.vehicle import RotorSpec
+
+CORE_PARAMS: tuple[ParamDef, ...] = (
+    ParamDef("MOT_SPIN_ARM", 0.10, 0.0, 0.3, "", "Motor command while armed on the ground (idle spin)"),
+)
+
+
+@dataclass(frozen=True)
+class CoreOutput:
+    motor_cmd: np.ndarray  # (N, n) in [0, 1]
+    phase: np.ndarray  # (N,) Table I phase, 0 when not flying
+    law: LawOutput
+    alloc: AllocationResult
+
+
+class FlightCore:
+    def __init__(self, rotors: tuple[RotorSpec, ...], params: Mapping[str, float], n: int = 1) -> None:
+        self.rotors, self.n = tuple(rotors), n
+        self.law = ControlLaw(LawGains.from_params(params, self.rotors), n)
+        self.phases = Phases(PhaseConfig.from_params(params), n)
+        self.allocator = Allocator.from_params(self.rotors, params)
+        self.idle_cmd = float(params["MOT_SPIN_ARM"])
+        self._prev_sp: Setpoint | None = None
+        self._thrust_limited = np.zeros(n, dtype=bool)
+
+    def configure(self, params: Mapping[str, float]) -> None:
+        """Rebuild gains, tolerances and the allocator after a parameter change (in flight too)."""
+        self.law.set_gains(LawGains.from_params(params, self.rotors))
+        self.phases.config = PhaseConfig.from_params(params)
+        self.allocator = Allocator.from_params(self.rotors, params)
+        self.idle_cmd = float(params["MOT_SPIN_ARM"])
+
+    def _jumped(self, sp: Setpoint) -> np.ndarray:
+        prev = self._prev_sp
+        if prev is None:
+            return np.ones(self.n, dtype=bool)
+        c = self.phases.config
+        d = np.abs(sp.pos_ned_m - prev.pos_ned_m)
+        return ((d[:, 2] > c.alt_tol_m) | (d[:, 0] > c.y_tol_m) | (d[:, 1] > c.y_tol_m)
+                | (np.abs(wrap_pi(sp.yaw_rad - prev.yaw_rad)) > c.yaw_tol_rad))
+
+    def step(self, est: EstimatedState, sp: Setpoint, flying: np.ndarray, armed: np.ndarray, dt_s: float,
+             overrides: AxisOverrides | None = None, available: np.ndarray | None = None) -> CoreOutput:
+        """One control step.
+
+        Parameters
+        ----------
+        flying : (N,) bool — the law flies (else motors idle when armed, off when not).
+        armed : (N,) bool
+        available : (N, n) bool, motors the allocator may use (None = all).
+        """
+        jumped = self._jumped(sp)
+        if jumped.any():
+            self.phases.restart(jumped)
+        self._prev_sp = sp
+        phase, masks = self.phases.update(est, sp, flying)
+        out = self.law.update(est, sp, masks, dt_s, thrust_limited=self._thrust_limited, overrides=overrides)
+        alloc = self.allocator.allocate(out.thrust_n, out.torque_frd_n_m, available)
+        self._thrust_limited = alloc.thrust_limited
+        grounded = ~flying
+        if grounded.any():
+            self.law.reset(grounded)  # no integral wind-up on the ground
+        cmd = np.where(flying[:, None], alloc.command, np.where(armed[:, None], self.idle_cmd, 0.0))
+        if available is not None:
+            cmd = cmd * available
+        return CoreOutput(cmd, phase, out, alloc)

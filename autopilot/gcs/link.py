@@ -1,0 +1,426 @@
+"""One MAVLink link to ground stations: :class:`GcsLink`, and :class:`GcsLinkSet`.
+
+Single-threaded and non-blocking. The runner calls, between simulator steps::
+
+    links = GcsLinkSet.for_instance(vehicle, Ports(instance))   # GCS + API links
+    ...
+    links.poll(now_wall_s)   # read and handle every pending datagram
+    links.tick(now_wall_s)   # send due streams, vehicle events, paced lists
+    # links.filenos() for select()
+
+``GcsLinkSet.tick`` drains ``vehicle.drain_events()`` once and gives the
+events to every link (STATUSTEXT, MISSION_ITEM_REACHED reach every ground
+station); a parameter set on one link is echoed on the others too.
+Nothing that arrives on the wire can raise out of ``poll``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Iterable, Mapping, Sequence
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot.gcs.commands import CommandHandler, args_from_command_int, args_from_command_long
+from autopilot.gcs.interface import (
+    RC_CHANNEL_COUNT,
+    CommandOutcome,
+    MavResult,
+    MissionCurrentChangedEvent,
+    MissionItemReachedEvent,
+    OffboardSetpoint,
+    RcOverride,
+    Severity,
+    StatusTextEvent,
+    Telemetry,
+    VehicleEvent,
+    VehicleInterface,
+)
+from autopilot.gcs.mission_protocol import MissionServer
+from autopilot.gcs.params_protocol import ParamServer
+from autopilot.gcs.px4_modes import decode_custom_mode, decode_set_mode
+from autopilot.gcs.streams import MessageBuilder, StreamSchedule
+from autopilot.gcs.transport import Address, LinkError, UdpMavlink, parse_udp_address
+from mav6.geo import GeoOrigin, lla_to_ned
+from mav6.ports import Ports
+
+M = mavlink
+log = logging.getLogger(__name__)
+UINT16_MAX = 0xFFFF
+STATUSTEXT_LEN = 50
+_OFFBOARD_WARN_INTERVAL_S = 5.0
+
+# SET_POSITION_TARGET_* type_mask bits
+_POS_IGNORE = 0b111
+_VEL_IGNORE = 0b111 << 3
+_YAW_IGNORE = 1 << 10
+
+__all__ = ["GcsLink", "GcsLinkSet", "LinkError", "decode_rc_override"]
+
+
+def decode_rc_override(msg: mavlink.MAVLink_message) -> tuple[int | None, ...]:
+    """RC_CHANNELS_OVERRIDE → 18 values: None = unchanged/ignored, 0 = released, else µs.
+
+    common.xml: on channels 1-8, UINT16_MAX ignores the field and 0 releases
+    it; on 9-18, 0 and UINT16_MAX ignore it and UINT16_MAX-1 releases it."""
+    out: list[int | None] = []
+    for i in range(RC_CHANNEL_COUNT):
+        v = int(getattr(msg, f"chan{i + 1}_raw", 0))
+        if i < 8:
+            out.append(None if v == UINT16_MAX else v)
+        elif v in (0, UINT16_MAX):
+            out.append(None)
+        else:
+            out.append(0 if v == UINT16_MAX - 1 else v)
+    return tuple(out)
+
+
+def split_statustext(text: str) -> list[bytes]:
+    """UTF-8 chunks of at most 50 bytes, split between characters."""
+    chunks: list[bytes] = []
+    cur = b""
+    for ch in text:
+        b = ch.encode("utf-8")
+        if len(cur) + len(b) > STATUSTEXT_LEN:
+            chunks.append(cur)
+            cur = b""
+        cur += b
+    chunks.append(cur)
+    return chunks
+
+
+class GcsLink:
+    """The autopilot's MAVLink endpoint for one ground-station port."""
+
+    def __init__(
+        self,
+        vehicle: VehicleInterface,
+        local: str | Address,
+        remote: str | Address,
+        stream_rates_hz: Mapping[int | str, float] | None = None,
+        sysid: int = 1,
+        compid: int = 1,
+        name: str = "gcs",
+    ) -> None:
+        self.name = name
+        self.vehicle = vehicle
+        self.sysid = sysid
+        self.compid = compid
+        local_addr = parse_udp_address(local) if isinstance(local, str) else local
+        remote_addr = parse_udp_address(remote) if isinstance(remote, str) else remote
+        self.schedule = StreamSchedule(stream_rates_hz)
+        self.udp = UdpMavlink(local_addr, remote_addr, sysid, compid)
+        self.mav = self.udp.mav
+        self.builder = MessageBuilder(self.mav, vehicle)
+        self._now_wall_s = 0.0
+        self.params = ParamServer(self.mav, vehicle, self._send, self.statustext)
+        self.missions = MissionServer(self.mav, vehicle, self._send, self.statustext)
+        self.commands = CommandHandler(vehicle, self.schedule, self.builder, self._send_list, lambda: self._now_wall_s)
+        self._statustext_id = 0
+        self._last_identity: tuple[object, ...] | None = None  # (mode, armed)
+        self._last_phase: int | None = None
+        self._last_axmode: int | None = None
+        self._last_mission: tuple[int, int] | None = None
+        self._last_offboard_warn_wall_s = -math.inf
+        self.handler_errors = 0
+        self._dispatch = {
+            M.MAVLINK_MSG_ID_HEARTBEAT: self._on_heartbeat,
+            M.MAVLINK_MSG_ID_COMMAND_LONG: self._on_command_long,
+            M.MAVLINK_MSG_ID_COMMAND_INT: self._on_command_int,
+            M.MAVLINK_MSG_ID_SET_MODE: self._on_set_mode,
+            M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST: self._targeted(self.params.handle_request_list),
+            M.MAVLINK_MSG_ID_PARAM_REQUEST_READ: self._targeted(self.params.handle_request_read),
+            M.MAVLINK_MSG_ID_PARAM_SET: self._targeted(self.params.handle_set),
+            M.MAVLINK_MSG_ID_MISSION_COUNT: self._targeted(
+                lambda m, a: self.missions.handle_count(m, a, self._now_wall_s)),
+            M.MAVLINK_MSG_ID_MISSION_ITEM_INT: self._targeted(
+                lambda m, a: self.missions.handle_item(m, a, self._now_wall_s, is_int=True)),
+            M.MAVLINK_MSG_ID_MISSION_ITEM: self._targeted(
+                lambda m, a: self.missions.handle_item(m, a, self._now_wall_s, is_int=False)),
+            M.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: self._targeted(self.missions.handle_request_list),
+            M.MAVLINK_MSG_ID_MISSION_REQUEST_INT: self._targeted(
+                lambda m, a: self.missions.handle_request(m, a, is_int=True)),
+            M.MAVLINK_MSG_ID_MISSION_REQUEST: self._targeted(
+                lambda m, a: self.missions.handle_request(m, a, is_int=False)),
+            M.MAVLINK_MSG_ID_MISSION_ACK: self._targeted(self.missions.handle_ack),
+            M.MAVLINK_MSG_ID_MISSION_CLEAR_ALL: self._targeted(self.missions.handle_clear_all),
+            M.MAVLINK_MSG_ID_MISSION_SET_CURRENT: self._targeted(self._on_mission_set_current),
+            M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: self._targeted(self._on_position_target_local),
+            M.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT: self._targeted(self._on_position_target_global),
+            M.MAVLINK_MSG_ID_RC_CHANNELS_OVERRIDE: self._on_rc_override,
+        }
+
+    # --- plumbing -------------------------------------------------------------
+    def fileno(self) -> int:
+        return self.udp.fileno()
+
+    def close(self) -> None:
+        self.udp.close()
+
+    @property
+    def local_address(self) -> Address:
+        return self.udp.sock.getsockname()
+
+    def _send(self, msg: mavlink.MAVLink_message, to: Address | None = None) -> None:
+        self.udp.send(msg, to)
+
+    def _send_list(self, msgs: Sequence[mavlink.MAVLink_message]) -> None:
+        for m in msgs:
+            self.udp.send(m)
+
+    def statustext(self, severity: Severity, text: str) -> None:
+        """Send a STATUSTEXT to every destination, chunked when longer than 50 bytes."""
+        chunks = split_statustext(text)
+        if len(chunks) == 1:
+            self._send(self.mav.statustext_encode(int(severity), chunks[0], 0, 0))
+            return
+        self._statustext_id = self._statustext_id % UINT16_MAX + 1
+        for i, c in enumerate(chunks):
+            self._send(self.mav.statustext_encode(int(severity), c, self._statustext_id, i))
+
+    def _targeted(self, handler):
+        """Wrap a handler: only messages for our system and (component or broadcast)."""
+        def run(msg: mavlink.MAVLink_message, sender: Address) -> None:
+            if msg.target_system not in (0, self.sysid) or msg.target_component not in (0, self.compid):
+                return
+            handler(msg, sender)
+        return run
+
+    # --- receive ----------------------------------------------------------------
+    def poll(self, now_wall_s: float) -> int:
+        """Handle every pending datagram; returns the number of messages handled."""
+        self._now_wall_s = now_wall_s
+        n = 0
+        for msg, sender in self.udp.receive():
+            if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == self.compid:
+                continue  # our own echo
+            handler = self._dispatch.get(msg.get_msgId())
+            if handler is None:
+                continue
+            n += 1
+            try:
+                handler(msg, sender)
+            except Exception:  # a handler bug must not stop the link; it is logged, not shown
+                self.handler_errors += 1
+                log.exception("%s link: error handling %s", self.name, msg.get_type())
+        return n
+
+    def _on_heartbeat(self, msg: mavlink.MAVLink_message, sender: Address) -> None:
+        if msg.type == M.MAV_TYPE_GCS:
+            self.vehicle.gcs_heartbeat(self._now_wall_s)
+
+    def _ack(self, command: int, outcome: CommandOutcome, msg: mavlink.MAVLink_message, to: Address) -> None:
+        self._send(self.mav.command_ack_encode(command, int(outcome.result), 0, 0,
+                                               msg.get_srcSystem(), msg.get_srcComponent()), to)
+        if outcome.result not in (MavResult.ACCEPTED, MavResult.IN_PROGRESS) and outcome.reason:
+            self.statustext(outcome.severity, outcome.reason)
+
+    def _command_targeted(self, msg: mavlink.MAVLink_message) -> bool:
+        return msg.target_system in (0, self.sysid) and msg.target_component in (0, self.compid)
+
+    def _on_command_long(self, msg: mavlink.MAVLink_message, sender: Address) -> None:
+        if not self._command_targeted(msg):
+            return
+        self._run_command(args_from_command_long(msg), msg, sender)
+
+    def _on_command_int(self, msg: mavlink.MAVLink_message, sender: Address) -> None:
+        if not self._command_targeted(msg):
+            return
+        if not self.commands.supported(msg.command):
+            self._ack(msg.command, CommandOutcome(MavResult.UNSUPPORTED), msg, sender)
+            return
+        home = self.vehicle.telemetry().home
+        args = args_from_command_int(msg, home.alt_amsl_m if home is not None else None)
+        if args is None:
+            self._ack(msg.command, CommandOutcome(MavResult.UNSUPPORTED, f"Command {msg.command}: frame "
+                                                  f"{msg.frame} is not supported"), msg, sender)
+            return
+        self._run_command(args, msg, sender)
+
+    def _run_command(self, args, msg: mavlink.MAVLink_message, sender: Address) -> None:
+        outcome, after = self.commands.run(args)
+        self._ack(args.command, outcome, msg, sender)
+        for m in after:
+            self._send(m, sender)
+
+    def _on_set_mode(self, msg: mavlink.MAVLink_message, sender: Address) -> None:
+        if msg.target_system != self.sysid:
+            return
+        if msg.base_mode & 1:
+            mode = decode_custom_mode(msg.custom_mode)
+        else:
+            mode = decode_set_mode(msg.base_mode, 0, 0)
+        if mode is None:
+            self.statustext(Severity.WARNING, f"Flight mode 0x{msg.custom_mode:08x} is not available")
+            return
+        outcome = self.vehicle.set_mode(mode)
+        if not outcome.accepted and outcome.reason:
+            self.statustext(outcome.severity, outcome.reason)
+
+    def _on_mission_set_current(self, msg: mavlink.MAVLink_message, sender: Address) -> None:
+        self.missions.handle_set_current(msg, sender)
+        self._send_mission_current(self.vehicle.telemetry())
+
+    def _warn_offboard(self, text: str) -> None:
+        if self._now_wall_s - self._last_offboard_warn_wall_s >= _OFFBOARD_WARN_INTERVAL_S:
+            self._last_offboard_warn_wall_s = self._now_wall_s
+            self.statustext(Severity.WARNING, text)
+
+    def _offboard(self, pos_ned_m, vel_ned_m_s, yaw_rad: float) -> None:
+        sp = OffboardSetpoint(tuple(float(v) for v in pos_ned_m), yaw_rad,
+                              None if vel_ned_m_s is None else tuple(float(v) for v in vel_ned_m_s),
+                              self._now_wall_s)
+        if not all(math.isfinite(v) for v in sp.pos_ned_m):
+            self._warn_offboard("Offboard setpoint refused: position is not finite")
+            return
+        self.vehicle.set_offboard_target(sp)
+
+    def _position_target_parts(self, msg: mavlink.MAVLink_message) -> tuple[bool, tuple | None, float]:
+        mask = msg.type_mask
+        if mask & _POS_IGNORE:
+            self._warn_offboard("Offboard: only position setpoints are supported (type_mask ignores position)")
+            return False, None, math.nan
+        vel = None if mask & _VEL_IGNORE else (msg.vx, msg.vy, msg.vz)
+        yaw = math.nan if mask & _YAW_IGNORE else float(msg.yaw)
+        return True, vel, yaw
+
+    def _on_position_target_local(self, msg: mavlink.MAVLink_message, sender: Address) -> None:
+        if msg.coordinate_frame != M.MAV_FRAME_LOCAL_NED:
+            self._warn_offboard(f"Offboard: frame {msg.coordinate_frame} not supported, use MAV_FRAME_LOCAL_NED")
+            return
+        ok, vel, yaw = self._position_target_parts(msg)
+        if ok:
+            self._offboard((msg.x, msg.y, msg.z), vel, yaw)
+
+    def _on_position_target_global(self, msg: mavlink.MAVLink_message, sender: Address) -> None:
+        home = self.vehicle.telemetry().home
+        if home is None:
+            self._warn_offboard("Offboard: global setpoint refused, home position not set yet")
+            return
+        frame = msg.coordinate_frame
+        if frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT):
+            alt_amsl = msg.alt
+        elif frame in (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+            alt_amsl = home.alt_amsl_m + msg.alt
+        else:
+            self._warn_offboard(f"Offboard: frame {frame} not supported for a global setpoint")
+            return
+        ok, vel, yaw = self._position_target_parts(msg)
+        if not ok:
+            return
+        origin = GeoOrigin(home.lat_deg, home.lon_deg, home.alt_amsl_m)
+        # NED about home, shifted by where home sits in the local frame (normally at its origin).
+        pos = lla_to_ned(origin, msg.lat_int / 1e7, msg.lon_int / 1e7, alt_amsl) + np.asarray(home.pos_ned_m)
+        self._offboard(pos, vel, yaw)
+
+    def _on_rc_override(self, msg: mavlink.MAVLink_message, sender: Address) -> None:
+        if msg.target_system != self.sysid:
+            return  # overrides only for this system id (PROTOCOL.md "RC")
+        self.vehicle.rc_override(RcOverride(decode_rc_override(msg), self._now_wall_s))
+
+    # --- send -------------------------------------------------------------------
+    def _send_mission_current(self, tel: Telemetry) -> None:
+        self._send(self.builder.mission_current(tel))
+        self.schedule.postpone(M.MAVLINK_MSG_ID_MISSION_CURRENT, self._now_wall_s)
+
+    def handle_events(self, events: Iterable[VehicleEvent]) -> None:
+        for ev in events:
+            if isinstance(ev, StatusTextEvent):
+                self.statustext(ev.severity, ev.text)
+            elif isinstance(ev, MissionItemReachedEvent):
+                self._send(self.mav.mission_item_reached_encode(ev.seq))
+            elif isinstance(ev, MissionCurrentChangedEvent):
+                self._last_mission = None  # force MISSION_CURRENT in this tick
+
+    def echo_params(self, names: Iterable[str]) -> None:
+        """PARAM_VALUE for parameters changed through another link."""
+        for n in names:
+            self._send(self.params.param_value(n))
+
+    def tick(self, now_wall_s: float, events: Iterable[VehicleEvent] | None = None) -> None:
+        """Send due streams, change-triggered messages, events and paced lists.
+
+        ``events`` None: this link drains the vehicle's events itself (a single
+        link); GcsLinkSet drains once and passes them to every link."""
+        self._now_wall_s = now_wall_s
+        if events is None:
+            events = self.vehicle.drain_events()
+        self.handle_events(events)
+        tel = self.vehicle.telemetry()
+
+        identity = (tel.mode, tel.armed)
+        if identity != self._last_identity:
+            first = self._last_identity is None
+            self._last_identity = identity
+            if not first:  # confirm a mode/arming change at once (then 1 Hz again)
+                self._send(self.builder.heartbeat(tel))
+                self.schedule.postpone(M.MAVLINK_MSG_ID_HEARTBEAT, now_wall_s)
+        if tel.phase != self._last_phase or tel.axmode != self._last_axmode:
+            if self._last_phase is not None:
+                if tel.phase != self._last_phase:
+                    self._send(self.builder.phase(tel))
+                if tel.axmode != self._last_axmode:
+                    self._send(self.builder.axmode(tel))
+            self._last_phase, self._last_axmode = tel.phase, tel.axmode
+        mission_key = (tel.mission_seq, len(self.vehicle.mission_items()))
+        if mission_key != self._last_mission:
+            self._last_mission = mission_key
+            self._send_mission_current(tel)
+
+        for mid in self.schedule.due(now_wall_s):
+            for m in self.builder.build(mid, tel):
+                self._send(m)
+        self.params.tick(now_wall_s)
+        self.missions.tick(now_wall_s)
+
+
+class GcsLinkSet:
+    """Every ground-station link of one vehicle, pumped together."""
+
+    def __init__(self, vehicle: VehicleInterface, links: Sequence[GcsLink]) -> None:
+        self.vehicle = vehicle
+        self.links = list(links)
+
+    @classmethod
+    def for_instance(
+        cls,
+        vehicle: VehicleInterface,
+        ports: Ports,
+        host: str = "127.0.0.1",
+        remote_host: str = "127.0.0.1",
+        gcs_rates_hz: Mapping[int | str, float] | None = None,
+        api_rates_hz: Mapping[int | str, float] | None = None,
+        sysid: int = 1,
+        compid: int = 1,
+    ) -> GcsLinkSet:
+        """The two links of PROTOCOL.md "Ports": ground station and API/offboard."""
+        gcs = GcsLink(vehicle, (host, ports.gcs_local), (remote_host, ports.gcs_remote), gcs_rates_hz,
+                      sysid, compid, name="gcs")
+        try:
+            api = GcsLink(vehicle, (host, ports.api_local), (remote_host, ports.api_remote), api_rates_hz,
+                          sysid, compid, name="api")
+        except LinkError:
+            gcs.close()
+            raise
+        return cls(vehicle, [gcs, api])
+
+    def filenos(self) -> list[int]:
+        return [link.fileno() for link in self.links]
+
+    def poll(self, now_wall_s: float) -> int:
+        return sum(link.poll(now_wall_s) for link in self.links)
+
+    def tick(self, now_wall_s: float) -> None:
+        events = self.vehicle.drain_events()
+        changed = {id(link): link.params.take_changed() for link in self.links}
+        for link in self.links:
+            others = [n for other in self.links if other is not link for n in changed[id(other)]]
+            if others:
+                link.echo_params(others)
+            link.tick(now_wall_s, events)
+
+    def close(self) -> None:
+        for link in self.links:
+            link.close()

@@ -1,0 +1,344 @@
+"""Telemetry messages built from a :class:`Telemetry` snapshot, and their schedule.
+
+Rates are wall-clock (PROTOCOL.md "Streams"); each link keeps its own
+schedule, changed by SET_MESSAGE_INTERVAL (-1 off, 0 default).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot.gcs import px4_modes
+from autopilot.gcs.interface import FlightMode, Telemetry, VehicleInterface
+
+M = mavlink
+UINT16_MAX = 0xFFFF
+INT16_MAX = 0x7FFF
+MOTOR_PWM_MIN_US = 1000  # SERVO_OUTPUT_RAW: command 0 → 1000 µs, 1 → 2000 µs
+MOTOR_PWM_RANGE_US = 1000
+
+# PROTOCOL.md "Streams": message id → default rate (Hz).
+DEFAULT_RATES_HZ: dict[int, float] = {
+    M.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    M.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+    M.MAVLINK_MSG_ID_ATTITUDE: 20.0,
+    M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 10.0,
+    M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 10.0,
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0,
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: 5.0,
+    M.MAVLINK_MSG_ID_VFR_HUD: 4.0,
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+    M.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
+    M.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+    M.MAVLINK_MSG_ID_MISSION_CURRENT: 1.0,
+    M.MAVLINK_MSG_ID_RC_CHANNELS: 5.0,
+    M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 5.0,
+    M.MAVLINK_MSG_ID_NAMED_VALUE_INT: 2.0,  # PHASE and AXMODE
+}
+
+PHASE_NAME = b"PHASE"
+AXMODE_NAME = b"AXMODE"
+
+
+def message_id_of(key: int | str) -> int:
+    """A message id from an id or a MAVLink message name ('ATTITUDE')."""
+    if isinstance(key, int):
+        return key
+    mid = getattr(M, f"MAVLINK_MSG_ID_{key.strip().upper()}", None)
+    if mid is None:
+        raise ValueError(f"{key!r} is not a MAVLink common message name")
+    return int(mid)
+
+
+@dataclass
+class _Stream:
+    interval_s: float | None  # None = off
+    next_due_wall_s: float = 0.0
+
+
+class StreamSchedule:
+    """Per-link intervals and due times of the streamed messages."""
+
+    def __init__(self, rates_hz: Mapping[int | str, float] | None = None) -> None:
+        self._defaults: dict[int, float | None] = {
+            mid: 1.0 / hz for mid, hz in DEFAULT_RATES_HZ.items()
+        }
+        for key, hz in (rates_hz or {}).items():
+            mid = message_id_of(key)
+            if mid not in DEFAULT_RATES_HZ:
+                raise ValueError(f"message {key} is not a stream this link can send")
+            if not (hz >= 0 and math.isfinite(hz)):
+                raise ValueError(f"stream rate of {key} must be a finite number >= 0 Hz, not {hz}")
+            self._defaults[mid] = 1.0 / hz if hz > 0 else None
+        self._streams = {mid: _Stream(iv) for mid, iv in self._defaults.items()}
+
+    def streamable(self, msg_id: int) -> bool:
+        return msg_id in self._streams
+
+    def interval_s(self, msg_id: int) -> float | None:
+        return self._streams[msg_id].interval_s
+
+    def set_interval_us(self, msg_id: int, interval_us: float, now_wall_s: float) -> None:
+        """SET_MESSAGE_INTERVAL semantics: -1 off, 0 default, > 0 the interval in µs."""
+        s = self._streams[msg_id]
+        if interval_us < 0:
+            s.interval_s = None
+        elif interval_us == 0:
+            s.interval_s = self._defaults[msg_id]
+        else:
+            s.interval_s = interval_us * 1e-6
+        s.next_due_wall_s = now_wall_s
+
+    def due(self, now_wall_s: float) -> list[int]:
+        """Ids due now; each is rescheduled one interval later (no catch-up bursts)."""
+        out = []
+        for mid, s in self._streams.items():
+            if s.interval_s is None or now_wall_s < s.next_due_wall_s:
+                continue
+            out.append(mid)
+            s.next_due_wall_s += s.interval_s
+            if s.next_due_wall_s <= now_wall_s:
+                s.next_due_wall_s = now_wall_s + s.interval_s
+        return out
+
+    def postpone(self, msg_id: int, now_wall_s: float) -> None:
+        """A message was just sent out of schedule: the next one is an interval later."""
+        s = self._streams.get(msg_id)
+        if s is not None and s.interval_s is not None:
+            s.next_due_wall_s = now_wall_s + s.interval_s
+
+
+def _deg_e7(deg: float) -> int:
+    return int(round(deg * 1e7)) if math.isfinite(deg) else 0
+
+
+def _clip_int(v: float, lo: int, hi: int, unknown: int) -> int:
+    if not math.isfinite(v):
+        return unknown
+    return int(min(max(round(v), lo), hi))
+
+
+def _heading_deg(yaw_rad: float) -> float:
+    return math.degrees(yaw_rad) % 360.0
+
+
+class MessageBuilder:
+    """Builds each telemetry message from a snapshot (plus vehicle params / mission)."""
+
+    def __init__(self, mav: mavlink.MAVLink, vehicle: VehicleInterface) -> None:
+        self.mav = mav
+        self.vehicle = vehicle
+        self._builders: dict[int, Callable[[Telemetry], list[mavlink.MAVLink_message]]] = {
+            M.MAVLINK_MSG_ID_HEARTBEAT: lambda t: [self.heartbeat(t)],
+            M.MAVLINK_MSG_ID_SYS_STATUS: lambda t: [self.sys_status(t)],
+            M.MAVLINK_MSG_ID_ATTITUDE: lambda t: [self.attitude(t)],
+            M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: lambda t: [self.attitude_quaternion(t)],
+            M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: lambda t: [self.local_position_ned(t)],
+            M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: lambda t: [self.global_position_int(t)],
+            M.MAVLINK_MSG_ID_GPS_RAW_INT: lambda t: [self.gps_raw_int(t)],
+            M.MAVLINK_MSG_ID_VFR_HUD: lambda t: [self.vfr_hud(t)],
+            M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: lambda t: [self.extended_sys_state(t)],
+            M.MAVLINK_MSG_ID_HOME_POSITION: self.home_position,
+            M.MAVLINK_MSG_ID_BATTERY_STATUS: lambda t: [self.battery_status(t)],
+            M.MAVLINK_MSG_ID_MISSION_CURRENT: lambda t: [self.mission_current(t)],
+            M.MAVLINK_MSG_ID_RC_CHANNELS: lambda t: [self.rc_channels(t)],
+            M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: lambda t: [self.servo_output_raw(t)],
+            M.MAVLINK_MSG_ID_NAMED_VALUE_INT: lambda t: [self.phase(t), self.axmode(t)],
+            M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: lambda t: [self.autopilot_version()],
+        }
+
+    def can_build(self, msg_id: int) -> bool:
+        return msg_id in self._builders
+
+    def build(self, msg_id: int, tel: Telemetry) -> list[mavlink.MAVLink_message]:
+        return self._builders[msg_id](tel)
+
+    # --- identity -----------------------------------------------------------
+    def heartbeat(self, t: Telemetry) -> mavlink.MAVLink_message:
+        return self.mav.heartbeat_encode(
+            M.MAV_TYPE_HEXAROTOR, M.MAV_AUTOPILOT_PX4,
+            px4_modes.encode_base_mode(t.armed), px4_modes.encode_custom_mode(t.mode),
+            M.MAV_STATE_ACTIVE if t.armed else M.MAV_STATE_STANDBY, 3,
+        )
+
+    def autopilot_version(self) -> mavlink.MAVLink_message:
+        v = self.vehicle.autopilot_version
+        major, minor, patch = v.flight_sw
+        sw = (major << 24) | (minor << 16) | (patch << 8) | M.FIRMWARE_VERSION_TYPE_OFFICIAL
+        caps = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+                | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+                | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
+        custom = list(v.flight_custom_version[:8].ljust(8, b"\0"))
+        return self.mav.autopilot_version_encode(
+            caps, sw, sw, 0, v.board_version, custom, [0] * 8, [0] * 8, v.vendor_id, v.product_id, v.uid)
+
+    # --- status -------------------------------------------------------------
+    def sys_status(self, t: Telemetry) -> mavlink.MAVLink_message:
+        s = t.sensors
+        present = enabled = health = 0
+
+        def bit(mask: int, is_present: bool, is_enabled: bool, is_healthy: bool) -> None:
+            nonlocal present, enabled, health
+            if is_present:
+                present |= mask
+            if is_enabled:
+                enabled |= mask
+            if is_healthy:
+                health |= mask
+
+        bit(M.MAV_SYS_STATUS_SENSOR_3D_GYRO, s.gyro_present, s.gyro_present, s.gyro_healthy)
+        bit(M.MAV_SYS_STATUS_SENSOR_3D_ACCEL, s.accel_present, s.accel_present, s.accel_healthy)
+        bit(M.MAV_SYS_STATUS_SENSOR_3D_MAG, s.mag_present, s.mag_present, s.mag_healthy)
+        bit(M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE, s.baro_present, s.baro_present, s.baro_healthy)
+        bit(M.MAV_SYS_STATUS_SENSOR_GPS, s.gps_present, s.gps_present, s.gps_healthy)
+        bit(M.MAV_SYS_STATUS_AHRS, True, True, s.estimator_ok)
+        for mask in (M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL, M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION,
+                     M.MAV_SYS_STATUS_SENSOR_YAW_POSITION, M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL,
+                     M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL, M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS):
+            bit(mask, True, t.armed, True)
+        rc_seen = any(c for c in t.rc_channels_us)
+        bit(M.MAV_SYS_STATUS_SENSOR_RC_RECEIVER, rc_seen, rc_seen, rc_seen)
+        b = t.battery
+        bit(M.MAV_SYS_STATUS_SENSOR_BATTERY, math.isfinite(b.voltage_v), True, self._charge_state(t) <= 2)
+        bit(M.MAV_SYS_STATUS_PREARM_CHECK, True, not t.armed, t.prearm_ok)
+        return self.mav.sys_status_encode(
+            present, enabled, health, 0,
+            _clip_int(b.voltage_v * 1000.0, 0, UINT16_MAX - 1, UINT16_MAX),
+            _clip_int(b.current_a * 100.0, -1, INT16_MAX, -1),
+            _clip_int(b.remaining_pct, 0, 100, -1),
+            0, 0, 0, 0, 0, 0,
+        )
+
+    def extended_sys_state(self, t: Telemetry) -> mavlink.MAVLink_message:
+        return self.mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, int(t.landed_state))
+
+    # --- attitude and position ------------------------------------------------
+    def attitude(self, t: Telemetry) -> mavlink.MAVLink_message:
+        r, p, y = t.euler_rad
+        wx, wy, wz = t.omega_frd_rad_s
+        return self.mav.attitude_encode(t.time_boot_ms, r, p, y, wx, wy, wz)
+
+    def attitude_quaternion(self, t: Telemetry) -> mavlink.MAVLink_message:
+        qw, qx, qy, qz = t.q_ned_frd
+        wx, wy, wz = t.omega_frd_rad_s
+        return self.mav.attitude_quaternion_encode(t.time_boot_ms, qw, qx, qy, qz, wx, wy, wz)
+
+    def local_position_ned(self, t: Telemetry) -> mavlink.MAVLink_message:
+        x, y, z = t.pos_ned_m
+        vx, vy, vz = t.vel_ned_m_s
+        return self.mav.local_position_ned_encode(t.time_boot_ms, x, y, z, vx, vy, vz)
+
+    def global_position_int(self, t: Telemetry) -> mavlink.MAVLink_message:
+        vx, vy, vz = t.vel_ned_m_s
+        return self.mav.global_position_int_encode(
+            t.time_boot_ms, _deg_e7(t.lat_deg), _deg_e7(t.lon_deg),
+            _clip_int(t.alt_amsl_m * 1000.0, -(2**31), 2**31 - 1, 0),
+            _clip_int(t.alt_rel_m * 1000.0, -(2**31), 2**31 - 1, 0),
+            _clip_int(vx * 100.0, -32768, 32767, 0), _clip_int(vy * 100.0, -32768, 32767, 0),
+            _clip_int(vz * 100.0, -32768, 32767, 0),
+            _clip_int(_heading_deg(t.euler_rad[2]) * 100.0, 0, 35999, UINT16_MAX),
+        )
+
+    def gps_raw_int(self, t: Telemetry) -> mavlink.MAVLink_message:
+        g = t.gps
+        vn, ve, _ = g.vel_ned_m_s
+        speed = math.hypot(vn, ve)
+        cog = _clip_int(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0, 0, 35999, UINT16_MAX) \
+            if speed > 0.2 else UINT16_MAX
+        # eph/epv are dilutions (×100) on the wire; h_acc/v_acc (mm) are the accuracies we know.
+        return self.mav.gps_raw_int_encode(
+            t.time_boot_ms * 1000, int(g.fix_type), _deg_e7(g.lat_deg), _deg_e7(g.lon_deg),
+            _clip_int(g.alt_amsl_m * 1000.0, -(2**31), 2**31 - 1, 0),
+            _clip_int(g.eph_m * 100.0, 0, UINT16_MAX - 1, UINT16_MAX),
+            _clip_int(g.epv_m * 100.0, 0, UINT16_MAX - 1, UINT16_MAX),
+            _clip_int(speed * 100.0, 0, UINT16_MAX - 1, UINT16_MAX), cog,
+            _clip_int(g.satellites, 0, 254, 255), 0,
+            _clip_int(g.eph_m * 1000.0, 0, 2**32 - 1, 0), _clip_int(g.epv_m * 1000.0, 0, 2**32 - 1, 0),
+        )
+
+    def vfr_hud(self, t: Telemetry) -> mavlink.MAVLink_message:
+        vn, ve, vd = t.vel_ned_m_s
+        gs = math.hypot(vn, ve)
+        return self.mav.vfr_hud_encode(
+            gs, gs, int(_heading_deg(t.euler_rad[2])) % 360, _clip_int(t.throttle_pct, 0, 100, 0),
+            t.alt_amsl_m, -vd)
+
+    def home_position(self, t: Telemetry) -> list[mavlink.MAVLink_message]:
+        h = t.home
+        if h is None:
+            return []
+        x, y, z = h.pos_ned_m
+        return [self.mav.home_position_encode(
+            _deg_e7(h.lat_deg), _deg_e7(h.lon_deg), _clip_int(h.alt_amsl_m * 1000.0, -(2**31), 2**31 - 1, 0),
+            x, y, z, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, t.time_boot_ms * 1000)]
+
+    # --- battery ------------------------------------------------------------
+    def _charge_state(self, t: Telemetry) -> int:
+        frac = t.battery.remaining_pct / 100.0
+        if not math.isfinite(frac):
+            return M.MAV_BATTERY_CHARGE_STATE_UNDEFINED
+        p = self.vehicle.params
+
+        def thr(name: str, default: float) -> float:
+            return p[name] if name in p else default
+
+        if frac <= thr("BAT_EMERGEN_THR", 0.05):
+            return M.MAV_BATTERY_CHARGE_STATE_EMERGENCY
+        if frac <= thr("BAT_CRIT_THR", 0.07):
+            return M.MAV_BATTERY_CHARGE_STATE_CRITICAL
+        if frac <= thr("BAT_LOW_THR", 0.15):
+            return M.MAV_BATTERY_CHARGE_STATE_LOW
+        return M.MAV_BATTERY_CHARGE_STATE_OK
+
+    def battery_status(self, t: Telemetry) -> mavlink.MAVLink_message:
+        b = t.battery
+        # Cell voltages are not measured: the total goes in voltages[0], the rest "unused" (common.xml).
+        voltages = [UINT16_MAX] * 10
+        voltages[0] = _clip_int(b.voltage_v * 1000.0, 0, UINT16_MAX - 1, UINT16_MAX)
+        return self.mav.battery_status_encode(
+            0, M.MAV_BATTERY_FUNCTION_ALL, M.MAV_BATTERY_TYPE_LIPO, INT16_MAX, voltages,
+            _clip_int(b.current_a * 100.0, -1, INT16_MAX, -1),
+            _clip_int(b.consumed_mah, -1, 2**31 - 1, -1), -1,
+            _clip_int(b.remaining_pct, 0, 100, -1), 0, self._charge_state(t))
+
+    # --- mission ------------------------------------------------------------
+    def mission_current(self, t: Telemetry) -> mavlink.MAVLink_message:
+        total = len(self.vehicle.mission_items())
+        seq = t.mission_seq
+        in_mission = t.mode == FlightMode.AUTO_MISSION
+        if total == 0:
+            state = M.MISSION_STATE_NO_MISSION
+        elif seq >= total:
+            state = M.MISSION_STATE_COMPLETE
+        elif in_mission and t.armed:
+            state = M.MISSION_STATE_ACTIVE
+        elif t.armed and seq > 0:
+            state = M.MISSION_STATE_PAUSED
+        else:
+            state = M.MISSION_STATE_NOT_STARTED
+        return self.mav.mission_current_encode(
+            min(max(seq, 0), UINT16_MAX), total if total else UINT16_MAX, state, 1 if in_mission else 0)
+
+    # --- RC, outputs, paper-specific values ------------------------------------
+    def rc_channels(self, t: Telemetry) -> mavlink.MAVLink_message:
+        ch = [int(c) if c else UINT16_MAX for c in list(t.rc_channels_us)[:18]]
+        ch += [UINT16_MAX] * (18 - len(ch))
+        count = max((i + 1 for i, c in enumerate(t.rc_channels_us[:18]) if c), default=0)
+        return self.mav.rc_channels_encode(t.time_boot_ms, count, *ch, 255)
+
+    def servo_output_raw(self, t: Telemetry) -> mavlink.MAVLink_message:
+        out = [_clip_int(MOTOR_PWM_MIN_US + MOTOR_PWM_RANGE_US * u, MOTOR_PWM_MIN_US,
+                         MOTOR_PWM_MIN_US + MOTOR_PWM_RANGE_US, MOTOR_PWM_MIN_US)
+               for u in t.motor_outputs[:16]]
+        out += [0] * (16 - len(out))
+        return self.mav.servo_output_raw_encode((t.time_boot_ms * 1000) & 0xFFFFFFFF, 0, *out)
+
+    def phase(self, t: Telemetry) -> mavlink.MAVLink_message:
+        return self.mav.named_value_int_encode(t.time_boot_ms, PHASE_NAME, int(t.phase))
+
+    def axmode(self, t: Telemetry) -> mavlink.MAVLink_message:
+        return self.mav.named_value_int_encode(t.time_boot_ms, AXMODE_NAME, int(t.axmode))

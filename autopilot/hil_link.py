@@ -1,0 +1,196 @@
+"""The autopilot's side of the simulator link (PROTOCOL.md "Simulator link").
+
+Listens for the SITL, decodes HIL_SENSOR / HIL_GPS / HIL_STATE_QUATERNION /
+BATTERY_STATUS into typed samples, and answers with HIL_ACTUATOR_CONTROLS.
+Lockstep bookkeeping lives here too: an answer is stored per ``time_usec``,
+so a resent HIL_SENSOR gets the very same answer without the estimator or
+controller stepping again. Only link code imports pymavlink.
+"""
+
+from __future__ import annotations
+
+import select
+import socket
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+
+from autopilot.messages import BaroSample, GpsSample, ImuSample, MagSample
+from mav6.mavlink_io import new_codec, parse_datagram
+from mav6.ports import AUTOPILOT_COMPONENT_ID, SYSTEM_ID
+from mav6.urls import UdpAddress
+
+MAG_BITS = 0b111 << 6
+ABS_PRESSURE_BIT = 1 << 9
+ARMED_FLAG = 128  # MAV_MODE_FLAG_SAFETY_ARMED
+LOCKSTEP_FLAG = 1  # HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
+MODE_CUSTOM = 1  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+
+
+@dataclass(frozen=True)
+class TruthSample:
+    """HIL_STATE_QUATERNION: ground truth, for logging and ``--estimator truth`` only."""
+
+    time_us: int
+    q_ned_frd: np.ndarray  # (4,)
+    omega_frd_rad_s: np.ndarray  # (3,)
+    lat_deg: float
+    lon_deg: float
+    alt_amsl_m: float
+    vel_ned_m_s: np.ndarray  # (3,)
+
+
+@dataclass(frozen=True)
+class SimBattery:
+    voltage_v: float
+    current_a: float
+    consumed_mah: float
+    remaining_pct: int
+    cells: int
+
+
+@dataclass(frozen=True)
+class SimTick:
+    """Everything one datagram from the SITL brought (the sensors of one tick)."""
+
+    imu: ImuSample
+    mag: MagSample | None
+    baro: BaroSample | None
+    gps: GpsSample | None
+    truth: TruthSample | None
+    battery: SimBattery | None
+
+
+class SimLinkError(OSError):
+    pass
+
+
+class SimLink:
+    def __init__(self, listen: UdpAddress) -> None:
+        self.listen = listen
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        try:
+            self.sock.bind(listen.sockaddr)
+        except OSError as e:
+            self.sock.close()
+            raise SimLinkError(f"cannot listen for the SITL on udp {listen.host}:{listen.port}: {e.strerror}"
+                               " (is another autopilot running? use -i N)") from None
+        self.sock.setblocking(False)
+        self.mav = new_codec(SYSTEM_ID, AUTOPILOT_COMPONENT_ID)
+        self.peer: tuple[str, int] | None = None
+        self._answers: OrderedDict[int, bytes] = OrderedDict()
+        self.last_time_us = -1
+        self._last_gps_time_us = -1
+        self.bad_datagrams = 0
+        self.repeats = 0
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def wait(self, timeout_s: float) -> bool:
+        r, _, _ = select.select([self.sock], [], [], max(timeout_s, 0.0))
+        return bool(r)
+
+    def receive(self) -> list[SimTick]:
+        """New ticks waiting in the socket, in order. A tick already answered is
+        answered again from the store here and not returned."""
+        ticks: list[SimTick] = []
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                return ticks
+            except OSError:
+                return ticks
+            msgs = parse_datagram(self.mav, data)
+            if not msgs:
+                self.bad_datagrams += 1
+                continue
+            tick = self._decode(msgs, addr)
+            if tick is not None:
+                ticks.append(tick)
+
+    def _decode(self, msgs: list, addr: tuple[str, int]) -> SimTick | None:
+        sensor = gps = truth = battery = None
+        for m in msgs:
+            t = m.get_type()
+            if t == "HIL_SENSOR":
+                sensor = m
+            elif t == "HIL_GPS":
+                gps = m
+            elif t == "HIL_STATE_QUATERNION":
+                truth = m
+            elif t == "BATTERY_STATUS":
+                battery = m
+        if sensor is None:
+            return None
+        self.peer = addr
+        t_us = int(sensor.time_usec)
+        if t_us <= self.last_time_us:
+            stored = self._answers.get(t_us)
+            if stored is not None:  # a resend: same answer, no second step
+                self.repeats += 1
+                self._send(stored)
+            return None
+        vals = (sensor.xacc, sensor.yacc, sensor.zacc, sensor.xgyro, sensor.ygyro, sensor.zgyro)
+        if not all(np.isfinite(vals)):
+            self.bad_datagrams += 1
+            return None
+        self.last_time_us = t_us
+        imu = ImuSample(t_us, np.array([[sensor.xacc, sensor.yacc, sensor.zacc]]),
+                        np.array([[sensor.xgyro, sensor.ygyro, sensor.zgyro]]))
+        mag = baro = None
+        if sensor.fields_updated & MAG_BITS:
+            mag = MagSample(t_us, np.array([[sensor.xmag, sensor.ymag, sensor.zmag]]))
+        if sensor.fields_updated & ABS_PRESSURE_BIT:
+            baro = BaroSample(t_us, np.array([sensor.abs_pressure]), np.array([sensor.temperature]))
+        gps_sample = None
+        if gps is not None and gps.time_usec != self._last_gps_time_us and gps.fix_type >= 2:
+            self._last_gps_time_us = gps.time_usec
+            gps_sample = GpsSample(
+                time_us=t_us, lat_deg=np.array([gps.lat * 1e-7]), lon_deg=np.array([gps.lon * 1e-7]),
+                alt_amsl_m=np.array([gps.alt * 1e-3]),
+                vel_ned_m_s=np.array([[gps.vn * 0.01, gps.ve * 0.01, gps.vd * 0.01]]),
+                fix_type=np.array([gps.fix_type]), satellites=np.array([gps.satellites_visible]),
+                eph_m=np.array([gps.eph * 0.01]), epv_m=np.array([gps.epv * 0.01]))
+        truth_sample = None
+        if truth is not None:
+            truth_sample = TruthSample(
+                time_us=int(truth.time_usec), q_ned_frd=np.array(truth.attitude_quaternion, dtype=float),
+                omega_frd_rad_s=np.array([truth.rollspeed, truth.pitchspeed, truth.yawspeed]),
+                lat_deg=truth.lat * 1e-7, lon_deg=truth.lon * 1e-7, alt_amsl_m=truth.alt * 1e-3,
+                vel_ned_m_s=np.array([truth.vx, truth.vy, truth.vz]) * 0.01)
+        batt = None
+        if battery is not None:
+            cells = sum(1 for v in battery.voltages if v != 65535)
+            volts = sum(v for v in battery.voltages if v != 65535) * 1e-3
+            batt = SimBattery(voltage_v=volts, current_a=battery.current_battery * 0.01,
+                              consumed_mah=float(battery.current_consumed), remaining_pct=battery.battery_remaining,
+                              cells=cells)
+        return SimTick(imu, mag, baro, gps_sample, truth_sample, batt)
+
+    def answer(self, time_us: int, motor_cmd: np.ndarray, armed: bool) -> None:
+        """Send (and store) the HIL_ACTUATOR_CONTROLS for ``time_us``."""
+        controls = [0.0] * 16
+        if armed:
+            for i, c in enumerate(motor_cmd[:16]):
+                controls[i] = float(c)
+        mode = MODE_CUSTOM | (ARMED_FLAG if armed else 0)
+        buf = self.mav.hil_actuator_controls_encode(time_us, controls, mode, LOCKSTEP_FLAG).pack(self.mav)
+        self._answers[time_us] = buf
+        while len(self._answers) > 64:
+            self._answers.popitem(last=False)
+        self._send(buf)
+
+    def _send(self, buf: bytes) -> None:
+        if self.peer is None:
+            return
+        try:
+            self.sock.sendto(buf, self.peer)
+        except OSError:
+            pass  # the SITL resends; nothing to do

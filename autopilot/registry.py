@@ -1,0 +1,18 @@
+"""The autopilot's one parameter registry, collected from every module's ``PARAMS``."""
+
+from __future__ import annotations
+
+from autopilot.commander import COMMANDER_PARAMS
+from autopilot.control import CONTROL_PARAMS
+from autopilot.core import CORE_PARAMS
+from autopilot.estimation import ESTIMATOR_PARAMS
+from autopilot.gcs.px4_params import GCS_PX4_PARAMS
+from autopilot.params import ParamDef, ParamRegistry
+
+ALL_PARAMS: tuple[ParamDef, ...] = (
+    CONTROL_PARAMS + CORE_PARAMS + ESTIMATOR_PARAMS + COMMANDER_PARAMS + GCS_PX4_PARAMS
+)
+
+
+def build_registry() -> ParamRegistry:
+    return ParamRegistry(ALL_PARAMS)

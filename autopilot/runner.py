@@ -1,0 +1,126 @@
+"""The flight process's loop: simulator ticks in, motor commands out, links serviced.
+
+Single-threaded. Each HIL_SENSOR tick runs, in order: estimator (predict
+with the IMU, then the magnetometer, barometer and GPS samples of the tick),
+commander (mode logic → setpoint), flight core (phases → law → allocation),
+and the answer goes back at once. Between ticks, and whenever the
+simulator is quiet, the ground-station links are polled and their streams
+sent. Nothing on a socket can raise out of here: the links drop what they
+cannot parse.
+"""
+
+from __future__ import annotations
+
+import select
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from autopilot.commander import Commander
+from autopilot.core import FlightCore
+from autopilot.estimation import Estimator, EstimatorConfig
+from autopilot.gcs.interface import BatteryState, GpsRaw
+from autopilot.hil_link import SimLink, SimTick
+from autopilot.params import ParamRegistry
+from autopilot.truth_estimator import TruthEstimator
+from mav6.geo import GeoOrigin
+from mav6.vehicle import RotorSpec
+
+
+class Link(Protocol):
+    def fileno(self) -> int: ...
+    def poll(self, now_wall_s: float) -> None: ...
+    def tick(self, now_wall_s: float) -> None: ...
+
+
+class FlightProcess:
+    """Everything of one vehicle's flight software, minus the sockets' loop."""
+
+    def __init__(self, rotors: tuple[RotorSpec, ...], params: ParamRegistry, estimator: str = "ekf",
+                 params_file: Path | None = None) -> None:
+        if estimator not in ("ekf", "truth"):
+            raise ValueError(f"--estimator must be 'ekf' or 'truth', not {estimator!r}")
+        self.params = params
+        self.params_file = params_file
+        self.estimator_kind = estimator
+        self.ekf = Estimator(1, EstimatorConfig.from_params(params))
+        self.truth = TruthEstimator()
+        self.core = FlightCore(rotors, params, 1)
+        self.commander = Commander(params, len(rotors))
+        self._param_version = params.version
+        self._last_t_us: int | None = None
+        self.ticks = 0
+
+    def _origin(self) -> GeoOrigin | None:
+        if self.estimator_kind == "truth":
+            return self.truth.origin
+        return self.ekf.geo_origin(0) if bool(self.ekf.origin_set[0]) else None
+
+    def on_params_changed(self) -> None:
+        """Apply changed parameters: gains take effect on the next tick, in flight too."""
+        self._param_version = self.params.version
+        self.core.configure(self.params)
+        self.ekf.config = EstimatorConfig.from_params(self.params)
+        if self.params_file is not None:
+            try:
+                self.params.save(self.params_file)
+            except OSError:
+                pass  # a read-only file must not stop a flight; the values still apply
+
+    def step(self, tick: SimTick, now_wall_s: float) -> tuple[np.ndarray, bool]:
+        """One simulator tick → (motor commands (n,), armed)."""
+        if self.params.version != self._param_version:
+            self.on_params_changed()
+        t_us = tick.imu.time_us
+        dt_s = 0.004 if self._last_t_us is None else min(max((t_us - self._last_t_us) * 1e-6, 1e-4), 0.1)
+        self._last_t_us = t_us
+        self.ekf.predict(tick.imu)
+        if tick.mag is not None:
+            self.ekf.fuse_mag(tick.mag)
+        if tick.baro is not None:
+            self.ekf.fuse_baro(tick.baro)
+        if tick.gps is not None:
+            self.ekf.fuse_gps(tick.gps)
+        if tick.truth is not None:
+            self.truth.update(tick.truth)
+        est = self.truth.state() if self.estimator_kind == "truth" else self.ekf.state()
+        if est is None:  # truth requested but the SITL sent none
+            return np.zeros(self.core.allocator.n_rotors), False
+        gps = None
+        if tick.gps is not None:
+            g = tick.gps
+            gps = GpsRaw(int(g.fix_type[0]), int(g.satellites[0]), float(g.eph_m[0]), float(g.epv_m[0]),
+                         float(g.lat_deg[0]), float(g.lon_deg[0]), float(g.alt_amsl_m[0]),
+                         tuple(float(v) for v in g.vel_ned_m_s[0]))
+        battery = None
+        if tick.battery is not None:
+            b = tick.battery
+            battery = BatteryState(b.voltage_v, b.current_a, float(b.remaining_pct), b.consumed_mah, b.cells)
+        decision = self.commander.on_estimate(est, self._origin(), t_us, now_wall_s, gps, battery)
+        out = self.core.step(est, decision.setpoint, decision.flying, decision.armed, dt_s,
+                             decision.overrides, decision.available)
+        self.commander.on_output(out)
+        self.ticks += 1
+        return out.motor_cmd[0], self.commander.armed
+
+
+def run(process: FlightProcess, sim: SimLink, links: Sequence[Link] = (),
+        should_stop: Callable[[], bool] = lambda: False, idle_s: float = 0.02) -> None:
+    """Serve the simulator and the links until ``should_stop()``."""
+    fds = [sim.fileno()] + [link.fileno() for link in links]
+    while not should_stop():
+        ready, _, _ = select.select(fds, [], [], idle_s)
+        now = time.monotonic()
+        if sim.fileno() in ready:
+            for tick in sim.receive():
+                cmd, armed = process.step(tick, now)
+                sim.answer(tick.imu.time_us, cmd, armed)
+        for link in links:
+            link.poll(now)
+            link.tick(now)
+
+
+__all__ = ["FlightProcess", "Link", "run"]

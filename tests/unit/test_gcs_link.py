@@ -1,0 +1,463 @@
+"""GcsLink over real UDP with pymavlink clients: identity, modes, commands, robustness, streams."""
+
+from __future__ import annotations
+
+import math
+import random
+import struct
+
+import pytest
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot.gcs import px4_modes
+from autopilot.gcs.fake import FakeVehicle
+from autopilot.gcs.interface import (
+    FailureType,
+    FailureUnit,
+    FlightMode,
+    LandedState,
+    MavResult,
+    Severity,
+    VehicleInterface,
+)
+from autopilot.gcs.link import GcsLink, GcsLinkSet, LinkError, decode_rc_override, split_statustext
+from autopilot.gcs.testing import LinkHarness, client_port, point_client_at, udp_client
+from mav6.ports import Ports
+
+M = mavlink
+TEST_INSTANCE = 47  # an unusual -i offset, so a running stack on instance 0 is not disturbed
+
+
+@pytest.fixture
+def h():
+    harness = LinkHarness()
+    yield harness
+    harness.close()
+
+
+def command_long(h: LinkHarness, cmd: int, *params: float, target_system: int = 1, target_component: int = 1):
+    p = list(params) + [0.0] * (7 - len(params))
+    h.mav.command_long_send(target_system, target_component, cmd, 0, *p)
+
+
+def ack_for(h: LinkHarness, cmd: int, timeout_s: float = 3.0):
+    return h.wait("COMMAND_ACK", lambda m: m.command == cmd, timeout_s)
+
+
+# --- identity -------------------------------------------------------------------
+
+
+def test_fake_vehicle_implements_the_protocol():
+    assert isinstance(FakeVehicle(), VehicleInterface)
+
+
+def test_heartbeat_identity(h):
+    hb = h.wait("HEARTBEAT")
+    assert hb is not None
+    assert hb.type == M.MAV_TYPE_HEXAROTOR
+    assert hb.autopilot == M.MAV_AUTOPILOT_PX4
+    assert hb.base_mode & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+    assert hb.system_status == M.MAV_STATE_STANDBY
+    assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
+    assert mavutil.mode_string_v10(hb) == "POSCTL"
+
+
+def test_heartbeat_armed_bit_and_active(h):
+    h.vehicle.armed = True
+    hb = h.wait("HEARTBEAT", lambda m: m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+    assert hb is not None and hb.system_status == M.MAV_STATE_ACTIVE
+
+
+@pytest.mark.parametrize("mode", list(FlightMode))
+def test_mavutil_decodes_every_mode_name(mode):
+    hb = M.MAVLink_heartbeat_message(M.MAV_TYPE_HEXAROTOR, M.MAV_AUTOPILOT_PX4, px4_modes.encode_base_mode(False),
+                                     px4_modes.encode_custom_mode(mode), M.MAV_STATE_STANDBY, 3)
+    name = mavutil.mode_string_v10(hb)
+    assert name == px4_modes.mode_name(mode)
+    # and set_mode(name) in pymavlink sends exactly our numbers, which decode back
+    base, main, sub = mavutil.px4_map[name]
+    assert px4_modes.decode_set_mode(base, main, sub) == mode
+    assert px4_modes.decode_custom_mode(px4_modes.encode_custom_mode(mode)) == mode
+
+
+def test_unavailable_modes_decode_to_none():
+    assert px4_modes.decode_main_sub(px4_modes.Px4MainMode.ACRO, 0) is None
+    assert px4_modes.decode_main_sub(px4_modes.Px4MainMode.AUTO, 0) is None
+    assert px4_modes.decode_main_sub(px4_modes.Px4MainMode.AUTO, px4_modes.Px4AutoSubMode.FOLLOW_TARGET) is None
+    assert px4_modes.decode_main_sub(px4_modes.Px4MainMode.POSCTL, 1) is None  # orbit
+
+
+@pytest.mark.parametrize("name,mode", [("LOITER", FlightMode.AUTO_LOITER), ("MISSION", FlightMode.AUTO_MISSION),
+                                       ("OFFBOARD", FlightMode.OFFBOARD), ("ALTCTL", FlightMode.ALTCTL)])
+def test_pymavlink_set_mode_reaches_vehicle(h, name, mode):
+    assert h.wait("HEARTBEAT") is not None  # set_mode needs to have seen a PX4 heartbeat
+    h.client.set_mode(name)
+    ack = ack_for(h, M.MAV_CMD_DO_SET_MODE)
+    assert ack is not None and ack.result == M.MAV_RESULT_ACCEPTED
+    assert ack.target_system == 255 and ack.target_component == 190
+    assert h.vehicle.mode == mode
+    hb = h.wait("HEARTBEAT", lambda m: mavutil.mode_string_v10(m) == name, 2.0)
+    assert hb is not None
+
+
+def test_set_mode_message(h):
+    h.mav.set_mode_send(1, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, px4_modes.encode_custom_mode(FlightMode.AUTO_RTL))
+    assert h.wait("HEARTBEAT", lambda m: mavutil.mode_string_v10(m) == "RTL") is not None
+    assert h.vehicle.mode == FlightMode.AUTO_RTL
+
+
+def test_set_unavailable_mode_is_unsupported(h):
+    command_long(h, M.MAV_CMD_DO_SET_MODE, 1, px4_modes.Px4MainMode.ACRO, 0)
+    ack = ack_for(h, M.MAV_CMD_DO_SET_MODE)
+    assert ack.result == M.MAV_RESULT_UNSUPPORTED
+    assert h.wait("STATUSTEXT") is not None
+    assert h.vehicle.log.named("set_mode") == []
+
+
+def test_request_autopilot_version(h):
+    command_long(h, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    ack = ack_for(h, M.MAV_CMD_REQUEST_MESSAGE)
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    v = h.wait("AUTOPILOT_VERSION")
+    assert v is not None
+    need = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+            | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+            | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
+    assert v.capabilities & need == need
+    assert not v.capabilities & M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+    major, minor = v.flight_sw_version >> 24, (v.flight_sw_version >> 16) & 0xFF
+    assert (major, minor) >= (1, 15)
+    assert v.flight_sw_version & 0xFF == M.FIRMWARE_VERSION_TYPE_OFFICIAL
+
+
+@pytest.mark.parametrize("mid", [435, 436])
+def test_available_modes_unsupported(h, mid):
+    command_long(h, M.MAV_CMD_REQUEST_MESSAGE, mid)
+    assert ack_for(h, M.MAV_CMD_REQUEST_MESSAGE).result == M.MAV_RESULT_UNSUPPORTED
+
+
+def test_request_home_position(h):
+    command_long(h, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION)
+    assert ack_for(h, M.MAV_CMD_REQUEST_MESSAGE).result == M.MAV_RESULT_ACCEPTED
+    hp = h.wait("HOME_POSITION")
+    assert hp.latitude == round(h.vehicle.home.lat_deg * 1e7) and hp.altitude == 488000
+
+
+# --- commands ---------------------------------------------------------------------
+
+
+def test_unknown_command_unsupported(h):
+    command_long(h, M.MAV_CMD_DO_SET_SERVO, 1, 1500)
+    assert ack_for(h, M.MAV_CMD_DO_SET_SERVO).result == M.MAV_RESULT_UNSUPPORTED
+    h.mav.command_int_send(1, 1, M.MAV_FRAME_GLOBAL, M.MAV_CMD_DO_SET_ROI_LOCATION, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+    assert ack_for(h, M.MAV_CMD_DO_SET_ROI_LOCATION).result == M.MAV_RESULT_UNSUPPORTED
+
+
+def test_command_for_other_system_ignored(h):
+    command_long(h, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, target_system=2)
+    command_long(h, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, target_component=200)
+    # a later request to us is answered, and nothing before it was
+    command_long(h, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    assert ack_for(h, M.MAV_CMD_REQUEST_MESSAGE) is not None
+    assert ack_for(h, M.MAV_CMD_COMPONENT_ARM_DISARM, 0.2) is None
+    assert h.vehicle.log.named("arm") == []
+    assert not h.vehicle.armed
+
+
+def test_arm_disarm_and_force(h):
+    h.vehicle.prearm_ok = False
+    command_long(h, M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    assert ack_for(h, M.MAV_CMD_COMPONENT_ARM_DISARM).result == M.MAV_RESULT_DENIED
+    st = h.wait("STATUSTEXT")
+    assert st.severity == Severity.CRITICAL and "pre-arm" in st.text
+    command_long(h, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196)
+    assert ack_for(h, M.MAV_CMD_COMPONENT_ARM_DISARM).result == M.MAV_RESULT_ACCEPTED
+    assert h.vehicle.log.named("arm")[-1] == (True, True)
+    assert h.wait("HEARTBEAT", lambda m: m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED) is not None
+
+
+def test_takeoff_altitude_is_amsl(h):
+    command_long(h, M.MAV_CMD_NAV_TAKEOFF, -1, 0, 0, math.nan, math.nan, math.nan, 488.0 + 12.5)
+    assert ack_for(h, M.MAV_CMD_NAV_TAKEOFF).result == M.MAV_RESULT_ACCEPTED
+    alt_rel, lat, lon, yaw = h.vehicle.log.named("takeoff")[-1]
+    assert alt_rel == pytest.approx(12.5) and lat is None and lon is None and yaw is None
+    command_long(h, M.MAV_CMD_NAV_TAKEOFF, -1, 0, 0, math.nan, math.nan, math.nan, math.nan)
+    assert ack_for(h, M.MAV_CMD_NAV_TAKEOFF).result == M.MAV_RESULT_ACCEPTED
+    assert h.vehicle.log.named("takeoff")[-1][0] is None  # NaN: MIS_TAKEOFF_ALT
+    command_long(h, M.MAV_CMD_NAV_TAKEOFF, -1, 0, 0, math.nan, math.nan, math.nan, 10.0)  # below home
+    assert ack_for(h, M.MAV_CMD_NAV_TAKEOFF).result == M.MAV_RESULT_DENIED
+    assert h.wait("STATUSTEXT", lambda m: m.text.startswith("Takeoff denied")) is not None  # first chunk
+
+
+def test_reposition_command_int_frames(h):
+    lat, lon = 47.3980, 8.5460
+    h.mav.command_int_send(1, 1, M.MAV_FRAME_GLOBAL, M.MAV_CMD_DO_REPOSITION, 0, 0, -1, 1, 0, math.nan,
+                           int(lat * 1e7), int(lon * 1e7), 500.0)
+    assert ack_for(h, M.MAV_CMD_DO_REPOSITION).result == M.MAV_RESULT_ACCEPTED
+    rlat, rlon, ralt, ryaw, rspeed = h.vehicle.log.named("reposition")[-1]
+    assert rlat == pytest.approx(lat, abs=1e-7) and rlon == pytest.approx(lon, abs=1e-7)
+    assert ralt == 500.0 and math.isnan(ryaw) and math.isnan(rspeed)
+    h.mav.command_int_send(1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, M.MAV_CMD_DO_REPOSITION, 0, 0, 3.0, 1, 0,
+                           0.5, int(lat * 1e7), int(lon * 1e7), 20.0)
+    assert ack_for(h, M.MAV_CMD_DO_REPOSITION).result == M.MAV_RESULT_ACCEPTED
+    _, _, ralt, ryaw, rspeed = h.vehicle.log.named("reposition")[-1]
+    assert ralt == pytest.approx(508.0) and ryaw == pytest.approx(0.5) and rspeed == 3.0
+    # QGC's "pause": COMMAND_LONG with every coordinate NaN = hold here
+    command_long(h, M.MAV_CMD_DO_REPOSITION, -1, 1, 0, math.nan, math.nan, math.nan, math.nan)
+    assert ack_for(h, M.MAV_CMD_DO_REPOSITION).result == M.MAV_RESULT_ACCEPTED
+    assert all(math.isnan(v) for v in h.vehicle.log.named("reposition")[-1][:4])
+    h.mav.command_int_send(1, 1, M.MAV_FRAME_GLOBAL_TERRAIN_ALT, M.MAV_CMD_DO_REPOSITION, 0, 0, -1, 1, 0, 0,
+                           int(lat * 1e7), int(lon * 1e7), 20.0)
+    assert ack_for(h, M.MAV_CMD_DO_REPOSITION).result == M.MAV_RESULT_UNSUPPORTED
+
+
+def test_inject_failure_needs_sys_failure_en(h):
+    command_long(h, M.MAV_CMD_INJECT_FAILURE, 4, 1, 0)
+    assert ack_for(h, M.MAV_CMD_INJECT_FAILURE).result == M.MAV_RESULT_DENIED
+    assert "SYS_FAILURE_EN" in h.wait("STATUSTEXT").text
+    h.vehicle.params.set("SYS_FAILURE_EN", 1)
+    command_long(h, M.MAV_CMD_INJECT_FAILURE, 4, 1, 0)
+    assert ack_for(h, M.MAV_CMD_INJECT_FAILURE).result == M.MAV_RESULT_ACCEPTED
+    assert h.vehicle.log.named("inject_failure") == [(4, 1, 0)]
+
+
+def test_simple_commands_reach_vehicle(h):
+    for cmd, call in [(M.MAV_CMD_NAV_LAND, "land"), (M.MAV_CMD_NAV_RETURN_TO_LAUNCH, "return_to_launch")]:
+        command_long(h, cmd)
+        assert ack_for(h, cmd).result == M.MAV_RESULT_ACCEPTED
+        assert h.vehicle.log.named(call)
+    command_long(h, M.MAV_CMD_DO_CHANGE_SPEED, 1, 4.5, -1)
+    assert ack_for(h, M.MAV_CMD_DO_CHANGE_SPEED).result == M.MAV_RESULT_ACCEPTED
+    assert h.vehicle.log.named("change_speed") == [(4.5,)]
+    command_long(h, M.MAV_CMD_MISSION_START, 0, 0)
+    ack = ack_for(h, M.MAV_CMD_MISSION_START)
+    assert ack.result == M.MAV_RESULT_DENIED  # no mission in the fake
+    assert h.wait("STATUSTEXT", lambda m: "no mission" in m.text) is not None
+
+
+def test_every_command_acked_once(h):
+    command_long(h, M.MAV_CMD_NAV_LAND)
+    command_long(h, M.MAV_CMD_NAV_LAND)
+    assert ack_for(h, M.MAV_CMD_NAV_LAND) is not None
+    assert ack_for(h, M.MAV_CMD_NAV_LAND) is not None
+    assert ack_for(h, M.MAV_CMD_NAV_LAND, 0.2) is None
+
+
+# --- offboard and RC ----------------------------------------------------------------
+
+
+def test_offboard_local_ned(h):
+    mask = (M.POSITION_TARGET_TYPEMASK_VX_IGNORE | M.POSITION_TARGET_TYPEMASK_VY_IGNORE
+            | M.POSITION_TARGET_TYPEMASK_VZ_IGNORE | M.POSITION_TARGET_TYPEMASK_AX_IGNORE
+            | M.POSITION_TARGET_TYPEMASK_AY_IGNORE | M.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+            | M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+    h.mav.set_position_target_local_ned_send(0, 1, 1, M.MAV_FRAME_LOCAL_NED, mask, 1.0, 2.0, -3.0,
+                                             0, 0, 0, 0, 0, 0, 0.25, 0)
+    for _ in range(200):
+        h.pump()
+        if h.vehicle.offboard is not None:
+            break
+    sp = h.vehicle.offboard
+    assert sp is not None and sp.pos_ned_m == (1.0, 2.0, -3.0) and sp.yaw_rad == 0.25 and sp.vel_ned_m_s is None
+
+
+def test_offboard_global_relative(h):
+    mask = 0b111111000 | M.POSITION_TARGET_TYPEMASK_YAW_IGNORE | M.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+    home = h.vehicle.home
+    h.mav.set_position_target_global_int_send(0, 1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mask,
+                                              int(home.lat_deg * 1e7), int(home.lon_deg * 1e7), 5.0,
+                                              0, 0, 0, 0, 0, 0, 0, 0)
+    for _ in range(200):
+        h.pump()
+        if h.vehicle.offboard is not None:
+            break
+    sp = h.vehicle.offboard
+    assert sp is not None and math.isnan(sp.yaw_rad)
+    assert sp.pos_ned_m == pytest.approx((0.0, 0.0, -5.0), abs=0.02)
+
+
+def test_rc_override_decoding():
+    u = 0xFFFF
+    msg = M.MAVLink_rc_channels_override_message(1, 1, 1500, 0, u, 1900, 1000, 0, 0, 0,
+                                                 0, u, u - 1, 1234, 0, 0, 0, 0, 0, u - 1)
+    ch = decode_rc_override(msg)
+    assert len(ch) == 18
+    assert ch[:4] == (1500, 0, None, 1900)  # 0 releases 1-8, UINT16_MAX leaves unchanged
+    assert ch[8] is None and ch[9] is None  # 0 and UINT16_MAX ignore on 9-18
+    assert ch[10] == 0 and ch[11] == 1234 and ch[17] == 0  # UINT16_MAX-1 releases on 9-18
+
+
+def test_rc_override_only_for_our_system(h):
+    h.mav.rc_channels_override_send(2, 1, 1600, 1500, 1500, 1500, 0, 0, 0, 0)
+    h.mav.rc_channels_override_send(1, 0, 1700, 1500, 1500, 1500, 0, 0, 0, 0)
+    for _ in range(200):
+        h.pump()
+        if h.vehicle.rc is not None:
+            break
+    assert [o.channels_us[0] for (o,) in h.vehicle.log.named("rc_override")] == [1700]
+
+
+# --- robustness ---------------------------------------------------------------------
+
+
+def test_garbage_then_normal_request(h):
+    rng = random.Random(1)
+    good = M.MAVLink_command_long_message(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
+                                          M.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0).pack(h.client.mav)
+    bad_crc = bytearray(good)
+    bad_crc[-1] ^= 0xFF
+    unknown_id = bytearray(good)
+    unknown_id[7:10] = (60000).to_bytes(3, "little")
+    datagrams = [bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300))) for _ in range(50)]
+    datagrams += [good[:n] for n in (1, 5, 10, len(good) - 1)]  # truncated frames
+    datagrams += [bytes(bad_crc), bytes(unknown_id), b"", b"\xfd", b"\xfe\xff" * 100,
+                  b"\xfd\x09\x00\x00" + b"\x00" * 300]
+    for d in datagrams:
+        h.send_raw(d)
+        h.pump(0)
+    command_long(h, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    assert ack_for(h, M.MAV_CMD_REQUEST_MESSAGE) is not None
+    assert h.link.udp.stats.bad_data_in > 0
+    assert h.link.handler_errors == 0
+
+
+def test_malformed_fields_do_not_stop_the_link(h):
+    # NaN / absurd parameters in otherwise valid frames
+    command_long(h, M.MAV_CMD_MISSION_START, math.nan, math.inf)
+    command_long(h, M.MAV_CMD_DO_SET_MISSION_CURRENT, math.inf)
+    command_long(h, M.MAV_CMD_REQUEST_MESSAGE, math.nan)
+    command_long(h, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, math.nan)
+    for cmd in (M.MAV_CMD_MISSION_START, M.MAV_CMD_DO_SET_MISSION_CURRENT, M.MAV_CMD_REQUEST_MESSAGE,
+                M.MAV_CMD_SET_MESSAGE_INTERVAL):
+        assert ack_for(h, cmd) is not None
+    assert h.link.handler_errors == 0
+
+
+def test_statustext_chunking():
+    chunks = split_statustext("é" * 40)
+    assert all(len(c) <= 50 for c in chunks) and b"".join(chunks).decode() == "é" * 40
+    assert split_statustext("short") == [b"short"]
+
+
+# --- streams ------------------------------------------------------------------------
+
+
+def _count(msgs, msg_type: str) -> int:
+    return sum(1 for m in msgs if m.get_type() == msg_type)
+
+
+def test_default_streams_present(h):
+    msgs = h.collect(1.2)
+    for t in ("HEARTBEAT", "SYS_STATUS", "ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED",
+              "GLOBAL_POSITION_INT", "GPS_RAW_INT", "VFR_HUD", "EXTENDED_SYS_STATE", "HOME_POSITION",
+              "BATTERY_STATUS", "MISSION_CURRENT", "RC_CHANNELS", "SERVO_OUTPUT_RAW", "NAMED_VALUE_INT"):
+        assert _count(msgs, t) >= 1, t
+    assert 18 <= _count(msgs, "ATTITUDE") <= 26
+    names = {m.name for m in msgs if m.get_type() == "NAMED_VALUE_INT"}
+    assert names == {"PHASE", "AXMODE"}
+    ss = next(m for m in msgs if m.get_type() == "SYS_STATUS")
+    assert ss.onboard_control_sensors_present & M.MAV_SYS_STATUS_PREARM_CHECK
+    assert ss.onboard_control_sensors_health & M.MAV_SYS_STATUS_SENSOR_3D_GYRO
+
+
+def test_set_message_interval_changes_rate(h):
+    command_long(h, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 200_000)  # 5 Hz
+    assert ack_for(h, M.MAV_CMD_SET_MESSAGE_INTERVAL).result == M.MAV_RESULT_ACCEPTED
+    assert 4 <= _count(h.collect(1.0), "ATTITUDE") <= 7
+    command_long(h, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, -1)  # off
+    assert ack_for(h, M.MAV_CMD_SET_MESSAGE_INTERVAL).result == M.MAV_RESULT_ACCEPTED
+    h.collect(0.05)
+    assert _count(h.collect(0.5), "ATTITUDE") == 0
+    command_long(h, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 0)  # default 20 Hz
+    assert ack_for(h, M.MAV_CMD_SET_MESSAGE_INTERVAL).result == M.MAV_RESULT_ACCEPTED
+    assert 8 <= _count(h.collect(0.5), "ATTITUDE") <= 13
+    command_long(h, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_SCALED_IMU, 1000)
+    assert ack_for(h, M.MAV_CMD_SET_MESSAGE_INTERVAL).result == M.MAV_RESULT_UNSUPPORTED
+
+
+def test_phase_sent_at_once_on_change(h):
+    h.collect(0.05)
+    h.vehicle.phase = 3
+    m = h.wait("NAMED_VALUE_INT", lambda m: m.name == "PHASE" and m.value == 3, 0.3)
+    assert m is not None  # well before the 2 Hz stream would send it
+
+
+def test_vehicle_statustext_reaches_every_link():
+    v = FakeVehicle()
+    c1, c2 = udp_client(), udp_client()
+    links = GcsLinkSet(v, [GcsLink(v, ("127.0.0.1", 0), ("127.0.0.1", client_port(c))) for c in (c1, c2)])
+    try:
+        v.say(Severity.NOTICE, "hello from the vehicle")
+        import time
+
+        got = {1: None, 2: None}
+        deadline = time.monotonic() + 3
+        while time.monotonic() < deadline and None in got.values():
+            links.poll(time.monotonic())
+            links.tick(time.monotonic())
+            for i, c in ((1, c1), (2, c2)):
+                m = c.recv_match(type="STATUSTEXT", blocking=True, timeout=0.002)
+                if m is not None:
+                    got[i] = m.text
+        assert got == {1: "hello from the vehicle", 2: "hello from the vehicle"}
+    finally:
+        links.close()
+        c1.close()
+        c2.close()
+
+
+def test_instance_ports_and_reply_to_last_sender():
+    """-i N adds N to the ports; a client on another port gets replies too."""
+    ports = Ports(TEST_INSTANCE)
+    v = FakeVehicle()
+    qgc = udp_client(ports.gcs_remote)
+    links = GcsLinkSet.for_instance(v, ports)
+    other = udp_client()
+    try:
+        import time
+
+        gcs, api = links.links
+        assert gcs.local_address == ("127.0.0.1", ports.gcs_local)
+        assert api.local_address == ("127.0.0.1", ports.api_local)
+        point_client_at(other, ("127.0.0.1", ports.gcs_local))
+        other.mav.command_long_send(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+                                    0, 0, 0, 0, 0, 0)
+        hb_qgc = ack_other = None
+        deadline = time.monotonic() + 3
+        while time.monotonic() < deadline and (hb_qgc is None or ack_other is None):
+            links.poll(time.monotonic())
+            links.tick(time.monotonic())
+            hb_qgc = hb_qgc or qgc.recv_match(type="HEARTBEAT", blocking=True, timeout=0.002)
+            ack_other = ack_other or other.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.002)
+        assert hb_qgc is not None and ack_other is not None
+        with pytest.raises(LinkError, match="in use"):
+            GcsLinkSet.for_instance(v, ports)
+    finally:
+        links.close()
+        qgc.close()
+        other.close()
+
+
+def test_mav_result_mirrors_pymavlink():
+    for r in MavResult:
+        assert getattr(M, f"MAV_RESULT_{r.name}") == r.value
+    for s in Severity:
+        assert getattr(M, f"MAV_SEVERITY_{s.name}") == s.value
+    for ls in LandedState:
+        assert getattr(M, f"MAV_LANDED_STATE_{ls.name}") == ls.value
+    for u in FailureUnit:
+        assert getattr(M, f"FAILURE_UNIT_{u.name}") == u.value
+    for t in FailureType:
+        assert getattr(M, f"FAILURE_TYPE_{t.name}") == t.value
+
+
+def test_bytewise_helpers_roundtrip():
+    from autopilot.gcs.params_protocol import decode_param_value, encode_param_value
+
+    for v in (0, 1, -1, 21196, 2**31 - 1, -(2**31)):
+        wire, t = encode_param_value(v, "int")
+        assert t == M.MAV_PARAM_TYPE_INT32
+        assert struct.pack("<f", wire) == struct.pack("<i", v)
+        assert decode_param_value(wire, t) == v
