@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from mav6.ports import Ports
+from mav6.process import sigterm_as_interrupt
 from mav6.urls import AddressError, parse_udp_url
 from mav6.vehicle import DEFAULT_VEHICLE, VehicleFileError, load_vehicle
 
@@ -47,12 +48,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--goto", type=parse_goto, default=None, metavar="X,Y,H[,YAW_DEG]",
                    help="scripted flight: arm as soon as the estimator is ready and fly to local NED x, y "
                         "(m) at height H (m) above home, heading YAW_DEG (reproducible in simulated time)")
+    p.add_argument("--log", metavar="FILE", default=None,
+                   help="write the estimate, setpoint, Table I phase and motor commands of every tick to "
+                        "FILE (CSV, simulated time; compare with the SITL's --log truth)")
     p.add_argument("--no-gcs", action="store_true", help="no ground-station or API link (simulator only)")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    sigterm_as_interrupt()
     from autopilot.hil_link import SimLink, SimLinkError
     from autopilot.params import ParamError
     from autopilot.registry import build_registry
@@ -86,7 +91,13 @@ def main(argv: list[str] | None = None) -> int:
                 params.save(params_file)
             except OSError as e:
                 return fail(f"cannot write parameter file {params_file}: {e.strerror}")
-    process = FlightProcess(vehicle.rotors, params, args.estimator, params_file)
+    from autopilot.flight_log import FlightLog
+
+    try:
+        log = FlightLog(args.log, len(vehicle.rotors)) if args.log else None
+    except OSError as e:
+        return fail(f"cannot write log {args.log}: {e.strerror}")
+    process = FlightProcess(vehicle.rotors, params, args.estimator, params_file, log)
     if args.goto is not None:
         x, y, h, yaw = args.goto
         process.commander.script_goto((x, y, -h), math.radians(yaw))
@@ -117,6 +128,8 @@ def main(argv: list[str] | None = None) -> int:
         print("autopilot: stopped", file=sys.stderr)
     finally:
         sim.close()
+        if log is not None:
+            log.close()
     return 0
 
 

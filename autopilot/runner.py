@@ -22,6 +22,7 @@ import numpy as np
 from autopilot.commander import Commander
 from autopilot.core import FlightCore
 from autopilot.estimation import Estimator, EstimatorConfig
+from autopilot.flight_log import FlightLog
 from autopilot.gcs.interface import BatteryState, GpsRaw
 from autopilot.hil_link import SimLink, SimTick
 from autopilot.params import ParamRegistry
@@ -40,7 +41,7 @@ class FlightProcess:
     """Everything of one vehicle's flight software, minus the sockets' loop."""
 
     def __init__(self, rotors: tuple[RotorSpec, ...], params: ParamRegistry, estimator: str = "ekf",
-                 params_file: Path | None = None) -> None:
+                 params_file: Path | None = None, log: FlightLog | None = None) -> None:
         if estimator not in ("ekf", "truth"):
             raise ValueError(f"--estimator must be 'ekf' or 'truth', not {estimator!r}")
         self.params = params
@@ -53,6 +54,7 @@ class FlightProcess:
         self._param_version = params.version
         self._last_t_us: int | None = None
         self.ticks = 0
+        self.log = log
 
     def _origin(self) -> GeoOrigin | None:
         if self.estimator_kind == "truth":
@@ -104,6 +106,9 @@ class FlightProcess:
                              decision.overrides, decision.available)
         self.commander.on_output(out)
         self.ticks += 1
+        if self.log is not None:
+            self.log.record(t_us, est, decision.setpoint, int(out.phase[0]), bool(decision.armed[0]),
+                            bool(decision.flying[0]), float(out.law.thrust_n[0]), out.motor_cmd[0])
         return out.motor_cmd[0], self.commander.armed
 
 

@@ -8,6 +8,7 @@ import sys
 
 from mav6.geo import GeoOrigin
 from mav6.ports import Ports
+from mav6.process import sigterm_as_interrupt
 from mav6.urls import AddressError, parse_udp_url
 from mav6.vehicle import DEFAULT_VEHICLE, VehicleFileError, load_vehicle
 
@@ -63,6 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    sigterm_as_interrupt()
     # imports that compile or allocate come after argument parsing, so --help is instant
     from sitl.environment import WindConfig
     from sitl.hil_link import HilLink

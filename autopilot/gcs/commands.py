@@ -70,6 +70,11 @@ def _finite_or_none(v: float) -> float | None:
     return v if math.isfinite(v) else None
 
 
+def _int_or(v: float, default: int) -> int:
+    """A float parameter as an int; ``default`` when NaN or infinite (clients send NaN for "unset")."""
+    return int(v) if math.isfinite(v) else default
+
+
 class CommandHandler:
     """Runs commands against the vehicle; the link sends the ACK and messages."""
 
@@ -144,13 +149,13 @@ class CommandHandler:
     def _arm_disarm(self, a: CommandArgs) -> CommandOutcome:
         if a.p1 not in (0.0, 1.0):
             return CommandOutcome(MavResult.DENIED, f"Arm/disarm: param1 must be 0 or 1, not {a.p1:g}")
-        return self._vehicle.arm(a.p1 == 1.0, force=int(a.p2) == ARM_FORCE_MAGIC)
+        return self._vehicle.arm(a.p1 == 1.0, force=_int_or(a.p2, 0) == ARM_FORCE_MAGIC)
 
     def _do_set_mode(self, a: CommandArgs) -> CommandOutcome:
-        mode = px4_modes.decode_set_mode(int(a.p1), int(a.p2), int(a.p3))
+        base, main, sub = _int_or(a.p1, 0), _int_or(a.p2, 0), _int_or(a.p3, 0)
+        mode = px4_modes.decode_set_mode(base, main, sub)
         if mode is None:
-            return CommandOutcome(MavResult.UNSUPPORTED,
-                                  f"Flight mode {int(a.p2)}.{int(a.p3)} is not available on this vehicle")
+            return CommandOutcome(MavResult.UNSUPPORTED, f"Flight mode {main}.{sub} is not available on this vehicle")
         return self._vehicle.set_mode(mode)
 
     # --- navigation -------------------------------------------------------------
@@ -178,7 +183,7 @@ class CommandHandler:
         return self._vehicle.reposition(a.lat_deg, a.lon_deg, a.alt_amsl_m, yaw, speed)
 
     def _change_speed(self, a: CommandArgs) -> CommandOutcome:
-        speed_type = int(a.p1) if math.isfinite(a.p1) else 1
+        speed_type = _int_or(a.p1, 1)
         if speed_type in (2, 3):
             return CommandOutcome(MavResult.UNSUPPORTED, "Change speed: climb/descent speed is not supported")
         if not math.isfinite(a.p2) or a.p2 < 0:
@@ -189,12 +194,11 @@ class CommandHandler:
         return self._vehicle.set_mission_current(int(a.p1))
 
     def _mission_start(self, a: CommandArgs) -> CommandOutcome:
-        first = int(a.p1) if math.isfinite(a.p1) else 0
-        last = int(a.p2) if math.isfinite(a.p2) else 0
+        first, last = _int_or(a.p1, 0), _int_or(a.p2, 0)
         return self._vehicle.start_mission(first, last)
 
     def _inject_failure(self, a: CommandArgs) -> CommandOutcome:
         p = self._vehicle.params
         if "SYS_FAILURE_EN" not in p or p["SYS_FAILURE_EN"] != 1:
             return CommandOutcome.denied("Failure injection is disabled: set SYS_FAILURE_EN to 1")
-        return self._vehicle.inject_failure(int(a.p1), int(a.p2), int(a.p3))
+        return self._vehicle.inject_failure(_int_or(a.p1, -1), _int_or(a.p2, -1), _int_or(a.p3, 0))

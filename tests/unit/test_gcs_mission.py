@@ -57,15 +57,16 @@ def next_reply(h: LinkHarness, types: tuple[str, ...], timeout_s: float = 3.0):
 def upload(h: LinkHarness, items: list[MissionItem], as_int: bool = True, stop_after: int | None = None):
     """Play the client's side of an upload; returns the MISSION_ACK (None if stopped early)."""
     h.mav.mission_count_send(1, 1, len(items), MissionType.MISSION)
-    request = "MISSION_REQUEST_INT" if as_int else "MISSION_REQUEST"
     sent = 0
-    while True:
-        m = next_reply(h, ("MISSION_ACK", request))
+    while True:  # the vehicle asks with REQUEST_INT first, then as the client answers
+        m = next_reply(h, ("MISSION_ACK", "MISSION_REQUEST_INT", "MISSION_REQUEST"))
         assert m is not None, "the vehicle stopped talking"
         if m.get_type() == "MISSION_ACK":
             return m
         if stop_after is not None and sent >= stop_after:
             return None
+        if sent > 0:
+            assert m.get_type() == ("MISSION_REQUEST_INT" if as_int else "MISSION_REQUEST")
         send_item(h, items[m.seq], as_int)
         sent += 1
 
@@ -116,9 +117,9 @@ def test_float_mission_item_accepted(h):
     ack = upload(h, items, as_int=False)
     assert ack.type == M.MAV_MISSION_ACCEPTED
     stored = h.vehicle.mission_items()
-    assert [it.x for it in stored] == pytest.approx([it.x for it in items], abs=2)  # float32 degrees
+    assert [it.x for it in stored] == pytest.approx([it.x for it in items], abs=40)  # float32 degrees: ~4e-6 deg
     floats = download(h, as_int=False)
-    assert floats[1].x == pytest.approx(items[1].lat_deg, abs=1e-6)
+    assert floats[1].x == pytest.approx(items[1].lat_deg, abs=1e-5)
 
 
 def test_bad_item_refused_old_mission_kept(h):
