@@ -105,20 +105,21 @@ def main(argv: list[str] | None = None) -> int:
         sim = SimLink(sim_addr)
     except SimLinkError as e:
         return fail(str(e))
-    links = []
+    links = None
     if not args.no_gcs:
+        from autopilot.gcs.link import GcsLink, GcsLinkSet
+        from autopilot.gcs.transport import LinkError
+
+        opened: list[GcsLink] = []
         try:
-            from autopilot.gcs.link import GcsLink, default_stream_rates
-        except ImportError:
-            GcsLink = None  # noqa: N806
-        if GcsLink is not None:
-            try:
-                links.append(GcsLink(process.commander, ports.gcs_local, gcs_addr.sockaddr,
-                                     default_stream_rates("gcs"), name="gcs"))
-                links.append(GcsLink(process.commander, ports.api_local, api_addr.sockaddr,
-                                     default_stream_rates("api"), name="api"))
-            except OSError as e:
-                return fail(f"cannot open the ground-station ports: {e.strerror}")
+            opened.append(GcsLink(process.commander, ("0.0.0.0", ports.gcs_local), gcs_addr.sockaddr, name="gcs"))
+            opened.append(GcsLink(process.commander, ("0.0.0.0", ports.api_local), api_addr.sockaddr, name="api"))
+        except LinkError as e:
+            for link in opened:
+                link.close()
+            sim.close()
+            return fail(str(e))
+        links = GcsLinkSet(process.commander, opened)
     print(f"autopilot: listening for the SITL on udp {sim_addr.host}:{sim_addr.port}; "
           f"ground station {gcs_addr.host}:{gcs_addr.port}, API {api_addr.host}:{api_addr.port}",
           file=sys.stderr, flush=True)
@@ -128,6 +129,8 @@ def main(argv: list[str] | None = None) -> int:
         print("autopilot: stopped", file=sys.stderr)
     finally:
         sim.close()
+        if links is not None:
+            links.close()
         if log is not None:
             log.close()
     return 0

@@ -55,7 +55,7 @@ from autopilot.gcs.interface import (
     VehicleEvent,
 )
 from autopilot.messages import EstimatedState
-from autopilot.mission import MissionItem
+from autopilot.mission import MavCmd, MissionItem, item_alt_amsl_m
 from autopilot.params import ParamDef, ParamRegistry
 from mav6.geo import GeoOrigin, lla_to_ned, ned_to_lla
 
@@ -141,6 +141,11 @@ class Commander:
         self.battery = BatteryState()
         self.cruise_speed_m_s = math.nan
         self._scripted_goto: tuple[np.ndarray, float] | None = None
+        self._goal: tuple[np.ndarray, float] | None = None  # a mission item's or reposition's target
+        self._item_active = False
+        self._item_hold_since_us: int | None = None
+        self._mission_finished = False
+        self._gcs_heartbeat_wall_s = -math.inf
 
     def script_goto(self, pos_ned_m, yaw_rad: float) -> None:
         """Arm as soon as the pre-arm checks pass and fly to ``pos_ned_m`` (``--goto``).
@@ -160,6 +165,7 @@ class Commander:
         return float(self.est.euler_rad[0, 2]) if self.est is not None else 0.0
 
     def _hold_here(self) -> None:
+        self._goal = None
         self.nav = _Nav(self._est_pos(), self._est_yaw(), np.zeros(3))
         if self.landed:
             self.nav.pos_ned_m[2] = self._est_pos()[2]
@@ -257,6 +263,8 @@ class Commander:
                 yaw = sp.yaw_rad if math.isfinite(sp.yaw_rad) else self.nav.yaw_rad
                 vel = np.zeros(3) if sp.vel_ned_m_s is None else np.array(sp.vel_ned_m_s, dtype=float)
                 self.nav = _Nav(np.array(sp.pos_ned_m, dtype=float), yaw, vel)
+        elif m == FlightMode.AUTO_LOITER:
+            self._approach_step()
         elif m == FlightMode.AUTO_LAND:
             self._descend()
         elif m == FlightMode.AUTO_RTL:
@@ -304,9 +312,114 @@ class Commander:
         elif s == RtlStage.LAND:
             self._descend()
 
+    # --- missions ---------------------------------------------------------------
     def _mission_step(self) -> None:
-        """Mission execution (issue: ground stations). Until then: hold."""
-        return
+        """Fly the current mission item; report it reached and move on (PX4's navigator)."""
+        if not self.armed or self.origin is None:
+            return
+        if self._mission_seq >= len(self._mission):
+            return  # finished: hold at the last target
+        item = self._mission[self._mission_seq]
+        if not self._item_active:
+            self._begin_item(item)
+            self._item_active = True
+        self._approach_step()
+        if self._item_done(item):
+            self._events.append(MissionItemReachedEvent(self._mission_seq))
+            self._item_active = False
+            self._item_hold_since_us = None
+            if item.command == MavCmd.NAV_RETURN_TO_LAUNCH:
+                self._rtl_stage = RtlStage.CLIMB
+                self._switch(FlightMode.AUTO_RTL)
+                return
+            if self._mission_seq + 1 < len(self._mission):
+                self._mission_seq += 1
+                self._events.append(MissionCurrentChangedEvent(self._mission_seq))
+            else:
+                self._mission_finished = True
+                self.say("Mission finished")
+
+    def _item_target(self, item: MissionItem) -> np.ndarray:
+        """The item's NED position; an item without lat/lon means "here" at its altitude."""
+        home_alt = self.home.alt_amsl_m if self.home is not None else self.origin.alt_m
+        alt = item_alt_amsl_m(item, home_alt)
+        here = self._est_pos()
+        if item.has_position:
+            return lla_to_ned(self.origin, item.lat_deg, item.lon_deg, alt)
+        down = self.origin.alt_m - alt
+        return np.array([here[0], here[1], down])
+
+    def _begin_item(self, item: MissionItem) -> None:
+        cmd = item.command
+        self._landing = False
+        if cmd == MavCmd.DO_CHANGE_SPEED:
+            speed = item.param2
+            self.cruise_speed_m_s = math.nan if speed == -1 else float(speed)
+            return
+        if cmd == MavCmd.NAV_RETURN_TO_LAUNCH:
+            return
+        target = self._item_target(item)
+        if cmd == MavCmd.NAV_TAKEOFF:
+            here = self._est_pos()
+            target[:2] = here[:2]
+        if cmd == MavCmd.NAV_LAND:
+            target[2] = self._est_pos()[2]  # fly there at this height first, then descend
+        # A first waypoint flown from the ground needs no implicit takeoff: Table I
+        # closes the altitude loop first, so the vehicle climbs before it moves.
+        yaw = math.radians(item.param4) if cmd in (MavCmd.NAV_WAYPOINT, MavCmd.NAV_TAKEOFF) \
+            and math.isfinite(item.param4) else self.nav.yaw_rad
+        self._goal = (target, yaw)
+
+    def _approach_step(self) -> None:
+        """Move the setpoint toward the goal: at once (the law's own speed limit)
+        or, when a lower cruise speed is asked, at that speed with feed-forward."""
+        if self._goal is None:
+            return
+        target, yaw = self._goal
+        speed = self.cruise_speed_m_s if math.isfinite(self.cruise_speed_m_s) else self.params["MPC_XY_CRUISE"]
+        natural = 9.80665 * self.params["CTL_ROLL_SAT4"] * self.params["CTL_TSCALE"]
+        if speed >= natural or self._dt_s <= 0:
+            if not np.array_equal(self.nav.pos_ned_m, target) or self.nav.yaw_rad != yaw:
+                self._set_target(target, yaw)
+            return
+        d = target[:2] - self.nav.pos_ned_m[:2]
+        dist = float(np.hypot(*d))
+        step = speed * self._dt_s
+        pos = self.nav.pos_ned_m.copy()
+        pos[2] = target[2]
+        if dist <= step:
+            pos[:2] = target[:2]
+            vel = np.zeros(3)
+        else:
+            pos[:2] += d / dist * step
+            vel = np.array([d[0] / dist * speed, d[1] / dist * speed, 0.0])
+        self.nav = _Nav(pos, yaw, vel)
+
+    def _item_done(self, item: MissionItem) -> bool:
+        cmd = item.command
+        if cmd in (MavCmd.DO_CHANGE_SPEED, MavCmd.NAV_RETURN_TO_LAUNCH):
+            return True
+        if self._goal is None:
+            return False
+        target = self._goal[0]
+        if cmd == MavCmd.NAV_LAND:
+            if self.landed:
+                return True
+            if self._landing or self._reached(np.array([target[0], target[1], self._est_pos()[2]])):
+                self._goal = (np.array([target[0], target[1], self.nav.pos_ned_m[2]]), self.nav.yaw_rad)
+                self._descend()
+                self._goal = (self.nav.pos_ned_m.copy(), self.nav.yaw_rad)
+            return False
+        radius = item.param2 if cmd == MavCmd.NAV_WAYPOINT and math.isfinite(item.param2) and item.param2 > 0 \
+            else self.params["NAV_ACC_RAD"]
+        p = self._est_pos()
+        there = bool(np.hypot(*(p[:2] - target[:2])) < radius and abs(p[2] - target[2]) < self.params["NAV_ALT_TOL"])
+        if not there:
+            return False
+        hold_s = item.param1 if cmd in (MavCmd.NAV_WAYPOINT, MavCmd.NAV_LOITER_TIME) else 0.0
+        if self._item_hold_since_us is None:
+            self._item_hold_since_us = self.time_us
+        return self.time_us - self._item_hold_since_us >= hold_s * 1e6
 
     def _land_detector(self, flying: bool) -> None:
         if self.landed or self.est is None:
@@ -423,8 +536,17 @@ class Commander:
         elif self.mode == FlightMode.AUTO_LOITER:
             self._hold_here()
         elif self.mode == FlightMode.AUTO_MISSION:
-            self._mission_seq = 0
+            self._restart_mission(self._mission_seq if not self._mission_finished else 0)
         return CommandOutcome.ok()
+
+    def _restart_mission(self, seq: int) -> None:
+        self._mission_finished = False
+        self._item_active = False
+        self._item_hold_since_us = None
+        self._goal = None
+        if seq != self._mission_seq:
+            self._mission_seq = seq
+            self._events.append(MissionCurrentChangedEvent(seq))
 
     def _offboard_fresh(self) -> bool:
         sp = self._offboard
@@ -453,6 +575,8 @@ class Commander:
         elif mode == FlightMode.AUTO_MISSION:
             if not self._mission:
                 return CommandOutcome.denied("Mission refused: no mission uploaded")
+            self._restart_mission(0 if self._mission_finished else self._mission_seq)
+            self._hold_here()
         self._switch(mode)
         return CommandOutcome.ok()
 
@@ -497,10 +621,11 @@ class Commander:
                             alt_amsl_m if math.isfinite(alt_amsl_m) else al)
         if np.hypot(*(target[:2] - here[:2])) > 10_000:
             return CommandOutcome.denied("Reposition refused: target over 10 km away")
-        self._set_target(target, yaw_rad)
         if math.isfinite(speed_m_s) and speed_m_s > 0:
             self.cruise_speed_m_s = speed_m_s
+        self._goal = (target, yaw_rad if math.isfinite(yaw_rad) else self.nav.yaw_rad)
         self._switch(FlightMode.AUTO_LOITER)
+        self._approach_step()
         return CommandOutcome.ok()
 
     def change_speed(self, speed_m_s: float) -> CommandOutcome:
@@ -521,9 +646,7 @@ class Commander:
     def set_mission_current(self, seq: int) -> CommandOutcome:
         if not 0 <= seq < max(len(self._mission), 1):
             return CommandOutcome.denied(f"Mission item {seq} does not exist")
-        if seq != self._mission_seq:
-            self._mission_seq = seq
-            self._events.append(MissionCurrentChangedEvent(seq))
+        self._restart_mission(seq)
         return CommandOutcome.ok()
 
     def inject_failure(self, unit: int, failure_type: int, instance: int) -> CommandOutcome:
@@ -545,11 +668,12 @@ class Commander:
         return list(self._mission)
 
     def replace_mission(self, items: Sequence[MissionItem]) -> CommandOutcome:
-        if self.mode == FlightMode.AUTO_MISSION and self.armed and not self.landed and items:
-            pass  # PX4 accepts a new mission in flight and restarts it from item 0
+        # PX4 accepts a new mission in flight too; it then starts from item 0.
         self._mission = list(items)
-        self._mission_seq = 0
-        self._events.append(MissionCurrentChangedEvent(0))
+        self._mission_seq = -1  # so the restart below announces item 0
+        self._restart_mission(0)
+        if self.mode == FlightMode.AUTO_MISSION:
+            self._hold_here()
         return CommandOutcome.ok()
 
     def mission_current(self) -> int:
@@ -558,6 +682,9 @@ class Commander:
     def drain_events(self) -> list[VehicleEvent]:
         ev, self._events = self._events, []
         return ev
+
+    def gcs_heartbeat(self, received_wall_s: float) -> None:
+        self._gcs_heartbeat_wall_s = received_wall_s
 
     def on_param_changed(self, name: str) -> None:
         if name == "MDL_MASS":

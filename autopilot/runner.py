@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import select
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from pathlib import Path
 from typing import Protocol
 
@@ -31,9 +31,11 @@ from mav6.geo import GeoOrigin
 from mav6.vehicle import RotorSpec
 
 
-class Link(Protocol):
-    def fileno(self) -> int: ...
-    def poll(self, now_wall_s: float) -> None: ...
+class Links(Protocol):
+    """The ground-station links (``autopilot.gcs.link.GcsLinkSet``)."""
+
+    def filenos(self) -> list[int]: ...
+    def poll(self, now_wall_s: float) -> int: ...
     def tick(self, now_wall_s: float) -> None: ...
 
 
@@ -112,20 +114,21 @@ class FlightProcess:
         return out.motor_cmd[0], self.commander.armed
 
 
-def run(process: FlightProcess, sim: SimLink, links: Sequence[Link] = (),
+def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
         should_stop: Callable[[], bool] = lambda: False, idle_s: float = 0.02) -> None:
     """Serve the simulator and the links until ``should_stop()``."""
-    fds = [sim.fileno()] + [link.fileno() for link in links]
+    sim_fd = sim.fileno()
+    fds = [sim_fd] + (links.filenos() if links is not None else [])
     while not should_stop():
         ready, _, _ = select.select(fds, [], [], idle_s)
         now = time.monotonic()
-        if sim.fileno() in ready:
+        if sim_fd in ready:
             for tick in sim.receive():
                 cmd, armed = process.step(tick, now)
                 sim.answer(tick.imu.time_us, cmd, armed)
-        for link in links:
-            link.poll(now)
-            link.tick(now)
+        if links is not None:
+            links.poll(now)
+            links.tick(now)
 
 
-__all__ = ["FlightProcess", "Link", "run"]
+__all__ = ["FlightProcess", "Links", "run"]

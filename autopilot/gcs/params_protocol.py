@@ -6,6 +6,11 @@ of a known name is answered by PARAM_VALUE, carrying the old value when
 refused (wrong type, NaN, out of range); an unknown name is ignored (a
 STATUSTEXT says so) and never creates a parameter. PARAM_REQUEST_LIST is
 answered paced: a token bucket limits the burst per tick and the rate.
+
+Limit: pymavlink carries the float field as a Python float (a double), and the
+float32→double conversion sets the quiet bit of a signalling NaN, so INT32
+values whose bytes form one (-8388607..-4194305 and 2139095041..2143289343)
+do not survive the wire. No parameter should have such values in range.
 """
 
 from __future__ import annotations
