@@ -488,6 +488,8 @@ class Commander:
             mission_seq=self._mission_seq, sensors=health,
             throttle_pct=100.0 * self._thrust_n / thrust_max if self.armed else 0.0,
             rc_channels_us=tuple(self._rc), prearm_ok=ok and not self.armed,
+            origin=None if self.origin is None else HomePosition(self.origin.lat_deg, self.origin.lon_deg,
+                                                                 self.origin.alt_m),
         )
 
     def _landed_state(self) -> LandedState:

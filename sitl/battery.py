@@ -8,9 +8,34 @@ A cell fault (``sag_v``) lowers the open-circuit voltage, as a damaged cell.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from mav6.vehicle import BatterySpec
+
+
+@numba.njit(cache=True)
+def _battery_kernel(cube_sum, dt_s, consumed_in, sag_v, avionics_a, motor_max_a, capacity_mah, cells,
+                    cell_empty_v, cell_span_v, resistance_ohm, current_out, consumed_out, voltage_out):
+    """The arithmetic of :meth:`Battery.step` per vehicle, in numpy's evaluation order.
+
+    ``cube_sum`` is Σ cmd³ per vehicle, computed by numpy (its vectorised
+    power does not round like the compiled one).
+    """
+    for v in range(cube_sum.shape[0]):
+        current = avionics_a + motor_max_a * cube_sum[v]
+        consumed = consumed_in[v] + current * dt_s / 3.6
+        remaining = 1.0 - consumed / capacity_mah
+        if remaining < 0.0:  # np.clip(…, 0, 1)
+            remaining = 0.0
+        elif remaining > 1.0:
+            remaining = 1.0
+        volts = cells * (cell_empty_v + cell_span_v * remaining) - sag_v[v] - resistance_ohm * current
+        if not volts > 0.0 and volts == volts:  # np.maximum(…, 0): NaN stays NaN, −0.0 becomes +0.0
+            volts = 0.0
+        current_out[v] = current
+        consumed_out[v] = consumed
+        voltage_out[v] = volts
 
 
 class Battery:
@@ -27,9 +52,11 @@ class Battery:
         return np.clip(1.0 - self.consumed_mah / self.spec.capacity_mah, 0.0, 1.0)
 
     def step(self, motor_cmd: np.ndarray, dt_s: float) -> None:
+        """Draw ``motor_cmd`` (N, n) for ``dt_s``: new current, charge and voltage arrays."""
         s = self.spec
-        self.current_a = s.avionics_current_a + s.motor_current_max_a * np.sum(motor_cmd**3, axis=1)
-        self.consumed_mah = self.consumed_mah + self.current_a * dt_s / 3.6
-        ocv_cell = s.cell_empty_v + (s.cell_full_v - s.cell_empty_v) * self.remaining
-        self.voltage_v = np.maximum(
-            s.cells * ocv_cell - self.sag_v - s.internal_resistance_ohm * self.current_a, 0.0)
+        cube_sum = np.add.reduce(motor_cmd**3, axis=1)  # what np.sum(…, axis=1) computes
+        current, consumed, voltage = np.empty_like(cube_sum), np.empty_like(cube_sum), np.empty_like(cube_sum)
+        _battery_kernel(cube_sum, dt_s, self.consumed_mah, self.sag_v, s.avionics_current_a, s.motor_current_max_a,
+                        s.capacity_mah, s.cells, s.cell_empty_v, s.cell_full_v - s.cell_empty_v,
+                        s.internal_resistance_ohm, current, consumed, voltage)
+        self.current_a, self.consumed_mah, self.voltage_v = current, consumed, voltage

@@ -16,6 +16,15 @@ seed gives the same numbers. Noise figures come from the vehicle file
 
 Each sensor runs at its own rate, which must divide the lockstep rate
 (checked at construction, so a bad combination fails at start-up).
+
+Speed: the per-tick arithmetic of the IMU and magnetometer (rotation,
+bias walk, noise) and the GPS delay line run in one numba kernel that loops
+over the N vehicles, as :mod:`sitl.dynamics` does. The random numbers are
+still drawn here in Python from the one generator, in the same order, and
+the kernel evaluates the same IEEE expressions in the same order as the
+numpy code it replaced, so the outputs are bit-identical
+(tests/unit/test_sensors_speed.py). Powers (the barometer's ISA formula)
+stay in numpy: numpy's vectorised ``pow`` does not round like libm's.
 """
 
 from __future__ import annotations
@@ -23,12 +32,24 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from mav6 import atmosphere
 from mav6.geo import GeoOrigin, ned_to_lla
-from mav6.quat import quat_to_dcm
 from mav6.vehicle import HomeSpec, SensorSpec
+
+# Columns of the per-tick noise draw (N, NOISE_COLUMNS) of standard normals:
+# each term owns a fixed column range, drawn every tick whatever is due.
+NOISE_GYRO_WALK = 0  # 3: gyro bias random walk
+NOISE_ACCEL_WALK = 3  # 3: accelerometer bias random walk
+NOISE_ACCEL = 6  # 3: accelerometer white noise
+NOISE_GYRO = 9  # 3: gyro white noise
+NOISE_MAG = 12  # 3: magnetometer white noise
+NOISE_BARO = 15  # 1: barometer white noise
+NOISE_COLUMNS = 16
+# Columns of the GPS delay line's rows and of the GPS noise draw: position then velocity, NED.
+HIST_POS, HIST_VEL, HIST_COLUMNS = 0, 3, 6
 
 
 class SensorRateError(ValueError):
@@ -87,6 +108,51 @@ def _divider(rate_hz: float, sensor_rate_hz: float, what: str) -> int:
     return int(round(ratio))
 
 
+@numba.njit(cache=True)
+def _imu_mag_kernel(q_ned_frd, accel_ned_m_s2, gravity_m_s2, omega_frd_rad_s, pos_ned_m, vel_ned_m_s, noise,
+                    gyro_bias, accel_bias, rw_gyro, rw_accel, sig_accel, sig_gyro, field_ned_gauss,
+                    mag_noise_gauss, mag_updated, accel_out, gyro_out, mag_out, hist_row):
+    """IMU (+ magnetometer when ``mag_updated``) of N vehicles into the ``*_out`` arrays.
+
+    Walks the biases in place and stores (pos, vel) in the GPS delay line
+    row ``hist_row``. Same expressions, same evaluation order as
+    ``quat_to_dcm`` and ``einsum`` (sums over j in order 0, 1, 2).
+    """
+    n = q_ned_frd.shape[0]
+    for v in range(n):
+        w, x, y, z = q_ned_frd[v, 0], q_ned_frd[v, 1], q_ned_frd[v, 2], q_ned_frd[v, 3]
+        ww, xx, yy, zz = w * w, x * x, y * y, z * z
+        wx, wy, wz, xy, xz, yz = w * x, w * y, w * z, x * y, x * z, y * z
+        # R (body FRD → NED), row-major, as mav6.quat.quat_to_dcm
+        r00, r01, r02 = ww + xx - yy - zz, 2 * (xy - wz), 2 * (xz + wy)
+        r10, r11, r12 = 2 * (xy + wz), ww - xx + yy - zz, 2 * (yz - wx)
+        r20, r21, r22 = 2 * (xz - wy), 2 * (yz + wx), ww - xx - yy + zz
+        # specific force in NED, then Rᵀ· into FRD
+        s0 = accel_ned_m_s2[v, 0]
+        s1 = accel_ned_m_s2[v, 1]
+        s2 = accel_ned_m_s2[v, 2] - gravity_m_s2
+        f0 = r00 * s0 + r10 * s1 + r20 * s2
+        f1 = r01 * s0 + r11 * s1 + r21 * s2
+        f2 = r02 * s0 + r12 * s1 + r22 * s2
+        for j in range(3):
+            gyro_bias[v, j] += rw_gyro * noise[v, NOISE_GYRO_WALK + j]
+        for j in range(3):
+            accel_bias[v, j] += rw_accel * noise[v, NOISE_ACCEL_WALK + j]
+        accel_out[v, 0] = f0 + accel_bias[v, 0] + sig_accel * noise[v, NOISE_ACCEL]
+        accel_out[v, 1] = f1 + accel_bias[v, 1] + sig_accel * noise[v, NOISE_ACCEL + 1]
+        accel_out[v, 2] = f2 + accel_bias[v, 2] + sig_accel * noise[v, NOISE_ACCEL + 2]
+        for j in range(3):
+            gyro_out[v, j] = omega_frd_rad_s[v, j] + gyro_bias[v, j] + sig_gyro * noise[v, NOISE_GYRO + j]
+        if mag_updated:
+            b0, b1, b2 = field_ned_gauss[0], field_ned_gauss[1], field_ned_gauss[2]
+            mag_out[v, 0] = (r00 * b0 + r10 * b1 + r20 * b2) + mag_noise_gauss * noise[v, NOISE_MAG]
+            mag_out[v, 1] = (r01 * b0 + r11 * b1 + r21 * b2) + mag_noise_gauss * noise[v, NOISE_MAG + 1]
+            mag_out[v, 2] = (r02 * b0 + r12 * b1 + r22 * b2) + mag_noise_gauss * noise[v, NOISE_MAG + 2]
+        for j in range(3):
+            hist_row[v, HIST_POS + j] = pos_ned_m[v, j]
+            hist_row[v, HIST_VEL + j] = vel_ned_m_s[v, j]
+
+
 class SensorSuite:
     """All sensors of N vehicles."""
 
@@ -108,7 +174,7 @@ class SensorSuite:
         self.accel_bias = spec.accel_bias_initial_m_s2 * rng.standard_normal((n, 3))
         self.faults = SensorFaults()
         # Truth history for the GPS delay: a ring of (pos, vel) at the sensor rate.
-        self._hist = np.zeros((self.gps_delay_ticks + 1, n, 6))
+        self._hist = np.zeros((self.gps_delay_ticks + 1, n, HIST_COLUMNS))
         self._tick = 0
         self._mag = np.zeros((n, 3))
         self._baro = (np.zeros(n), np.zeros(n), np.zeros(n))
@@ -119,28 +185,24 @@ class SensorSuite:
                rng: np.random.Generator) -> SensorFrame:
         """Sensor outputs for the truth at ``time_us`` (all arrays (N, ·))."""
         s, n, k = self.spec, self.n, self._tick
-        rot = quat_to_dcm(q_ned_frd)
-        specific_ned = accel_ned_m_s2.copy()
-        specific_ned[:, 2] -= gravity_m_s2
-        f_frd = np.einsum("nji,nj->ni", rot, specific_ned)
-
         # One draw of every noise term every tick, in a fixed order, whether
         # or not a slow sensor reports: the stream of numbers never depends
         # on which sensors are due.
-        noise = rng.standard_normal((n, 16))
-        self.gyro_bias += self._rw_gyro * noise[:, 0:3]
-        self.accel_bias += self._rw_accel * noise[:, 3:6]
-        imu = ImuReading(
-            accel_frd_m_s2=f_frd + self.accel_bias + self._sig_accel * noise[:, 6:9],
-            gyro_frd_rad_s=omega_frd_rad_s + self.gyro_bias + self._sig_gyro * noise[:, 9:12],
-        )
+        noise = rng.standard_normal((n, NOISE_COLUMNS))
+        mag_updated = k % self.mag_every == 0
+        accel = np.empty((n, 3))
+        gyro = np.empty((n, 3))
+        mag = np.empty((n, 3)) if mag_updated else self._mag
+        _imu_mag_kernel(q_ned_frd, accel_ned_m_s2, gravity_m_s2, omega_frd_rad_s, pos_ned_m, vel_ned_m_s, noise,
+                        self.gyro_bias, self.accel_bias, self._rw_gyro, self._rw_accel, self._sig_accel,
+                        self._sig_gyro, self.field_ned_gauss, s.mag_noise_gauss, mag_updated, accel, gyro, mag,
+                        self._hist[k % len(self._hist)])
+        imu = ImuReading(accel_frd_m_s2=accel, gyro_frd_rad_s=gyro)
         if self.faults.freeze_imu and self._last_imu is not None:
             imu = self._last_imu
         self._last_imu = imu
 
-        mag_updated = k % self.mag_every == 0
         if mag_updated:
-            mag = np.einsum("nji,j->ni", rot, self.field_ned_gauss) + s.mag_noise_gauss * noise[:, 12:15]
             if self.faults.mag_bias_gauss is not None:
                 mag = mag + self.faults.mag_bias_gauss
             self._mag = mag
@@ -148,20 +210,18 @@ class SensorSuite:
         baro_updated = k % self.baro_every == 0
         if baro_updated:
             alt = self.origin.alt_m - pos_ned_m[:, 2]
-            p = atmosphere.pressure_hpa(alt) + s.baro_noise_hpa * noise[:, 15] + self.faults.baro_offset_hpa
+            p = atmosphere.pressure_hpa(alt) + s.baro_noise_hpa * noise[:, NOISE_BARO] + self.faults.baro_offset_hpa
             self._baro = (p, atmosphere.altitude_m(p), atmosphere.temperature_k(alt) - 273.15)
 
-        self._hist[k % len(self._hist), :, 0:3] = pos_ned_m
-        self._hist[k % len(self._hist), :, 3:6] = vel_ned_m_s
         gps = None
         if k % self.gps_every == 0 and not self.faults.gps_silent:
             old = self._hist[max(k - self.gps_delay_ticks, 0) % len(self._hist)]
-            gnoise = rng.standard_normal((n, 6))
-            pos = old[:, 0:3] + gnoise[:, 0:3] * (s.gps_noise_horizontal_m, s.gps_noise_horizontal_m,
-                                                  s.gps_noise_vertical_m)
+            gnoise = rng.standard_normal((n, HIST_COLUMNS))
+            pos = old[:, HIST_POS:HIST_POS + 3] + gnoise[:, HIST_POS:HIST_POS + 3] * (
+                s.gps_noise_horizontal_m, s.gps_noise_horizontal_m, s.gps_noise_vertical_m)
+            vel = old[:, HIST_VEL:HIST_VEL + 3] + s.gps_noise_velocity_m_s * gnoise[:, HIST_VEL:HIST_VEL + 3]
             lat, lon, alt = ned_to_lla(self.origin, pos)
-            gps = GpsReading(lat_deg=lat, lon_deg=lon, alt_amsl_m=alt,
-                             vel_ned_m_s=old[:, 3:6] + s.gps_noise_velocity_m_s * gnoise[:, 3:6],
+            gps = GpsReading(lat_deg=lat, lon_deg=lon, alt_amsl_m=alt, vel_ned_m_s=vel,
                              eph_m=max(s.gps_noise_horizontal_m, 0.01), epv_m=max(s.gps_noise_vertical_m, 0.01),
                              satellites=s.gps_satellites)
         self._tick += 1

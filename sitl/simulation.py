@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from mav6.vehicle import VehicleConfig
@@ -44,6 +45,26 @@ class SimConfig:
             raise SensorRateError(f"the sensor rate {self.sensor_rate_hz:g} Hz must give a whole "
                                   "number of microseconds per tick")
         return int(round(ratio))
+
+
+@numba.njit(cache=True)
+def _sanitize_commands(cmd_in, cmd_out):
+    """``cmd_out = clip(nan_to_num(cmd_in), 0, 1)`` element by element, bit for bit.
+
+    As numpy's pair does: NaN → +0, +inf → 1, −inf → 0, anything in
+    [0, 1] (−0.0 included) unchanged.
+    """
+    flat_in = cmd_in.ravel()
+    flat_out = cmd_out.ravel()
+    for i in range(flat_in.size):
+        c = flat_in[i]
+        if c != c:
+            c = 0.0
+        elif c < 0.0:
+            c = 0.0
+        elif c > 1.0:
+            c = 1.0
+        flat_out[i] = c
 
 
 class Simulation:
@@ -97,11 +118,14 @@ class Simulation:
 
     def advance(self, motor_cmd: np.ndarray) -> None:
         """Integrate one sensor period under ``motor_cmd`` (N, n) in [0, 1]."""
-        cmd = np.clip(np.nan_to_num(np.asarray(motor_cmd, dtype=float).reshape(self.motor_cmd.shape)), 0.0, 1.0)
-        cmd = np.ascontiguousarray(cmd)
+        cmd = np.empty(self.motor_cmd.shape)  # a new array each tick: callers may keep the last one
+        _sanitize_commands(np.ascontiguousarray(np.asarray(motor_cmd, dtype=float).reshape(cmd.shape)), cmd)
         self.motor_cmd = cmd
         period_s = self.period_us * 1e-6
-        self.wind_ned_m_s = np.ascontiguousarray(np.broadcast_to(self.wind.step(period_s, self.rng), (self.n, 3)))
+        wind = self.wind.step(period_s, self.rng)
+        if wind.shape != (self.n, 3):  # steady wind alone is (3,): one value for every vehicle
+            wind = np.broadcast_to(wind, (self.n, 3))
+        self.wind_ned_m_s = np.ascontiguousarray(wind)
         step_period(self.model, self.x, cmd, self.wind_ned_m_s, self.thrust_scale, self.dt_s, self.substeps,
                     self.config.ground, self.on_ground, self.accel_ned_m_s2)
         self.battery.step(cmd, period_s)

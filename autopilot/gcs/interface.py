@@ -202,6 +202,7 @@ class Telemetry:
     throttle_pct: float = 0.0  # collective thrust, 0..100
     rc_channels_us: tuple[int, ...] = (0,) * RC_CHANNEL_COUNT  # 18 values, 0 = none
     prearm_ok: bool = False  # arming would be accepted now
+    origin: HomePosition | None = None  # the local NED frame's origin (GPS_GLOBAL_ORIGIN); None until set
 
 
 # --- what crosses from the link to the vehicle ---------------------------------

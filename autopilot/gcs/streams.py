@@ -149,6 +149,7 @@ class MessageBuilder:
             M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: lambda t: [self.servo_output_raw(t)],
             M.MAVLINK_MSG_ID_NAMED_VALUE_INT: lambda t: [self.phase(t), self.axmode(t)],
             M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: lambda t: [self.autopilot_version()],
+            M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: self.gps_global_origin,
         }
 
     def can_build(self, msg_id: int) -> bool:
@@ -275,6 +276,15 @@ class MessageBuilder:
         return [self.mav.home_position_encode(
             _deg_e7(h.lat_deg), _deg_e7(h.lon_deg), _clip_int(h.alt_amsl_m * 1000.0, -(2**31), 2**31 - 1, 0),
             x, y, z, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, t.time_boot_ms * 1000)]
+
+    def gps_global_origin(self, t: Telemetry) -> list[mavlink.MAVLink_message]:
+        """The local NED frame's origin (on request, as PX4): LOCAL_POSITION_NED is about it."""
+        o = t.origin
+        if o is None:
+            return []
+        return [self.mav.gps_global_origin_encode(
+            _deg_e7(o.lat_deg), _deg_e7(o.lon_deg), _clip_int(o.alt_amsl_m * 1000.0, -(2**31), 2**31 - 1, 0),
+            t.time_boot_ms * 1000)]
 
     # --- battery ------------------------------------------------------------
     def _charge_state(self, t: Telemetry) -> int:
