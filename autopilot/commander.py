@@ -57,6 +57,7 @@ from autopilot.gcs.interface import (
 from autopilot.messages import EstimatedState
 from autopilot.mission import MavCmd, MissionItem, item_alt_amsl_m
 from autopilot.params import ParamDef, ParamRegistry
+from autopilot.rc import AxisMode, ManualControl, ManualOutput, RcInput, describe, pack_axmode
 from mav6.geo import GeoOrigin, lla_to_ned, ned_to_lla
 
 COMMANDER_PARAMS: tuple[ParamDef, ...] = (
@@ -100,6 +101,7 @@ class TickDecision:
     armed: np.ndarray  # (1,) bool
     overrides: AxisOverrides | None
     available: np.ndarray | None  # (1, n) bool
+    force_loops: np.ndarray | None = None  # (1, 4) bool: semi axes keep their loops closed (rc.ALT, ...)
 
 
 class Commander:
@@ -122,8 +124,6 @@ class Commander:
         self.nav = _Nav(np.zeros(3), 0.0, np.zeros(3))
         self._events: list[VehicleEvent] = []
         self._offboard: OffboardSetpoint | None = None
-        self._rc: list[int] = [0] * 18
-        self._rc_wall_s = -math.inf
         self._mission: list[MissionItem] = []
         self._mission_seq = 0
         self._takeoff_alt_rel_m = math.nan
@@ -146,6 +146,10 @@ class Commander:
         self._item_hold_since_us: int | None = None
         self._mission_finished = False
         self._gcs_heartbeat_wall_s = -math.inf
+        self.rc = RcInput()
+        self.manual = ManualControl()
+        self._manual_out: ManualOutput | None = None
+        self._last_phase = 0
 
     def script_goto(self, pos_ned_m, yaw_rad: float) -> None:
         """Arm as soon as the pre-arm checks pass and fly to ``pos_ned_m`` (``--goto``).
@@ -224,6 +228,7 @@ class Commander:
                 self.say("Scripted goto started")
                 self._set_target(target, yaw)
         self._update_mode()
+        mo = self._manual_step()
         flying = self.armed and self._wants_air()
         if flying and self.landed:
             self.landed = False
@@ -232,19 +237,68 @@ class Commander:
         self._land_detector(flying)
         self._auto_disarm()
         flying = self.armed and not self.landed
-        sp = Setpoint(self.nav.pos_ned_m[None, :].copy(), self.nav.vel_ned_m_s[None, :].copy(),
-                      np.array([self.nav.yaw_rad]))
-        return TickDecision(sp, np.array([flying]), np.array([self.armed]), None, None)
+        sp = Setpoint(mo.pos_ned_m[None, :].copy(), mo.vel_ned_m_s[None, :].copy(), np.array([mo.yaw_rad]))
+        return TickDecision(sp, np.array([flying]), np.array([self.armed]), self._overrides(mo), None,
+                            np.array([[m == AxisMode.SEMI for m in mo.modes]]))
+
+    # --- the pilot's axes (autopilot.rc) -----------------------------------------
+    _HOLD_MODES = frozenset({FlightMode.AUTO_LOITER, FlightMode.MANUAL, FlightMode.STABILIZED,
+                             FlightMode.ALTCTL, FlightMode.POSCTL})
+    _PILOT_MODES = frozenset({FlightMode.MANUAL, FlightMode.STABILIZED, FlightMode.ALTCTL, FlightMode.POSCTL})
+
+    def _manual_step(self) -> ManualOutput:
+        now = self.now_wall_s
+        self.rc.settle(now, self.params["RC_SW_DEBOUNCE"])
+        if self.rc.active() and now - self.rc.last_wall_s > self.params["COM_RC_LOSS_T"]:
+            self.rc.release_all()
+            self.say("RC lost: every axis auto, holding", Severity.WARNING)
+            if self.mode in self._PILOT_MODES:
+                self._hold_here()
+                self._switch(FlightMode.AUTO_LOITER)
+        before = self.manual.modes
+        thrust_max = self.params["MDL_K"] * self.params["MDL_OMEGA_MAX"] ** 2 * self.n_rotors
+        mo = self.manual.step(self.rc, self.mode, self.params, self._est_pos(), self._est_yaw(),
+                              self.nav.pos_ned_m, self.nav.vel_ned_m_s, self.nav.yaw_rad, self._dt_s,
+                              self._hover_thrust_n, thrust_max)
+        if self.mode in self._HOLD_MODES and self._goal is None:
+            for axis, value in mo.hold_updates.items():
+                if axis == 1:  # rc.YAW
+                    self.nav.yaw_rad = float(value)
+                else:
+                    self.nav.pos_ned_m[{0: 2, 2: 1, 3: 0}[axis]] = float(value)
+        if mo.modes != before:
+            self.say(describe(mo.modes))
+        self._manual_out = mo
+        return mo
+
+    def _overrides(self, mo: ManualOutput) -> AxisOverrides | None:
+        if mo.thrust_n is None and mo.tilt_sp_rad == (None, None) and mo.yaw_rate_sp_rad_s is None:
+            return None
+        tilt = [0.0 if a is None else a for a in mo.tilt_sp_rad]
+        return AxisOverrides(
+            tilt_sp_rad=np.array([tilt]), tilt_on=np.array([[a is not None for a in mo.tilt_sp_rad]]),
+            yaw_rate_sp_rad_s=np.array([mo.yaw_rate_sp_rad_s or 0.0]),
+            yaw_rate_on=np.array([mo.yaw_rate_sp_rad_s is not None]),
+            thrust_n=np.array([mo.thrust_n or 0.0]), thrust_on=np.array([mo.thrust_n is not None]))
 
     def on_output(self, out: CoreOutput) -> None:
         self.last_output = out
         self._thrust_n = float(out.law.thrust_n[0])
+        phase = int(out.phase[0])
+        if phase != self._last_phase:
+            if phase:
+                self.say(f"Table I phase {phase}: {('altitude', 'yaw', 'roll/y', 'pitch/x')[phase - 1]}")
+            self._last_phase = phase
 
     def _wants_air(self) -> bool:
-        """Is the target above where the vehicle is (so the law should fly)?"""
+        """Is the target above where the vehicle is, or the manual throttle up (so the law should fly)?"""
         if not self.landed:
             return True
-        return bool(self.nav.pos_ned_m[2] < self._est_pos()[2] - 0.3)
+        mo = self._manual_out
+        if mo is not None and mo.thrust_n is not None:
+            return mo.thrust_n > 0.3 * self._hover_thrust_n
+        z_sp = mo.pos_ned_m[2] if mo is not None else self.nav.pos_ned_m[2]
+        return bool(z_sp < self._est_pos()[2] - 0.3)
 
     def _update_mode(self) -> None:
         m = self.mode
@@ -426,7 +480,12 @@ class Commander:
             return
         v = self.est.vel_ned_m_s[0]
         low_thrust = self._thrust_n < 0.85 * self._hover_thrust_n
-        wants_down = self.nav.pos_ned_m[2] > self._est_pos()[2] + 0.3
+        mo = self._manual_out
+        if mo is not None and mo.thrust_n is not None:
+            wants_down = True  # a manual throttle below hover, with the vehicle not moving: on the ground
+        else:
+            z_sp = mo.pos_ned_m[2] if mo is not None else self.nav.pos_ned_m[2]
+            wants_down = z_sp > self._est_pos()[2] + 0.3
         calm = abs(v[2]) < self.params["LNDMC_Z_VEL_MAX"] and np.hypot(v[0], v[1]) < self.params["LNDMC_XY_VEL_MAX"]
         if calm and low_thrust and wants_down:
             if self._land_candidate_since_us is None:
@@ -484,10 +543,11 @@ class Commander:
             time_boot_ms=(self.time_us - (self._t0_us or 0)) // 1000, armed=self.armed, mode=self.mode,
             landed_state=self._landed_state(), pos_ned_m=pos, vel_ned_m_s=vel, euler_rad=eul,
             omega_frd_rad_s=om, q_ned_frd=q, lat_deg=lat, lon_deg=lon, alt_amsl_m=alt, alt_rel_m=alt_rel,
-            home=self.home, gps=self.gps, battery=self.battery, motor_outputs=motors, phase=phase, axmode=0,
+            home=self.home, gps=self.gps, battery=self.battery, motor_outputs=motors, phase=phase,
+            axmode=pack_axmode(self.manual.modes),
             mission_seq=self._mission_seq, sensors=health,
             throttle_pct=100.0 * self._thrust_n / thrust_max if self.armed else 0.0,
-            rc_channels_us=tuple(self._rc), prearm_ok=ok and not self.armed,
+            rc_channels_us=tuple(self.rc.channels_us), prearm_ok=ok and not self.armed,
             origin=None if self.origin is None else HomePosition(self.origin.lat_deg, self.origin.lon_deg,
                                                                  self.origin.alt_m),
         )
@@ -661,10 +721,7 @@ class Commander:
         return True
 
     def rc_override(self, override: RcOverride) -> None:
-        for i, v in enumerate(override.channels_us[:18]):
-            if v is not None:
-                self._rc[i] = int(v)
-        self._rc_wall_s = override.received_wall_s
+        self.rc.update(override.channels_us, override.received_wall_s, self.params["RC_SW_DEBOUNCE"])
 
     def mission_items(self) -> list[MissionItem]:
         return list(self._mission)

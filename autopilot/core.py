@@ -19,7 +19,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from autopilot.allocation import AllocationResult, Allocator
-from autopilot.control import AxisOverrides, ControlLaw, LawGains, LawOutput, PhaseConfig, Phases, Setpoint
+from autopilot.control import (
+    G_M_S2,
+    AxisOverrides,
+    ControlLaw,
+    LawGains,
+    LawOutput,
+    LoopMasks,
+    PhaseConfig,
+    Phases,
+    Setpoint,
+)
 from autopilot.messages import EstimatedState
 from autopilot.params import ParamDef
 from mav6.quat import wrap_pi
@@ -47,6 +57,8 @@ class FlightCore:
         self.idle_cmd = float(params["MOT_SPIN_ARM"])
         self._prev_sp: Setpoint | None = None
         self._thrust_limited = np.zeros(n, dtype=bool)
+        self._thrust_n = np.zeros(n)
+        self._thrust_manual = np.zeros(n, dtype=bool)
 
     def configure(self, params: Mapping[str, float]) -> None:
         """Rebuild gains, tolerances and the allocator after a parameter change (in flight too)."""
@@ -54,6 +66,22 @@ class FlightCore:
         self.phases.config = PhaseConfig.from_params(params)
         self.allocator = Allocator.from_params(self.rotors, params)
         self.idle_cmd = float(params["MOT_SPIN_ARM"])
+
+    def _bumpless_thrust(self, est: EstimatedState, sp: Setpoint, overrides: AxisOverrides | None) -> None:
+        """Where the altitude leaves manual thrust for the law, preset the law's integral so
+        that its first thrust equals the pilot's last one (within the integral's bound)."""
+        now_manual = overrides.thrust_on if overrides is not None else np.zeros(self.n, bool)
+        leaving = self._thrust_manual & ~now_manual
+        if not leaving.any():
+            return
+        g = self.law.gains
+        eul = est.euler_rad
+        tilt_cos = np.maximum(np.cos(eul[:, 0]) * np.cos(eul[:, 1]), g.tilt_cos_min)
+        d1_wanted = self._thrust_n * tilt_cos - g.mass_kg * G_M_S2
+        ez = est.pos_ned_m[:, 2] - sp.pos_ned_m[:, 2]
+        evz = est.vel_ned_m_s[:, 2] - sp.vel_ned_m_s[:, 2]
+        preset = np.clip(d1_wanted - g.az1_n_s_m * evz - g.az2_n_m * ez, -g.az_i_max_n, g.az_i_max_n)
+        self.law.alt_int_n = np.where(leaving, preset, self.law.alt_int_n)
 
     def _jumped(self, sp: Setpoint) -> np.ndarray:
         prev = self._prev_sp
@@ -65,7 +93,8 @@ class FlightCore:
                 | (np.abs(wrap_pi(sp.yaw_rad - prev.yaw_rad)) > c.yaw_tol_rad))
 
     def step(self, est: EstimatedState, sp: Setpoint, flying: np.ndarray, armed: np.ndarray, dt_s: float,
-             overrides: AxisOverrides | None = None, available: np.ndarray | None = None) -> CoreOutput:
+             overrides: AxisOverrides | None = None, available: np.ndarray | None = None,
+             force_loops: np.ndarray | None = None) -> CoreOutput:
         """One control step.
 
         Parameters
@@ -73,18 +102,26 @@ class FlightCore:
         flying : (N,) bool — the law flies (else motors idle when armed, off when not).
         armed : (N,) bool
         available : (N, n) bool, motors the allocator may use (None = all).
+        force_loops : (N, 4) bool, axes (altitude, yaw, roll/y, pitch/x) whose loops stay closed
+            whatever the phase: the semi-automatic axes, whose coordinate the pilot flies.
         """
         jumped = self._jumped(sp)
         if jumped.any():
             self.phases.restart(jumped)
         self._prev_sp = sp
         phase, masks = self.phases.update(est, sp, flying)
+        if force_loops is not None:
+            f = force_loops & flying[:, None]
+            masks = LoopMasks(masks.alt, masks.yaw | f[:, 1], masks.lateral | f[:, 2:4])
+        self._bumpless_thrust(est, sp, overrides)
         out = self.law.update(est, sp, masks, dt_s, thrust_limited=self._thrust_limited, overrides=overrides)
         alloc = self.allocator.allocate(out.thrust_n, out.torque_frd_n_m, available)
         self._thrust_limited = alloc.thrust_limited
         grounded = ~flying
         if grounded.any():
             self.law.reset(grounded)  # no integral wind-up on the ground
+        self._thrust_n = out.thrust_n
+        self._thrust_manual = overrides.thrust_on.copy() if overrides is not None else np.zeros(self.n, bool)
         cmd = np.where(flying[:, None], alloc.command, np.where(armed[:, None], self.idle_cmd, 0.0))
         if available is not None:
             cmd = cmd * available

@@ -8,9 +8,10 @@ from autopilot.core import CORE_PARAMS
 from autopilot.estimation import ESTIMATOR_PARAMS
 from autopilot.gcs.px4_params import GCS_PX4_PARAMS
 from autopilot.params import ParamDef, ParamRegistry
+from autopilot.rc import RC_PARAMS
 
 ALL_PARAMS: tuple[ParamDef, ...] = (
-    CONTROL_PARAMS + CORE_PARAMS + ESTIMATOR_PARAMS + COMMANDER_PARAMS + GCS_PX4_PARAMS
+    CONTROL_PARAMS + CORE_PARAMS + ESTIMATOR_PARAMS + COMMANDER_PARAMS + RC_PARAMS + GCS_PX4_PARAMS
 )
 
 

@@ -105,7 +105,7 @@ class FlightProcess:
             battery = BatteryState(b.voltage_v, b.current_a, float(b.remaining_pct), b.consumed_mah, b.cells)
         decision = self.commander.on_estimate(est, self._origin(), t_us, now_wall_s, gps, battery)
         out = self.core.step(est, decision.setpoint, decision.flying, decision.armed, dt_s,
-                             decision.overrides, decision.available)
+                             decision.overrides, decision.available, decision.force_loops)
         self.commander.on_output(out)
         self.ticks += 1
         if self.log is not None:

@@ -1,34 +1,241 @@
-"""``python -m gcs_tools``: the toolbox (see ``--help`` of each subcommand)."""
+"""``python -m gcs_tools``: the toolbox (see ``--help`` of each subcommand).
+
+argparse, kept: the standard library's parser already gives every
+subcommand its own ``--help``, and the tool needs no more than that.
+Heavy imports (pymavlink, numpy, matplotlib) happen inside each command, so
+``--help`` is instant.
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
 
+EPILOG = """\
+Quick start (two terminals):
+  gcs_tools stack --speed 4          # SITL + autopilot, 4x real time
+  gcs_tools goto 15 20 30 --tlog flight.tlog
+  gcs_tools plot flight.tlog         # flight.png (Fig. 5) and flight_path.png
+Or all of it in one command: gcs_tools demo
+"""
+
+
+def _connection(p: argparse.ArgumentParser, api_help: bool = True) -> None:
+    g = p.add_argument_group("connection")
+    g.add_argument("-i", "--instance", type=int, default=0, metavar="N",
+                   help="vehicle instance (the stack's -i): listens on UDP 14550+N (default 0)")
+    g.add_argument("--connect", metavar="URL", default=None,
+                   help="pymavlink URL instead (udpin:0.0.0.0:14550, udpout:HOST:PORT, tcp:HOST:PORT, …)")
+    if api_help:
+        g.add_argument("--api", action="store_true",
+                       help="use the API/MAVSDK port 14540+N instead of QGroundControl's 14550+N (to run "
+                            "beside another tool or QGroundControl)")
+    g.add_argument("--timeout", type=float, default=10.0, metavar="S",
+                   help="seconds (wall clock) to wait for the vehicle's first heartbeat (default 10)")
+
+
+def _recording(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("recording")
+    g.add_argument("--tlog", metavar="FILE", default=None,
+                   help="record every message, both ways, to FILE (.tlog, replayable in QGroundControl/MAVProxy)")
+    g.add_argument("--csv", metavar="FILE", default=None,
+                   help="record position, attitude, phase and heartbeat fields to FILE (CSV)")
+
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="gcs_tools", description="Tools for the 3P-MAV6 SITL and autopilot.")
-    sub = p.add_subparsers(dest="command", required=True)
+    p = argparse.ArgumentParser(
+        prog="gcs_tools", formatter_class=argparse.RawDescriptionHelpFormatter, epilog=EPILOG,
+        description="Ground-station tools for the 3P-MAV6 SITL and autopilot (PX4 identity, MAVLink over UDP). "
+                    "Each command has its own --help.")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
     s = sub.add_parser("stack", help="start the SITL and the autopilot together (Ctrl-C stops both)",
-                       description="Start the SITL and the autopilot on their defaults, ready for "
-                                   "QGroundControl on UDP 14550 and MAVSDK on 14540.")
+                       description="Start the SITL and the autopilot, ready for QGroundControl on UDP 14550 and "
+                                   "MAVSDK on 14540 (+N for instance N). Stops both on Ctrl-C, or as soon as "
+                                   "either dies, returning its error.")
     s.add_argument("--speed", default="1", help="1 = real time (default), N = N times faster, max")
     s.add_argument("--seed", type=int, default=0, help="random seed of the first vehicle (+k for vehicle k)")
     s.add_argument("--vehicle", default=None, help="vehicle file (default: the 3P-MAV6)")
     s.add_argument("-i", "--instance", type=int, default=0, metavar="N", help="first instance number")
     s.add_argument("--count", type=int, default=1, metavar="N", help="number of vehicles, one port set each")
+    s.add_argument("--params", metavar="FILE", default=None,
+                   help="autopilot parameter file (loaded at start, saved on every change)")
+    s.add_argument("--log", metavar="FILE", default=None,
+                   help="the autopilot's per-tick CSV log (estimate, setpoint, phase) to FILE")
+
+    g = sub.add_parser("goto", help="arm, take off and fly to a local NED point (offboard), then hold",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       description="PX4's offboard sequence: stream SET_POSITION_TARGET_LOCAL_NED, switch to "
+                                   "OFFBOARD, arm, keep streaming until the vehicle has arrived and held, then "
+                                   "switch to Hold. Shows distance, Table I phase and attitude while flying; "
+                                   "ends with the arrival time (simulated seconds after arming), the final "
+                                   "error and the largest tilt.",
+                       epilog="The paper's scenario: gcs_tools goto 15 20 30")
+    g.add_argument("x", type=float, help="north of the local origin, m")
+    g.add_argument("y", type=float, help="east of the local origin, m")
+    g.add_argument("h", type=float, help="height above the local origin (home), m")
+    g.add_argument("--yaw", type=float, default=0.0, metavar="DEG", help="heading, degrees (default 0: north)")
+    g.add_argument("--radius", type=float, default=0.5, metavar="M", help="arrival radius (default 0.5 m)")
+    g.add_argument("--tilt", type=float, default=2.0, metavar="DEG",
+                   help="arrived only with |roll|, |pitch| under this (default 2°)")
+    g.add_argument("--hold", type=float, default=5.0, metavar="S",
+                   help="simulated seconds to hold inside the radius before done (default 5)")
+    g.add_argument("--max-time", type=float, default=120.0, metavar="S",
+                   help="give up after S simulated seconds (default 120)")
+    g.add_argument("--then", default="LOITER", metavar="MODE",
+                   help="mode to switch to when arrived (default LOITER = Hold; '' stays in OFFBOARD, "
+                        "which fails safe to Hold when the stream stops)")
+    _connection(g)
+    _recording(g)
+
+    for name, text in (("arm", "arm (after waiting for the pre-arm checks)"), ("disarm", "disarm"),
+                       ("land", "land where it is (NAV_LAND)"), ("rtl", "return to launch and land")):
+        c = sub.add_parser(name, help=text, description=text[0].upper() + text[1:] + ".")
+        if name == "disarm":
+            c.add_argument("--force", action="store_true", help="disarm in the air too (the vehicle falls)")
+        _connection(c)
+    c = sub.add_parser("mode", help="switch flight mode (POSCTL, LOITER/HOLD, MISSION, RTL, LAND, OFFBOARD, …)",
+                       description="Switch to a PX4 flight mode (DO_SET_MODE), confirmed by the heartbeat.")
+    c.add_argument("name", help="MANUAL, STABILIZED, ALTCTL, POSCTL, TAKEOFF, LOITER (HOLD), MISSION, RTL, LAND, "
+                                "OFFBOARD")
+    _connection(c)
+
+    mi = sub.add_parser("mission", help="upload, download, run or clear a mission (.plan or .waypoints)",
+                        formatter_class=argparse.RawDescriptionHelpFormatter,
+                        description="Missions in QGroundControl's files: a .plan (JSON, mission.items of "
+                                    "SimpleItem) or a .waypoints (QGC WPL 110 text; line 0 is the planned home, "
+                                    "the mission is lines 1..N). Files are checked before upload; an error "
+                                    "names the item or line.")
+    msub = mi.add_subparsers(dest="action", required=True, metavar="ACTION")
+    for name, text in (("upload", "check FILE and upload it"), ("download", "download the mission into FILE"),
+                       ("run", "upload FILE, arm, fly it (AUTO.MISSION) and wait for the end"),
+                       ("clear", "delete the vehicle's mission"), ("check", "check FILE only (no vehicle)")):
+        c = msub.add_parser(name, help=text, description=text[0].upper() + text[1:] + ".")
+        if name != "clear":
+            c.add_argument("file", help=".plan or .waypoints file")
+        if name != "check":
+            _connection(c)
+        if name == "run":
+            c.add_argument("--max-time", type=float, default=600.0, metavar="S",
+                           help="give up after S simulated seconds (default 600)")
+            _recording(c)
+
+    pa = sub.add_parser("params", help="list, get, set, save, load, diff the autopilot's parameters",
+                        description="The vehicle's parameters over MAVLink (PARAM_REQUEST_LIST / READ / SET). Files "
+                                    "are QGroundControl's parameter format (tab separated: vehicle id, component "
+                                    "id, name, value, type), which QGroundControl, MAVProxy and the autopilot's "
+                                    "--params read.")
+    psub = pa.add_subparsers(dest="action", required=True, metavar="ACTION")
+    c = psub.add_parser("list", help="all parameters (or those matching PATTERN)")
+    c.add_argument("pattern", nargs="?", default=None, help="shell pattern such as 'CTL_*'")
+    c = psub.add_parser("get", help="one parameter's value")
+    c.add_argument("name")
+    c = psub.add_parser("set", help="set one parameter (checked against its range first)")
+    c.add_argument("name")
+    c.add_argument("value")
+    c = psub.add_parser("save", help="save every parameter to FILE")
+    c.add_argument("file")
+    c = psub.add_parser("load", help="set every parameter of FILE that differs from the vehicle's")
+    c.add_argument("file")
+    c = psub.add_parser("diff", help="parameters that differ from the defaults (or from FILE)")
+    c.add_argument("--against", metavar="FILE", default=None,
+                   help="a saved parameter file (default: this autopilot's built-in defaults)")
+    for c in psub.choices.values():
+        _connection(c)
+
+    lg = sub.add_parser("log", help="record a flight to a .tlog (and CSV) until Ctrl-C, a duration or landing",
+                        description="Record every message of the link to a .tlog (pymavlink's format, which "
+                                    "QGroundControl and MAVProxy replay) and chosen fields to a CSV. Run it on the "
+                                    "API port (--api) beside goto/mission/QGroundControl on the GCS port.")
+    lg.add_argument("tlog", help="output .tlog file")
+    lg.add_argument("--csv", metavar="FILE", default=None, help="also write chosen fields to FILE (CSV)")
+    lg.add_argument("--messages", default=None, metavar="LIST",
+                    help="comma-separated messages for the CSV (default LOCAL_POSITION_NED,ATTITUDE,"
+                         "NAMED_VALUE_INT.PHASE,HEARTBEAT)")
+    lg.add_argument("--duration", type=float, default=None, metavar="S",
+                    help="stop after S seconds of the vehicle's (simulated) clock")
+    lg.add_argument("--until-landed", action="store_true",
+                    help="stop when the vehicle, having armed, is disarmed again")
+    lg.add_argument("--rate", type=float, default=None, metavar="HZ",
+                    help="ask for LOCAL_POSITION_NED and ATTITUDE at HZ (wall clock) on this link")
+    _connection(lg)
+
+    pl = sub.add_parser("plot", help="the paper's Fig. 5 (x, y, h, φ, θ, ψ against time) and the path, as PNG",
+                        description="Plot a flight from a .tlog (LOCAL_POSITION_NED, ATTITUDE, NAMED_VALUE_INT "
+                                    "PHASE, SET_POSITION_TARGET_LOCAL_NED / POSITION_TARGET_LOCAL_NED) or from "
+                                    "the autopilot's --log CSV: x, y, h and φ, θ, ψ against simulated time with "
+                                    "the setpoints and the phase changes marked (Fig. 5), and the path top-down "
+                                    "and in 3-D.")
+    pl.add_argument("file", help=".tlog, or the autopilot's --log .csv")
+    pl.add_argument("-o", "--output", metavar="PNG", default=None, help="Fig. 5 file (default FILE with .png)")
+    pl.add_argument("--path", metavar="PNG", default=None, help="path figure (default FILE_path.png)")
+
+    de = sub.add_parser("demo", help="the reference flight end to end: stack, goto 15 20 30, log, plot, stop",
+                        description="Start the stack on a free instance in lockstep at a speed-up, fly the paper's "
+                                    "scenario (goto 15 20 30), record the .tlog, the telemetry CSV and the "
+                                    "autopilot's per-tick log, plot Fig. 5 and the path, print the arrival time "
+                                    "and errors, and stop the stack.")
+    de.add_argument("--out", metavar="DIR", default="demo", help="output directory (default ./demo)")
+    de.add_argument("--speed", default="max", help="lockstep pacing: N times real time, or max (default)")
+    de.add_argument("-i", "--instance", type=int, default=None, metavar="N",
+                    help="instance to use (default: the first free one from 0)")
+    de.add_argument("--seed", type=int, default=0, help="simulator seed (default 0)")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from gcs_tools.connect import ToolError
+    from gcs_tools.ui import fail
+
+    try:
+        return dispatch(args)
+    except ToolError as e:
+        return fail(str(e))
+    except KeyboardInterrupt:
+        return fail("interrupted")
+
+
+def dispatch(args) -> int:
     if args.command == "stack":
         from gcs_tools.stack import run_stack
 
         if args.count < 1:
             print("gcs_tools: error: --count must be at least 1", file=sys.stderr)
             return 2
-        return run_stack(args.count, args.instance, args.speed, args.seed, args.vehicle)
+        if args.count > 1 and (args.params or args.log):
+            print("gcs_tools: error: --params and --log are for one vehicle (--count 1)", file=sys.stderr)
+            return 2
+        extra = (["--params", args.params] if args.params else []) + (["--log", args.log] if args.log else [])
+        return run_stack(args.count, args.instance, args.speed, args.seed, args.vehicle, extra)
+    if args.command == "goto":
+        from gcs_tools.fly import cmd_goto
+
+        return cmd_goto(args)
+    if args.command in ("mode", "arm", "disarm", "land", "rtl"):
+        from gcs_tools.fly import cmd_simple
+
+        return cmd_simple(args)
+    if args.command == "mission":
+        from gcs_tools.mission import cmd_mission
+
+        return cmd_mission(args)
+    if args.command == "params":
+        from gcs_tools.params import cmd_params
+
+        return cmd_params(args)
+    if args.command == "log":
+        from gcs_tools.telemetry import cmd_log
+
+        return cmd_log(args)
+    if args.command == "plot":
+        from gcs_tools.plot import cmd_plot
+
+        return cmd_plot(args)
+    if args.command == "demo":
+        from gcs_tools.demo import cmd_demo
+
+        return cmd_demo(args)
     return 2
 
 

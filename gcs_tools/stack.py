@@ -4,28 +4,58 @@ Starts ``python -m autopilot`` and ``python -m sitl`` for each vehicle
 (instance i uses every port + i, as PX4's multi-vehicle SITL), prints where
 QGroundControl and MAVSDK connect, and stops everything on Ctrl-C or as
 soon as one process dies, returning that process's error.
+
+Each child's stderr is read by a thread (so a chatty child can never block
+on a full pipe), echoed unless ``quiet``, and its last lines kept for the
+error message.
 """
 
 from __future__ import annotations
 
+import collections
+import os
+import signal
 import subprocess
 import sys
+import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 
 from mav6.ports import Ports
+
+ROOT = Path(__file__).resolve().parent.parent
 
 
 @dataclass
 class Member:
     name: str
     proc: subprocess.Popen
+    tail: collections.deque = field(default_factory=lambda: collections.deque(maxlen=40))
+    reader: threading.Thread | None = None
+
+    def error_line(self) -> str:
+        """The child's last line that says 'error' (else its last line)."""
+        if self.reader is not None:
+            self.reader.join(timeout=2.0)
+        lines = [ln for ln in self.tail if ln.strip()]
+        return next((ln for ln in reversed(lines) if "error" in ln.lower()), lines[-1] if lines else "")
+
+
+def _drain(member: Member, echo: bool) -> None:
+    for line in member.proc.stderr:
+        line = line.rstrip("\n")
+        member.tail.append(line)
+        if echo:
+            print(line, file=sys.stderr, flush=True)
 
 
 def start_stack(count: int = 1, instance: int = 0, speed: str = "1", seed: int = 0, vehicle: str | None = None,
                 extra_sitl: list[str] | None = None, extra_autopilot: list[str] | None = None,
                 quiet: bool = False) -> list[Member]:
     members: list[Member] = []
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))
     for k in range(count):
         i = instance + k
         ap = [sys.executable, "-m", "autopilot", "-i", str(i)] + (extra_autopilot or [])
@@ -35,15 +65,21 @@ def start_stack(count: int = 1, instance: int = 0, speed: str = "1", seed: int =
             si += ["--vehicle", vehicle]
         si += extra_sitl or []
         out = subprocess.DEVNULL if quiet else None
-        members.append(Member(f"autopilot {i}", subprocess.Popen(ap, stdout=out, stderr=subprocess.PIPE, text=True)))
-        members.append(Member(f"sitl {i}", subprocess.Popen(si, stdout=out, stderr=subprocess.PIPE, text=True)))
+        for name, cmd in ((f"autopilot {i}", ap), (f"sitl {i}", si)):
+            # own process group: a Ctrl-C reaches the stack, which then stops the children in order
+            proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
+                                    env=env, start_new_session=True)
+            m = Member(name, proc)
+            m.reader = threading.Thread(target=_drain, args=(m, not quiet), daemon=True)
+            m.reader.start()
+            members.append(m)
     return members
 
 
 def stop_stack(members: list[Member], timeout_s: float = 5.0) -> None:
     for m in members:
         if m.proc.poll() is None:
-            m.proc.terminate()
+            m.proc.terminate()  # SIGTERM: both processes stop as on Ctrl-C
     deadline = time.monotonic() + timeout_s
     for m in members:
         try:
@@ -51,6 +87,8 @@ def stop_stack(members: list[Member], timeout_s: float = 5.0) -> None:
         except subprocess.TimeoutExpired:
             m.proc.kill()
             m.proc.wait()
+        if m.reader is not None:
+            m.reader.join(timeout=2.0)
 
 
 def describe(count: int, instance: int) -> str:
@@ -63,22 +101,42 @@ def describe(count: int, instance: int) -> str:
     return "\n".join(lines)
 
 
-def run_stack(count: int, instance: int, speed: str, seed: int, vehicle: str | None) -> int:
-    members = start_stack(count, instance, speed, seed, vehicle)
-    print(describe(count, instance), flush=True)
-    print("Ctrl-C stops the stack.", flush=True)
+def exit_status(m: Member) -> tuple[int, str]:
+    """(exit code for the stack, one sentence) of a member that has stopped."""
+    rc = m.proc.returncode
+    if rc < 0:
+        try:
+            sig = signal.Signals(-rc).name
+        except ValueError:
+            sig = f"signal {-rc}"
+        return 1, f"{m.name} was killed by {sig}"
+    line = m.error_line()
+    return rc, f"{m.name} stopped (exit {rc})" + (f": {line}" if line else "")
+
+
+def supervise(members: list[Member], poll_s: float = 0.2) -> int:
+    """Wait until a member stops; stop the others; return its exit code (0 on Ctrl-C)."""
     try:
         while True:
             for m in members:
-                rc = m.proc.poll()
-                if rc is not None:
-                    err = (m.proc.stderr.read() if m.proc.stderr else "").strip().splitlines()
-                    last = next((ln for ln in reversed(err) if "error" in ln), err[-1] if err else "")
-                    print(f"gcs_tools: {m.name} stopped (exit {rc}): {last}", file=sys.stderr)
+                if m.proc.poll() is not None:
+                    rc, text = exit_status(m)
+                    print(f"gcs_tools: {'error: ' if rc else ''}{text}", file=sys.stderr, flush=True)
                     stop_stack(members)
-                    return rc or 1
-            time.sleep(0.2)  # supervision poll of child processes, not synchronisation
+                    return rc
+            time.sleep(poll_s)  # supervision poll of child processes, not synchronisation
     except KeyboardInterrupt:
-        print("gcs_tools: stopping the stack", file=sys.stderr)
+        print("gcs_tools: stopping the stack", file=sys.stderr, flush=True)
         stop_stack(members)
         return 0
+
+
+def run_stack(count: int, instance: int, speed: str, seed: int, vehicle: str | None,
+              extra_autopilot: list[str] | None = None) -> int:
+    from mav6.process import sigterm_as_interrupt
+
+    sigterm_as_interrupt()  # `kill` stops the stack as cleanly as Ctrl-C
+    members = start_stack(count, instance, speed, seed, vehicle, extra_autopilot=extra_autopilot)
+    print(describe(count, instance), flush=True)
+    print("Ctrl-C stops the stack.", flush=True)
+    return supervise(members)

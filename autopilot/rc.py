@@ -1,0 +1,281 @@
+"""Sticks and per-axis mode switches from RC_CHANNELS_OVERRIDE (PROTOCOL.md "RC").
+
+Pure: the commander hands in the channel values (µs, 0 = released) and the
+flight mode; this module says which axis is auto, semi or manual and what
+the sticks ask. The paper pairs each control input with its coordinates:
+altitude (throttle), yaw, roll ↔ y (east), pitch ↔ x (north); a semi or
+manual stick acts on those coordinates in the NED frame, whatever the
+heading, so per-axis modes never mix axes.
+
+Stick directions (a pilot's, Mode 2): channel 1 above 1500 µs rolls right
+and moves east (+y); channel 2 above 1500 µs is the stick pushed forward:
+nose down, moving north (+x); channel 3 is throttle (1000 idle, 2000
+full); channel 4 above 1500 yaws right (clockwise seen from above). A
+ground station that maps a joystick the other way reverses the channel.
+
+Channels 5-8 choose the mode of altitude, yaw, roll/y, pitch/x: below
+1300 µs auto, 1300-1700 semi, above 1700 manual; released (0) or never
+sent, the flight mode's preset applies. A value outside 800-2200 µs is
+garbage and is ignored (the channel keeps its last good value); a switch
+must hold a new position for RC_SW_DEBOUNCE (wall-clock) before the axis
+changes mode, so a switch flickering every packet changes nothing.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+
+from autopilot.gcs.interface import FlightMode
+from autopilot.params import ParamDef
+from mav6.quat import wrap_pi
+
+
+class AxisMode(enum.IntEnum):
+    AUTO = 0
+    SEMI = 1
+    MANUAL = 2
+
+
+# Axis order: as AXMODE packs them (2 bits an axis, bits 0-1 altitude, ...).
+ALT, YAW, ROLL_Y, PITCH_X = 0, 1, 2, 3
+AXIS_NAMES = ("alt", "yaw", "roll/y", "pitch/x")
+N_AXES = 4
+
+CH_ROLL, CH_PITCH, CH_THROTTLE, CH_YAW = 0, 1, 2, 3  # 0-based channel indices
+CH_SWITCH0 = 4  # channels 5..8: the switches of ALT, YAW, ROLL_Y, PITCH_X
+PULSE_MIN_US, PULSE_MAX_US = 800, 2200  # plausible pulse widths; others are garbage
+STICK_LOW_US, STICK_CENTRE_US, STICK_HIGH_US = 1000, 1500, 2000
+SWITCH_SEMI_US, SWITCH_MANUAL_US = 1300, 1700
+
+RC_PARAMS: tuple[ParamDef, ...] = (
+    ParamDef("MAN_TILT_MAX", 20.0, 1.0, 45.0, "deg", "Tilt at full roll/pitch stick on a manual axis"),
+    ParamDef("MAN_YAW_RATE", 45.0, 5.0, 200.0, "deg/s", "Yaw rate at full yaw stick (manual and semi yaw)"),
+    ParamDef("MAN_SEMI_VXY", 2.0, 0.1, 10.0, "m/s", "Speed of the x/y setpoint at full stick on a semi axis"),
+    ParamDef("MAN_SEMI_VZ", 1.5, 0.1, 5.0, "m/s", "Climb rate of the altitude setpoint at full semi throttle"),
+    ParamDef("MAN_DEADZONE", 0.05, 0.0, 0.3, "", "Stick dead zone around centre, fraction of half travel"),
+    ParamDef("RC_SW_DEBOUNCE", 0.2, 0.0, 2.0, "s", "A mode switch must hold a new position this long"),
+)
+
+# The flight modes as presets of the per-axis modes (PROTOCOL.md "Flight modes").
+_PRESETS: dict[FlightMode, tuple[AxisMode, AxisMode, AxisMode, AxisMode]] = {
+    FlightMode.MANUAL: (AxisMode.MANUAL,) * N_AXES,
+    FlightMode.STABILIZED: (AxisMode.MANUAL,) * N_AXES,
+    # PX4's ALTCTL: throttle moves the altitude setpoint, sticks tilt, yaw stick turns
+    FlightMode.ALTCTL: (AxisMode.SEMI, AxisMode.SEMI, AxisMode.MANUAL, AxisMode.MANUAL),
+    # POSCTL is the paper's semi-automatic mode: the pilot moves the coordinates
+    FlightMode.POSCTL: (AxisMode.SEMI,) * N_AXES,
+}
+_AUTO = (AxisMode.AUTO,) * N_AXES
+
+
+def preset(mode: FlightMode) -> tuple[AxisMode, ...]:
+    return _PRESETS.get(mode, _AUTO)
+
+
+def pack_axmode(modes: tuple[AxisMode, ...]) -> int:
+    """NAMED_VALUE_INT AXMODE: 2 bits an axis."""
+    return sum(int(m) << (2 * i) for i, m in enumerate(modes))
+
+
+def describe(modes: tuple[AxisMode, ...]) -> str:
+    return "Axes " + ", ".join(f"{n} {m.name.lower()}" for n, m in zip(AXIS_NAMES, modes, strict=True))
+
+
+@dataclass(frozen=True)
+class Sticks:
+    """Stick deflections: roll, pitch, yaw in [-1, 1] (dead zone applied), throttle in [0, 1]."""
+
+    roll: float = 0.0
+    pitch: float = 0.0  # + = pushed forward
+    yaw: float = 0.0
+    throttle: float = 0.5
+    throttle_centred: float = 0.0  # throttle as [-1, 1] about centre, dead zone applied
+
+
+def _deflection(us: int, deadzone: float) -> float:
+    x = (min(max(us, STICK_LOW_US), STICK_HIGH_US) - STICK_CENTRE_US) / (STICK_HIGH_US - STICK_CENTRE_US)
+    if abs(x) <= deadzone:
+        return 0.0
+    return (abs(x) - deadzone) / (1.0 - deadzone) * (1.0 if x > 0 else -1.0)
+
+
+def switch_position(us: int) -> AxisMode | None:
+    if us == 0:
+        return None
+    if us < SWITCH_SEMI_US:
+        return AxisMode.AUTO
+    return AxisMode.SEMI if us <= SWITCH_MANUAL_US else AxisMode.MANUAL
+
+
+class RcInput:
+    """The last good value of every channel, the debounced switches, and the sticks."""
+
+    def __init__(self) -> None:
+        self.channels_us = [0] * 18  # 0 = released / never sent
+        self.last_wall_s = -float("inf")
+        self._switch: list[AxisMode | None] = [None] * N_AXES
+        self._pending: list[tuple[AxisMode | None, float] | None] = [None] * N_AXES
+
+    def update(self, channels_us: tuple[int | None, ...], now_wall_s: float, debounce_s: float) -> None:
+        """Apply one override: None leaves a channel, 0 releases it, garbage is ignored."""
+        for i, v in enumerate(channels_us[: len(self.channels_us)]):
+            if v is None:
+                continue
+            if v == 0 or PULSE_MIN_US <= v <= PULSE_MAX_US:
+                self.channels_us[i] = int(v)
+        self.last_wall_s = now_wall_s
+        for axis in range(N_AXES):
+            want = switch_position(self.channels_us[CH_SWITCH0 + axis])
+            if want == self._switch[axis]:
+                self._pending[axis] = None
+            elif self._pending[axis] is None or self._pending[axis][0] != want:
+                self._pending[axis] = (want, now_wall_s)
+        self.settle(now_wall_s, debounce_s)
+
+    def settle(self, now_wall_s: float, debounce_s: float) -> None:
+        for axis in range(N_AXES):
+            p = self._pending[axis]
+            if p is not None and now_wall_s - p[1] >= debounce_s:
+                self._switch[axis] = p[0]
+                self._pending[axis] = None
+
+    def release_all(self) -> None:
+        self.channels_us = [0] * 18
+        self._switch = [None] * N_AXES
+        self._pending = [None] * N_AXES
+
+    def active(self) -> bool:
+        return any(self.channels_us[:8])
+
+    def axis_modes(self, mode: FlightMode) -> tuple[AxisMode, ...]:
+        base = preset(mode)
+        return tuple(base[a] if self._switch[a] is None else self._switch[a] for a in range(N_AXES))
+
+    def sticks(self, deadzone: float) -> Sticks:
+        ch = self.channels_us
+        thr_us = ch[CH_THROTTLE] or STICK_CENTRE_US  # a released throttle reads as centre (hold)
+        return Sticks(
+            roll=_deflection(ch[CH_ROLL] or STICK_CENTRE_US, deadzone),
+            pitch=_deflection(ch[CH_PITCH] or STICK_CENTRE_US, deadzone),
+            yaw=_deflection(ch[CH_YAW] or STICK_CENTRE_US, deadzone),
+            throttle=(min(max(thr_us, STICK_LOW_US), STICK_HIGH_US) - STICK_LOW_US) / (STICK_HIGH_US - STICK_LOW_US),
+            throttle_centred=_deflection(thr_us, deadzone),
+        )
+
+
+def manual_thrust_n(throttle: float, hover_n: float, max_n: float) -> float:
+    """Throttle [0, 1] → collective thrust: 0 at idle, hover at mid-stick, u_max at full
+    (PX4's MPC_THR_CURVE "rescale to hover thrust"), so a pilot hovers with the stick centred."""
+    if throttle <= 0.5:
+        return 2.0 * throttle * hover_n
+    return hover_n + (2.0 * throttle - 1.0) * (max_n - hover_n)
+
+
+# --- per-axis manual / semi-automatic control -------------------------------------
+
+# Where each axis lives in the setpoint: NED position index (None for yaw).
+_POS_INDEX = {ALT: 2, ROLL_Y: 1, PITCH_X: 0}
+
+
+@dataclass(frozen=True)
+class ManualOutput:
+    """The setpoint after the pilot's axes are applied, and the law's overrides."""
+
+    pos_ned_m: np.ndarray  # (3,)
+    vel_ned_m_s: np.ndarray  # (3,)
+    yaw_rad: float
+    modes: tuple[AxisMode, ...]
+    thrust_n: float | None  # manual altitude: collective thrust
+    tilt_sp_rad: tuple[float | None, float | None]  # manual (roll, pitch) angles
+    yaw_rate_sp_rad_s: float | None  # manual yaw
+    hold_updates: dict[int, float]  # axis → coordinate the hold target takes (pilot left it there)
+
+
+class ManualControl:
+    """Turns sticks and switches into setpoint changes and law overrides (one vehicle).
+
+    *Semi*: the stick moves that coordinate's setpoint at up to MAN_SEMI_VXY
+    (x, y), MAN_SEMI_VZ (altitude) or MAN_YAW_RATE (heading), with that speed
+    as feed-forward; the law keeps regulating it, so orientation stays
+    stabilised. The setpoint never runs more than a leash ahead of the
+    vehicle (:data:`LEASH_M`), so a held stick cannot wind up an error.
+    *Manual*: the stick is the control input (collective thrust, tilt angle,
+    yaw rate), orientation still stabilised by the law.
+
+    Transitions are bumpless: an axis entering semi starts from the setpoint
+    it had; one leaving semi for auto leaves the hold target where the pilot
+    put it; one leaving manual holds where the vehicle is (the altitude
+    integral is preset by the flight core so the thrust does not jump).
+    """
+
+    LEASH_M = 3.0
+
+    def __init__(self) -> None:
+        self.modes: tuple[AxisMode, ...] = (AxisMode.AUTO,) * N_AXES
+        self._semi_pos = np.zeros(3)
+        self._semi_yaw = 0.0
+
+    def step(self, rc: RcInput, flight_mode: FlightMode, params, est_pos, est_yaw: float, nav_pos, nav_vel,
+             nav_yaw: float, dt_s: float, hover_n: float, max_n: float) -> ManualOutput:
+        modes = rc.axis_modes(flight_mode)
+        holds: dict[int, float] = {}
+        for axis, (old, new) in enumerate(zip(self.modes, modes, strict=True)):
+            if old == new:
+                continue
+            idx = _POS_INDEX.get(axis)
+            if new == AxisMode.SEMI:  # start from the setpoint it had (from manual: from here)
+                if idx is not None:
+                    self._semi_pos[idx] = nav_pos[idx] if old == AxisMode.AUTO else est_pos[idx]
+                else:
+                    self._semi_yaw = nav_yaw if old == AxisMode.AUTO else est_yaw
+            elif new == AxisMode.AUTO:
+                if old == AxisMode.SEMI:
+                    holds[axis] = self._semi_pos[idx] if idx is not None else self._semi_yaw
+                else:
+                    holds[axis] = est_pos[idx] if idx is not None else est_yaw
+        self.modes = modes
+
+        s = rc.sticks(params["MAN_DEADZONE"])
+        pos = np.array(nav_pos, dtype=float)
+        vel = np.array(nav_vel, dtype=float)
+        yaw = nav_yaw
+        for axis, value in holds.items():  # the hold target moves to where the pilot left it
+            idx = _POS_INDEX.get(axis)
+            if idx is None:
+                yaw = value
+            else:
+                pos[idx] = value
+        v_xy, v_z = params["MAN_SEMI_VXY"], params["MAN_SEMI_VZ"]
+        yaw_rate = np.radians(params["MAN_YAW_RATE"])
+        rates = {ALT: -s.throttle_centred * v_z, ROLL_Y: s.roll * v_xy, PITCH_X: s.pitch * v_xy}
+        for axis, rate in rates.items():
+            idx = _POS_INDEX[axis]
+            if modes[axis] == AxisMode.SEMI:
+                p = self._semi_pos[idx] + rate * dt_s
+                self._semi_pos[idx] = min(max(p, est_pos[idx] - self.LEASH_M), est_pos[idx] + self.LEASH_M)
+                pos[idx], vel[idx] = self._semi_pos[idx], rate
+            elif modes[axis] == AxisMode.MANUAL:
+                pos[idx], vel[idx] = est_pos[idx], 0.0  # hold target follows the vehicle
+                holds.setdefault(axis, est_pos[idx])
+        if modes[YAW] == AxisMode.SEMI:
+            self._semi_yaw = float(wrap_pi(self._semi_yaw + s.yaw * yaw_rate * dt_s))
+            if abs(wrap_pi(self._semi_yaw - est_yaw)) > np.radians(45.0):  # leash on heading too
+                self._semi_yaw = float(wrap_pi(est_yaw + np.sign(wrap_pi(self._semi_yaw - est_yaw))
+                                               * np.radians(45.0)))
+            yaw = self._semi_yaw
+        elif modes[YAW] == AxisMode.MANUAL:
+            yaw = est_yaw
+            holds.setdefault(YAW, est_yaw)
+
+        tilt = np.radians(params["MAN_TILT_MAX"])
+        return ManualOutput(
+            pos_ned_m=pos, vel_ned_m_s=vel, yaw_rad=yaw, modes=modes,
+            thrust_n=manual_thrust_n(s.throttle, hover_n, max_n) if modes[ALT] == AxisMode.MANUAL else None,
+            tilt_sp_rad=(s.roll * tilt if modes[ROLL_Y] == AxisMode.MANUAL else None,
+                         -s.pitch * tilt if modes[PITCH_X] == AxisMode.MANUAL else None),
+            yaw_rate_sp_rad_s=s.yaw * yaw_rate if modes[YAW] == AxisMode.MANUAL else None,
+            hold_updates=holds,
+        )

@@ -1,0 +1,207 @@
+"""Closed-loop lockstep steps per second, beside a bare pymavlink ping-pong, in one run.
+
+- closed loop: the real ``python -m autopilot -i N --no-gcs --goto 15,20,30``
+  and ``python -m sitl -i N --speed max --duration D`` processes in lockstep
+  over UDP loopback; the figure is the SITL's own "ran K steps ... in W s
+  wall" line (its clock starts before the first tick, so the autopilot's
+  first-tick warm-up is included; process start-up is not);
+- ping-pong: two small processes, this one sending HIL_SENSOR with
+  increasing time_usec and waiting for the HIL_ACTUATOR_CONTROLS answer,
+  a child answering each one; pymavlink encode and decode on both sides,
+  no physics, no estimator, no control. The floor of any lockstep link
+  written with pymavlink in Python.
+
+Prints steps/s of each, the real-time factor (steps/s ÷ 250 Hz), the
+ratio, medians of ``--repeats`` repeats interleaved so both share the
+machine's noise. Instance numbers start at 300 (free ports only).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import select
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # run as a script from any directory
+
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from mav6.ports import Ports  # noqa: E402
+
+LOCKSTEP_RATE_HZ = 250.0
+FIRST_INSTANCE = 300
+GOTO = "15,20,30"
+SITL_SUMMARY = re.compile(r"ran (\d+) steps .* in ([\d.]+) s wall, (\d+) resends")
+PERIOD_US = int(round(1e6 / LOCKSTEP_RATE_HZ))
+IMU_FIELDS_UPDATED = 0b111111  # accel + gyro bits of HIL_SENSOR fields_updated
+ECHO_IDLE_EXIT_S = 5.0
+
+
+def _port_free(port: int) -> bool:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+def free_instances(count: int, start: int = FIRST_INSTANCE) -> list[int]:
+    """``count`` instance numbers ≥ ``start`` whose sim and GCS ports are all free."""
+    found = []
+    n = start
+    while len(found) < count:
+        p = Ports(n)
+        if all(_port_free(x) for x in (p.sim, p.gcs_local, p.gcs_remote, p.api_local, p.api_remote)):
+            found.append(n)
+        n += 1
+    return found
+
+
+def _env() -> dict[str, str]:
+    return dict(os.environ, PYTHONUNBUFFERED="1")
+
+
+# --- closed loop ----------------------------------------------------------------
+
+def closed_loop(instance: int, duration_s: float, timeout_s: float = 600.0) -> tuple[int, float, int]:
+    """Run autopilot + SITL in lockstep; return (steps, wall seconds, resends) from the SITL's summary."""
+    with tempfile.TemporaryFile("w+") as ap_err:
+        autopilot = subprocess.Popen(
+            [sys.executable, "-m", "autopilot", "-i", str(instance), "--no-gcs", "--goto", GOTO],
+            cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=ap_err, text=True)
+        try:
+            deadline = time.monotonic() + 60.0
+            while True:  # wait until the autopilot listens
+                ap_err.seek(0)
+                if "listening" in ap_err.read():
+                    break
+                if autopilot.poll() is not None or time.monotonic() > deadline:
+                    ap_err.seek(0)
+                    raise RuntimeError(f"autopilot did not start: {ap_err.read()}")
+                time.sleep(0.05)
+            sitl = subprocess.run(
+                [sys.executable, "-m", "sitl", "-i", str(instance), "--speed", "max", "--duration", str(duration_s)],
+                cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                timeout=timeout_s)
+        finally:
+            if autopilot.poll() is None:
+                autopilot.send_signal(signal.SIGINT)
+                try:
+                    autopilot.wait(10.0)
+                except subprocess.TimeoutExpired:
+                    autopilot.kill()
+                    autopilot.wait()
+    m = SITL_SUMMARY.search(sitl.stderr)
+    if m is None:
+        raise RuntimeError(f"no summary line from the SITL: {sitl.stderr}")
+    return int(m.group(1)), float(m.group(2)), int(m.group(3))
+
+
+# --- ping-pong -------------------------------------------------------------------
+
+def _codec(component_id: int) -> mavlink.MAVLink:
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=component_id)
+    mav.robust_parsing = True
+    return mav
+
+
+def _decode(mav: mavlink.MAVLink, data: bytes) -> list:
+    mav.buf, mav.buf_index = bytearray(), 0
+    return mav.parse_buffer(data) or []
+
+
+def echo(port: int) -> int:
+    """Answer every HIL_SENSOR on ``port`` with a HIL_ACTUATOR_CONTROLS of its time_usec."""
+    mav = _codec(1)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", port))
+    print("listening", flush=True)
+    controls = [0.5] * 6 + [0.0] * 10
+    while True:
+        r, _, _ = select.select([sock], [], [], ECHO_IDLE_EXIT_S)
+        if not r:
+            return 0
+        data, addr = sock.recvfrom(65536)
+        for msg in _decode(mav, data):
+            if msg.get_type() == "HIL_SENSOR":
+                sock.sendto(mav.hil_actuator_controls_encode(msg.time_usec, controls, 1 | 128, 1).pack(mav), addr)
+
+
+def ping_pong(port: int, exchanges: int) -> float:
+    """Exchanges per second of HIL_SENSOR → HIL_ACTUATOR_CONTROLS with a child echo process."""
+    child = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--echo", str(port)],
+                             cwd=ROOT, env=_env(), stdout=subprocess.PIPE, text=True)
+    try:
+        if child.stdout.readline().strip() != "listening":
+            raise RuntimeError("echo process did not start")
+        mav = _codec(200)
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.setblocking(False)
+        dest = ("127.0.0.1", port)
+        t0 = None
+        for k in range(exchanges + 1):  # exchange 0 is a warm-up, not timed
+            if k == 1:
+                t0 = time.perf_counter()
+            t_us = k * PERIOD_US
+            datagram = mav.hil_sensor_encode(t_us, 0.01, -0.02, -9.81, 0.001, -0.002, 0.003, 0.21, 0.01, 0.43,
+                                             955.0, 0.0, 488.0, 12.0, IMU_FIELDS_UPDATED, 0).pack(mav)
+            sock.sendto(datagram, dest)
+            answered = False
+            while not answered:
+                r, _, _ = select.select([sock], [], [], 0.02)
+                if not r:
+                    sock.sendto(datagram, dest)  # lost: resend, as the SITL does
+                    continue
+                data, _ = sock.recvfrom(65536)
+                answered = any(m.get_type() == "HIL_ACTUATOR_CONTROLS" and m.time_usec == t_us
+                               for m in _decode(mav, data))
+        wall = time.perf_counter() - t0
+        sock.close()
+        return exchanges / wall
+    finally:
+        child.terminate()
+        child.wait()
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--duration", type=float, default=40.0,
+                   help="simulated seconds per closed-loop run (default 40; the SITL prints wall time to 0.1 s)")
+    p.add_argument("--exchanges", type=int, default=5000, help="ping-pong exchanges per repeat (default 5000)")
+    p.add_argument("--repeats", type=int, default=3, help="repeats; medians are printed (default 3)")
+    p.add_argument("--echo", type=int, default=None, metavar="PORT", help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.echo is not None:
+        return echo(args.echo)
+    loop_rates, ping_rates, resends = [], [], 0
+    for _ in range(args.repeats):
+        loop_instance, ping_instance = free_instances(2)
+        steps, wall, n_resends = closed_loop(loop_instance, args.duration)
+        loop_rates.append(steps / wall)
+        resends += n_resends
+        ping_rates.append(ping_pong(Ports(ping_instance).sim, args.exchanges))
+        print(f"  repeat: closed loop {steps / wall:8.0f} steps/s ({steps} steps, {wall:.1f} s wall, "
+              f"{n_resends} resends); ping-pong {ping_rates[-1]:8.0f} exchanges/s", file=sys.stderr)
+    loop_med, ping_med = statistics.median(loop_rates), statistics.median(ping_rates)
+    print(f"lockstep steps/s (median of {args.repeats}):")
+    print(f"  closed loop (sitl + autopilot) {loop_med:8.0f}   real-time factor {loop_med / LOCKSTEP_RATE_HZ:6.1f}x"
+          f"   {1e6 / loop_med:7.0f} us per step   ({resends} resends in all)")
+    print(f"  bare pymavlink ping-pong       {ping_med:8.0f}   real-time factor {ping_med / LOCKSTEP_RATE_HZ:6.1f}x"
+          f"   {1e6 / ping_med:7.0f} us per step")
+    print(f"  ratio closed loop / ping-pong  {loop_med / ping_med:8.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

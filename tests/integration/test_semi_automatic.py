@@ -1,0 +1,171 @@
+"""Semi-automatic flying over RC_CHANNELS_OVERRIDE (PROTOCOL.md "RC"), end to end:
+the real SITL and autopilot in lockstep, overrides sent with pymavlink.
+
+Each flight takes off with ``--goto`` to a hold point, then a stick script
+runs on the simulated clock (time_boot_ms of the vehicle's own messages):
+the overrides are sent at a steady wall-clock rate, and every assertion is
+made on the logs, which share the simulated clock.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from tests.integration.harness import FlightRecord, Stack
+
+HOLD = np.array([0.0, 0.0, -10.0])
+CENTRE = 1500
+AUTO, SEMI, MANUAL = 1000, 1500, 2000
+
+
+def channels(roll=CENTRE, pitch=CENTRE, throttle=CENTRE, yaw=CENTRE, sw=(AUTO, AUTO, AUTO, AUTO)):
+    """Channels 1-8: sticks, then the switches of altitude, yaw, roll/y, pitch/x."""
+    return [roll, pitch, throttle, yaw, *sw]
+
+
+def fly_script(tmp_path, script, settle_s=14.0, duration_s=None, rate_hz=25.0, garbage=None):
+    """Take off to HOLD, then send ``script``: a list of (duration_s, channels or None). None
+    sends nothing (overrides stopped). Returns (record, statustexts, script start time)."""
+    total = sum(d for d, _ in script)
+    stack = Stack(tmp_path, autopilot_args=("--goto", f"{HOLD[0]},{HOLD[1]},{-HOLD[2]}"),
+                  duration_s=duration_s or settle_s + total + 1.0)
+    texts: list[tuple[float, str]] = []
+    t_sim = 0.0
+    origin = None
+    try:
+        stack.wait("HEARTBEAT", timeout_s=30)
+        origin = stack.origin() if False else None
+        step, t_step0, next_send = 0, None, 0.0
+        packets = 0
+        while stack.sitl.poll() is None:
+            m = stack.pump(0.01)
+            if m is None:
+                continue
+            if hasattr(m, "time_boot_ms"):
+                t_sim = max(t_sim, m.time_boot_ms * 1e-3)
+            if m.get_type() == "STATUSTEXT":
+                texts.append((t_sim, m.text))
+            if t_sim < settle_s or step >= len(script):
+                continue
+            if t_step0 is None:
+                t_step0 = t_sim
+            dur, ch = script[step]
+            if t_sim - t_step0 >= dur:
+                step, t_step0 = step + 1, t_sim
+                continue
+            now = time.monotonic()
+            if ch is not None and now >= next_send:
+                values = garbage(packets, ch) if garbage else ch
+                stack.master.mav.rc_channels_override_send(1, 1, *values, *([65535] * (18 - len(values))))
+                packets += 1
+                next_send = now + 1.0 / rate_hz
+            if origin is None:
+                origin = stack.origin()
+    finally:
+        sitl_err, _ = stack.close()
+    assert stack.sitl.returncode == 0, sitl_err
+    return FlightRecord.load(stack.truth_log, stack.ap_log, origin), texts
+
+
+def window(rec: FlightRecord, t0: float, t1: float) -> slice:
+    return slice(int(np.searchsorted(rec.t_s, t0)), int(np.searchsorted(rec.t_s, t1)))
+
+
+def test_semi_roll_axis_moves_y_by_the_semi_speed_and_holds(tmp_path):
+    settle = 14.0
+    script = [(1.0, channels(sw=(AUTO, AUTO, SEMI, AUTO))),  # switch roll/y to semi, stick centred
+              (2.0, channels(roll=2000, sw=(AUTO, AUTO, SEMI, AUTO))),  # full right for 2 s
+              (6.0, channels(sw=(AUTO, AUTO, SEMI, AUTO)))]  # centred: hold
+    rec, texts = fly_script(tmp_path, script, settle_s=settle)
+    before = window(rec, settle - 0.5, settle)
+    y0 = rec.truth_pos[before, 1].mean()
+    during = window(rec, settle + 1.0, settle + 9.0)
+    y_end = rec.truth_pos[window(rec, settle + 8.0, settle + 9.0), 1]
+    moved = float(y_end.mean() - y0)
+    print(f"\nsemi roll/y: moved {moved:.2f} m east for a 2 s full stick (semi speed 2 m/s)")
+    assert 3.0 < moved < 5.0  # about MAN_SEMI_VXY × 2 s = 4 m
+    assert np.ptp(y_end) < 0.3  # then holds
+    x, h = rec.truth_pos[during, 0], -rec.truth_pos[during, 2]
+    yaw = np.degrees(rec.truth_euler[during, 2])
+    assert np.max(np.abs(x - HOLD[0])) < 0.3 and np.max(np.abs(h - 10.0)) < 0.3
+    assert np.max(np.abs(yaw)) < 2.0
+    assert any("roll/y semi" in t for _, t in texts)
+
+
+def test_altitude_manual_climbs_and_auto_holds_where_switched(tmp_path):
+    settle = 14.0
+    script = [(2.0, channels(sw=(MANUAL, AUTO, AUTO, AUTO))),  # manual thrust, throttle at hover
+              (2.0, channels(throttle=1560, sw=(MANUAL, AUTO, AUTO, AUTO))),  # higher: climbs
+              (8.0, channels(throttle=1560, sw=(AUTO, AUTO, AUTO, AUTO)))]  # back to auto
+    rec, texts = fly_script(tmp_path, script, settle_s=settle)
+    h = -rec.truth_pos[:, 2]
+    h_hover = h[window(rec, settle + 1.5, settle + 2.0)]
+    assert np.max(np.abs(h_hover - 10.0)) < 1.0  # hover point: roughly holds
+    i_switch = next(t for t, s in texts if "alt auto" in s and t > settle + 3.0)
+    climbed = h[window(rec, i_switch - 0.05, i_switch)].mean()
+    assert climbed > h_hover.mean() + 1.0  # the high throttle climbed
+    held = h[window(rec, i_switch + 6.0, i_switch + 7.5)]
+    print(f"\naltitude manual: climbed to {climbed:.2f} m, auto then holds {held.mean():.2f} m")
+    assert abs(held.mean() - climbed) < 0.5 and np.ptp(held) < 0.3  # holds the altitude it had when switched
+
+
+def test_all_axes_manual_stay_upright_and_go_where_the_sticks_say(tmp_path):
+    settle = 14.0
+    m4 = (MANUAL,) * 4
+    script = [(2.0, channels(sw=m4)),
+              (1.5, channels(roll=1600, sw=m4)),  # gentle right
+              (1.5, channels(roll=1400, sw=m4)),  # and back
+              (1.5, channels(pitch=1600, sw=m4)),  # gentle forward
+              (1.5, channels(pitch=1400, sw=m4)),
+              (2.0, channels(yaw=1600, sw=m4))]  # turn right
+    rec, _ = fly_script(tmp_path, script, settle_s=settle)
+    w = window(rec, settle, settle + 10.0)
+    tilt = np.degrees(np.abs(rec.truth_euler[w, :2]))
+    assert tilt.max() < 20.0  # under MAN_TILT_MAX
+    roll_phase = window(rec, settle + 2.0, settle + 3.5)
+    assert np.mean(rec.truth_euler[roll_phase, 0]) > 0.01  # rolled right
+    pitch_phase = window(rec, settle + 5.0, settle + 6.5)
+    assert np.mean(rec.truth_euler[pitch_phase, 1]) < -0.01  # nose down
+    y = rec.truth_pos[:, 1]
+    assert y[window(rec, settle + 3.4, settle + 3.5)].mean() > y[window(rec, settle + 1.9, settle + 2.0)].mean()
+    yaw = rec.truth_euler[:, 2]
+    assert yaw[window(rec, settle + 9.9, settle + 10.0)].mean() > yaw[window(rec, settle + 7.9, settle + 8.0)].mean()
+    print(f"\nall manual: worst tilt {tilt.max():.1f}°")
+
+
+def test_overrides_stop_every_axis_auto_and_holds(tmp_path):
+    settle = 14.0
+    script = [(1.0, channels(sw=(SEMI, SEMI, SEMI, MANUAL))),
+              (1.5, channels(roll=1700, sw=(SEMI, SEMI, SEMI, MANUAL))),
+              (0.5, channels(sw=(SEMI, SEMI, SEMI, MANUAL))),
+              (8.0, None)]  # overrides stop
+    rec, texts = fly_script(tmp_path, script, settle_s=settle)
+    lost = [t for t, s in texts if "RC lost" in s]
+    assert lost, texts
+    assert any("alt auto, yaw auto, roll/y auto, pitch/x auto" in s for t, s in texts if t >= lost[0])
+    w = window(rec, lost[0] + 3.0, lost[0] + 6.0)
+    p = rec.truth_pos[w]
+    assert np.max(np.linalg.norm(p - p.mean(axis=0), axis=1)) < 1.0
+
+
+@pytest.mark.parametrize("kind", ["out_of_range", "flicker"])
+def test_garbage_on_the_rc_channels_never_tilts_beyond_the_limits(tmp_path, kind):
+    rng = np.random.default_rng(5)
+
+    def garbage(k, ch):
+        if kind == "out_of_range":
+            return [int(v) for v in rng.choice([0, 100, 799, 2201, 3000, 65000], size=8)]
+        sw = [AUTO, SEMI, MANUAL][k % 3]  # every switch changes every packet
+        return [1500 + int(rng.integers(-300, 300)), 1500 + int(rng.integers(-300, 300)), 1500, 1500,
+                sw, sw, sw, sw]
+
+    settle = 14.0
+    rec, _ = fly_script(tmp_path, [(8.0, channels())], settle_s=settle, garbage=garbage)
+    w = window(rec, settle, settle + 8.0)
+    tilt = np.degrees(np.abs(rec.truth_euler[w, :2]))
+    h = -rec.truth_pos[w, 2]
+    print(f"\ngarbage ({kind}): worst tilt {tilt.max():.1f}°, lowest {h.min():.1f} m")
+    assert tilt.max() < 20.0 and h.min() > 5.0
