@@ -26,6 +26,16 @@ Saturation, priority roll/pitch > thrust > yaw (rotor bounds [0, f_max],
 Unavailable rotors (a motor-availability mask) are removed and the
 pseudo-inverse recomputed over the rest (cached per mask pattern).
 
+Weak rotors (an *effectiveness* h_i ∈ [0, 1] per rotor, from
+:mod:`autopilot.fault_detection`: a damaged propeller or motor that gives
+h_i times the thrust and drag torque it should at a command): the columns of
+B are scaled, ``B_h = B·diag(h)``, and everything above runs on B_h with
+the pseudo-inverse recomputed per vehicle; ``rotor_thrust_n`` is then the
+thrust each rotor is *asked* for (what a healthy one would give at its
+command, so ``c_i = sqrt(f_i/f_max)`` spins a weak rotor harder), and the
+delivered wrench is ``B_h·f``. A rotor with h_i below ``MIN_EFFECTIVENESS``
+is treated as unavailable.
+
 Commands: ``c_i = sqrt(f_i / (k_i·ω_max²))`` ∈ [0, 1], so ω_i = ω_max·c_i.
 """
 
@@ -54,6 +64,7 @@ _TILT = slice(WRENCH_TX, WRENCH_TY + 1)  # wrench rows (τx, τy)
 _TQ_TILT = slice(WRENCH_TX - WRENCH_TX, WRENCH_TY - WRENCH_TX + 1)  # (τx, τy)
 _TQ_Z = WRENCH_TZ - WRENCH_TX
 
+MIN_EFFECTIVENESS = 0.05  # below this a rotor is treated as stopped (its column would need f → ∞)
 _BISECT_STEPS = 40  # tilt-scale bisection: 2⁻⁴⁰ resolution
 _REL_TOL = 1e-9
 
@@ -143,7 +154,8 @@ class Allocator:
         return rotor_thrust_n @ self.B.T
 
     def allocate(self, thrust_n: np.ndarray, torque_frd_n_m: np.ndarray,
-                 available: np.ndarray | None = None) -> AllocationResult:
+                 available: np.ndarray | None = None,
+                 effectiveness: np.ndarray | None = None) -> AllocationResult:
         """Allocate a wrench.
 
         Parameters
@@ -152,7 +164,17 @@ class Allocator:
         torque_frd_n_m : (N, 3) body torque, N·m.
         available : (N, n) bool, optional
             Motor availability; None = all available.
+        effectiveness : (N, n) float in [0, 1], optional
+            Per-rotor effectiveness h (1 healthy, 0 stopped); None = all 1.
         """
+        if effectiveness is not None:
+            h = np.clip(np.asarray(effectiveness, dtype=float), 0.0, 1.0)
+            usable = h >= MIN_EFFECTIVENESS
+            if available is not None:
+                usable = usable & np.asarray(available, dtype=bool)
+            if np.any(usable & (h < 1.0)):
+                return self._allocate_scaled(thrust_n, torque_frd_n_m, np.where(usable, h, 0.0))
+            available = usable
         n_veh = thrust_n.shape[0]
         if available is None or available.all():
             avail = None
@@ -184,9 +206,26 @@ class Allocator:
         tilt_scale[sel] = tilt_sel
         return self._result(f, thrust_n, torque_frd_n_m, None, None, yaw_scale, tilt_scale)
 
+    def _allocate_scaled(self, thrust_n: np.ndarray, torque_frd_n_m: np.ndarray, h: np.ndarray) -> AllocationResult:
+        """:meth:`allocate` with column-scaled effectiveness ``B·diag(h)``, h (N, n), 0 = unavailable."""
+        n_veh = thrust_n.shape[0]
+        b_h = self.B[None, :, :] * h[:, None, :]  # (N, 4, n)
+        pinv = np.linalg.pinv(b_h)  # (N, n, 4); a zero column gives a zero row
+        avail = h > 0.0
+        f = np.einsum("vik,vk->vi", pinv[..., WRENCH_TX:], torque_frd_n_m) + thrust_n[:, None] * pinv[..., WRENCH_U]
+        fits = np.all(np.abs(f - self._f_half) <= self._f_half, axis=1)
+        yaw_scale, tilt_scale = np.ones(n_veh), np.ones(n_veh)
+        if not fits.all():
+            sel = np.flatnonzero(~fits)
+            f = f.copy()
+            f[sel], yaw_scale[sel], tilt_scale[sel] = self._saturate(
+                thrust_n[sel], torque_frd_n_m[sel], pinv[sel], avail[sel], b_h[sel])
+        return self._result(f * avail, thrust_n, torque_frd_n_m, None, None, yaw_scale, tilt_scale, b_h)
+
     # --- saturation -------------------------------------------------------------
-    def _saturate(self, thrust_n, torque, pinv, avail):
+    def _saturate(self, thrust_n, torque, pinv, avail, b_mat=None):
         """Prioritised solution for vehicles whose pseudo-inverse solution does not fit.
+        ``b_mat`` (M, 4, n): per-vehicle effectiveness (None = ``self.B``).
         Returns f (M, n), yaw_scale (M,), tilt_scale (M,)."""
         n_veh = thrust_n.shape[0]
         fmax = self.f_max_n
@@ -235,10 +274,16 @@ class Allocator:
         # Yaw: margin-weighted least-norm direction, then the largest scale that fits.
         margin = np.minimum(base - lo, hi - base)
         margin = np.where(np.isfinite(margin), margin, 0.0)
-        bm = self.B * margin[:, None, :]  # (M, 4, n) = B·M
-        bmb = bm @ self.B.T + self._yaw_reg_eye
-        lam = np.linalg.solve(bmb, self._e_yaw)  # (M, 4, 1)
-        yaw_dir = margin * (lam[..., 0] @ self.B)  # (M, n): f change per N·m of τz
+        if b_mat is None:
+            bm = self.B * margin[:, None, :]  # (M, 4, n) = B·M
+            bmb = bm @ self.B.T + self._yaw_reg_eye
+            lam = np.linalg.solve(bmb, self._e_yaw)  # (M, 4, 1)
+            yaw_dir = margin * (lam[..., 0] @ self.B)  # (M, n): f change per N·m of τz
+        else:
+            bm = b_mat * margin[:, None, :]
+            bmb = bm @ np.swapaxes(b_mat, 1, 2) + self._yaw_reg_eye
+            lam = np.linalg.solve(bmb, self._e_yaw)
+            yaw_dir = margin * np.einsum("vk,vki->vi", lam[..., 0], b_mat)
         step = yaw_dir * torque[:, _TQ_Z, None]
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             room = np.where(step > 0, (hi - base) / step, np.where(step < 0, (lo - base) / step, np.inf))
@@ -248,12 +293,13 @@ class Allocator:
             f = f * avail
         return f, yaw_scale, tilt_scale
 
-    def _result(self, f, thrust_asked, torque_asked, thrust_del, torque_del, yaw_scale, tilt_scale):
-        """Commands and the unmet record; ``thrust_del`` None: compute the delivered wrench."""
+    def _result(self, f, thrust_asked, torque_asked, thrust_del, torque_del, yaw_scale, tilt_scale, b_mat=None):
+        """Commands and the unmet record; ``thrust_del`` None: compute the delivered wrench
+        (with the per-vehicle effectiveness ``b_mat`` (N, 4, n) when given)."""
         f = np.minimum(np.maximum(f, 0.0), self.f_max_n)
         cmd = np.sqrt(f * self._inv_f_max)
         if thrust_del is None:
-            w = f @ self.B.T
+            w = f @ self.B.T if b_mat is None else np.einsum("vki,vi->vk", b_mat, f)
             thrust_del, torque_del = w[:, WRENCH_U], w[:, WRENCH_TX:]
         elif thrust_del is thrust_asked:
             no = np.zeros(thrust_asked.shape[0], dtype=bool)

@@ -35,6 +35,7 @@ import numpy as np
 
 from autopilot.control import AxisOverrides, Setpoint
 from autopilot.core import CoreOutput
+from autopilot.failsafe import Action, FailsafeInputs, Failsafes
 from autopilot.gcs.interface import (
     AutopilotVersion,
     BatteryState,
@@ -102,6 +103,7 @@ class TickDecision:
     overrides: AxisOverrides | None
     available: np.ndarray | None  # (1, n) bool
     force_loops: np.ndarray | None = None  # (1, 4) bool: semi axes keep their loops closed (rc.ALT, ...)
+    no_position: np.ndarray | None = None  # (1,) bool: no position estimate, x/y loops open
 
 
 class Commander:
@@ -150,6 +152,8 @@ class Commander:
         self.manual = ManualControl()
         self._manual_out: ManualOutput | None = None
         self._last_phase = 0
+        self.failsafes = Failsafes()
+        self._blind = False  # landing without a position estimate: lateral loops open, attitude level
 
     def script_goto(self, pos_ned_m, yaw_rad: float) -> None:
         """Arm as soon as the pre-arm checks pass and fly to ``pos_ned_m`` (``--goto``).
@@ -229,6 +233,7 @@ class Commander:
                 self._set_target(target, yaw)
         self._update_mode()
         mo = self._manual_step()
+        self._failsafe_step()
         flying = self.armed and self._wants_air()
         if flying and self.landed:
             self.landed = False
@@ -239,7 +244,45 @@ class Commander:
         flying = self.armed and not self.landed
         sp = Setpoint(mo.pos_ned_m[None, :].copy(), mo.vel_ned_m_s[None, :].copy(), np.array([mo.yaw_rad]))
         return TickDecision(sp, np.array([flying]), np.array([self.armed]), self._overrides(mo), None,
-                            np.array([[m == AxisMode.SEMI for m in mo.modes]]))
+                            np.array([[m == AxisMode.SEMI for m in mo.modes]]), np.array([self._blind]))
+
+    # --- failsafes (autopilot.failsafe) ----------------------------------------
+    def _failsafe_step(self) -> None:
+        e = self.est
+        p = self._est_pos()
+        home = self._home_ned()
+        x = FailsafeInputs(
+            armed=self.armed, flying=not self.landed, mode=self.mode, now_wall_s=self.now_wall_s,
+            gcs_heartbeat_wall_s=self._gcs_heartbeat_wall_s,
+            offboard_setpoint_wall_s=self._offboard.received_wall_s if self._offboard else -math.inf,
+            position_ok=bool(e is not None and e.position_ok[0] and e.velocity_ok[0]),
+            battery_remaining=self.battery.remaining_pct / 100.0,
+            dist_from_home_m=float(np.hypot(*(p[:2] - home[:2]))), alt_above_home_m=float(home[2] - p[2]))
+        for trig in self.failsafes.update(x, self.params):
+            self.say(trig.text, trig.severity)
+            self._failsafe_action(trig.action)
+
+    def _failsafe_action(self, action: Action) -> None:
+        if action == Action.WARN or not self.armed:
+            return
+        if action == Action.TERMINATE:
+            self.say("Flight terminated: motors off", Severity.EMERGENCY)
+            self._disarm("Disarmed (terminated)")
+            return
+        if action == Action.RETURN and self.home is not None and not self._blind:
+            self._rtl_stage = RtlStage.CLIMB
+            self._hold_here()
+            self._switch(FlightMode.AUTO_RTL)
+            return
+        if action == Action.HOLD and not self._blind:
+            self._hold_here()
+            self._switch(FlightMode.AUTO_LOITER)
+            return
+        # LAND, LAND_BLIND, and any action that needs a position we no longer have
+        if action == Action.LAND_BLIND:
+            self._blind = True
+        self._hold_here()
+        self._switch(FlightMode.AUTO_LAND)
 
     # --- the pilot's axes (autopilot.rc) -----------------------------------------
     _HOLD_MODES = frozenset({FlightMode.AUTO_LOITER, FlightMode.MANUAL, FlightMode.STABILIZED,
@@ -308,12 +351,7 @@ class Commander:
                 self._switch(FlightMode.AUTO_LOITER)
         elif m == FlightMode.OFFBOARD:
             sp = self._offboard
-            if sp is None or self.now_wall_s - sp.received_wall_s > self.params["COM_OF_LOSS_T"]:
-                if self.armed and not self.landed:
-                    self.say("Offboard setpoints lost: holding", Severity.WARNING)
-                    self._hold_here()
-                    self._switch(FlightMode.AUTO_LOITER)
-            else:
+            if self._offboard_fresh():  # when stale, the offboard failsafe acts (autopilot.failsafe)
                 yaw = sp.yaw_rad if math.isfinite(sp.yaw_rad) else self.nav.yaw_rad
                 vel = np.zeros(3) if sp.vel_ned_m_s is None else np.array(sp.vel_ned_m_s, dtype=float)
                 self.nav = _Nav(np.array(sp.pos_ned_m, dtype=float), yaw, vel)
@@ -371,8 +409,9 @@ class Commander:
         """Fly the current mission item; report it reached and move on (PX4's navigator)."""
         if not self.armed or self.origin is None:
             return
-        if self._mission_seq >= len(self._mission):
-            return  # finished: hold at the last target
+        if self._mission_finished or self._mission_seq >= len(self._mission):
+            self._approach_step()  # finished: hold at the last target (each item is reported once)
+            return
         item = self._mission[self._mission_seq]
         if not self._item_active:
             self._begin_item(item)
@@ -411,6 +450,9 @@ class Commander:
             self.cruise_speed_m_s = math.nan if speed == -1 else float(speed)
             return
         if cmd == MavCmd.NAV_RETURN_TO_LAUNCH:
+            return
+        if cmd == MavCmd.NAV_DELAY:  # wait where the vehicle is going (MAVSDK's loiter_time_s)
+            self._goal = (self.nav.pos_ned_m.copy(), self.nav.yaw_rad) if self._goal is None else self._goal
             return
         target = self._item_target(item)
         if cmd == MavCmd.NAV_TAKEOFF:
@@ -470,7 +512,7 @@ class Commander:
         there = bool(np.hypot(*(p[:2] - target[:2])) < radius and abs(p[2] - target[2]) < self.params["NAV_ALT_TOL"])
         if not there:
             return False
-        hold_s = item.param1 if cmd in (MavCmd.NAV_WAYPOINT, MavCmd.NAV_LOITER_TIME) else 0.0
+        hold_s = item.param1 if cmd in (MavCmd.NAV_WAYPOINT, MavCmd.NAV_LOITER_TIME, MavCmd.NAV_DELAY) else 0.0
         if self._item_hold_since_us is None:
             self._item_hold_since_us = self.time_us
         return self.time_us - self._item_hold_since_us >= hold_s * 1e6
@@ -486,7 +528,8 @@ class Commander:
         else:
             z_sp = mo.pos_ned_m[2] if mo is not None else self.nav.pos_ned_m[2]
             wants_down = z_sp > self._est_pos()[2] + 0.3
-        calm = abs(v[2]) < self.params["LNDMC_Z_VEL_MAX"] and np.hypot(v[0], v[1]) < self.params["LNDMC_XY_VEL_MAX"]
+        calm = abs(v[2]) < self.params["LNDMC_Z_VEL_MAX"] and (
+            self._blind or np.hypot(v[0], v[1]) < self.params["LNDMC_XY_VEL_MAX"])  # unaided velocity drifts
         if calm and low_thrust and wants_down:
             if self._land_candidate_since_us is None:
                 self._land_candidate_since_us = self.time_us
@@ -512,6 +555,7 @@ class Commander:
     def _disarm(self, why: str) -> None:
         self.armed = False
         self._landing = False
+        self._blind = False
         self.say(why)
         if self.mode in (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL, FlightMode.AUTO_TAKEOFF):
             self._switch(FlightMode.AUTO_LOITER)
@@ -545,7 +589,8 @@ class Commander:
             omega_frd_rad_s=om, q_ned_frd=q, lat_deg=lat, lon_deg=lon, alt_amsl_m=alt, alt_rel_m=alt_rel,
             home=self.home, gps=self.gps, battery=self.battery, motor_outputs=motors, phase=phase,
             axmode=pack_axmode(self.manual.modes),
-            mission_seq=self._mission_seq, sensors=health,
+            mission_seq=self._mission_seq, mission_finished=self._mission_finished and bool(self._mission),
+            sensors=health,
             throttle_pct=100.0 * self._thrust_n / thrust_max if self.armed else 0.0,
             rc_channels_us=tuple(self.rc.channels_us), prearm_ok=ok and not self.armed,
             origin=None if self.origin is None else HomePosition(self.origin.lat_deg, self.origin.lon_deg,

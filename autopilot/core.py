@@ -9,6 +9,12 @@ A setpoint *jump* larger than the phase tolerances (a new goto, the next
 waypoint) restarts Table I's sequence for that vehicle; a setpoint that
 moves smoothly (a landing descent, a semi-automatic stick, a streamed
 trajectory) does not, so its loops stay closed.
+
+Motor failures (:mod:`autopilot.fault_detection`): each step the detector
+compares the previous step's commands with the wrench the estimate shows;
+the allocator then uses its per-rotor effectiveness, so a weak rotor is
+driven harder and a stopped one is left out (its partner and the other
+pairs take its share). ``CoreOutput.motor_health`` tells the commander.
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ from autopilot.control import (
     Phases,
     Setpoint,
 )
+from autopilot.fault_detection import FD_PARAMS, DetectorConfig, MotorFailureDetector, MotorHealth
 from autopilot.messages import EstimatedState
 from autopilot.params import ParamDef
 from mav6.quat import wrap_pi
@@ -37,7 +44,7 @@ from mav6.vehicle import RotorSpec
 
 CORE_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("MOT_SPIN_ARM", 0.10, 0.0, 0.3, "", "Motor command while armed on the ground (idle spin)"),
-)
+) + FD_PARAMS
 
 
 @dataclass(frozen=True)
@@ -46,6 +53,7 @@ class CoreOutput:
     phase: np.ndarray  # (N,) Table I phase, 0 when not flying
     law: LawOutput
     alloc: AllocationResult
+    motor_health: MotorHealth
 
 
 class FlightCore:
@@ -59,6 +67,9 @@ class FlightCore:
         self._thrust_limited = np.zeros(n, dtype=bool)
         self._thrust_n = np.zeros(n)
         self._thrust_manual = np.zeros(n, dtype=bool)
+        self.detector = MotorFailureDetector(self.allocator, float(params["MDL_OMEGA_MAX"]),
+                                             DetectorConfig.from_params(params), n)
+        self._last_cmd = np.zeros((n, self.allocator.n_rotors))
 
     def configure(self, params: Mapping[str, float]) -> None:
         """Rebuild gains, tolerances and the allocator after a parameter change (in flight too)."""
@@ -66,6 +77,7 @@ class FlightCore:
         self.phases.config = PhaseConfig.from_params(params)
         self.allocator = Allocator.from_params(self.rotors, params)
         self.idle_cmd = float(params["MOT_SPIN_ARM"])
+        self.detector.configure(self.allocator, float(params["MDL_OMEGA_MAX"]), DetectorConfig.from_params(params))
 
     def _bumpless_thrust(self, est: EstimatedState, sp: Setpoint, overrides: AxisOverrides | None) -> None:
         """Where the altitude leaves manual thrust for the law, preset the law's integral so
@@ -94,7 +106,7 @@ class FlightCore:
 
     def step(self, est: EstimatedState, sp: Setpoint, flying: np.ndarray, armed: np.ndarray, dt_s: float,
              overrides: AxisOverrides | None = None, available: np.ndarray | None = None,
-             force_loops: np.ndarray | None = None) -> CoreOutput:
+             force_loops: np.ndarray | None = None, no_position: np.ndarray | None = None) -> CoreOutput:
         """One control step.
 
         Parameters
@@ -104,6 +116,8 @@ class FlightCore:
         available : (N, n) bool, motors the allocator may use (None = all).
         force_loops : (N, 4) bool, axes (altitude, yaw, roll/y, pitch/x) whose loops stay closed
             whatever the phase: the semi-automatic axes, whose coordinate the pilot flies.
+        no_position : (N,) bool, vehicles without a horizontal position estimate: their x/y
+            loops stay open (attitude held level), whatever the phase.
         """
         jumped = self._jumped(sp)
         if jumped.any():
@@ -113,9 +127,15 @@ class FlightCore:
         if force_loops is not None:
             f = force_loops & flying[:, None]
             masks = LoopMasks(masks.alt, masks.yaw | f[:, 1], masks.lateral | f[:, 2:4])
+        if no_position is not None and no_position.any():
+            masks = LoopMasks(masks.alt, masks.yaw, masks.lateral & ~no_position[:, None])
         self._bumpless_thrust(est, sp, overrides)
         out = self.law.update(est, sp, masks, dt_s, thrust_limited=self._thrust_limited, overrides=overrides)
-        alloc = self.allocator.allocate(out.thrust_n, out.torque_frd_n_m, available)
+        if (~armed).any():
+            self.detector.reset(~armed)  # a failure stays latched until disarmed
+        health = self.detector.update(est.time_us, est.q_ned_frd, est.accel_ned_m_s2, est.omega_frd_rad_s,
+                                      self._last_cmd, dt_s, flying)
+        alloc = self.allocator.allocate(out.thrust_n, out.torque_frd_n_m, available, health.effectiveness)
         self._thrust_limited = alloc.thrust_limited
         grounded = ~flying
         if grounded.any():
@@ -125,4 +145,5 @@ class FlightCore:
         cmd = np.where(flying[:, None], alloc.command, np.where(armed[:, None], self.idle_cmd, 0.0))
         if available is not None:
             cmd = cmd * available
-        return CoreOutput(cmd, phase, out, alloc)
+        self._last_cmd = cmd
+        return CoreOutput(cmd, phase, out, alloc, health)

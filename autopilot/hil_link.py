@@ -9,6 +9,7 @@ controller stepping again. Only link code imports pymavlink.
 
 from __future__ import annotations
 
+import math
 import select
 import socket
 from collections import OrderedDict
@@ -26,6 +27,7 @@ ABS_PRESSURE_BIT = 1 << 9
 ARMED_FLAG = 128  # MAV_MODE_FLAG_SAFETY_ARMED
 LOCKSTEP_FLAG = 1  # HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
 MODE_CUSTOM = 1  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+CONTROL_SLOTS = 16  # HIL_ACTUATOR_CONTROLS.controls
 
 
 @dataclass(frozen=True)
@@ -46,7 +48,7 @@ class SimBattery:
     voltage_v: float
     current_a: float
     consumed_mah: float
-    remaining_pct: int
+    remaining_pct: float  # NaN = unknown
     cells: int
 
 
@@ -138,7 +140,7 @@ class SimLink:
                 self._send(stored)
             return None
         vals = (sensor.xacc, sensor.yacc, sensor.zacc, sensor.xgyro, sensor.ygyro, sensor.zgyro)
-        if not all(np.isfinite(vals)):
+        if not all(map(math.isfinite, vals)):
             self.bad_datagrams += 1
             return None
         self.last_time_us = t_us
@@ -169,17 +171,21 @@ class SimLink:
         if battery is not None:
             cells = sum(1 for v in battery.voltages if v != 65535)
             volts = sum(v for v in battery.voltages if v != 65535) * 1e-3
-            batt = SimBattery(voltage_v=volts, current_a=battery.current_battery * 0.01,
-                              consumed_mah=float(battery.current_consumed), remaining_pct=battery.battery_remaining,
-                              cells=cells)
+            # common.xml's "unknown" markers (-1) become NaN, never a number the streams would report.
+            batt = SimBattery(
+                voltage_v=volts if cells else math.nan,
+                current_a=battery.current_battery * 0.01 if battery.current_battery != -1 else math.nan,
+                consumed_mah=float(battery.current_consumed) if battery.current_consumed != -1 else math.nan,
+                remaining_pct=float(battery.battery_remaining) if battery.battery_remaining != -1 else math.nan,
+                cells=cells)
         return SimTick(imu, mag, baro, gps_sample, truth_sample, batt)
 
     def answer(self, time_us: int, motor_cmd: np.ndarray, armed: bool) -> None:
         """Send (and store) the HIL_ACTUATOR_CONTROLS for ``time_us``."""
-        controls = [0.0] * 16
+        controls = [0.0] * CONTROL_SLOTS
         if armed:
-            for i, c in enumerate(motor_cmd[:16]):
-                controls[i] = float(c)
+            values = np.asarray(motor_cmd[:CONTROL_SLOTS], dtype=float).tolist()
+            controls[:len(values)] = values
         mode = MODE_CUSTOM | (ARMED_FLAG if armed else 0)
         buf = self.mav.hil_actuator_controls_encode(time_us, controls, mode, LOCKSTEP_FLAG).pack(self.mav)
         self._answers[time_us] = buf

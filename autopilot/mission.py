@@ -44,6 +44,7 @@ class MavCmd(enum.IntEnum):
     NAV_RETURN_TO_LAUNCH = 20
     NAV_LAND = 21
     NAV_TAKEOFF = 22
+    NAV_DELAY = 93  # MAVSDK's loiter_time_s: wait param1 seconds where the vehicle is
     DO_CHANGE_SPEED = 178
 
 
@@ -161,6 +162,11 @@ def check_item(item: MissionItem) -> MissionIssue | None:
             return MissionIssue(MissionResult.INVALID_PARAM1, f"{label}: climb/descent speed is not supported")
         return None
     if cmd == MavCmd.NAV_RETURN_TO_LAUNCH:
+        return None
+    if cmd == MavCmd.NAV_DELAY:
+        if not _is_number(item.param1) or item.param1 < 0:
+            return MissionIssue(MissionResult.INVALID_PARAM1,
+                                f"{label}: only a delay in seconds (>= 0) is supported, not a time of day")
         return None
 
     # Navigation commands with a position.

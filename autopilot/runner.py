@@ -23,7 +23,7 @@ from autopilot.commander import Commander
 from autopilot.core import FlightCore
 from autopilot.estimation import Estimator, EstimatorConfig
 from autopilot.flight_log import FlightLog
-from autopilot.gcs.interface import BatteryState, GpsRaw
+from autopilot.gcs.interface import BatteryState, GpsRaw, Severity
 from autopilot.hil_link import SimLink, SimTick
 from autopilot.params import ParamRegistry
 from autopilot.truth_estimator import TruthEstimator
@@ -105,7 +105,7 @@ class FlightProcess:
             battery = BatteryState(b.voltage_v, b.current_a, float(b.remaining_pct), b.consumed_mah, b.cells)
         decision = self.commander.on_estimate(est, self._origin(), t_us, now_wall_s, gps, battery)
         out = self.core.step(est, decision.setpoint, decision.flying, decision.armed, dt_s,
-                             decision.overrides, decision.available, decision.force_loops)
+                             decision.overrides, decision.available, decision.force_loops, decision.no_position)
         self.commander.on_output(out)
         self.ticks += 1
         if self.log is not None:
@@ -114,11 +114,21 @@ class FlightProcess:
         return out.motor_cmd[0], self.commander.armed
 
 
+SIM_SILENCE_S = 1.0  # wall-clock silence after which the simulator link counts as lost
+
+
 def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
         should_stop: Callable[[], bool] = lambda: False, idle_s: float = 0.02) -> None:
-    """Serve the simulator and the links until ``should_stop()``."""
+    """Serve the simulator and the links until ``should_stop()``.
+
+    When the SITL falls silent the autopilot says so once (STATUSTEXT) and
+    simply has nothing to command: it never steps without sensor data. It
+    says so again when the ticks come back.
+    """
     sim_fd = sim.fileno()
     fds = [sim_fd] + (links.filenos() if links is not None else [])
+    last_tick_wall = None
+    sim_lost = False
     while not should_stop():
         ready, _, _ = select.select(fds, [], [], idle_s)
         now = time.monotonic()
@@ -126,6 +136,13 @@ def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
             for tick in sim.receive():
                 cmd, armed = process.step(tick, now)
                 sim.answer(tick.imu.time_us, cmd, armed)
+                last_tick_wall = now
+                if sim_lost:
+                    sim_lost = False
+                    process.commander.say("Simulator link regained")
+        if last_tick_wall is not None and not sim_lost and now - last_tick_wall > SIM_SILENCE_S:
+            sim_lost = True
+            process.commander.say("Simulator link lost: no sensor data", Severity.CRITICAL)
         if links is not None:
             links.poll(now)
             links.tick(now)

@@ -131,6 +131,7 @@ class Vehicle:
         self._last_vehicle_hb_s = 0.0
         self._clock_moved_s = time.monotonic()
         self._handlers: list[Callable[[object], None]] = []
+        self.watchdog: Callable[[], None] | None = None  # called on every pump (raises ToolError to stop)
         self._wait_heartbeat(timeout_s)
 
     # --- plumbing -------------------------------------------------------------
@@ -219,6 +220,8 @@ class Vehicle:
     def pump(self, timeout_s: float = 0.05):
         """Receive one message from the vehicle (or None); raises ToolError when the link is lost."""
         m = self._recv(timeout_s)
+        if self.watchdog is not None:
+            self.watchdog()
         now = time.monotonic()
         if now - self._last_vehicle_hb_s > LINK_LOST_S:
             raise ToolError(f"lost the vehicle: no heartbeat on {self.url} for {LINK_LOST_S:g} s")

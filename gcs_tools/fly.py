@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from gcs_tools.connect import LANDED_STATE_NAMES, M, ToolError, Vehicle, open_vehicle
+from gcs_tools.connect import LANDED_STATE_NAMES, M, ToolError, Vehicle, mode_key, open_vehicle
 from gcs_tools.record import Recorder
 from gcs_tools.ui import PHASE_NAMES, LiveLine, say, statustext_printer
 
@@ -96,9 +96,8 @@ def fly_to(vehicle: Vehicle, x: float, y: float, h: float, yaw_deg: float = 0.0,
             elif t == "ATTITUDE":
                 euler = np.array([m.roll, m.pitch, m.yaw])
                 max_tilt = max(max_tilt, math.degrees(max(abs(m.roll), abs(m.pitch))))
-            elif t == "NAMED_VALUE_INT" and m.name == "PHASE" and m.value != phase:
-                phase = m.value
-                say(f"  t = {vehicle.time_s:6.1f} s  phase {PHASE_NAMES.get(phase, phase)}")
+            elif t == "NAMED_VALUE_INT" and m.name == "PHASE":
+                phase = m.value  # the vehicle announces each change in a STATUSTEXT too
             else:
                 continue
             dist = float(np.linalg.norm(pos - target))
@@ -148,6 +147,8 @@ def cmd_goto(args) -> int:
 
 def cmd_simple(args) -> int:
     """mode NAME / arm / disarm / land / rtl."""
+    if args.command == "mode":
+        mode_key(args.name)  # a bad name fails before connecting
     with open_vehicle(args) as v:
         if args.command == "mode":
             v.set_mode(args.name)

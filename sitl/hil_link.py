@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from mav6.geo import GeoOrigin, ned_to_lla
+from mav6.geo import GeoOrigin
 from mav6.mavlink_io import new_codec, parse_datagram
 from mav6.ports import SITL_COMPONENT_ID, SYSTEM_ID
 from mav6.urls import UdpAddress
@@ -39,6 +39,10 @@ ARMED_MODE_FLAG = mavlink.MAV_MODE_FLAG_SAFETY_ARMED  # 128
 # HIL_GPS carries UNIX time: the simulated clock starts at this fixed instant
 # (2026-01-01T00:00:00Z) so that two runs with one seed are bit-identical.
 UNIX_EPOCH_START_US = 1_767_225_600_000_000
+
+# HIL_STATE_QUATERNION's acceleration is in mG of specific force
+STANDARD_GRAVITY_M_S2 = 9.80665
+MILLI_G_M_S2 = 9.80665e-3
 
 
 @dataclass(frozen=True)
@@ -87,6 +91,8 @@ class HilLink:
         self.sock.bind(("0.0.0.0", bind_port))
         self.sock.setblocking(False)
         self.bad_datagrams = 0
+        self._radii_origin: GeoOrigin | None = None
+        self._radii = (0.0, 0.0)
 
     def close(self) -> None:
         self.sock.close()
@@ -94,12 +100,17 @@ class HilLink:
     # --- encode ---------------------------------------------------------------
     def encode_tick(self, frame: SensorFrame, truth: Truth, heartbeat: bool,
                     battery: BatteryReading | None) -> bytes:
-        """The datagram of one tick for vehicle 0 of the frame."""
+        """The datagram of one tick for vehicle 0 of the frame.
+
+        Numbers leave numpy once (``tolist``) and the rest is plain float
+        arithmetic, the same IEEE operations the numpy expressions did, so
+        the bytes are those of the numpy version (tests/unit/test_sensors_speed.py).
+        """
         mav = self.mav
         t = frame.time_us
-        a = frame.imu.accel_frd_m_s2[0]
-        g = frame.imu.gyro_frd_rad_s[0]
-        m = frame.mag_frd_gauss[0]
+        ax, ay, az = frame.imu.accel_frd_m_s2[0].tolist()
+        gx, gy, gz = frame.imu.gyro_frd_rad_s[0].tolist()
+        mx, my, mz = frame.mag_frd_gauss[0].tolist()
         updated = ACCEL_BITS | GYRO_BITS
         if frame.mag_updated:
             updated |= MAG_BITS
@@ -110,13 +121,12 @@ class HilLink:
             out += mav.heartbeat_encode(mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                                         mavlink.MAV_STATE_ACTIVE).pack(mav)
         out += mav.hil_sensor_encode(
-            t, float(a[0]), float(a[1]), float(a[2]), float(g[0]), float(g[1]), float(g[2]),
-            float(m[0]), float(m[1]), float(m[2]), float(frame.pressure_hpa[0]), 0.0,
+            t, ax, ay, az, gx, gy, gz, mx, my, mz, float(frame.pressure_hpa[0]), 0.0,
             float(frame.pressure_alt_m[0]), float(frame.temperature_c[0]), updated, 0,
         ).pack(mav)
         gps = frame.gps
         if gps is not None:
-            vn, ve, vd = (float(v) for v in gps.vel_ned_m_s[0])
+            vn, ve, vd = gps.vel_ned_m_s[0].tolist()
             ground_speed = math.hypot(vn, ve)
             cog = (math.degrees(math.atan2(ve, vn)) % 360.0) * 100 if ground_speed > 0.2 else 65535
             out += mav.hil_gps_encode(
@@ -127,15 +137,20 @@ class HilLink:
                 int(round(ground_speed * 100)), _i16(vn * 100), _i16(ve * 100), _i16(vd * 100),
                 int(cog) % 65536 if cog != 65535 else 65535, gps.satellites, 0, 0,
             ).pack(mav)
-        lat, lon, alt = ned_to_lla(self.origin, truth.pos_ned_m)
-        w = truth.omega_frd_rad_s
-        v = truth.vel_ned_m_s
-        acc_mg = (truth.accel_ned_m_s2 - (0.0, 0.0, 9.80665)) / 9.80665e-3
+        # ned_to_lla of one position, in floats: np.degrees(x) is x·(180/π), as math.degrees
+        north, east, down = truth.pos_ned_m.tolist()
+        r_north, r_east = self._radii_m()
+        lat = self.origin.lat_deg + math.degrees(north / r_north)
+        lon = self.origin.lon_deg + math.degrees(east / r_east)
+        alt = self.origin.alt_m - down
+        wx, wy, wz = truth.omega_frd_rad_s.tolist()
+        vx, vy, vz = truth.vel_ned_m_s.tolist()
+        fx, fy, fz = truth.accel_ned_m_s2.tolist()
         out += mav.hil_state_quaternion_encode(
-            t, [float(c) for c in truth.q_ned_frd], float(w[0]), float(w[1]), float(w[2]),
-            int(round(float(lat) * 1e7)), int(round(float(lon) * 1e7)), int(round(float(alt) * 1000)),
-            _i16(v[0] * 100), _i16(v[1] * 100), _i16(v[2] * 100), 0, 0,
-            _i16(acc_mg[0]), _i16(acc_mg[1]), _i16(acc_mg[2]),
+            t, truth.q_ned_frd.tolist(), wx, wy, wz,
+            int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+            _i16(vx * 100), _i16(vy * 100), _i16(vz * 100), 0, 0,
+            _i16(fx / MILLI_G_M_S2), _i16(fy / MILLI_G_M_S2), _i16((fz - STANDARD_GRAVITY_M_S2) / MILLI_G_M_S2),
         ).pack(mav)
         if battery is not None:
             volts = [65535] * 10
@@ -148,6 +163,12 @@ class HilLink:
                 int(round(battery.remaining * 100)),
             ).pack(mav)
         return bytes(out)
+
+    def _radii_m(self) -> tuple[float, float]:
+        """``origin.radii_m``, computed once per origin (it costs numpy calls every tick otherwise)."""
+        if self._radii_origin is not self.origin:
+            self._radii_origin, self._radii = self.origin, self.origin.radii_m
+        return self._radii
 
     # --- transport --------------------------------------------------------------
     def send(self, datagram: bytes) -> None:
@@ -178,10 +199,10 @@ class HilLink:
             for msg in msgs:
                 if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
                     continue
-                controls = np.array(msg.controls, dtype=float)
-                if not np.all(np.isfinite(controls)):
+                if not all(map(math.isfinite, msg.controls)):
                     self.bad_datagrams += 1
                     continue
+                controls = np.array(msg.controls, dtype=float)
                 out.append(ActuatorCommand(
                     time_us=int(msg.time_usec), motor_cmd=controls,
                     armed=bool(msg.mode & ARMED_MODE_FLAG), lockstep=bool(msg.flags & HIL_ACTUATOR_LOCKSTEP_FLAG),

@@ -198,6 +198,7 @@ class Telemetry:
     phase: int = 0  # active Table I phase: 0 before take-off, 1..4
     axmode: int = 0  # 2 bits an axis: 0-1 altitude, 2-3 yaw, 4-5 roll/y, 6-7 pitch/x; 0 auto 1 semi 2 manual
     mission_seq: int = 0  # current mission item
+    mission_finished: bool = False  # the last item is done (MISSION_CURRENT says COMPLETE)
     sensors: SensorHealth = field(default_factory=SensorHealth)
     throttle_pct: float = 0.0  # collective thrust, 0..100
     rc_channels_us: tuple[int, ...] = (0,) * RC_CHANNEL_COUNT  # 18 values, 0 = none

@@ -122,7 +122,7 @@ class GcsLink:
         self._last_identity: tuple[object, ...] | None = None  # (mode, armed)
         self._last_phase: int | None = None
         self._last_axmode: int | None = None
-        self._last_mission: tuple[int, int] | None = None
+        self._last_mission: tuple[int, int, bool] | None = None
         self._last_offboard_warn_wall_s = -math.inf
         self.handler_errors = 0
         self._dispatch = {
@@ -364,7 +364,7 @@ class GcsLink:
                 if tel.axmode != self._last_axmode:
                     self._send(self.builder.axmode(tel))
             self._last_phase, self._last_axmode = tel.phase, tel.axmode
-        mission_key = (tel.mission_seq, len(self.vehicle.mission_items()))
+        mission_key = (tel.mission_seq, len(self.vehicle.mission_items()), tel.mission_finished)
         if mission_key != self._last_mission:
             self._last_mission = mission_key
             self._send_mission_current(tel)

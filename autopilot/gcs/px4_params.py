@@ -75,8 +75,7 @@ GCS_PX4_PARAMS: tuple[ParamDef, ...] = (
     _i("NAV_DLL_ACT", 0, 0, 3, "", "Action on ground-station link loss: 0 none, 1 hold, 2 return, 3 land"),
     _i("COM_DL_LOSS_T", 10, 5, 300, "s", "Ground-station link (heartbeat) loss timeout"),
     _f("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "s", "Offboard setpoint loss timeout"),
-    _i("COM_OBL_RC_ACT", 5, 0, 7, "",
-       "Action on offboard loss: 0 position, 1 altitude, 2 manual, 3 return, 4 land, 5 hold, 6 terminate, 7 disarm"),
+    _i("COM_OBL_RC_ACT", 5, 3, 5, "", "Action on offboard loss: 3 return, 4 land, 5 hold"),
     # --- take-off, RTL, speeds ------------------------------------------------
     _f("MIS_TAKEOFF_ALT", 2.5, 0.5, 100.0, "m", "Take-off altitude above home (NAV_TAKEOFF without altitude)"),
     _f("RTL_RETURN_ALT", 30.0, 0.0, 150.0, "m", "RTL: climb to at least this altitude above home before returning"),
@@ -90,16 +89,18 @@ GCS_PX4_PARAMS: tuple[ParamDef, ...] = (
     _f("MPC_TKO_SPEED", 1.5, 0.5, 5.0, "m/s", "Climb rate of a take-off"),
     _f("NAV_ACC_RAD", 2.0, 0.05, 200.0, "m", "Default acceptance radius of a mission waypoint"),
     _f("COM_DISARM_LAND", 2.0, -1.0, 20.0, "s", "Disarm this long after landing; -1 = never"),
-    # --- geofence (GF_ACTION 0: no fence is honoured, so MISSION_FENCE is not advertised)
-    _i("GF_ACTION", 0, 0, 0, "", "Geofence breach action: 0 = none (geofences are not implemented)"),
-    _f("GF_MAX_HOR_DIST", 0.0, 0.0, 0.0, "m", "Maximum horizontal distance from home: 0 = no limit"),
-    _f("GF_MAX_VER_DIST", 0.0, 0.0, 0.0, "m", "Maximum altitude above home: 0 = no limit"),
+    # --- geofence: a distance/height limit about home (autopilot.failsafe); fence items are not
+    # honoured, so MISSION_FENCE is not advertised
+    _i("GF_ACTION", 1, 0, 5, "",
+       "Geofence breach action: 0 none, 1 warning, 2 hold, 3 return, 4 terminate (motors off), 5 land"),
+    _f("GF_MAX_HOR_DIST", 0.0, 0.0, 10000.0, "m", "Maximum horizontal distance from home: 0 = no limit"),
+    _f("GF_MAX_VER_DIST", 0.0, 0.0, 10000.0, "m", "Maximum altitude above home: 0 = no limit"),
     # --- battery ----------------------------------------------------------------
     _i("BAT1_SOURCE", 0, 0, 0, "", "Battery 1 measurement source: 0 = power module (the simulated one)"),
-    _i("BAT1_N_CELLS", 3, 1, 12, "", "Battery 1 cells in series"),
+    _i("BAT1_N_CELLS", 4, 1, 12, "", "Battery 1 cells in series (the simulated pack is 4S)"),
     _f("BAT1_CAPACITY", 5000.0, 100.0, 50000.0, "mAh", "Battery 1 capacity"),
-    _f("BAT1_V_CHARGED", 4.05, 3.5, 4.35, "V", "Battery 1 cell voltage when full"),
-    _f("BAT1_V_EMPTY", 3.5, 2.5, 3.9, "V", "Battery 1 cell voltage when empty"),
+    _f("BAT1_V_CHARGED", 4.2, 3.5, 4.35, "V", "Battery 1 cell voltage when full (as the simulated pack)"),
+    _f("BAT1_V_EMPTY", 3.3, 2.5, 3.9, "V", "Battery 1 cell voltage when empty (as the simulated pack)"),
     _f("BAT_LOW_THR", 0.15, 0.12, 0.5, "", "Low battery: remaining fraction that warns"),
     _f("BAT_CRIT_THR", 0.07, 0.05, 0.5, "", "Critical battery: remaining fraction that triggers COM_LOW_BAT_ACT"),
     _f("BAT_EMERGEN_THR", 0.05, 0.03, 0.5, "", "Emergency battery: remaining fraction that lands at once"),

@@ -322,7 +322,7 @@ class MessageBuilder:
         in_mission = t.mode == FlightMode.AUTO_MISSION
         if total == 0:
             state = M.MISSION_STATE_NO_MISSION
-        elif seq >= total:
+        elif seq >= total or t.mission_finished:
             state = M.MISSION_STATE_COMPLETE
         elif in_mission and t.armed:
             state = M.MISSION_STATE_ACTIVE

@@ -9,6 +9,7 @@ depends on wall-clock timing.
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from dataclasses import dataclass
@@ -33,13 +34,14 @@ POSITION_AND_YAW_MASK = 0b0000_1001_1111_1000  # use x, y, z and yaw of SET_POSI
 
 class Stack:
     def __init__(self, tmp_path: Path, sitl_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = (),
-                 params: dict[str, float] | None = None, duration_s: float = 80.0, connect: bool = True) -> None:
+                 params: dict[str, float] | None = None, duration_s: float = 80.0, connect: bool = True,
+                 params_file: Path | None = None, speed: str = "max") -> None:
         self.tmp = tmp_path
         self.instance = free_instance()
         self.ports = Ports(self.instance)
         self.truth_log = tmp_path / f"truth{self.instance}.csv"
         self.ap_log = tmp_path / f"autopilot{self.instance}.csv"
-        self.params_file = tmp_path / f"params{self.instance}.txt"
+        self.params_file = params_file or tmp_path / f"params{self.instance}.txt"
         if params:
             self.params_file.write_text("".join(f"{k} {v}\n" for k, v in params.items()))
         self.autopilot = start("autopilot", "-i", str(self.instance), "--log", str(self.ap_log),
@@ -48,9 +50,11 @@ class Stack:
         if connect:
             self.master = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.ports.gcs_remote}",
                                                      source_system=255, source_component=190)
-        self.sitl = start("sitl", "-i", str(self.instance), "--speed", "max", "--duration", str(duration_s),
+        self.sitl = start("sitl", "-i", str(self.instance), "--speed", speed, "--duration", str(duration_s),
                           "--log", str(self.truth_log), *sitl_args)
         self.last = {}
+        self.record: set[str] = set()  # message types pump() keeps in self.records, in arrival order
+        self.records: list = []
 
     def close(self) -> tuple[str, str]:
         _, sitl_err = stop(self.sitl)
@@ -65,7 +69,12 @@ class Stack:
         m = self.master.recv_match(blocking=True, timeout=timeout_s)
         if m is not None and m.get_srcSystem() == 1:
             self.last[m.get_type()] = m
+            if m.get_type() in self.record:
+                self.records.append(m)
         return m
+
+    def recorded(self, type_: str) -> list:
+        return [m for m in self.records if m.get_type() == type_]
 
     def wait(self, type_: str, cond=lambda m: True, timeout_s: float = 20.0, each=None):
         deadline = time.monotonic() + timeout_s
@@ -119,11 +128,97 @@ class Stack:
             self.pump()
         return origin
 
+    # --- PX4-style client helpers (shared by the ground-station tests) ------------------
+    def wait_mode(self, name: str, armed: bool | None = None, timeout_s: float = 20.0, each=None):
+        """The next HEARTBEAT whose mode pymavlink names ``name`` (and armed state, if given)."""
+        def ok(m) -> bool:
+            if m.get_srcComponent() != 1 or mavutil.mode_string_v10(m) != name:
+                return False
+            return armed is None or bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED) == armed
+        return self.wait("HEARTBEAT", ok, timeout_s, each)
+
+    def arm_when_ready(self, each=None, timeout_s: float = 60.0) -> None:
+        """Arm, retried once a SYS_STATUS (a simulated second) until the pre-arm checks pass."""
+        deadline = time.monotonic() + timeout_s
+        while self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, each=each) != M.MAV_RESULT_ACCEPTED:
+            assert time.monotonic() < deadline, "the vehicle never became ready to arm"
+            self.wait("SYS_STATUS", each=each)
+
+    def set_param(self, name: str, value: float, timeout_s: float = 5.0) -> float:
+        """PARAM_SET (float) and the echoed PARAM_VALUE's value."""
+        self.master.mav.param_set_send(1, 1, name.encode(), float(value), M.MAV_PARAM_TYPE_REAL32)
+        return self.wait("PARAM_VALUE", lambda m: m.param_id == name, timeout_s).param_value
+
+    def upload_mission(self, items: list[tuple], timeout_s: float = 10.0):
+        """Upload ``items`` (MISSION_ITEM_INT fields after seq: frame, command, current, autocontinue,
+        p1..p4, x, y, z) as QGroundControl does; returns the final MISSION_ACK."""
+        self.master.mav.mission_count_send(1, 1, len(items), M.MAV_MISSION_TYPE_MISSION)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            m = self.pump()
+            if m is None:
+                continue
+            if m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST") and m.mission_type == 0:
+                self.master.mav.mission_item_int_send(1, 1, m.seq, *items[m.seq], M.MAV_MISSION_TYPE_MISSION)
+            elif m.get_type() == "MISSION_ACK" and m.mission_type == 0:
+                return m
+        raise AssertionError("mission upload: no MISSION_ACK")
+
+    def download_mission(self, mission_type: int = M.MAV_MISSION_TYPE_MISSION, timeout_s: float = 5.0) -> list:
+        """MISSION_REQUEST_LIST → COUNT → each MISSION_REQUEST_INT → MISSION_ACK (QGC's download)."""
+        self.master.mav.mission_request_list_send(1, 1, mission_type)
+        count = self.wait("MISSION_COUNT", lambda m: m.mission_type == mission_type, timeout_s).count
+        items = []
+        for seq in range(count):
+            self.master.mav.mission_request_int_send(1, 1, seq, mission_type)
+            items.append(self.wait("MISSION_ITEM_INT", lambda m, s=seq: m.seq == s and m.mission_type == mission_type,
+                                   timeout_s))
+        self.master.mav.mission_ack_send(1, 1, M.MAV_MISSION_ACCEPTED, mission_type)
+        return items
+
+    def home(self, timeout_s: float = 30.0) -> GeoOrigin:
+        m = self.wait("HOME_POSITION", timeout_s=timeout_s)
+        return GeoOrigin(m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
+
+    def drive(self, step=None, heartbeat_until_s: float = float("inf")) -> list[tuple[float, str]]:
+        """Pump messages until the SITL's run ends, calling ``step(t_sim_s)`` each time round;
+        send a GCS HEARTBEAT every wall second while simulated time < ``heartbeat_until_s``.
+        Returns the STATUSTEXTs with the simulated time they arrived."""
+        texts: list[tuple[float, str]] = []
+        t_sim, next_hb = 0.0, 0.0
+        while self.sitl.poll() is None:
+            now = time.monotonic()
+            if t_sim < heartbeat_until_s and now >= next_hb:
+                self.master.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                next_hb = now + 1.0
+            m = self.pump(0.02)
+            if m is not None:
+                if hasattr(m, "time_boot_ms"):
+                    t_sim = max(t_sim, m.time_boot_ms * 1e-3)
+                if m.get_type() == "STATUSTEXT":
+                    texts.append((t_sim, m.text))
+            if step is not None:
+                step(t_sim)
+        return texts
+
     def origin(self, each=None) -> GeoOrigin:
         self.master.mav.command_long_send(1, 1, M.MAV_CMD_REQUEST_MESSAGE, 0,
                                           M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, 0, 0, 0, 0, 0, 0)
         m = self.wait("GPS_GLOBAL_ORIGIN", each=each)
         return GeoOrigin(m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
+
+
+def waypoint(home: GeoOrigin, north_m: float, east_m: float, alt_rel_m: float, command: int = M.MAV_CMD_NAV_WAYPOINT,
+             p1: float = 0.0, p2: float = 0.0, p3: float = 0.0, p4: float = math.nan) -> tuple:
+    """A MISSION_ITEM_INT (fields after seq) at a point of home's NED frame, altitude above home."""
+    lat, lon, _ = ned_to_lla(home, np.array([north_m, east_m, 0.0]))
+    return (M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, command, 0, 1, p1, p2, p3, p4,
+            int(round(float(lat) * 1e7)), int(round(float(lon) * 1e7)), alt_rel_m)
+
+
+def do_item(command: int, p1: float = 0.0, p2: float = 0.0, p3: float = 0.0, p4: float = 0.0) -> tuple:
+    """A MISSION_ITEM_INT without a position (DO_CHANGE_SPEED, NAV_DELAY, RTL)."""
+    return (M.MAV_FRAME_MISSION, command, 0, 1, p1, p2, p3, p4, 0, 0, 0.0)
 
 
 @dataclass
@@ -175,4 +270,4 @@ class FlightRecord:
         return None if ok.size == 0 else float(self.t_s[i0 + ok[0]] - self.t_s[i0])
 
 
-__all__ = ["Stack", "FlightRecord"]
+__all__ = ["Stack", "FlightRecord", "waypoint", "do_item"]

@@ -49,7 +49,9 @@ def test_px4_params_declared_and_honest():
     assert reg["COM_RC_IN_MODE"] == 1  # no receiver: QGC does not ask for a radio calibration
     assert reg["MAV_TYPE"] == M.MAV_TYPE_HEXAROTOR
     assert reg["SYS_FAILURE_EN"] == 0  # failure injection off unless asked for
-    assert reg["GF_ACTION"] == 0  # no geofence honoured, and none advertised
+    # the distance/height fence is honoured (autopilot.failsafe) but off until a limit is set;
+    # fence *items* are not, so MISSION_FENCE is not advertised
+    assert reg["GF_MAX_HOR_DIST"] == 0 and reg["GF_MAX_VER_DIST"] == 0
 
 
 def test_param_request_list_every_index_once(h):

@@ -211,3 +211,94 @@ def test_battery_kernel_matches_numpy_when_flat_and_empty():
     for got, want in ((fast.current_a, ref.current_a), (fast.consumed_mah, ref.consumed_mah),
                       (fast.voltage_v, ref.voltage_v)):
         assert got.tobytes() == want.tobytes()
+
+
+def reference_encode_tick(link, frame: SensorFrame, truth, heartbeat: bool, battery) -> bytes:
+    """``HilLink.encode_tick`` before it left numpy (numpy scalars, ``ned_to_lla``)."""
+    import math
+
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from sitl import hil_link as h
+
+    mav = link.mav
+    t = frame.time_us
+    a = frame.imu.accel_frd_m_s2[0]
+    g = frame.imu.gyro_frd_rad_s[0]
+    m = frame.mag_frd_gauss[0]
+    updated = h.ACCEL_BITS | h.GYRO_BITS
+    if frame.mag_updated:
+        updated |= h.MAG_BITS
+    if frame.baro_updated:
+        updated |= h.ABS_PRESSURE_BIT | h.PRESSURE_ALT_BIT | h.TEMPERATURE_BIT
+    out = bytearray()
+    if heartbeat:
+        out += mav.heartbeat_encode(mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                    mavlink.MAV_STATE_ACTIVE).pack(mav)
+    out += mav.hil_sensor_encode(
+        t, float(a[0]), float(a[1]), float(a[2]), float(g[0]), float(g[1]), float(g[2]),
+        float(m[0]), float(m[1]), float(m[2]), float(frame.pressure_hpa[0]), 0.0,
+        float(frame.pressure_alt_m[0]), float(frame.temperature_c[0]), updated, 0,
+    ).pack(mav)
+    gps = frame.gps
+    if gps is not None:
+        vn, ve, vd = (float(v) for v in gps.vel_ned_m_s[0])
+        ground_speed = math.hypot(vn, ve)
+        cog = (math.degrees(math.atan2(ve, vn)) % 360.0) * 100 if ground_speed > 0.2 else 65535
+        out += mav.hil_gps_encode(
+            h.UNIX_EPOCH_START_US + t, gps.fix_type,
+            int(round(float(gps.lat_deg[0]) * 1e7)), int(round(float(gps.lon_deg[0]) * 1e7)),
+            int(round(float(gps.alt_amsl_m[0]) * 1000)),
+            int(round(gps.eph_m * 100)), int(round(gps.epv_m * 100)),
+            int(round(ground_speed * 100)), h._i16(vn * 100), h._i16(ve * 100), h._i16(vd * 100),
+            int(cog) % 65536 if cog != 65535 else 65535, gps.satellites, 0, 0,
+        ).pack(mav)
+    lat, lon, alt = ned_to_lla(link.origin, truth.pos_ned_m)
+    w = truth.omega_frd_rad_s
+    v = truth.vel_ned_m_s
+    acc_mg = (truth.accel_ned_m_s2 - (0.0, 0.0, 9.80665)) / 9.80665e-3
+    out += mav.hil_state_quaternion_encode(
+        t, [float(c) for c in truth.q_ned_frd], float(w[0]), float(w[1]), float(w[2]),
+        int(round(float(lat) * 1e7)), int(round(float(lon) * 1e7)), int(round(float(alt) * 1000)),
+        h._i16(v[0] * 100), h._i16(v[1] * 100), h._i16(v[2] * 100), 0, 0,
+        h._i16(acc_mg[0]), h._i16(acc_mg[1]), h._i16(acc_mg[2]),
+    ).pack(mav)
+    if battery is not None:
+        volts = [65535] * 10
+        cell_mv = int(min(65534, battery.voltage_v * 1000 / max(battery.cells, 1)))
+        for i in range(min(battery.cells, 10)):
+            volts[i] = cell_mv
+        out += mav.battery_status_encode(
+            0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767, volts,
+            int(min(32767, battery.current_a * 100)), int(battery.consumed_mah), -1,
+            int(round(battery.remaining * 100)),
+        ).pack(mav)
+    return bytes(out)
+
+
+def test_tick_datagrams_are_byte_identical_to_the_numpy_encoder():
+    from mav6.geo import GeoOrigin
+    from mav6.urls import UdpAddress
+    from sitl.hil_link import BatteryReading, HilLink, Truth
+
+    sim = tumbling_sim(1, seed=11)
+    home = sim.vehicle.home
+    origin = GeoOrigin(home.lat_deg, home.lon_deg, home.alt_amsl_m)
+    fast = HilLink(UdpAddress("out", "127.0.0.1", 9), origin)
+    ref = HilLink(UdpAddress("out", "127.0.0.1", 9), origin)
+    cmd_rng = np.random.default_rng(13)
+    try:
+        for k in range(int(SECONDS * RATE_HZ)):
+            frame = sim.sense()
+            truth = Truth(sim.pos_ned_m[0], sim.vel_ned_m_s[0], sim.q_ned_frd[0], sim.omega_frd_rad_s[0],
+                          sim.accel_ned_m_s2[0])
+            b = sim.battery
+            battery = BatteryReading(float(b.voltage_v[0]), float(b.current_a[0]), float(b.consumed_mah[0]),
+                                     float(b.remaining[0]), sim.vehicle.battery.cells)
+            heartbeat = k % int(RATE_HZ) == 0
+            assert (fast.encode_tick(frame, truth, heartbeat, battery)
+                    == reference_encode_tick(ref, frame, truth, heartbeat, battery)), f"tick {k}"
+            sim.advance(random_commands(cmd_rng, 1, sim.model.n_rotors))
+    finally:
+        fast.close()
+        ref.close()

@@ -1,0 +1,126 @@
+"""Failsafes: which condition fired and what to do, PX4's parameters and semantics.
+
+Pure: the commander fills a :class:`FailsafeInputs` each tick and applies the
+:class:`Trigger` s that come back (a STATUSTEXT and an action). Each
+condition fires once when it starts and re-arms when it clears, so an
+action is never re-issued every tick, and a pilot can take over afterwards.
+
+- ground-station link lost (no GCS HEARTBEAT for COM_DL_LOSS_T): NAV_DLL_ACT
+  0 none, 1 hold, 2 return, 3 land;
+- offboard setpoints lost (in OFFBOARD, for COM_OF_LOSS_T): COM_OBL_RC_ACT
+  3 return, 4 land, 5 hold;
+- RC overrides lost (COM_RC_LOSS_T): semi/manual axes back to auto and hold
+  (NAV_RCL_ACT 1; handled in the commander with the sticks);
+- position estimate lost (GPS): hold attitude and altitude, land;
+- battery below BAT_LOW_THR: warn; below BAT_CRIT_THR: COM_LOW_BAT_ACT 2 land,
+  3 return; below BAT_EMERGEN_THR: land (for 2 and 3);
+- geofence, GF_MAX_HOR_DIST / GF_MAX_VER_DIST from home (0 = no limit):
+  GF_ACTION 1 warn, 2 hold, 3 return, 4 terminate (motors off), 5 land.
+
+Link timeouts count wall-clock time (a ground station's packets arrive on
+the wall clock); the others act on the simulated state.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+from autopilot.gcs.interface import FlightMode, Severity
+
+
+class Action(enum.Enum):
+    WARN = "warn"
+    HOLD = "hold"
+    RETURN = "return"
+    LAND = "land"
+    LAND_BLIND = "land without position"  # GPS lost: level attitude, hold altitude rate, descend
+    TERMINATE = "terminate"
+
+
+@dataclass(frozen=True)
+class FailsafeInputs:
+    armed: bool
+    flying: bool
+    mode: FlightMode
+    now_wall_s: float
+    gcs_heartbeat_wall_s: float  # -inf when never heard
+    offboard_setpoint_wall_s: float  # -inf when never received
+    position_ok: bool
+    battery_remaining: float  # [0, 1], NaN unknown
+    dist_from_home_m: float
+    alt_above_home_m: float
+
+
+@dataclass(frozen=True)
+class Trigger:
+    name: str
+    action: Action
+    text: str
+    severity: Severity = Severity.CRITICAL
+
+
+_DLL_ACTIONS = {1: Action.HOLD, 2: Action.RETURN, 3: Action.LAND}
+_OBL_ACTIONS = {3: Action.RETURN, 4: Action.LAND, 5: Action.HOLD}
+_GF_ACTIONS = {1: Action.WARN, 2: Action.HOLD, 3: Action.RETURN, 4: Action.TERMINATE, 5: Action.LAND}
+
+
+class Failsafes:
+    def __init__(self) -> None:
+        self._active: set[str] = set()
+
+    def _edge(self, name: str, condition: bool) -> bool:
+        """True once when ``condition`` starts holding; re-armed when it stops."""
+        if not condition:
+            self._active.discard(name)
+            return False
+        if name in self._active:
+            return False
+        self._active.add(name)
+        return True
+
+    def active(self, name: str) -> bool:
+        return name in self._active
+
+    def update(self, x: FailsafeInputs, p) -> list[Trigger]:
+        """Conditions that started this tick (``p``: the parameter registry)."""
+        out: list[Trigger] = []
+        airborne = x.armed and x.flying
+
+        dll = p["NAV_DLL_ACT"]
+        lost = airborne and math.isfinite(x.gcs_heartbeat_wall_s) \
+            and x.now_wall_s - x.gcs_heartbeat_wall_s > p["COM_DL_LOSS_T"]
+        if self._edge("gcs", lost) and dll in _DLL_ACTIONS:
+            out.append(Trigger("gcs", _DLL_ACTIONS[int(dll)], "Failsafe: ground station link lost"))
+
+        of_lost = airborne and x.mode == FlightMode.OFFBOARD \
+            and x.now_wall_s - x.offboard_setpoint_wall_s > p["COM_OF_LOSS_T"]
+        if self._edge("offboard", of_lost):
+            out.append(Trigger("offboard", _OBL_ACTIONS.get(int(p["COM_OBL_RC_ACT"]), Action.HOLD),
+                               "Failsafe: offboard setpoints lost"))
+
+        if self._edge("position", airborne and not x.position_ok):
+            out.append(Trigger("position", Action.LAND_BLIND, "Failsafe: position lost, landing"))
+
+        r = x.battery_remaining
+        if math.isfinite(r) and x.armed:
+            act = int(p["COM_LOW_BAT_ACT"])
+            if self._edge("bat_low", r < p["BAT_LOW_THR"]):
+                out.append(Trigger("bat_low", Action.WARN, f"Low battery: {100 * r:.0f}% left", Severity.WARNING))
+            if self._edge("bat_crit", r < p["BAT_CRIT_THR"]):
+                action = {2: Action.LAND, 3: Action.RETURN}.get(act, Action.WARN)
+                out.append(Trigger("bat_crit", action if airborne else Action.WARN,
+                                   f"Critical battery: {100 * r:.0f}% left"))
+            if self._edge("bat_emerg", r < p["BAT_EMERGEN_THR"]):
+                action = Action.LAND if act in (2, 3) else Action.WARN
+                out.append(Trigger("bat_emerg", action if airborne else Action.WARN,
+                                   f"Emergency battery: {100 * r:.0f}% left", Severity.EMERGENCY))
+
+        gf = int(p["GF_ACTION"])
+        h_max, v_max = p["GF_MAX_HOR_DIST"], p["GF_MAX_VER_DIST"]
+        breach = airborne and gf != 0 and ((h_max > 0 and x.dist_from_home_m > h_max)
+                                           or (v_max > 0 and x.alt_above_home_m > v_max))
+        if self._edge("geofence", breach) and gf in _GF_ACTIONS:
+            out.append(Trigger("geofence", _GF_ACTIONS[gf], "Geofence breached"))
+        return out

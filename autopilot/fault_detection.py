@@ -1,0 +1,218 @@
+"""Motor failure detection from the wrench residual (pure math, vectorised over N).
+
+Why a model-based residual and not ESC telemetry
+------------------------------------------------
+An ESC reports rpm: it sees a motor that stopped, but not a propeller that
+lost half its blade while spinning at the commanded speed. Both faults must
+be caught (a 50 % loss on one rotor of this Y6 is a 0.39 N·m roll/pitch
+offset, six times the torque the paper's nested law may command, so the
+vehicle is lost unless the allocator learns it), so the detector compares
+what the allocator *asked* the rotors for with what the body *did*:
+
+- predicted wrench: the motor commands through a first-order model of the
+  motor lag (``MDL_MOT_TAU``), thrust ``k·ω²`` and the effectiveness matrix
+  B of the allocator, ``W_pred = B·f``, averaged over the tick;
+- measured wrench: ``u = -m·a_z`` (body specific force from the estimate)
+  and ``τ = I·ω̇ + ω × I·ω``, ω̇ by the backward difference of the
+  bias-corrected gyro rate over the tick (so both sides describe the same
+  interval);
+- residual ``r = W_pred − W_meas``, rows weighted by their noise
+  (``SIGMA_*``), low-passed (``FD_ACT_TAU``) together with the regressors.
+
+A rotor i that gives only ``h_i = 1 − d_i`` of its thrust (and drag torque,
+both scale with ω²·propeller) leaves ``r = d_i·G_i`` with ``G_i = B[:, i]·f_i``.
+Coaxial partners share u, τx, τy and differ in the sign of their yaw
+torque, so the four rows isolate the pair (τx, τy) and the rotor within it
+(τz). Under the single-fault hypothesis the filtered least-squares estimate
+per rotor is ``d̂_i = S_gr,i / S_gg,i`` (exponentially forgotten sums of
+``G_i·r`` and ``|G_i|²``), and the hypothesis that explains the residual best
+(smallest remaining ``S_rr − S_gr,i²/S_gg,i``) names the rotor. A rotor is
+declared failed when its d̂ exceeds ``FD_ACT_THR``, its hypothesis explains
+at least ``FIT_MIN`` of the residual energy, and both hold for
+``FD_ACT_TIME``. From then on its effectiveness ``h = 1 − d̂`` keeps being
+estimated against the *nominal* prediction (so reallocation does not bias
+it) and drives the allocator; below ``allocation.MIN_EFFECTIVENESS`` the
+rotor is latched stopped. One failed rotor per flight is handled (the
+single-fault hypothesis); the latch clears on disarm.
+
+The detector runs only while flying with at least ``ACTIVE_THRUST_FRAC`` of
+the hover thrust asked: on the ground the contact forces would be read as
+a fault.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from autopilot.allocation import MIN_EFFECTIVENESS, N_WRENCH, Allocator
+from autopilot.params import ParamDef
+from mav6.quat import quat_to_dcm
+
+G_M_S2 = 9.80665
+
+FD_PARAMS: tuple[ParamDef, ...] = (
+    ParamDef("FD_ACT_EN", 1, 0, 1, "", "Detect motor failures from the wrench residual (1) or not (0)", "int"),
+    ParamDef("FD_ACT_THR", 0.3, 0.05, 0.95, "", "Fraction of a rotor's thrust lost at which it is declared failed"),
+    ParamDef("FD_ACT_TIME", 0.012, 0.0, 2.0, "s", "A motor loss must persist this long to be declared"),
+    ParamDef("FD_ACT_TAU", 0.02, 0.004, 1.0, "s", "Time constant of the residual filter and least-squares memory"),
+    ParamDef("MDL_MOT_TAU", 0.03, 0.0, 1.0, "s", "Motor time constant the failure detector assumes"),
+)
+
+# Noise of each measured wrench row, used as weights (1/σ): the specific force is the
+# least trusted (airframe drag, a mass error and ground effect all show in it).
+SIGMA_THRUST_N = 0.5
+SIGMA_TORQUE_N_M = 0.01
+FIT_MIN = 0.8  # share of the residual energy the named rotor must explain
+ACTIVE_THRUST_FRAC = 0.5  # of m·g: the detector runs only above this thrust
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    enabled: bool
+    loss_threshold: float
+    persist_s: float
+    tau_s: float
+    motor_tau_s: float
+    mass_kg: float
+    inertia_kg_m2: np.ndarray  # (3,) diagonal, body FRD
+
+    @staticmethod
+    def from_params(p: Mapping[str, float]) -> DetectorConfig:
+        return DetectorConfig(bool(p["FD_ACT_EN"]), float(p["FD_ACT_THR"]), float(p["FD_ACT_TIME"]),
+                              float(p["FD_ACT_TAU"]), float(p["MDL_MOT_TAU"]), float(p["MDL_MASS"]),
+                              np.array([p["MDL_IXX"], p["MDL_IYY"], p["MDL_IZZ"]], dtype=float))
+
+
+@dataclass(frozen=True)
+class MotorHealth:
+    """What the detector believes about each rotor after one step."""
+
+    effectiveness: np.ndarray  # (N, n) h in [0, 1] for the allocator (1 healthy, 0 stopped)
+    failed: np.ndarray  # (N, n) bool, latched
+    newly_failed: np.ndarray  # (N, n) bool, declared at this step
+    loss_estimate: np.ndarray  # (N, n) filtered least-squares d̂ per rotor (single-fault hypothesis)
+
+    @staticmethod
+    def healthy(n_veh: int, n_rotors: int) -> MotorHealth:
+        no = np.zeros((n_veh, n_rotors), dtype=bool)
+        return MotorHealth(np.ones((n_veh, n_rotors)), no, no, np.zeros((n_veh, n_rotors)))
+
+
+class MotorFailureDetector:
+    """Residual-based detection and effectiveness estimation for N vehicles (module docstring)."""
+
+    def __init__(self, allocator: Allocator, omega_max_rad_s: float, config: DetectorConfig, n: int) -> None:
+        self.n, self.n_rotors = n, allocator.n_rotors
+        self.weights = np.array([1.0 / SIGMA_THRUST_N] + [1.0 / SIGMA_TORQUE_N_M] * (N_WRENCH - 1))
+        self.configure(allocator, omega_max_rad_s, config)
+        self.reset(np.ones(n, dtype=bool))
+
+    def configure(self, allocator: Allocator, omega_max_rad_s: float, config: DetectorConfig) -> None:
+        """New model constants (parameters changed); the state is kept."""
+        self.B = allocator.B
+        self.f_max_n = allocator.f_max_n  # k_i·ω_max², so f_i = f_max_i·(ω_i/ω_max)²
+        self.omega_max = float(omega_max_rad_s)
+        self.config = config
+
+    def reset(self, mask: np.ndarray) -> None:
+        """Forget everything (filters and latched failures) for the vehicles in ``mask``."""
+        n, r = self.n, self.n_rotors
+        if not hasattr(self, "_rotor_w"):
+            self._rotor_w = np.zeros((n, r))  # modelled rotor speed, rad/s
+            self._prev_w2 = np.zeros((n, r))  # (ω/ω_max)² of the modelled rotors at the previous step
+            self._prev_omega = np.zeros((n, 3))
+            self._prev_fz = np.zeros(n)
+            self._primed = np.zeros(n, dtype=bool)
+            self._r = np.zeros((n, N_WRENCH))
+            self._g = np.zeros((n, N_WRENCH, r))
+            self._s_gr = np.zeros((n, r))
+            self._s_gg = np.zeros((n, r))
+            self._s_rr = np.zeros(n)
+            self._since_us = np.full(n, -1, dtype=np.int64)
+            self._cand = np.full(n, -1)
+            self.failed = np.zeros((n, r), dtype=bool)
+            self.h = np.ones((n, r))
+        m = np.asarray(mask, dtype=bool)
+        self._primed[m] = False
+        self._r[m] = 0.0
+        self._g[m] = 0.0
+        self._s_gr[m] = 0.0
+        self._s_gg[m] = 0.0
+        self._s_rr[m] = 0.0
+        self._since_us[m] = -1
+        self._cand[m] = -1
+        self.failed[m] = False
+        self.h[m] = 1.0
+
+    def update(self, time_us: int, q_ned_frd: np.ndarray, accel_ned_m_s2: np.ndarray, omega_frd_rad_s: np.ndarray,
+               last_cmd: np.ndarray, dt_s: float, active: np.ndarray) -> MotorHealth:
+        """One step.
+
+        Parameters
+        ----------
+        q_ned_frd, accel_ned_m_s2, omega_frd_rad_s : (N, 4), (N, 3), (N, 3) the estimate at this tick
+            (kinematic acceleration, gravity removed; bias-corrected body rate).
+        last_cmd : (N, n) motor commands in [0, 1] sent at the previous tick (they acted until now).
+        active : (N,) bool, vehicles that are flying (the detector holds its filters elsewhere).
+        """
+        c = self.config
+        # Motor lag model: exact discretisation of ω̇ = (ω_max·c − ω)/τ over the tick.
+        a_m = 1.0 if c.motor_tau_s <= 0 else 1.0 - np.exp(-dt_s / c.motor_tau_s)
+        self._rotor_w += a_m * (self.omega_max * np.clip(last_cmd, 0.0, 1.0) - self._rotor_w)
+        w2 = (self._rotor_w / self.omega_max) ** 2
+        f_mid = 0.5 * (w2 + self._prev_w2) * self.f_max_n  # (N, n) rotor thrusts over the tick, N
+        self._prev_w2 = w2
+        # Measured wrench over the tick.
+        r_ned_frd = quat_to_dcm(q_ned_frd)
+        spec_frd = np.einsum("vji,vj->vi", r_ned_frd, accel_ned_m_s2 - np.array([0.0, 0.0, G_M_S2]))
+        fz = spec_frd[:, 2]
+        inertia = c.inertia_kg_m2
+        omega = omega_frd_rad_s
+        omega_mid = 0.5 * (omega + self._prev_omega)
+        tau_meas = inertia * (omega - self._prev_omega) / max(dt_s, 1e-6) \
+            + np.cross(omega_mid, inertia * omega_mid)
+        u_meas = -c.mass_kg * 0.5 * (fz + self._prev_fz)
+        self._prev_omega, self._prev_fz = omega.copy(), fz.copy()
+        g = self.B[None, :, :] * f_mid[:, None, :] * self.weights[None, :, None]  # (N, 4, n) per-rotor columns
+        pred = np.sum(g, axis=2)
+        meas = np.concatenate((u_meas[:, None], tau_meas), axis=1) * self.weights
+        r = pred - meas
+        run = np.asarray(active, dtype=bool) & self._primed & c.enabled \
+            & (np.sum(f_mid, axis=1) > ACTIVE_THRUST_FRAC * c.mass_kg * G_M_S2)
+        self._primed |= np.asarray(active, dtype=bool)
+        a = 1.0 - np.exp(-dt_s / c.tau_s)
+        sel = run[:, None]
+        self._r = np.where(sel, self._r + a * (r - self._r), self._r)
+        self._g = np.where(sel[:, :, None], self._g + a * (g - self._g), self._g)
+        gr = np.einsum("vki,vk->vi", self._g, self._r)
+        gg = np.einsum("vki,vki->vi", self._g, self._g)
+        rr = np.einsum("vk,vk->v", self._r, self._r)
+        self._s_gr = np.where(sel, self._s_gr + a * (gr - self._s_gr), self._s_gr)
+        self._s_gg = np.where(sel, self._s_gg + a * (gg - self._s_gg), self._s_gg)
+        self._s_rr = np.where(run, self._s_rr + a * (rr - self._s_rr), self._s_rr)
+        informed = self._s_gg > 1e-9
+        d_hat = np.where(informed, self._s_gr / np.where(informed, self._s_gg, 1.0), 0.0)
+        explained = np.where(informed & (d_hat > 0), self._s_gr * d_hat, 0.0)  # S_gr²/S_gg
+        best = np.argmax(explained, axis=1)
+        rows = np.arange(self.n)
+        fit = explained[rows, best] / np.maximum(self._s_rr, 1e-12)
+        none_failed = ~self.failed.any(axis=1)
+        cand = run & none_failed & (d_hat[rows, best] > c.loss_threshold) & (fit > FIT_MIN)
+        same = cand & (self._cand == best) & (self._since_us >= 0)
+        self._since_us = np.where(same, self._since_us, np.where(cand, time_us, -1))
+        self._cand = np.where(cand, best, -1)
+        declare = cand & (time_us - self._since_us >= int(round(c.persist_s * 1e6)))
+        newly = np.zeros_like(self.failed)
+        newly[rows[declare], best[declare]] = True
+        self.failed |= newly
+        # Effectiveness of the failed rotor, re-estimated while it is informative; stopped is latched.
+        update_h = self.failed & informed & run[:, None] & (self.h >= MIN_EFFECTIVENESS)
+        self.h = np.where(update_h, np.clip(1.0 - d_hat, 0.0, 1.0), self.h)
+        self.h = np.where(self.failed & (self.h < MIN_EFFECTIVENESS), 0.0, self.h)
+        return MotorHealth(self.h.copy(), self.failed.copy(), newly, d_hat)
+
+
+__all__ = ["FD_PARAMS", "DetectorConfig", "MotorFailureDetector", "MotorHealth"]

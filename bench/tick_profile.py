@@ -1,0 +1,152 @@
+"""Where one lockstep tick's time goes, SITL side and autopilot side, in µs per tick.
+
+Runs the real ``sitl.runner.run_lockstep`` and the autopilot's per-tick
+service (``SimLink.receive`` → ``FlightProcess.step`` → ``SimLink.answer``,
+the body of ``autopilot.runner.run``) in ONE process over real UDP
+loopback sockets: whenever the SITL waits for its answer, the autopilot
+side is served first. The flight is ``--goto 15,20,30`` with the EKF, as
+``bench/loop.py`` flies it. Each stage is wrapped with a perf_counter
+timer (≈0.2 µs of overhead per wrapped call), so the figures are CPU time
+per tick without the two processes' wake-up latency; ``bench/loop.py``'s
+µs per step minus the sum of both sides is that latency.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run as a script from any directory
+
+import autopilot.hil_link as ap_hil  # noqa: E402
+import sitl.hil_link as sitl_hil  # noqa: E402
+from autopilot.hil_link import SimLink  # noqa: E402
+from autopilot.registry import build_registry  # noqa: E402
+from autopilot.runner import FlightProcess  # noqa: E402
+from mav6.geo import GeoOrigin  # noqa: E402
+from mav6.ports import Ports  # noqa: E402
+from mav6.urls import UdpAddress  # noqa: E402
+from mav6.vehicle import load_vehicle  # noqa: E402
+from sitl.hil_link import HilLink  # noqa: E402
+from sitl.runner import RunConfig, run_lockstep  # noqa: E402
+from sitl.simulation import SimConfig, Simulation  # noqa: E402
+
+GOTO_NED_M = (15.0, 20.0, -30.0)
+INSTANCE = 390
+WARMUP_TICKS = 250  # first simulated second: numba cache loads and first-call costs, not counted
+
+totals: dict[str, float] = defaultdict(float)
+calls: dict[str, int] = defaultdict(int)
+
+
+def timed(owner: object, attr: str, label: str) -> None:
+    """Replace ``owner.attr`` (a method or module function) by a timed wrapper booking into ``label``."""
+    fn = getattr(owner, attr)
+
+    def wrapper(*args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            totals[label] += time.perf_counter() - t0
+            calls[label] += 1
+
+    setattr(owner, attr, wrapper)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--duration", type=float, default=20.0, help="simulated seconds (default 20)")
+    args = p.parse_args(argv)
+
+    vehicle = load_vehicle()
+    port = Ports(INSTANCE).sim
+    sim = Simulation(vehicle, SimConfig())
+    link = HilLink(UdpAddress("out", "127.0.0.1", port),
+                   GeoOrigin(vehicle.home.lat_deg, vehicle.home.lon_deg, vehicle.home.alt_amsl_m))
+    ap_link = SimLink(UdpAddress("in", "127.0.0.1", port))
+    process = FlightProcess(vehicle.rotors, build_registry(), "ekf")
+    process.commander.script_goto(GOTO_NED_M, math.radians(0.0))
+
+    # autopilot side, nested labels "ap/..."
+    timed(ap_link, "receive", "ap/receive (recvfrom+parse+decode)")
+    timed(ap_hil, "parse_datagram", "ap/receive/parse_datagram (pymavlink)")
+    timed(ap_link, "_decode", "ap/receive/_decode (typed samples)")
+    timed(process, "step", "ap/step")
+    ekf = process.ekf
+    for name in ("predict", "fuse_mag", "fuse_baro", "fuse_gps", "state"):
+        timed(ekf, name, f"ap/step/ekf.{name}")
+    timed(process.truth, "update", "ap/step/truth.update")
+    timed(process.commander, "on_estimate", "ap/step/commander.on_estimate")
+    timed(process.core, "step", "ap/step/core.step")
+    timed(process.core.phases, "update", "ap/step/core.step/phases.update")
+    timed(process.core.law, "update", "ap/step/core.step/law.update")
+    timed(process.core.allocator, "allocate", "ap/step/core.step/allocator.allocate")
+    timed(process.commander, "on_output", "ap/step/commander.on_output")
+    timed(ap_link, "answer", "ap/answer (encode+send)")
+    timed(ap_link, "_send", "ap/answer/sendto")
+
+    def serve_autopilot() -> None:
+        """The body of autopilot.runner.run for the simulator socket."""
+        t0 = time.perf_counter()
+        now = time.monotonic()
+        for tick in ap_link.receive():
+            cmd, armed = process.step(tick, now)
+            ap_link.answer(tick.imu.time_us, cmd, armed)
+        totals["ap"] += time.perf_counter() - t0
+
+    # SITL side, nested labels "sitl/..."
+    timed(sim, "sense", "sitl/sim.sense")
+    timed(sim, "advance", "sitl/sim.advance")
+    timed(link, "encode_tick", "sitl/encode_tick")
+    timed(link, "send", "sitl/sendto")
+    timed(link, "receive", "sitl/receive (recvfrom+parse)")
+    timed(sitl_hil, "parse_datagram", "sitl/receive/parse_datagram (pymavlink)")
+    select_wait = link.wait
+
+    def wait(timeout_s: float) -> bool:
+        serve_autopilot()
+        t0 = time.perf_counter()
+        try:
+            return select_wait(timeout_s)
+        finally:
+            totals["sitl/select"] += time.perf_counter() - t0
+
+    link.wait = wait
+    started = [0.0]
+
+    def on_tick(s: Simulation) -> None:
+        if s.tick == WARMUP_TICKS:
+            totals.clear()
+            calls.clear()
+            started[0] = time.perf_counter()
+
+    stats = run_lockstep(sim, link, RunConfig(speed=math.inf, duration_s=args.duration), say=lambda s: None,
+                         on_tick=on_tick)
+    wall_s = time.perf_counter() - started[0]
+    link.close()
+    ap_link.close()
+
+    n = stats.ticks - WARMUP_TICKS
+    sitl_total = wall_s - totals["ap"]
+    print(f"{n} ticks after {WARMUP_TICKS} warm-up ticks, {stats.resends} resends, {wall_s:.2f} s wall in one "
+          f"process ({n / wall_s:.0f} ticks/s); µs per tick (calls per tick):")
+    print(f"  SITL total (run_lockstep minus the autopilot)  {sitl_total / n * 1e6:8.1f}")
+    for label in sorted(k for k in totals if k.startswith("sitl/")):
+        depth = label.count("/") - 1
+        print(f"  {'  ' * depth}{label[5:]:<44}{totals[label] / n * 1e6:8.1f}   ({calls[label] / n:.2f})")
+    print(f"  autopilot total (receive + step + answer)     {totals['ap'] / n * 1e6:8.1f}")
+    for label in sorted(k for k in totals if k.startswith("ap/")):
+        depth = label.count("/") - 1
+        per_call = totals[label] / max(calls[label], 1) * 1e6
+        print(f"  {'  ' * depth}{label[3:]:<44}{totals[label] / n * 1e6:8.1f}   ({calls[label] / n:.2f}, "
+              f"{per_call:.1f} per call)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
