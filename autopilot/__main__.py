@@ -52,6 +52,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write the estimate, setpoint, Table I phase and motor commands of every tick to "
                         "FILE (CSV, simulated time; compare with the SITL's --log truth)")
     p.add_argument("--no-gcs", action="store_true", help="no ground-station or API link (simulator only)")
+    p.add_argument("--signing-key", metavar="FILE", default=None,
+                   help="MAVLink 2 signing on the ground-station and API links with the 32-byte secret in "
+                        "FILE (64 hex digits or 32 raw bytes): outgoing frames signed, unsigned commands, "
+                        "parameter sets, missions, mode changes, setpoints and RC overrides refused "
+                        "(README \"Signing\"); default: no signing")
     return p
 
 
@@ -108,12 +113,15 @@ def main(argv: list[str] | None = None) -> int:
     links = None
     if not args.no_gcs:
         from autopilot.gcs.link import GcsLink, GcsLinkSet
-        from autopilot.gcs.transport import LinkError
+        from autopilot.gcs.transport import LinkError, load_signing_key
 
         opened: list[GcsLink] = []
         try:
-            opened.append(GcsLink(process.commander, ("0.0.0.0", ports.gcs_local), gcs_addr.sockaddr, name="gcs"))
-            opened.append(GcsLink(process.commander, ("0.0.0.0", ports.api_local), api_addr.sockaddr, name="api"))
+            key = load_signing_key(args.signing_key) if args.signing_key else None
+            opened.append(GcsLink(process.commander, ("0.0.0.0", ports.gcs_local), gcs_addr.sockaddr, name="gcs",
+                                  signing_key=key, signing_link_id=0))
+            opened.append(GcsLink(process.commander, ("0.0.0.0", ports.api_local), api_addr.sockaddr, name="api",
+                                  signing_key=key, signing_link_id=1))
         except LinkError as e:
             for link in opened:
                 link.close()

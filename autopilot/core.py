@@ -15,6 +15,11 @@ compares the previous step's commands with the wrench the estimate shows;
 the allocator then uses its per-rotor effectiveness, so a weak rotor is
 driven harder and a stopped one is left out (its partner and the other
 pairs take its share). ``CoreOutput.motor_health`` tells the commander.
+For ``FD_REC_TIME`` after a failure is declared, a body-rate damping torque
+``-I·FD_REC_DAMP·ω`` is added to the law's torque: the paper's nested law
+may command only ~2 rad/s² (its outer saturation), while the motor lag
+(the partner spins up in ~30 ms) lets a lost rotor's torque build ~0.8 rad/s
+of body rate first; the law alone would take ~0.5 s and ~15° to stop it.
 """
 
 from __future__ import annotations
@@ -44,6 +49,9 @@ from mav6.vehicle import RotorSpec
 
 CORE_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("MOT_SPIN_ARM", 0.10, 0.0, 0.3, "", "Motor command while armed on the ground (idle spin)"),
+    ParamDef("FD_REC_DAMP", 10.0, 0.0, 100.0, "1/s",
+             "Body-rate damping added after a motor failure is declared (0: none)"),
+    ParamDef("FD_REC_TIME", 2.0, 0.0, 30.0, "s", "How long the recovery damping stays after a motor failure"),
 ) + FD_PARAMS
 
 
@@ -70,6 +78,9 @@ class FlightCore:
         self.detector = MotorFailureDetector(self.allocator, float(params["MDL_OMEGA_MAX"]),
                                              DetectorConfig.from_params(params), n)
         self._last_cmd = np.zeros((n, self.allocator.n_rotors))
+        self._recover_until_us = np.full(n, -1, dtype=np.int64)
+        self._rec_damp = float(params["FD_REC_DAMP"])
+        self._rec_us = int(round(params["FD_REC_TIME"] * 1e6))
 
     def configure(self, params: Mapping[str, float]) -> None:
         """Rebuild gains, tolerances and the allocator after a parameter change (in flight too)."""
@@ -78,6 +89,8 @@ class FlightCore:
         self.allocator = Allocator.from_params(self.rotors, params)
         self.idle_cmd = float(params["MOT_SPIN_ARM"])
         self.detector.configure(self.allocator, float(params["MDL_OMEGA_MAX"]), DetectorConfig.from_params(params))
+        self._rec_damp = float(params["FD_REC_DAMP"])
+        self._rec_us = int(round(params["FD_REC_TIME"] * 1e6))
 
     def _bumpless_thrust(self, est: EstimatedState, sp: Setpoint, overrides: AxisOverrides | None) -> None:
         """Where the altitude leaves manual thrust for the law, preset the law's integral so
@@ -135,7 +148,14 @@ class FlightCore:
             self.detector.reset(~armed)  # a failure stays latched until disarmed
         health = self.detector.update(est.time_us, est.q_ned_frd, est.accel_ned_m_s2, est.omega_frd_rad_s,
                                       self._last_cmd, dt_s, flying)
-        alloc = self.allocator.allocate(out.thrust_n, out.torque_frd_n_m, available, health.effectiveness)
+        torque = out.torque_frd_n_m
+        new = health.newly_failed.any(axis=1)
+        self._recover_until_us = np.where(new, est.time_us + self._rec_us, self._recover_until_us)
+        recovering = flying & (est.time_us < self._recover_until_us)
+        if recovering.any() and self._rec_damp > 0:
+            damp = self.law.gains.inertia_diag_kg_m2 * self._rec_damp * est.omega_frd_rad_s
+            torque = torque - np.where(recovering[:, None], damp, 0.0)
+        alloc = self.allocator.allocate(out.thrust_n, torque, available, health.effectiveness)
         self._thrust_limited = alloc.thrust_limited
         grounded = ~flying
         if grounded.any():

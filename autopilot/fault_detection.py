@@ -47,7 +47,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.allocation import MIN_EFFECTIVENESS, N_WRENCH, Allocator
+from autopilot.allocation import MIN_EFFECTIVENESS, N_WRENCH, WRENCH_TX, Allocator
 from autopilot.params import ParamDef
 from mav6.quat import quat_to_dcm
 
@@ -56,15 +56,18 @@ G_M_S2 = 9.80665
 FD_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("FD_ACT_EN", 1, 0, 1, "", "Detect motor failures from the wrench residual (1) or not (0)", "int"),
     ParamDef("FD_ACT_THR", 0.3, 0.05, 0.95, "", "Fraction of a rotor's thrust lost at which it is declared failed"),
-    ParamDef("FD_ACT_TIME", 0.012, 0.0, 2.0, "s", "A motor loss must persist this long to be declared"),
-    ParamDef("FD_ACT_TAU", 0.02, 0.004, 1.0, "s", "Time constant of the residual filter and least-squares memory"),
+    ParamDef("FD_ACT_TIME", 0.0, 0.0, 2.0, "s", "A motor loss must persist this long to be declared"),
+    ParamDef("FD_ACT_TAU", 0.004, 0.004, 1.0, "s", "Time constant of the residual filter and least-squares memory"),
     ParamDef("MDL_MOT_TAU", 0.03, 0.0, 1.0, "s", "Motor time constant the failure detector assumes"),
 )
 
 # Noise of each measured wrench row, used as weights (1/σ): the specific force is the
 # least trusted (airframe drag, a mass error and ground effect all show in it).
+# Measured in the reference flight (seeded SITL, FD_ACT_TAU = 8 ms): 0.54 N, 0.0045, 0.0046,
+# 0.0083 N·m (yaw is noisier: Izz is larger for the same gyro noise).
 SIGMA_THRUST_N = 0.5
-SIGMA_TORQUE_N_M = 0.01
+SIGMA_TORQUE_N_M = (0.005, 0.005, 0.008)
+INFORMED_THRUST_FRAC = 0.05  # of f_max: a rotor asked for less is not estimated
 FIT_MIN = 0.8  # share of the residual energy the named rotor must explain
 ACTIVE_THRUST_FRAC = 0.5  # of m·g: the detector runs only above this thrust
 
@@ -106,13 +109,16 @@ class MotorFailureDetector:
 
     def __init__(self, allocator: Allocator, omega_max_rad_s: float, config: DetectorConfig, n: int) -> None:
         self.n, self.n_rotors = n, allocator.n_rotors
-        self.weights = np.array([1.0 / SIGMA_THRUST_N] + [1.0 / SIGMA_TORQUE_N_M] * (N_WRENCH - 1))
+        self.weights = 1.0 / np.array((SIGMA_THRUST_N, *SIGMA_TORQUE_N_M))
         self.configure(allocator, omega_max_rad_s, config)
         self.reset(np.ones(n, dtype=bool))
 
     def configure(self, allocator: Allocator, omega_max_rad_s: float, config: DetectorConfig) -> None:
         """New model constants (parameters changed); the state is kept."""
         self.B = allocator.B
+        # Coaxial partners: rotors with the same (τx, τy) column share a group id.
+        key = [tuple(np.round(allocator.B[WRENCH_TX:WRENCH_TX + 2, i], 9)) for i in range(self.n_rotors)]
+        self.group = np.array([key.index(k) for k in key])
         self.f_max_n = allocator.f_max_n  # k_i·ω_max², so f_i = f_max_i·(ω_i/ω_max)²
         self.omega_max = float(omega_max_rad_s)
         self.config = config
@@ -128,9 +134,7 @@ class MotorFailureDetector:
             self._primed = np.zeros(n, dtype=bool)
             self._r = np.zeros((n, N_WRENCH))
             self._g = np.zeros((n, N_WRENCH, r))
-            self._s_gr = np.zeros((n, r))
-            self._s_gg = np.zeros((n, r))
-            self._s_rr = np.zeros(n)
+            self._f = np.zeros((n, r))
             self._since_us = np.full(n, -1, dtype=np.int64)
             self._cand = np.full(n, -1)
             self.failed = np.zeros((n, r), dtype=bool)
@@ -139,9 +143,7 @@ class MotorFailureDetector:
         self._primed[m] = False
         self._r[m] = 0.0
         self._g[m] = 0.0
-        self._s_gr[m] = 0.0
-        self._s_gg[m] = 0.0
-        self._s_rr[m] = 0.0
+        self._f[m] = 0.0
         self._since_us[m] = -1
         self._cand[m] = -1
         self.failed[m] = False
@@ -187,23 +189,23 @@ class MotorFailureDetector:
         sel = run[:, None]
         self._r = np.where(sel, self._r + a * (r - self._r), self._r)
         self._g = np.where(sel[:, :, None], self._g + a * (g - self._g), self._g)
-        gr = np.einsum("vki,vk->vi", self._g, self._r)
-        gg = np.einsum("vki,vki->vi", self._g, self._g)
-        rr = np.einsum("vk,vk->v", self._r, self._r)
-        self._s_gr = np.where(sel, self._s_gr + a * (gr - self._s_gr), self._s_gr)
-        self._s_gg = np.where(sel, self._s_gg + a * (gg - self._s_gg), self._s_gg)
-        self._s_rr = np.where(run, self._s_rr + a * (rr - self._s_rr), self._s_rr)
-        informed = self._s_gg > 1e-9
-        d_hat = np.where(informed, self._s_gr / np.where(informed, self._s_gg, 1.0), 0.0)
-        explained = np.where(informed & (d_hat > 0), self._s_gr * d_hat, 0.0)  # S_gr²/S_gg
+        self._f = np.where(sel, self._f + a * (f_mid - self._f), self._f)
+        # Least squares per single-fault hypothesis on the filtered residual and regressors.
+        s_gr = np.einsum("vki,vk->vi", self._g, self._r)
+        s_gg = np.einsum("vki,vki->vi", self._g, self._g)
+        s_rr = np.einsum("vk,vk->v", self._r, self._r)
+        informed = self._f > INFORMED_THRUST_FRAC * self.f_max_n  # a rotor asked for nothing tells nothing
+        d_hat = np.where(informed, s_gr / np.where(informed, s_gg, 1.0), 0.0)
+        explained = np.where(informed & (d_hat > 0), s_gr * d_hat, 0.0)  # S_gr²/S_gg
         best = np.argmax(explained, axis=1)
         rows = np.arange(self.n)
-        fit = explained[rows, best] / np.maximum(self._s_rr, 1e-12)
+        fit = explained[rows, best] / np.maximum(s_rr, 1e-12)
+        group = self.group[best]  # the coaxial pair: isolated at once by (τx, τy); the rotor by τz
         none_failed = ~self.failed.any(axis=1)
         cand = run & none_failed & (d_hat[rows, best] > c.loss_threshold) & (fit > FIT_MIN)
-        same = cand & (self._cand == best) & (self._since_us >= 0)
+        same = cand & (self._cand == group) & (self._since_us >= 0)
         self._since_us = np.where(same, self._since_us, np.where(cand, time_us, -1))
-        self._cand = np.where(cand, best, -1)
+        self._cand = np.where(cand, group, -1)
         declare = cand & (time_us - self._since_us >= int(round(c.persist_s * 1e6)))
         newly = np.zeros_like(self.failed)
         newly[rows[declare], best[declare]] = True

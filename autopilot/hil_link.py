@@ -5,6 +5,17 @@ BATTERY_STATUS into typed samples, and answers with HIL_ACTUATOR_CONTROLS.
 Lockstep bookkeeping lives here too: an answer is stored per ``time_usec``,
 so a resent HIL_SENSOR gets the very same answer without the estimator or
 controller stepping again. Only link code imports pymavlink.
+
+Who the SITL is: the first address that sends a HIL_SENSOR with finite IMU
+fields becomes the peer for the rest of the run (answers go there), and
+every datagram from any other address is counted and dropped unread. A
+stray or hostile sender can then neither feed the estimator nor redirect
+the answers; a SITL restarted on a new port needs a new autopilot (its
+clock restarts at 0 anyway, which an autopilot never goes back to).
+From the peer, a tick is judged field by field: a non-finite IMU refuses
+the whole tick (no answer; nothing to predict with), a non-finite
+magnetometer, barometer or truth, or a GPS fix off the globe, drops just
+that sample.
 """
 
 from __future__ import annotations
@@ -28,6 +39,7 @@ ARMED_FLAG = 128  # MAV_MODE_FLAG_SAFETY_ARMED
 LOCKSTEP_FLAG = 1  # HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
 MODE_CUSTOM = 1  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 CONTROL_SLOTS = 16  # HIL_ACTUATOR_CONTROLS.controls
+MAX_DATAGRAMS_PER_RECEIVE = 1000
 
 
 @dataclass(frozen=True)
@@ -68,6 +80,10 @@ class SimLinkError(OSError):
     pass
 
 
+def _finite(*values: float) -> bool:
+    return all(map(math.isfinite, values))
+
+
 class SimLink:
     def __init__(self, listen: UdpAddress) -> None:
         self.listen = listen
@@ -86,6 +102,7 @@ class SimLink:
         self.last_time_us = -1
         self._last_gps_time_us = -1
         self.bad_datagrams = 0
+        self.foreign_datagrams = 0  # from an address other than the SITL's: dropped unread
         self.repeats = 0
 
     def fileno(self) -> int:
@@ -102,13 +119,16 @@ class SimLink:
         """New ticks waiting in the socket, in order. A tick already answered is
         answered again from the store here and not returned."""
         ticks: list[SimTick] = []
-        while True:
+        for _ in range(MAX_DATAGRAMS_PER_RECEIVE):  # a flood must not starve the ground-station links
             try:
                 data, addr = self.sock.recvfrom(65536)
             except (BlockingIOError, InterruptedError):
                 return ticks
             except OSError:
                 return ticks
+            if self.peer is not None and (addr[0], addr[1]) != self.peer:
+                self.foreign_datagrams += 1
+                continue
             msgs = parse_datagram(self.mav, data)
             if not msgs:
                 self.bad_datagrams += 1
@@ -116,6 +136,7 @@ class SimLink:
             tick = self._decode(msgs, addr)
             if tick is not None:
                 ticks.append(tick)
+        return ticks
 
     def _decode(self, msgs: list, addr: tuple[str, int]) -> SimTick | None:
         sensor = gps = truth = battery = None
@@ -131,7 +152,12 @@ class SimLink:
                 battery = m
         if sensor is None:
             return None
-        self.peer = addr
+        vals = (sensor.xacc, sensor.yacc, sensor.zacc, sensor.xgyro, sensor.ygyro, sensor.zgyro)
+        if not all(map(math.isfinite, vals)):
+            self.bad_datagrams += 1
+            return None
+        if self.peer is None:
+            self.peer = (addr[0], addr[1])
         t_us = int(sensor.time_usec)
         if t_us <= self.last_time_us:
             stored = self._answers.get(t_us)
@@ -139,20 +165,17 @@ class SimLink:
                 self.repeats += 1
                 self._send(stored)
             return None
-        vals = (sensor.xacc, sensor.yacc, sensor.zacc, sensor.xgyro, sensor.ygyro, sensor.zgyro)
-        if not all(map(math.isfinite, vals)):
-            self.bad_datagrams += 1
-            return None
         self.last_time_us = t_us
         imu = ImuSample(t_us, np.array([[sensor.xacc, sensor.yacc, sensor.zacc]]),
                         np.array([[sensor.xgyro, sensor.ygyro, sensor.zgyro]]))
         mag = baro = None
-        if sensor.fields_updated & MAG_BITS:
+        if sensor.fields_updated & MAG_BITS and _finite(sensor.xmag, sensor.ymag, sensor.zmag):
             mag = MagSample(t_us, np.array([[sensor.xmag, sensor.ymag, sensor.zmag]]))
-        if sensor.fields_updated & ABS_PRESSURE_BIT:
+        if sensor.fields_updated & ABS_PRESSURE_BIT and _finite(sensor.abs_pressure, sensor.temperature):
             baro = BaroSample(t_us, np.array([sensor.abs_pressure]), np.array([sensor.temperature]))
         gps_sample = None
-        if gps is not None and gps.time_usec != self._last_gps_time_us and gps.fix_type >= 2:
+        if gps is not None and gps.time_usec != self._last_gps_time_us and gps.fix_type >= 2 \
+                and abs(gps.lat) <= 90 * 10**7 and abs(gps.lon) <= 180 * 10**7:
             self._last_gps_time_us = gps.time_usec
             gps_sample = GpsSample(
                 time_us=t_us, lat_deg=np.array([gps.lat * 1e-7]), lon_deg=np.array([gps.lon * 1e-7]),
@@ -161,7 +184,8 @@ class SimLink:
                 fix_type=np.array([gps.fix_type]), satellites=np.array([gps.satellites_visible]),
                 eph_m=np.array([gps.eph * 0.01]), epv_m=np.array([gps.epv * 0.01]))
         truth_sample = None
-        if truth is not None:
+        if truth is not None and _finite(*truth.attitude_quaternion, truth.rollspeed, truth.pitchspeed,
+                                         truth.yawspeed):
             truth_sample = TruthSample(
                 time_us=int(truth.time_usec), q_ned_frd=np.array(truth.attitude_quaternion, dtype=float),
                 omega_frd_rad_s=np.array([truth.rollspeed, truth.pitchspeed, truth.yawspeed]),

@@ -131,6 +131,7 @@ class Vehicle:
         self._last_vehicle_hb_s = 0.0
         self._clock_moved_s = time.monotonic()
         self._handlers: list[Callable[[object], None]] = []
+        self.clock_known = False  # a message with time_boot_ms has arrived
         self.watchdog: Callable[[], None] | None = None  # called on every pump (raises ToolError to stop)
         self._wait_heartbeat(timeout_s)
 
@@ -203,6 +204,7 @@ class Vehicle:
             if tb != st.time_boot_ms:
                 self._clock_moved_s = now
             st.time_boot_ms = tb
+            self.clock_known = True
         if t == "HEARTBEAT" and m.get_srcComponent() == self.target_component:
             self._last_vehicle_hb_s = now
             st.armed = bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -247,6 +249,15 @@ class Vehicle:
             if m is not None and m.get_type() == type_ and cond(m):
                 return m
         raise ToolError(f"the vehicle sent no {what or type_} within {timeout_s:g} s")
+
+    def wait_clock(self, timeout_s: float = 5.0) -> float:
+        """The vehicle's clock, once a message has carried it (HEARTBEAT does not)."""
+        deadline = time.monotonic() + timeout_s
+        while not self.clock_known:
+            if time.monotonic() > deadline:
+                raise ToolError(f"the vehicle sent no timed message (ATTITUDE, …) within {timeout_s:g} s")
+            self.pump()
+        return self.time_s
 
     @property
     def time_s(self) -> float:

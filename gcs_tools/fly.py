@@ -134,6 +134,7 @@ def cmd_goto(args) -> int:
     rec = Recorder(args.tlog, args.csv) if (args.tlog or args.csv) else None
     with open_vehicle(args, rec) as v:
         v.on_statustext = statustext_printer(lambda: v.time_s)
+        v.wait_clock()
         say(f"connected to system {v.target_system} on {v.url}: {v.state.mode}, "
             f"{'armed' if v.state.armed else 'disarmed'}, t = {v.time_s:.1f} s")
         res = fly_to(v, args.x, args.y, args.h, args.yaw, args.radius, args.tilt, args.hold, args.max_time,

@@ -14,7 +14,7 @@ def cmd_log(args) -> int:
         if args.rate:
             for mid in (M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED):
                 v.set_rate(mid, args.rate)
-        t0 = v.time_s
+        t0 = v.wait_clock()
         stop = ("Ctrl-C" + (f", {args.duration:g} s of vehicle time" if args.duration else "")
                 + (", landing (armed, then disarmed)" if args.until_landed else ""))
         say(f"recording {v.url} to {args.tlog}" + (f" and {args.csv}" if args.csv else "") + f" until {stop}")

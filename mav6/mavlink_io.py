@@ -2,11 +2,19 @@
 
 The only module outside the link code proper that touches pymavlink; it
 holds no policy, just the safe way to turn one datagram into messages.
+
+What a datagram can cost is bounded: at most ``MAX_ITEMS_PER_DATAGRAM``
+frames or runs of garbage are decoded from one datagram and the rest is
+dropped. A legitimate datagram holds one frame (a ground station) or one
+lockstep tick of five; a crafted 64 KiB datagram of minimal v1 frames
+would otherwise cost 20 000 decodes (about 0.2 s of CPU) each.
 """
 
 from __future__ import annotations
 
 from pymavlink.dialects.v20 import common as mavlink
+
+MAX_ITEMS_PER_DATAGRAM = 64
 
 
 def new_codec(system_id: int, component_id: int) -> mavlink.MAVLink:
@@ -16,18 +24,42 @@ def new_codec(system_id: int, component_id: int) -> mavlink.MAVLink:
     return mav
 
 
-def parse_datagram(mav: mavlink.MAVLink, data: bytes) -> list:
-    """Decode every good message of one UDP datagram.
+def is_good(msg: mavlink.MAVLink_message) -> bool:
+    """False for pymavlink's BAD_DATA (garbage, wrong CRC, refused signature) and for a frame
+    of an id the dialect does not know (pymavlink returns those unchecked: no CRC_EXTRA)."""
+    return not isinstance(msg, (mavlink.MAVLink_bad_data, mavlink.MAVLink_unknown))
+
+
+def parse_frames(mav: mavlink.MAVLink, data: bytes) -> list:
+    """Every item of one UDP datagram, good or bad, at most ``MAX_ITEMS_PER_DATAGRAM``.
 
     Each datagram is parsed on its own (the parser's leftover bytes from a
     truncated earlier datagram are dropped first), so a broken datagram
-    can never corrupt the next one. Bad frames (wrong CRC, unknown id,
-    garbage) are dropped; nothing here raises.
+    can never corrupt the next one. Nothing here raises: a decoder
+    exception on crafted input ends the datagram.
     """
     mav.buf = bytearray()
     mav.buf_index = 0
+    mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+    mav.have_prefix_error = False
+    out: list = []
     try:
-        msgs = mav.parse_buffer(data) or []
-    except Exception:  # noqa: BLE001 - the codec may raise on crafted input; drop the datagram
-        return []
-    return [m for m in msgs if m.get_type() != "BAD_DATA"]
+        m = mav.parse_char(data)
+        while m is not None:
+            out.append(m)
+            if len(out) >= MAX_ITEMS_PER_DATAGRAM:
+                break
+            m = mav.parse_char(b"")
+    except Exception:  # noqa: BLE001 - the codec may raise on crafted input; drop the rest
+        pass
+    mav.buf = bytearray()
+    mav.buf_index = 0
+    return out
+
+
+def parse_datagram(mav: mavlink.MAVLink, data: bytes) -> list:
+    """Decode every good message of one UDP datagram (see :func:`parse_frames`).
+
+    Bad frames (wrong CRC, unknown id, garbage) are dropped; nothing here raises.
+    """
+    return [m for m in parse_frames(mav, data) if is_good(m)]

@@ -38,6 +38,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--autopilot", metavar="URL", default=None,
                    help="where the autopilot listens, pymavlink style (default udpout:127.0.0.1:4560, "
                         "plus the instance number)")
+    p.add_argument("--port", type=int, default=0, metavar="P",
+                   help="local UDP port of the SITL's own socket, which the autopilot answers (default 0: "
+                        "any free port); only HIL_ACTUATOR_CONTROLS from the --autopilot address are used")
     p.add_argument("-i", "--instance", type=int, default=0, metavar="N",
                    help="instance number: adds N to every port, to run N vehicles side by side")
     p.add_argument("--rate", type=float, default=250.0, metavar="HZ",
@@ -79,6 +82,8 @@ def main(argv: list[str] | None = None) -> int:
 
     if args.instance < 0 or args.instance > 1000:
         return fail(f"-i must be between 0 and 1000, not {args.instance}")
+    if not 0 <= args.port < 65536:
+        return fail(f"--port must be between 0 and 65535, not {args.port}")
     if not 0 < args.resend_ms <= 100:
         return fail(f"--resend-ms must be in (0, 100], not {args.resend_ms:g}")
     if args.duration < 0:
@@ -96,9 +101,10 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as e:
         return fail(f"cannot open {args.log}: {e.strerror}")
     try:
-        link = HilLink(address, GeoOrigin(vehicle.home.lat_deg, vehicle.home.lon_deg, vehicle.home.alt_amsl_m))
+        link = HilLink(address, GeoOrigin(vehicle.home.lat_deg, vehicle.home.lon_deg, vehicle.home.alt_amsl_m),
+                       bind_port=args.port)
     except OSError as e:
-        return fail(f"cannot open the simulator socket: {e.strerror}")
+        return fail(f"cannot open the simulator socket on UDP port {args.port}: {e.strerror}")
     config = RunConfig(speed=args.speed, duration_s=args.duration, resend_s=args.resend_ms / 1000.0)
     try:
         stats = run_lockstep(sim, link, config, log)

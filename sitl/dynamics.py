@@ -111,6 +111,22 @@ class RigidBodyModel:
                 self.drag_angular_n_m_s_rad, self.gravity_m_s2)
 
 
+@dataclass(frozen=True)
+class BodyArrays:
+    """Per-vehicle mass and inertia (N,), (N, 3, 3): the airframe's, or dispersed in a batch."""
+
+    mass_kg: np.ndarray
+    inertia_kg_m2: np.ndarray
+    inertia_inv: np.ndarray
+
+    @classmethod
+    def of(cls, model: RigidBodyModel, n: int, mass_scale=None, inertia_scale=None) -> BodyArrays:
+        ms = np.ones(n) if mass_scale is None else np.asarray(mass_scale, dtype=float)
+        js = np.ones(n) if inertia_scale is None else np.asarray(inertia_scale, dtype=float)
+        inertia = model.inertia_kg_m2[None, :, :] * js[:, None, None]
+        return cls(model.mass_kg * ms, np.ascontiguousarray(inertia), np.ascontiguousarray(np.linalg.inv(inertia)))
+
+
 def initial_state(model: RigidBodyModel, n: int = 1) -> np.ndarray:
     """N vehicles at rest at the NED origin, level, facing north, rotors stopped."""
     x = np.zeros((n, StateLayout(model.n_rotors).size))
@@ -220,7 +236,7 @@ def _ground_one(x, thrust, weight):
 
 @numba.njit(cache=True)
 def _step_period(x, cmd, wind, tscale, dt, substeps, ground, on_ground, accel_out,
-                 mass, inertia, inertia_inv, wrench, omega_max, tau_m, drag_lin, drag_ang, g):
+                 masses, inertias, inertia_invs, wrench, omega_max, tau_m, drag_lin, drag_ang, g):
     n, s = x.shape
     k1 = np.empty(s)
     k2 = np.empty(s)
@@ -228,9 +244,12 @@ def _step_period(x, cmd, wind, tscale, dt, substeps, ground, on_ground, accel_ou
     k4 = np.empty(s)
     tmp = np.empty(s)
     n_rot = wrench.shape[1]
-    weight = mass * g
     for v in range(n):
         xv = x[v]
+        mass = masses[v]  # per-vehicle body: a batch disperses mass and inertia
+        inertia = inertias[v]
+        inertia_inv = inertia_invs[v]
+        weight = mass * g
         if tau_m <= 0.0:
             for i in range(n_rot):
                 xv[ROTORS + i] = omega_max * cmd[v, i]
@@ -289,7 +308,7 @@ def derivative(model: RigidBodyModel, x: np.ndarray, motor_cmd: np.ndarray, wind
 
 def step_period(model: RigidBodyModel, x: np.ndarray, motor_cmd: np.ndarray, wind_ned_m_s: np.ndarray,
                 thrust_scale: np.ndarray, dt_s: float, substeps: int, ground: bool,
-                on_ground: np.ndarray, accel_ned_m_s2: np.ndarray) -> None:
+                on_ground: np.ndarray, accel_ned_m_s2: np.ndarray, body: BodyArrays | None = None) -> None:
     """Advance ``x`` (N, S) in place by ``substeps`` RK4 steps of ``dt_s``.
 
     With ``ground``, the contact constraint at z_NED = 0 (home level) is
@@ -303,8 +322,11 @@ def step_period(model: RigidBodyModel, x: np.ndarray, motor_cmd: np.ndarray, win
     period kinematic acceleration ``accel_ned_m_s2`` (N, 3; zero when
     resting) are written in place.
     """
+    b = body if body is not None else BodyArrays.of(model, x.shape[0])
+    (_m, _i, _ii, wrench, omega_max, tau_m, drag_lin, drag_ang, g) = model.kernel_args()
     _step_period(x, motor_cmd, wind_ned_m_s, thrust_scale, dt_s, substeps, ground, on_ground,
-                 accel_ned_m_s2, *model.kernel_args())
+                 accel_ned_m_s2, b.mass_kg, b.inertia_kg_m2, b.inertia_inv, wrench, omega_max, tau_m,
+                 drag_lin, drag_ang, g)
 
 
 def rk4_step(model: RigidBodyModel, x: np.ndarray, motor_cmd: np.ndarray, dt_s: float,

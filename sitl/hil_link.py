@@ -7,6 +7,12 @@ a lost datagram then loses the whole tick, and resending it restores the
 tick exactly, so losses can never make the autopilot see a tick without its
 GPS fix (the rule "a lost datagram changes nothing"). Decodes
 HIL_ACTUATOR_CONTROLS. This is the only SITL module that imports pymavlink.
+
+Only the autopilot may drive the motors: a datagram whose source is not
+the ``--autopilot`` address (resolved IP and port) is counted and dropped
+unread, so another program on the network cannot inject an answer for the
+current step. Every datagram is parsed on its own and at bounded cost
+(``mav6.mavlink_io``); an answer with a non-finite control is dropped too.
 """
 
 from __future__ import annotations
@@ -34,6 +40,7 @@ PRESSURE_ALT_BIT = 1 << 11
 TEMPERATURE_BIT = 1 << 12
 
 HIL_ACTUATOR_LOCKSTEP_FLAG = 1
+MAX_DATAGRAMS_PER_RECEIVE = 1000
 ARMED_MODE_FLAG = mavlink.MAV_MODE_FLAG_SAFETY_ARMED  # 128
 
 # HIL_GPS carries UNIX time: the simulated clock starts at this fixed instant
@@ -91,6 +98,7 @@ class HilLink:
         self.sock.bind(("0.0.0.0", bind_port))
         self.sock.setblocking(False)
         self.bad_datagrams = 0
+        self.foreign_datagrams = 0  # from an address other than the autopilot's: dropped unread
         self._radii_origin: GeoOrigin | None = None
         self._radii = (0.0, 0.0)
 
@@ -179,6 +187,12 @@ class HilLink:
         except OSError:
             pass
 
+    def from_autopilot(self, addr: tuple[str, int]) -> bool:
+        """Is ``addr`` the autopilot's? (Sending to 0.0.0.0 reaches this host: any local IP then.)"""
+        if addr[1] != self.autopilot.port:
+            return False
+        return addr[0] == self.autopilot.host or self.autopilot.host == "0.0.0.0"
+
     def wait(self, timeout_s: float) -> bool:
         r, _, _ = select.select([self.sock], [], [], max(timeout_s, 0.0))
         return bool(r)
@@ -186,13 +200,16 @@ class HilLink:
     def receive(self) -> list[ActuatorCommand]:
         """Every HIL_ACTUATOR_CONTROLS waiting in the socket (others dropped)."""
         out: list[ActuatorCommand] = []
-        while True:
+        for _ in range(MAX_DATAGRAMS_PER_RECEIVE):  # a flood cannot keep us here; the rest waits
             try:
-                data, _ = self.sock.recvfrom(65536)
+                data, addr = self.sock.recvfrom(65536)
             except (BlockingIOError, InterruptedError):
                 return out
             except OSError:  # e.g. ICMP port unreachable reported on a later call
                 return out
+            if not self.from_autopilot(addr):
+                self.foreign_datagrams += 1
+                continue
             msgs = parse_datagram(self.mav, data)
             if not msgs:
                 self.bad_datagrams += 1
@@ -207,3 +224,4 @@ class HilLink:
                     time_us=int(msg.time_usec), motor_cmd=controls,
                     armed=bool(msg.mode & ARMED_MODE_FLAG), lockstep=bool(msg.flags & HIL_ACTUATOR_LOCKSTEP_FLAG),
                 ))
+        return out

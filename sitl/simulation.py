@@ -21,7 +21,7 @@ import numpy as np
 
 from mav6.vehicle import VehicleConfig
 from sitl.battery import Battery
-from sitl.dynamics import RigidBodyModel, StateLayout, initial_state, step_period
+from sitl.dynamics import BodyArrays, RigidBodyModel, StateLayout, initial_state, step_period
 from sitl.environment import Wind, WindConfig
 from sitl.sensors import SensorFrame, SensorRateError, SensorSuite
 
@@ -74,6 +74,7 @@ class Simulation:
         self.period_us = int(round(1e6 / config.sensor_rate_hz))
         self.dt_s = 1.0 / config.physics_rate_hz
         self.model = RigidBodyModel.from_vehicle(vehicle)
+        self.body = BodyArrays.of(self.model, n)  # per-vehicle mass and inertia (a batch disperses them)
         self.layout = StateLayout(self.model.n_rotors)
         self.rng = np.random.default_rng(config.seed)  # the one generator for every random number
         self.x = initial_state(self.model, n)
@@ -127,6 +128,6 @@ class Simulation:
             wind = np.broadcast_to(wind, (self.n, 3))
         self.wind_ned_m_s = np.ascontiguousarray(wind)
         step_period(self.model, self.x, cmd, self.wind_ned_m_s, self.thrust_scale, self.dt_s, self.substeps,
-                    self.config.ground, self.on_ground, self.accel_ned_m_s2)
+                    self.config.ground, self.on_ground, self.accel_ned_m_s2, self.body)
         self.battery.step(cmd, period_s)
         self.tick += 1

@@ -51,6 +51,19 @@ log = logging.getLogger(__name__)
 UINT16_MAX = 0xFFFF
 STATUSTEXT_LEN = 50
 _OFFBOARD_WARN_INTERVAL_S = 5.0
+_REFUSED_WARN_INTERVAL_S = 5.0
+
+# With a signing key (README "Signing"), these need a good signature: everything that can change
+# the vehicle. Read-only PARAM_REQUEST_LIST/READ and HEARTBEAT are taken unsigned (a keyless client
+# may watch), but only a signed GCS HEARTBEAT counts for the ground-station-loss failsafe. A
+# handler added to the dispatch table is signed-only unless it is listed in _UNSIGNED_OK.
+_UNSIGNED_OK = frozenset({M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST,
+                          M.MAVLINK_MSG_ID_PARAM_REQUEST_READ})
+_SIGNED_ONLY_EXTRA = frozenset({  # not handled today; refused unsigned all the same
+    M.MAVLINK_MSG_ID_SETUP_SIGNING, M.MAVLINK_MSG_ID_MANUAL_CONTROL, M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET,
+    M.MAVLINK_MSG_ID_MISSION_REQUEST_PARTIAL_LIST, M.MAVLINK_MSG_ID_MISSION_WRITE_PARTIAL_LIST,
+    M.MAVLINK_MSG_ID_PARAM_EXT_SET, M.MAVLINK_MSG_ID_SET_HOME_POSITION, M.MAVLINK_MSG_ID_SET_GPS_GLOBAL_ORIGIN,
+})
 
 # SET_POSITION_TARGET_* type_mask bits
 _POS_IGNORE = 0b111
@@ -103,6 +116,8 @@ class GcsLink:
         sysid: int = 1,
         compid: int = 1,
         name: str = "gcs",
+        signing_key: bytes | None = None,
+        signing_link_id: int = 0,
     ) -> None:
         self.name = name
         self.vehicle = vehicle
@@ -111,7 +126,9 @@ class GcsLink:
         local_addr = parse_udp_address(local) if isinstance(local, str) else local
         remote_addr = parse_udp_address(remote) if isinstance(remote, str) else remote
         self.schedule = StreamSchedule(stream_rates_hz)
-        self.udp = UdpMavlink(local_addr, remote_addr, sysid, compid)
+        self.udp = UdpMavlink(local_addr, remote_addr, sysid, compid, signing_key, signing_link_id,
+                              accept_unsigned=lambda msg_id: msg_id not in self._signed_only)
+        self._last_refused_warn_wall_s = -math.inf
         self.mav = self.udp.mav
         self.builder = MessageBuilder(self.mav, vehicle)
         self._now_wall_s = 0.0
@@ -151,6 +168,7 @@ class GcsLink:
             M.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT: self._targeted(self._on_position_target_global),
             M.MAVLINK_MSG_ID_RC_CHANNELS_OVERRIDE: self._on_rc_override,
         }
+        self._signed_only = (frozenset(self._dispatch) - _UNSIGNED_OK) | _SIGNED_ONLY_EXTRA
 
     # --- plumbing -------------------------------------------------------------
     def fileno(self) -> int:
@@ -205,10 +223,24 @@ class GcsLink:
             except Exception:  # a handler bug must not stop the link; it is logged, not shown
                 self.handler_errors += 1
                 log.exception("%s link: error handling %s", self.name, msg.get_type())
+        if self.udp.refused:
+            self._warn_refused(self.udp.refused)
+            self.udp.refused.clear()
         return n
 
+    def _warn_refused(self, msg_ids: list[int]) -> None:
+        """Signing is on and unsigned (or wrongly signed) commands came in: dropped, and said so
+        at most once per ``_REFUSED_WARN_INTERVAL_S`` of wall time."""
+        if self._now_wall_s - self._last_refused_warn_wall_s < _REFUSED_WARN_INTERVAL_S:
+            return
+        self._last_refused_warn_wall_s = self._now_wall_s
+        cls = M.mavlink_map.get(msg_ids[0])
+        name = cls.msgname if cls is not None else str(msg_ids[0])
+        self.statustext(Severity.WARNING, f"Unsigned message refused: {name}")
+
     def _on_heartbeat(self, msg: mavlink.MAVLink_message, sender: Address) -> None:
-        if msg.type == M.MAV_TYPE_GCS:
+        # with signing on, an unsigned heartbeat (anyone's) must not mask a ground-station loss
+        if msg.type == M.MAV_TYPE_GCS and (not self.udp.signing or self.udp.is_signed(msg)):
             self.vehicle.gcs_heartbeat(self._now_wall_s)
 
     def _ack(self, command: int, outcome: CommandOutcome, msg: mavlink.MAVLink_message, to: Address) -> None:

@@ -3,23 +3,43 @@
 The socket is non-blocking and bound to the local address; datagrams go to
 the configured remote and, like PX4, also to whichever address last sent us
 a packet (so a client on another port works). Each datagram is parsed on its
-own by pymavlink in robust mode: garbage, truncated frames, wrong CRCs and
-unknown ids come out as bad data and are counted, never raised.
+own by pymavlink in robust mode (``mav6.mavlink_io.parse_frames``): garbage,
+truncated frames, wrong CRCs and unknown ids come out as bad data and are
+counted, never raised.
+
+MAVLink 2 signing (README "Signing"), when a key is given: every outgoing
+frame is signed, and pymavlink's ``MAVLink.signing`` checks every incoming
+one; a frame that is unsigned or wrongly signed is handed to the owner's
+``accept_unsigned(msg_id)``, and the ids it refuses are dropped and listed
+in :attr:`UdpMavlink.refused`. Only the hashing is pymavlink's; two things
+are added around it: the outgoing timestamp never falls behind the wall
+clock (10 µs units since 2015-01-01, as the signing spec asks), and a
+wrongly signed frame can no longer advance a stream's replay timestamp
+(pymavlink records it before checking the signature, so one forged frame
+with a far-future timestamp would lock the real ground station out).
 """
 
 from __future__ import annotations
 
 import errno
 import socket
-from collections.abc import Iterator
+import string
+import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
+
+from mav6.mavlink_io import is_good, parse_frames
 
 Address = tuple[str, int]
 
 MAX_DATAGRAM_BYTES = 65535
 MAX_DATAGRAMS_PER_POLL = 10000  # a bound so a flood cannot starve the runner
+SIGNING_KEY_BYTES = 32
+SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01T00:00:00Z, the signing timestamp's origin
+_INVALID_SIGNATURE = "Invalid signature"  # pymavlink's reason on a refused frame
 
 
 class LinkError(RuntimeError):
@@ -45,6 +65,42 @@ def parse_udp_address(text: str, default_host: str = "127.0.0.1") -> Address:
     return (host or default_host, p)
 
 
+def load_signing_key(path: str | Path) -> bytes:
+    """The 32-byte secret of a key file: 64 hex digits (whitespace ignored) or 32 raw bytes."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as e:
+        raise LinkError(f"cannot read the signing key {path}: {e.strerror}") from None
+    text = data.decode("ascii", errors="replace").strip()
+    if len(text) == 2 * SIGNING_KEY_BYTES and all(c in string.hexdigits for c in text):
+        return bytes.fromhex(text)
+    if len(data) == SIGNING_KEY_BYTES:
+        return data
+    raise LinkError(f"signing key {path} must hold {2 * SIGNING_KEY_BYTES} hex digits or "
+                    f"{SIGNING_KEY_BYTES} raw bytes, not {len(data)} bytes")
+
+
+def signing_timestamp_now() -> int:
+    """The signing clock: 10 µs units since 2015-01-01 UTC."""
+    return int(max(time.time() - SIGNING_EPOCH_UNIX_S, 0.0) * 100_000)
+
+
+class _Parser(mavlink.MAVLink):
+    """pymavlink's codec, but a frame whose signature fails leaves the stream's timestamp alone."""
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:  # noqa: N803
+        stamps = self.signing.stream_timestamps
+        key = (msgbuf[-13], srcSystem, srcComponent)
+        before = stamps.get(key)
+        ok = super().check_signature(msgbuf, srcSystem, srcComponent)
+        if not ok:
+            if before is None:
+                stamps.pop(key, None)
+            else:
+                stamps[key] = before
+        return ok
+
+
 class _NullFile:
     """pymavlink wants a file to write to; the transport sends by itself."""
 
@@ -59,19 +115,45 @@ class LinkStats:
     bad_data_in: int = 0
     datagrams_out: int = 0
     send_errors: int = 0
+    refused_in: int = 0  # unsigned or wrongly signed frames refused by the signing policy
 
 
 class UdpMavlink:
-    """One bound UDP socket with a MAVLink 2 encoder and a robust parser."""
+    """One bound UDP socket with a MAVLink 2 encoder and a robust parser.
 
-    def __init__(self, local: Address, remote: Address, sysid: int, compid: int) -> None:
+    ``signing_key`` (32 bytes) turns signing on: outgoing frames are signed
+    with ``link_id``, and an incoming frame without a good signature is
+    accepted only when ``accept_unsigned(msg_id)`` says so (default: never).
+    """
+
+    def __init__(self, local: Address, remote: Address, sysid: int, compid: int,
+                 signing_key: bytes | None = None, link_id: int = 0,
+                 accept_unsigned: Callable[[int], bool] = lambda msg_id: False) -> None:
         self.local = local
         self.remote = remote
         self.last_sender: Address | None = None
         self.stats = LinkStats()
         self.mav = mavlink.MAVLink(_NullFile(), srcSystem=sysid, srcComponent=compid)
-        self._parser = mavlink.MAVLink(_NullFile(), srcSystem=sysid, srcComponent=compid)
+        self._parser = _Parser(_NullFile(), srcSystem=sysid, srcComponent=compid)
         self._parser.robust_parsing = True
+        self.signing = signing_key is not None
+        self.refused: list[int] = []  # ids of refused frames since the owner last cleared it
+        if signing_key is not None:
+            if len(signing_key) != SIGNING_KEY_BYTES:
+                raise LinkError(f"a signing key has {SIGNING_KEY_BYTES} bytes, not {len(signing_key)}")
+            now = signing_timestamp_now()
+            out = self.mav.signing
+            out.secret_key, out.link_id, out.sign_outgoing, out.timestamp = bytes(signing_key), link_id, True, now
+            inp = self._parser.signing
+            inp.secret_key, inp.link_id, inp.timestamp = bytes(signing_key), link_id, now
+
+            def unsigned(_mav: mavlink.MAVLink, msg_id: int) -> bool:
+                if accept_unsigned(msg_id):
+                    return True
+                self.refused.append(msg_id)
+                return False
+
+            inp.allow_unsigned_callback = unsigned
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             sock.bind(local)
@@ -100,26 +182,27 @@ class UdpMavlink:
             except OSError:  # e.g. ICMP port unreachable reported on some systems
                 continue
             self.stats.datagrams_in += 1
+            if self.signing:  # a new stream must be at most a minute behind now, not behind our start
+                self._parser.signing.timestamp = max(self._parser.signing.timestamp, signing_timestamp_now())
             for msg in self._parse_datagram(data):
-                if msg.get_type() == "BAD_DATA":
-                    self.stats.bad_data_in += 1
+                if not is_good(msg):
+                    if getattr(msg, "reason", None) == _INVALID_SIGNATURE:
+                        self.stats.refused_in += 1
+                    else:
+                        self.stats.bad_data_in += 1
                     continue
                 self.stats.messages_in += 1
                 self.last_sender = (addr[0], addr[1])
                 yield msg, self.last_sender
 
     def _parse_datagram(self, data: bytes) -> list[mavlink.MAVLink_message]:
-        p = self._parser
         # A datagram holds whole frames: never let a truncated one swallow the next datagram.
-        p.buf = bytearray()
-        p.buf_index = 0
-        p.expected_length = mavlink.HEADER_LEN_V1 + 2
-        p.have_prefix_error = False
-        try:
-            return p.parse_buffer(data) or []
-        except Exception:  # robust mode should not raise; a decoder bug must not stop the link
-            self.stats.bad_data_in += 1
-            return []
+        return parse_frames(self._parser, data)
+
+    @staticmethod
+    def is_signed(msg: mavlink.MAVLink_message) -> bool:
+        """True when the frame carried a signature that checked out against our key."""
+        return bool(getattr(msg, "_signed", False))
 
     # --- send -----------------------------------------------------------------
     def destinations(self) -> list[Address]:
@@ -128,6 +211,8 @@ class UdpMavlink:
         return [self.remote, self.last_sender]
 
     def encode(self, msg: mavlink.MAVLink_message) -> bytes:
+        if self.signing:
+            self.mav.signing.timestamp = max(self.mav.signing.timestamp, signing_timestamp_now())
         buf = msg.pack(self.mav)
         self.mav.seq = (self.mav.seq + 1) % 256
         return bytes(buf)

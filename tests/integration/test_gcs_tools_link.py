@@ -127,7 +127,8 @@ def test_stack_serves_and_stops_cleanly_on_ctrl_c():
     proc = _start_stack_cli("-i", n)
     try:
         first = proc.stdout.readline()
-        assert f"QGroundControl on UDP {14550 + int(n)}" in first and f"MAVSDK udpin://0.0.0.0:{14540 + int(n)}" in first
+        assert f"QGroundControl on UDP {14550 + int(n)}" in first
+        assert f"MAVSDK udpin://0.0.0.0:{14540 + int(n)}" in first
         assert proc.stdout.readline().strip() == "Ctrl-C stops the stack."
         kids = _children(proc.pid)
         assert len(kids) == 2

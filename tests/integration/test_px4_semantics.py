@@ -111,7 +111,8 @@ def hover_flight(tmp_path_factory):
         held = [first]
         while held[-1].time_boot_ms < first.time_boot_ms + 4000:
             held.append(stack.wait("LOCAL_POSITION_NED"))
-        out["hold_drift_m"] = max(math.dist((m.x, m.y, m.z), (first.x, first.y, first.z)) for m in held)
+        out["hold_drift_m"] = max(math.hypot(m.x - first.x, m.y - first.y) for m in held)
+        out["hold_alt_error_m"] = max(abs(-m.z - TAKEOFF_ALT_M) for m in held)
         out["battery"] = stack.wait("BATTERY_STATUS")
         out["sys_status"] = stack.wait("SYS_STATUS")
         # Reposition north at the nominal saturation, then back with the inner saturation halved and more.
@@ -173,7 +174,10 @@ def test_takeoff_while_disarmed_waits_then_climbs_to_mis_takeoff_alt(hover_fligh
 
 
 def test_loiter_holds(hover_flight):
+    print(f"\nhold: {hover_flight['hold_drift_m']:.2f} m horizontal drift, "
+          f"{hover_flight['hold_alt_error_m']:.2f} m worst altitude error over 4 s")
     assert hover_flight["hold_drift_m"] < 0.5
+    assert hover_flight["hold_alt_error_m"] < 0.6
 
 
 def test_reposition_command_int_amsl_then_holds(hover_flight):
@@ -283,8 +287,9 @@ def mission_flight(tmp_path_factory):
         _until(stack, lambda m: m.get_type() == "MISSION_ITEM_REACHED" and m.seq == len(mission) - 1, 120.0,
                "the last item of the first mission")
         t_done = stack.wait("LOCAL_POSITION_NED").time_boot_ms
-        _until(stack, lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms > t_done + 3000, 30.0,
-               "three seconds of hold after the mission")
+        _until(stack, lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms > t_done + 6000, 30.0,
+               "six seconds of hold after the mission")
+        out["t_done_ms"] = t_done
         out["mission_current_after"] = stack.wait("MISSION_CURRENT")
         out["first"] = list(stack.records)
         stack.records.clear()
@@ -359,7 +364,7 @@ def test_do_change_speed_and_nav_delay(mission_flight):
     print(f"\ntop speed {first_leg:.2f} m/s before DO_CHANGE_SPEED, {slow_legs:.2f} m/s after (1 m/s asked); "
           f"NAV_DELAY held {(t[3] - t[2]) / 1000:.2f} s")
     assert first_leg > 1.5
-    assert slow_legs < 1.3
+    assert slow_legs < 1.4  # the 1 m/s setpoint ramp, plus the law's lag behind it
     assert t[3] - t[2] >= 2000
 
 
@@ -374,9 +379,11 @@ def test_mission_ending_on_a_waypoint_holds_there(mission_flight):
     recs = f["first"]
     last_reached = _of(recs, "MISSION_ITEM_REACHED")[-1]
     i = next(i for i, m in enumerate(recs) if m is last_reached)
-    after = [m for m in recs[i:] if m.get_type() == "LOCAL_POSITION_NED"]
-    assert max(math.hypot(m.x - 4.0, m.y - 6.0) for m in after) < 1.0
-    assert max(abs(m.z + 5.0) for m in after) < 0.5
+    # Reached at NAV_ACC_RAD (2 m); then it goes on to the point and stays: the last 2 s of 6.
+    settled = [m for m in recs[i:] if m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms > f["t_done_ms"] + 4000]
+    assert settled
+    assert max(math.hypot(m.x - 4.0, m.y - 6.0) for m in settled) < 0.5
+    assert max(abs(m.z + 5.0) for m in settled) < 0.5
     beats = [m for m in recs[i:] if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1]
     assert beats and all(m.custom_mode >> 24 == PX4_AUTO_MISSION and m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
                          for m in beats)

@@ -1,0 +1,227 @@
+"""Batch flights: N vehicles at once, in-process, without sockets.
+
+The same functions as the two processes, vectorised over N: the SITL's
+:class:`sitl.simulation.Simulation` (physics and sensors), the autopilot's
+:class:`autopilot.estimation.Estimator`, and its
+:class:`autopilot.core.FlightCore` (Table I phases, law, allocation). What
+the simulator link's wire does to the numbers (float32 sensor fields, degE7
+GPS, float32 motor commands) is applied by :mod:`mav6.hil_wire`, so a batch
+flight with no dispersion is the lockstep MAVLink flight, bit for bit
+(tests/integration/test_batch_agreement.py).
+
+The flight is the autopilot's ``--goto`` (the paper's reference flight by
+default): each vehicle arms at the first tick its estimator is ready, as the
+commander's scripted goto does, and flies to the target. Seeded dispersions
+vary the truth (the autopilot keeps its nominal model): mass, inertia, wind,
+sensor-noise realisations (one generator per run), and a motor failure at a
+random time.
+
+Importable API: :func:`run_batch` with a :class:`BatchConfig`; the command
+line is ``python -m gcs_tools batch``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from autopilot.control import Setpoint
+from autopilot.core import FlightCore
+from autopilot.estimation import Estimator, EstimatorConfig
+from autopilot.messages import BaroSample, GpsSample, ImuSample, MagSample
+from autopilot.registry import build_registry
+from mav6 import hil_wire
+from mav6.vehicle import VehicleConfig, load_vehicle
+from sitl.dynamics import BodyArrays
+from sitl.sensors import SensorFrame
+from sitl.simulation import SimConfig, Simulation
+
+ARRIVAL_RADIUS_M = 0.5
+ARRIVAL_TILT_RAD = math.radians(2.0)
+
+
+@dataclass(frozen=True)
+class Dispersion:
+    """Seeded 1-sigma (or range) dispersions of the truth; zeros = the nominal vehicle."""
+
+    mass_rel: float = 0.0  # relative 1-sigma of the mass
+    inertia_rel: float = 0.0  # relative 1-sigma of the inertia (all axes together)
+    wind_max_m_s: float = 0.0  # steady wind, speed uniform in [0, max], direction uniform
+    motor_fail_prob: float = 0.0  # probability that one random motor stops ...
+    motor_fail_window_s: tuple[float, float] = (10.0, 40.0)  # ... at a uniform time in this window
+
+
+@dataclass(frozen=True)
+class BatchConfig:
+    n: int = 100
+    duration_s: float = 60.0
+    seed: int = 0
+    target_ned_m: tuple[float, float, float] = (15.0, 20.0, -30.0)
+    yaw_rad: float = 0.0
+    dispersion: Dispersion = Dispersion()
+    params: dict[str, float] = field(default_factory=dict)  # autopilot parameter overrides
+    record_every: int = 25  # trajectory samples every this many ticks (10 Hz)
+
+
+@dataclass
+class BatchResult:
+    config: BatchConfig
+    t_s: np.ndarray  # (T,) recorded times
+    pos_ned_m: np.ndarray  # (T, N, 3) truth
+    euler_rad: np.ndarray  # (T, N, 3) truth
+    arrival_s: np.ndarray  # (N,) s after arming, NaN = never
+    overshoot_m: np.ndarray  # (N,) farthest past the target along the approach, m
+    worst_tilt_deg: np.ndarray  # (N,)
+    final_error_m: np.ndarray  # (N,)
+    crashed: np.ndarray  # (N,) bool: hit the ground after take-off, or tilted past 60°
+    motor_fail_s: np.ndarray  # (N,) failure time, NaN = none
+    mass_kg: np.ndarray  # (N,) true mass
+
+    @property
+    def success(self) -> np.ndarray:
+        return np.isfinite(self.arrival_s) & ~self.crashed
+
+    def summary(self) -> dict[str, float]:
+        a = self.arrival_s[np.isfinite(self.arrival_s)]
+        return {
+            "flights": float(len(self.arrival_s)),
+            "success_rate": float(np.mean(self.success)),
+            "arrival_median_s": float(np.median(a)) if a.size else math.nan,
+            "arrival_p95_s": float(np.percentile(a, 95)) if a.size else math.nan,
+            "overshoot_median_m": float(np.median(self.overshoot_m)),
+            "overshoot_max_m": float(np.max(self.overshoot_m)),
+            "worst_tilt_median_deg": float(np.median(self.worst_tilt_deg)),
+            "worst_tilt_max_deg": float(np.max(self.worst_tilt_deg)),
+        }
+
+
+def wire_samples(frame: SensorFrame, time_us: int) -> tuple[ImuSample, MagSample | None, BaroSample | None,
+                                                             GpsSample | None]:
+    """The estimator's inputs exactly as the autopilot decodes them from the wire."""
+    f32 = hil_wire.f32
+    imu = ImuSample(time_us, f32(frame.imu.accel_frd_m_s2), f32(frame.imu.gyro_frd_rad_s))
+    mag = MagSample(time_us, f32(frame.mag_frd_gauss)) if frame.mag_updated else None
+    baro = BaroSample(time_us, f32(frame.pressure_hpa), f32(frame.temperature_c)) if frame.baro_updated else None
+    gps = None
+    g = frame.gps
+    if g is not None:
+        n = g.lat_deg.shape[0]
+        gps = GpsSample(
+            time_us=time_us, lat_deg=hil_wire.deg_e7(g.lat_deg), lon_deg=hil_wire.deg_e7(g.lon_deg),
+            alt_amsl_m=hil_wire.gps_alt_m(g.alt_amsl_m), vel_ned_m_s=hil_wire.gps_vel_m_s(g.vel_ned_m_s),
+            fix_type=np.full(n, g.fix_type), satellites=np.full(n, g.satellites),
+            eph_m=np.full(n, float(hil_wire.gps_accuracy_m(g.eph_m))),
+            epv_m=np.full(n, float(hil_wire.gps_accuracy_m(g.epv_m))))
+    return imu, mag, baro, gps
+
+
+class GotoCommander:
+    """The commander's scripted goto (``--goto``), vectorised: arm when the estimator is
+    ready (attitude, heading, position, velocity), then fly to the target."""
+
+    def __init__(self, n: int, target_ned_m, yaw_rad: float) -> None:
+        self.armed = np.zeros(n, dtype=bool)
+        self.sp = Setpoint(np.tile(np.asarray(target_ned_m, dtype=float), (n, 1)), np.zeros((n, 3)),
+                           np.full(n, float(yaw_rad)))
+        self.arm_time_s = np.full(n, np.nan)
+
+    def decide(self, est, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        ready = est.attitude_ok & est.heading_ok & est.position_ok & est.velocity_ok
+        newly = ready & ~self.armed
+        if newly.any():
+            self.armed |= newly
+            self.arm_time_s[newly] = t_s
+        # flying once armed: the target is above the vehicle, as the commander decides it
+        return self.armed.copy(), self.armed.copy()
+
+
+def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
+              progress: Callable[[float], None] | None = None) -> BatchResult:
+    """Fly ``config.n`` vehicles for ``config.duration_s`` of simulated time."""
+    vehicle = vehicle or load_vehicle()
+    n = config.n
+    rng = np.random.default_rng([config.seed, 0xB47C])  # dispersions: their own stream
+    d = config.dispersion
+    mass_scale = np.clip(1.0 + d.mass_rel * rng.standard_normal(n), 0.5, 1.5)
+    inertia_scale = np.clip(1.0 + d.inertia_rel * rng.standard_normal(n), 0.5, 1.5)
+    wind_speed = d.wind_max_m_s * rng.random(n)
+    wind_dir = 2 * np.pi * rng.random(n)
+    fails = rng.random(n) < d.motor_fail_prob
+    fail_motor = rng.integers(0, vehicle.n_rotors, n)
+    fail_t = np.where(fails, rng.uniform(*d.motor_fail_window_s, n), np.nan)
+
+    sim = Simulation(vehicle, SimConfig(seed=config.seed), n=n)
+    sim.body = BodyArrays.of(sim.model, n, mass_scale, inertia_scale)
+    sim.wind.gust_ned_m_s = np.stack([wind_speed * np.cos(wind_dir), wind_speed * np.sin(wind_dir),
+                                      np.zeros(n)], axis=1)
+    params = build_registry()
+    for k, v in config.params.items():
+        params.set(k, v)
+    est = Estimator(n, EstimatorConfig.from_params(params))
+    core = FlightCore(vehicle.rotors, params, n)
+    cmd_ = GotoCommander(n, config.target_ned_m, config.yaw_rad)
+    target = np.asarray(config.target_ned_m, dtype=float)
+
+    ticks = int(round(config.duration_s * 1e6 / sim.period_us))
+    rec_t, rec_p, rec_e = [], [], []
+    worst_tilt = np.zeros(n)
+    arrival = np.full(n, np.nan)
+    crashed = np.zeros(n, dtype=bool)
+    start = sim.pos_ned_m.copy()
+    approach = (target - start) / np.linalg.norm(target - start, axis=1, keepdims=True)
+    overshoot = np.zeros(n)
+    last_t_us = None
+    for k in range(ticks):
+        t_us = sim.time_us
+        t_s = t_us * 1e-6
+        for v in np.flatnonzero(np.isfinite(fail_t) & (np.abs(fail_t - t_s) < 0.5 * sim.period_us * 1e-6)):
+            sim.thrust_scale[v, fail_motor[v]] = 0.0
+        frame = sim.sense()
+        imu, mag, baro, gps = wire_samples(frame, t_us)
+        est.predict(imu)
+        if mag is not None:
+            est.fuse_mag(mag)
+        if baro is not None:
+            est.fuse_baro(baro)
+        if gps is not None:
+            est.fuse_gps(gps)
+        state = est.state()
+        armed, flying = cmd_.decide(state, t_s)
+        dt_s = 0.004 if last_t_us is None else min(max((t_us - last_t_us) * 1e-6, 1e-4), 0.1)
+        last_t_us = t_us
+        out = core.step(state, cmd_.sp, flying, armed, dt_s)
+        motor = hil_wire.f32(out.motor_cmd) * armed[:, None]
+
+        # metrics on the truth
+        pos = sim.pos_ned_m
+        eul = _euler(sim.q_ned_frd)
+        tilt = np.max(np.abs(eul[:, :2]), axis=1)
+        flying_now = np.isfinite(cmd_.arm_time_s) & (t_s - cmd_.arm_time_s > 3.0)
+        worst_tilt = np.maximum(worst_tilt, np.where(flying_now, tilt, 0.0))
+        dist = np.linalg.norm(pos - target, axis=1)
+        new_arrival = np.isnan(arrival) & flying_now & (dist < ARRIVAL_RADIUS_M) & (tilt < ARRIVAL_TILT_RAD)
+        arrival[new_arrival] = t_s - cmd_.arm_time_s[new_arrival]
+        overshoot = np.maximum(overshoot, np.einsum("ij,ij->i", pos - target, approach))
+        crashed |= flying_now & ((sim.on_ground & (t_s - cmd_.arm_time_s > 5.0)) | (tilt > math.radians(60)))
+        if k % config.record_every == 0:
+            rec_t.append(t_s)
+            rec_p.append(pos.copy())
+            rec_e.append(eul)
+        sim.advance(motor)
+        if progress is not None and k % 250 == 0:
+            progress(k / ticks)
+    if progress is not None:
+        progress(1.0)
+    return BatchResult(config=config, t_s=np.array(rec_t), pos_ned_m=np.array(rec_p), euler_rad=np.array(rec_e),
+                       arrival_s=arrival, overshoot_m=overshoot, worst_tilt_deg=np.degrees(worst_tilt),
+                       final_error_m=np.linalg.norm(sim.pos_ned_m - target, axis=1), crashed=crashed,
+                       motor_fail_s=fail_t, mass_kg=sim.body.mass_kg.copy())
+
+
+def _euler(q: np.ndarray) -> np.ndarray:
+    from mav6.quat import quat_to_euler
+
+    return quat_to_euler(q)

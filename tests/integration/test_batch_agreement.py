@@ -1,0 +1,42 @@
+"""The batch (in-process, vectorised, no sockets) flies the very same flight as the
+real SITL and autopilot processes in lockstep over MAVLink.
+
+Stated tolerance: none. With the same seed and no dispersion, the batch
+applies the wire's roundings (mav6.hil_wire) and runs the same functions, so
+the truth trajectories are equal bit for bit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from gcs_tools.batch import BatchConfig, run_batch
+from sitl.log import read_log
+from tests.support import free_instance, start, stop
+
+DURATION_S = 30.0  # take-off, Table I phases 1-3 and most of the y leg
+
+
+def test_batch_flight_equals_the_lockstep_mavlink_flight(tmp_path):
+    n = free_instance()
+    log = tmp_path / "lockstep.csv"
+    autopilot = start("autopilot", "-i", str(n), "--no-gcs", "--goto", "15,20,30")
+    sitl = start("sitl", "-i", str(n), "--speed", "max", "--duration", str(DURATION_S), "--seed", "4",
+                 "--log", str(log))
+    try:
+        sitl.wait(timeout=300)
+    finally:
+        _, sitl_err = stop(sitl)
+        stop(autopilot)
+    assert sitl.returncode == 0, sitl_err
+    truth = read_log(log)
+    lockstep = np.stack([truth["x_m"], truth["y_m"], truth["z_m"]], axis=1)
+    lockstep_att = np.stack([truth["qw"], truth["qx"], truth["qy"], truth["qz"]], axis=1)
+
+    batch = run_batch(BatchConfig(n=1, duration_s=DURATION_S, seed=4, record_every=1))
+    assert batch.pos_ned_m.shape[0] == len(lockstep) == int(DURATION_S * 250)
+    assert np.max(np.abs(lockstep[:, 2])) > 20.0  # it really flew
+    np.testing.assert_array_equal(batch.pos_ned_m[:, 0], lockstep)
+    from mav6.quat import quat_to_euler
+
+    np.testing.assert_array_equal(batch.euler_rad[:, 0], quat_to_euler(lockstep_att))
