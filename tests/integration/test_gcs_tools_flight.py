@@ -79,7 +79,7 @@ def test_plot_is_figure_5(demo, log):
         assert name in labels and f"{name} setpoint" in labels
     h_ax = axes[4]
     h_sp = next(line for line in h_ax.get_lines() if line.get_label() == "h setpoint")
-    assert abs(np.max(h_sp.get_ydata()) - 30.0) < 0.01  # the goto setpoint (then Hold: where it is)
+    assert np.isclose(h_sp.get_ydata(), 30.0, atol=1e-6).any()  # the goto setpoint (then Hold: where it is)
     h_line = next(line for line in h_ax.get_lines() if line.get_label() == "h")
     assert abs(h_line.get_ydata()[-1] - 30.0) < 0.5
     marks = [line for line in axes[0].get_lines() if line.get_label().startswith("phase ")]
