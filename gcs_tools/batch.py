@@ -225,3 +225,171 @@ def _euler(q: np.ndarray) -> np.ndarray:
     from mav6.quat import quat_to_euler
 
     return quat_to_euler(q)
+
+
+# --- campaign: several worker processes, progress, summary, plot ------------------
+
+def _worker(args) -> BatchResult:
+    config, index, queue = args
+    last = [0.0]
+
+    def report(frac: float) -> None:
+        if queue is not None and (frac - last[0] >= 0.01 or frac >= 1.0):
+            queue.put((index, frac))
+            last[0] = frac
+
+    return run_batch(config, progress=report)
+
+
+def run_campaign(config: BatchConfig, workers: int = 2, show_progress: bool = True) -> BatchResult:
+    """``config.n`` flights split over ``workers`` processes (one per core).
+
+    Worker k flies its share with seed ``config.seed * 1000 + k``, so a
+    campaign is reproducible for a given (seed, n, workers)."""
+    import multiprocessing as mp
+
+    workers = max(1, min(workers, config.n))
+    shares = [len(a) for a in np.array_split(np.arange(config.n), workers)]
+    configs = [BatchConfig(n=s, duration_s=config.duration_s, seed=config.seed * 1000 + k,
+                           target_ned_m=config.target_ned_m, yaw_rad=config.yaw_rad, dispersion=config.dispersion,
+                           params=config.params, record_every=config.record_every)
+               for k, s in enumerate(shares)]
+    ctx = mp.get_context("fork")
+    manager = ctx.Manager()
+    queue = manager.Queue()
+    with ctx.Pool(workers) as pool:
+        pending = pool.map_async(_worker, [(c, k, queue) for k, c in enumerate(configs)])
+        done = [0.0] * workers
+        if show_progress:
+            from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+            with Progress(TextColumn("[bold]flights"), BarColumn(), TextColumn("{task.percentage:>5.1f}%"),
+                          TimeElapsedColumn(), TimeRemainingColumn()) as bar:
+                task = bar.add_task("batch", total=1.0)
+                while not pending.ready():
+                    pending.wait(0.25)
+                    while not queue.empty():
+                        k, frac = queue.get()
+                        done[k] = frac
+                    bar.update(task, completed=sum(d * s for d, s in zip(done, shares, strict=True)) / config.n)
+        parts = pending.get()
+    manager.shutdown()
+    return BatchResult(
+        config=config, t_s=parts[0].t_s,
+        pos_ned_m=np.concatenate([p.pos_ned_m for p in parts], axis=1),
+        euler_rad=np.concatenate([p.euler_rad for p in parts], axis=1),
+        **{f: np.concatenate([getattr(p, f) for p in parts]) for f in
+           ("arrival_s", "overshoot_m", "worst_tilt_deg", "final_error_m", "crashed", "motor_fail_s", "mass_kg")})
+
+
+def summary_table(result: BatchResult):
+    from rich.table import Table
+
+    s = result.summary()
+    t = Table(title=f"{int(s['flights'])} flights of {result.config.duration_s:g} s to "
+                    f"{tuple(round(x, 1) for x in result.config.target_ned_m)} (NED)")
+    t.add_column("figure")
+    t.add_column("value", justify="right")
+    t.add_row("success rate (arrived within 0.5 m, tilt < 2°, no crash)", f"{100 * s['success_rate']:.1f} %")
+    t.add_row("arrival time, median / 95th percentile", f"{s['arrival_median_s']:.1f} s / {s['arrival_p95_s']:.1f} s")
+    t.add_row("overshoot, median / worst", f"{s['overshoot_median_m']:.2f} m / {s['overshoot_max_m']:.2f} m")
+    t.add_row("worst tilt, median / worst", f"{s['worst_tilt_median_deg']:.1f}° / {s['worst_tilt_max_deg']:.1f}°")
+    t.add_row("motor failures injected", f"{int(np.sum(np.isfinite(result.motor_fail_s)))}")
+    return t
+
+
+def plot_spread(result: BatchResult, path, max_paths: int = 200):
+    """Top-down paths, height against time, and the arrival-time histogram; returns the Figure."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_xy, ax_h, ax_hist) = plt.subplots(1, 3, figsize=(15, 4.8))
+    n = result.pos_ned_m.shape[1]
+    idx = np.linspace(0, n - 1, min(n, max_paths)).astype(int)
+    for i in idx:
+        ok = bool(result.success[i])
+        ax_xy.plot(result.pos_ned_m[:, i, 1], result.pos_ned_m[:, i, 0], lw=0.6, alpha=0.5,
+                   color="tab:blue" if ok else "tab:red")
+    tx, ty, tz = result.config.target_ned_m
+    ax_xy.plot([ty], [tx], "k*", ms=12, label="target")
+    ax_xy.set_xlabel("y east (m)")
+    ax_xy.set_ylabel("x north (m)")
+    ax_xy.set_title("paths, top-down (red: not arrived or crashed)")
+    ax_xy.set_aspect("equal", adjustable="datalim")
+    ax_xy.legend(loc="lower right")
+    h = -result.pos_ned_m[:, :, 2]
+    for lo, hi, a in ((0, 100, 0.15), (5, 95, 0.25), (25, 75, 0.4)):
+        ax_h.fill_between(result.t_s, np.percentile(h, lo, axis=1), np.percentile(h, hi, axis=1), alpha=a,
+                          color="tab:blue", lw=0, label=f"{lo}-{hi} %")
+    ax_h.plot(result.t_s, np.median(h, axis=1), color="tab:blue", label="median")
+    ax_h.axhline(-tz, color="k", ls="--", lw=0.8, label="setpoint")
+    ax_h.set_xlabel("time (s)")
+    ax_h.set_ylabel("h (m)")
+    ax_h.set_title("height spread")
+    ax_h.legend(loc="lower right", fontsize=8)
+    a = result.arrival_s[np.isfinite(result.arrival_s)]
+    ax_hist.hist(a, bins=30, color="tab:green")
+    ax_hist.set_xlabel("arrival time after arming (s)")
+    ax_hist.set_ylabel("flights")
+    ax_hist.set_title(f"arrival ({len(a)} of {n} arrived)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    return fig
+
+
+def main_batch(args) -> int:
+    """``gcs_tools batch``: see ``--help``."""
+    import sys
+    import time as _time
+
+    from rich.console import Console
+
+    d = Dispersion(mass_rel=args.mass_sigma, inertia_rel=args.inertia_sigma, wind_max_m_s=args.wind_max,
+                   motor_fail_prob=args.motor_fail_prob)
+    config = BatchConfig(n=args.count, duration_s=args.duration, seed=args.seed,
+                         target_ned_m=(args.target[0], args.target[1], -args.target[2]), dispersion=d)
+    console = Console(stderr=False)
+    t0 = _time.monotonic()
+    try:
+        result = run_campaign(config, workers=args.workers, show_progress=not args.quiet)
+    except KeyboardInterrupt:
+        print("gcs_tools: batch interrupted", file=sys.stderr)
+        return 130
+    wall = _time.monotonic() - t0
+    console.print(summary_table(result))
+    console.print(f"{args.count} flights × {args.duration:g} s simulated in {wall:.1f} s wall "
+                  f"({args.count * args.duration / wall:.0f} simulated seconds per wall second)")
+    if args.plot:
+        plot_spread(result, args.plot)
+        console.print(f"spread plot: {args.plot}")
+    if args.save:
+        np.savez(args.save, arrival_s=result.arrival_s, overshoot_m=result.overshoot_m,
+                 worst_tilt_deg=result.worst_tilt_deg, final_error_m=result.final_error_m, crashed=result.crashed,
+                 motor_fail_s=result.motor_fail_s, mass_kg=result.mass_kg)
+        console.print(f"per-flight figures: {args.save}")
+    return 0
+
+
+def add_batch_parser(sub) -> None:
+    b = sub.add_parser("batch", help="fly many seeded flights in-process, vectorised (no sockets)",
+                       description="Fly N copies of the reference flight (or a goto) in-process with the same "
+                                   "physics, sensors, estimator, control law and allocation as the two processes, "
+                                   "vectorised over N, under seeded dispersions; print a summary table and draw "
+                                   "the spread.")
+    b.add_argument("--count", type=int, default=1000, help="number of flights (default 1000)")
+    b.add_argument("--duration", type=float, default=60.0, help="simulated seconds per flight (default 60)")
+    b.add_argument("--seed", type=int, default=0, help="campaign seed (default 0)")
+    b.add_argument("--workers", type=int, default=2, help="worker processes, one per core (default 2)")
+    b.add_argument("--target", nargs=3, type=float, default=(15.0, 20.0, 30.0), metavar=("X", "Y", "H"),
+                   help="goto target: x north, y east, H above home, m (default 15 20 30)")
+    b.add_argument("--mass-sigma", type=float, default=0.05, help="relative 1-sigma of the true mass (0.05)")
+    b.add_argument("--inertia-sigma", type=float, default=0.05, help="relative 1-sigma of the inertia (0.05)")
+    b.add_argument("--wind-max", type=float, default=3.0, help="steady wind up to this speed, m/s (3)")
+    b.add_argument("--motor-fail-prob", type=float, default=0.0,
+                   help="probability that a flight loses one motor between 10 and 40 s (0)")
+    b.add_argument("--plot", default="batch_spread.png", help="PNG of the spread ('' for none)")
+    b.add_argument("--save", default=None, help="write per-flight figures to this .npz")
+    b.add_argument("--quiet", action="store_true", help="no progress bar")
+    b.set_defaults(func=None)
