@@ -59,6 +59,7 @@ from autopilot.messages import EstimatedState
 from autopilot.mission import MavCmd, MissionItem, item_alt_amsl_m
 from autopilot.params import ParamDef, ParamRegistry
 from autopilot.rc import AxisMode, ManualControl, ManualOutput, RcInput, describe, pack_axmode
+from mav6.failures import InjectedFault, map_inject_failure
 from mav6.geo import GeoOrigin, lla_to_ned, ned_to_lla
 
 COMMANDER_PARAMS: tuple[ParamDef, ...] = (
@@ -68,6 +69,9 @@ COMMANDER_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("LNDMC_XY_VEL_MAX", 0.5, 0.05, 5.0, "m/s", "Land detector: horizontal speed below this"),
     ParamDef("LNDMC_TRIG_TIME", 1.0, 0.1, 10.0, "s", "Land detector: conditions held this long"),
     ParamDef("NAV_ALT_TOL", 0.5, 0.05, 10.0, "m", "Altitude error at which a climb or descent target is reached"),
+    # PX4's name and numbering; 4 (terminate) is left out: with a motor lost this airframe still flies.
+    ParamDef("COM_ACT_FAIL_ACT", 2, 0, 3, "",
+             "Action when a motor failure is detected: 0 warn and continue, 1 hold, 2 land, 3 return", "int"),
 )
 
 # Modes a pilot may arm in (PX4 refuses arming in LAND and RTL).
@@ -152,6 +156,7 @@ class Commander:
         self.manual = ManualControl()
         self._manual_out: ManualOutput | None = None
         self._last_phase = 0
+        self._sim_injections: list[tuple[int, int, int]] = []  # INJECT_FAILURE for the SITL, next tick
         self.failsafes = Failsafes()
         self._blind = False  # landing without a position estimate: lateral loops open, attitude level
 
@@ -326,6 +331,8 @@ class Commander:
 
     def on_output(self, out: CoreOutput) -> None:
         self.last_output = out
+        if out.motor_health.newly_failed.any():
+            self._motor_failure(out)
         self._thrust_n = float(out.law.thrust_n[0])
         phase = int(out.phase[0])
         if phase != self._last_phase:
@@ -757,7 +764,30 @@ class Commander:
         return CommandOutcome.ok()
 
     def inject_failure(self, unit: int, failure_type: int, instance: int) -> CommandOutcome:
-        return CommandOutcome.unsupported("Failure injection is not wired to the SITL yet")
+        """Forward to the SITL with the next actuator answer (the link checked SYS_FAILURE_EN)."""
+        fault = map_inject_failure(unit, failure_type, instance, self.n_rotors)
+        if not isinstance(fault, InjectedFault):
+            return CommandOutcome.unsupported(f"Failure injection: {fault}")
+        self._sim_injections.append((unit, failure_type, instance))
+        self.say(f"Failure injected: {fault.text}", Severity.WARNING)
+        return CommandOutcome.ok()
+
+    def take_sim_injections(self) -> list[tuple[int, int, int]]:
+        """The INJECT_FAILURE (unit, type, instance) to send to the SITL now (the runner's)."""
+        out, self._sim_injections = self._sim_injections, []
+        return out
+
+    def _motor_failure(self, out: CoreOutput) -> None:
+        """A motor failure was just detected (autopilot.fault_detection): tell, then COM_ACT_FAIL_ACT."""
+        health = out.motor_health
+        for i in np.flatnonzero(health.newly_failed[0]):
+            left = 100.0 * float(health.effectiveness[0, i])
+            self.say(f"Motor {i + 1} failure detected: {left:.0f}% thrust left", Severity.CRITICAL)
+        act = int(self.params["COM_ACT_FAIL_ACT"])
+        action = {0: Action.WARN, 1: Action.HOLD, 2: Action.LAND, 3: Action.RETURN}.get(act, Action.LAND)
+        if action != Action.WARN and self.armed and not self.landed:
+            self.say(f"Motor failure: {action.value}", Severity.CRITICAL)
+        self._failsafe_action(action)
 
     def set_offboard_target(self, setpoint: OffboardSetpoint) -> bool:
         if not all(math.isfinite(v) for v in setpoint.pos_ned_m):

@@ -56,7 +56,7 @@ G_M_S2 = 9.80665
 FD_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("FD_ACT_EN", 1, 0, 1, "", "Detect motor failures from the wrench residual (1) or not (0)", "int"),
     ParamDef("FD_ACT_THR", 0.3, 0.05, 0.95, "", "Fraction of a rotor's thrust lost at which it is declared failed"),
-    ParamDef("FD_ACT_TIME", 0.0, 0.0, 2.0, "s", "A motor loss must persist this long to be declared"),
+    ParamDef("FD_ACT_TIME", 0.008, 0.0, 2.0, "s", "A motor loss must persist this long to be declared"),
     ParamDef("FD_ACT_TAU", 0.004, 0.004, 1.0, "s", "Time constant of the residual filter and least-squares memory"),
     ParamDef("MDL_MOT_TAU", 0.03, 0.0, 1.0, "s", "Motor time constant the failure detector assumes"),
 )
@@ -135,6 +135,8 @@ class MotorFailureDetector:
             self._r = np.zeros((n, N_WRENCH))
             self._g = np.zeros((n, N_WRENCH, r))
             self._f = np.zeros((n, r))
+            self._w_gr = np.zeros((n, r))  # evidence summed over the candidate window
+            self._w_gg = np.zeros((n, r))
             self._since_us = np.full(n, -1, dtype=np.int64)
             self._cand = np.full(n, -1)
             self.failed = np.zeros((n, r), dtype=bool)
@@ -144,6 +146,8 @@ class MotorFailureDetector:
         self._r[m] = 0.0
         self._g[m] = 0.0
         self._f[m] = 0.0
+        self._w_gr[m] = 0.0
+        self._w_gg[m] = 0.0
         self._since_us[m] = -1
         self._cand[m] = -1
         self.failed[m] = False
@@ -206,9 +210,16 @@ class MotorFailureDetector:
         same = cand & (self._cand == group) & (self._since_us >= 0)
         self._since_us = np.where(same, self._since_us, np.where(cand, time_us, -1))
         self._cand = np.where(cand, group, -1)
+        # The pair is named by (τx, τy) at once; the rotor within it by the sign of the yaw
+        # residual, which is small: its evidence is summed over the whole candidate window.
+        self._w_gr = np.where(same[:, None], self._w_gr, 0.0) + np.where(cand[:, None], s_gr, 0.0)
+        self._w_gg = np.where(same[:, None], self._w_gg, 0.0) + np.where(cand[:, None], s_gg, 0.0)
         declare = cand & (time_us - self._since_us >= int(round(c.persist_s * 1e6)))
+        w_d = self._w_gr / np.maximum(self._w_gg, 1e-12)
+        w_explained = np.where((self.group[None, :] == group[:, None]) & (w_d > 0), self._w_gr * w_d, -1.0)
+        blamed = np.argmax(w_explained, axis=1)
         newly = np.zeros_like(self.failed)
-        newly[rows[declare], best[declare]] = True
+        newly[rows[declare], blamed[declare]] = True
         self.failed |= newly
         # Effectiveness of the failed rotor, re-estimated while it is informative; stopped is latched.
         update_h = self.failed & informed & run[:, None] & (self.h >= MIN_EFFECTIVENESS)

@@ -24,13 +24,14 @@ import math
 import select
 import socket
 from collections import OrderedDict
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from autopilot.messages import BaroSample, GpsSample, ImuSample, MagSample
 from mav6.mavlink_io import new_codec, parse_datagram
-from mav6.ports import AUTOPILOT_COMPONENT_ID, SYSTEM_ID
+from mav6.ports import AUTOPILOT_COMPONENT_ID, SITL_COMPONENT_ID, SYSTEM_ID
 from mav6.urls import UdpAddress
 
 MAG_BITS = 0b111 << 6
@@ -38,6 +39,7 @@ ABS_PRESSURE_BIT = 1 << 9
 ARMED_FLAG = 128  # MAV_MODE_FLAG_SAFETY_ARMED
 LOCKSTEP_FLAG = 1  # HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
 MODE_CUSTOM = 1  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+INJECT_FAILURE_CMD = 420  # MAV_CMD_INJECT_FAILURE
 CONTROL_SLOTS = 16  # HIL_ACTUATOR_CONTROLS.controls
 MAX_DATAGRAMS_PER_RECEIVE = 1000
 
@@ -204,14 +206,22 @@ class SimLink:
                 cells=cells)
         return SimTick(imu, mag, baro, gps_sample, truth_sample, batt)
 
-    def answer(self, time_us: int, motor_cmd: np.ndarray, armed: bool) -> None:
-        """Send (and store) the HIL_ACTUATOR_CONTROLS for ``time_us``."""
+    def answer(self, time_us: int, motor_cmd: np.ndarray, armed: bool,
+               injections: Sequence[tuple[int, int, int]] = ()) -> None:
+        """Send (and store) the HIL_ACTUATOR_CONTROLS for ``time_us``.
+
+        ``injections``: MAV_CMD_INJECT_FAILURE (unit, type, instance) to forward to the SITL,
+        packed as COMMAND_LONG to its component into the same datagram (and so into the
+        stored answer: a resend carries them again, and the SITL applies them once)."""
         controls = [0.0] * CONTROL_SLOTS
         if armed:
             values = np.asarray(motor_cmd[:CONTROL_SLOTS], dtype=float).tolist()
             controls[:len(values)] = values
         mode = MODE_CUSTOM | (ARMED_FLAG if armed else 0)
         buf = self.mav.hil_actuator_controls_encode(time_us, controls, mode, LOCKSTEP_FLAG).pack(self.mav)
+        for unit, ftype, instance in injections:
+            buf += self.mav.command_long_encode(SYSTEM_ID, SITL_COMPONENT_ID, INJECT_FAILURE_CMD, 0, float(unit),
+                                                float(ftype), float(instance), 0, 0, 0, 0).pack(self.mav)
         self._answers[time_us] = buf
         while len(self._answers) > 64:
             self._answers.popitem(last=False)

@@ -135,7 +135,7 @@ def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
         if sim_fd in ready:
             for tick in sim.receive():
                 cmd, armed = process.step(tick, now)
-                sim.answer(tick.imu.time_us, cmd, armed)
+                sim.answer(tick.imu.time_us, cmd, armed, process.commander.take_sim_injections())
                 last_tick_wall = now
                 if sim_lost:
                     sim_lost = False

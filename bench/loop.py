@@ -22,7 +22,6 @@ import argparse
 import os
 import re
 import select
-import signal
 import socket
 import statistics
 import subprocess
@@ -96,12 +95,8 @@ def closed_loop(instance: int, duration_s: float, timeout_s: float = 600.0) -> t
                 timeout=timeout_s)
         finally:
             if autopilot.poll() is None:
-                autopilot.send_signal(signal.SIGINT)
-                try:
-                    autopilot.wait(10.0)
-                except subprocess.TimeoutExpired:
-                    autopilot.kill()
-                    autopilot.wait()
+                autopilot.terminate()  # SIGTERM: SIGINT may be ignored in a background job
+                autopilot.wait()
     m = SITL_SUMMARY.search(sitl.stderr)
     if m is None:
         raise RuntimeError(f"no summary line from the SITL: {sitl.stderr}")

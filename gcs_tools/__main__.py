@@ -180,7 +180,31 @@ def build_parser() -> argparse.ArgumentParser:
     de.add_argument("-i", "--instance", type=int, default=None, metavar="N",
                     help="instance to use (default: the first free one from 0)")
     de.add_argument("--seed", type=int, default=0, help="simulator seed (default 0)")
+    add_batch_parser(sub)
     return p
+
+
+def add_batch_parser(sub) -> None:
+    """The ``batch`` subcommand's options (kept here so ``--help`` imports nothing heavy)."""
+    b = sub.add_parser("batch", help="fly many seeded flights in-process, vectorised (no sockets)",
+                       description="Fly N copies of the reference flight (or a goto) in-process with the same "
+                                   "physics, sensors, estimator, control law and allocation as the two processes, "
+                                   "vectorised over N, under seeded dispersions; print a summary table and draw "
+                                   "the spread.")
+    b.add_argument("--count", type=int, default=1000, help="number of flights (default 1000)")
+    b.add_argument("--duration", type=float, default=60.0, help="simulated seconds per flight (default 60)")
+    b.add_argument("--seed", type=int, default=0, help="campaign seed (default 0)")
+    b.add_argument("--workers", type=int, default=2, help="worker processes, one per core (default 2)")
+    b.add_argument("--target", nargs=3, type=float, default=(15.0, 20.0, 30.0), metavar=("X", "Y", "H"),
+                   help="goto target: x north, y east, H above home, m (default 15 20 30)")
+    b.add_argument("--mass-sigma", type=float, default=0.05, help="relative 1-sigma of the true mass (0.05)")
+    b.add_argument("--inertia-sigma", type=float, default=0.05, help="relative 1-sigma of the inertia (0.05)")
+    b.add_argument("--wind-max", type=float, default=3.0, help="steady wind up to this speed, m/s (3)")
+    b.add_argument("--motor-fail-prob", type=float, default=0.0,
+                   help="probability that a flight loses one motor between 10 and 40 s (0)")
+    b.add_argument("--plot", default="batch_spread.png", help="PNG of the spread ('' for none)")
+    b.add_argument("--save", default=None, help="write per-flight figures to this .npz")
+    b.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -236,6 +260,14 @@ def dispatch(args) -> int:
         from gcs_tools.demo import cmd_demo
 
         return cmd_demo(args)
+    if args.command == "batch":
+        from gcs_tools.batch import main_batch
+
+        if args.count < 1 or args.duration <= 0 or args.workers < 1:
+            print("gcs_tools: error: --count and --workers must be at least 1 and --duration positive",
+                  file=sys.stderr)
+            return 2
+        return main_batch(args)
     return 2
 
 

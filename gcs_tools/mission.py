@@ -335,11 +335,14 @@ def run(vehicle: Vehicle, items: list[MissionItem], max_time_s: float = 600.0) -
     ends_on_ground = items[-1].command in (MavCmd.NAV_LAND, MavCmd.NAV_RETURN_TO_LAUNCH)
     with LiveLine() as live:
         live.update("waiting for the vehicle to be ready to arm (estimator, GPS)…")
+        v.wait_clock()
         v.wait_ready()
+        was_armed = v.state.armed
         v.command(M.MAV_CMD_MISSION_START, 0, last, name="MISSION_START")
         v.arm()
         t_arm = v.time_s
-        say(f"  t = {t_arm:6.1f} s  armed, mission started at item 0 ({_cmd_name(items[0].command)})")
+        say(f"  t = {t_arm:6.1f} s  {'' if was_armed else 'armed, '}mission started at item 0 "
+            f"({_cmd_name(items[0].command)})")
         current, reached, was_airborne = 0, set(), False
         while True:
             m = v.pump()

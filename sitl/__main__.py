@@ -25,9 +25,37 @@ def parse_speed(text: str) -> float:
     return v
 
 
+FAULT_HELP = """\
+fault injection (--fault SPEC, repeatable; --faults FILE):
+  SPEC is "t=SECONDS WHAT [for=SECONDS]", applied at the first step whose
+  simulated time is >= t (for=S undoes it S seconds later). WHAT is one of:
+    motor=N thrust=F        motor N (1..6): F=0 stops it (it spins down),
+                            0<F<1 a damaged propeller giving F of its thrust,
+                            F=1 healthy again
+    gps=off | gps=on        the GPS stops / resumes sending fixes
+    baro_step_hpa=X         the barometer reads X hPa high (0 clears)
+    mag_bias_gauss=X,Y,Z    magnetometer bias, body frame, gauss (0,0,0 clears)
+    gust=N,E,D              extra wind, NED, m/s (0,0,0 clears)
+    battery_sag_v=V         a bad cell: the pack loses V volts (0 clears)
+    imu=freeze | imu=ok     the IMU repeats its last sample / runs again
+  examples: --fault "t=15 motor=1 thrust=0"   --fault "t=10 gust=5,0,0 for=2"
+  FILE is TOML, a list of [[event]] tables with the same keys and t_s for
+  the time, e.g.
+    [[event]]
+    t_s = 15.0
+    motor = 1
+    thrust = 0.5
+  A ground station's MAV_CMD_INJECT_FAILURE (with the autopilot's
+  SYS_FAILURE_EN = 1) reaches the SITL through the autopilot and applies at
+  the next step.
+"""
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m sitl",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=FAULT_HELP,
         description="Physics of the 3P-MAV6 hexarotor in lockstep with an autopilot over MAVLink "
                     "(HIL_SENSOR/HIL_GPS out, HIL_ACTUATOR_CONTROLS in). The SITL is the clock: it "
                     "advances only when the autopilot has answered the current step.",
@@ -62,6 +90,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resend-ms", type=float, default=20.0, metavar="MS",
                    help="wall-clock wait before resending an unanswered step, at most 100 (default 20)")
     p.add_argument("--no-ground", action="store_true", help="no ground contact (free fall checks)")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help='a timed fault, e.g. "t=15 motor=1 thrust=0" (repeatable; grammar below)')
+    p.add_argument("--faults", default=None, metavar="FILE",
+                   help="a scenario file (TOML) of timed [[event]] faults (format below)")
     return p
 
 
@@ -70,6 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     sigterm_as_interrupt()
     # imports that compile or allocate come after argument parsing, so --help is instant
     from sitl.environment import WindConfig
+    from sitl.faults import FaultSchedule, FaultSpecError, load_scenario, parse_spec
     from sitl.hil_link import HilLink
     from sitl.log import TruthLog
     from sitl.runner import RunConfig, run_lockstep
@@ -95,7 +128,13 @@ def main(argv: list[str] | None = None) -> int:
         address = parse_udp_url(url, default_mode="out")
         sim = Simulation(vehicle, SimConfig(sensor_rate_hz=args.rate, physics_rate_hz=args.physics_rate,
                                             seed=args.seed, wind=wind, ground=not args.no_ground))
+        events = load_scenario(args.faults, sim.model.n_rotors) if args.faults else []
+        for spec in args.fault:
+            events += parse_spec(spec, sim.model.n_rotors)
+        faults = FaultSchedule(events)
         log = TruthLog(args.log, sim.model.n_rotors) if args.log else None
+    except FaultSpecError as e:
+        return fail(str(e))
     except (VehicleFileError, AddressError, SensorRateError, ValueError) as e:
         return fail(str(e))
     except OSError as e:
@@ -107,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
         return fail(f"cannot open the simulator socket on UDP port {args.port}: {e.strerror}")
     config = RunConfig(speed=args.speed, duration_s=args.duration, resend_s=args.resend_ms / 1000.0)
     try:
-        stats = run_lockstep(sim, link, config, log)
+        stats = run_lockstep(sim, link, config, log, faults=faults)
         print(f"sitl: ran {stats.ticks} steps ({stats.ticks * sim.period_us * 1e-6:.1f} s simulated) in "
               f"{stats.wall_s:.1f} s wall, {stats.resends} resends", file=sys.stderr)
     except KeyboardInterrupt:

@@ -6,7 +6,10 @@ MAVLink 2 frames from system 1, component 200, all in ONE UDP datagram:
 a lost datagram then loses the whole tick, and resending it restores the
 tick exactly, so losses can never make the autopilot see a tick without its
 GPS fix (the rule "a lost datagram changes nothing"). Decodes
-HIL_ACTUATOR_CONTROLS. This is the only SITL module that imports pymavlink.
+HIL_ACTUATOR_CONTROLS, and the COMMAND_LONG MAV_CMD_INJECT_FAILURE (to
+component 200) an autopilot packs into the same datagram to forward a
+ground station's failure injection. This is the only SITL module that
+imports pymavlink.
 
 Only the autopilot may drive the motors: a datagram whose source is not
 the ``--autopilot`` address (resolved IP and port) is counted and dropped
@@ -60,6 +63,7 @@ class ActuatorCommand:
     motor_cmd: np.ndarray  # (n_rotors,) in [0, 1]
     armed: bool
     lockstep: bool
+    injections: tuple[tuple[int, int, int], ...] = ()  # INJECT_FAILURE (unit, type, instance) in the datagram
 
 
 @dataclass(frozen=True)
@@ -213,6 +217,11 @@ class HilLink:
             msgs = parse_datagram(self.mav, data)
             if not msgs:
                 self.bad_datagrams += 1
+            injections = tuple(
+                (int(m.param1), int(m.param2), int(m.param3)) for m in msgs
+                if m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_INJECT_FAILURE
+                and m.target_component == SITL_COMPONENT_ID
+                and all(math.isfinite(v) for v in (m.param1, m.param2, m.param3)))
             for msg in msgs:
                 if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
                     continue
@@ -223,5 +232,6 @@ class HilLink:
                 out.append(ActuatorCommand(
                     time_us=int(msg.time_usec), motor_cmd=controls,
                     armed=bool(msg.mode & ARMED_MODE_FLAG), lockstep=bool(msg.flags & HIL_ACTUATOR_LOCKSTEP_FLAG),
+                    injections=injections,
                 ))
         return out

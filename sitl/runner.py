@@ -7,6 +7,11 @@ resends the very same datagram; answers for other times are ignored. So a
 lost datagram in either direction costs a little wall time and changes
 nothing, and the run cannot deadlock. Pacing (``speed``) only delays
 sending; it never alters what is computed.
+
+Faults (:mod:`sitl.faults`): the schedule's events due at a tick are applied
+before its sensors are read. An INJECT_FAILURE the autopilot forwarded in
+its answer for t_k is scheduled for t_k+1, the next tick (a resent answer is
+the same datagram and is consumed once, with its tick).
 """
 
 from __future__ import annotations
@@ -18,6 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mav6.failures import InjectedFault, map_inject_failure
+from sitl.faults import FaultSchedule, parse_spec
 from sitl.hil_link import BatteryReading, HilLink, Truth
 from sitl.log import TruthLog
 from sitl.simulation import Simulation
@@ -41,8 +48,10 @@ class RunStats:
 def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLog | None = None,
                  say: Callable[[str], None] = lambda s: print(s, file=sys.stderr, flush=True),
                  should_stop: Callable[[], bool] = lambda: False,
-                 on_tick: Callable[[Simulation], None] | None = None) -> RunStats:
+                 on_tick: Callable[[Simulation], None] | None = None,
+                 faults: FaultSchedule | None = None) -> RunStats:
     """Run until ``duration_s`` of simulated time (or forever); returns counters."""
+    faults = faults if faults is not None else FaultSchedule()
     stats = RunStats()
     end_us = int(round(config.duration_s * 1e6)) if config.duration_s > 0 else None
     ticks_per_s = int(round(1e6 / sim.period_us))
@@ -52,6 +61,8 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
     while (end_us is None or sim.time_us < end_us) and not should_stop():
         if on_tick is not None:
             on_tick(sim)
+        for event in faults.apply_due(sim):
+            say(f"sitl: fault at {event.describe()}")
         frame = sim.sense()
         truth = Truth(sim.pos_ned_m[0], sim.vel_ned_m_s[0], sim.q_ned_frd[0], sim.omega_frd_rad_s[0],
                       sim.accel_ned_m_s2[0])
@@ -90,6 +101,12 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
         elif warned:
             say("sitl: autopilot answering again")
         n_rot = sim.model.n_rotors
+        for unit, ftype, instance in reply.injections:
+            fault = map_inject_failure(unit, ftype, instance, n_rot)
+            if isinstance(fault, InjectedFault):
+                faults.add(parse_spec(fault.spec, n_rot, default_t_s=(t_us + sim.period_us) * 1e-6))
+            else:
+                say(f"sitl: INJECT_FAILURE ignored: {fault}")
         cmd = np.zeros(n_rot)
         cmd[: min(n_rot, len(reply.motor_cmd))] = reply.motor_cmd[:n_rot]
         if not reply.armed:

@@ -81,7 +81,8 @@ class Simulation:
         self.wind = Wind(config.wind, n)
         self.sensors = SensorSuite(vehicle.sensors, vehicle.home, n, config.sensor_rate_hz, self.rng)
         self.battery = Battery(vehicle.battery, n)
-        self.thrust_scale = np.ones((n, self.model.n_rotors))  # fault injection: 1 healthy, 0 stopped
+        self.thrust_scale = np.ones((n, self.model.n_rotors))  # fault injection: 1 healthy, 0 no thrust
+        self.motor_stopped = np.zeros((n, self.model.n_rotors), dtype=bool)  # fault: the ESC drives it no more
         self.motor_cmd = np.zeros((n, self.model.n_rotors))
         self.accel_ned_m_s2 = np.zeros((n, 3))
         self.on_ground = np.ones(n, dtype=bool)
@@ -121,6 +122,8 @@ class Simulation:
         """Integrate one sensor period under ``motor_cmd`` (N, n) in [0, 1]."""
         cmd = np.empty(self.motor_cmd.shape)  # a new array each tick: callers may keep the last one
         _sanitize_commands(np.ascontiguousarray(np.asarray(motor_cmd, dtype=float).reshape(cmd.shape)), cmd)
+        if self.motor_stopped.any():  # a stopped motor spins down with its lag whatever it is told
+            cmd = np.where(self.motor_stopped, 0.0, cmd)
         self.motor_cmd = cmd
         period_s = self.period_us * 1e-6
         wind = self.wind.step(period_s, self.rng)

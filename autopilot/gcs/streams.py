@@ -266,7 +266,8 @@ class MessageBuilder:
         gs = math.hypot(vn, ve)
         return self.mav.vfr_hud_encode(
             gs, gs, int(_heading_deg(t.euler_rad[2])) % 360, _clip_int(t.throttle_pct, 0, 100, 0),
-            t.alt_amsl_m, -vd)
+            # 0 until the altitude is known: a NaN here crashes MAVProxy ("GPS lock at %u meters").
+            t.alt_amsl_m if math.isfinite(t.alt_amsl_m) else 0.0, -vd)
 
     def home_position(self, t: Telemetry) -> list[mavlink.MAVLink_message]:
         h = t.home
