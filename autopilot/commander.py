@@ -55,6 +55,7 @@ from autopilot.gcs.interface import (
     Telemetry,
     VehicleEvent,
 )
+from autopilot.gcs.px4_modes import QGC_NAMES
 from autopilot.messages import EstimatedState
 from autopilot.mission import MavCmd, MissionItem, item_alt_amsl_m
 from autopilot.params import ParamDef, ParamRegistry
@@ -211,7 +212,7 @@ class Commander:
 
     def _switch(self, mode: FlightMode, announce: bool = True) -> None:
         if mode != self.mode and announce:
-            self.say(f"Mode {mode.value}")
+            self.say(f"Mode {QGC_NAMES[mode]}")  # the name QGroundControl shows
         self.mode = mode
 
     # --- the tick ------------------------------------------------------------
@@ -465,6 +466,8 @@ class Commander:
         if cmd == MavCmd.NAV_TAKEOFF:
             here = self._est_pos()
             target[:2] = here[:2]
+            if not self.landed:  # PX4: a takeoff item flown in the air is reached at once
+                target = here
         if cmd == MavCmd.NAV_LAND:
             target[2] = self._est_pos()[2]  # fly there at this height first, then descend
         # A first waypoint flown from the ground needs no implicit takeoff: Table I

@@ -65,7 +65,8 @@ def map_inject_failure(unit: int, failure_type: int, instance: int, n_rotors: in
         (UNIT_MAG, TYPE_OK): "mag_bias_gauss=0,0,0",
         (UNIT_GYRO, TYPE_STUCK): "imu=freeze", (UNIT_GYRO, TYPE_OK): "imu=ok",
         (UNIT_ACCEL, TYPE_STUCK): "imu=freeze", (UNIT_ACCEL, TYPE_OK): "imu=ok",
-        (UNIT_BATTERY, TYPE_WRONG): f"battery_sag_v={INJECT_BATTERY_SAG_V:g}", (UNIT_BATTERY, TYPE_OK): "battery_sag_v=0",
+        (UNIT_BATTERY, TYPE_WRONG): f"battery_sag_v={INJECT_BATTERY_SAG_V:g}",
+        (UNIT_BATTERY, TYPE_OK): "battery_sag_v=0",
     }
     spec = table.get((unit, failure_type))
     if spec is None:

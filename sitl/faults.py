@@ -14,7 +14,8 @@ Grammar of one event (``--fault SPEC``, words separated by spaces)::
 
 | words | effect |
 | --- | --- |
-| ``motor=N thrust=F`` | motor N (1..n): F = 0 stops it (it spins down with the motor lag); 0 < F < 1 a damaged propeller giving F of its thrust; F = 1 healthy again |
+| ``motor=N thrust=F`` | motor N (1..n): F = 0 stops it (it spins down with the motor lag); |
+| | 0 < F < 1: a damaged propeller giving F of its thrust; F = 1: healthy again |
 | ``gps=off`` / ``gps=on`` | the GPS stops sending fixes / sends again |
 | ``baro_step_hpa=X`` | the barometer reads X hPa too high from now on (0 clears) |
 | ``mag_bias_gauss=X,Y,Z`` | a body-frame magnetometer bias in gauss (0,0,0 clears) |

@@ -36,7 +36,7 @@ def test_ground_station_link_loss_lands(tmp_path):
         stack.close()
     t_fs = after(texts, "ground station link lost")
     assert t_fs and t_fs[0] > 14.0, texts
-    assert after(texts, "Mode AUTO_LAND") and after(texts, "Disarmed after landing"), texts
+    assert after(texts, "Mode Land") and after(texts, "Disarmed after landing"), texts
     landed_and_disarmed(stack)
 
 
@@ -59,7 +59,7 @@ def test_offboard_loss_lands(tmp_path):
     finally:
         stack.close()
     assert after(texts, "offboard setpoints lost"), texts
-    assert after(texts, "Mode AUTO_LAND") and after(texts, "Disarmed after landing"), texts
+    assert after(texts, "Mode Land") and after(texts, "Disarmed after landing"), texts
     landed_and_disarmed(stack)
 
 
@@ -80,7 +80,7 @@ def test_low_then_critical_battery_lands(tmp_path):
         stack.close()
     low, crit = after(texts, "Low battery"), after(texts, "Critical battery")
     assert low and crit and low[0] < crit[0], texts
-    assert after(texts, "Mode AUTO_LAND") and after(texts, "Disarmed after landing"), texts
+    assert after(texts, "Mode Land") and after(texts, "Disarmed after landing"), texts
     landed_and_disarmed(stack)
 
 
@@ -92,7 +92,7 @@ def test_geofence_breach_lands_near_the_fence(tmp_path):
     finally:
         stack.close()
     assert after(texts, "Geofence breached"), texts
-    assert after(texts, "Mode AUTO_LAND") and after(texts, "Disarmed after landing"), texts
+    assert after(texts, "Mode Land") and after(texts, "Disarmed after landing"), texts
     landed_and_disarmed(stack)
     truth = read_log(stack.truth_log)
     d = float(np.hypot(truth["x_m"][-1], truth["y_m"][-1]))

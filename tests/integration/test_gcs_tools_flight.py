@@ -106,7 +106,7 @@ def test_goto_then_mission_run(flying_stack, tmp_path):
     r = run_tool("goto", "2", "3", "4", "--hold", "1", "-i", n, "--tlog", str(tmp_path / "g.tlog"),
                  "--csv", str(tmp_path / "g.csv"))
     assert r.returncode == 0, r.stderr
-    assert "armed in OFFBOARD, flying to x 2 m, y 3 m, h 4 m" in r.stdout and "vehicle: Mode AUTO_LOITER" in r.stdout
+    assert "armed in OFFBOARD, flying to x 2 m, y 3 m, h 4 m" in r.stdout and "vehicle: Mode Hold" in r.stdout
     assert re.search(r"arrival: [\d.]+ s after arming", r.stdout) and "recorded" in r.stdout
     assert float(re.search(r"final error: ([\d.]+) m", r.stdout).group(1)) < 0.5
     assert load_flight(tmp_path / "g.csv").t_pos.size > 10  # the tool's CSV plots too
