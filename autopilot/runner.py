@@ -88,7 +88,7 @@ class FlightProcess:
             self.ekf.fuse_baro(tick.baro)
         if tick.gps is not None:
             self.ekf.fuse_gps(tick.gps)
-        if tick.truth is not None:
+        if tick.truth is not None and self.estimator_kind == "truth":  # truth is for debugging only
             self.truth.update(tick.truth)
         est = self.truth.state() if self.estimator_kind == "truth" else self.ekf.state()
         if est is None:  # truth requested but the SITL sent none

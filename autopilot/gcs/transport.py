@@ -36,7 +36,7 @@ from mav6.mavlink_io import is_good, parse_frames
 Address = tuple[str, int]
 
 MAX_DATAGRAM_BYTES = 65535
-MAX_DATAGRAMS_PER_POLL = 10000  # a bound so a flood cannot starve the runner
+MAX_DATAGRAMS_PER_POLL = 1000  # a bound so a flood cannot starve the runner (a datagram costs <= ~2 ms)
 SIGNING_KEY_BYTES = 32
 SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01T00:00:00Z, the signing timestamp's origin
 _INVALID_SIGNATURE = "Invalid signature"  # pymavlink's reason on a refused frame
