@@ -591,8 +591,11 @@ class Commander:
         phase = int(out.phase[0]) if out is not None else 0
         thrust_max = self.params["MDL_K"] * self.params["MDL_OMEGA_MAX"] ** 2 * self.n_rotors
         ok, _ = self._estimator_ready()
+        fence = self.params["GF_ACTION"] != 0 and (self.params["GF_MAX_HOR_DIST"] > 0
+                                                   or self.params["GF_MAX_VER_DIST"] > 0)
         health = SensorHealth(estimator_ok=bool(e is not None and e.attitude_ok[0] and e.position_ok[0]),
-                              gps_healthy=self.gps.fix_type >= 3, mag_healthy=bool(e is not None and e.heading_ok[0]))
+                              gps_healthy=self.gps.fix_type >= 3, mag_healthy=bool(e is not None and e.heading_ok[0]),
+                              fence_enabled=bool(fence), fence_ok=not self.failsafes.active("geofence"))
         return Telemetry(
             time_boot_ms=(self.time_us - (self._t0_us or 0)) // 1000, armed=self.armed, mode=self.mode,
             landed_state=self._landed_state(), pos_ned_m=pos, vel_ned_m_s=vel, euler_rad=eul,

@@ -42,9 +42,11 @@ frozen there). Orientation stays stabilised in every case.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from autopilot.messages import EstimatedState
@@ -310,8 +312,22 @@ class ControlLaw:
         proj[0, CHAIN_PITCH_X] = -1.0 / G_M_S2
         self._pos_proj = proj
         self._vel_proj = proj / lam
-        self._levels = np.ascontiguousarray(gains.sat_levels.T)  # (4, 2): row j = σ_{j+1}
+        self._levels = np.ascontiguousarray(gains.sat_levels.T, dtype=np.float64)  # (4, 2): row j = σ_{j+1}
         self._int_gain = gains.az_i_n_m_s
+        self._inertia = np.ascontiguousarray(gains.inertia_diag_kg_m2, dtype=np.float64)
+        k = np.empty(K_COLUMNS)
+        k[K_MG], k[K_D1_MAX], k[K_TILT_CMIN], k[K_U_MAX] = self._mg, gains.d1_max_n, gains.tilt_cos_min, \
+            gains.thrust_max_n
+        k[K_AZ1], k[K_AZ2], k[K_APSI1], k[K_APSI2] = gains.az1_n_s_m, gains.az2_n_m, gains.apsi1_1_s, gains.apsi2_1_s2
+        k[K_ANG_SCALE], k[K_RATE_SCALE], k[K_OUT_SCALE] = self._ang_scale, self._rate_scale, self._out_scale
+        k[K_POS_PROJ], k[K_VEL_PROJ] = proj[1, CHAIN_ROLL_Y], self._vel_proj[1, CHAIN_ROLL_Y]
+        assert proj[0, CHAIN_PITCH_X] == -k[K_POS_PROJ] and self._vel_proj[0, CHAIN_PITCH_X] == -k[K_VEL_PROJ]
+        k[K_INT_GAIN], k[K_AZ_I_VZ], k[K_AZ_I_MAX] = gains.az_i_n_m_s, gains.az_i_vz_m_s, gains.az_i_max_n
+        self._k = k
+        n = self.n
+        self._no_vehicle = np.zeros(n, bool)
+        self._no_overrides = AxisOverrides(np.zeros((n, N_CHAINS)), np.zeros((n, N_CHAINS), bool), np.zeros(n),
+                                           np.zeros(n, bool), np.zeros(n), np.zeros(n, bool))
 
     def reset(self, mask: np.ndarray | None = None) -> None:
         """Zero the altitude integral where ``mask`` (N,) is True (all if None)."""
@@ -338,73 +354,120 @@ class ControlLaw:
         overrides : AxisOverrides, optional
             Manual/semi-automatic axes.
         """
-        g = self.gains
-        eul, omega = est.euler_rad, est.omega_frd_rad_s
-        s_rp, c_rp = np.sin(eul[:, :2]), np.cos(eul[:, :2])  # (N, 2) of (φ, θ)
-        sph, sth = s_rp[:, 0], s_rp[:, 1]
-        cph, cth = c_rp[:, 0], c_rp[:, 1]
-        p, q, r = omega[:, 0], omega[:, 1], omega[:, 2]
+        n = self.n
+        ov = overrides if overrides is not None else self._no_overrides
+        out = LawOutput(thrust_n=np.empty(n), torque_frd_n_m=np.empty((n, 3)), tau_tilde=np.empty((n, 3)),
+                        d1_n=np.empty(n), alt_int_n=np.empty(n), d1_limited=np.empty(n, bool),
+                        thrust_clamped=np.empty(n, bool), chain_saturated=np.empty((n, N_CHAINS), bool))
+        _law_kernel(_f64(est.euler_rad), _f64(est.omega_frd_rad_s), _f64(est.pos_ned_m), _f64(est.vel_ned_m_s),
+                    _f64(sp.pos_ned_m), _f64(sp.vel_ned_m_s), _f64(sp.yaw_rad), _bool(masks.alt), _bool(masks.yaw),
+                    _bool(masks.lateral), _f64(self.alt_int_n),
+                    _bool(thrust_limited) if thrust_limited is not None else self._no_vehicle,
+                    _f64(ov.tilt_sp_rad), _bool(ov.tilt_on), _f64(ov.yaw_rate_sp_rad_s), _bool(ov.yaw_rate_on),
+                    _f64(ov.thrust_n), _bool(ov.thrust_on), overrides is not None, self._k, self._levels,
+                    self._inertia, dt_s, out.thrust_n, out.torque_frd_n_m, out.tau_tilde, out.d1_n,
+                    out.alt_int_n, out.d1_limited, out.thrust_clamped, out.chain_saturated)
+        if self._int_gain > 0.0:
+            self.alt_int_n = out.alt_int_n
+        return out
+
+
+def _f64(a) -> np.ndarray:
+    """``a`` as a C-contiguous float64 array (no copy when it already is one)."""
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def _bool(a) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.bool_)
+
+
+# Columns of ControlLaw._k, the law's scalars packed for the kernel.
+(K_MG, K_D1_MAX, K_TILT_CMIN, K_U_MAX, K_AZ1, K_AZ2, K_APSI1, K_APSI2, K_ANG_SCALE, K_RATE_SCALE, K_OUT_SCALE,
+ K_POS_PROJ, K_VEL_PROJ, K_INT_GAIN, K_AZ_I_VZ, K_AZ_I_MAX, K_COLUMNS) = range(17)
+
+
+@numba.njit(cache=True)
+def _sat(s, level):
+    return min(max(s, -level), level)
+
+
+@numba.njit(cache=True)
+def _law_kernel(eul, omega, pos, vel, sp_pos, sp_vel, sp_yaw, m_alt, m_yaw, m_lat, alt_int, thrust_limited,
+                tilt_sp, tilt_on, yaw_rate_sp, yaw_rate_on, thrust_sp, thrust_on, use_overrides, k, levels,
+                inertia, dt_s, u_out, torque_out, tau_out, d1_out, alt_int_out, d1_lim_out, clamped_out, sat_out):
+    """The law of :meth:`ControlLaw.update` for each of the N vehicles (same expressions, same order)."""
+    i_x, i_y, i_z = inertia[0], inertia[1], inertia[2]
+    for v in range(eul.shape[0]):
+        sph, sth = math.sin(eul[v, 0]), math.sin(eul[v, 1])
+        cph, cth = math.cos(eul[v, 0]), math.cos(eul[v, 1])
+        p, q, r = omega[v, 0], omega[v, 1], omega[v, 2]
         t = q * sph + r * cph
         psid = t / cth  # η̇ = W⁻¹·ω
-        rate = np.empty(s_rp.shape)  # (φ̇, θ̇)
-        rate[:, 0] = p + sth * psid
-        rate[:, 1] = q * cph - r * sph
-        phid, thetad = rate[:, 0], rate[:, 1]
+        phid = p + sth * psid
+        thetad = q * cph - r * sph
+        e_x, e_y, ez = pos[v, 0] - sp_pos[v, 0], pos[v, 1] - sp_pos[v, 1], pos[v, 2] - sp_pos[v, 2]
+        ev_x, ev_y, evz = vel[v, 0] - sp_vel[v, 0], vel[v, 1] - sp_vel[v, 1], vel[v, 2] - sp_vel[v, 2]
 
-        e_pos = est.pos_ned_m - sp.pos_ned_m
-        e_vel = est.vel_ned_m_s - sp.vel_ned_m_s
-        ez, evz = e_pos[:, 2], e_vel[:, 2]
-
-        # -- altitude (h = -z): d1 = -a_z1·ė_h - a_z2·e_h + I, with e_h = -e_z
-        d1_raw = g.az1_n_s_m * evz + g.az2_n_m * ez + self.alt_int_n
-        d1 = sat(d1_raw, g.d1_max_n)
-        u_raw = (self._mg + d1) / np.maximum(cph * cth, g.tilt_cos_min)
-        u = np.minimum(np.maximum(u_raw, 0.0), g.thrust_max_n)
+        # altitude (h = -z): d1 = -a_z1·ė_h - a_z2·e_h + I, with e_h = -e_z
+        d1_raw = k[K_AZ1] * evz + k[K_AZ2] * ez + alt_int[v]
+        d1 = _sat(d1_raw, k[K_D1_MAX])
+        u_raw = (k[K_MG] + d1) / max(cph * cth, k[K_TILT_CMIN])
+        u = min(max(u_raw, 0.0), k[K_U_MAX])
         d1_limited = d1 != d1_raw
         clamped = u != u_raw
 
-        # -- yaw PD, heading error wrapped to (-π, π]
-        yaw_err = np.pi - (np.pi - (eul[:, 2] - sp.yaw_rad)) % (2.0 * np.pi)
-        t_psi = -g.apsi1_1_s * psid - g.apsi2_1_s2 * (yaw_err * masks.yaw)
+        # yaw PD, heading error wrapped to (-π, π]
+        yaw_err = math.pi - (math.pi - (eul[v, 2] - sp_yaw[v])) % (2.0 * math.pi)
+        t_psi = -k[K_APSI1] * psid - k[K_APSI2] * (yaw_err * m_yaw[v])
 
-        # -- roll/y and pitch/x nested chains, stacked (N, 2)
-        lat = masks.lateral
-        ang = eul[:, :2]
-        if overrides is not None:
-            lat = lat & ~overrides.tilt_on
-            ang = ang - np.where(overrides.tilt_on, overrides.tilt_sp_rad, 0.0)
-            t_psi = np.where(overrides.yaw_rate_on,
-                             -g.apsi1_1_s * (psid - overrides.yaw_rate_sp_rad_s), t_psi)
-            u = np.where(overrides.thrust_on, overrides.thrust_n, u)
-        lv = self._levels
-        a = ang * self._ang_scale
-        rs = rate * self._rate_scale
-        vg = (e_vel @ self._vel_proj) * lat
-        s4 = sat(rs + 3.0 * (a + vg) + (e_pos @ self._pos_proj) * lat, lv[3])
-        s3 = sat(2.0 * a + rs + vg + s4, lv[2])
-        inner = rs + sat(a + rs + s3, lv[1])
-        chain = sat(inner, lv[0])
+        lat_r, lat_p = m_lat[v, CHAIN_ROLL_Y], m_lat[v, CHAIN_PITCH_X]
+        ang_r, ang_p = eul[v, 0], eul[v, 1]
+        if use_overrides:
+            lat_r = lat_r and not tilt_on[v, CHAIN_ROLL_Y]
+            lat_p = lat_p and not tilt_on[v, CHAIN_PITCH_X]
+            ang_r = ang_r - (tilt_sp[v, CHAIN_ROLL_Y] if tilt_on[v, CHAIN_ROLL_Y] else 0.0)
+            ang_p = ang_p - (tilt_sp[v, CHAIN_PITCH_X] if tilt_on[v, CHAIN_PITCH_X] else 0.0)
+            if yaw_rate_on[v]:
+                t_psi = -k[K_APSI1] * (psid - yaw_rate_sp[v])
+            if thrust_on[v]:
+                u = thrust_sp[v]
+        # roll/y and pitch/x nested chains: p = (e_y, -e_x)/g, v = (ė_y, -ė_x)/(λ·g)
+        for c in range(N_CHAINS):
+            if c == CHAIN_ROLL_Y:
+                a, rs, on = ang_r * k[K_ANG_SCALE], phid * k[K_RATE_SCALE], lat_r
+                pg, vg = e_y * k[K_POS_PROJ], ev_y * k[K_VEL_PROJ]
+            else:
+                a, rs, on = ang_p * k[K_ANG_SCALE], thetad * k[K_RATE_SCALE], lat_p
+                pg, vg = e_x * -k[K_POS_PROJ], ev_x * -k[K_VEL_PROJ]
+            vg = vg * on
+            s4 = _sat(rs + 3.0 * (a + vg) + pg * on, levels[3, c])
+            s3 = _sat(2.0 * a + rs + vg + s4, levels[2, c])
+            inner = rs + _sat(a + rs + s3, levels[1, c])
+            chain = _sat(inner, levels[0, c])
+            tau_out[v, c] = chain * -k[K_OUT_SCALE]
+            sat_out[v, c] = chain != inner
+        tau_out[v, N_CHAINS] = t_psi
 
-        tau_tilde = np.empty(omega.shape)
-        tau_tilde[:, :N_CHAINS] = chain * -self._out_scale
-        tau_tilde[:, N_CHAINS] = t_psi
-        torque = _body_torque(sph, cph, sth, cth, omega, phid, thetad, psid, tau_tilde,
-                              g.inertia_diag_kg_m2)
+        # body torque (as _body_torque)
+        t_phi, t_theta = tau_out[v, 0], tau_out[v, 1]
+        thpsi = thetad * psid
+        tq0 = i_x * (t_phi - sth * t_psi - cth * thpsi) + (i_z - i_y) * (q * r)
+        tq1 = i_y * (cph * t_theta + sph * (cth * t_psi - sth * thpsi) + phid * r) + (i_x - i_z) * (r * p)
+        tq2 = i_z * (cph * (cth * t_psi - sth * thpsi) - sph * t_theta - phid * q) + (i_y - i_x) * (p * q)
 
-        # -- altitude integral, conditional integration (anti-windup)
-        if self._int_gain > 0.0:
-            run = masks.alt & ~(d1_limited | clamped) & (np.abs(evz) < g.az_i_vz_m_s)
-            if thrust_limited is not None:
-                run &= ~thrust_limited
-            if overrides is not None:
-                run &= ~overrides.thrust_on
-            ai = self.alt_int_n + (self._int_gain * dt_s) * ez * run  # -a_zI·∫e_h dt
-            self.alt_int_n = sat(ai, g.az_i_max_n)
+        # altitude integral, conditional integration (anti-windup)
+        ai = alt_int[v]
+        if k[K_INT_GAIN] > 0.0:
+            run = m_alt[v] and not (d1_limited or clamped) and abs(evz) < k[K_AZ_I_VZ] and not thrust_limited[v]
+            if use_overrides:
+                run = run and not thrust_on[v]
+            ai = _sat(alt_int[v] + (k[K_INT_GAIN] * dt_s) * ez * run, k[K_AZ_I_MAX])
+        alt_int_out[v] = ai
 
-        alt = masks.alt
-        if not alt.all():
-            u = u * alt
-            torque = torque * alt[:, None]
-        return LawOutput(thrust_n=u, torque_frd_n_m=torque, tau_tilde=tau_tilde, d1_n=d1,
-                         alt_int_n=self.alt_int_n, d1_limited=d1_limited, thrust_clamped=clamped,
-                         chain_saturated=chain != inner)
+        if not m_alt[v]:
+            u, tq0, tq1, tq2 = u * 0.0, tq0 * 0.0, tq1 * 0.0, tq2 * 0.0
+        u_out[v] = u
+        torque_out[v, 0], torque_out[v, 1], torque_out[v, 2] = tq0, tq1, tq2
+        d1_out[v] = d1
+        d1_lim_out[v] = d1_limited
+        clamped_out[v] = clamped

@@ -18,12 +18,12 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
-from autopilot.control.law import N_CHAINS, LoopMasks, Setpoint
+from autopilot.control.law import CHAIN_PITCH_X, CHAIN_ROLL_Y, N_CHAINS, LoopMasks, Setpoint
 from autopilot.messages import EstimatedState
 from autopilot.params import ParamDef
-from mav6.quat import wrap_pi
 
 __all__ = [
     "PHASE_OFF", "PHASE_ALT", "PHASE_YAW", "PHASE_ROLL_Y", "PHASE_PITCH_X",
@@ -108,14 +108,38 @@ class Phases:
             n = flying.shape[0]
             return self.phase, LoopMasks(flying.copy(), flying.copy(),
                                          np.broadcast_to(flying[:, None], (n, N_CHAINS)))
-        e_pos = est.pos_ned_m - sp.pos_ned_m
-        e_vel = est.vel_ned_m_s - sp.vel_ned_m_s
-        alt_ok = (np.abs(e_pos[:, 2]) < c.alt_tol_m) & (np.abs(e_vel[:, 2]) < c.vz_tol_m_s)
-        yaw_ok = alt_ok & (np.abs(wrap_pi(est.euler_rad[:, 2] - sp.yaw_rad)) < c.yaw_tol_rad) \
-            & (np.abs(est.omega_frd_rad_s[:, 2]) < c.yaw_rate_tol_rad_s)
-        y_ok = yaw_ok & (np.abs(e_pos[:, 1]) < c.y_tol_m) & (np.abs(e_vel[:, 1]) < c.vy_tol_m_s)
-        reached = PHASE_ALT + alt_ok.astype(np.int64) + yaw_ok + y_ok
-        self.phase = np.where(flying, np.maximum(np.maximum(self.phase, PHASE_ALT), reached), PHASE_OFF)
-        ph = self.phase
-        lateral = np.stack((ph >= PHASE_ROLL_Y, ph >= PHASE_PITCH_X), axis=-1)
-        return ph, LoopMasks(ph >= PHASE_ALT, ph >= PHASE_YAW, lateral)
+        n = self.phase.shape[0]
+        phase = np.empty(n, np.int64)  # a new array: phases handed out earlier keep their values
+        masks = LoopMasks(np.empty(n, bool), np.empty(n, bool), np.empty((n, N_CHAINS), bool))
+        _phases_kernel(_f64(est.pos_ned_m), _f64(est.vel_ned_m_s), _f64(est.euler_rad), _f64(est.omega_frd_rad_s),
+                       _f64(sp.pos_ned_m), _f64(sp.vel_ned_m_s), _f64(sp.yaw_rad),
+                       np.ascontiguousarray(flying, dtype=np.bool_), np.ascontiguousarray(self.phase, dtype=np.int64),
+                       c.alt_tol_m, c.vz_tol_m_s, c.yaw_tol_rad, c.yaw_rate_tol_rad_s, c.y_tol_m, c.vy_tol_m_s,
+                       phase, masks.alt, masks.yaw, masks.lateral)
+        self.phase = phase
+        return phase, masks
+
+
+def _f64(a) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+@numba.njit(cache=True)
+def _phases_kernel(pos, vel, eul, omega, sp_pos, sp_vel, sp_yaw, flying, phase_in, alt_tol, vz_tol, yaw_tol,
+                   yaw_rate_tol, y_tol, vy_tol, phase_out, alt_on, yaw_on, lateral_on):
+    """The phased branch of :meth:`Phases.update` for each of the N vehicles."""
+    for v in range(pos.shape[0]):
+        alt_ok = abs(pos[v, 2] - sp_pos[v, 2]) < alt_tol and abs(vel[v, 2] - sp_vel[v, 2]) < vz_tol
+        # wrap to (-π, π] as mav6.quat.wrap_pi
+        yaw_err = (eul[v, 2] - sp_yaw[v] + math.pi) % (2 * math.pi) - math.pi
+        if yaw_err <= -math.pi:
+            yaw_err += 2 * math.pi
+        yaw_ok = alt_ok and abs(yaw_err) < yaw_tol and abs(omega[v, 2]) < yaw_rate_tol
+        y_ok = yaw_ok and abs(pos[v, 1] - sp_pos[v, 1]) < y_tol and abs(vel[v, 1] - sp_vel[v, 1]) < vy_tol
+        reached = PHASE_ALT + int(alt_ok) + int(yaw_ok) + int(y_ok)
+        ph = max(max(phase_in[v], PHASE_ALT), reached) if flying[v] else PHASE_OFF
+        phase_out[v] = ph
+        alt_on[v] = ph >= PHASE_ALT
+        yaw_on[v] = ph >= PHASE_YAW
+        lateral_on[v, CHAIN_ROLL_Y] = ph >= PHASE_ROLL_Y
+        lateral_on[v, CHAIN_PITCH_X] = ph >= PHASE_PITCH_X

@@ -18,11 +18,11 @@ filter"; PX4 EKF2 in spirit)
   Error dynamics (first order, ``F = I + A·dt``): ``dṗ = dv``,
   ``dv̇ = −[R(f − ba)]ₓ dθ − R dba``, ``dθ̇ = −R dbg``; process noise per
   step: accel density²·dt on ``dv``, gyro density²·dt on ``dθ``, the bias
-  random-walk densities²·dt on the biases. ``P ← F P Fᵀ + Q`` with two batched
-  15×15 matmuls into preallocated buffers.
+  random-walk densities²·dt on the biases. ``P ← F P Fᵀ + Q``, done blockwise
+  (``F`` is identity plus three 3×3 blocks).
 - **Fusion**: every measurement here has a unit row ``H`` (it picks one error
   state), so a fix is fused as sequential scalar updates (exact for the
-  diagonal ``R`` used), each a few numpy calls over the whole batch. Before
+  diagonal ``R`` used), each a column of ``P`` and a rank-1 downdate. Before
   the updates each group (GPS velocity 3-D, GPS horizontal position 2-D, GPS
   height, baro height, heading) passes a chi-square gate on its normalised
   innovation squared, with the threshold that has the tail probability of an
@@ -91,6 +91,11 @@ fused within ``EKF_AID_TOUT`` (position also needs the origin).
 
 The filter is pure: time comes from the samples' ``time_us``, parameters
 from the injected :class:`~autopilot.estimation.config.EstimatorConfig`.
+Speed: each public method is one compiled kernel of
+:mod:`autopilot.estimation.eskf_kernels` that loops over the N vehicles (numpy's
+per-call overhead dominated at N = 1, the dense batched products at N = 1000);
+alignment, origin averaging and configuration stay in numpy here.
+
 Callers pass each magnetometer/baro/GPS sample once (when HIL_SENSOR's
 ``fields_updated`` says it is new); a repeated ``time_us`` is ignored.
 """
@@ -101,12 +106,12 @@ import math
 
 import numpy as np
 
-from autopilot.estimation import kernels
+from autopilot.estimation import eskf_kernels, kernels
 from autopilot.estimation.config import EstimatorConfig, chi2_gate
 from autopilot.messages import BaroSample, EstimatedState, GpsSample, ImuSample, MagSample
 from mav6 import atmosphere
 from mav6.geo import GeoOrigin
-from mav6.quat import dcm_from_euler, quat_from_euler, quat_to_euler, wrap_pi
+from mav6.quat import dcm_from_euler, quat_from_euler
 
 __all__ = [
     "Estimator",
@@ -137,7 +142,6 @@ _BUFFER_RATE_MAX_HZ = 1000.0  # the delay buffer covers EKF_GPS_DELAY at IMU rat
 _BUFFER_MARGIN = 4  # extra buffer entries beyond the delay
 _DT_MAX_S = 0.1  # a longer IMU gap is propagated as this (the filter does not extrapolate blind)
 _FAKE_POS_PERIOD_US = 100_000  # fake-position fusion at 10 Hz (PX4's rate)
-_I3 = np.eye(3)
 
 _GRAVITY_NED_M_S2 = np.array([0.0, 0.0, atmosphere.GRAVITY_M_S2])
 
@@ -168,10 +172,6 @@ class Estimator:
         self._P = np.zeros((n, ERROR_STATE_DIM, ERROR_STATE_DIM))
         self._P_diag = self._P.reshape(n, ERROR_STATE_DIM**2)[:, :: ERROR_STATE_DIM + 1]
         assert np.shares_memory(self._P_diag, self._P)
-        self._F = np.tile(np.eye(ERROR_STATE_DIM), (n, 1, 1))
-        self._FT = self._F.transpose(0, 2, 1)
-        self._tmp = np.empty_like(self._P)
-        self._dt_in_F = math.nan
         self._buf_t = np.zeros(0, np.int64)  # sized by the config setter
         self._buf_pos = self._buf_vel = np.zeros((0, n, 3))
         self._buf_head = 0
@@ -185,6 +185,7 @@ class Estimator:
         self._acc_ned = np.zeros((n, 3))
         # alignment
         self._aligned = np.zeros(n, bool)
+        self._all_aligned = False  # Python copy of _aligned.all(): the alignment path is skipped once True
         self._yaw_aligned = np.zeros(n, bool)
         self._t_aligned = np.full(n, _NEVER_US, np.int64)
         # delay buffer holds (state − cumulative correction): see the module docstring
@@ -192,6 +193,8 @@ class Estimator:
         self._corr_vel = np.zeros((n, 3))
         # origin and baro reference
         self._origin_set = np.zeros(n, bool)
+        self._all_origins_set = False  # Python copy of _origin_set.all()
+        self._none_mask = np.zeros(n, bool)  # read-only "no vehicle"
         self._origin_lat = np.full(n, np.nan)
         self._origin_lon = np.full(n, np.nan)
         self._origin_alt = np.full(n, np.nan)
@@ -259,6 +262,16 @@ class Estimator:
         self._gate_pos_v = c.gps_pos_gate_sd**2
         self._gate_baro = c.baro_gate_sd**2
         self._gate_hdg = c.hdg_gate_sd**2
+        # scalars and packed arrays for the kernels
+        self._mag_var = c.mag_noise_gauss**2
+        self._min_h2 = (10.0 * c.mag_noise_gauss) ** 2
+        self._tilt_align_var = c.tilt_align_rad**2
+        self._baro_var = c.baro_noise_m**2
+        self._noaid_var = c.noaid_noise_m**2
+        self._gps_cfg = np.array([c.gps_vel_noise_m_s**2, c.gps_pos_noise_m, c.gps_alt_noise_m, c.gps_req_eph_m,
+                                  self._gate_vel, self._gate_pos_h, self._gate_pos_v, self._tilt_align_var])
+        assert len(self._gps_cfg) == len(eskf_kernels.GPS_CFG_COLUMNS)
+        self._ok = np.array([c.ok_tilt_rad, c.ok_yaw_rad, c.ok_vel_m_s, c.ok_pos_m])
 
     # ------------------------------------------------------------------ properties
     @property
@@ -321,40 +334,19 @@ class Estimator:
             return
         dt = min(dt, _DT_MAX_S)
         self._t_us = t
-
-        rot = kernels.dcm(self._q)
-        accel_b = self._accel_frd - self._ba
-        f_ned = np.matmul(rot, accel_b[:, :, None])[:, :, 0]
-        acc = np.add(f_ned, _GRAVITY_NED_M_S2, out=self._acc_ned)
-        # nominal state
-        self._pos += dt * (self._vel + (0.5 * dt) * acc)
-        self._vel += dt * acc
-        q = kernels.quat_mul(self._q, kernels.quat_exp(dt * (self._gyro_frd - self._bg)))
-        q /= np.sqrt(np.einsum("ni,ni->n", q, q))[:, None]
-        self._q = q
-        # error-state transition F = I + G dt, G: dp/dv = I, dv/dθ = −[f]ₓ, dv/dba = dθ/dbg = −R
-        # (two dense batched 15×15 products: a block-sparse product needs more numpy calls
-        # and measured slower at N = 1 and at N = 1000)
-        F = self._F
-        if dt != self._dt_in_F:
-            F[:, POS, VEL] = dt * _I3
-            self._dt_in_F = dt
-        kernels.skew_scaled(f_ned, -dt, out=F[:, VEL, ATT])
-        np.multiply(rot, -dt, out=F[:, VEL, ACCEL_BIAS])
-        F[:, ATT, GYRO_BIAS] = F[:, VEL, ACCEL_BIAS]
-        np.matmul(F, self._P, out=self._tmp)
-        np.matmul(self._tmp, self._FT, out=self._P)
-        self._P_diag += self._q_rate * dt
-        # delay buffer
         h = self._buf_head
         self._buf_t[h] = t
-        np.subtract(self._pos, self._corr_pos, out=self._buf_pos[h])
-        np.subtract(self._vel, self._corr_vel, out=self._buf_vel[h])
         self._buf_head = (h + 1) % self._buf_t.shape[0]
-
-        if t - self._t_fake_us >= _FAKE_POS_PERIOD_US:
+        fake_due = t - self._t_fake_us >= _FAKE_POS_PERIOD_US
+        if fake_due:
             self._t_fake_us = t
-            self._fuse_fake_position(t)
+        # nominal state, F P Fᵀ + Q blockwise, the delay-buffer row, and the fake position when due
+        eskf_kernels.predict(
+            self._pos, self._vel, self._q, self._bg, self._ba, self._accel_frd, self._gyro_frd,
+            _GRAVITY_NED_M_S2[NED_D], self._P, self._q_rate, dt, self._acc_ned, self._corr_pos, self._corr_vel,
+            self._buf_pos[h], self._buf_vel[h], fake_due, t, self._aligned, self._yaw_aligned,
+            self._t_pos_fused, self._t_baro_fused, self._aid_tout_us, self._pos_last_aided, self._noaid_var,
+            self._tilt_align_var)
 
     # ------------------------------------------------------------------ magnetometer
     def fuse_mag(self, mag: MagSample) -> None:
@@ -364,38 +356,17 @@ class Estimator:
             return
         self._last_mag_us = t
         c = self.config
-        m_frd = np.asarray(mag.field_frd_gauss, dtype=float)
-        finite = np.all(np.isfinite(m_frd), axis=1)
-        m_frd = np.where(finite[:, None], m_frd, 0.0)
-
-        new = ~self._aligned & finite
-        if new.any() and self._have_imu:
-            self._align(new, m_frd)
-
-        m_ned = np.matmul(kernels.dcm(self._q), m_frd[:, :, None])[:, :, 0]
-        h2 = m_ned[:, NED_N] ** 2 + m_ned[:, NED_E] ** 2
-        usable = finite & self._aligned & (h2 > (10.0 * c.mag_noise_gauss) ** 2)
-        h2 = np.where(usable, h2, 1.0)
-        innov = np.where(usable, wrap_pi(c.mag_decl_rad - np.arctan2(m_ned[:, NED_E], m_ned[:, NED_N])), 0.0)
-        r_var = self._heading_variance(m_ned, h2)
-
-        P = self._P
-        tilt_var = P[:, ATT_N, ATT_N] + P[:, ATT_E, ATT_E]
-        tilt_ok = tilt_var <= c.tilt_align_rad**2
-        nis = innov**2 / (P[:, ATT_D, ATT_D] + r_var)
-        accept = usable & self._yaw_aligned & (nis <= self._gate_hdg)
-        stale = (t - self._t_hdg_fused) > self._reset_tout_us
-        reset = usable & tilt_ok & (~self._yaw_aligned | (stale & ~accept))
-
-        dx = np.zeros((self.n, ERROR_STATE_DIM))
-        self._scalar_update(ATT_D, innov, r_var, accept, dx)
-        if reset.any():
-            dx[:, ATT_D] = np.where(reset, innov, dx[:, ATT_D])
-            self._reset_block(slice(ATT_D, ATT_D + 1), reset, r_var[:, None])
-            self._yaw_aligned |= reset
-        self._inject(dx)
-        self._t_hdg_fused = np.where(accept | reset, t, self._t_hdg_fused)
-        self.hdg_innov_rad = np.where(usable, innov, np.nan)
+        m_frd = np.ascontiguousarray(mag.field_frd_gauss, dtype=np.float64)
+        if not self._all_aligned:
+            finite = np.all(np.isfinite(m_frd), axis=1)
+            new = ~self._aligned & finite
+            if new.any() and self._have_imu:
+                self._align(new, np.where(finite[:, None], m_frd, 0.0))
+        self.hdg_innov_rad = np.empty(self.n)
+        eskf_kernels.fuse_mag(
+            m_frd, t, self._P, self._pos, self._vel, self._corr_pos, self._corr_vel, self._q, self._bg, self._ba,
+            self._aligned, self._yaw_aligned, self._t_hdg_fused, self._mag_var, self._min_h2, c.mag_decl_rad,
+            self._tilt_align_var, self._gate_hdg, self._reset_tout_us, self.hdg_innov_rad)
 
     def _heading_variance(self, m_ned: np.ndarray, h2: np.ndarray) -> np.ndarray:
         """Variance (rad²) of the measured azimuth: field noise across the horizontal field,
@@ -445,7 +416,7 @@ class Estimator:
         """Set the attitude of vehicles in ``mask``; a vehicle not yet aligned also gets its
         position, velocity and covariance (re)initialised."""
         fresh = mask & ~self._aligned
-        self._q = np.where(mask[:, None], q, self._q)
+        self._q[:] = np.where(mask[:, None], q, self._q)
         p0 = np.where(fresh[:, None, None], np.diag(self._p0_diag), self._P)
         p0[:, ATT, :] = np.where(mask[:, None, None], 0.0, p0[:, ATT, :])
         p0[:, :, ATT] = np.where(mask[:, None, None], 0.0, p0[:, :, ATT])
@@ -459,6 +430,7 @@ class Estimator:
         t = self._t_us if self._t_us is not None else _NEVER_US + 1
         self._t_aligned = np.where(fresh, t, self._t_aligned)
         self._aligned |= mask
+        self._all_aligned = bool(self._aligned.all())
 
     # ------------------------------------------------------------------ barometer
     def fuse_baro(self, baro: BaroSample) -> None:
@@ -467,26 +439,15 @@ class Estimator:
         if t == self._last_baro_us:
             return
         self._last_baro_us = t
-        alt = atmosphere.altitude_m(np.asarray(baro.pressure_hpa, dtype=float))
-        finite = np.isfinite(alt)
-        alt = np.where(finite, alt, 0.0)
+        # numpy's pow, as before (the kernel takes the altitude)
+        alt = np.ascontiguousarray(atmosphere.altitude_m(np.asarray(baro.pressure_hpa, dtype=float)),
+                                   dtype=np.float64)
+        self.baro_innov_m = np.empty(self.n)
         # reference window: the baro samples while the GPS origin window is open
-        window = finite & ~self._origin_set & (self._n_fixes > 0)
-        self._sum_baro += np.where(window, alt, 0.0)
-        self._n_baro += window
-        late = self._origin_set & np.isnan(self._baro_ref_m) & finite  # no baro during the window
-        self._baro_ref_m = np.where(late, alt + self._pos[:, NED_D], self._baro_ref_m)
-
-        usable = finite & self._aligned & self._origin_set & np.isfinite(self._baro_ref_m)
-        z_down = -(alt - np.where(usable, self._baro_ref_m, 0.0))
-        innov = np.where(usable, z_down - self._pos[:, NED_D], 0.0)
-        r_var = self.config.baro_noise_m**2
-        accept = usable & (innov**2 <= self._gate_baro * (self._P[:, POS_D, POS_D] + r_var))
-        dx = np.zeros((self.n, ERROR_STATE_DIM))
-        self._scalar_update(POS_D, innov, r_var, accept, dx)
-        self._inject(dx)
-        self._t_baro_fused = np.where(accept, t, self._t_baro_fused)
-        self.baro_innov_m = np.where(usable, innov, np.nan)
+        eskf_kernels.fuse_baro(
+            alt, t, self._P, self._pos, self._vel, self._corr_pos, self._corr_vel, self._q, self._bg, self._ba,
+            self._aligned, self._origin_set, self._n_fixes, self._sum_baro, self._n_baro, self._baro_ref_m,
+            self._t_baro_fused, self._baro_var, self._gate_baro, self.baro_innov_m)
 
     # ------------------------------------------------------------------ GPS
     def fuse_gps(self, gps: GpsSample) -> None:
@@ -496,74 +457,39 @@ class Estimator:
             return
         self._last_gps_us = t
         c = self.config
-        lat = np.asarray(gps.lat_deg, dtype=float)
-        lon = np.asarray(gps.lon_deg, dtype=float)
-        alt = np.asarray(gps.alt_amsl_m, dtype=float)
-        vel = np.asarray(gps.vel_ned_m_s, dtype=float)
-        eph = np.asarray(gps.eph_m, dtype=float)
-        epv = np.asarray(gps.epv_m, dtype=float)
-        good = (
-            (np.asarray(gps.fix_type) >= 3)
-            & (np.asarray(gps.satellites) >= c.gps_req_nsats)
-            & ~(eph > c.gps_req_eph_m)  # NaN eph (unknown) passes
-            & np.isfinite(lat) & np.isfinite(lon) & np.isfinite(alt)
-            & np.all(np.isfinite(vel), axis=1)
-        )
-        new_origin = self._accumulate_origin(good, lat, lon, alt)
-
-        t_meas = t - self._delay_us
-        slot = int(np.argmin(np.abs(self._buf_t - t_meas)))
-        slot_t = int(self._buf_t[slot])
-        valid = good & self._aligned & (slot_t >= self._t_aligned) & (t_meas >= self._t_aligned)
-        pos_then = self._buf_pos[slot] + self._corr_pos
-        vel_then = self._buf_vel[slot] + self._corr_vel
-
-        # velocity
-        y_vel = np.where(valid[:, None], vel - vel_then, 0.0)
-        r_vel = np.full((self.n, 3), c.gps_vel_noise_m_s**2)
-        reset_vel = valid & ((t - self._t_vel_fused) > self._reset_tout_us)
-        fuse_vel = valid & ~reset_vel
-        nis_vel = self._nis(VEL, y_vel, r_vel)
-        acc_vel = fuse_vel & (nis_vel <= self._gate_vel)
-        # position
-        has_pos = valid & self._origin_set
-        p_meas = kernels.lla_to_ned(self._origin_lat, self._origin_lon, self._origin_alt,
-                                    self._r_north, self._r_east, lat, lon, alt)
-        y_pos = np.where(has_pos[:, None], p_meas - pos_then, 0.0)
-        sig_h = np.fmax(c.gps_pos_noise_m, eph)
-        sig_v = np.fmax(c.gps_alt_noise_m, epv)
-        r_pos = np.stack((sig_h**2, sig_h**2, sig_v**2), axis=1)
-        reset_pos = has_pos & (new_origin | ((t - self._t_pos_fused) > self._reset_tout_us))
-        fuse_pos = has_pos & ~reset_pos
-        nis_pos_h = self._nis(slice(POS_N, POS_E + 1), y_pos[:, NED_N:NED_E + 1], r_pos[:, NED_N:NED_E + 1])
-        acc_pos_h = fuse_pos & (nis_pos_h <= self._gate_pos_h)
-        acc_pos_v = fuse_pos & (y_pos[:, NED_D] ** 2 <= self._gate_pos_v * (self._P[:, POS_D, POS_D] + r_pos[:, NED_D]))
-
-        self._inhibit_unaligned()
-        dx = np.zeros((self.n, ERROR_STATE_DIM))
-        for axis in range(3):
-            self._scalar_update(VEL.start + axis, y_vel[:, axis], r_vel[:, axis], acc_vel, dx)
-        for axis, accept in ((NED_N, acc_pos_h), (NED_E, acc_pos_h), (NED_D, acc_pos_v)):
-            self._scalar_update(POS.start + axis, y_pos[:, axis], r_pos[:, axis], accept, dx)
-        if reset_vel.any():
-            dx[:, VEL] = np.where(reset_vel[:, None], y_vel, dx[:, VEL])
-            self._reset_block(VEL, reset_vel, r_vel)
-        if reset_pos.any():
-            dx[:, POS] = np.where(reset_pos[:, None], y_pos, dx[:, POS])
-            self._reset_block(POS, reset_pos, r_pos)
-        self._inject(dx)
-        self._symmetrize()
-
-        vel_aided = acc_vel | reset_vel
-        pos_aided = acc_pos_h | reset_pos
-        self._t_vel_fused = np.where(vel_aided, t, self._t_vel_fused)
-        self._t_pos_fused = np.where(pos_aided, t, self._t_pos_fused)
-        self._pos_last_aided = np.where(pos_aided[:, None], self._pos, self._pos_last_aided)
-        self.gps_vel_innov_m_s = np.where(valid[:, None], y_vel, np.nan)
-        self.gps_pos_innov_m = np.where(has_pos[:, None], y_pos, np.nan)
-        self.gps_vel_nis = np.where(fuse_vel, nis_vel, np.nan)
-        self.gps_pos_h_nis = np.where(fuse_pos, nis_pos_h, np.nan)
-        self.gps_accepted = acc_vel & (acc_pos_h | ~fuse_pos)
+        lat = np.ascontiguousarray(gps.lat_deg, dtype=np.float64)
+        lon = np.ascontiguousarray(gps.lon_deg, dtype=np.float64)
+        alt = np.ascontiguousarray(gps.alt_amsl_m, dtype=np.float64)
+        vel = np.ascontiguousarray(gps.vel_ned_m_s, dtype=np.float64)
+        eph = np.ascontiguousarray(gps.eph_m, dtype=np.float64)
+        epv = np.ascontiguousarray(gps.epv_m, dtype=np.float64)
+        fix_type = np.ascontiguousarray(gps.fix_type, dtype=np.int64)
+        satellites = np.ascontiguousarray(gps.satellites, dtype=np.int64)
+        if self._all_origins_set:
+            new_origin = self._none_mask
+        else:
+            good = (
+                (fix_type >= 3)
+                & (satellites >= c.gps_req_nsats)
+                & ~(eph > c.gps_req_eph_m)  # NaN eph (unknown) passes
+                & np.isfinite(lat) & np.isfinite(lon) & np.isfinite(alt)
+                & np.all(np.isfinite(vel), axis=1)
+            )  # the kernel tests the same per vehicle
+            new_origin = self._accumulate_origin(good, lat, lon, alt)
+            self._all_origins_set = bool(self._origin_set.all())
+        n = self.n
+        self.gps_vel_innov_m_s = np.empty((n, 3))
+        self.gps_pos_innov_m = np.empty((n, 3))
+        self.gps_vel_nis = np.empty(n)
+        self.gps_pos_h_nis = np.empty(n)
+        self.gps_accepted = np.empty(n, bool)
+        eskf_kernels.fuse_gps(
+            lat, lon, alt, vel, eph, epv, fix_type, satellites, new_origin, t, t - self._delay_us, self._buf_t,
+            self._buf_pos, self._buf_vel, self._P, self._pos, self._vel, self._corr_pos, self._corr_vel, self._q,
+            self._bg, self._ba, self._aligned, self._yaw_aligned, self._t_aligned, self._origin_set,
+            self._origin_lat, self._origin_lon, self._origin_alt, self._r_north, self._r_east, self._t_vel_fused,
+            self._t_pos_fused, self._pos_last_aided, self._gps_cfg, c.gps_req_nsats, self._reset_tout_us,
+            self.gps_vel_innov_m_s, self.gps_pos_innov_m, self.gps_vel_nis, self.gps_pos_h_nis, self.gps_accepted)
 
     def _accumulate_origin(self, good, lat, lon, alt) -> np.ndarray:
         """Average good fixes into the origin; return the ``(N,)`` mask of origins set now."""
@@ -588,118 +514,29 @@ class Estimator:
             self._origin_set |= done
         return done
 
-    # ------------------------------------------------------------------ fake position
-    def _fuse_fake_position(self, t: int) -> None:
-        """Hold the last aided position with ``EKF_NOAID_NOISE`` where nothing aids position."""
-        c = self.config
-        no_h = self._aligned & ((t - self._t_pos_fused) > self._aid_tout_us)
-        if not no_h.any():
-            return
-        no_v = no_h & ((t - self._t_baro_fused) > self._aid_tout_us)
-        innov = self._pos_last_aided - self._pos
-        r_var = c.noaid_noise_m**2
-        self._inhibit_unaligned()
-        dx = np.zeros((self.n, ERROR_STATE_DIM))
-        for axis, mask in ((NED_N, no_h), (NED_E, no_h), (NED_D, no_v)):
-            self._scalar_update(POS.start + axis, innov[:, axis], r_var, mask, dx)
-        self._inject(dx)
-
-    # ------------------------------------------------------------------ update kernels
-    def _inhibit_unaligned(self) -> None:
-        """Keep aiding updates off states that are not yet aligned, by decorrelating them
-        (their variance stays): yaw (``dθ_D``) until it is aligned to the magnetometer,
-        and the accel bias until the tilt is aligned. With a large tilt error the wrong
-        horizontal specific force would otherwise make yaw look observable from GPS
-        velocity, and in hover a tilt error would be learnt partly as accel bias (the two
-        look alike); PX4 inhibits the same states."""
-        P = self._P
-        tilt_var = P[:, ATT_N, ATT_N] + P[:, ATT_E, ATT_E]
-        self._decorrelate(ACCEL_BIAS, self._aligned & (tilt_var > self.config.tilt_align_rad**2))
-        self._decorrelate(slice(ATT_D, ATT_D + 1), self._aligned & ~self._yaw_aligned)
-
-    def _decorrelate(self, block: slice, mask: np.ndarray) -> None:
-        """Zero the covariances of error states ``block`` with all others (variances kept)."""
-        if not mask.any():
-            return
-        P = self._P
-        var = P[:, block, block].copy()
-        keep = (~mask).astype(float)[:, None, None]
-        P[:, block, :] *= keep
-        P[:, :, block] *= keep
-        P[:, block, block] = np.where(mask[:, None, None], var, P[:, block, block])
-
-    def _nis(self, block: slice, innov: np.ndarray, r_var: np.ndarray) -> np.ndarray:
-        """Normalised innovation squared ``yᵀ S⁻¹ y`` of a unit-``H`` block; ``(N,)``."""
-        s = self._P[:, block, block].copy()
-        s += r_var[:, :, None] * np.eye(r_var.shape[1])
-        return np.einsum("ni,ni->n", innov, np.linalg.solve(s, innov[:, :, None])[:, :, 0])
-
-    def _scalar_update(self, idx: int, innov, r_var, mask: np.ndarray, dx: np.ndarray) -> None:
-        """Sequential scalar Kalman update with ``H = e_idx`` for vehicles in ``mask``.
-
-        ``innov`` ``(N,)`` is ``z − h(nominal)``; ``dx`` ``(N, 15)`` is the error
-        accumulated by earlier updates of the same call (updated in place).
-        """
-        P = self._P
-        resid = innov - dx[:, idx]
-        col = P[:, :, idx].copy()  # P Hᵀ
-        w = mask / (col[:, idx] + r_var)  # 1/S, 0 where not fused
-        dx += col * (w * resid)[:, None]
-        # P −= K S Kᵀ = c cᵀ / S: symmetric to the last bit when P is
-        P -= (col * w[:, None])[:, :, None] * col[:, None, :]
-
-    def _reset_block(self, block: slice, mask: np.ndarray, var: np.ndarray) -> None:
-        """Decorrelate error states ``block`` of vehicles in ``mask`` and set their variance ``var``."""
-        P = self._P
-        keep = (~mask).astype(float)[:, None, None]
-        P[:, block, :] *= keep
-        P[:, :, block] *= keep
-        width = block.stop - block.start
-        P[:, block, block] += (mask[:, None] * var)[:, :, None] * np.eye(width)
-
-    def _inject(self, dx: np.ndarray) -> None:
-        """Add the error-state estimate ``dx`` ``(N, 15)`` to the nominal state."""
-        self._pos += dx[:, POS]
-        self._vel += dx[:, VEL]
-        self._corr_pos += dx[:, POS]
-        self._corr_vel += dx[:, VEL]
-        q = kernels.quat_mul(kernels.quat_exp(dx[:, ATT]), self._q)
-        q /= np.sqrt(np.einsum("ni,ni->n", q, q))[:, None]
-        self._q = q
-        self._bg += dx[:, GYRO_BIAS]
-        self._ba += dx[:, ACCEL_BIAS]
-
-    def _symmetrize(self) -> None:
-        """Remove the rounding asymmetry that propagation accumulates (called at the GPS rate)."""
-        np.add(self._P, self._P.transpose(0, 2, 1), out=self._tmp)
-        np.multiply(self._tmp, 0.5, out=self._P)
-
     # ------------------------------------------------------------------ output
     def state(self) -> EstimatedState:
         """Current estimate (copies) with health flags; see :class:`autopilot.messages.EstimatedState`."""
-        c = self.config
-        P_diag = self._P_diag
+        n = self.n
         t = self._t_us if self._t_us is not None else 0
-        aligned = self._aligned
-        tilt_sd = np.sqrt(P_diag[:, ATT_N] + P_diag[:, ATT_E])
-        yaw_sd = np.sqrt(P_diag[:, ATT_D])
-        vel_sd = np.sqrt(P_diag[:, VEL_N] + P_diag[:, VEL_E])
-        pos_sd = np.sqrt(P_diag[:, POS_N] + P_diag[:, POS_E])
-        vel_recent = (t - self._t_vel_fused) <= self._aid_tout_us
-        pos_recent = (t - self._t_pos_fused) <= self._aid_tout_us
-        hdg_recent = (t - self._t_hdg_fused) <= self._aid_tout_us
-        q = self._q.copy()
-        return EstimatedState(
+        out = EstimatedState(
             time_us=t,
-            pos_ned_m=self._pos.copy(),
-            vel_ned_m_s=self._vel.copy(),
-            q_ned_frd=q,
-            euler_rad=quat_to_euler(q),
-            omega_frd_rad_s=self._gyro_frd - self._bg,
-            accel_ned_m_s2=self._acc_ned.copy(),
-            gyro_bias_frd_rad_s=self._bg.copy(),
-            attitude_ok=aligned & (tilt_sd < c.ok_tilt_rad),
-            velocity_ok=aligned & vel_recent & (vel_sd < c.ok_vel_m_s),
-            position_ok=aligned & self._origin_set & pos_recent & (pos_sd < c.ok_pos_m),
-            heading_ok=aligned & self._yaw_aligned & hdg_recent & (yaw_sd < c.ok_yaw_rad),
+            pos_ned_m=np.empty((n, 3)),
+            vel_ned_m_s=np.empty((n, 3)),
+            q_ned_frd=np.empty((n, 4)),
+            euler_rad=np.empty((n, 3)),
+            omega_frd_rad_s=np.empty((n, 3)),
+            accel_ned_m_s2=np.empty((n, 3)),
+            gyro_bias_frd_rad_s=np.empty((n, 3)),
+            attitude_ok=np.empty(n, bool),
+            velocity_ok=np.empty(n, bool),
+            position_ok=np.empty(n, bool),
+            heading_ok=np.empty(n, bool),
         )
+        eskf_kernels.state(
+            self._pos, self._vel, self._q, self._gyro_frd, self._bg, self._acc_ned, self._P, self._aligned,
+            self._yaw_aligned, self._origin_set, self._t_vel_fused, self._t_pos_fused, self._t_hdg_fused, t,
+            self._aid_tout_us, self._ok, out.pos_ned_m, out.vel_ned_m_s, out.q_ned_frd, out.euler_rad,
+            out.omega_frd_rad_s, out.accel_ned_m_s2, out.gyro_bias_frd_rad_s, out.attitude_ok, out.velocity_ok,
+            out.position_ok, out.heading_ok)
+        return out

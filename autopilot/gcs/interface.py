@@ -168,6 +168,8 @@ class SensorHealth:
     gps_present: bool = True
     gps_healthy: bool = True
     estimator_ok: bool = True  # attitude and position estimate usable (AHRS bit)
+    fence_enabled: bool = False  # a geofence limit is set (GF_MAX_* > 0 and GF_ACTION != 0)
+    fence_ok: bool = True  # not breached (the health bit says so even with no fence, as clients read it)
 
 
 @dataclass(frozen=True)

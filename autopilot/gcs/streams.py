@@ -197,6 +197,7 @@ class MessageBuilder:
         bit(M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE, s.baro_present, s.baro_present, s.baro_healthy)
         bit(M.MAV_SYS_STATUS_SENSOR_GPS, s.gps_present, s.gps_present, s.gps_healthy)
         bit(M.MAV_SYS_STATUS_AHRS, True, True, s.estimator_ok)
+        bit(M.MAV_SYS_STATUS_GEOFENCE, s.fence_enabled, s.fence_enabled, s.fence_ok)
         for mask in (M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL, M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION,
                      M.MAV_SYS_STATUS_SENSOR_YAW_POSITION, M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL,
                      M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL, M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS):

@@ -16,6 +16,7 @@ would show.
 from __future__ import annotations
 
 import socket
+import subprocess
 import threading
 import time
 
@@ -109,16 +110,21 @@ def test_fuzz_on_every_socket_leaves_the_flight_bit_identical(tmp_path):
     fuzzed = Stack(fuzz_dir, sitl_args=("--seed", str(SEED), "--port", str(sitl_port)), **FLIGHT)
     fuzz = FuzzThread(fuzzed, sitl_port)
     fuzz.start()
-    errors = {}
+    errors, stalled, died = {}, [], []
     try:
         for name, stack in (("clean", clean), ("fuzzed", fuzzed)):
-            stack.sitl.wait(timeout=300)
-            assert stack.autopilot.poll() is None, f"{name}: the autopilot stopped during the flight"
+            try:
+                stack.sitl.wait(timeout=180)  # a hijacked autopilot stalls the lockstep: this times out
+            except subprocess.TimeoutExpired:
+                stalled.append(name)
+            if stack.autopilot.poll() is not None:
+                died.append(name)
         fuzz.join(timeout=30)
     finally:
         for name, stack in (("clean", clean), ("fuzzed", fuzzed)):
             errors[name] = stack.close()
         fuzz.close()
+    assert not stalled and not died, f"stalled: {stalled}, autopilot stopped: {died}; stderr: {errors}"
     for name, stack in (("clean", clean), ("fuzzed", fuzzed)):
         sitl_err, ap_err = errors[name]
         assert stack.sitl.returncode == 0, sitl_err
