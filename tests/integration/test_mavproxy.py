@@ -90,11 +90,14 @@ def test_mavproxy_lists_params_loads_waypoints_changes_mode_arms_and_flies(tmp_p
         mp.expect("Loaded 4 waypoints")  # MAVProxy counts the home line too, and sends it as item 0
         mp.expect("Sent all 4 waypoints")
         mp.expect("MISSION_ACK: TYPE_MISSION: ACCEPTED")
-        mp.send("mode POSCTL")
+        # MAVProxy 1.8.75's `mode NAME` packs PX4's (base, main, sub) mode tuple into one float
+        # field and fails before sending anything, so PX4 users of MAVProxy switch modes with
+        # its generic `long` command: DO_SET_MODE, custom mode enabled, PX4 main mode, sub mode.
+        mp.send("long DO_SET_MODE 1 3 0")  # POSCTL
         mp.expect("Mode Position")
-        mp.send("mode LOITER")
+        mp.send("long DO_SET_MODE 1 4 3")  # AUTO.LOITER
         mp.expect("Mode Hold")
-        mp.send("mode MISSION")
+        mp.send("long DO_SET_MODE 1 4 4")  # AUTO.MISSION
         mp.expect("Mode Mission")
         mp.send("arm throttle")
         mp.expect("Armed")
