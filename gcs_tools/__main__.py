@@ -180,6 +180,23 @@ def build_parser() -> argparse.ArgumentParser:
     de.add_argument("-i", "--instance", type=int, default=None, metavar="N",
                     help="instance to use (default: the first free one from 0)")
     de.add_argument("--seed", type=int, default=0, help="simulator seed (default 0)")
+    ma = sub.add_parser("manual", help="a scripted stick session (RC_CHANNELS_OVERRIDE), recording what the "
+                                       "vehicle did",
+                        formatter_class=argparse.RawDescriptionHelpFormatter,
+                        description="Send a timed script of stick and axis-mode-switch positions as "
+                                    "RC_CHANNELS_OVERRIDE at a steady rate, print each step, and record the "
+                                    "vehicle's clock, axis modes, phase, position and attitude.",
+                        epilog="Script lines: DURATION_S then NAME=VALUE ... (sticks roll pitch throttle yaw in "
+                               "µs; switches alt_sw yaw_sw roll_sw pitch_sw = auto|semi|manual or µs), or "
+                               "'release' (0 on every channel) or 'stop' (send nothing). Example:\n"
+                               "  1.0 roll_sw=semi\n  2.0 roll=2000\n  6.0 roll=1500\n  3.0 stop")
+    ma.add_argument("script", nargs="?", default=None, help="script file (see below)")
+    ma.add_argument("--step", action="append", metavar='"S NAME=VALUE ..."',
+                    help="a script line on the command line (repeatable; after the file's steps)")
+    ma.add_argument("--rate", type=float, default=25.0, metavar="HZ",
+                    help="override rate, wall clock (default 25)")
+    ma.add_argument("--csv", metavar="FILE", default=None, help="record what the vehicle did to FILE")
+    _connection(ma)
     add_batch_parser(sub)
     return p
 
@@ -260,6 +277,10 @@ def dispatch(args) -> int:
         from gcs_tools.demo import cmd_demo
 
         return cmd_demo(args)
+    if args.command == "manual":
+        from gcs_tools.manual import cmd_manual
+
+        return cmd_manual(args)
     if args.command == "batch":
         from gcs_tools.batch import main_batch
 

@@ -1,0 +1,53 @@
+"""``gcs_tools manual``: a scripted stick session against the real stack, and its errors."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+
+from tests.integration.harness import Stack
+from tests.support import ROOT
+
+SCRIPT = """# take off with --goto, then fly y by hand in semi
+14.0 release
+1.0  roll_sw=semi
+2.0  roll=2000
+4.0  roll=1500
+"""
+
+
+def test_scripted_stick_session_moves_y_and_records_it(tmp_path):
+    script = tmp_path / "sticks.txt"
+    script.write_text(SCRIPT)
+    out = tmp_path / "session.csv"
+    stack = Stack(tmp_path, autopilot_args=("--goto", "0,0,10"), duration_s=60, connect=False)
+    try:
+        r = subprocess.run([sys.executable, "-m", "gcs_tools", "manual", str(script), "-i", str(stack.instance),
+                            "--csv", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=180)
+    finally:
+        stack.close()
+    assert r.returncode == 0, r.stderr
+    assert "stick session: 4 steps, 21 s of vehicle time" in r.stdout
+    assert "step 3: 2.0  roll=2000" in r.stdout
+    rows = list(csv.DictReader(out.open()))
+    assert rows
+    t = [float(x["time_s"]) for x in rows]
+    y = [float(x["y_m"]) for x in rows]
+    semi = [x for x in rows if int(x["axmode"]) == 1 << 4]  # roll/y semi, the rest auto
+    assert semi, "AXMODE never showed roll/y semi"
+    start = next(i for i, x in enumerate(rows) if x["ch1"] == "2000")
+    moved = y[-1] - y[start - 1]
+    assert 3.0 < moved < 5.5, f"moved {moved:.2f} m in y"  # ≈ MAN_SEMI_VXY (2 m/s) × 2 s
+    assert t[-1] - t[0] > 18.0
+
+
+def test_a_bad_script_is_one_sentence(tmp_path):
+    bad = tmp_path / "bad.txt"
+    bad.write_text("1.0 roll=2000\n2.0 rol=1500\n")
+    r = subprocess.run([sys.executable, "-m", "gcs_tools", "manual", str(bad), "-i", "999"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode != 0
+    assert r.stderr.strip().splitlines() == [
+        f"gcs_tools: error: {bad} line 2: unknown channel 'rol' (sticks: roll, pitch, throttle, yaw; "
+        "switches: alt_sw, yaw_sw, roll_sw, pitch_sw)"]
