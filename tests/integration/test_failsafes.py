@@ -122,3 +122,22 @@ def test_simulator_link_loss_is_reported_on_both_sides(tmp_path):
         stack.autopilot.send_signal(signal.SIGCONT)
         stack.close()
     assert stack.sitl.returncode == 0
+
+
+def test_gps_loss_holds_attitude_and_altitude_and_lands(tmp_path):
+    stack = Stack(tmp_path, autopilot_args=HOLD, sitl_args=("--fault", "t=16 gps=off"), duration_s=60)
+    try:
+        texts = stack.drive()
+    finally:
+        stack.close()
+    t_fs = after(texts, "position lost")
+    assert t_fs and t_fs[0] > 16.0, texts
+    assert after(texts, "Mode Land") and after(texts, "Disarmed after landing"), texts
+    landed_and_disarmed(stack)
+    truth = read_log(stack.truth_log)
+    t = truth["time_s"]
+    descent = (t > t_fs[0]) & (truth["on_ground"] == 0)
+    tilt = np.degrees(np.max(np.abs(np.stack([truth["roll_rad"], truth["pitch_rad"]])[:, descent])))
+    drift = float(np.hypot(truth["x_m"][-1], truth["y_m"][-1]))
+    print(f"\nGPS lost at 16 s: landed {drift:.2f} m from the hold point, worst tilt {tilt:.1f}° on the way down")
+    assert tilt < 5.0 and drift < 5.0  # level attitude held, no position: it drifts only a little
