@@ -19,7 +19,6 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 
-from scipy import special, stats
 
 from autopilot.params import ParamDef
 
@@ -78,8 +77,40 @@ ESTIMATOR_PARAMS: tuple[ParamDef, ...] = (
 def chi2_gate(gate_sd: float, dof: int) -> float:
     """Chi-square threshold on the normalised innovation squared of ``dof`` components that
     has the same tail probability as a ``gate_sd``-sigma test of one Gaussian scalar."""
-    tail = float(special.erfc(gate_sd / math.sqrt(2.0)))
-    return float(stats.chi2.isf(tail, dof))
+    tail = math.erfc(gate_sd / math.sqrt(2.0))
+    return chi2_isf(tail, dof)
+
+
+def chi2_survival(x: float, dof: int) -> float:
+    """P(χ²_dof > x) for dof 1, 2, 3, in closed form with the standard library.
+
+    (scipy.stats would do, but importing it costs the flight process ~40 MB and
+    a second of start-up for three numbers.)"""
+    if x <= 0.0:
+        return 1.0
+    if dof == 1:
+        return math.erfc(math.sqrt(x / 2.0))
+    if dof == 2:
+        return math.exp(-x / 2.0)
+    if dof == 3:
+        return math.erfc(math.sqrt(x / 2.0)) + math.sqrt(2.0 * x / math.pi) * math.exp(-x / 2.0)
+    raise ValueError(f"chi-square survival implemented for 1-3 degrees of freedom, not {dof}")
+
+
+def chi2_isf(tail: float, dof: int) -> float:
+    """The x with P(χ²_dof > x) = ``tail`` (bisection to double precision)."""
+    lo, hi = 0.0, 1.0
+    while chi2_survival(hi, dof) > tail:
+        hi *= 2.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if chi2_survival(mid, dof) > tail:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo <= 1e-15 * hi:
+            break
+    return 0.5 * (lo + hi)
 
 
 @dataclass(frozen=True)

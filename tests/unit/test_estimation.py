@@ -397,3 +397,17 @@ def test_assigning_config_takes_effect():
     est.config = EstimatorConfig(gps_delay_s=0.4, gps_pos_gate_sd=3.0)
     assert est._delay_us == 400_000 and est._buf_t.shape[0] >= 400
     assert est._gate_pos_v == pytest.approx(9.0)
+
+
+def test_chi2_gates_equal_scipy():
+    """The estimator's gates are computed without scipy.stats (start-up memory); same numbers."""
+    import math
+
+    from scipy import special, stats
+
+    from autopilot.estimation.config import chi2_gate
+
+    for sd in (1.0, 2.5, 3.0, 5.0, 8.0):
+        for dof in (1, 2, 3):
+            ref = float(stats.chi2.isf(float(special.erfc(sd / math.sqrt(2.0))), dof))
+            assert abs(chi2_gate(sd, dof) - ref) <= 1e-12 * ref
