@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 COLUMNS = ["time_s", "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "roll_rad", "pitch_rad", "yaw_rad",
-           "sp_x_m", "sp_y_m", "sp_z_m", "sp_yaw_rad", "phase", "armed", "flying", "thrust_n",
+           "sp_x_m", "sp_y_m", "sp_z_m", "sp_yaw_rad", "phase", "axmode", "armed", "flying", "thrust_n",
            "attitude_ok", "position_ok"]
 
 
@@ -25,10 +25,10 @@ class FlightLog:
         self._rows: list[str] = []
 
     def record(self, time_us: int, est, sp, phase: int, armed: bool, flying: bool, thrust_n: float,
-               motor_cmd: np.ndarray) -> None:
+               motor_cmd: np.ndarray, axmode: int = 0) -> None:
         vals = np.concatenate((
             (time_us * 1e-6,), est.pos_ned_m[0], est.vel_ned_m_s[0], est.euler_rad[0], sp.pos_ned_m[0],
-            sp.yaw_rad[:1], (phase, float(armed), float(flying), thrust_n, float(est.attitude_ok[0]),
+            sp.yaw_rad[:1], (phase, axmode, float(armed), float(flying), thrust_n, float(est.attitude_ok[0]),
                              float(est.position_ok[0])), motor_cmd))
         self._rows.append(",".join(f"{v:.17g}" for v in vals))
         if len(self._rows) >= 500:

@@ -26,6 +26,7 @@ from autopilot.flight_log import FlightLog
 from autopilot.gcs.interface import BatteryState, GpsRaw, Severity
 from autopilot.hil_link import SimLink, SimTick
 from autopilot.params import ParamRegistry
+from autopilot.rc import pack_axmode
 from autopilot.truth_estimator import TruthEstimator
 from mav6.geo import GeoOrigin
 from mav6.vehicle import RotorSpec
@@ -110,7 +111,8 @@ class FlightProcess:
         self.ticks += 1
         if self.log is not None:
             self.log.record(t_us, est, decision.setpoint, int(out.phase[0]), bool(decision.armed[0]),
-                            bool(decision.flying[0]), float(out.law.thrust_n[0]), out.motor_cmd[0])
+                            bool(decision.flying[0]), float(out.law.thrust_n[0]), out.motor_cmd[0],
+                            pack_axmode(self.commander.manual.modes))
         return out.motor_cmd[0], self.commander.armed
 
 

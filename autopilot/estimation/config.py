@@ -19,7 +19,6 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 
-
 from autopilot.params import ParamDef
 
 __all__ = ["ESTIMATOR_PARAMS", "EstimatorConfig", "chi2_gate"]

@@ -232,6 +232,7 @@ class FlightRecord:
     est_euler: np.ndarray
     phase: np.ndarray
     armed: np.ndarray
+    ap_log: Path | None = None
 
     @classmethod
     def load(cls, truth_csv: Path, ap_csv: Path, origin: GeoOrigin) -> FlightRecord:
@@ -248,7 +249,7 @@ class FlightRecord:
             truth_euler=np.stack([tr["roll_rad"], tr["pitch_rad"], tr["yaw_rad"]], axis=1)[:n],
             est_pos=np.stack([ap["x_m"], ap["y_m"], ap["z_m"]], axis=1)[:n],
             est_euler=np.stack([ap["roll_rad"], ap["pitch_rad"], ap["yaw_rad"]], axis=1)[:n],
-            phase=ap["phase"][:n].astype(int), armed=ap["armed"][:n] > 0.5)
+            phase=ap["phase"][:n].astype(int), armed=ap["armed"][:n] > 0.5, ap_log=ap_csv)
 
     @property
     def arm_index(self) -> int:

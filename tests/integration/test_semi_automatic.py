@@ -14,6 +14,7 @@ import time
 import numpy as np
 import pytest
 
+from sitl.log import read_log
 from tests.integration.harness import FlightRecord, Stack
 
 HOLD = np.array([0.0, 0.0, -10.0])
@@ -37,7 +38,7 @@ def fly_script(tmp_path, script, settle_s=14.0, duration_s=None, rate_hz=25.0, g
     origin = None
     try:
         stack.wait("HEARTBEAT", timeout_s=30)
-        origin = stack.origin() if False else None
+        origin = None
         step, t_step0, next_send = 0, None, 0.0
         packets = 0
         while stack.sitl.poll() is None:
@@ -99,17 +100,24 @@ def test_altitude_manual_climbs_and_auto_holds_where_switched(tmp_path):
     settle = 14.0
     script = [(2.0, channels(sw=(MANUAL, AUTO, AUTO, AUTO))),  # manual thrust, throttle at hover
               (2.0, channels(throttle=1560, sw=(MANUAL, AUTO, AUTO, AUTO))),  # higher: climbs
-              (8.0, channels(throttle=1560, sw=(AUTO, AUTO, AUTO, AUTO)))]  # back to auto
+              (12.0, channels(throttle=1560, sw=(AUTO, AUTO, AUTO, AUTO)))]  # back to auto
     rec, texts = fly_script(tmp_path, script, settle_s=settle)
+    ap = read_log(rec.ap_log)
     h = -rec.truth_pos[:, 2]
-    h_hover = h[window(rec, settle + 1.5, settle + 2.0)]
+    alt_mode = ap["axmode"].astype(int) & 3
+    manual = np.flatnonzero(alt_mode == 2)
+    assert manual.size, "the altitude axis never went manual"
+    i_switch = int(manual[-1]) + 1  # the first tick back in auto
+    h_hover = h[manual[0]:manual[0] + 250]  # the first second at the hover throttle
     assert np.max(np.abs(h_hover - 10.0)) < 1.0  # hover point: roughly holds
-    i_switch = next(t for t, s in texts if "alt auto" in s and t > settle + 3.0)
-    climbed = h[window(rec, i_switch - 0.05, i_switch)].mean()
-    assert climbed > h_hover.mean() + 1.0  # the high throttle climbed
-    held = h[window(rec, i_switch + 6.0, i_switch + 7.5)]
-    print(f"\naltitude manual: climbed to {climbed:.2f} m, auto then holds {held.mean():.2f} m")
-    assert abs(held.mean() - climbed) < 0.5 and np.ptp(held) < 0.3  # holds the altitude it had when switched
+    h_switch_est = -ap["z_m"][i_switch]  # the estimate of the tick that switched
+    assert h[i_switch] > h_hover.mean() + 1.0  # the higher throttle climbed
+    hold_sp = -ap["sp_z_m"][i_switch:]
+    assert np.all(hold_sp == hold_sp[0]) and abs(hold_sp[0] - h_switch_est) < 1e-9  # the altitude it had
+    # bumpless: the law takes over the pilot's thrust (integral preset), then settles on the target
+    held = h[i_switch + 10 * 250:i_switch + 11 * 250]
+    print(f"\naltitude manual: switched back at {h_switch_est:.2f} m, auto then holds {held.mean():.2f} m")
+    assert abs(held.mean() - hold_sp[0]) < 0.3 and np.ptp(held) < 0.3
 
 
 def test_all_axes_manual_stay_upright_and_go_where_the_sticks_say(tmp_path):
