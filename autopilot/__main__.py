@@ -63,6 +63,14 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     sigterm_as_interrupt()
+    try:
+        return _run(args)
+    except KeyboardInterrupt:  # stopped while starting up (imports, compilation): no traceback
+        print("autopilot: stopped", file=sys.stderr)
+        return 0
+
+
+def _run(args) -> int:
     from autopilot.hil_link import SimLink, SimLinkError
     from autopilot.params import ParamError
     from autopilot.registry import build_registry

@@ -100,6 +100,14 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     sigterm_as_interrupt()
+    try:
+        return _run(args)
+    except KeyboardInterrupt:  # stopped while starting up (imports, compilation): no traceback
+        print("sitl: stopped", file=sys.stderr)
+        return 0
+
+
+def _run(args) -> int:
     # imports that compile or allocate come after argument parsing, so --help is instant
     from sitl.environment import WindConfig
     from sitl.faults import FaultSchedule, FaultSpecError, load_scenario, parse_spec

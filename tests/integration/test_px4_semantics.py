@@ -366,7 +366,9 @@ def test_do_change_speed_and_nav_delay(mission_flight):
           f"NAV_DELAY held {(t[3] - t[2]) / 1000:.2f} s")
     assert first_leg > 1.5
     assert slow_legs < 1.5  # the 1 m/s setpoint ramp, plus the law's lag behind it
-    assert t[2] - t[1] >= 5000  # ~7 m to item 2 at 1 m/s (under 3 s at full speed)
+    # ~7 m to item 2 (less its acceptance radius) at 1 m/s; under 3 s at full speed. Events are
+    # timed by 10 Hz wall-clock position samples, ~0.4 s of simulated time apart at --speed max.
+    assert t[2] - t[1] >= 4000
     assert t[3] - t[2] >= 1500  # 2 s, less the sampling of the positions that time the events
 
 

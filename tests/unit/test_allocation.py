@@ -136,7 +136,8 @@ def test_saturation_priority_property(u, tx, ty, tz):
     # for the coaxial layout, the margin-weighted yaw split is optimal: a feasible
     # demand is met in full
     if lp_feasible(slice(None), [u, tx, ty, tz]):
-        np.testing.assert_allclose(np.r_[res.thrust_n, res.torque_frd_n_m[0]], [u, tx, ty, tz], atol=1e-7)
+        # atol: the LP decides feasibility to ~1e-9 of f_max; near u = 0 that leaves µN of slack
+        np.testing.assert_allclose(np.r_[res.thrust_n, res.torque_frd_n_m[0]], [u, tx, ty, tz], atol=1e-6)
 
 
 def test_saturation_cases():
