@@ -42,14 +42,15 @@ a fault.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from autopilot.allocation import MIN_EFFECTIVENESS, N_WRENCH, WRENCH_TX, Allocator
 from autopilot.params import ParamDef
-from mav6.quat import quat_to_dcm
 
 G_M_S2 = 9.80665
 
@@ -122,6 +123,17 @@ class MotorFailureDetector:
         self.f_max_n = allocator.f_max_n  # k_i·ω_max², so f_i = f_max_i·(ω_i/ω_max)²
         self.omega_max = float(omega_max_rad_s)
         self.config = config
+        # Kernel constants: B, and the informed threshold over f_max.
+        self._b = np.ascontiguousarray(self.B, dtype=np.float64)
+        self._informed_n = np.ascontiguousarray(np.vstack((INFORMED_THRUST_FRAC * self.f_max_n, self.f_max_n)))
+        self.group = np.ascontiguousarray(self.group, dtype=np.int64)
+        k = np.zeros(K_COLUMNS)
+        k[K_OMEGA_MAX], k[K_MASS] = self.omega_max, config.mass_kg
+        k[K_IXX], k[K_IYY], k[K_IZZ] = config.inertia_kg_m2
+        k[K_ACTIVE_N] = ACTIVE_THRUST_FRAC * config.mass_kg * G_M_S2
+        k[K_LOSS_THR], k[K_ENABLED] = config.loss_threshold, float(config.enabled)
+        k[K_PERSIST_US] = int(round(config.persist_s * 1e6))
+        self._k = k
 
     def reset(self, mask: np.ndarray) -> None:
         """Forget everything (filters and latched failures) for the vehicles in ``mask``."""
@@ -165,67 +177,133 @@ class MotorFailureDetector:
         active : (N,) bool, vehicles that are flying (the detector holds its filters elsewhere).
         """
         c = self.config
+        k = self._k
         # Motor lag model: exact discretisation of ω̇ = (ω_max·c − ω)/τ over the tick.
-        a_m = 1.0 if c.motor_tau_s <= 0 else 1.0 - np.exp(-dt_s / c.motor_tau_s)
-        self._rotor_w += a_m * (self.omega_max * np.clip(last_cmd, 0.0, 1.0) - self._rotor_w)
-        w2 = (self._rotor_w / self.omega_max) ** 2
-        f_mid = 0.5 * (w2 + self._prev_w2) * self.f_max_n  # (N, n) rotor thrusts over the tick, N
-        self._prev_w2 = w2
-        # Measured wrench over the tick.
-        r_ned_frd = quat_to_dcm(q_ned_frd)
-        spec_frd = np.einsum("vji,vj->vi", r_ned_frd, accel_ned_m_s2 - np.array([0.0, 0.0, G_M_S2]))
-        fz = spec_frd[:, 2]
-        inertia = c.inertia_kg_m2
-        omega = omega_frd_rad_s
-        omega_mid = 0.5 * (omega + self._prev_omega)
-        tau_meas = inertia * (omega - self._prev_omega) / max(dt_s, 1e-6) \
-            + np.cross(omega_mid, inertia * omega_mid)
-        u_meas = -c.mass_kg * 0.5 * (fz + self._prev_fz)
-        self._prev_omega, self._prev_fz = omega.copy(), fz.copy()
-        g = self.B[None, :, :] * f_mid[:, None, :] * self.weights[None, :, None]  # (N, 4, n) per-rotor columns
-        pred = np.sum(g, axis=2)
-        meas = np.concatenate((u_meas[:, None], tau_meas), axis=1) * self.weights
-        r = pred - meas
-        run = np.asarray(active, dtype=bool) & self._primed & c.enabled \
-            & (np.sum(f_mid, axis=1) > ACTIVE_THRUST_FRAC * c.mass_kg * G_M_S2)
-        self._primed |= np.asarray(active, dtype=bool)
-        a = 1.0 - np.exp(-dt_s / c.tau_s)
-        sel = run[:, None]
-        self._r = np.where(sel, self._r + a * (r - self._r), self._r)
-        self._g = np.where(sel[:, :, None], self._g + a * (g - self._g), self._g)
-        self._f = np.where(sel, self._f + a * (f_mid - self._f), self._f)
-        # Least squares per single-fault hypothesis on the filtered residual and regressors.
-        s_gr = np.einsum("vki,vk->vi", self._g, self._r)
-        s_gg = np.einsum("vki,vki->vi", self._g, self._g)
-        s_rr = np.einsum("vk,vk->v", self._r, self._r)
-        informed = self._f > INFORMED_THRUST_FRAC * self.f_max_n  # a rotor asked for nothing tells nothing
-        d_hat = np.where(informed, s_gr / np.where(informed, s_gg, 1.0), 0.0)
-        explained = np.where(informed & (d_hat > 0), s_gr * d_hat, 0.0)  # S_gr²/S_gg
-        best = np.argmax(explained, axis=1)
-        rows = np.arange(self.n)
-        fit = explained[rows, best] / np.maximum(s_rr, 1e-12)
-        group = self.group[best]  # the coaxial pair: isolated at once by (τx, τy); the rotor by τz
-        none_failed = ~self.failed.any(axis=1)
-        cand = run & none_failed & (d_hat[rows, best] > c.loss_threshold) & (fit > FIT_MIN)
-        same = cand & (self._cand == group) & (self._since_us >= 0)
-        self._since_us = np.where(same, self._since_us, np.where(cand, time_us, -1))
-        self._cand = np.where(cand, group, -1)
-        # The pair is named by (τx, τy) at once; the rotor within it by the sign of the yaw
-        # residual, which is small: its evidence is summed over the whole candidate window.
-        self._w_gr = np.where(same[:, None], self._w_gr, 0.0) + np.where(cand[:, None], s_gr, 0.0)
-        self._w_gg = np.where(same[:, None], self._w_gg, 0.0) + np.where(cand[:, None], s_gg, 0.0)
-        declare = cand & (time_us - self._since_us >= int(round(c.persist_s * 1e6)))
-        w_d = self._w_gr / np.maximum(self._w_gg, 1e-12)
-        w_explained = np.where((self.group[None, :] == group[:, None]) & (w_d > 0), self._w_gr * w_d, -1.0)
-        blamed = np.argmax(w_explained, axis=1)
-        newly = np.zeros_like(self.failed)
-        newly[rows[declare], blamed[declare]] = True
-        self.failed |= newly
-        # Effectiveness of the failed rotor, re-estimated while it is informative; stopped is latched.
-        update_h = self.failed & informed & run[:, None] & (self.h >= MIN_EFFECTIVENESS)
-        self.h = np.where(update_h, np.clip(1.0 - d_hat, 0.0, 1.0), self.h)
-        self.h = np.where(self.failed & (self.h < MIN_EFFECTIVENESS), 0.0, self.h)
+        k[K_A_MOTOR] = 1.0 if c.motor_tau_s <= 0 else 1.0 - math.exp(-dt_s / c.motor_tau_s)
+        k[K_A_FILTER] = 1.0 - math.exp(-dt_s / c.tau_s)
+        k[K_DT] = max(dt_s, 1e-6)
+        newly = np.zeros((self.n, self.n_rotors), dtype=np.bool_)
+        d_hat = np.empty((self.n, self.n_rotors))
+        _detector_kernel(
+            int(time_us), _f64(q_ned_frd), _f64(accel_ned_m_s2), _f64(omega_frd_rad_s), _f64(last_cmd),
+            np.ascontiguousarray(active, dtype=np.bool_), k, self._b, self.weights, self._informed_n, self.group,
+            self._rotor_w, self._prev_w2, self._prev_omega, self._prev_fz, self._primed, self._r, self._g,
+            self._f, self._w_gr, self._w_gg, self._since_us, self._cand, self.failed, self.h, newly, d_hat)
         return MotorHealth(self.h.copy(), self.failed.copy(), newly, d_hat)
+
+
+def _f64(a) -> np.ndarray:
+    """``a`` as a C-contiguous float64 array (no copy when it already is one)."""
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+# Columns of MotorFailureDetector._k, the detector's scalars packed for the kernel.
+(K_A_MOTOR, K_A_FILTER, K_DT, K_OMEGA_MAX, K_MASS, K_IXX, K_IYY, K_IZZ, K_ACTIVE_N, K_LOSS_THR,
+ K_ENABLED, K_PERSIST_US, K_COLUMNS) = range(13)
+
+
+@numba.njit(cache=True)
+def _detector_kernel(time_us, q, accel, omega, last_cmd, active, k, b, weights, informed_n, group,
+                     rotor_w, prev_w2, prev_omega, prev_fz, primed, r_f, g_f, f_f, w_gr, w_gg, since_us, cand_grp,
+                     failed, h, newly, d_hat):
+    """:meth:`MotorFailureDetector.update` for each of the N vehicles (the numpy code's expressions,
+    in its order); the state arrays are updated in place, ``newly`` and ``d_hat`` are outputs."""
+    n_rot = rotor_w.shape[1]
+    n_w = b.shape[0]
+    a_m, a, dt = k[K_A_MOTOR], k[K_A_FILTER], k[K_DT]
+    w_max, mass = k[K_OMEGA_MAX], k[K_MASS]
+    i_x, i_y, i_z = k[K_IXX], k[K_IYY], k[K_IZZ]
+    enabled = k[K_ENABLED] != 0.0
+    persist_us = np.int64(k[K_PERSIST_US])
+    f_mid = np.empty(n_rot)
+    g = np.empty((n_w, n_rot))
+    r = np.empty(n_w)
+    meas = np.empty(n_w)
+    s_gr = np.empty(n_rot)
+    s_gg = np.empty(n_rot)
+    for v in range(rotor_w.shape[0]):
+        f_sum = 0.0
+        for i in range(n_rot):
+            rotor_w[v, i] += a_m * (w_max * min(max(last_cmd[v, i], 0.0), 1.0) - rotor_w[v, i])
+            w2 = (rotor_w[v, i] / w_max) ** 2
+            f_mid[i] = 0.5 * (w2 + prev_w2[v, i]) * informed_n[1, i]
+            prev_w2[v, i] = w2
+            f_sum += f_mid[i]
+        # measured wrench: specific force along body z (third column of R(q)), I·ω̇ + ω × I·ω
+        qw, qx, qy, qz = q[v, 0], q[v, 1], q[v, 2], q[v, 3]
+        fz = (2.0 * (qx * qz + qw * qy)) * accel[v, 0] + (2.0 * (qy * qz - qw * qx)) * accel[v, 1] \
+            + (qw * qw - qx * qx - qy * qy + qz * qz) * (accel[v, 2] - G_M_S2)
+        p, qq, rr = omega[v, 0], omega[v, 1], omega[v, 2]
+        pm, qm, rm = 0.5 * (p + prev_omega[v, 0]), 0.5 * (qq + prev_omega[v, 1]), 0.5 * (rr + prev_omega[v, 2])
+        jx, jy, jz = i_x * pm, i_y * qm, i_z * rm
+        meas[0] = -mass * 0.5 * (fz + prev_fz[v])
+        meas[1] = i_x * (p - prev_omega[v, 0]) / dt + (qm * jz - rm * jy)
+        meas[2] = i_y * (qq - prev_omega[v, 1]) / dt + (rm * jx - pm * jz)
+        meas[3] = i_z * (rr - prev_omega[v, 2]) / dt + (pm * jy - qm * jx)
+        prev_omega[v, 0], prev_omega[v, 1], prev_omega[v, 2] = p, qq, rr
+        prev_fz[v] = fz
+        for j in range(n_w):
+            pred = 0.0
+            for i in range(n_rot):
+                g[j, i] = b[j, i] * f_mid[i] * weights[j]
+                pred += g[j, i]
+            r[j] = pred - meas[j] * weights[j]
+        run = active[v] and primed[v] and enabled and f_sum > k[K_ACTIVE_N]
+        primed[v] = primed[v] or active[v]
+        if run:
+            for j in range(n_w):
+                r_f[v, j] += a * (r[j] - r_f[v, j])
+                for i in range(n_rot):
+                    g_f[v, j, i] += a * (g[j, i] - g_f[v, j, i])
+            for i in range(n_rot):
+                f_f[v, i] += a * (f_mid[i] - f_f[v, i])
+        # least squares per single-fault hypothesis on the filtered residual and regressors
+        s_rr = 0.0
+        for j in range(n_w):
+            s_rr += r_f[v, j] * r_f[v, j]
+        best, best_expl = 0, -np.inf
+        for i in range(n_rot):
+            sgr, sgg = 0.0, 0.0
+            for j in range(n_w):
+                sgr += g_f[v, j, i] * r_f[v, j]
+                sgg += g_f[v, j, i] * g_f[v, j, i]
+            s_gr[i], s_gg[i] = sgr, sgg
+            informed = f_f[v, i] > informed_n[0, i]
+            d = sgr / sgg if informed else 0.0
+            d_hat[v, i] = d
+            expl = sgr * d if informed and d > 0 else 0.0
+            if expl > best_expl:
+                best, best_expl = i, expl
+        fit = best_expl / max(s_rr, 1e-12)
+        grp = group[best]
+        none_failed = True
+        for i in range(n_rot):
+            if failed[v, i]:
+                none_failed = False
+        cand = run and none_failed and d_hat[v, best] > k[K_LOSS_THR] and fit > FIT_MIN
+        same = cand and cand_grp[v] == grp and since_us[v] >= 0
+        if not same:
+            since_us[v] = time_us if cand else -1
+        cand_grp[v] = grp if cand else -1
+        # the rotor within the pair: evidence summed over the whole candidate window
+        blamed, blamed_expl = 0, -np.inf
+        for i in range(n_rot):
+            wgr = (w_gr[v, i] if same else 0.0) + (s_gr[i] if cand else 0.0)
+            wgg = (w_gg[v, i] if same else 0.0) + (s_gg[i] if cand else 0.0)
+            w_gr[v, i], w_gg[v, i] = wgr, wgg
+            w_d = wgr / max(wgg, 1e-12)
+            w_expl = wgr * w_d if group[i] == grp and w_d > 0 else -1.0
+            if w_expl > blamed_expl:
+                blamed, blamed_expl = i, w_expl
+        if cand and time_us - since_us[v] >= persist_us:
+            newly[v, blamed] = True
+            failed[v, blamed] = True
+        # effectiveness of the failed rotor, re-estimated while it is informative; stopped is latched
+        for i in range(n_rot):
+            if failed[v, i] and run and f_f[v, i] > informed_n[0, i] and h[v, i] >= MIN_EFFECTIVENESS:
+                h[v, i] = min(max(1.0 - d_hat[v, i], 0.0), 1.0)
+            if failed[v, i] and h[v, i] < MIN_EFFECTIVENESS:
+                h[v, i] = 0.0
 
 
 __all__ = ["FD_PARAMS", "DetectorConfig", "MotorFailureDetector", "MotorHealth"]

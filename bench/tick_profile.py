@@ -86,6 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     timed(process.core.phases, "update", "ap/step/core.step/phases.update")
     timed(process.core.law, "update", "ap/step/core.step/law.update")
     timed(process.core.allocator, "allocate", "ap/step/core.step/allocator.allocate")
+    timed(process.core.detector, "update", "ap/step/core.step/detector.update")
     timed(process.commander, "on_output", "ap/step/commander.on_output")
     timed(ap_link, "answer", "ap/answer (encode+send)")
     timed(ap_link, "_send", "ap/answer/sendto")

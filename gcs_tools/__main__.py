@@ -219,6 +219,8 @@ def add_batch_parser(sub) -> None:
     b.add_argument("--wind-max", type=float, default=3.0, help="steady wind up to this speed, m/s (3)")
     b.add_argument("--motor-fail-prob", type=float, default=0.0,
                    help="probability that a flight loses one motor between 10 and 40 s (0)")
+    b.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="an autopilot parameter for every flight, e.g. CTL_HOLD_VEL=1 (repeatable)")
     b.add_argument("--plot", default="batch_spread.png", help="PNG of the spread ('' for none)")
     b.add_argument("--save", default=None, help="write per-flight figures to this .npz")
     b.add_argument("--quiet", action="store_true", help="no progress bar")

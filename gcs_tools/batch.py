@@ -95,6 +95,8 @@ class BatchResult:
             "overshoot_max_m": float(np.max(self.overshoot_m)),
             "worst_tilt_median_deg": float(np.median(self.worst_tilt_deg)),
             "worst_tilt_max_deg": float(np.max(self.worst_tilt_deg)),
+            "final_error_median_m": float(np.median(self.final_error_m)),
+            "final_error_p95_m": float(np.percentile(self.final_error_m, 95)),
         }
 
 
@@ -294,6 +296,8 @@ def summary_table(result: BatchResult):
     t.add_row("arrival time, median / 95th percentile", f"{s['arrival_median_s']:.1f} s / {s['arrival_p95_s']:.1f} s")
     t.add_row("overshoot, median / worst", f"{s['overshoot_median_m']:.2f} m / {s['overshoot_max_m']:.2f} m")
     t.add_row("worst tilt, median / worst", f"{s['worst_tilt_median_deg']:.1f}° / {s['worst_tilt_max_deg']:.1f}°")
+    t.add_row("error at the end, median / 95th percentile",
+              f"{s['final_error_median_m']:.2f} m / {s['final_error_p95_m']:.2f} m")
     t.add_row("motor failures injected", f"{int(np.sum(np.isfinite(result.motor_fail_s)))}")
     return t
 
@@ -348,8 +352,22 @@ def main_batch(args) -> int:
 
     d = Dispersion(mass_rel=args.mass_sigma, inertia_rel=args.inertia_sigma, wind_max_m_s=args.wind_max,
                    motor_fail_prob=args.motor_fail_prob)
+    from autopilot.params import ParamError
+    from autopilot.registry import build_registry
+
+    params: dict[str, float] = {}
+    registry = build_registry()
+    for item in args.param:
+        name, sep, value = item.partition("=")
+        try:
+            if not sep:
+                raise ParamError(f"--param wants NAME=VALUE, not {item!r}")
+            params[name] = registry.set(name, value)
+        except ParamError as e:
+            print(f"gcs_tools: error: {e}", file=sys.stderr)
+            return 2
     config = BatchConfig(n=args.count, duration_s=args.duration, seed=args.seed,
-                         target_ned_m=(args.target[0], args.target[1], -args.target[2]), dispersion=d)
+                         target_ned_m=(args.target[0], args.target[1], -args.target[2]), dispersion=d, params=params)
     console = Console(stderr=False)
     t0 = _time.monotonic()
     try:

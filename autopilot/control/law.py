@@ -111,6 +111,8 @@ LAW_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("CTL_PITCH_SAT2", 1.0, 1e-3, 100.0, "", "Pitch/x nested saturation level 2"),
     ParamDef("CTL_PITCH_SAT3", 0.5, 1e-3, 100.0, "", "Pitch/x nested saturation level 3"),
     ParamDef("CTL_PITCH_SAT4", 0.25, 1e-3, 100.0, "", "Pitch/x nested saturation level 4 (inner)"),
+    ParamDef("CTL_HOLD_VEL", 0, 0, 1, "",
+             "Before its Table I phase an axis keeps its velocity term (1) or only levels (0: MODEL.md)", "int"),
     ParamDef("CTL_TSCALE", 1.0, 0.25, 4.0, "rad/s",
              "Time scale λ of the nested laws: poles at -λ; 1 = the paper"),
 )
@@ -196,6 +198,7 @@ class LawGains:
     apsi2_1_s2: float
     sat_levels: np.ndarray  # (2, 4) rows (roll, pitch), columns σ1..σ4
     time_scale: float  # λ, rad/s
+    hold_velocity: bool = False  # CTL_HOLD_VEL: velocity term kept before an axis's phase
 
     @staticmethod
     def from_params(params: Mapping[str, float], rotors: tuple[RotorSpec, ...]) -> LawGains:
@@ -223,6 +226,7 @@ class LawGains:
             apsi2_1_s2=float(params["CTL_APSI2"]),
             sat_levels=levels,
             time_scale=float(params["CTL_TSCALE"]),
+            hold_velocity=bool(params["CTL_HOLD_VEL"]),
         )
 
 
@@ -323,6 +327,7 @@ class ControlLaw:
         k[K_POS_PROJ], k[K_VEL_PROJ] = proj[1, CHAIN_ROLL_Y], self._vel_proj[1, CHAIN_ROLL_Y]
         assert proj[0, CHAIN_PITCH_X] == -k[K_POS_PROJ] and self._vel_proj[0, CHAIN_PITCH_X] == -k[K_VEL_PROJ]
         k[K_INT_GAIN], k[K_AZ_I_VZ], k[K_AZ_I_MAX] = gains.az_i_n_m_s, gains.az_i_vz_m_s, gains.az_i_max_n
+        k[K_HOLD_VEL] = 1.0 if gains.hold_velocity else 0.0
         self._k = k
         n = self.n
         self._no_vehicle = np.zeros(n, bool)
@@ -383,7 +388,7 @@ def _bool(a) -> np.ndarray:
 
 # Columns of ControlLaw._k, the law's scalars packed for the kernel.
 (K_MG, K_D1_MAX, K_TILT_CMIN, K_U_MAX, K_AZ1, K_AZ2, K_APSI1, K_APSI2, K_ANG_SCALE, K_RATE_SCALE, K_OUT_SCALE,
- K_POS_PROJ, K_VEL_PROJ, K_INT_GAIN, K_AZ_I_VZ, K_AZ_I_MAX, K_COLUMNS) = range(17)
+ K_POS_PROJ, K_VEL_PROJ, K_INT_GAIN, K_AZ_I_VZ, K_AZ_I_MAX, K_HOLD_VEL, K_COLUMNS) = range(18)
 
 
 @numba.njit(cache=True)
@@ -432,14 +437,19 @@ def _law_kernel(eul, omega, pos, vel, sp_pos, sp_vel, sp_yaw, m_alt, m_yaw, m_la
             if thrust_on[v]:
                 u = thrust_sp[v]
         # roll/y and pitch/x nested chains: p = (e_y, -e_x)/g, v = (ė_y, -ė_x)/(λ·g)
+        hold = k[K_HOLD_VEL] != 0.0
         for c in range(N_CHAINS):
             if c == CHAIN_ROLL_Y:
                 a, rs, on = ang_r * k[K_ANG_SCALE], phid * k[K_RATE_SCALE], lat_r
                 pg, vg = e_y * k[K_POS_PROJ], ev_y * k[K_VEL_PROJ]
+                manual = use_overrides and tilt_on[v, CHAIN_ROLL_Y]
             else:
                 a, rs, on = ang_p * k[K_ANG_SCALE], thetad * k[K_RATE_SCALE], lat_p
                 pg, vg = e_x * -k[K_POS_PROJ], ev_x * -k[K_VEL_PROJ]
-            vg = vg * on
+                manual = use_overrides and tilt_on[v, CHAIN_PITCH_X]
+            # before its phase an axis drops its translational terms; with CTL_HOLD_VEL it keeps
+            # the velocity term (it damps drift, e.g. in wind) and drops only the position error
+            vg = vg * (on or (hold and not manual))
             s4 = _sat(rs + 3.0 * (a + vg) + pg * on, levels[3, c])
             s3 = _sat(2.0 * a + rs + vg + s4, levels[2, c])
             inner = rs + _sat(a + rs + s3, levels[1, c])
