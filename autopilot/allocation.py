@@ -37,13 +37,20 @@ delivered wrench is ``B_h·f``. A rotor with h_i below ``MIN_EFFECTIVENESS``
 is treated as unavailable.
 
 Commands: ``c_i = sqrt(f_i / (k_i·ω_max²))`` ∈ [0, 1], so ω_i = ω_max·c_i.
+
+The common case (all rotors available and healthy, the pseudo-inverse
+solution within bounds for every vehicle) runs as one compiled kernel,
+``_fast_kernel``; anything else falls through to the numpy code above
+(tests/unit/test_fault_detection_speed.py compares the two).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from mav6.vehicle import RotorSpec, thrust_coeffs
@@ -130,6 +137,8 @@ class Allocator:
         yaw_reg = 1e-12 * float(np.sum(self.B**2) * np.max(self.f_max_n))
         self._yaw_reg_eye = yaw_reg * np.eye(N_WRENCH)
         self._e_yaw = np.eye(N_WRENCH)[:, WRENCH_TZ, None]  # (4, 1)
+        self._all_h = np.ones((1, self.n_rotors))  # the fast path's stand-in for "no effectiveness given"
+        self._all_avail = np.ones((1, self.n_rotors), dtype=np.bool_)
 
     @staticmethod
     def from_params(rotors: tuple[RotorSpec, ...], params: Mapping[str, float]) -> Allocator:
@@ -167,6 +176,9 @@ class Allocator:
         effectiveness : (N, n) float in [0, 1], optional
             Per-rotor effectiveness h (1 healthy, 0 stopped); None = all 1.
         """
+        fast = self._allocate_fast(thrust_n, torque_frd_n_m, available, effectiveness)
+        if fast is not None:
+            return fast
         if effectiveness is not None:
             h = np.clip(np.asarray(effectiveness, dtype=float), 0.0, 1.0)
             usable = h >= MIN_EFFECTIVENESS
@@ -205,6 +217,23 @@ class Allocator:
         yaw_scale[sel] = yaw_sel
         tilt_scale[sel] = tilt_sel
         return self._result(f, thrust_n, torque_frd_n_m, None, None, yaw_scale, tilt_scale)
+
+    def _allocate_fast(self, thrust_n, torque_frd_n_m, available, effectiveness) -> AllocationResult | None:
+        """:meth:`allocate` when every rotor is available and healthy and every vehicle's
+        pseudo-inverse solution fits (one compiled pass); None otherwise (the general path runs)."""
+        n_veh = thrust_n.shape[0]
+        f = np.empty((n_veh, self.n_rotors))
+        cmd = np.empty((n_veh, self.n_rotors))
+        if not _fast_kernel(
+                _f64(thrust_n), _f64(torque_frd_n_m),
+                self._all_h if effectiveness is None else _f64(effectiveness),
+                self._all_avail if available is None else np.ascontiguousarray(available, dtype=np.bool_),
+                effectiveness is not None, available is not None,
+                self._pu, self._pt, self._f_half, self.f_max_n, self._inv_f_max, f, cmd):
+            return None
+        ones = np.ones(n_veh)
+        no = np.zeros(n_veh, dtype=bool)
+        return AllocationResult(cmd, f, thrust_n, torque_frd_n_m, thrust_n, torque_frd_n_m, no, no, no, ones, ones)
 
     def _allocate_scaled(self, thrust_n: np.ndarray, torque_frd_n_m: np.ndarray, h: np.ndarray) -> AllocationResult:
         """:meth:`allocate` with column-scaled effectiveness ``B·diag(h)``, h (N, n), 0 = unavailable."""
@@ -313,3 +342,27 @@ class Allocator:
             tilt_limited=np.any(d_torque[:, _TQ_TILT] > self._tol[_TILT], axis=1),
             yaw_scale=yaw_scale, tilt_scale=tilt_scale,
         )
+
+
+def _f64(a) -> np.ndarray:
+    """``a`` as a C-contiguous float64 array (no copy when it already is one)."""
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+@numba.njit(cache=True)
+def _fast_kernel(thrust, torque, h, avail, use_h, use_avail, pu, pt, f_half, f_max, inv_f_max, f_out, cmd_out):
+    """Unsaturated, all-healthy :meth:`Allocator.allocate` (``f = u·P_u + τ·P_τ``, the ``_result``
+    clip and ``c = sqrt(f/f_max)``) for each of the N vehicles; False as soon as one vehicle needs the
+    general path (a rotor unavailable or weak: h < 1, or a rotor out of [0, f_max])."""
+    n_rot = pu.shape[0]
+    for v in range(thrust.shape[0]):
+        for i in range(n_rot):
+            if (use_h and not h[v, i] >= 1.0) or (use_avail and not avail[v, i]):
+                return False
+            fi = thrust[v] * pu[i] + (torque[v, 0] * pt[0, i] + torque[v, 1] * pt[1, i] + torque[v, 2] * pt[2, i])
+            if not abs(fi - f_half[i]) <= f_half[i]:
+                return False
+            fi = min(max(fi, 0.0), f_max[i])
+            f_out[v, i] = fi
+            cmd_out[v, i] = math.sqrt(fi * inv_f_max[i])
+    return True

@@ -24,9 +24,11 @@ of body rate first; the law alone would take ~0.5 s and ~15° to stop it.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from autopilot.allocation import AllocationResult, Allocator
@@ -44,7 +46,6 @@ from autopilot.control import (
 from autopilot.fault_detection import FD_PARAMS, DetectorConfig, MotorFailureDetector, MotorHealth
 from autopilot.messages import EstimatedState
 from autopilot.params import ParamDef
-from mav6.quat import wrap_pi
 from mav6.vehicle import RotorSpec
 
 CORE_PARAMS: tuple[ParamDef, ...] = (
@@ -81,6 +82,7 @@ class FlightCore:
         self._recover_until_us = np.full(n, -1, dtype=np.int64)
         self._rec_damp = float(params["FD_REC_DAMP"])
         self._rec_us = int(round(params["FD_REC_TIME"] * 1e6))
+        self._all_avail = np.ones((1, self.allocator.n_rotors), dtype=np.bool_)
 
     def configure(self, params: Mapping[str, float]) -> None:
         """Rebuild gains, tolerances and the allocator after a parameter change (in flight too)."""
@@ -113,9 +115,10 @@ class FlightCore:
         if prev is None:
             return np.ones(self.n, dtype=bool)
         c = self.phases.config
-        d = np.abs(sp.pos_ned_m - prev.pos_ned_m)
-        return ((d[:, 2] > c.alt_tol_m) | (d[:, 0] > c.y_tol_m) | (d[:, 1] > c.y_tol_m)
-                | (np.abs(wrap_pi(sp.yaw_rad - prev.yaw_rad)) > c.yaw_tol_rad))
+        out = np.empty(self.n, dtype=np.bool_)
+        _jump_kernel(_f64(sp.pos_ned_m), _f64(prev.pos_ned_m), _f64(sp.yaw_rad), _f64(prev.yaw_rad),
+                     float(c.alt_tol_m), float(c.y_tol_m), float(c.yaw_tol_rad), out)
+        return out
 
     def step(self, est: EstimatedState, sp: Setpoint, flying: np.ndarray, armed: np.ndarray, dt_s: float,
              overrides: AxisOverrides | None = None, available: np.ndarray | None = None,
@@ -144,26 +147,69 @@ class FlightCore:
             masks = LoopMasks(masks.alt, masks.yaw, masks.lateral & ~no_position[:, None])
         self._bumpless_thrust(est, sp, overrides)
         out = self.law.update(est, sp, masks, dt_s, thrust_limited=self._thrust_limited, overrides=overrides)
-        if (~armed).any():
+        if not armed.all():
             self.detector.reset(~armed)  # a failure stays latched until disarmed
         health = self.detector.update(est.time_us, est.q_ned_frd, est.accel_ned_m_s2, est.omega_frd_rad_s,
                                       self._last_cmd, dt_s, flying)
-        torque = out.torque_frd_n_m
-        new = health.newly_failed.any(axis=1)
-        self._recover_until_us = np.where(new, est.time_us + self._rec_us, self._recover_until_us)
-        recovering = flying & (est.time_us < self._recover_until_us)
-        if recovering.any() and self._rec_damp > 0:
-            damp = self.law.gains.inertia_diag_kg_m2 * self._rec_damp * est.omega_frd_rad_s
-            torque = torque - np.where(recovering[:, None], damp, 0.0)
+        # recovery damping after a newly declared failure (into a new array: the law output is kept)
+        flying_b, armed_b = _bool(flying), _bool(armed)
+        torque = np.empty((self.n, 3))
+        _recovery_kernel(_bool(health.newly_failed), int(est.time_us), self._rec_us, flying_b,
+                         self._recover_until_us, self._rec_damp, _f64(self.law.gains.inertia_diag_kg_m2),
+                         _f64(est.omega_frd_rad_s), _f64(out.torque_frd_n_m), torque)
         alloc = self.allocator.allocate(out.thrust_n, torque, available, health.effectiveness)
         self._thrust_limited = alloc.thrust_limited
-        grounded = ~flying
-        if grounded.any():
-            self.law.reset(grounded)  # no integral wind-up on the ground
+        if not flying_b.all():
+            self.law.reset(~flying_b)  # no integral wind-up on the ground
         self._thrust_n = out.thrust_n
         self._thrust_manual = overrides.thrust_on.copy() if overrides is not None else np.zeros(self.n, bool)
-        cmd = np.where(flying[:, None], alloc.command, np.where(armed[:, None], self.idle_cmd, 0.0))
-        if available is not None:
-            cmd = cmd * available
+        cmd = np.empty(alloc.command.shape)
+        _command_kernel(flying_b, armed_b, _f64(alloc.command), self.idle_cmd,
+                        available is not None, self._all_avail if available is None else _bool(available), cmd)
         self._last_cmd = cmd
         return CoreOutput(cmd, phase, out, alloc, health)
+
+
+def _f64(a) -> np.ndarray:
+    """``a`` as a C-contiguous float64 array (no copy when it already is one)."""
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+def _bool(a) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.bool_)
+
+
+@numba.njit(cache=True)
+def _jump_kernel(sp_pos, prev_pos, sp_yaw, prev_yaw, alt_tol, y_tol, yaw_tol, out):
+    """:meth:`FlightCore._jumped` per vehicle: a setpoint step beyond the phase tolerances
+    (heading difference wrapped to (-π, π] as ``mav6.quat.wrap_pi``)."""
+    for v in range(out.shape[0]):
+        d_yaw = (sp_yaw[v] - prev_yaw[v] + math.pi) % (2.0 * math.pi) - math.pi
+        if d_yaw <= -math.pi:
+            d_yaw += 2.0 * math.pi
+        out[v] = (abs(sp_pos[v, 2] - prev_pos[v, 2]) > alt_tol or abs(sp_pos[v, 0] - prev_pos[v, 0]) > y_tol
+                  or abs(sp_pos[v, 1] - prev_pos[v, 1]) > y_tol or abs(d_yaw) > yaw_tol)
+
+
+@numba.njit(cache=True)
+def _recovery_kernel(newly_failed, time_us, rec_us, flying, recover_until_us, rec_damp, inertia, omega, torque,
+                     torque_out):
+    """Start the recovery window where a failure was just declared (``recover_until_us`` in place)
+    and subtract the damping torque ``I·FD_REC_DAMP·ω`` from ``torque`` while it lasts."""
+    for v in range(flying.shape[0]):
+        for i in range(newly_failed.shape[1]):
+            if newly_failed[v, i]:
+                recover_until_us[v] = time_us + rec_us
+        damp = flying[v] and time_us < recover_until_us[v] and rec_damp > 0
+        for j in range(3):
+            torque_out[v, j] = torque[v, j] - inertia[j] * rec_damp * omega[v, j] if damp else torque[v, j]
+
+
+@numba.njit(cache=True)
+def _command_kernel(flying, armed, alloc_cmd, idle_cmd, use_avail, available, cmd_out):
+    """Motor commands: the allocator's when flying, idle spin when armed on the ground, else 0;
+    unavailable motors 0."""
+    for v in range(flying.shape[0]):
+        for i in range(cmd_out.shape[1]):
+            c = alloc_cmd[v, i] if flying[v] else (idle_cmd if armed[v] else 0.0)
+            cmd_out[v, i] = c * available[v, i] if use_avail else c

@@ -250,3 +250,33 @@ def test_kernel_matches_the_numpy_detector(n, motor, thrust):
         assert new.h[0, motor] == pytest.approx(thrust, abs=0.1)
     else:
         assert not new.failed.any()
+
+
+@pytest.mark.parametrize("n", [1, 4])
+def test_allocator_fast_path_matches_the_general_path(n):
+    """The compiled unsaturated fast path of Allocator.allocate gives the numpy path's result (the
+    code that runs when ``_allocate_fast`` declines, unchanged), on seeded wrenches that are in
+    range, saturated, with weak or unavailable rotors, with and without the optional arguments."""
+    alloc = Allocator.from_params(VEHICLE.rotors, _params())
+    general = Allocator.from_params(VEHICLE.rotors, _params())
+    general._allocate_fast = lambda *args: None
+    rng = np.random.default_rng(5 + n)
+    hover = VEHICLE.body.mass_kg * G_M_S2
+    fast_used = 0
+    for t in range(400):
+        thrust_n = hover * (1.0 + (0.2 if t % 5 else 1.5) * rng.standard_normal(n))
+        torque = (0.05 if t % 7 else 1.0) * rng.standard_normal((n, 3))
+        h = np.ones((n, alloc.n_rotors))
+        avail = np.ones((n, alloc.n_rotors), dtype=bool)
+        if t % 11 == 0:
+            h[rng.integers(n), rng.integers(alloc.n_rotors)] = rng.choice([0.0, 0.5, 1.2])
+        if t % 13 == 0:
+            avail[rng.integers(n), rng.integers(alloc.n_rotors)] = False
+        kwargs = ({}, {"effectiveness": h}, {"available": avail}, {"available": avail, "effectiveness": h})[t % 4]
+        a = alloc.allocate(thrust_n, torque, **kwargs)
+        b = general.allocate(thrust_n, torque, **kwargs)
+        fast_used += alloc._allocate_fast(thrust_n, torque, kwargs.get("available"),
+                                          kwargs.get("effectiveness")) is not None
+        for name in a.__dataclass_fields__:
+            _close(getattr(a, name), getattr(b, name), f"{name} at {t}")
+    assert 100 < fast_used < 400
