@@ -46,22 +46,12 @@ IMU_FIELDS_UPDATED = 0b111111  # accel + gyro bits of HIL_SENSOR fields_updated
 ECHO_IDLE_EXIT_S = 5.0
 
 
-def _port_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
 def free_instances(count: int, start: int = FIRST_INSTANCE) -> list[int]:
     """``count`` instance numbers ≥ ``start`` whose sim and GCS ports are all free."""
     found = []
     n = start
     while len(found) < count:
-        p = Ports(n)
-        if all(_port_free(x) for x in (p.sim, p.gcs_local, p.gcs_remote, p.api_local, p.api_remote)):
+        if Ports(n).free():
             found.append(n)
         n += 1
     return found

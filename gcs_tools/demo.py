@@ -10,7 +10,6 @@ telemetry is paced in wall-clock time, so it is sparser at a speed-up).
 
 from __future__ import annotations
 
-import socket
 import time
 from pathlib import Path
 
@@ -25,19 +24,9 @@ from mav6.ports import Ports
 SCENARIO = (15.0, 20.0, 30.0)  # MODEL.md "The paper's scenario": (x, y, h, ψ) = (15, 20, 30, 0)
 
 
-def _free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
 def free_instance(start: int = 0) -> int:
     for n in range(start, start + 200):
-        p = Ports(n)
-        if all(_free(x) for x in (p.sim, p.gcs_local, p.gcs_remote, p.api_local, p.api_remote)):
+        if Ports(n).free():
             return n
     raise ToolError("no free instance: every port set from 0 to 199 is in use")
 

@@ -44,3 +44,21 @@ class Ports:
     @property
     def api_remote(self) -> int:
         return API_REMOTE_PORT + self.instance
+
+    def all(self) -> tuple[int, ...]:
+        return (self.sim, self.gcs_local, self.gcs_remote, self.api_local, self.api_remote)
+
+    def free(self, host: str = "127.0.0.1") -> bool:
+        """True when every port of this instance can be bound on ``host`` now."""
+        return all(udp_port_free(p, host) for p in self.all())
+
+
+def udp_port_free(port: int, host: str = "127.0.0.1") -> bool:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind((host, port))
+        except OSError:
+            return False
+    return True

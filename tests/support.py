@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import itertools
 import os
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -15,20 +14,10 @@ ROOT = Path(__file__).resolve().parent.parent
 _instances = itertools.count(100 + (os.getpid() % 50) * 17)
 
 
-def _port_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
-
 def free_instance() -> int:
     """An instance number N whose whole port set (``-i N``) is free on loopback."""
     for n in _instances:
-        p = Ports(n)
-        if all(_port_free(x) for x in (p.sim, p.gcs_local, p.gcs_remote, p.api_local, p.api_remote)):
+        if Ports(n).free():
             return n
     raise RuntimeError("no free instance")
 
