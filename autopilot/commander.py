@@ -399,10 +399,14 @@ class Commander:
         elif s == RtlStage.RETURN:
             if self._reached(self.nav.pos_ned_m):
                 self._rtl_stage = RtlStage.DESCEND
-                self._set_target([home[0], home[1], max(self.nav.pos_ned_m[2], home[2] - desc_alt)],
-                                 self.nav.yaw_rad)
         elif s == RtlStage.DESCEND:
-            if self._reached(self.nav.pos_ned_m):
+            # A ramp at MPC_Z_VEL_MAX_DN, not a jump: a jump would restart Table I and open the
+            # x/y loops (phase 1 first) for the whole descent, and the vehicle would drift off home.
+            z_goal = max(self.nav.pos_ned_m[2], home[2] - desc_alt)
+            v = self.params["MPC_Z_VEL_MAX_DN"]
+            self.nav.pos_ned_m[2] = min(self.nav.pos_ned_m[2] + v * self._dt_s, z_goal)
+            self.nav.vel_ned_m_s = np.array([0.0, 0.0, v if self.nav.pos_ned_m[2] < z_goal else 0.0])
+            if self.nav.pos_ned_m[2] >= z_goal and self._reached(self.nav.pos_ned_m):
                 self._rtl_stage = RtlStage.WAIT
                 self._stage_since_us = self.time_us
         elif s == RtlStage.WAIT:
@@ -547,6 +551,8 @@ class Commander:
                 self.landed = True
                 self._landed_since_us = self.time_us
                 self.say("Landing detected")
+                if self.mode == FlightMode.AUTO_MISSION:
+                    self._mission_step()  # a LAND item is reached at touchdown: report it in this tick
         else:
             self._land_candidate_since_us = None
 
