@@ -127,6 +127,10 @@ def supervise(members: list[Member], poll_s: float = 0.2) -> int:
             time.sleep(poll_s)  # supervision poll of child processes, not synchronisation
     except KeyboardInterrupt:
         print("gcs_tools: stopping the stack", file=sys.stderr, flush=True)
+        import signal
+
+        for sig in (signal.SIGINT, signal.SIGTERM):  # a second Ctrl-C must not cut the clean stop short
+            signal.signal(sig, signal.SIG_IGN)
         stop_stack(members)
         return 0
 
