@@ -836,9 +836,5 @@ class Commander:
         if name == "MDL_MASS":
             self._hover_thrust_n = self.params["MDL_MASS"] * 9.80665
 
-    # for tests and tools
-    def event_reached(self, seq: int) -> None:
-        self._events.append(MissionItemReachedEvent(seq))
-
 
 __all__ = ["COMMANDER_PARAMS", "Commander", "TickDecision"]
