@@ -21,8 +21,7 @@ from collections.abc import AsyncIterator, Callable
 import numpy as np
 import pytest
 
-mavsdk = pytest.importorskip("mavsdk.asyncio")
-
+# A plain import: without MAVSDK these tests must fail, never skip (the test extra installs it).
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
 from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan  # noqa: E402
