@@ -253,6 +253,7 @@ def _step_period(x, cmd, wind, tscale, dt, substeps, ground, on_ground, accel_ou
         if tau_m <= 0.0:
             for i in range(n_rot):
                 xv[ROTORS + i] = omega_max * cmd[v, i]
+        v0n, v0e, v0d = xv[VEL], xv[VEL + 1], xv[VEL + 2]
         if not ground:
             on_ground[v] = False
         for _ in range(substeps):
@@ -286,11 +287,13 @@ def _step_period(x, cmd, wind, tscale, dt, substeps, ground, on_ground, accel_ou
                 if on_ground[v] and was_resting:  # static friction: a resting vehicle does not creep
                     xv[POS] = x_before
                     xv[POS + 1] = y_before
-        # kinematic acceleration at the end of the period (what the IMU feels)
-        _derivative_one(xv, cmd[v], wind[v], tscale[v], mass, inertia, inertia_inv, wrench, omega_max,
-                        tau_m, drag_lin, drag_ang, g, k1)
-        for j in range(3):
-            accel_out[v, j] = 0.0 if on_ground[v] else k1[VEL + j]
+        # The period's mean kinematic acceleration, Δv/T, is what the IMU reports (an IMU
+        # integrates delta-velocity): it holds the ground's impulse at touchdown too, so the
+        # estimator sees the vehicle stop. (The end-of-period derivative would miss it.)
+        period = dt * substeps
+        accel_out[v, 0] = (xv[VEL] - v0n) / period
+        accel_out[v, 1] = (xv[VEL + 1] - v0e) / period
+        accel_out[v, 2] = (xv[VEL + 2] - v0d) / period
 
 
 def derivative(model: RigidBodyModel, x: np.ndarray, motor_cmd: np.ndarray, wind_ned_m_s: np.ndarray,
@@ -318,8 +321,8 @@ def step_period(model: RigidBodyModel, x: np.ndarray, motor_cmd: np.ndarray, win
     landing gear stands it upright; friction holds it); one that pushes with
     more than its weight leaves freely. A constraint rather than a stiff
     spring, so the integrator needs no small step for it and the vehicle
-    neither sinks, bounces nor drifts. ``on_ground`` (N,) and the end-of-
-    period kinematic acceleration ``accel_ned_m_s2`` (N, 3; zero when
+    neither sinks, bounces nor drifts. ``on_ground`` (N,) and the period's
+    mean kinematic acceleration ``accel_ned_m_s2`` (N, 3, Δv over the period; zero when
     resting) are written in place.
     """
     b = body if body is not None else BodyArrays.of(model, x.shape[0])
