@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from mav6.ports import Ports
-from mav6.process import sigterm_as_interrupt
+from mav6.process import run_stoppable
 from mav6.urls import AddressError, parse_udp_url
 from mav6.vehicle import DEFAULT_VEHICLE, VehicleFileError, load_vehicle
 
@@ -61,13 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    sigterm_as_interrupt()
-    try:
-        return _run(args)
-    except KeyboardInterrupt:  # stopped while starting up (imports, compilation): no traceback
-        print("autopilot: stopped", file=sys.stderr)
-        return 0
+    return run_stoppable("autopilot", _run, build_parser().parse_args(argv))
 
 
 def _run(args) -> int:

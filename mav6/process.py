@@ -13,3 +13,16 @@ def sigterm_as_interrupt() -> None:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, _raise)
+
+
+def run_stoppable(name: str, run, args) -> int:
+    """``run(args)`` with SIGTERM as Ctrl-C; a stop during start-up (imports,
+    compilation) prints "NAME: stopped" instead of a traceback."""
+    import sys
+
+    sigterm_as_interrupt()
+    try:
+        return run(args)
+    except KeyboardInterrupt:
+        print(f"{name}: stopped", file=sys.stderr)
+        return 0
