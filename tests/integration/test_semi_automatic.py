@@ -137,8 +137,15 @@ def test_all_axes_manual_stay_upright_and_go_where_the_sticks_say(tmp_path):
     assert np.mean(rec.truth_euler[roll_phase, 0]) > 0.01  # rolled right
     pitch_phase = window(rec, settle + 5.0, settle + 6.5)
     assert np.mean(rec.truth_euler[pitch_phase, 1]) < -0.01  # nose down
+    # rolled right, it accelerates east (ÿ = g·φ): judged on the velocity change over the roll, so a
+    # drift the manual vehicle had before the stick moved cannot hide it
     y = rec.truth_pos[:, 1]
-    assert y[window(rec, settle + 3.4, settle + 3.5)].mean() > y[window(rec, settle + 1.9, settle + 2.0)].mean()
+
+    def vy(t0):
+        w = window(rec, t0, t0 + 0.1)
+        return (y[w.stop] - y[w.start]) / (rec.t_s[w.stop] - rec.t_s[w.start])
+
+    assert vy(settle + 3.4) > vy(settle + 1.9)
     yaw = rec.truth_euler[:, 2]
     assert yaw[window(rec, settle + 9.9, settle + 10.0)].mean() > yaw[window(rec, settle + 7.9, settle + 8.0)].mean()
     print(f"\nall manual: worst tilt {tilt.max():.1f}°")
