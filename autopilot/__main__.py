@@ -51,6 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log", metavar="FILE", default=None,
                    help="write the estimate, setpoint, Table I phase and motor commands of every tick to "
                         "FILE (CSV, simulated time; compare with the SITL's --log truth)")
+    p.add_argument("--spin-us", type=float, default=1000.0, metavar="US",
+                   help="while the SITL ticks faster than US microseconds apart (--speed max), poll for the "
+                        "next tick up to US before blocking; 0 never spins (default 1000)")
     p.add_argument("--no-gcs", action="store_true", help="no ground-station or API link (simulator only)")
     p.add_argument("--signing-key", metavar="FILE", default=None,
                    help="MAVLink 2 signing on the ground-station and API links with the 32-byte secret in "
@@ -68,7 +71,7 @@ def _run(args) -> int:
     from autopilot.hil_link import SimLink, SimLinkError
     from autopilot.params import ParamError
     from autopilot.registry import build_registry
-    from autopilot.runner import FlightProcess, run
+    from autopilot.runner import FlightProcess, run, warm_up
 
     def fail(msg: str) -> int:
         print(f"autopilot: error: {msg}", file=sys.stderr)
@@ -104,6 +107,7 @@ def _run(args) -> int:
         log = FlightLog(args.log, len(vehicle.rotors)) if args.log else None
     except OSError as e:
         return fail(f"cannot write log {args.log}: {e.strerror}")
+    warm_up(vehicle.rotors, params)
     process = FlightProcess(vehicle.rotors, params, args.estimator, params_file, log)
     if args.goto is not None:
         x, y, h, yaw = args.goto
@@ -134,7 +138,7 @@ def _run(args) -> int:
           f"ground station {gcs_addr.host}:{gcs_addr.port}, API {api_addr.host}:{api_addr.port}",
           file=sys.stderr, flush=True)
     try:
-        run(process, sim, links)
+        run(process, sim, links, spin_budget_s=max(args.spin_us, 0.0) * 1e-6)
     except KeyboardInterrupt:
         print("autopilot: stopped", file=sys.stderr)
     finally:

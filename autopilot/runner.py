@@ -11,7 +11,6 @@ cannot parse.
 
 from __future__ import annotations
 
-import select
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -25,11 +24,13 @@ from autopilot.estimation import Estimator, EstimatorConfig
 from autopilot.flight_log import FlightLog
 from autopilot.gcs.interface import BatteryState, GpsRaw, Severity
 from autopilot.hil_link import SimLink, SimTick
+from autopilot.messages import BaroSample, GpsSample, ImuSample, MagSample
 from autopilot.params import ParamRegistry
 from autopilot.rc import pack_axmode
 from autopilot.truth_estimator import TruthEstimator
 from mav6.geo import GeoOrigin
 from mav6.vehicle import RotorSpec
+from mav6.waiting import DEFAULT_BUDGET_S, SpinWait
 
 
 class Links(Protocol):
@@ -116,25 +117,61 @@ class FlightProcess:
         return out.motor_cmd[0], self.commander.armed
 
 
+def warm_up(rotors: tuple[RotorSpec, ...], params: ParamRegistry) -> None:
+    """Run every per-tick kernel once on a scratch vehicle at rest, then throw it away.
+
+    Numba loads each compiled kernel from its cache on first call: about
+    0.4 s in all here, which on the first real tick made the SITL resend it
+    some twenty times. Done before listening, it costs start-up time
+    instead; the real FlightProcess starts from its own fresh state.
+    """
+    scratch = FlightProcess(rotors, params, "ekf")  # reads the parameters, never writes them
+    one = np.ones(1)
+    for k in range(3):
+        t_us = (k + 1) * 4000
+        tick = SimTick(
+            ImuSample(t_us, np.array([[0.0, 0.0, -9.80665]]), np.zeros((1, 3))),
+            MagSample(t_us, np.array([[0.21, 0.0, 0.43]])),
+            BaroSample(t_us, 1013.25 * one, 15.0 * one),
+            GpsSample(t_us, 47.0 * one, 8.0 * one, 500.0 * one, np.zeros((1, 3)), 3 * one.astype(int),
+                      10 * one.astype(int), 0.5 * one, 0.8 * one),
+            None, None)
+        scratch.step(tick, 0.0)
+    est = scratch.ekf.state()
+    decision = scratch.commander.on_estimate(est, scratch._origin(), 4 * 4000, 0.0)
+    yes = np.ones(1, dtype=bool)
+    scratch.core.step(est, decision.setpoint, yes, yes, 0.004, decision.overrides, decision.available,
+                      decision.force_loops, decision.no_position)
+
+
 SIM_SILENCE_S = 1.0  # wall-clock silence after which the simulator link counts as lost
 
 
 def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
-        should_stop: Callable[[], bool] = lambda: False, idle_s: float = 0.02) -> None:
+        should_stop: Callable[[], bool] = lambda: False, idle_s: float = 0.02,
+        spin_budget_s: float = DEFAULT_BUDGET_S) -> None:
     """Serve the simulator and the links until ``should_stop()``.
 
     When the SITL falls silent the autopilot says so once (STATUSTEXT) and
     simply has nothing to command: it never steps without sensor data. It
     says so again when the ticks come back.
+
+    While ticks come faster than ``spin_budget_s`` apart (``--speed max``)
+    the wait for the next one spins before it blocks (``mav6.waiting``);
+    at real-time pacing it only blocks.
     """
     sim_fd = sim.fileno()
     fds = [sim_fd] + (links.filenos() if links is not None else [])
+    waiter = SpinWait(spin_budget_s)
     last_tick_wall = None
+    tick_gap_s = float("inf")
     sim_lost = False
     while not should_stop():
-        ready, _, _ = select.select(fds, [], [], idle_s)
+        ready = waiter.wait(fds, idle_s, spin=tick_gap_s < waiter.budget_s)
         now = time.monotonic()
         if sim_fd in ready:
+            if last_tick_wall is not None:
+                tick_gap_s = now - last_tick_wall
             for tick in sim.receive():
                 cmd, armed = process.step(tick, now)
                 sim.answer(tick.imu.time_us, cmd, armed, process.commander.take_sim_injections())
@@ -150,4 +187,4 @@ def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
             links.tick(now)
 
 
-__all__ = ["FlightProcess", "Links", "run"]
+__all__ = ["FlightProcess", "Links", "run", "warm_up"]

@@ -89,6 +89,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write truth and motor commands at every step to FILE (.csv or .npz)")
     p.add_argument("--resend-ms", type=float, default=20.0, metavar="MS",
                    help="wall-clock wait before resending an unanswered step, at most 100 (default 20)")
+    p.add_argument("--spin-us", type=float, default=1000.0, metavar="US",
+                   help="when not pacing (--speed max, or behind), poll for the answer up to US microseconds "
+                        "before blocking: faster lockstep for a busy core; 0 never spins (default 1000)")
     p.add_argument("--no-ground", action="store_true", help="no ground contact (free fall checks)")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help='a timed fault, e.g. "t=15 motor=1 thrust=0" (repeatable; grammar below)')
@@ -143,7 +146,7 @@ def _run(args) -> int:
         return fail(f"cannot open {args.log}: {e.strerror}")
     try:
         link = HilLink(address, GeoOrigin(vehicle.home.lat_deg, vehicle.home.lon_deg, vehicle.home.alt_amsl_m),
-                       bind_port=args.port)
+                       bind_port=args.port, spin_budget_s=max(args.spin_us, 0.0) * 1e-6)
     except OSError as e:
         return fail(f"cannot open the simulator socket on UDP port {args.port}: {e.strerror}")
     config = RunConfig(speed=args.speed, duration_s=args.duration, resend_s=args.resend_ms / 1000.0)

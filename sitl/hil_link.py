@@ -21,7 +21,6 @@ current step. Every datagram is parsed on its own and at bounded cost
 from __future__ import annotations
 
 import math
-import select
 import socket
 from dataclasses import dataclass
 
@@ -32,6 +31,7 @@ from mav6.geo import GeoOrigin
 from mav6.mavlink_io import new_codec, parse_datagram
 from mav6.ports import SITL_COMPONENT_ID, SYSTEM_ID
 from mav6.urls import UdpAddress
+from mav6.waiting import DEFAULT_BUDGET_S, SpinWait
 from sitl.sensors import SensorFrame
 
 # fields_updated bits of HIL_SENSOR (common.xml HIL_SENSOR_UPDATED_FLAGS)
@@ -93,7 +93,8 @@ def _i16(x: float) -> int:
 class HilLink:
     """UDP socket plus codec. Sends to the autopilot, reads its answers."""
 
-    def __init__(self, autopilot: UdpAddress, origin: GeoOrigin, bind_port: int = 0) -> None:
+    def __init__(self, autopilot: UdpAddress, origin: GeoOrigin, bind_port: int = 0,
+                 spin_budget_s: float = DEFAULT_BUDGET_S) -> None:
         self.autopilot = autopilot
         self.origin = origin
         self.mav = new_codec(SYSTEM_ID, SITL_COMPONENT_ID)
@@ -101,6 +102,8 @@ class HilLink:
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         self.sock.bind(("0.0.0.0", bind_port))
         self.sock.setblocking(False)
+        self._fds = [self.sock.fileno()]
+        self.waiter = SpinWait(spin_budget_s)
         self.bad_datagrams = 0
         self.foreign_datagrams = 0  # from an address other than the autopilot's: dropped unread
         self._radii_origin: GeoOrigin | None = None
@@ -197,9 +200,9 @@ class HilLink:
             return False
         return addr[0] == self.autopilot.host or self.autopilot.host == "0.0.0.0"
 
-    def wait(self, timeout_s: float) -> bool:
-        r, _, _ = select.select([self.sock], [], [], max(timeout_s, 0.0))
-        return bool(r)
+    def wait(self, timeout_s: float, spin: bool = False) -> bool:
+        """True when an answer is waiting; spins first (``mav6.waiting``) when ``spin``."""
+        return bool(self.waiter.wait(self._fds, timeout_s, spin))
 
     def receive(self) -> list[ActuatorCommand]:
         """Every HIL_ACTUATOR_CONTROLS waiting in the socket (others dropped)."""

@@ -70,10 +70,12 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
         battery = BatteryReading(float(b.voltage_v[0]), float(b.current_a[0]), float(b.consumed_mah[0]),
                                  float(b.remaining[0]), sim.vehicle.battery.cells)
         datagram = link.encode_tick(frame, truth, heartbeat=sim.tick % ticks_per_s == 0, battery=battery)
+        flat_out = True  # not pacing: spin for the answer (mav6.waiting) rather than block
         if config.speed != float("inf"):
             ahead = wall0 + sim.time_us * 1e-6 / config.speed - time.monotonic()
             if ahead > 0:
                 time.sleep(ahead)
+                flat_out = False
         link.send(datagram)
         t_us = sim.time_us
         sent_at = time.monotonic()
@@ -83,7 +85,7 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
         while reply is None:
             if should_stop():
                 return stats
-            if link.wait(config.resend_s - (time.monotonic() - sent_at)):
+            if link.wait(config.resend_s - (time.monotonic() - sent_at), spin=flat_out):
                 for cmd in link.receive():
                     if cmd.time_us == t_us:
                         reply = cmd
