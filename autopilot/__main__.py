@@ -113,7 +113,7 @@ def _run(args) -> int:
         x, y, h, yaw = args.goto
         process.commander.script_goto((x, y, -h), math.radians(yaw))
     try:
-        sim = SimLink(sim_addr)
+        sim = SimLink(sim_addr, want_truth=args.estimator == "truth")
     except SimLinkError as e:
         return fail(str(e))
     links = None

@@ -4,7 +4,8 @@ Listens for the SITL, decodes HIL_SENSOR / HIL_GPS / HIL_STATE_QUATERNION /
 BATTERY_STATUS into typed samples, and answers with HIL_ACTUATOR_CONTROLS.
 Lockstep bookkeeping lives here too: an answer is stored per ``time_usec``,
 so a resent HIL_SENSOR gets the very same answer without the estimator or
-controller stepping again. Only link code imports pymavlink.
+controller stepping again. Only link code imports pymavlink; the per-tick
+frames go through ``mav6.fast_mavlink`` (pymavlink's bytes, a fifth of the cost).
 
 Who the SITL is: the first address that sends a HIL_SENSOR with finite IMU
 fields becomes the peer for the rest of the run (answers go there), and
@@ -30,6 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from autopilot.messages import BaroSample, GpsSample, ImuSample, MagSample
+from mav6.fast_mavlink import decode_datagram as fast_decode
+from mav6.fast_mavlink import frame as frame_of
 from mav6.mavlink_io import new_codec, parse_datagram
 from mav6.ports import AUTOPILOT_COMPONENT_ID, SITL_COMPONENT_ID, SYSTEM_ID
 from mav6.urls import UdpAddress
@@ -87,8 +90,9 @@ def _finite(*values: float) -> bool:
 
 
 class SimLink:
-    def __init__(self, listen: UdpAddress) -> None:
+    def __init__(self, listen: UdpAddress, want_truth: bool = True) -> None:
         self.listen = listen
+        self.want_truth = want_truth  # decode HIL_STATE_QUATERNION (only --estimator truth needs it)
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         try:
@@ -131,7 +135,7 @@ class SimLink:
             if self.peer is not None and (addr[0], addr[1]) != self.peer:
                 self.foreign_datagrams += 1
                 continue
-            msgs = parse_datagram(self.mav, data)
+            msgs = fast_decode(self.mav, data) or parse_datagram(self.mav, data)  # mav6.fast_mavlink
             if not msgs:
                 self.bad_datagrams += 1
                 continue
@@ -186,8 +190,8 @@ class SimLink:
                 fix_type=np.array([gps.fix_type]), satellites=np.array([gps.satellites_visible]),
                 eph_m=np.array([gps.eph * 0.01]), epv_m=np.array([gps.epv * 0.01]))
         truth_sample = None
-        if truth is not None and _finite(*truth.attitude_quaternion, truth.rollspeed, truth.pitchspeed,
-                                         truth.yawspeed):
+        if truth is not None and self.want_truth and _finite(
+                *truth.attitude_quaternion, truth.rollspeed, truth.pitchspeed, truth.yawspeed):
             truth_sample = TruthSample(
                 time_us=int(truth.time_usec), q_ned_frd=np.array(truth.attitude_quaternion, dtype=float),
                 omega_frd_rad_s=np.array([truth.rollspeed, truth.pitchspeed, truth.yawspeed]),
@@ -218,10 +222,12 @@ class SimLink:
             values = np.asarray(motor_cmd[:CONTROL_SLOTS], dtype=float).tolist()
             controls[:len(values)] = values
         mode = MODE_CUSTOM | (ARMED_FLAG if armed else 0)
-        buf = self.mav.hil_actuator_controls_encode(time_us, controls, mode, LOCKSTEP_FLAG).pack(self.mav)
+        mav = self.mav
+        buf = frame_of(mav, "HIL_ACTUATOR_CONTROLS", time_us, controls, mode, LOCKSTEP_FLAG)
         for unit, ftype, instance in injections:
-            buf += self.mav.command_long_encode(SYSTEM_ID, SITL_COMPONENT_ID, INJECT_FAILURE_CMD, 0, float(unit),
-                                                float(ftype), float(instance), 0, 0, 0, 0).pack(self.mav)
+            buf += mav.command_long_encode(SYSTEM_ID, SITL_COMPONENT_ID, INJECT_FAILURE_CMD, 0, float(unit),
+                                           float(ftype), float(instance), 0, 0, 0, 0).pack(mav)
+            mav.seq = (mav.seq + 1) % 256  # pack() leaves seq; each frame of a link takes the next
         self._answers[time_us] = buf
         while len(self._answers) > 64:
             self._answers.popitem(last=False)

@@ -109,11 +109,11 @@ def main(argv: list[str] | None = None) -> int:
     timed(sitl_hil, "parse_datagram", "sitl/receive/parse_datagram (pymavlink)")
     select_wait = link.wait
 
-    def wait(timeout_s: float) -> bool:
+    def wait(timeout_s: float, spin: bool = False) -> bool:
         serve_autopilot()
         t0 = time.perf_counter()
         try:
-            return select_wait(timeout_s)
+            return select_wait(timeout_s, spin)
         finally:
             totals["sitl/select"] += time.perf_counter() - t0
 

@@ -1,9 +1,10 @@
 """A small fast MAVLink 2 codec for the few messages of every lockstep tick.
 
 Why: pymavlink's generic Python encode and parse cost about 100 µs of the ~350 µs of CPU
-a lockstep tick takes. On the machine where this module was written, encoding one
-HIL_SENSOR takes ~6.3 µs through pymavlink (``hil_sensor_encode(...).pack``) and ~1.6 µs
-here. Parsing a 5-message SITL datagram takes ~68 µs through
+a lockstep tick takes. Measured with timeit (best of 7, Python 3.11, pymavlink 2.4.50
+already using fastcrc for its CRC): one HIL_SENSOR takes ~3.8 µs through
+``hil_sensor_encode(...).pack`` and ~1.2 µs here. The 5-message SITL datagram (HEARTBEAT,
+HIL_SENSOR, HIL_GPS, HIL_STATE_QUATERNION, BATTERY_STATUS) takes ~43 µs through
 ``mav6.mavlink_io.parse_datagram`` and ~7 µs here.
 
 pymavlink stays the reference and the fallback. The wire layout of every message (ids,
@@ -34,6 +35,9 @@ from typing import Any, ClassVar
 from pymavlink.dialects.v20 import common as mavlink
 
 from mav6.mavlink_io import MAX_ITEMS_PER_DATAGRAM
+
+__all__ = ["DEFAULT_CODEC", "FAST_MESSAGES", "FastCodec", "FastMessage", "decode_datagram", "encode", "frame",
+           "mcrf4xx"]
 
 FAST_MESSAGES: tuple[str, ...] = (
     "HEARTBEAT", "HIL_SENSOR", "HIL_GPS", "HIL_STATE_QUATERNION", "BATTERY_STATUS", "HIL_ACTUATOR_CONTROLS",
@@ -141,7 +145,7 @@ class _Spec:
             i = arg[f]
             items += [f"a[{i}]"] if count == 1 else [f"a[{i}][{j}]" for j in range(count)]
         s = struct.Struct(fmt)
-        self.pack = _generate(f"def pack(a):\n    return _pack({', '.join(items)})\n", {"_pack": s.pack})
+        self.pack = _generate(f"def _f(a):\n    return _pack({', '.join(items)})\n", {"_pack": s.pack})
 
         # decoding: one slotted class per message and a generated ``make(payload, seq, sysid,
         # compid)`` that unpacks the full-length payload straight into its slots
@@ -160,7 +164,7 @@ class _Spec:
                 assign += f"    m.{f} = {value}\n"
                 pos += c
         self.make = _generate(
-            "def make(p, seq, sysid, compid):\n    m = _new(_cls)\n"
+            "def _f(p, seq, sysid, compid):\n    m = _new(_cls)\n"
             "    m._seq = seq\n    m._src_system = sysid\n    m._src_component = compid\n"
             f"{assign}    return m\n", {"_new": object.__new__, "_cls": msg_cls, "_unpack": s.unpack})
 
@@ -180,9 +184,9 @@ class _Spec:
 
 
 def _generate(src: str, namespace: dict[str, Any]) -> Callable[..., Any]:
-    """The one function defined by ``src`` (source generated from pymavlink's metadata only)."""
+    """The function ``_f`` that ``src`` defines (source generated from pymavlink's metadata only)."""
     exec(src, namespace)
-    return namespace[src.split()[1].split("(")[0]]
+    return namespace["_f"]
 
 
 class FastCodec:
@@ -217,6 +221,12 @@ class FastCodec:
         body = _HEADER.pack(len(payload), mav.seq, mav.srcSystem, mav.srcComponent) + spec.msgid_bytes + payload
         crc = crc_hqx((body + spec.crc_extra_byte).translate(_REFLECT), 0xFFFF)
         return b"\xfd" + body + crc.to_bytes(2, "big").translate(_REFLECT)
+
+    def frame(self, mav: mavlink.MAVLink, msg: str | int, *fields: Any) -> bytes:
+        """:meth:`encode`, then advance ``mav.seq`` as ``MAVLink.send`` does: the link's next frame."""
+        out = self.encode(mav, msg, *fields)
+        mav.seq = (mav.seq + 1) % 256
+        return out
 
     def decode_datagram(self, mav: mavlink.MAVLink, data: bytes) -> list[Any] | None:
         """The messages of a datagram of clean fast-path frames, else None (never raises).
@@ -268,6 +278,5 @@ class FastCodec:
 
 DEFAULT_CODEC = FastCodec()
 encode = DEFAULT_CODEC.encode
+frame = DEFAULT_CODEC.frame
 decode_datagram = DEFAULT_CODEC.decode_datagram
-
-__all__ = ["FAST_MESSAGES", "DEFAULT_CODEC", "FastCodec", "FastMessage", "decode_datagram", "encode", "mcrf4xx"]

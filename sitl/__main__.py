@@ -153,7 +153,7 @@ def _run(args) -> int:
     try:
         stats = run_lockstep(sim, link, config, log, faults=faults)
         print(f"sitl: ran {stats.ticks} steps ({stats.ticks * sim.period_us * 1e-6:.1f} s simulated) in "
-              f"{stats.wall_s:.1f} s wall, {stats.resends} resends", file=sys.stderr)
+              f"{stats.wall_s:.2f} s wall, {stats.resends} resends", file=sys.stderr)
     except KeyboardInterrupt:
         print(f"sitl: stopped at t = {sim.time_us * 1e-6:.3f} s", file=sys.stderr)
     finally:

@@ -9,7 +9,9 @@ GPS fix (the rule "a lost datagram changes nothing"). Decodes
 HIL_ACTUATOR_CONTROLS, and the COMMAND_LONG MAV_CMD_INJECT_FAILURE (to
 component 200) an autopilot packs into the same datagram to forward a
 ground station's failure injection. This is the only SITL module that
-imports pymavlink.
+imports pymavlink. The per-tick frames go through ``mav6.fast_mavlink``
+(the same bytes as pymavlink's, a fifth of the cost), anything else
+through pymavlink.
 
 Only the autopilot may drive the motors: a datagram whose source is not
 the ``--autopilot`` address (resolved IP and port) is counted and dropped
@@ -27,6 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from mav6.fast_mavlink import decode_datagram as fast_decode
+from mav6.fast_mavlink import frame as frame_of
 from mav6.geo import GeoOrigin
 from mav6.mavlink_io import new_codec, parse_datagram
 from mav6.ports import SITL_COMPONENT_ID, SYSTEM_ID
@@ -133,25 +137,23 @@ class HilLink:
             updated |= ABS_PRESSURE_BIT | PRESSURE_ALT_BIT | TEMPERATURE_BIT
         out = bytearray()
         if heartbeat:
-            out += mav.heartbeat_encode(mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                                        mavlink.MAV_STATE_ACTIVE).pack(mav)
-        out += mav.hil_sensor_encode(
-            t, ax, ay, az, gx, gy, gz, mx, my, mz, float(frame.pressure_hpa[0]), 0.0,
-            float(frame.pressure_alt_m[0]), float(frame.temperature_c[0]), updated, 0,
-        ).pack(mav)
+            out += frame_of(mav, "HEARTBEAT", mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                            mavlink.MAV_STATE_ACTIVE)
+        out += frame_of(
+            mav, "HIL_SENSOR", t, ax, ay, az, gx, gy, gz, mx, my, mz, float(frame.pressure_hpa[0]), 0.0,
+            float(frame.pressure_alt_m[0]), float(frame.temperature_c[0]), updated, 0)
         gps = frame.gps
         if gps is not None:
             vn, ve, vd = gps.vel_ned_m_s[0].tolist()
             ground_speed = math.hypot(vn, ve)
             cog = (math.degrees(math.atan2(ve, vn)) % 360.0) * 100 if ground_speed > 0.2 else 65535
-            out += mav.hil_gps_encode(
-                UNIX_EPOCH_START_US + t, gps.fix_type,
+            out += frame_of(
+                mav, "HIL_GPS", UNIX_EPOCH_START_US + t, gps.fix_type,
                 int(round(float(gps.lat_deg[0]) * 1e7)), int(round(float(gps.lon_deg[0]) * 1e7)),
                 int(round(float(gps.alt_amsl_m[0]) * 1000)),
                 int(round(gps.eph_m * 100)), int(round(gps.epv_m * 100)),  # cm, as PX4 reads them
                 int(round(ground_speed * 100)), _i16(vn * 100), _i16(ve * 100), _i16(vd * 100),
-                int(cog) % 65536 if cog != 65535 else 65535, gps.satellites, 0, 0,
-            ).pack(mav)
+                int(cog) % 65536 if cog != 65535 else 65535, gps.satellites, 0, 0)
         # ned_to_lla of one position, in floats: np.degrees(x) is x·(180/π), as math.degrees
         north, east, down = truth.pos_ned_m.tolist()
         r_north, r_east = self._radii_m()
@@ -161,22 +163,20 @@ class HilLink:
         wx, wy, wz = truth.omega_frd_rad_s.tolist()
         vx, vy, vz = truth.vel_ned_m_s.tolist()
         fx, fy, fz = truth.accel_ned_m_s2.tolist()
-        out += mav.hil_state_quaternion_encode(
-            t, truth.q_ned_frd.tolist(), wx, wy, wz,
+        out += frame_of(
+            mav, "HIL_STATE_QUATERNION", t, truth.q_ned_frd.tolist(), wx, wy, wz,
             int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
             _i16(vx * 100), _i16(vy * 100), _i16(vz * 100), 0, 0,
-            _i16(fx / MILLI_G_M_S2), _i16(fy / MILLI_G_M_S2), _i16((fz - STANDARD_GRAVITY_M_S2) / MILLI_G_M_S2),
-        ).pack(mav)
+            _i16(fx / MILLI_G_M_S2), _i16(fy / MILLI_G_M_S2), _i16((fz - STANDARD_GRAVITY_M_S2) / MILLI_G_M_S2))
         if battery is not None:
             volts = [65535] * 10
             cell_mv = int(min(65534, battery.voltage_v * 1000 / max(battery.cells, 1)))
             for i in range(min(battery.cells, 10)):
                 volts[i] = cell_mv
-            out += mav.battery_status_encode(
-                0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767, volts,
+            out += frame_of(
+                mav, "BATTERY_STATUS", 0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767, volts,
                 int(min(32767, battery.current_a * 100)), int(battery.consumed_mah), -1,
-                int(round(battery.remaining * 100)),
-            ).pack(mav)
+                int(round(battery.remaining * 100)))
         return bytes(out)
 
     def _radii_m(self) -> tuple[float, float]:
@@ -217,7 +217,7 @@ class HilLink:
             if not self.from_autopilot(addr):
                 self.foreign_datagrams += 1
                 continue
-            msgs = parse_datagram(self.mav, data)
+            msgs = fast_decode(self.mav, data) or parse_datagram(self.mav, data)  # mav6.fast_mavlink
             if not msgs:
                 self.bad_datagrams += 1
             injections = tuple(

@@ -214,7 +214,7 @@ def test_battery_kernel_matches_numpy_when_flat_and_empty():
 
 
 def reference_encode_tick(link, frame: SensorFrame, truth, heartbeat: bool, battery) -> bytes:
-    """``HilLink.encode_tick`` before it left numpy (numpy scalars, ``ned_to_lla``)."""
+    """``HilLink.encode_tick`` before it left numpy (numpy scalars, ``ned_to_lla``) and pymavlink."""
     import math
 
     from pymavlink.dialects.v20 import common as mavlink
@@ -222,6 +222,11 @@ def reference_encode_tick(link, frame: SensorFrame, truth, heartbeat: bool, batt
     from sitl import hil_link as h
 
     mav = link.mav
+
+    def packed(msg) -> bytes:  # one frame of the link: pack, then the next sequence number (as send does)
+        out = msg.pack(mav)
+        mav.seq = (mav.seq + 1) % 256
+        return out
     t = frame.time_us
     a = frame.imu.accel_frd_m_s2[0]
     g = frame.imu.gyro_frd_rad_s[0]
@@ -233,46 +238,46 @@ def reference_encode_tick(link, frame: SensorFrame, truth, heartbeat: bool, batt
         updated |= h.ABS_PRESSURE_BIT | h.PRESSURE_ALT_BIT | h.TEMPERATURE_BIT
     out = bytearray()
     if heartbeat:
-        out += mav.heartbeat_encode(mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                                    mavlink.MAV_STATE_ACTIVE).pack(mav)
-    out += mav.hil_sensor_encode(
+        out += packed(mav.heartbeat_encode(mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                    mavlink.MAV_STATE_ACTIVE))
+    out += packed(mav.hil_sensor_encode(
         t, float(a[0]), float(a[1]), float(a[2]), float(g[0]), float(g[1]), float(g[2]),
         float(m[0]), float(m[1]), float(m[2]), float(frame.pressure_hpa[0]), 0.0,
         float(frame.pressure_alt_m[0]), float(frame.temperature_c[0]), updated, 0,
-    ).pack(mav)
+    ))
     gps = frame.gps
     if gps is not None:
         vn, ve, vd = (float(v) for v in gps.vel_ned_m_s[0])
         ground_speed = math.hypot(vn, ve)
         cog = (math.degrees(math.atan2(ve, vn)) % 360.0) * 100 if ground_speed > 0.2 else 65535
-        out += mav.hil_gps_encode(
+        out += packed(mav.hil_gps_encode(
             h.UNIX_EPOCH_START_US + t, gps.fix_type,
             int(round(float(gps.lat_deg[0]) * 1e7)), int(round(float(gps.lon_deg[0]) * 1e7)),
             int(round(float(gps.alt_amsl_m[0]) * 1000)),
             int(round(gps.eph_m * 100)), int(round(gps.epv_m * 100)),
             int(round(ground_speed * 100)), h._i16(vn * 100), h._i16(ve * 100), h._i16(vd * 100),
             int(cog) % 65536 if cog != 65535 else 65535, gps.satellites, 0, 0,
-        ).pack(mav)
+        ))
     lat, lon, alt = ned_to_lla(link.origin, truth.pos_ned_m)
     w = truth.omega_frd_rad_s
     v = truth.vel_ned_m_s
     acc_mg = (truth.accel_ned_m_s2 - (0.0, 0.0, 9.80665)) / 9.80665e-3
-    out += mav.hil_state_quaternion_encode(
+    out += packed(mav.hil_state_quaternion_encode(
         t, [float(c) for c in truth.q_ned_frd], float(w[0]), float(w[1]), float(w[2]),
         int(round(float(lat) * 1e7)), int(round(float(lon) * 1e7)), int(round(float(alt) * 1000)),
         h._i16(v[0] * 100), h._i16(v[1] * 100), h._i16(v[2] * 100), 0, 0,
         h._i16(acc_mg[0]), h._i16(acc_mg[1]), h._i16(acc_mg[2]),
-    ).pack(mav)
+    ))
     if battery is not None:
         volts = [65535] * 10
         cell_mv = int(min(65534, battery.voltage_v * 1000 / max(battery.cells, 1)))
         for i in range(min(battery.cells, 10)):
             volts[i] = cell_mv
-        out += mav.battery_status_encode(
+        out += packed(mav.battery_status_encode(
             0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767, volts,
             int(min(32767, battery.current_a * 100)), int(battery.consumed_mah), -1,
             int(round(battery.remaining * 100)),
-        ).pack(mav)
+        ))
     return bytes(out)
 
 
