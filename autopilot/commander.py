@@ -255,15 +255,15 @@ class Commander:
     # --- failsafes (autopilot.failsafe) ----------------------------------------
     def _failsafe_step(self) -> None:
         e = self.est
-        p = self._est_pos()
-        home = self._home_ned()
+        north, east, down = e.pos_ned_m[0].tolist() if e is not None else (0.0, 0.0, 0.0)
+        home_n, home_e, home_d = self.home.pos_ned_m if self.home is not None else (0.0, 0.0, 0.0)
         x = FailsafeInputs(
             armed=self.armed, flying=not self.landed, mode=self.mode, now_wall_s=self.now_wall_s,
             gcs_heartbeat_wall_s=self._gcs_heartbeat_wall_s,
             offboard_setpoint_wall_s=self._offboard.received_wall_s if self._offboard else -math.inf,
             position_ok=bool(e is not None and e.position_ok[0] and e.velocity_ok[0]),
             battery_remaining=self.battery.remaining_pct / 100.0,
-            dist_from_home_m=float(np.hypot(*(p[:2] - home[:2]))), alt_above_home_m=float(home[2] - p[2]))
+            dist_from_home_m=math.hypot(north - home_n, east - home_e), alt_above_home_m=home_d - down)
         for trig in self.failsafes.update(x, self.params):
             self.say(trig.text, trig.severity)
             self._failsafe_action(trig.action)

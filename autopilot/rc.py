@@ -178,6 +178,7 @@ def manual_thrust_n(throttle: float, hover_n: float, max_n: float) -> float:
 
 # Where each axis lives in the setpoint: NED position index (None for yaw).
 _POS_INDEX = {ALT: 2, ROLL_Y: 1, PITCH_X: 0}
+_ALL_AUTO = (AxisMode.AUTO,) * N_AXES
 
 
 @dataclass(frozen=True)
@@ -221,6 +222,10 @@ class ManualControl:
     def step(self, rc: RcInput, flight_mode: FlightMode, params, est_pos, est_yaw: float, nav_pos, nav_vel,
              nav_yaw: float, dt_s: float, hover_n: float, max_n: float) -> ManualOutput:
         modes = rc.axis_modes(flight_mode)
+        if modes == self.modes == _ALL_AUTO:  # no pilot: the navigator's setpoint (what the rest gives too)
+            return ManualOutput(pos_ned_m=np.array(nav_pos, dtype=float), vel_ned_m_s=np.array(nav_vel, dtype=float),
+                                yaw_rad=nav_yaw, modes=modes, thrust_n=None, tilt_sp_rad=(None, None),
+                                yaw_rate_sp_rad_s=None, hold_updates={})
         holds: dict[int, float] = {}
         for axis, (old, new) in enumerate(zip(self.modes, modes, strict=True)):
             if old == new:
