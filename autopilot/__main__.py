@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from mav6.ports import Ports
-from mav6.process import run_stoppable
+from mav6.process import release_llvm_pages, run_stoppable
 from mav6.urls import AddressError, parse_udp_url
 from mav6.vehicle import DEFAULT_VEHICLE, VehicleFileError, load_vehicle
 
@@ -108,6 +108,7 @@ def _run(args) -> int:
     except OSError as e:
         return fail(f"cannot write log {args.log}: {e.strerror}")
     warm_up(vehicle.rotors, params)
+    release_llvm_pages()  # every per-tick kernel is loaded: LLVM is not needed again
     process = FlightProcess(vehicle.rotors, params, args.estimator, params_file, log)
     if args.goto is not None:
         x, y, h, yaw = args.goto

@@ -9,7 +9,11 @@
   increasing time_usec and waiting for the HIL_ACTUATOR_CONTROLS answer,
   a child answering each one; pymavlink encode and decode on both sides,
   no physics, no estimator, no control. The floor of any lockstep link
-  written with pymavlink in Python.
+  written with pymavlink in Python, waiting in ``select`` as such a link
+  does: the issue's baseline;
+- the same ping-pong waiting as our processes do (``mav6.waiting``: poll,
+  then block), printed for reference, so that the gain the spin-wait gives
+  is not mistaken for the rest of the work.
 
 Prints steps/s of each, the real-time factor (steps/s ÷ 250 Hz), the
 ratio, medians of ``--repeats`` repeats interleaved so both share the
@@ -21,7 +25,6 @@ from __future__ import annotations
 import argparse
 import os
 import re
-import select
 import socket
 import statistics
 import subprocess
@@ -36,6 +39,8 @@ sys.path.insert(0, str(ROOT))  # run as a script from any directory
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from mav6.ports import Ports  # noqa: E402
+from mav6.waiting import DEFAULT_BUDGET_S as SPIN_BUDGET_S  # noqa: E402
+from mav6.waiting import SpinWait  # noqa: E402
 
 LOCKSTEP_RATE_HZ = 250.0
 FIRST_INSTANCE = 300
@@ -106,16 +111,17 @@ def _decode(mav: mavlink.MAVLink, data: bytes) -> list:
     return mav.parse_buffer(data) or []
 
 
-def echo(port: int) -> int:
+def echo(port: int, spin: bool = False) -> int:
     """Answer every HIL_SENSOR on ``port`` with a HIL_ACTUATOR_CONTROLS of its time_usec."""
     mav = _codec(1)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", port))
+    sock.setblocking(False)
+    waiter = SpinWait(SPIN_BUDGET_S if spin else 0.0)
     print("listening", flush=True)
     controls = [0.5] * 6 + [0.0] * 10
     while True:
-        r, _, _ = select.select([sock], [], [], ECHO_IDLE_EXIT_S)
-        if not r:
+        if not waiter.wait([sock.fileno()], ECHO_IDLE_EXIT_S):
             return 0
         data, addr = sock.recvfrom(65536)
         for msg in _decode(mav, data):
@@ -123,9 +129,11 @@ def echo(port: int) -> int:
                 sock.sendto(mav.hil_actuator_controls_encode(msg.time_usec, controls, 1 | 128, 1).pack(mav), addr)
 
 
-def ping_pong(port: int, exchanges: int) -> float:
-    """Exchanges per second of HIL_SENSOR → HIL_ACTUATOR_CONTROLS with a child echo process."""
-    child = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--echo", str(port)],
+def ping_pong(port: int, exchanges: int, spin: bool = False) -> float:
+    """Exchanges per second of HIL_SENSOR → HIL_ACTUATOR_CONTROLS with a child echo process
+    (``spin``: both sides wait as the lockstep processes do, polling before they block)."""
+    child = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--echo", str(port)]
+                             + (["--spin"] if spin else []),
                              cwd=ROOT, env=_env(), stdout=subprocess.PIPE, text=True)
     try:
         if child.stdout.readline().strip() != "listening":
@@ -133,6 +141,7 @@ def ping_pong(port: int, exchanges: int) -> float:
         mav = _codec(200)
         sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         sock.setblocking(False)
+        waiter = SpinWait(SPIN_BUDGET_S if spin else 0.0)
         dest = ("127.0.0.1", port)
         t0 = None
         for k in range(exchanges + 1):  # exchange 0 is a warm-up, not timed
@@ -144,8 +153,7 @@ def ping_pong(port: int, exchanges: int) -> float:
             sock.sendto(datagram, dest)
             answered = False
             while not answered:
-                r, _, _ = select.select([sock], [], [], 0.02)
-                if not r:
+                if not waiter.wait([sock.fileno()], 0.02):
                     sock.sendto(datagram, dest)  # lost: resend, as the SITL does
                     continue
                 data, _ = sock.recvfrom(65536)
@@ -166,25 +174,31 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--exchanges", type=int, default=5000, help="ping-pong exchanges per repeat (default 5000)")
     p.add_argument("--repeats", type=int, default=3, help="repeats; medians are printed (default 3)")
     p.add_argument("--echo", type=int, default=None, metavar="PORT", help=argparse.SUPPRESS)
+    p.add_argument("--spin", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.echo is not None:
-        return echo(args.echo)
-    loop_rates, ping_rates, resends = [], [], 0
+        return echo(args.echo, args.spin)
+    loop_rates, ping_rates, spin_rates, resends = [], [], [], 0
     for _ in range(args.repeats):
-        loop_instance, ping_instance = free_instances(2)
+        loop_instance, ping_instance, spin_instance = free_instances(3)
         steps, wall, n_resends = closed_loop(loop_instance, args.duration)
         loop_rates.append(steps / wall)
         resends += n_resends
         ping_rates.append(ping_pong(Ports(ping_instance).sim, args.exchanges))
-        print(f"  repeat: closed loop {steps / wall:8.0f} steps/s ({steps} steps, {wall:.1f} s wall, "
-              f"{n_resends} resends); ping-pong {ping_rates[-1]:8.0f} exchanges/s", file=sys.stderr)
-    loop_med, ping_med = statistics.median(loop_rates), statistics.median(ping_rates)
+        spin_rates.append(ping_pong(Ports(spin_instance).sim, args.exchanges, spin=True))
+        print(f"  repeat: closed loop {steps / wall:8.0f} steps/s ({steps} steps, {wall:.2f} s wall, "
+              f"{n_resends} resends); ping-pong {ping_rates[-1]:8.0f} exchanges/s, spinning {spin_rates[-1]:8.0f}",
+              file=sys.stderr)
+    loop_med, ping_med, spin_med = (statistics.median(r) for r in (loop_rates, ping_rates, spin_rates))
     print(f"lockstep steps/s (median of {args.repeats}):")
     print(f"  closed loop (sitl + autopilot) {loop_med:8.0f}   real-time factor {loop_med / LOCKSTEP_RATE_HZ:6.1f}x"
           f"   {1e6 / loop_med:7.0f} us per step   ({resends} resends in all)")
     print(f"  bare pymavlink ping-pong       {ping_med:8.0f}   real-time factor {ping_med / LOCKSTEP_RATE_HZ:6.1f}x"
           f"   {1e6 / ping_med:7.0f} us per step")
-    print(f"  ratio closed loop / ping-pong  {loop_med / ping_med:8.2f}")
+    print(f"  ratio closed loop / ping-pong  {loop_med / ping_med:8.2f}   (the target: >= 0.5)")
+    print(f"  for reference, the ping-pong waiting as the lockstep processes do (spin, then block):\n"
+          f"  spinning pymavlink ping-pong   {spin_med:8.0f}   real-time factor {spin_med / LOCKSTEP_RATE_HZ:6.1f}x"
+          f"   {1e6 / spin_med:7.0f} us per step   ratio closed loop / it {loop_med / spin_med:5.2f}")
     return 0
 
 

@@ -8,7 +8,7 @@ import sys
 
 from mav6.geo import GeoOrigin
 from mav6.ports import Ports
-from mav6.process import run_stoppable
+from mav6.process import release_llvm_pages, run_stoppable
 from mav6.urls import AddressError, parse_udp_url
 from mav6.vehicle import DEFAULT_VEHICLE, VehicleFileError, load_vehicle
 
@@ -110,7 +110,7 @@ def _run(args) -> int:
     from sitl.faults import FaultSchedule, FaultSpecError, load_scenario, parse_spec
     from sitl.hil_link import HilLink
     from sitl.log import TruthLog
-    from sitl.runner import RunConfig, run_lockstep
+    from sitl.runner import RunConfig, run_lockstep, warm_up
     from sitl.sensors import SensorRateError
     from sitl.simulation import SimConfig, Simulation
 
@@ -151,6 +151,8 @@ def _run(args) -> int:
         return fail(f"cannot open the simulator socket on UDP port {args.port}: {e.strerror}")
     config = RunConfig(speed=args.speed, duration_s=args.duration, resend_s=args.resend_ms / 1000.0)
     try:
+        warm_up(vehicle, sim.config)
+        release_llvm_pages()  # every per-tick kernel is loaded: LLVM is not needed again
         stats = run_lockstep(sim, link, config, log, faults=faults)
         print(f"sitl: ran {stats.ticks} steps ({stats.ticks * sim.period_us * 1e-6:.1f} s simulated) in "
               f"{stats.wall_s:.2f} s wall, {stats.resends} resends", file=sys.stderr)

@@ -24,10 +24,24 @@ from dataclasses import dataclass
 import numpy as np
 
 from mav6.failures import InjectedFault, map_inject_failure
+from mav6.vehicle import VehicleConfig
 from sitl.faults import FaultSchedule, parse_spec
 from sitl.hil_link import BatteryReading, HilLink, Truth
 from sitl.log import TruthLog
-from sitl.simulation import Simulation
+from sitl.simulation import SimConfig, Simulation
+
+
+def warm_up(vehicle: VehicleConfig, config: SimConfig) -> None:
+    """Sense and advance a scratch copy of the vehicle once, then throw it away.
+
+    Numba loads each compiled kernel from its cache on its first call; done
+    here, before the clock starts, the first tick costs what every tick does.
+    The real simulation keeps its own state and random generator untouched.
+    """
+    scratch = Simulation(vehicle, config)
+    scratch.sense()
+    scratch.advance(np.full((scratch.n, scratch.model.n_rotors), 0.5))
+    scratch.sense()
 
 
 @dataclass(frozen=True)
