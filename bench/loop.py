@@ -3,8 +3,8 @@
 - closed loop: the real ``python -m autopilot -i N --no-gcs --goto 15,20,30``
   and ``python -m sitl -i N --speed max --duration D`` processes in lockstep
   over UDP loopback; the figure is the SITL's own "ran K steps ... in W s
-  wall" line (its clock starts before the first tick, so the autopilot's
-  first-tick warm-up is included; process start-up is not);
+  wall" line (its clock starts before the first tick; process start-up,
+  which includes both sides' kernel warm-up, is not counted);
 - ping-pong: two small processes, this one sending HIL_SENSOR with
   increasing time_usec and waiting for the HIL_ACTUATOR_CONTROLS answer,
   a child answering each one; pymavlink encode and decode on both sides,
@@ -172,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=40.0,
                    help="simulated seconds per closed-loop run (default 40; the SITL prints wall time to 0.1 s)")
     p.add_argument("--exchanges", type=int, default=5000, help="ping-pong exchanges per repeat (default 5000)")
-    p.add_argument("--repeats", type=int, default=3, help="repeats; medians are printed (default 3)")
+    p.add_argument("--repeats", type=int, default=5, help="repeats; medians are printed (default 5)")
     p.add_argument("--echo", type=int, default=None, metavar="PORT", help=argparse.SUPPRESS)
     p.add_argument("--spin", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
