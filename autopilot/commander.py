@@ -98,6 +98,13 @@ class _Nav:
     vel_ned_m_s: np.ndarray
 
 
+def _semi_mask(modes) -> np.ndarray | None:
+    """(1, 4) bool of the semi-automatic axes, None when there are none (the core skips the mask)."""
+    if AxisMode.SEMI not in modes:
+        return None
+    return np.array([[m == AxisMode.SEMI for m in modes]])
+
+
 @dataclass(frozen=True)
 class TickDecision:
     """What the commander decided for one tick (N = 1 arrays, for the core)."""
@@ -250,7 +257,7 @@ class Commander:
         flying = self.armed and not self.landed
         sp = Setpoint(mo.pos_ned_m[None, :].copy(), mo.vel_ned_m_s[None, :].copy(), np.array([mo.yaw_rad]))
         return TickDecision(sp, np.array([flying]), np.array([self.armed]), self._overrides(mo), None,
-                            np.array([[m == AxisMode.SEMI for m in mo.modes]]), np.array([self._blind]))
+                            _semi_mask(mo.modes), np.array([True]) if self._blind else None)
 
     # --- failsafes (autopilot.failsafe) ----------------------------------------
     def _failsafe_step(self) -> None:

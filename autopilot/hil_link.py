@@ -199,8 +199,8 @@ class SimLink:
                 vel_ned_m_s=np.array([truth.vx, truth.vy, truth.vz]) * 0.01)
         batt = None
         if battery is not None:
-            cells = sum(1 for v in battery.voltages if v != 65535)
-            volts = sum(v for v in battery.voltages if v != 65535) * 1e-3
+            cell_mv = [v for v in battery.voltages if v != 65535]
+            cells, volts = len(cell_mv), sum(cell_mv) * 1e-3
             # common.xml's "unknown" markers (-1) become NaN, never a number the streams would report.
             batt = SimBattery(
                 voltage_v=volts if cells else math.nan,
