@@ -1,6 +1,8 @@
 """PX4 flight-mode semantics on the real stack, driven by pymavlink as a ground station.
 
-Two flights in lockstep at ``--speed max``:
+Two flights in lockstep, ``hover_flight`` at ``--speed max``, ``mission_flight``
+at ``--speed 4`` (its events are timed by telemetry sent at wall-clock rates: at
+4x, 10 Hz of wall time samples the flight every 0.4 s; flat out, every ~1.6 s):
 
 * ``hover_flight``: NAV_TAKEOFF while disarmed waits, arming climbs to
   MIS_TAKEOFF_ALT, AUTO.LOITER holds, DO_REPOSITION (COMMAND_INT, AMSL) flies
@@ -241,7 +243,7 @@ def test_battery_status_and_sys_status_report_the_simulated_pack(hover_flight):
 @pytest.fixture(scope="module")
 def mission_flight(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("mission")
-    stack = Stack(tmp, duration_s=200.0)
+    stack = Stack(tmp, duration_s=200.0, speed="4")  # see the module docstring
     out: dict = {}
     try:
         stack.wait("HEARTBEAT", timeout_s=30.0)
@@ -351,7 +353,7 @@ def test_item_acceptance_radius_is_used(mission_flight):
     p = _pos_before(recs, reached0)
     d = math.hypot(p.x - LEG_M, p.y)
     print(f"\nitem 0 reached {d:.2f} m from it (its radius 4 m, NAV_ACC_RAD 2 m)")
-    # Positions arrive at 10 Hz of wall time, ~0.3 s of simulated time apart at --speed max.
+    # Positions arrive at 10 Hz of wall time, 0.4 s of simulated time apart at --speed 4.
     assert 2.2 < d <= 4.8
 
 
@@ -367,7 +369,7 @@ def test_do_change_speed_and_nav_delay(mission_flight):
     assert first_leg > 1.5
     assert slow_legs < 1.5  # the 1 m/s setpoint ramp, plus the law's lag behind it
     # ~7 m to item 2 (less its acceptance radius) at 1 m/s; under 3 s at full speed. Events are
-    # timed by 10 Hz wall-clock position samples, ~0.4 s of simulated time apart at --speed max.
+    # timed by 10 Hz wall-clock position samples, 0.4 s of simulated time apart at --speed 4.
     assert t[2] - t[1] >= 4000
     assert t[3] - t[2] >= 1500  # 2 s, less the sampling of the positions that time the events
 

@@ -3,8 +3,9 @@ the real SITL and autopilot in lockstep, overrides sent with pymavlink.
 
 Each flight takes off with ``--goto`` to a hold point, then a stick script
 runs on the simulated clock (time_boot_ms of the vehicle's own messages):
-the overrides are sent at a steady wall-clock rate, and every assertion is
-made on the logs, which share the simulated clock.
+the overrides are sent at a steady wall-clock rate (the SITL paced at 4x
+real time), and every assertion is made on the logs, which share the
+simulated clock.
 """
 
 from __future__ import annotations
@@ -31,8 +32,12 @@ def fly_script(tmp_path, script, settle_s=14.0, duration_s=None, rate_hz=25.0, g
     """Take off to HOLD, then send ``script``: a list of (duration_s, channels or None). None
     sends nothing (overrides stopped). Returns (record, statustexts, script start time)."""
     total = sum(d for d, _ in script)
+    # The overrides go out at a wall-clock rate while the script runs on the simulated clock, so
+    # the speed bounds how much simulated time one send interval spans: at 4x, 40 ms of wall is
+    # 0.16 s of flight, as a pilot's stick would be sampled. Flat out (~16x) one interval would be
+    # 0.6 s, and a 1.5 s stick phase would start and end anywhere within it.
     stack = Stack(tmp_path, autopilot_args=("--goto", f"{HOLD[0]},{HOLD[1]},{-HOLD[2]}"),
-                  duration_s=duration_s or settle_s + total + 1.0)
+                  duration_s=duration_s or settle_s + total + 1.0, speed="4")
     texts: list[tuple[float, str]] = []
     t_sim = 0.0
     origin = None
