@@ -52,8 +52,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write the estimate, setpoint, Table I phase and motor commands of every tick to "
                         "FILE (CSV, simulated time; compare with the SITL's --log truth)")
     p.add_argument("--spin-us", type=float, default=1000.0, metavar="US",
-                   help="while the SITL ticks faster than US microseconds apart (--speed max), poll for the "
-                        "next tick up to US before blocking; 0 never spins (default 1000)")
+                   help="while the SITL runs flat out (--speed max: its next tick follows our answer within "
+                        "US/2), poll for the next tick up to US microseconds before blocking; 0 never spins "
+                        "(default 1000)")
     p.add_argument("--no-gcs", action="store_true", help="no ground-station or API link (simulator only)")
     p.add_argument("--signing-key", metavar="FILE", default=None,
                    help="MAVLink 2 signing on the ground-station and API links with the 32-byte secret in "

@@ -157,25 +157,30 @@ def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
     simply has nothing to command: it never steps without sensor data. It
     says so again when the ticks come back.
 
-    While ticks come faster than ``spin_budget_s`` apart (``--speed max``)
-    the wait for the next one spins before it blocks (``mav6.waiting``);
-    at real-time pacing it only blocks.
+    While the SITL runs flat out (``--speed max``: its next tick follows our
+    answer within half of ``spin_budget_s``, its own compute time) the wait
+    for the next tick spins before it blocks (``mav6.waiting``). A paced SITL
+    (``--speed 1``, or 4: a tick every 1 ms of wall) sleeps between ticks and
+    is never waited for by spinning.
     """
     sim_fd = sim.fileno()
     fds = [sim_fd] + (links.filenos() if links is not None else [])
     waiter = SpinWait(spin_budget_s)
     last_tick_wall = None
-    tick_gap_s = float("inf")
+    answered_at = None  # perf_counter of the last answer sent
+    sitl_turnaround_s = float("inf")  # from our answer to the SITL's next tick
     sim_lost = False
     while not should_stop():
-        ready = waiter.wait(fds, idle_s, spin=tick_gap_s < waiter.budget_s)
+        ready = waiter.wait(fds, idle_s, spin=sitl_turnaround_s < 0.5 * waiter.budget_s)
         now = time.monotonic()
         if sim_fd in ready:
-            if last_tick_wall is not None:
-                tick_gap_s = now - last_tick_wall
+            if answered_at is not None:
+                sitl_turnaround_s = time.perf_counter() - answered_at
+                answered_at = None
             for tick in sim.receive():
                 cmd, armed = process.step(tick, now)
                 sim.answer(tick.imu.time_us, cmd, armed, process.commander.take_sim_injections())
+                answered_at = time.perf_counter()
                 last_tick_wall = now
                 if sim_lost:
                     sim_lost = False

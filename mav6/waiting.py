@@ -16,7 +16,8 @@ a miss, and after ``MISSES_TO_BACK_OFF`` misses in a row the waiter blocks
 for the next ``BACK_OFF_WAITS`` waits before it tries spinning again (a
 loaded machine, a peer paced to wall-clock time, a stopped peer). Callers
 decide when spinning makes sense at all (the SITL when it is not pacing,
-the autopilot when ticks come faster than the budget).
+the autopilot when the SITL's next tick follows its answer within half the
+budget, i.e. the SITL is not pacing either).
 """
 
 from __future__ import annotations
