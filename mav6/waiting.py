@@ -10,8 +10,9 @@ loop against 138 µs in one process, ``sendto`` 65 µs against 18 µs.
 Polling the socket for up to ``budget_s`` first keeps both cores awake and
 the relay hot.
 
-Spinning burns a core, so it is used only where it pays and backs off
-where it does not: a wait whose data did not arrive within the budget is
+Spinning burns a core, so it yields the core (``sched_yield``) at every
+poll to anything else runnable there, and it is used only where it pays
+and backs off where it does not: a wait whose data did not arrive within the budget is
 a miss, and after ``MISSES_TO_BACK_OFF`` misses in a row the waiter blocks
 for the next ``BACK_OFF_WAITS`` waits before it tries spinning again (a
 loaded machine, a peer paced to wall-clock time, a stopped peer). Callers
@@ -22,9 +23,12 @@ budget, i.e. the SITL is not pacing either).
 
 from __future__ import annotations
 
+import os
 import select
 import time
 from collections.abc import Sequence
+
+_yield = getattr(os, "sched_yield", lambda: None)  # returns at once when nothing else wants the core
 
 MISSES_TO_BACK_OFF = 3
 BACK_OFF_WAITS = 500
@@ -55,6 +59,7 @@ class SpinWait:
                 now = time.perf_counter()
                 if now >= end:
                     break
+                _yield()  # polite: another runnable process on this core (a test's client) goes first
             self.misses += 1
             if self.misses >= MISSES_TO_BACK_OFF:
                 self.misses = 0

@@ -1,6 +1,6 @@
 """Bad input on every socket of a flying stack changes nothing (issue 7, "Faults and failsafes").
 
-Two scripted flights (``--goto 15,20,30``, SITL ``--seed 5 --speed max
+Two scripted flights (``--goto 15,20,30``, SITL ``--seed 5 --speed 2
 --duration 40``) run side by side. While one flies, a thread sends a fixed,
 seeded set of datagrams (tests/fuzz_inputs.py: garbage, oversized up to
 64 KiB, truncated, wrong CRC, unknown ids, valid frames of the wrong type
@@ -31,7 +31,9 @@ from tests.integration.harness import Stack
 
 SEED = 5
 DATAGRAMS_PER_PORT = 2000
-FLIGHT = dict(autopilot_args=("--goto", "15,20,30"), duration_s=40.0, connect=False)
+# Paced at 2x: the fuzzing takes ~11 s of wall time and must end while the vehicle still flies
+# (flat out the 40 s flight takes ~3 s). Pacing changes nothing of the flight (lockstep).
+FLIGHT = dict(autopilot_args=("--goto", "15,20,30"), duration_s=40.0, connect=False, speed="2")
 
 
 def free_udp_port() -> int:
