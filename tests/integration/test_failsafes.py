@@ -14,6 +14,10 @@ from tests.integration.harness import PX4_MAIN_OFFBOARD, M, Stack
 from tests.support import ROOT
 
 HOLD = "--goto", "0,0,10"
+# Link-loss timeouts count wall-clock time (as PX4's do against a real link), so the simulated
+# time a loss takes to be declared grows with the speed: paced at 4x, COM_DL_LOSS_T = 5 s is 20 s
+# of flight and the landing still fits in the run; flat out (~16x) it would be 80 s.
+LINK_LOSS_SPEED = "4"
 
 
 def landed_and_disarmed(stack: Stack) -> None:
@@ -29,7 +33,8 @@ def after(texts, needle):
 
 
 def test_ground_station_link_loss_lands(tmp_path):
-    stack = Stack(tmp_path, autopilot_args=HOLD, params={"NAV_DLL_ACT": 3, "COM_DL_LOSS_T": 5}, duration_s=60)
+    stack = Stack(tmp_path, autopilot_args=HOLD, params={"NAV_DLL_ACT": 3, "COM_DL_LOSS_T": 5}, duration_s=60,
+                  speed=LINK_LOSS_SPEED)
     try:
         texts = stack.drive(heartbeat_until_s=14.0)
     finally:
@@ -41,7 +46,7 @@ def test_ground_station_link_loss_lands(tmp_path):
 
 
 def test_offboard_loss_lands(tmp_path):
-    stack = Stack(tmp_path, params={"COM_OBL_RC_ACT": 4}, duration_s=50)
+    stack = Stack(tmp_path, params={"COM_OBL_RC_ACT": 4}, duration_s=50, speed=LINK_LOSS_SPEED)
 
     def setpoint(t_sim=0.0):
         if t_sim < 14.0:  # then the stream stops
