@@ -31,9 +31,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from autopilot.messages import BaroSample, GpsSample, ImuSample, MagSample
-from mav6.fast_mavlink import decode_datagram as fast_decode
 from mav6.fast_mavlink import frame as frame_of
-from mav6.mavlink_io import new_codec, parse_datagram
+from mav6.fast_mavlink import parse as parse_tick
+from mav6.mavlink_io import new_codec, pack_frame
 from mav6.ports import AUTOPILOT_COMPONENT_ID, SITL_COMPONENT_ID, SYSTEM_ID
 from mav6.urls import UdpAddress
 
@@ -135,7 +135,7 @@ class SimLink:
             if self.peer is not None and (addr[0], addr[1]) != self.peer:
                 self.foreign_datagrams += 1
                 continue
-            msgs = fast_decode(self.mav, data) or parse_datagram(self.mav, data)  # mav6.fast_mavlink
+            msgs = parse_tick(self.mav, data)  # mav6.fast_mavlink, pymavlink for anything else
             if not msgs:
                 self.bad_datagrams += 1
                 continue
@@ -225,9 +225,8 @@ class SimLink:
         mav = self.mav
         buf = frame_of(mav, "HIL_ACTUATOR_CONTROLS", time_us, controls, mode, LOCKSTEP_FLAG)
         for unit, ftype, instance in injections:
-            buf += mav.command_long_encode(SYSTEM_ID, SITL_COMPONENT_ID, INJECT_FAILURE_CMD, 0, float(unit),
-                                           float(ftype), float(instance), 0, 0, 0, 0).pack(mav)
-            mav.seq = (mav.seq + 1) % 256  # pack() leaves seq; each frame of a link takes the next
+            buf += pack_frame(mav, mav.command_long_encode(SYSTEM_ID, SITL_COMPONENT_ID, INJECT_FAILURE_CMD, 0,
+                                                           float(unit), float(ftype), float(instance), 0, 0, 0, 0))
         self._answers[time_us] = buf
         while len(self._answers) > 64:
             self._answers.popitem(last=False)

@@ -74,8 +74,7 @@ def main(argv: list[str] | None = None) -> int:
 
     # autopilot side, nested labels "ap/..."
     timed(ap_link, "receive", "ap/receive (recvfrom+parse+decode)")
-    timed(ap_hil, "fast_decode", "ap/receive/fast_decode (mav6.fast_mavlink)")
-    timed(ap_hil, "parse_datagram", "ap/receive/parse_datagram (pymavlink fallback)")
+    timed(ap_hil, "parse_tick", "ap/receive/parse (mav6.fast_mavlink, pymavlink fallback)")
     timed(ap_link, "_decode", "ap/receive/_decode (typed samples)")
     timed(process, "step", "ap/step")
     ekf = process.ekf
@@ -107,8 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     timed(link, "encode_tick", "sitl/encode_tick")
     timed(link, "send", "sitl/sendto")
     timed(link, "receive", "sitl/receive (recvfrom+parse)")
-    timed(sitl_hil, "fast_decode", "sitl/receive/fast_decode (mav6.fast_mavlink)")
-    timed(sitl_hil, "parse_datagram", "sitl/receive/parse_datagram (pymavlink fallback)")
+    timed(sitl_hil, "parse_tick", "sitl/receive/parse (mav6.fast_mavlink, pymavlink fallback)")
     select_wait = link.wait
 
     def wait(timeout_s: float, spin: bool = False) -> bool:

@@ -34,10 +34,10 @@ from typing import Any, ClassVar
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from mav6.mavlink_io import MAX_ITEMS_PER_DATAGRAM
+from mav6.mavlink_io import MAX_ITEMS_PER_DATAGRAM, advance_seq, parse_datagram
 
 __all__ = ["DEFAULT_CODEC", "FAST_MESSAGES", "FastCodec", "FastMessage", "decode_datagram", "encode", "frame",
-           "mcrf4xx"]
+           "mcrf4xx", "parse"]
 
 FAST_MESSAGES: tuple[str, ...] = (
     "HEARTBEAT", "HIL_SENSOR", "HIL_GPS", "HIL_STATE_QUATERNION", "BATTERY_STATUS", "HIL_ACTUATOR_CONTROLS",
@@ -225,7 +225,7 @@ class FastCodec:
     def frame(self, mav: mavlink.MAVLink, msg: str | int, *fields: Any) -> bytes:
         """:meth:`encode`, then advance ``mav.seq`` as ``MAVLink.send`` does: the link's next frame."""
         out = self.encode(mav, msg, *fields)
-        mav.seq = (mav.seq + 1) % 256
+        advance_seq(mav)
         return out
 
     def decode_datagram(self, mav: mavlink.MAVLink, data: bytes) -> list[Any] | None:
@@ -279,4 +279,10 @@ class FastCodec:
 DEFAULT_CODEC = FastCodec()
 encode = DEFAULT_CODEC.encode
 frame = DEFAULT_CODEC.frame
+
+
+def parse(mav: mavlink.MAVLink, data: bytes) -> list[Any]:
+    """The good messages of one datagram: the fast path, else ``mav6.mavlink_io.parse_datagram``
+    (pymavlink, bounded, never raises) for the whole datagram."""
+    return DEFAULT_CODEC.decode_datagram(mav, data) or parse_datagram(mav, data)
 decode_datagram = DEFAULT_CODEC.decode_datagram

@@ -24,6 +24,18 @@ def new_codec(system_id: int, component_id: int) -> mavlink.MAVLink:
     return mav
 
 
+def advance_seq(mav: mavlink.MAVLink) -> None:
+    """Move the link to its next sequence number, as ``MAVLink.send`` does (``pack()`` never does)."""
+    mav.seq = (mav.seq + 1) % 256
+
+
+def pack_frame(mav: mavlink.MAVLink, msg: mavlink.MAVLink_message) -> bytes:
+    """``msg`` packed as the link's next frame: its bytes, then the sequence number advanced."""
+    out = msg.pack(mav)
+    advance_seq(mav)
+    return out
+
+
 def is_good(msg: mavlink.MAVLink_message) -> bool:
     """False for pymavlink's BAD_DATA (garbage, wrong CRC, refused signature) and for a frame
     of an id the dialect does not know (pymavlink returns those unchecked: no CRC_EXTRA)."""

@@ -29,10 +29,10 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from mav6.fast_mavlink import decode_datagram as fast_decode
 from mav6.fast_mavlink import frame as frame_of
+from mav6.fast_mavlink import parse as parse_tick
 from mav6.geo import GeoOrigin
-from mav6.mavlink_io import new_codec, parse_datagram
+from mav6.mavlink_io import new_codec
 from mav6.ports import SITL_COMPONENT_ID, SYSTEM_ID
 from mav6.urls import UdpAddress
 from mav6.waiting import DEFAULT_BUDGET_S, SpinWait
@@ -217,7 +217,7 @@ class HilLink:
             if not self.from_autopilot(addr):
                 self.foreign_datagrams += 1
                 continue
-            msgs = fast_decode(self.mav, data) or parse_datagram(self.mav, data)  # mav6.fast_mavlink
+            msgs = parse_tick(self.mav, data)  # mav6.fast_mavlink, pymavlink for anything else
             if not msgs:
                 self.bad_datagrams += 1
             injections = tuple(

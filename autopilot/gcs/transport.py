@@ -31,7 +31,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from mav6.mavlink_io import is_good, parse_frames
+from mav6.mavlink_io import is_good, pack_frame, parse_frames
 
 Address = tuple[str, int]
 
@@ -213,9 +213,7 @@ class UdpMavlink:
     def encode(self, msg: mavlink.MAVLink_message) -> bytes:
         if self.signing:
             self.mav.signing.timestamp = max(self.mav.signing.timestamp, signing_timestamp_now())
-        buf = msg.pack(self.mav)
-        self.mav.seq = (self.mav.seq + 1) % 256
-        return bytes(buf)
+        return bytes(pack_frame(self.mav, msg))
 
     def send(self, msg: mavlink.MAVLink_message, to: Address | None = None) -> None:
         """Send to ``to``, or to every destination when None."""

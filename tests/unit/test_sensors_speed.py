@@ -14,6 +14,7 @@ import pytest
 
 from mav6 import atmosphere
 from mav6.geo import ned_to_lla
+from mav6.mavlink_io import pack_frame
 from mav6.quat import quat_to_dcm
 from mav6.vehicle import load_vehicle
 from sitl.battery import Battery
@@ -224,9 +225,7 @@ def reference_encode_tick(link, frame: SensorFrame, truth, heartbeat: bool, batt
     mav = link.mav
 
     def packed(msg) -> bytes:  # one frame of the link: pack, then the next sequence number (as send does)
-        out = msg.pack(mav)
-        mav.seq = (mav.seq + 1) % 256
-        return out
+        return pack_frame(mav, msg)
     t = frame.time_us
     a = frame.imu.accel_frd_m_s2[0]
     g = frame.imu.gyro_frd_rad_s[0]
