@@ -72,7 +72,7 @@ def _run(args) -> int:
     from autopilot.hil_link import SimLink, SimLinkError
     from autopilot.params import ParamError
     from autopilot.registry import build_registry
-    from autopilot.runner import FlightProcess, run, warm_up
+    from autopilot.runner import FlightProcess, prepare_kernels, run
 
     def fail(msg: str) -> int:
         print(f"autopilot: error: {msg}", file=sys.stderr)
@@ -108,16 +108,10 @@ def _run(args) -> int:
         log = FlightLog(args.log, len(vehicle.rotors)) if args.log else None
     except OSError as e:
         return fail(f"cannot write log {args.log}: {e.strerror}")
-    warm_up(vehicle.rotors, params)
-    release_llvm_pages()  # every per-tick kernel is loaded: LLVM is not needed again
-    process = FlightProcess(vehicle.rotors, params, args.estimator, params_file, log)
+    process = FlightProcess(vehicle.rotors, params, args.estimator, params_file, log)  # runs no kernel yet
     if args.goto is not None:
         x, y, h, yaw = args.goto
         process.commander.script_goto((x, y, -h), math.radians(yaw))
-    try:
-        sim = SimLink(sim_addr, want_truth=args.estimator == "truth")
-    except SimLinkError as e:
-        return fail(str(e))
     links = None
     if not args.no_gcs:
         from autopilot.gcs.link import GcsLink, GcsLinkSet
@@ -133,9 +127,19 @@ def _run(args) -> int:
         except LinkError as e:
             for link in opened:
                 link.close()
-            sim.close()
             return fail(str(e))
         links = GcsLinkSet(process.commander, opened)
+    try:
+        # the ground stations see the vehicle (and why it is not ready) while the kernels load
+        prepare_kernels(process, links, vehicle.rotors, params)
+        release_llvm_pages()  # every per-tick kernel is loaded: LLVM is not needed again
+        sim = SimLink(sim_addr, want_truth=args.estimator == "truth")
+    except BaseException as e:
+        if links is not None:
+            links.close()
+        if isinstance(e, SimLinkError):
+            return fail(str(e))
+        raise
     print(f"autopilot: listening for the SITL on udp {sim_addr.host}:{sim_addr.port}; "
           f"ground station {gcs_addr.host}:{gcs_addr.port}, API {api_addr.host}:{api_addr.port}",
           file=sys.stderr, flush=True)

@@ -24,7 +24,6 @@ from autopilot.estimation import Estimator, EstimatorConfig
 from autopilot.flight_log import FlightLog
 from autopilot.gcs.interface import BatteryState, GpsRaw, Severity
 from autopilot.hil_link import SimLink, SimTick
-from autopilot.messages import BaroSample, GpsSample, ImuSample, MagSample
 from autopilot.params import ParamRegistry
 from autopilot.rc import pack_axmode
 from autopilot.truth_estimator import TruthEstimator
@@ -119,30 +118,70 @@ class FlightProcess:
 
 
 def warm_up(rotors: tuple[RotorSpec, ...], params: ParamRegistry) -> None:
-    """Run every per-tick kernel once on a scratch vehicle at rest, then throw it away.
+    """Run every per-tick kernel once on a scratch vehicle (``autopilot.warmup``)."""
+    from autopilot.warmup import everything
 
-    Numba loads each compiled kernel from its cache on first call: about
-    0.4 s in all here, which on the first real tick made the SITL resend it
-    some twenty times. Done before listening, it costs start-up time
-    instead; the real FlightProcess starts from its own fresh state.
+    everything(rotors, params)
+
+
+def prepare_kernels(process: FlightProcess, links: Links | None, rotors: tuple[RotorSpec, ...],
+                    params: ParamRegistry, say=None, jobs: int | None = None) -> None:
+    """Load every kernel (compiling a cold cache first) while the ground-station links are served.
+
+    On a cold cache (``mav6.kernels``) the compile runs in child processes,
+    ``jobs`` at a time (default: the cores), and the terminal and every
+    ground station hear its progress: QGroundControl shows the vehicle at
+    once, with a STATUSTEXT that it is not ready yet, and can read its
+    parameters meanwhile. Pre-arm checks refuse arming until the estimator
+    has run, so nothing can fly before the kernels are loaded.
     """
-    scratch = FlightProcess(rotors, params, "ekf")  # reads the parameters, never writes them
-    one = np.ones(1)
-    for k in range(3):
-        t_us = (k + 1) * 4000
-        tick = SimTick(
-            ImuSample(t_us, np.array([[0.0, 0.0, -9.80665]]), np.zeros((1, 3))),
-            MagSample(t_us, np.array([[0.21, 0.0, 0.43]])),
-            BaroSample(t_us, 1013.25 * one, 15.0 * one),
-            GpsSample(t_us, 47.0 * one, 8.0 * one, 500.0 * one, np.zeros((1, 3)), 3 * one.astype(int),
-                      10 * one.astype(int), 0.5 * one, 0.8 * one),
-            None, None)
-        scratch.step(tick, 0.0)
-    est = scratch.ekf.state()
-    decision = scratch.commander.on_estimate(est, scratch._origin(), 4 * 4000, 0.0)
-    yes = np.ones(1, dtype=bool)
-    scratch.core.step(est, decision.setpoint, yes, yes, 0.004, decision.overrides, decision.available,
-                      decision.force_loops, decision.no_position)
+    import os
+    import sys
+    import threading
+
+    from mav6.kernels import AUTOPILOT, Progress, cold_kernels, compile_groups
+
+    def tell(text: str) -> None:
+        print(text, file=sys.stderr, flush=True)
+
+    say = say or tell
+    cold = cold_kernels(AUTOPILOT)
+    progress = Progress()
+    failed: list[BaseException] = []
+    done = threading.Event()
+
+    def work() -> None:
+        try:
+            if cold:
+                compile_groups(AUTOPILOT, jobs or os.cpu_count() or 2, progress)
+                if progress.error:  # compile in-process instead: a real error is then raised here
+                    say(f"autopilot: parallel compile failed ({progress.error}); compiling here")
+            warm_up(rotors, params)
+        except BaseException as e:  # noqa: BLE001 - re-raised in the main thread
+            failed.append(e)
+        finally:
+            done.set()
+
+    if cold:
+        say(f"autopilot: compiling flight kernels, first start only ({len(cold)} kernels)")
+    worker = threading.Thread(target=work, name="kernels", daemon=True)
+    worker.start()
+    shown, last_said = -1, -1e9
+    while not done.wait(0.02 if links is not None else 0.2):
+        now = time.monotonic()
+        if cold and progress.done != shown and now - last_said >= 1.0:
+            shown, last_said = progress.done, now
+            say(f"autopilot:   {progress.line()} compiled")
+            done_n = min(progress.done, progress.total)
+            process.commander.say(f"Not ready: compiling flight kernels {done_n}/{progress.total}", Severity.WARNING)
+        if links is not None:
+            links.poll(now)
+            links.tick(now)
+    if failed:
+        raise failed[0]
+    if cold:
+        say("autopilot: flight kernels ready")
+        process.commander.say("Flight kernels ready")
 
 
 SIM_SILENCE_S = 1.0  # wall-clock silence after which the simulator link counts as lost
@@ -193,4 +232,4 @@ def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
             links.tick(now)
 
 
-__all__ = ["FlightProcess", "Links", "run", "warm_up"]
+__all__ = ["FlightProcess", "Links", "prepare_kernels", "run", "warm_up"]

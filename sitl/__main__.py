@@ -151,6 +151,9 @@ def _run(args) -> int:
         return fail(f"cannot open the simulator socket on UDP port {args.port}: {e.strerror}")
     config = RunConfig(speed=args.speed, duration_s=args.duration, resend_s=args.resend_ms / 1000.0)
     try:
+        from mav6.kernels import SITL, cold_kernels, say_progress
+
+        say_progress("sitl", cold_kernels(SITL), lambda t: print(t, file=sys.stderr, flush=True))
         warm_up(vehicle, sim.config)
         release_llvm_pages()  # every per-tick kernel is loaded: LLVM is not needed again
         stats = run_lockstep(sim, link, config, log, faults=faults)

@@ -44,6 +44,13 @@ def warm_up(vehicle: VehicleConfig, config: SimConfig) -> None:
     scratch.sense()
 
 
+def warm_up_default() -> None:
+    """``warm_up`` on the default vehicle and configuration (``mav6.kernels``' "sitl" group)."""
+    from mav6.vehicle import DEFAULT_VEHICLE, load_vehicle
+
+    warm_up(load_vehicle(DEFAULT_VEHICLE), SimConfig())
+
+
 @dataclass(frozen=True)
 class RunConfig:
     speed: float = 1.0  # wall-clock pacing: 1 real time, N times faster, inf = as fast as lockstep allows

@@ -1,8 +1,37 @@
-"""Test-wide settings."""
+"""Test-wide settings, and what the test session prepares once before any worker flies.
+
+Before the xdist workers start (``pytest_configure`` runs in the controller
+first), the session:
+
+- fills numba's cache with every flight kernel (``python -m mav6.kernels``,
+  both cores): on a fresh clone the first flights would otherwise start while
+  four processes compile the same kernels on two cores;
+- makes ``.venv-mavsdk3``, a virtual environment with MAVSDK-Python's 3.x API,
+  in which the tests run the scripts that users bring written for 3.x (our
+  own tests and ``.[test]`` use 4.x). It is made once and kept.
+
+Both are idempotent and quick when already done (under a second).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
 
 from hypothesis import settings
+
+from tests.support import ROOT, ensure_mavsdk3
 
 # Property tests draw the same examples on every run, so a CI result never
 # depends on luck; the examples themselves are still hypothesis's search.
 settings.register_profile("deterministic", derandomize=True, deadline=None)
 settings.load_profile("deterministic")
+
+
+def pytest_configure(config) -> None:
+    if hasattr(config, "workerinput"):  # an xdist worker: the controller has prepared everything
+        return
+    r = subprocess.run([sys.executable, "-m", "mav6.kernels"], cwd=ROOT, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise RuntimeError(f"compiling the flight kernels failed:\n{r.stderr}")
+    ensure_mavsdk3()

@@ -22,9 +22,11 @@ def free_instance() -> int:
     raise RuntimeError("no free instance")
 
 
-def start(module: str, *args: str, **kw) -> subprocess.Popen:
-    """Start ``python -m module args`` with the repository on the path; stderr captured."""
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
+def start(module: str, *args: str, env: dict[str, str] | None = None, **kw) -> subprocess.Popen:
+    """Start ``python -m module args`` with the repository on the path; stderr captured.
+
+    ``env`` adds to (or overrides) this process's environment."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
     return subprocess.Popen([sys.executable, "-m", module, *args], cwd=ROOT, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
 
@@ -38,3 +40,26 @@ def stop(proc: subprocess.Popen, timeout: float = 10.0) -> tuple[str, str]:
         except subprocess.TimeoutExpired:
             proc.kill()
     return proc.communicate()
+
+
+MAVSDK3_VENV = ROOT / ".venv-mavsdk3"
+MAVSDK3_REQUIREMENT = "mavsdk>=3.0,<4"  # the API most published MAVSDK-Python scripts are written for
+
+
+def mavsdk3_python() -> Path:
+    """A Python interpreter with MAVSDK-Python 3.x (``.venv-mavsdk3``, made by the test session)."""
+    return MAVSDK3_VENV / "bin" / "python"
+
+
+def ensure_mavsdk3() -> Path:
+    """Make ``.venv-mavsdk3`` with MAVSDK 3.x unless it is there already; fail loudly if pip cannot."""
+    py = mavsdk3_python()
+    probe = "import importlib.metadata as m; v = m.version('mavsdk'); assert v.startswith('3.'), v"
+    if py.exists() and subprocess.run([str(py), "-c", probe], capture_output=True).returncode == 0:
+        return py
+    subprocess.run([sys.executable, "-m", "venv", "--clear", str(MAVSDK3_VENV)], check=True)
+    r = subprocess.run([str(py), "-m", "pip", "install", "-q", "--disable-pip-version-check", MAVSDK3_REQUIREMENT],
+                       capture_output=True, text=True)
+    if r.returncode != 0:
+        raise RuntimeError(f"installing {MAVSDK3_REQUIREMENT} into {MAVSDK3_VENV} failed:\n{r.stderr}")
+    return py

@@ -1,0 +1,91 @@
+"""Scratch runs that make numba load (or, on a cold cache, compile) the autopilot's kernels.
+
+Numba loads a cached kernel on its first call (about 0.4 s in all here), and
+compiles it first when the cache is cold (``mav6.kernels``). Done before the
+simulator link opens, the first real tick costs what every tick does. Each
+function below runs on throw-away state: the real FlightProcess starts from
+its own, and parameters are read, never written.
+
+``estimator_fusion``, ``estimator_predict`` and ``core`` are the groups that
+``mav6.kernels`` compiles in parallel processes; ``everything`` is what the
+flight process itself runs once the cache is warm.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from autopilot.messages import BaroSample, EstimatedState, GpsSample, ImuSample, MagSample
+
+_G = 9.80665
+
+
+def _samples(t_us: int) -> tuple[ImuSample, MagSample, BaroSample, GpsSample]:
+    one = np.ones(1)
+    return (ImuSample(t_us, np.array([[0.0, 0.0, -_G]]), np.zeros((1, 3))),
+            MagSample(t_us, np.array([[0.21, 0.0, 0.43]])),
+            BaroSample(t_us, 1013.25 * one, 15.0 * one),
+            GpsSample(t_us, 47.0 * one, 8.0 * one, 500.0 * one, np.zeros((1, 3)), 3 * one.astype(int),
+                      10 * one.astype(int), 0.5 * one, 0.8 * one))
+
+
+def _estimator():
+    from autopilot.estimation import Estimator, EstimatorConfig
+    from autopilot.registry import build_registry
+
+    return Estimator(1, EstimatorConfig.from_params(build_registry()))
+
+
+def estimator_fusion() -> None:
+    """The magnetometer and GPS updates (the two largest kernels)."""
+    ekf = _estimator()
+    _, mag, _, gps = _samples(4000)
+    ekf.fuse_mag(mag)
+    ekf.fuse_gps(gps)
+
+
+def estimator_predict() -> None:
+    """The prediction, the barometer update and the state read-out."""
+    ekf = _estimator()
+    for k in (1, 2):
+        imu, _, baro, _ = _samples(k * 4000)
+        ekf.predict(imu)
+        ekf.fuse_baro(baro)
+    ekf.state()
+
+
+def core() -> None:
+    """Phases, law, allocation, failure detector and the core's glue, on a vehicle hovering at rest."""
+    from autopilot.commander import Commander
+    from autopilot.core import FlightCore
+    from autopilot.registry import build_registry
+    from mav6.vehicle import DEFAULT_VEHICLE, load_vehicle
+
+    params = build_registry()
+    rotors = load_vehicle(DEFAULT_VEHICLE).rotors
+    fc = FlightCore(rotors, params, 1)
+    commander = Commander(params, len(rotors))
+    z3, ok = np.zeros((1, 3)), np.ones(1, dtype=bool)
+    est = EstimatedState(time_us=8000, pos_ned_m=z3, vel_ned_m_s=z3, q_ned_frd=np.array([[1.0, 0, 0, 0]]),
+                         euler_rad=z3, omega_frd_rad_s=z3, accel_ned_m_s2=z3, gyro_bias_frd_rad_s=z3,
+                         attitude_ok=ok, velocity_ok=ok, position_ok=ok, heading_ok=ok)
+    decision = commander.on_estimate(est, None, 8000, 0.0)
+    for _ in range(2):
+        fc.step(est, decision.setpoint, ok, ok, 0.004, decision.overrides, decision.available,
+                decision.force_loops, decision.no_position)
+
+
+def everything(rotors, params) -> None:
+    """Every per-tick kernel through the real FlightProcess.step, on a scratch vehicle."""
+    from autopilot.hil_link import SimTick
+    from autopilot.runner import FlightProcess
+
+    scratch = FlightProcess(rotors, params, "ekf")
+    for k in range(3):
+        imu, mag, baro, gps = _samples((k + 1) * 4000)
+        scratch.step(SimTick(imu, mag, baro, gps, None, None), 0.0)
+    est = scratch.ekf.state()
+    decision = scratch.commander.on_estimate(est, scratch._origin(), 4 * 4000, 0.0)
+    yes = np.ones(1, dtype=bool)
+    scratch.core.step(est, decision.setpoint, yes, yes, 0.004, decision.overrides, decision.available,
+                      decision.force_loops, decision.no_position)

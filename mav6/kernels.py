@@ -1,0 +1,238 @@
+"""Numba's cache of the flight kernels: is it warm, and fill it with progress when it is not.
+
+Every per-tick kernel is ``@numba.njit(cache=True)``: its machine code is kept
+in ``__pycache__`` beside its source (or ``NUMBA_CACHE_DIR``) and loaded in
+about 0.1 s the next time. On a fresh clone, or after an edit to a kernel's
+file, numba must compile it first: ~13 s of CPU for the autopilot's kernels
+and ~3 s for the SITL's on a 2-vCPU AMD EPYC (README "Start-up"). Almost all
+of that is numba's type inference and lowering, not LLVM's optimiser
+(``NUMBA_OPT=0`` saves 15 %), so the lever is to compile the independent
+groups of kernels at the same time, one process each, on both cores.
+
+The groups: the estimator's kernels in two halves and the flight core's
+(law, phases, allocation, failure detector) for the autopilot, and the
+physics and sensors for the SITL. Each group's warm-up function runs its
+kernels once on scratch state; a child process (``python -m mav6.kernels
+--group NAME``) that does so writes the group's cache and prints one line
+per kernel compiled, which the parent counts for its progress line. The
+processes then load what the children wrote.
+
+This module only starts processes and reads numba's cache index; what each
+group runs lives beside its kernels (``autopilot.warmup``, ``sitl.runner``).
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class KernelGroup:
+    name: str
+    modules: tuple[str, ...]  # the modules whose njit kernels this group's warm-up compiles
+    warm_up: str  # "module:function", called with no arguments
+
+
+GROUPS: dict[str, KernelGroup] = {g.name: g for g in (
+    KernelGroup("ekf-fusion", ("autopilot.estimation.eskf_kernels",), "autopilot.warmup:estimator_fusion"),
+    KernelGroup("ekf-predict", ("autopilot.estimation.eskf_kernels",), "autopilot.warmup:estimator_predict"),
+    KernelGroup("core", ("autopilot.control.law", "autopilot.control.phases", "autopilot.allocation",
+                         "autopilot.fault_detection", "autopilot.core"), "autopilot.warmup:core"),
+    KernelGroup("sitl", ("sitl.dynamics", "sitl.sensors", "sitl.simulation", "sitl.battery"),
+                "sitl.runner:warm_up_default"),
+)}
+AUTOPILOT = ("ekf-fusion", "core", "ekf-predict")  # longest first: two at a time fill two cores
+SITL = ("sitl",)
+ALL = ("ekf-fusion", "core", "ekf-predict", "sitl")
+
+
+def dispatchers(module_names: Sequence[str]) -> list:
+    """The numba dispatchers defined at the top level of these modules."""
+    from numba.core.registry import CPUDispatcher
+
+    seen: dict[int, object] = {}
+    for name in module_names:
+        mod = importlib.import_module(name)
+        for obj in vars(mod).values():
+            if isinstance(obj, CPUDispatcher) and obj.py_func.__module__ == name:
+                seen[id(obj)] = obj
+    return list(seen.values())
+
+
+def _cached(dispatcher) -> bool:
+    """Whether numba's cache holds a compiled overload of this kernel for its current source.
+
+    Reads numba's own index (its stamp check included); anything unexpected counts as cold."""
+    try:
+        return bool(dispatcher._cache._cache_file._load_index())
+    except Exception:  # noqa: BLE001 - a private API: when in doubt, compile
+        return False
+
+
+def cold_kernels(group_names: Sequence[str]) -> list[str]:
+    """Names of the groups' kernels that numba would have to compile (empty: a warm start)."""
+    mods = sorted({m for g in group_names for m in GROUPS[g].modules})
+    return [f"{d.py_func.__module__}.{d.py_func.__name__}" for d in dispatchers(mods) if not _cached(d)]
+
+
+def run_warm_up(group: KernelGroup) -> None:
+    module, func = group.warm_up.split(":")
+    getattr(importlib.import_module(module), func)()
+
+
+@dataclass
+class Progress:
+    """What a compile reports while it runs (read from another thread: plain fields only)."""
+
+    total: int = 0
+    done: int = 0
+    finished: bool = False
+    error: str | None = None
+
+    def line(self) -> str:
+        return f"{min(self.done, self.total)}/{self.total} kernels"
+
+
+def compile_groups(group_names: Sequence[str], jobs: int = 2, progress: Progress | None = None,
+                   on_kernel: Callable[[Progress], None] | None = None) -> Progress:
+    """Compile the cold kernels of these groups, ``jobs`` child processes at a time.
+
+    Only groups with a cold kernel are run. Returns when every child has
+    finished; a child that fails leaves ``progress.error`` set (the caller
+    then compiles in-process, which reports the real error)."""
+    progress = progress if progress is not None else Progress()
+    cold = {g: cold_kernels([g]) for g in group_names}
+    todo = [g for g in group_names if cold[g]]
+    progress.total = len({k for g in todo for k in cold[g]})
+    names_done: set[str] = set()
+    lock = threading.Lock()
+
+    def pump(proc: subprocess.Popen) -> None:
+        for line in proc.stdout:
+            if line.startswith("compiled "):
+                with lock:
+                    names_done.add(line.split(" ", 1)[1].strip())
+                    progress.done = len(names_done)
+                if on_kernel is not None:
+                    on_kernel(progress)
+
+    running: list[tuple[subprocess.Popen, threading.Thread, str]] = []
+    pending = list(todo)
+    while pending or running:
+        while pending and len(running) < max(1, jobs):
+            g = pending.pop(0)
+            proc = subprocess.Popen([sys.executable, "-m", "mav6.kernels", "--group", g],
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                    env=dict(os.environ, PYTHONUNBUFFERED="1"))
+            t = threading.Thread(target=pump, args=(proc,), daemon=True)
+            t.start()
+            running.append((proc, t, g))
+        proc, t, g = running[0]
+        for p, th, name in running:  # wait for whichever finishes first
+            if p.poll() is not None:
+                proc, t, g = p, th, name
+                break
+        else:
+            time.sleep(0.05)  # polling child processes, not synchronising with a flight
+            continue
+        t.join()
+        err = proc.stderr.read()
+        proc.stderr.close()
+        if proc.returncode != 0 and progress.error is None:
+            progress.error = f"group {g}: exit {proc.returncode}: {err.strip().splitlines()[-1:] or ''}"
+        running.remove((proc, t, g))
+    progress.finished = True
+    return progress
+
+
+def on_each_compiled(module_names: Sequence[str], callback: Callable[[str], None]) -> None:
+    """Call ``callback("module.name")`` in this process each time numba finishes compiling
+    one of these modules' kernels (a cache load is not a compile and is not reported)."""
+    from numba.core import event
+
+    mods = set(module_names)
+
+    class _Listener(event.Listener):
+        def on_start(self, ev):
+            pass
+
+        def on_end(self, ev):
+            d = (ev.data or {}).get("dispatcher")
+            f = getattr(d, "py_func", None)
+            if f is not None and f.__module__ in mods:
+                callback(f"{f.__module__}.{f.__name__}")
+
+    event.register("numba:compile", _Listener())
+
+
+def say_progress(name: str, cold: Sequence[str], say: Callable[[str], None], every_s: float = 1.0) -> None:
+    """On a cold start, say so now and then report the in-process compile of ``cold``'s kernels
+    at most every ``every_s`` (for a process that compiles its few kernels itself: the SITL)."""
+    if not cold:
+        return
+    todo, done, last = set(cold), set(), [time.monotonic()]
+    say(f"{name}: compiling flight kernels, first start only ({len(todo)} kernels)")
+
+    def each(kernel: str) -> None:
+        if kernel in todo:
+            done.add(kernel)
+            now = time.monotonic()
+            if now - last[0] >= every_s or len(done) == len(todo):
+                last[0] = now
+                say(f"{name}:   {len(done)}/{len(todo)} kernels compiled")
+
+    on_each_compiled(sorted({k.rsplit(".", 1)[0] for k in todo}), each)
+
+
+def _child(group: str) -> int:
+    """Compile one group, printing ``compiled MODULE.NAME`` as each of its kernels is done."""
+    g = GROUPS[group]
+    on_each_compiled(g.modules, lambda k: print(f"compiled {k}", flush=True))
+    run_warm_up(g)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    p = argparse.ArgumentParser(prog="python -m mav6.kernels",
+                                description="Compile the flight kernels into numba's cache (first start only).")
+    p.add_argument("--group", choices=sorted(GROUPS), help=argparse.SUPPRESS)
+    p.add_argument("--side", choices=("autopilot", "sitl", "all"), default="all",
+                   help="which process's kernels (default all)")
+    p.add_argument("--jobs", type=int, default=os.cpu_count() or 2, help="processes at a time (default: cores)")
+    args = p.parse_args(argv)
+    if args.group:
+        return _child(args.group)
+    groups = {"autopilot": AUTOPILOT, "sitl": SITL, "all": ALL}[args.side]
+    t0 = time.monotonic()
+    cold = cold_kernels(groups)
+    if not cold:
+        print(f"flight kernels: all cached ({args.side})", file=sys.stderr)
+        return 0
+    print(f"compiling flight kernels, first start only: {len(cold)} kernels, {args.jobs} at a time",
+          file=sys.stderr, flush=True)
+    shown = [-1]
+
+    def show(pr: Progress) -> None:
+        if pr.done != shown[0]:
+            shown[0] = pr.done
+            print(f"  {pr.line()}", file=sys.stderr, flush=True)
+
+    prog = compile_groups(groups, args.jobs, on_kernel=show)
+    if prog.error:
+        print(f"flight kernels: {prog.error}", file=sys.stderr)
+        return 1
+    print(f"flight kernels compiled in {time.monotonic() - t0:.1f} s", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
