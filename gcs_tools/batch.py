@@ -22,6 +22,7 @@ line is ``python -m gcs_tools batch``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -36,6 +37,7 @@ from autopilot.registry import build_registry
 from mav6 import hil_wire
 from mav6.vehicle import VehicleConfig, load_vehicle
 from sitl.dynamics import BodyArrays
+from sitl.environment import WindConfig
 from sitl.sensors import SensorFrame
 from sitl.simulation import SimConfig, Simulation
 
@@ -50,6 +52,9 @@ class Dispersion:
     mass_rel: float = 0.0  # relative 1-sigma of the mass
     inertia_rel: float = 0.0  # relative 1-sigma of the inertia (all axes together)
     wind_max_m_s: float = 0.0  # steady wind, speed uniform in [0, max], direction uniform
+    turbulence_m_s: float = 0.0  # Gauss–Markov turbulence, 1-sigma per axis (SITL --wind's third number)
+    heading_random: bool = False  # each flight's target heading uniform in (-180°, 180°]
+    target_radius_m: float = 0.0  # each target moved horizontally, uniform over a disc of this radius
     motor_fail_prob: float = 0.0  # probability that one random motor stops ...
     motor_fail_window_s: tuple[float, float] = (10.0, 40.0)  # ... at a uniform time in this window
 
@@ -64,6 +69,8 @@ class BatchConfig:
     dispersion: Dispersion = Dispersion()
     params: dict[str, float] = field(default_factory=dict)  # autopilot parameter overrides
     record_every: int = 25  # trajectory samples every this many ticks (10 Hz)
+    arrival_radius_m: float = ARRIVAL_RADIUS_M  # arrived: this close, tilt under ARRIVAL_TILT_RAD
+    wind_ned_m_s: tuple | None = None  # (n, 3) steady wind of each flight, NED m/s, instead of the drawn one
 
 
 @dataclass
@@ -124,10 +131,11 @@ class GotoCommander:
     """The commander's scripted goto (``--goto``), vectorised: arm when the estimator is
     ready (attitude, heading, position, velocity), then fly to the target."""
 
-    def __init__(self, n: int, target_ned_m, yaw_rad: float) -> None:
+    def __init__(self, n: int, target_ned_m, yaw_rad) -> None:
+        """``target_ned_m`` (3,) or (n, 3); ``yaw_rad`` a number or (n,)."""
         self.armed = np.zeros(n, dtype=bool)
-        self.sp = Setpoint(np.tile(np.asarray(target_ned_m, dtype=float), (n, 1)), np.zeros((n, 3)),
-                           np.full(n, float(yaw_rad)))
+        self.sp = Setpoint(np.broadcast_to(np.asarray(target_ned_m, dtype=float), (n, 3)).copy(), np.zeros((n, 3)),
+                           np.broadcast_to(np.asarray(yaw_rad, dtype=float), (n,)).copy())
         self.arm_time_s = np.full(n, np.nan)
 
     def decide(self, est, t_s: float) -> tuple[np.ndarray, np.ndarray]:
@@ -147,25 +155,37 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
     n = config.n
     rng = np.random.default_rng([config.seed, 0xB47C])  # dispersions: their own stream
     d = config.dispersion
-    mass_scale = np.clip(1.0 + d.mass_rel * rng.standard_normal(n), 0.5, 1.5)
-    inertia_scale = np.clip(1.0 + d.inertia_rel * rng.standard_normal(n), 0.5, 1.5)
+    # normal draws clipped at 2 sigma (1-sigma 5 % gives ±10 %)
+    mass_scale = 1.0 + np.clip(d.mass_rel * rng.standard_normal(n), -2 * d.mass_rel, 2 * d.mass_rel)
+    inertia_scale = 1.0 + np.clip(d.inertia_rel * rng.standard_normal(n), -2 * d.inertia_rel, 2 * d.inertia_rel)
     wind_speed = d.wind_max_m_s * rng.random(n)
     wind_dir = 2 * np.pi * rng.random(n)
     fails = rng.random(n) < d.motor_fail_prob
     fail_motor = rng.integers(0, vehicle.n_rotors, n)
     fail_t = np.where(fails, rng.uniform(*d.motor_fail_window_s, n), np.nan)
+    # drawn after the older dispersions, so that their draws for a given seed stay what they were
+    yaw = np.broadcast_to(np.asarray(config.yaw_rad, dtype=float), (n,)).copy()
+    if d.heading_random:
+        yaw = np.pi - 2 * np.pi * rng.random(n)
+    r_t, a_t = d.target_radius_m * np.sqrt(rng.random(n)), 2 * np.pi * rng.random(n)
+    target = np.tile(np.asarray(config.target_ned_m, dtype=float), (n, 1))
+    if d.target_radius_m > 0:
+        target[:, 0] = r_t * np.cos(a_t)
+        target[:, 1] = r_t * np.sin(a_t)
 
-    sim = Simulation(vehicle, SimConfig(seed=config.seed), n=n)
+    wind = WindConfig(turbulence_m_s=d.turbulence_m_s)
+    sim = Simulation(vehicle, SimConfig(seed=config.seed, wind=wind), n=n)
     sim.body = BodyArrays.of(sim.model, n, mass_scale, inertia_scale)
     sim.wind.gust_ned_m_s = np.stack([wind_speed * np.cos(wind_dir), wind_speed * np.sin(wind_dir),
                                       np.zeros(n)], axis=1)
+    if config.wind_ned_m_s is not None:
+        sim.wind.gust_ned_m_s = np.array(config.wind_ned_m_s, dtype=float).reshape(n, 3)
     params = build_registry()
     for k, v in config.params.items():
         params.set(k, v)
     est = Estimator(n, EstimatorConfig.from_params(params))
     core = FlightCore(vehicle.rotors, params, n)
-    cmd_ = GotoCommander(n, config.target_ned_m, config.yaw_rad)
-    target = np.asarray(config.target_ned_m, dtype=float)
+    cmd_ = GotoCommander(n, target, yaw)
 
     ticks = int(round(config.duration_s * 1e6 / sim.period_us))
     rec_t, rec_p, rec_e = [], [], []
@@ -173,7 +193,7 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
     arrival = np.full(n, np.nan)
     crashed = np.zeros(n, dtype=bool)
     start = sim.pos_ned_m.copy()
-    approach = (target - start) / np.linalg.norm(target - start, axis=1, keepdims=True)
+    approach = (target - start) / np.maximum(np.linalg.norm(target - start, axis=1, keepdims=True), 1e-9)
     overshoot = np.zeros(n)
     last_t_us = None
     for k in range(ticks):
@@ -204,7 +224,7 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
         flying_now = np.isfinite(cmd_.arm_time_s) & (t_s - cmd_.arm_time_s > 3.0)
         worst_tilt = np.maximum(worst_tilt, np.where(flying_now, tilt, 0.0))
         dist = np.linalg.norm(pos - target, axis=1)
-        new_arrival = np.isnan(arrival) & flying_now & (dist < ARRIVAL_RADIUS_M) & (tilt < ARRIVAL_TILT_RAD)
+        new_arrival = np.isnan(arrival) & flying_now & (dist < config.arrival_radius_m) & (tilt < ARRIVAL_TILT_RAD)
         arrival[new_arrival] = t_s - cmd_.arm_time_s[new_arrival]
         overshoot = np.maximum(overshoot, np.einsum("ij,ij->i", pos - target, approach))
         crashed |= flying_now & ((sim.on_ground & (t_s - cmd_.arm_time_s > 5.0)) | (tilt > math.radians(60)))
@@ -252,10 +272,7 @@ def run_campaign(config: BatchConfig, workers: int = 2, show_progress: bool = Tr
 
     workers = max(1, min(workers, config.n))
     shares = [len(a) for a in np.array_split(np.arange(config.n), workers)]
-    configs = [BatchConfig(n=s, duration_s=config.duration_s, seed=config.seed * 1000 + k,
-                           target_ned_m=config.target_ned_m, yaw_rad=config.yaw_rad, dispersion=config.dispersion,
-                           params=config.params, record_every=config.record_every)
-               for k, s in enumerate(shares)]
+    configs = [dataclasses.replace(config, n=s, seed=config.seed * 1000 + k) for k, s in enumerate(shares)]
     ctx = mp.get_context("fork")
     manager = ctx.Manager()
     queue = manager.Queue()

@@ -111,8 +111,17 @@ LAW_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("CTL_PITCH_SAT2", 1.0, 1e-3, 100.0, "", "Pitch/x nested saturation level 2"),
     ParamDef("CTL_PITCH_SAT3", 0.5, 1e-3, 100.0, "", "Pitch/x nested saturation level 3"),
     ParamDef("CTL_PITCH_SAT4", 0.25, 1e-3, 100.0, "", "Pitch/x nested saturation level 4 (inner)"),
-    ParamDef("CTL_HOLD_VEL", 0, 0, 1, "",
+    ParamDef("CTL_HOLD_VEL", 1, 0, 1, "",
              "Before its Table I phase an axis keeps its velocity term (1) or only levels (0: MODEL.md)", "int"),
+    ParamDef("CTL_DOB_T", 0.5, 0.0, 10.0, "s",
+             "Time constant of the horizontal disturbance-force estimate; 0 = none (the paper's law)"),
+    ParamDef("CTL_DOB_TILT", 7.0, 0.0, 30.0, "deg",
+             "Largest tilt the disturbance estimate may add (beyond it the wind is too strong to hold)"),
+    ParamDef("CTL_XY_I", 0.0, 0.0, 0.5, "1/s",
+             "Integral gain of the x/y position error inside the nested saturation (bounded by σ4); 0 = none"),
+    ParamDef("CTL_PAPER", 0, 0, 1, "",
+             "1: MODEL.md's law exactly (no altitude or x/y integral, no disturbance estimate, x/y open "
+             "before their phases); 0: the robust law (README)", "int"),
     ParamDef("CTL_TSCALE", 1.0, 0.25, 4.0, "rad/s",
              "Time scale λ of the nested laws: poles at -λ; 1 = the paper"),
 )
@@ -178,6 +187,9 @@ class LawOutput:
     d1_limited: np.ndarray  # (N,) bool: d1 hit ±d1_max
     thrust_clamped: np.ndarray  # (N,) bool: u hit 0 or u_max
     chain_saturated: np.ndarray  # (N, 2) bool: outer σ1 of the (roll, pitch) chain saturated
+    dist_ned_m_s2: np.ndarray  # (N, 2) estimated horizontal disturbance acceleration (north, east)
+    xy_int_ned_m_s: np.ndarray  # (N, 2) the x/y integral state ∫e dt (north, east), m·s
+    dist_limited: np.ndarray  # (N,) bool: the disturbance needs more tilt than CTL_DOB_TILT gives
 
 
 @dataclass(frozen=True)
@@ -199,6 +211,9 @@ class LawGains:
     sat_levels: np.ndarray  # (2, 4) rows (roll, pitch), columns σ1..σ4
     time_scale: float  # λ, rad/s
     hold_velocity: bool = False  # CTL_HOLD_VEL: velocity term kept before an axis's phase
+    dob_time_s: float = 0.0  # CTL_DOB_T: disturbance-estimate low-pass time constant, 0 = off
+    dob_tilt_max_rad: float = 0.0  # CTL_DOB_TILT: bound on the tilt the estimate adds
+    xy_i_1_s: float = 0.0  # CTL_XY_I: x/y integral gain inside σ4
 
     @staticmethod
     def from_params(params: Mapping[str, float], rotors: tuple[RotorSpec, ...]) -> LawGains:
@@ -211,13 +226,14 @@ class LawGains:
         levels.setflags(write=False)
         inertia = np.array([params["MDL_IXX"], params["MDL_IYY"], params["MDL_IZZ"]])
         inertia.setflags(write=False)
+        paper = bool(params["CTL_PAPER"])  # MODEL.md's law: every robustness extension off
         return LawGains(
             mass_kg=float(params["MDL_MASS"]),
             inertia_diag_kg_m2=inertia,
             thrust_max_n=float(np.sum(k_i) * params["MDL_OMEGA_MAX"] ** 2),
             az1_n_s_m=float(params["CTL_AZ1"]),
             az2_n_m=float(params["CTL_AZ2"]),
-            az_i_n_m_s=float(params["CTL_AZ_I"]),
+            az_i_n_m_s=0.0 if paper else float(params["CTL_AZ_I"]),
             az_i_max_n=float(params["CTL_AZ_I_MAX"]),
             az_i_vz_m_s=float(params["CTL_AZ_I_VZ"]),
             d1_max_n=float(params["CTL_D1_MAX"]),
@@ -226,7 +242,10 @@ class LawGains:
             apsi2_1_s2=float(params["CTL_APSI2"]),
             sat_levels=levels,
             time_scale=float(params["CTL_TSCALE"]),
-            hold_velocity=bool(params["CTL_HOLD_VEL"]),
+            hold_velocity=False if paper else bool(params["CTL_HOLD_VEL"]),
+            dob_time_s=0.0 if paper else float(params["CTL_DOB_T"]),
+            dob_tilt_max_rad=math.radians(params["CTL_DOB_TILT"]),
+            xy_i_1_s=0.0 if paper else float(params["CTL_XY_I"]),
         )
 
 
@@ -300,6 +319,8 @@ class ControlLaw:
     def __init__(self, gains: LawGains, n: int) -> None:
         self.n = n
         self.alt_int_n = np.zeros(n)  # (N,) integral part of d1, N
+        self.dist_ned_m_s2 = np.zeros((n, 2))  # (N, 2) horizontal disturbance estimate, NED
+        self.xy_int_ned_m_s = np.zeros((n, 2))  # (N, 2) ∫(x - x_d, y - y_d) dt, NED
         self.set_gains(gains)
 
     def set_gains(self, gains: LawGains) -> None:
@@ -328,6 +349,7 @@ class ControlLaw:
         assert proj[0, CHAIN_PITCH_X] == -k[K_POS_PROJ] and self._vel_proj[0, CHAIN_PITCH_X] == -k[K_VEL_PROJ]
         k[K_INT_GAIN], k[K_AZ_I_VZ], k[K_AZ_I_MAX] = gains.az_i_n_m_s, gains.az_i_vz_m_s, gains.az_i_max_n
         k[K_HOLD_VEL] = 1.0 if gains.hold_velocity else 0.0
+        k[K_DOB_T], k[K_DOB_TILT], k[K_XY_I] = gains.dob_time_s, gains.dob_tilt_max_rad, gains.xy_i_1_s
         self._k = k
         n = self.n
         self._no_vehicle = np.zeros(n, bool)
@@ -335,9 +357,16 @@ class ControlLaw:
                                            np.zeros(n, bool), np.zeros(n), np.zeros(n, bool))
 
     def reset(self, mask: np.ndarray | None = None) -> None:
-        """Zero the altitude integral where ``mask`` (N,) is True (all if None)."""
+        """Zero the integrals and the disturbance estimate where ``mask`` (N,) is True (all if None)."""
         # new arrays: outputs already handed out keep their values
-        self.alt_int_n = np.zeros(self.n) if mask is None else np.where(mask, 0.0, self.alt_int_n)
+        if mask is None:
+            self.alt_int_n = np.zeros(self.n)
+            self.dist_ned_m_s2 = np.zeros((self.n, 2))
+            self.xy_int_ned_m_s = np.zeros((self.n, 2))
+            return
+        self.alt_int_n = np.where(mask, 0.0, self.alt_int_n)
+        self.dist_ned_m_s2 = np.where(mask[:, None], 0.0, self.dist_ned_m_s2)
+        self.xy_int_ned_m_s = np.where(mask[:, None], 0.0, self.xy_int_ned_m_s)
 
     def update(self, est: EstimatedState, sp: Setpoint, masks: LoopMasks, dt_s: float,
                thrust_limited: np.ndarray | None = None,
@@ -363,17 +392,23 @@ class ControlLaw:
         ov = overrides if overrides is not None else self._no_overrides
         out = LawOutput(thrust_n=np.empty(n), torque_frd_n_m=np.empty((n, 3)), tau_tilde=np.empty((n, 3)),
                         d1_n=np.empty(n), alt_int_n=np.empty(n), d1_limited=np.empty(n, bool),
-                        thrust_clamped=np.empty(n, bool), chain_saturated=np.empty((n, N_CHAINS), bool))
+                        thrust_clamped=np.empty(n, bool), chain_saturated=np.empty((n, N_CHAINS), bool),
+                        dist_ned_m_s2=np.empty((n, 2)), xy_int_ned_m_s=np.empty((n, 2)),
+                        dist_limited=np.empty(n, bool))
         _law_kernel(_f64(est.euler_rad), _f64(est.omega_frd_rad_s), _f64(est.pos_ned_m), _f64(est.vel_ned_m_s),
+                    _f64(est.accel_ned_m_s2), _f64(self.dist_ned_m_s2), _f64(self.xy_int_ned_m_s),
                     _f64(sp.pos_ned_m), _f64(sp.vel_ned_m_s), _f64(sp.yaw_rad), _bool(masks.alt), _bool(masks.yaw),
                     _bool(masks.lateral), _f64(self.alt_int_n),
                     _bool(thrust_limited) if thrust_limited is not None else self._no_vehicle,
                     _f64(ov.tilt_sp_rad), _bool(ov.tilt_on), _f64(ov.yaw_rate_sp_rad_s), _bool(ov.yaw_rate_on),
                     _f64(ov.thrust_n), _bool(ov.thrust_on), overrides is not None, self._k, self._levels,
                     self._inertia, dt_s, out.thrust_n, out.torque_frd_n_m, out.tau_tilde, out.d1_n,
-                    out.alt_int_n, out.d1_limited, out.thrust_clamped, out.chain_saturated)
+                    out.alt_int_n, out.d1_limited, out.thrust_clamped, out.chain_saturated, out.dist_ned_m_s2,
+                    out.xy_int_ned_m_s, out.dist_limited)
         if self._int_gain > 0.0:
             self.alt_int_n = out.alt_int_n
+        self.dist_ned_m_s2 = out.dist_ned_m_s2
+        self.xy_int_ned_m_s = out.xy_int_ned_m_s
         return out
 
 
@@ -388,7 +423,8 @@ def _bool(a) -> np.ndarray:
 
 # Columns of ControlLaw._k, the law's scalars packed for the kernel.
 (K_MG, K_D1_MAX, K_TILT_CMIN, K_U_MAX, K_AZ1, K_AZ2, K_APSI1, K_APSI2, K_ANG_SCALE, K_RATE_SCALE, K_OUT_SCALE,
- K_POS_PROJ, K_VEL_PROJ, K_INT_GAIN, K_AZ_I_VZ, K_AZ_I_MAX, K_HOLD_VEL, K_COLUMNS) = range(18)
+ K_POS_PROJ, K_VEL_PROJ, K_INT_GAIN, K_AZ_I_VZ, K_AZ_I_MAX, K_HOLD_VEL, K_DOB_T, K_DOB_TILT, K_XY_I,
+ K_COLUMNS) = range(21)
 
 
 @numba.njit(cache=True)
@@ -397,14 +433,16 @@ def _sat(s, level):
 
 
 @numba.njit(cache=True)
-def _law_kernel(eul, omega, pos, vel, sp_pos, sp_vel, sp_yaw, m_alt, m_yaw, m_lat, alt_int, thrust_limited,
-                tilt_sp, tilt_on, yaw_rate_sp, yaw_rate_on, thrust_sp, thrust_on, use_overrides, k, levels,
-                inertia, dt_s, u_out, torque_out, tau_out, d1_out, alt_int_out, d1_lim_out, clamped_out, sat_out):
-    """The law of :meth:`ControlLaw.update` for each of the N vehicles (same expressions, same order)."""
+def _law_kernel(eul, omega, pos, vel, accel, dist_in, xyi_in, sp_pos, sp_vel, sp_yaw, m_alt, m_yaw, m_lat, alt_int,
+                thrust_limited, tilt_sp, tilt_on, yaw_rate_sp, yaw_rate_on, thrust_sp, thrust_on, use_overrides, k,
+                levels, inertia, dt_s, u_out, torque_out, tau_out, d1_out, alt_int_out, d1_lim_out, clamped_out,
+                sat_out, dist_out, xyi_out, dist_lim_out):
+    """The law of :meth:`ControlLaw.update` for each of the N vehicles."""
     i_x, i_y, i_z = inertia[0], inertia[1], inertia[2]
     for v in range(eul.shape[0]):
         sph, sth = math.sin(eul[v, 0]), math.sin(eul[v, 1])
         cph, cth = math.cos(eul[v, 0]), math.cos(eul[v, 1])
+        sps, cps = math.sin(eul[v, 2]), math.cos(eul[v, 2])
         p, q, r = omega[v, 0], omega[v, 1], omega[v, 2]
         t = q * sph + r * cph
         psid = t / cth  # η̇ = W⁻¹·ω
@@ -412,6 +450,9 @@ def _law_kernel(eul, omega, pos, vel, sp_pos, sp_vel, sp_yaw, m_alt, m_yaw, m_la
         thetad = q * cph - r * sph
         e_x, e_y, ez = pos[v, 0] - sp_pos[v, 0], pos[v, 1] - sp_pos[v, 1], pos[v, 2] - sp_pos[v, 2]
         ev_x, ev_y, evz = vel[v, 0] - sp_vel[v, 0], vel[v, 1] - sp_vel[v, 1], vel[v, 2] - sp_vel[v, 2]
+        # heading frame (MODEL.md): [e_f, e_r] = Rz(ψ)ᵀ·[e_x, e_y]; at ψ = 0 exactly e_x, e_y
+        e_f, e_r = _to_heading(e_x, e_y, cps, sps)
+        ev_f, ev_r = _to_heading(ev_x, ev_y, cps, sps)
 
         # altitude (h = -z): d1 = -a_z1·ė_h - a_z2·e_h + I, with e_h = -e_z
         d1_raw = k[K_AZ1] * evz + k[K_AZ2] * ez + alt_int[v]
@@ -425,38 +466,72 @@ def _law_kernel(eul, omega, pos, vel, sp_pos, sp_vel, sp_yaw, m_alt, m_yaw, m_la
         yaw_err = math.pi - (math.pi - (eul[v, 2] - sp_yaw[v])) % (2.0 * math.pi)
         t_psi = -k[K_APSI1] * psid - k[K_APSI2] * (yaw_err * m_yaw[v])
 
+        # horizontal disturbance (MODEL.md "robust defaults"): the accelerometer's body x/y specific
+        # force is everything but thrust (wind drag, a wrong model); low-passed, in NED
+        dn, de = dist_in[v, 0], dist_in[v, 1]
+        if k[K_DOB_T] > 0.0 and m_alt[v]:
+            s0, s1, s2 = accel[v, 0], accel[v, 1], accel[v, 2] - G_M_S2  # specific force, NED
+            r00, r10, r20 = cth * cps, cth * sps, -sth  # R's first two columns (ZYX)
+            r01, r11, r21 = sph * sth * cps - cph * sps, sph * sth * sps + cph * cps, sph * cth
+            fx, fy = r00 * s0 + r10 * s1 + r20 * s2, r01 * s0 + r11 * s1 + r21 * s2  # body x, y
+            a = dt_s / (k[K_DOB_T] + dt_s)
+            dn += a * ((r00 * fx + r01 * fy) - dn)
+            de += a * ((r10 * fx + r11 * fy) - de)
+        dist_out[v, 0], dist_out[v, 1] = dn, de
+        # the tilt that cancels it: ẍ_f = -g·θ + d_f, ÿ_r = g·φ + d_r (heading frame)
+        d_f, d_r = _to_heading(dn, de, cps, sps)
+        eq_p, eq_r = d_f / G_M_S2, -d_r / G_M_S2
+        eq_norm = math.sqrt(eq_p * eq_p + eq_r * eq_r)
+        dist_lim_out[v] = eq_norm > k[K_DOB_TILT]
+        if eq_norm > k[K_DOB_TILT]:
+            eq_p, eq_r = eq_p * (k[K_DOB_TILT] / eq_norm), eq_r * (k[K_DOB_TILT] / eq_norm)
+
         lat_r, lat_p = m_lat[v, CHAIN_ROLL_Y], m_lat[v, CHAIN_PITCH_X]
-        ang_r, ang_p = eul[v, 0], eul[v, 1]
+        man_r, man_p = False, False
         if use_overrides:
-            lat_r = lat_r and not tilt_on[v, CHAIN_ROLL_Y]
-            lat_p = lat_p and not tilt_on[v, CHAIN_PITCH_X]
-            ang_r = ang_r - (tilt_sp[v, CHAIN_ROLL_Y] if tilt_on[v, CHAIN_ROLL_Y] else 0.0)
-            ang_p = ang_p - (tilt_sp[v, CHAIN_PITCH_X] if tilt_on[v, CHAIN_PITCH_X] else 0.0)
+            man_r, man_p = tilt_on[v, CHAIN_ROLL_Y], tilt_on[v, CHAIN_PITCH_X]
             if yaw_rate_on[v]:
                 t_psi = -k[K_APSI1] * (psid - yaw_rate_sp[v])
             if thrust_on[v]:
                 u = thrust_sp[v]
-        # roll/y and pitch/x nested chains: p = (e_y, -e_x)/g, v = (ė_y, -ė_x)/(λ·g)
+        # a manual axis flies the pilot's angle; an automatic one the angle that cancels the disturbance
+        ang_r = eul[v, 0] - (tilt_sp[v, CHAIN_ROLL_Y] if man_r else eq_r)
+        ang_p = eul[v, 1] - (tilt_sp[v, CHAIN_PITCH_X] if man_p else eq_p)
+        lat_r, lat_p = lat_r and not man_r, lat_p and not man_p
+        # x/y integral inside σ4, in NED so that it keeps its direction while the heading turns
+        i_f, i_r = _to_heading(xyi_in[v, 0], xyi_in[v, 1], cps, sps)
+        ki = k[K_XY_I]
+        # roll/y and pitch/x nested chains: p = (e_r, -e_f)/g, v = (ė_r, -ė_f)/(λ·g)
         hold = k[K_HOLD_VEL] != 0.0
+        di_f, di_r = 0.0, 0.0
         for c in range(N_CHAINS):
             if c == CHAIN_ROLL_Y:
-                a, rs, on = ang_r * k[K_ANG_SCALE], phid * k[K_RATE_SCALE], lat_r
-                pg, vg = e_y * k[K_POS_PROJ], ev_y * k[K_VEL_PROJ]
-                manual = use_overrides and tilt_on[v, CHAIN_ROLL_Y]
+                a, rs, on, manual = ang_r * k[K_ANG_SCALE], phid * k[K_RATE_SCALE], lat_r, man_r
+                pg, vg, ig = e_r * k[K_POS_PROJ], ev_r * k[K_VEL_PROJ], i_r * (ki * k[K_POS_PROJ])
             else:
-                a, rs, on = ang_p * k[K_ANG_SCALE], thetad * k[K_RATE_SCALE], lat_p
-                pg, vg = e_x * -k[K_POS_PROJ], ev_x * -k[K_VEL_PROJ]
-                manual = use_overrides and tilt_on[v, CHAIN_PITCH_X]
+                a, rs, on, manual = ang_p * k[K_ANG_SCALE], thetad * k[K_RATE_SCALE], lat_p, man_p
+                pg, vg, ig = e_f * -k[K_POS_PROJ], ev_f * -k[K_VEL_PROJ], i_f * (ki * -k[K_POS_PROJ])
+            ig = _sat(ig, levels[3, c])  # anti-windup: the integral never asks more than σ4
             # before its phase an axis drops its translational terms; with CTL_HOLD_VEL it keeps
             # the velocity term (it damps drift, e.g. in wind) and drops only the position error
             vg = vg * (on or (hold and not manual))
-            s4 = _sat(rs + 3.0 * (a + vg) + pg * on, levels[3, c])
+            inner4 = rs + 3.0 * (a + vg) + (pg + ig) * on
+            s4 = _sat(inner4, levels[3, c])
             s3 = _sat(2.0 * a + rs + vg + s4, levels[2, c])
             inner = rs + _sat(a + rs + s3, levels[1, c])
             chain = _sat(inner, levels[0, c])
             tau_out[v, c] = chain * -k[K_OUT_SCALE]
             sat_out[v, c] = chain != inner
+            # conditional integration: only in the axis's phase, near the target (the position
+            # term alone inside σ4: |e| < g·σ4, 2.5 m with the paper's levels) and σ4 not saturated
+            if ki > 0.0 and on and s4 == inner4 and abs(pg) < levels[3, c]:
+                if c == CHAIN_ROLL_Y:
+                    di_r = e_r * dt_s
+                else:
+                    di_f = e_f * dt_s
         tau_out[v, N_CHAINS] = t_psi
+        xyi_out[v, 0] = xyi_in[v, 0] + (cps * di_f - sps * di_r)
+        xyi_out[v, 1] = xyi_in[v, 1] + (sps * di_f + cps * di_r)
 
         # body torque (as _body_torque)
         t_phi, t_theta = tau_out[v, 0], tau_out[v, 1]
@@ -481,3 +556,9 @@ def _law_kernel(eul, omega, pos, vel, sp_pos, sp_vel, sp_yaw, m_alt, m_yaw, m_la
         d1_out[v] = d1
         d1_lim_out[v] = d1_limited
         clamped_out[v] = clamped
+
+
+@numba.njit(cache=True, inline="always")
+def _to_heading(north, east, cos_psi, sin_psi):
+    """(forward, right) = Rz(ψ)ᵀ·(north, east): a horizontal NED vector in the heading frame."""
+    return cos_psi * north + sin_psi * east, cos_psi * east - sin_psi * north

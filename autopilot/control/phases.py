@@ -42,8 +42,10 @@ PHASE_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("PH_VZ_TOL", 0.2, 0.01, 10.0, "m/s", "Vertical speed error at which phase 1 has settled"),
     ParamDef("PH_YAW_TOL", 5.0, 0.1, 180.0, "deg", "Yaw error at which phase 2 has settled"),
     ParamDef("PH_YAWR_TOL", 5.0, 0.1, 360.0, "deg/s", "Yaw rate at which phase 2 has settled"),
-    ParamDef("PH_Y_TOL", 0.5, 0.01, 100.0, "m", "East (y) error at which phase 3 has settled"),
-    ParamDef("PH_VY_TOL", 0.2, 0.01, 10.0, "m/s", "East (y) speed error at which phase 3 has settled"),
+    ParamDef("PH_Y_TOL", 0.5, 0.01, 100.0, "m",
+             "Lateral error (heading frame: east at heading 0) at which phase 3 has settled"),
+    ParamDef("PH_VY_TOL", 0.2, 0.01, 10.0, "m/s",
+             "Lateral speed error (heading frame: east at heading 0) at which phase 3 has settled"),
 )
 
 
@@ -135,7 +137,11 @@ def _phases_kernel(pos, vel, eul, omega, sp_pos, sp_vel, sp_yaw, flying, phase_i
         if yaw_err <= -math.pi:
             yaw_err += 2 * math.pi
         yaw_ok = alt_ok and abs(yaw_err) < yaw_tol and abs(omega[v, 2]) < yaw_rate_tol
-        y_ok = yaw_ok and abs(pos[v, 1] - sp_pos[v, 1]) < y_tol and abs(vel[v, 1] - sp_vel[v, 1]) < vy_tol
+        # phase 3's goal is the roll chain's: the heading frame's right (y at ψ = 0), as the law sees it
+        cps, sps = math.cos(eul[v, 2]), math.sin(eul[v, 2])
+        e_r = cps * (pos[v, 1] - sp_pos[v, 1]) - sps * (pos[v, 0] - sp_pos[v, 0])
+        ev_r = cps * (vel[v, 1] - sp_vel[v, 1]) - sps * (vel[v, 0] - sp_vel[v, 0])
+        y_ok = yaw_ok and abs(e_r) < y_tol and abs(ev_r) < vy_tol
         reached = PHASE_ALT + int(alt_ok) + int(yaw_ok) + int(y_ok)
         ph = max(max(phase_in[v], PHASE_ALT), reached) if flying[v] else PHASE_OFF
         phase_out[v] = ph

@@ -37,8 +37,13 @@ def default_params(**changes: float) -> dict[str, float]:
 class RigidBodyPlant:
     """Ideal 6-DOF rigid body with N vehicles; ``mass_kg`` may differ per vehicle."""
 
-    def __init__(self, vehicle: VehicleConfig, n: int, mass_kg: np.ndarray | None = None) -> None:
+    def __init__(self, vehicle: VehicleConfig, n: int, mass_kg: np.ndarray | None = None,
+                 ext_acc_ned_m_s2=None) -> None:
         self.n = n
+        # a constant external acceleration (a wind's drag, say), NED
+        self.ext_acc = np.zeros((n, 3)) if ext_acc_ned_m_s2 is None else np.broadcast_to(
+            np.asarray(ext_acc_ned_m_s2, float), (n, 3)).copy()
+        self.acc = np.zeros((n, 3))
         self.mass_kg = np.full(n, vehicle.body.mass_kg) if mass_kg is None else np.asarray(mass_kg, float)
         self.inertia = np.diag(vehicle.body.inertia_kg_m2).copy()
         r = vehicle.rotor
@@ -58,6 +63,8 @@ class RigidBodyPlant:
         body_z_ned = dcm_from_euler(self.euler[:, 0], self.euler[:, 1], self.euler[:, 2])[:, :, 2]
         acc = body_z_ned * (-u / self.mass_kg)[:, None]
         acc[:, 2] += G_M_S2
+        acc += self.ext_acc
+        self.acc = acc
         self.vel = self.vel + acc * dt_s
         self.pos = self.pos + self.vel * dt_s
         i_om = self.omega * self.inertia
@@ -70,7 +77,7 @@ class RigidBodyPlant:
         return EstimatedState(
             time_us=time_us, pos_ned_m=self.pos, vel_ned_m_s=self.vel,
             q_ned_frd=quat_from_euler(self.euler[:, 0], self.euler[:, 1], self.euler[:, 2]),
-            euler_rad=self.euler, omega_frd_rad_s=self.omega, accel_ned_m_s2=np.zeros((n, 3)),
+            euler_rad=self.euler, omega_frd_rad_s=self.omega, accel_ned_m_s2=self.acc,
             gyro_bias_frd_rad_s=np.zeros((n, 3)), attitude_ok=ok, velocity_ok=ok, position_ok=ok,
             heading_ok=ok,
         )
@@ -86,15 +93,16 @@ class FlightRecord:
 
 def fly(params: dict[str, float], target_ned_m, t_end_s: float, n: int = 1,
         plant_mass_kg: np.ndarray | None = None, rate_hz: float = 250.0,
-        radius_m: float = 0.5) -> FlightRecord:
-    """Fly from rest at the origin to ``target_ned_m`` with yaw 0 through phases, law,
-    allocator and the ideal plant."""
+        radius_m: float = 0.5, yaw_rad=0.0, ext_acc_ned_m_s2=None) -> FlightRecord:
+    """Fly from rest at the origin to ``target_ned_m`` at heading ``yaw_rad`` (a number or (n,))
+    through phases, law, allocator and the ideal plant, under a constant external acceleration."""
     vehicle = load_vehicle()
-    plant = RigidBodyPlant(vehicle, n, plant_mass_kg)
+    plant = RigidBodyPlant(vehicle, n, plant_mass_kg, ext_acc_ned_m_s2)
     law = ControlLaw(LawGains.from_params(params, vehicle.rotors), n)
     phases = Phases(PhaseConfig.from_params(params), n)
     alloc = Allocator.from_params(vehicle.rotors, params)
-    sp = Setpoint(np.tile(np.asarray(target_ned_m, float), (n, 1)), np.zeros((n, 3)), np.zeros(n))
+    sp = Setpoint(np.tile(np.asarray(target_ned_m, float), (n, 1)), np.zeros((n, 3)),
+                  np.broadcast_to(np.asarray(yaw_rad, float), (n,)).copy())
     flying = np.ones(n, bool)
     dt = 1.0 / rate_hz
     steps = int(round(t_end_s * rate_hz))

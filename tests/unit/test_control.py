@@ -55,7 +55,10 @@ def make_sp(pos=(0, 0, 0), vel=(0, 0, 0), yaw=0.0, n=1) -> Setpoint:
 
 
 def make_law(n=1, **changes) -> ControlLaw:
-    return ControlLaw(LawGains.from_params(default_params(**changes), VEHICLE.rotors), n)
+    """The law with the paper's hand-checkable structure: no disturbance estimate and no x/y
+    integral unless asked (make_state's accelerations are not those of its attitudes)."""
+    return ControlLaw(LawGains.from_params(default_params(**{"CTL_DOB_T": 0.0, "CTL_XY_I": 0.0, **changes}),
+                                           VEHICLE.rotors), n)
 
 
 def tau_tilde(law, est, sp, masks=None):
@@ -117,11 +120,15 @@ def test_law_chains_signs_and_masks():
     g = G_M_S2
     assert tt[0] == pytest.approx(-(4 * phid + 6 * 0.01 + 4 * 0.001 / g - 0.02 / g), rel=1e-9)
     assert tt[1] == pytest.approx(-(4 * thetad + 6 * -0.02 - 4 * 0.003 / g - 0.01 / g), rel=1e-9)
-    # Translational loops off: the axes only level themselves.
+    # Translational loops off, the paper's way (CTL_HOLD_VEL = 0): the axes only level themselves.
     off = LoopMasks(np.ones(1, bool), np.ones(1, bool), np.zeros((1, 2), bool))
-    tt = tau_tilde(law, est, make_sp(), off)[0]
+    tt = tau_tilde(make_law(CTL_HOLD_VEL=0), est, make_sp(), off)[0]
     assert tt[0] == pytest.approx(-(4 * phid + 6 * 0.01), rel=1e-9)
     assert tt[1] == pytest.approx(-(4 * thetad + 6 * -0.02), rel=1e-9)
+    # With the default CTL_HOLD_VEL = 1 they keep their velocity term (4·ė/g), not the position one.
+    tt = tau_tilde(law, est, make_sp(), off)[0]
+    assert tt[0] == pytest.approx(-(4 * phid + 6 * 0.01 + 4 * 0.001 / g), rel=1e-9)
+    assert tt[1] == pytest.approx(-(4 * thetad + 6 * -0.02 - 4 * 0.003 / g), rel=1e-9)
 
 
 def test_feed_forward_velocity_setpoint():
