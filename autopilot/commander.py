@@ -48,6 +48,7 @@ from autopilot.gcs.interface import (
     MissionCurrentChangedEvent,
     MissionItemReachedEvent,
     OffboardSetpoint,
+    PhaseBeganEvent,
     RcOverride,
     SensorHealth,
     Severity,
@@ -118,6 +119,9 @@ class TickDecision:
     no_position: np.ndarray | None = None  # (1,) bool: no position estimate, x/y loops open
 
 
+PHASE_NAMES = ("altitude", "yaw", "roll/y", "pitch/x")  # Table I, phases 1-4
+
+
 class Commander:
     """One vehicle's state machine. See the module docstring."""
 
@@ -164,6 +168,9 @@ class Commander:
         self.manual = ManualControl()
         self._manual_out: ManualOutput | None = None
         self._last_phase = 0
+        self._wind_limited_since_us: int | None = None
+        self._wind_ok_since_us = 0
+        self._wind_warned = False
         self._sim_injections: list[tuple[int, int, int]] = []  # INJECT_FAILURE for the SITL, next tick
         self.failsafes = Failsafes()
         self._blind = False  # landing without a position estimate: lateral loops open, attitude level
@@ -342,11 +349,39 @@ class Commander:
         if out.motor_health.newly_failed.any():
             self._motor_failure(out)
         self._thrust_n = float(out.law.thrust_n[0])
+        self._watch_wind(bool(out.law.dist_limited[0]))
         phase = int(out.phase[0])
         if phase != self._last_phase:
-            if phase:
-                self.say(f"Table I phase {phase}: {('altitude', 'yaw', 'roll/y', 'pitch/x')[phase - 1]}")
+            # Table I stays visible: every phase that begins is announced, in order, also those
+            # that begin and end in the same tick because their axis had already settled
+            first = self._last_phase + 1 if phase > self._last_phase else phase
+            for p in range(max(first, 1), phase + 1):
+                settled = " (already settled)" if p < phase else ""
+                self.say(f"Table I phase {p}: {PHASE_NAMES[p - 1]}{settled}")
+                self._events.append(PhaseBeganEvent(p))
             self._last_phase = phase
+
+    WIND_WARN_S = 2.0  # the disturbance needs more tilt than CTL_DOB_TILT for this long: say so
+
+    def _watch_wind(self, limited: bool) -> None:
+        """Say once when the wind (any disturbance) is beyond what the law may tilt against, and
+        once when it is back within; the law meanwhile holds with its bounded tilt (it drifts,
+        it never flips)."""
+        t_us = self.est.time_us if self.est is not None else 0
+        if not limited:
+            self._wind_limited_since_us = None
+            if self._wind_warned and t_us - self._wind_ok_since_us > 5e6:
+                self._wind_warned = False
+                self.say("Wind back within limits: holding position")
+            elif not self._wind_warned:
+                self._wind_ok_since_us = t_us
+            return
+        self._wind_ok_since_us = t_us
+        if self._wind_limited_since_us is None:
+            self._wind_limited_since_us = t_us
+        if not self._wind_warned and t_us - self._wind_limited_since_us >= self.WIND_WARN_S * 1e6:
+            self._wind_warned = True
+            self.say("Wind too strong to hold position: drifting", Severity.WARNING)
 
     def _wants_air(self) -> bool:
         """Is the target above where the vehicle is, or the manual throttle up (so the law should fly)?"""

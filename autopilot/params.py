@@ -14,7 +14,7 @@ has the same meaning, since ground stations read them.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -66,6 +66,9 @@ class ParamDef:
         return v
 
 
+Check = Callable[[Mapping[str, float]], "str | None"]
+
+
 class ParamRegistry:
     """Name → value store over a fixed set of :class:`ParamDef`.
 
@@ -73,7 +76,10 @@ class ParamRegistry:
     loop can cache derived gains and rebuild them only when it moves.
     """
 
-    def __init__(self, defs: Iterable[ParamDef]) -> None:
+    def __init__(self, defs: Iterable[ParamDef], checks: Iterable[Check] = ()) -> None:
+        """``checks``: rules across parameters (e.g. a gain set that would make a loop unstable);
+        each returns the reason a candidate set of values is refused, or None."""
+        self._checks = tuple(checks)
         self._defs: dict[str, ParamDef] = {}
         for d in defs:
             if d.name in self._defs:
@@ -119,6 +125,11 @@ class ParamRegistry:
             raise ParamError(f"no parameter named {name!r}")
         v = d.check(value)
         if v != self._values[name]:
+            candidate = {**self._values, name: v}
+            for check in self._checks:
+                reason = check(candidate)
+                if reason is not None:
+                    raise ParamError(f"{name}={v:g} refused: {reason}")
             self._values[name] = v
             self.version += 1
         return v

@@ -16,4 +16,6 @@ ALL_PARAMS: tuple[ParamDef, ...] = (
 
 
 def build_registry() -> ParamRegistry:
-    return ParamRegistry(ALL_PARAMS)
+    from autopilot.control.law import law_stability_reason
+
+    return ParamRegistry(ALL_PARAMS, checks=(law_stability_reason,))

@@ -217,6 +217,17 @@ def add_batch_parser(sub) -> None:
     b.add_argument("--mass-sigma", type=float, default=0.05, help="relative 1-sigma of the true mass (0.05)")
     b.add_argument("--inertia-sigma", type=float, default=0.05, help="relative 1-sigma of the inertia (0.05)")
     b.add_argument("--wind-max", type=float, default=3.0, help="steady wind up to this speed, m/s (3)")
+    b.add_argument("--turbulence", type=float, default=0.0, help="turbulence 1-sigma per axis, m/s (0)")
+    b.add_argument("--random-heading", action="store_true", help="each flight's heading uniform in (-180°, 180°]")
+    b.add_argument("--target-radius", type=float, default=0.0, metavar="R",
+                   help="each target drawn uniformly within R m of home horizontally, at height H (0: --target)")
+    b.add_argument("--arrival-radius", type=float, default=0.5, help="arrived: this close to the target, m (0.5)")
+    b.add_argument("--compare-paper", action="store_true",
+                   help="fly the same campaign again with CTL_PAPER=1 (MODEL.md's law) and print both side by side")
+    b.add_argument("--envelope", action="store_true",
+                   help="the envelope campaign of the README: mass and inertia 1-sigma 5 %% (clipped ±10 %%), wind "
+                        "0-8 m/s from any direction with 1 m/s turbulence, random heading, targets within 50 m at "
+                        "30 m, 150 s, arrival within 1 m (holding, any tilt), defaults against CTL_PAPER=1")
     b.add_argument("--motor-fail-prob", type=float, default=0.0,
                    help="probability that a flight loses one motor between 10 and 40 s (0)")
     b.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",

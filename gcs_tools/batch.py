@@ -69,7 +69,9 @@ class BatchConfig:
     dispersion: Dispersion = Dispersion()
     params: dict[str, float] = field(default_factory=dict)  # autopilot parameter overrides
     record_every: int = 25  # trajectory samples every this many ticks (10 Hz)
-    arrival_radius_m: float = ARRIVAL_RADIUS_M  # arrived: this close, tilt under ARRIVAL_TILT_RAD
+    arrival_radius_m: float = ARRIVAL_RADIUS_M  # arrived: this close, tilt under arrival_tilt_rad, ...
+    arrival_tilt_rad: float = ARRIVAL_TILT_RAD  # (in wind the vehicle holds tilted: inf)
+    arrival_speed_m_s: float = math.inf  # ... and slower than this
     wind_ned_m_s: tuple | None = None  # (n, 3) steady wind of each flight, NED m/s, instead of the drawn one
 
 
@@ -89,7 +91,8 @@ class BatchResult:
 
     @property
     def success(self) -> np.ndarray:
-        return np.isfinite(self.arrival_s) & ~self.crashed
+        """Arrived, still within the arrival radius at the end, and never crashed."""
+        return np.isfinite(self.arrival_s) & (self.final_error_m < self.config.arrival_radius_m) & ~self.crashed
 
     def summary(self) -> dict[str, float]:
         a = self.arrival_s[np.isfinite(self.arrival_s)]
@@ -224,7 +227,9 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
         flying_now = np.isfinite(cmd_.arm_time_s) & (t_s - cmd_.arm_time_s > 3.0)
         worst_tilt = np.maximum(worst_tilt, np.where(flying_now, tilt, 0.0))
         dist = np.linalg.norm(pos - target, axis=1)
-        new_arrival = np.isnan(arrival) & flying_now & (dist < config.arrival_radius_m) & (tilt < ARRIVAL_TILT_RAD)
+        slow = np.linalg.norm(sim.vel_ned_m_s, axis=1) < config.arrival_speed_m_s
+        new_arrival = np.isnan(arrival) & flying_now & (dist < config.arrival_radius_m) \
+            & (tilt < config.arrival_tilt_rad) & slow
         arrival[new_arrival] = t_s - cmd_.arm_time_s[new_arrival]
         overshoot = np.maximum(overshoot, np.einsum("ij,ij->i", pos - target, approach))
         crashed |= flying_now & ((sim.on_ground & (t_s - cmd_.arm_time_s > 5.0)) | (tilt > math.radians(60)))
@@ -309,7 +314,11 @@ def summary_table(result: BatchResult):
                     f"{tuple(round(x, 1) for x in result.config.target_ned_m)} (NED)")
     t.add_column("figure")
     t.add_column("value", justify="right")
-    t.add_row("success rate (arrived within 0.5 m, tilt < 2°, no crash)", f"{100 * s['success_rate']:.1f} %")
+    c = result.config
+    tilt = "" if not math.isfinite(c.arrival_tilt_rad) else f", tilt < {math.degrees(c.arrival_tilt_rad):g}°"
+    t.add_row(f"success rate (arrived within {c.arrival_radius_m:g} m{tilt}, still there at the end, no crash)",
+              f"{100 * s['success_rate']:.1f} %")
+    t.add_row("crashed", f"{int(np.sum(result.crashed))}")
     t.add_row("arrival time, median / 95th percentile", f"{s['arrival_median_s']:.1f} s / {s['arrival_p95_s']:.1f} s")
     t.add_row("overshoot, median / worst", f"{s['overshoot_median_m']:.2f} m / {s['overshoot_max_m']:.2f} m")
     t.add_row("worst tilt, median / worst", f"{s['worst_tilt_median_deg']:.1f}° / {s['worst_tilt_max_deg']:.1f}°")
@@ -360,6 +369,29 @@ def plot_spread(result: BatchResult, path, max_paths: int = 200):
     return fig
 
 
+def compare_table(results: dict[str, BatchResult]):
+    """Side by side: the same campaign flown by each law (``--compare-paper``)."""
+    from rich.table import Table
+
+    first = next(iter(results.values())).config
+    t = Table(title=f"{first.n} flights of {first.duration_s:g} s: the same draws, each law")
+    t.add_column("figure")
+    for name in results:
+        t.add_column(name, justify="right")
+    sums = {k: r.summary() for k, r in results.items()}
+    rows = [("success rate", lambda s, r: f"{100 * s['success_rate']:.1f} %"),
+            ("crashed", lambda s, r: f"{int(np.sum(r.crashed))}"),
+            ("arrival median / 95 %", lambda s, r: f"{s['arrival_median_s']:.1f} / {s['arrival_p95_s']:.1f} s"),
+            ("final error median / 95 %", lambda s, r: f"{s['final_error_median_m']:.2f} / "
+                                                        f"{s['final_error_p95_m']:.2f} m"),
+            ("final error worst", lambda s, r: f"{float(np.max(r.final_error_m)):.1f} m"),
+            ("worst tilt median / max", lambda s, r: f"{s['worst_tilt_median_deg']:.1f} / "
+                                                      f"{s['worst_tilt_max_deg']:.1f}°")]
+    for label, cell in rows:
+        t.add_row(label, *(cell(sums[k], r) for k, r in results.items()))
+    return t
+
+
 def main_batch(args) -> int:
     """``gcs_tools batch``: see ``--help``."""
     import sys
@@ -367,8 +399,15 @@ def main_batch(args) -> int:
 
     from rich.console import Console
 
-    d = Dispersion(mass_rel=args.mass_sigma, inertia_rel=args.inertia_sigma, wind_max_m_s=args.wind_max,
-                   motor_fail_prob=args.motor_fail_prob)
+    if args.envelope:  # the README's envelope campaign (issue "Fly the whole envelope")
+        d = Dispersion(mass_rel=0.05, inertia_rel=0.05, wind_max_m_s=8.0, turbulence_m_s=1.0, heading_random=True,
+                       target_radius_m=50.0, motor_fail_prob=args.motor_fail_prob)
+        duration, radius, compare = (args.duration if args.duration != 60.0 else 150.0), 1.0, True
+    else:
+        d = Dispersion(mass_rel=args.mass_sigma, inertia_rel=args.inertia_sigma, wind_max_m_s=args.wind_max,
+                       turbulence_m_s=args.turbulence, heading_random=args.random_heading,
+                       target_radius_m=args.target_radius, motor_fail_prob=args.motor_fail_prob)
+        duration, radius, compare = args.duration, args.arrival_radius, args.compare_paper
     from autopilot.params import ParamError
     from autopilot.registry import build_registry
 
@@ -383,19 +422,33 @@ def main_batch(args) -> int:
         except ParamError as e:
             print(f"gcs_tools: error: {e}", file=sys.stderr)
             return 2
-    config = BatchConfig(n=args.count, duration_s=args.duration, seed=args.seed,
-                         target_ned_m=(args.target[0], args.target[1], -args.target[2]), dispersion=d, params=params)
+    wind_args = {"arrival_tilt_rad": math.inf, "arrival_speed_m_s": 0.5} if (args.envelope or d.wind_max_m_s > 0
+                                                                              or d.turbulence_m_s > 0) else {}
+    config = BatchConfig(n=args.count, duration_s=duration, seed=args.seed,
+                         target_ned_m=(args.target[0], args.target[1], -args.target[2]), dispersion=d, params=params,
+                         arrival_radius_m=radius, **wind_args)
+    laws = {"defaults" if not params else "these parameters": config}
+    if compare:
+        laws["CTL_PAPER=1"] = dataclasses.replace(config, params={**params, "CTL_PAPER": 1})
     console = Console(stderr=False)
+    results: dict[str, BatchResult] = {}
     t0 = _time.monotonic()
     try:
-        result = run_campaign(config, workers=args.workers, show_progress=not args.quiet)
+        for name, c in laws.items():
+            if compare and not args.quiet:
+                console.print(f"[bold]{name}[/bold]")
+            results[name] = run_campaign(c, workers=args.workers, show_progress=not args.quiet)
     except KeyboardInterrupt:
         print("gcs_tools: batch interrupted", file=sys.stderr)
         return 130
     wall = _time.monotonic() - t0
+    result = next(iter(results.values()))
     console.print(summary_table(result))
-    console.print(f"{args.count} flights × {args.duration:g} s simulated in {wall:.1f} s wall "
-                  f"({args.count * args.duration / wall:.0f} simulated seconds per wall second)")
+    if compare:
+        console.print(compare_table(results))
+    flights = args.count * len(results)
+    console.print(f"{flights} flights × {duration:g} s simulated in {wall:.1f} s wall "
+                  f"({flights * duration / wall:.0f} simulated seconds per wall second)")
     if args.plot:
         plot_spread(result, args.plot)
         console.print(f"spread plot: {args.plot}")

@@ -54,14 +54,16 @@ ALL = ("ekf-fusion", "core", "ekf-predict", "sitl")
 
 
 def dispatchers(module_names: Sequence[str]) -> list:
-    """The numba dispatchers defined at the top level of these modules."""
+    """The numba dispatchers defined at the top level of these modules (not those inlined
+    into their callers, ``inline="always"``: numba never compiles or caches them alone)."""
     from numba.core.registry import CPUDispatcher
 
     seen: dict[int, object] = {}
     for name in module_names:
         mod = importlib.import_module(name)
         for obj in vars(mod).values():
-            if isinstance(obj, CPUDispatcher) and obj.py_func.__module__ == name:
+            if isinstance(obj, CPUDispatcher) and obj.py_func.__module__ == name \
+                    and obj.targetoptions.get("inline", "never") != "always":
                 seen[id(obj)] = obj
     return list(seen.values())
 

@@ -57,6 +57,7 @@ __all__ = [
     "G_M_S2",
     "MODEL_PARAMS",
     "LAW_PARAMS",
+    "law_stability_reason",
     "Setpoint",
     "LoopMasks",
     "AxisOverrides",
@@ -125,6 +126,38 @@ LAW_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("CTL_TSCALE", 1.0, 0.25, 4.0, "rad/s",
              "Time scale λ of the nested laws: poles at -λ; 1 = the paper"),
 )
+
+
+def law_stability_reason(p: Mapping[str, float]) -> str | None:
+    """Why these gains would fly an unstable law (None: they would not). A registry check.
+
+    - altitude: ``m·s³ + a_z1·s² + a_z2·s + a_zI`` (PD + integral on the model mass) is
+      Hurwitz iff a_z1, a_z2 > 0 and a_z1·a_z2 > m·a_zI (Routh);
+    - yaw: ``s² + a_ψ1·s + a_ψ2`` iff both are positive;
+    - nested saturations: each level at most half the next outer one (the paper's
+      (2, 1, 0.5, 0.25) meet it with equality), the condition of its stability proof;
+    - x/y integral: the linearised chain with it, ``s⁵ + 4s⁴ + 6s³ + 4s² + s + k/λ`` in time
+      scaled by λ, must keep every root in the left half-plane.
+    """
+    for name in ("CTL_AZ1", "CTL_AZ2", "CTL_APSI1", "CTL_APSI2"):
+        if p[name] <= 0.0:
+            return f"{name} must be positive, or its loop has no {'damping' if name[-1] == '1' else 'stiffness'}"
+    a_i = 0.0 if p.get("CTL_PAPER", 0) else p["CTL_AZ_I"]
+    if p["CTL_AZ1"] * p["CTL_AZ2"] <= p["MDL_MASS"] * a_i:
+        return (f"the altitude loop would be unstable: CTL_AZ1·CTL_AZ2 = {p['CTL_AZ1'] * p['CTL_AZ2']:g} must "
+                f"exceed MDL_MASS·CTL_AZ_I = {p['MDL_MASS'] * a_i:g}")
+    for ax in ("ROLL", "PITCH"):
+        for j in range(1, N_SAT_LEVELS):
+            outer, inner = p[f"CTL_{ax}_SAT{j}"], p[f"CTL_{ax}_SAT{j + 1}"]
+            if inner > 0.5 * outer + 1e-12:
+                return (f"CTL_{ax}_SAT{j + 1}={inner:g} must be at most half of CTL_{ax}_SAT{j}={outer:g} "
+                        "(the nested saturations' stability condition)")
+    k_i = 0.0 if p.get("CTL_PAPER", 0) else p["CTL_XY_I"]
+    if k_i > 0.0:
+        worst = float(np.max(np.roots([1.0, 4.0, 6.0, 4.0, 1.0, k_i / p["CTL_TSCALE"]]).real))
+        if worst >= 0.0:
+            return f"CTL_XY_I={k_i:g} makes the x/y chains unstable (a pole at {worst:+.3f}·λ rad/s)"
+    return None
 
 
 # --- messages -----------------------------------------------------------------

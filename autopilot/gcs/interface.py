@@ -302,7 +302,15 @@ class MissionCurrentChangedEvent:
     seq: int
 
 
-VehicleEvent = StatusTextEvent | MissionItemReachedEvent | MissionCurrentChangedEvent
+@dataclass(frozen=True)
+class PhaseBeganEvent:
+    """Table I phase ``phase`` (1-4) began. Every phase of a step is one event, in order: when
+    an axis has already settled as its phase begins, several phases begin in the same tick."""
+
+    phase: int
+
+
+VehicleEvent = StatusTextEvent | MissionItemReachedEvent | MissionCurrentChangedEvent | PhaseBeganEvent
 
 
 @runtime_checkable

@@ -31,6 +31,7 @@ from autopilot.gcs.interface import (
     MissionCurrentChangedEvent,
     MissionItemReachedEvent,
     OffboardSetpoint,
+    PhaseBeganEvent,
     RcOverride,
     Severity,
     StatusTextEvent,
@@ -365,6 +366,9 @@ class GcsLink:
                 self._send(self.mav.mission_item_reached_encode(ev.seq))
             elif isinstance(ev, MissionCurrentChangedEvent):
                 self._last_mission = None  # force MISSION_CURRENT in this tick
+            elif isinstance(ev, PhaseBeganEvent):  # PHASE at once, each phase in order (none skipped)
+                self._send(self.builder.phase_value(self.vehicle.telemetry().time_boot_ms, ev.phase))
+                self._last_phase = ev.phase
 
     def echo_params(self, names: Iterable[str]) -> None:
         """PARAM_VALUE for parameters changed through another link."""

@@ -350,7 +350,10 @@ class MessageBuilder:
         return self.mav.servo_output_raw_encode((t.time_boot_ms * 1000) & 0xFFFFFFFF, 0, *out)
 
     def phase(self, t: Telemetry) -> mavlink.MAVLink_message:
-        return self.mav.named_value_int_encode(t.time_boot_ms, PHASE_NAME, int(t.phase))
+        return self.phase_value(t.time_boot_ms, t.phase)
+
+    def phase_value(self, time_boot_ms: int, phase: int) -> mavlink.MAVLink_message:
+        return self.mav.named_value_int_encode(time_boot_ms, PHASE_NAME, int(phase))
 
     def axmode(self, t: Telemetry) -> mavlink.MAVLink_message:
         return self.mav.named_value_int_encode(t.time_boot_ms, AXMODE_NAME, int(t.axmode))

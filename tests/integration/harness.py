@@ -53,6 +53,7 @@ class Stack:
         self.sitl = start("sitl", "-i", str(self.instance), "--speed", speed, "--duration", str(duration_s),
                           "--log", str(self.truth_log), *sitl_args)
         self.last = {}
+        self.t_sim_s = 0.0  # latest simulated time seen on the ground-station link
         self.record: set[str] = set()  # message types pump() keeps in self.records, in arrival order
         self.records: list = []
 
@@ -69,6 +70,8 @@ class Stack:
         m = self.master.recv_match(blocking=True, timeout=timeout_s)
         if m is not None and m.get_srcSystem() == 1:
             self.last[m.get_type()] = m
+            if hasattr(m, "time_boot_ms"):  # the autopilot's boot time counts simulated time
+                self.t_sim_s = max(self.t_sim_s, m.time_boot_ms * 1e-3)
             if m.get_type() in self.record:
                 self.records.append(m)
         return m
@@ -98,17 +101,18 @@ class Stack:
         self.master.mav.set_position_target_local_ned_send(
             0, 1, 1, M.MAV_FRAME_LOCAL_NED, POSITION_AND_YAW_MASK, x, y, z, 0, 0, 0, 0, 0, 0, yaw, 0)
 
-    def offboard_goto(self, x: float, y: float, z: float, yaw: float = 0.0) -> GeoOrigin:
+    def offboard_goto(self, x: float, y: float, z: float, yaw=0.0) -> GeoOrigin:
         """PX4's offboard sequence: stream a setpoint, switch to OFFBOARD, arm (retried until
         the vehicle is ready), then keep streaming until the SITL's run ends. Returns the
-        local frame's origin (GPS_GLOBAL_ORIGIN)."""
+        local frame's origin (GPS_GLOBAL_ORIGIN). ``yaw`` (rad) may be a function of the
+        simulated time seen on the link."""
         stream_period_s = 0.1
         state = {"next": 0.0, "sent": 0}
 
         def stream():
             now = time.monotonic()
             if now >= state["next"]:
-                self.send_position_target(x, y, z, yaw)
+                self.send_position_target(x, y, z, yaw(self.t_sim_s) if callable(yaw) else yaw)
                 state["next"] = now + stream_period_s
                 state["sent"] += 1
 

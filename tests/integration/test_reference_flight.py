@@ -16,12 +16,15 @@ TARGET_NED = np.array([15.0, 20.0, -30.0])
 
 def fly(tmp_path, params=None) -> FlightRecord:
     stack = Stack(tmp_path, params=params, duration_s=80.0)
+    stack.record = {"NAMED_VALUE_INT", "STATUSTEXT"}
     try:
         origin = stack.offboard_goto(*TARGET_NED, 0.0)
     finally:
         sitl_err, ap_err = stack.close()
     assert stack.sitl.returncode == 0, sitl_err
-    return FlightRecord.load(stack.truth_log, stack.ap_log, origin)
+    rec = FlightRecord.load(stack.truth_log, stack.ap_log, origin)
+    rec.heard = stack.records  # what the ground station received, in order
+    return rec
 
 
 @pytest.fixture(scope="module")
@@ -50,6 +53,17 @@ def test_phases_begin_in_table_one_order(nominal):
     assert first[0] < first[2] < first[3]
     assert ph[first[0] - 1] == 0  # phase 0 until take-off
     print(f"phases begin at t = {[round(float(nominal.t_s[i]), 2) for i in first]} s")
+
+
+def test_every_phase_is_reported_in_order(nominal):
+    """At heading 0 the yaw error is settled when phase 2 begins: phases 2 and 3 begin in the
+    same tick, and both are still reported, in order, by PHASE and by STATUSTEXT."""
+    phases = [m.value for m in nominal.heard if m.get_type() == "NAMED_VALUE_INT" and m.name == "PHASE"]
+    texts = [m.text for m in nominal.heard if m.get_type() == "STATUSTEXT" and m.text.startswith("Table I")]
+    print(f"\nPHASE {phases}; {texts}")
+    assert phases[:4] == [1, 2, 3, 4]
+    assert [t.split(":")[0] for t in texts[:4]] == [f"Table I phase {p}" for p in (1, 2, 3, 4)]
+    assert "already settled" in texts[1]  # phase 2 began and ended in the tick phase 3 began
 
 
 def test_estimation_error_under_03_m_and_1_deg_rms(nominal):

@@ -1,0 +1,108 @@
+"""The whole envelope, end to end: any heading, real wind, gusts, a wind too strong to hold.
+
+Real SITL and autopilot processes over real UDP in lockstep, flown by pymavlink as a PX4
+offboard client to the paper's point (15, 20, 30) (harness.Stack). Judged on the two
+per-tick logs, which share the simulated clock, and on what the ground station heard.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tests.integration.harness import FlightRecord, Stack
+
+TARGET_NED = np.array([15.0, 20.0, -30.0])
+TICK_S = 0.004
+
+
+def fly(tmp_path, yaw=0.0, sitl_args=(), duration_s=70.0, params=None):
+    stack = Stack(tmp_path, sitl_args=tuple(sitl_args), duration_s=duration_s, params=params)
+    stack.record = {"NAMED_VALUE_INT", "STATUSTEXT"}
+    try:
+        origin = stack.offboard_goto(*TARGET_NED, yaw)
+    finally:
+        sitl_err, ap_err = stack.close()
+    assert stack.sitl.returncode == 0, sitl_err
+    rec = FlightRecord.load(stack.truth_log, stack.ap_log, origin)
+    phases = [m.value for m in stack.recorded("NAMED_VALUE_INT") if m.name == "PHASE"]
+    texts = [m.text for m in stack.recorded("STATUSTEXT")]
+    return rec, phases, texts
+
+
+def heading_error_deg(rec: FlightRecord, yaw_deg: float) -> np.ndarray:
+    return np.degrees(np.abs((rec.truth_euler[:, 2] - math.radians(yaw_deg) + np.pi) % (2 * np.pi) - np.pi))
+
+
+def index_after_arming(rec: FlightRecord, t_s: float) -> int:
+    return int(np.searchsorted(rec.t_s, rec.t_s[rec.arm_index] + t_s))
+
+
+@pytest.mark.parametrize("yaw_deg", [30.0, 90.0, 135.0, 180.0, -90.0])
+def test_reference_flight_at_any_heading(tmp_path, yaw_deg):
+    nan_from_s = 50.0 if yaw_deg == 90.0 else math.inf  # then stream a heading of NaN: keep the heading
+
+    def yaw(t_sim_s: float) -> float:
+        return math.nan if t_sim_s >= nan_from_s else math.radians(yaw_deg)
+
+    rec, phases, texts = fly(tmp_path, yaw=yaw)
+    t_arrive = rec.arrival(TARGET_NED, radius_m=0.5, tilt_deg=2.0)
+    print(f"\nheading {yaw_deg:g}°: arrival {t_arrive} s after arming; PHASE reported {phases}")
+    assert t_arrive is not None and t_arrive <= 60.0
+    i = index_after_arming(rec, t_arrive)
+    assert heading_error_deg(rec, yaw_deg)[i] < 2.0
+    assert phases[:4] == [1, 2, 3, 4]
+    begun = [t for t in texts if t.startswith("Table I phase")]
+    assert [int(t.split()[3].rstrip(":")) for t in begun[:4]] == [1, 2, 3, 4], begun
+    if math.isfinite(nan_from_s):  # NaN kept the current heading, as PX4 does
+        late = rec.t_s > nan_from_s + 5.0
+        assert late.any() and heading_error_deg(rec, yaw_deg)[late].max() < 2.0
+
+
+@pytest.mark.parametrize("from_deg", [0.0, 90.0, 180.0, 270.0])
+def test_five_metre_wind_with_turbulence(tmp_path, from_deg):
+    rec, _, _ = fly(tmp_path, sitl_args=("--wind", f"5,{from_deg:g},1"), duration_s=110.0)
+    t_arrive = rec.arrival(TARGET_NED, radius_m=1.0, tilt_deg=90.0)
+    dist = np.linalg.norm(rec.truth_pos - TARGET_NED, axis=1)
+    print(f"\nwind 5 m/s from {from_deg:g}°: arrival within 1 m {t_arrive} s after arming")
+    assert t_arrive is not None and t_arrive <= 90.0
+    i = index_after_arming(rec, t_arrive)
+    hold = dist[i:i + int(10.0 / TICK_S)]
+    assert len(hold) == int(10.0 / TICK_S) and hold.max() < 1.0, f"worst hold error {hold.max():.2f} m"
+
+
+def test_eight_metre_wind_holds_within_two_metres(tmp_path):
+    rec, _, _ = fly(tmp_path, sitl_args=("--wind", "8,45,1"), duration_s=90.0)
+    dist = np.linalg.norm(rec.truth_pos - TARGET_NED, axis=1)
+    tilt = np.degrees(np.max(np.abs(rec.truth_euler[:, :2]), axis=1))
+    t_arrive = rec.arrival(TARGET_NED, radius_m=2.0, tilt_deg=90.0)
+    assert t_arrive is not None
+    i = index_after_arming(rec, t_arrive)
+    print(f"\nwind 8 m/s: within 2 m {t_arrive} s after arming, then worst {dist[i:].max():.2f} m, "
+          f"worst tilt {tilt.max():.1f}°")
+    assert dist[i:].max() < 2.0 and tilt.max() < 30.0
+    assert rec.truth_pos[rec.arm_index + int(5.0 / TICK_S):, 2].max() < -1.0  # never back on the ground
+
+
+def test_gust_while_holding(tmp_path):
+    """5 m/s from the east for 2 s at t = 55 s, while holding at the target: back within 1 m in 10 s."""
+    rec, _, _ = fly(tmp_path, sitl_args=("--fault", "t=55 gust=0,-5,0 for=2"), duration_s=80.0)
+    dist = np.linalg.norm(rec.truth_pos - TARGET_NED, axis=1)
+    before = (rec.t_s > 50.0) & (rec.t_s < 55.0)
+    after = rec.t_s >= 57.0 + 10.0
+    print(f"\ngust: before {dist[before].max():.2f} m, worst {dist[rec.t_s > 55].max():.2f} m, "
+          f"10 s after {dist[after].max():.2f} m")
+    assert dist[before].max() < 0.5
+    assert dist[(rec.t_s > 55.0) & (rec.t_s < 60.0)].max() > dist[before].max()  # the gust did push
+    assert dist[after].max() < 1.0
+
+
+def test_wind_too_strong_is_said_and_never_flips(tmp_path):
+    rec, _, texts = fly(tmp_path, sitl_args=("--wind", "15,270,0"), duration_s=45.0)
+    tilt = np.degrees(np.max(np.abs(rec.truth_euler[:, :2]), axis=1))
+    print(f"\nwind 15 m/s: worst tilt {tilt.max():.1f}°; texts {texts}")
+    assert any(t.startswith("Wind too strong") for t in texts)
+    assert tilt.max() < 30.0
+    assert rec.truth_pos[rec.arm_index + int(5.0 / TICK_S):, 2].max() < -1.0  # still flying
