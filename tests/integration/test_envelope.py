@@ -27,7 +27,9 @@ def fly(tmp_path, yaw=0.0, sitl_args=(), duration_s=70.0, params=None):
         sitl_err, ap_err = stack.close()
     assert stack.sitl.returncode == 0, sitl_err
     rec = FlightRecord.load(stack.truth_log, stack.ap_log, origin)
-    phases = [m.value for m in stack.recorded("NAMED_VALUE_INT") if m.name == "PHASE"]
+    # PHASE goes out at 2 Hz and at once on each change: keep the changes, from take-off on
+    stream = [m.value for m in stack.recorded("NAMED_VALUE_INT") if m.name == "PHASE"]
+    phases = [v for i, v in enumerate(stream) if v != 0 and (i == 0 or v != stream[i - 1])]
     texts = [m.text for m in stack.recorded("STATUSTEXT")]
     return rec, phases, texts
 

@@ -58,7 +58,8 @@ def test_phases_begin_in_table_one_order(nominal):
 def test_every_phase_is_reported_in_order(nominal):
     """At heading 0 the yaw error is settled when phase 2 begins: phases 2 and 3 begin in the
     same tick, and both are still reported, in order, by PHASE and by STATUSTEXT."""
-    phases = [m.value for m in nominal.heard if m.get_type() == "NAMED_VALUE_INT" and m.name == "PHASE"]
+    stream = [m.value for m in nominal.heard if m.get_type() == "NAMED_VALUE_INT" and m.name == "PHASE"]
+    phases = [v for i, v in enumerate(stream) if v != 0 and (i == 0 or v != stream[i - 1])]  # the changes
     texts = [m.text for m in nominal.heard if m.get_type() == "STATUSTEXT" and m.text.startswith("Table I")]
     print(f"\nPHASE {phases}; {texts}")
     assert phases[:4] == [1, 2, 3, 4]

@@ -28,9 +28,10 @@ def channels(roll=CENTRE, pitch=CENTRE, throttle=CENTRE, yaw=CENTRE, sw=(AUTO, A
     return [roll, pitch, throttle, yaw, *sw]
 
 
-def fly_script(tmp_path, script, settle_s=14.0, duration_s=None, rate_hz=25.0, garbage=None):
+def fly_script(tmp_path, script, settle_s=14.0, duration_s=None, rate_hz=25.0, garbage=None, px4_main_mode=None):
     """Take off to HOLD, then send ``script``: a list of (duration_s, channels or None). None
-    sends nothing (overrides stopped). Returns (record, statustexts, script start time)."""
+    sends nothing (overrides stopped). ``px4_main_mode``: switch to that flight mode (DO_SET_MODE)
+    as the script starts. Returns (record, statustexts)."""
     total = sum(d for d, _ in script)
     # The overrides go out at a wall-clock rate while the script runs on the simulated clock, so
     # the speed bounds how much simulated time one send interval spans: at 4x, 40 ms of wall is
@@ -58,6 +59,8 @@ def fly_script(tmp_path, script, settle_s=14.0, duration_s=None, rate_hz=25.0, g
                 continue
             if t_step0 is None:
                 t_step0 = t_sim
+                if px4_main_mode is not None:
+                    stack.master.mav.command_long_send(1, 1, 176, 0, 1, px4_main_mode, 0, 0, 0, 0, 0)  # DO_SET_MODE
             dur, ch = script[step]
             if t_sim - t_step0 >= dur:
                 step, t_step0 = step + 1, t_sim
@@ -99,6 +102,26 @@ def test_semi_roll_axis_moves_y_by_the_semi_speed_and_holds(tmp_path):
     assert np.max(np.abs(x - HOLD[0])) < 0.3 and np.max(np.abs(h - 10.0)) < 0.3
     assert np.max(np.abs(yaw)) < 2.0
     assert any("roll/y semi" in t for _, t in texts)
+
+
+PX4_POSCTL = 3  # PX4's main mode number of Position
+
+
+def test_posctl_yaw_stick_full_turn_keeps_the_position(tmp_path):
+    """Position mode (every axis semi, switches released): the yaw stick held full right turns the
+    vehicle a whole turn (MAN_YAW_RATE 45°/s, 8 s) while the position holds within 0.5 m."""
+    settle = 14.0
+    released = (0, 0, 0, 0)  # channels 5-8 released: the flight mode's presets apply
+    script = [(1.0, channels(sw=released)), (8.4, channels(yaw=2000, sw=released)), (2.0, channels(sw=released))]
+    rec, texts = fly_script(tmp_path, script, settle_s=settle, px4_main_mode=PX4_POSCTL)
+    assert any("Position" in t for _, t in texts), texts
+    p0 = rec.truth_pos[window(rec, settle - 0.5, settle), :].mean(axis=0)
+    turn = window(rec, settle + 1.0, settle + 11.4)
+    yaw = np.unwrap(rec.truth_euler[turn, 2])
+    drift = np.linalg.norm(rec.truth_pos[turn] - p0, axis=1)
+    print(f"\nPOSCTL yaw stick: turned {np.degrees(yaw.max() - yaw[0]):.0f}°, worst drift {drift.max():.2f} m")
+    assert np.degrees(yaw.max() - yaw[0]) > 350.0
+    assert drift.max() < 0.5
 
 
 def test_altitude_manual_climbs_and_auto_holds_where_switched(tmp_path):
