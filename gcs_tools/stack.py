@@ -50,10 +50,22 @@ def _drain(member: Member, echo: bool) -> None:
             print(line, file=sys.stderr, flush=True)
 
 
+def _compile_once(quiet: bool) -> None:
+    """Several vehicles: compile a cold kernel cache once, for all of them, before they start
+    (one vehicle starts at once instead: its autopilot shows in QGroundControl while it compiles)."""
+    from mav6.kernels import ALL, cold_kernels
+
+    if cold_kernels(ALL):
+        subprocess.run([sys.executable, "-m", "mav6.kernels"], cwd=ROOT,
+                       stderr=subprocess.DEVNULL if quiet else None, check=False)
+
+
 def start_stack(count: int = 1, instance: int = 0, speed: str = "1", seed: int = 0, vehicle: str | None = None,
                 extra_sitl: list[str] | None = None, extra_autopilot: list[str] | None = None,
                 quiet: bool = False) -> list[Member]:
     members: list[Member] = []
+    if count > 1:
+        _compile_once(quiet)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))
     for k in range(count):
