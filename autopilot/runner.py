@@ -139,7 +139,7 @@ def prepare_kernels(process: FlightProcess, links: Links | None, rotors: tuple[R
     import sys
     import threading
 
-    from mav6.kernels import AUTOPILOT, Progress, cold_kernels, compile_groups
+    from mav6.kernels import AUTOPILOT, Progress, cold_kernels, compile_groups, on_each_compiled
 
     def tell(text: str) -> None:
         print(text, file=sys.stderr, flush=True)
@@ -150,10 +150,24 @@ def prepare_kernels(process: FlightProcess, links: Links | None, rotors: tuple[R
     failed: list[BaseException] = []
     done = threading.Event()
 
+    if jobs is None:  # MAV6_COMPILE_JOBS=0: compile in this process (bench/startup.py compares the two)
+        env = os.environ.get("MAV6_COMPILE_JOBS", "")
+        jobs = int(env) if env.isdigit() else (os.cpu_count() or 2)
+    if cold and jobs == 0:
+        todo = set(cold)
+        progress.total = len(todo)
+
+        def counted(kernel: str) -> None:
+            if kernel in todo:
+                todo.discard(kernel)
+                progress.done += 1
+
+        on_each_compiled(sorted({k.rsplit(".", 1)[0] for k in cold}), counted)
+
     def work() -> None:
         try:
-            if cold:
-                compile_groups(AUTOPILOT, jobs or os.cpu_count() or 2, progress)
+            if cold and jobs > 0:
+                compile_groups(AUTOPILOT, jobs, progress)
                 if progress.error:  # compile in-process instead: a real error is then raised here
                     say(f"autopilot: parallel compile failed ({progress.error}); compiling here")
             warm_up(rotors, params)

@@ -14,7 +14,9 @@ from the start command:
 Cold runs copy the source tree (no ``__pycache__``, so numba's cache is
 empty) and run the programs from the copy; warm runs repeat the start in
 the same copy. "both" starts the two together, as ``gcs_tools stack`` does,
-on the same two cores. Medians over ``--repeats`` are printed, with the
+on the same two cores. "autopilot-serial" is the autopilot compiling in its own
+process (``MAV6_COMPILE_JOBS=0``) instead of in parallel child processes: the
+choice the default makes, measured. Medians over ``--repeats`` are printed, with the
 machine.
 """
 
@@ -56,9 +58,10 @@ def _watch(proc: subprocess.Popen, marker: str, t0: float, out: dict) -> None:
             out["ready"] = time.monotonic() - t0
 
 
-def _start(tree: Path, module: str, *args: str) -> subprocess.Popen:
-    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}
+def _start(tree: Path, module: str, *args: str, extra_env: dict[str, str] | None = None) -> subprocess.Popen:
+    env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "MAV6_COMPILE_JOBS")}
     env["PYTHONUNBUFFERED"] = "1"
+    env.update(extra_env or {})
     return subprocess.Popen([sys.executable, "-m", module, *args], cwd=tree, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 
@@ -77,12 +80,13 @@ def run_case(tree: Path, case: str, instance: int) -> dict[str, float]:
     t0 = time.monotonic()
     res: dict[str, float] = {}
     procs, threads = [], []
-    if case in ("autopilot", "both"):
+    if case in ("autopilot", "both", "autopilot-serial"):
         hb = threading.Thread(target=_heartbeat, args=(f"udpin:127.0.0.1:{ports.gcs_remote}", t0, res,
                                                        "heartbeat"))
         hb.start()
         threads.append(hb)
-        ap = _start(tree, "autopilot", "-i", str(instance))
+        serial = {"MAV6_COMPILE_JOBS": "0"} if case == "autopilot-serial" else None  # compile in-process
+        ap = _start(tree, "autopilot", "-i", str(instance), extra_env=serial)
         ap_out: dict = {}
         procs.append((ap, "listening for the SITL", ap_out))
     if case == "sitl":
@@ -131,19 +135,19 @@ def main() -> int:
     results: dict[tuple[str, str], list[dict[str, float]]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.repeats):
-            for case in ("autopilot", "sitl", "both"):
+            for case in ("autopilot", "autopilot-serial", "sitl", "both"):
                 tree = fresh_tree(Path(tmp))
                 for kind in ("cold", "warm"):
                     res = run_case(tree, case, free_instance(400 + 7 * r))
                     results.setdefault((case, kind), []).append(res)
-                    print(f"  repeat {r + 1} {case:9s} {kind}: heartbeat {res.get('heartbeat', float('nan')):5.2f} s, "
+                    print(f"  repeat {r + 1} {case:16s} {kind}: heartbeat {res.get('heartbeat', float('nan')):5.2f} s, "
                           f"ready {res['ready']:5.2f} s", flush=True)
                 shutil.rmtree(tree)
-    print("\nmedians (s)            first HEARTBEAT   ready to fly")
+    print("\nmedians (s)             first HEARTBEAT   ready to fly")
     for (case, kind), rs in results.items():
         hb = statistics.median(r.get("heartbeat", float("nan")) for r in rs)
         ready = statistics.median(r["ready"] for r in rs)
-        print(f"  {case:9s} {kind:5s}        {hb:8.2f}        {ready:8.2f}")
+        print(f"  {case:16s} {kind:5s} {hb:8.2f}        {ready:8.2f}")
     return 0
 
 

@@ -88,6 +88,7 @@ class BatchResult:
     crashed: np.ndarray  # (N,) bool: hit the ground after take-off, or tilted past 60°
     motor_fail_s: np.ndarray  # (N,) failure time, NaN = none
     mass_kg: np.ndarray  # (N,) true mass
+    targets_ned_m: np.ndarray | None = None  # (N, 3) each flight's target
 
     @property
     def success(self) -> np.ndarray:
@@ -245,7 +246,7 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
     return BatchResult(config=config, t_s=np.array(rec_t), pos_ned_m=np.array(rec_p), euler_rad=np.array(rec_e),
                        arrival_s=arrival, overshoot_m=overshoot, worst_tilt_deg=np.degrees(worst_tilt),
                        final_error_m=np.linalg.norm(sim.pos_ned_m - target, axis=1), crashed=crashed,
-                       motor_fail_s=fail_t, mass_kg=sim.body.mass_kg.copy())
+                       motor_fail_s=fail_t, mass_kg=sim.body.mass_kg.copy(), targets_ned_m=target)
 
 
 def _euler(q: np.ndarray) -> np.ndarray:
@@ -303,18 +304,20 @@ def run_campaign(config: BatchConfig, workers: int = 2, show_progress: bool = Tr
         pos_ned_m=np.concatenate([p.pos_ned_m for p in parts], axis=1),
         euler_rad=np.concatenate([p.euler_rad for p in parts], axis=1),
         **{f: np.concatenate([getattr(p, f) for p in parts]) for f in
-           ("arrival_s", "overshoot_m", "worst_tilt_deg", "final_error_m", "crashed", "motor_fail_s", "mass_kg")})
+           ("arrival_s", "overshoot_m", "worst_tilt_deg", "final_error_m", "crashed", "motor_fail_s", "mass_kg",
+            "targets_ned_m")})
 
 
 def summary_table(result: BatchResult):
     from rich.table import Table
 
     s = result.summary()
-    t = Table(title=f"{int(s['flights'])} flights of {result.config.duration_s:g} s to "
-                    f"{tuple(round(x, 1) for x in result.config.target_ned_m)} (NED)")
+    c = result.config
+    where = (f"targets within {c.dispersion.target_radius_m:g} m at {-c.target_ned_m[2]:g} m" if
+             c.dispersion.target_radius_m > 0 else f"{tuple(round(x, 1) for x in c.target_ned_m)} (NED)")
+    t = Table(title=f"{int(s['flights'])} flights of {c.duration_s:g} s to {where}")
     t.add_column("figure")
     t.add_column("value", justify="right")
-    c = result.config
     tilt = "" if not math.isfinite(c.arrival_tilt_rad) else f", tilt < {math.degrees(c.arrival_tilt_rad):g}°"
     t.add_row(f"success rate (arrived within {c.arrival_radius_m:g} m{tilt}, still there at the end, no crash)",
               f"{100 * s['success_rate']:.1f} %")
@@ -343,7 +346,11 @@ def plot_spread(result: BatchResult, path, max_paths: int = 200):
         ax_xy.plot(result.pos_ned_m[:, i, 1], result.pos_ned_m[:, i, 0], lw=0.6, alpha=0.5,
                    color="tab:blue" if ok else "tab:red")
     tx, ty, tz = result.config.target_ned_m
-    ax_xy.plot([ty], [tx], "k*", ms=12, label="target")
+    if result.config.dispersion.target_radius_m > 0 and result.targets_ned_m is not None:
+        t = result.targets_ned_m[idx]
+        ax_xy.plot(t[:, 1], t[:, 0], "k.", ms=3, label="targets")
+    else:
+        ax_xy.plot([ty], [tx], "k*", ms=12, label="target")
     ax_xy.set_xlabel("y east (m)")
     ax_xy.set_ylabel("x north (m)")
     ax_xy.set_title("paths, top-down (red: not arrived or crashed)")
