@@ -312,12 +312,15 @@ class Commander:
     def _manual_step(self) -> ManualOutput:
         now = self.now_wall_s
         self.rc.settle(now, self.params["RC_SW_DEBOUNCE"])
-        if self.rc.active() and now - self.rc.last_wall_s > self.params["COM_RC_LOSS_T"]:
-            self.rc.release_all()
-            self.say("RC lost: every axis auto, holding", Severity.WARNING)
-            if self.mode in self._PILOT_MODES:
-                self._hold_here()
-                self._switch(FlightMode.AUTO_LOITER)
+        lost = self.rc.check_loss(now, self.params["COM_RC_LOSS_T"], int(self.params["COM_RC_IN_MODE"]))
+        if lost is not None:  # every channel released: the axes go back to the flight mode's preset
+            if self.mode in self._PILOT_MODES or any(m != AxisMode.AUTO for m in self.manual.modes):
+                self.say(f"{lost.label} lost: every axis auto, holding", Severity.WARNING)
+                if self.mode in self._PILOT_MODES:
+                    self._hold_here()
+                    self._switch(FlightMode.AUTO_LOITER)
+            else:  # the pilot flew nothing (e.g. a cockpit that switched to Hold and closed)
+                self.say(f"{lost.label} released" + (": holding" if self.mode == FlightMode.AUTO_LOITER else ""))
         before = self.manual.modes
         thrust_max = self.params["MDL_K"] * self.params["MDL_OMEGA_MAX"] ** 2 * self.n_rotors
         mo = self.manual.step(self.rc, self.mode, self.params, self._est_pos(), self._est_yaw(),
@@ -656,7 +659,15 @@ class Commander:
             rc_channels_us=tuple(self.rc.channels_us), prearm_ok=ok and not self.armed,
             origin=None if self.origin is None else HomePosition(self.origin.lat_deg, self.origin.lon_deg,
                                                                  self.origin.alt_m),
+            **self._setpoint_telemetry(),
         )
+
+    def _setpoint_telemetry(self) -> dict:
+        """The setpoint the law flies (POSITION_TARGET_LOCAL_NED), once a tick has made one."""
+        mo = self._manual_out
+        if mo is None:
+            return {}
+        return {"setpoint_pos_ned_m": tuple(float(v) for v in mo.pos_ned_m), "setpoint_yaw_rad": float(mo.yaw_rad)}
 
     def _landed_state(self) -> LandedState:
         if self.landed:
@@ -850,7 +861,9 @@ class Commander:
         return True
 
     def rc_override(self, override: RcOverride) -> None:
-        self.rc.update(override.channels_us, override.received_wall_s, self.params["RC_SW_DEBOUNCE"])
+        self.rc.update(override.channels_us, override.received_wall_s, self.params["RC_SW_DEBOUNCE"],
+                       override.source, int(self.params["COM_RC_IN_MODE"]), self.params["COM_RC_LOSS_T"],
+                       override.buttons)
 
     def mission_items(self) -> list[MissionItem]:
         return list(self._mission)

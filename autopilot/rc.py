@@ -19,16 +19,43 @@ sent, the flight mode's preset applies. A value outside 800-2200 µs is
 garbage and is ignored (the channel keeps its last good value); a switch
 must hold a new position for RC_SW_DEBOUNCE (wall-clock) before the axis
 changes mode, so a switch flickering every packet changes nothing.
+
+MANUAL_CONTROL (what QGroundControl sends from a joystick, and MAVSDK's
+manual_control plugin) is a second stick source, with PX4's scaling
+(mavlink_receiver): x = pitch (+ forward), y = roll (+ right), r = yaw
+(+ clockwise), each in [-1000, 1000], and z = thrust in [0, 1000] (PX4
+reads 0..1000 as throttle idle..full, 500 centred). The values are mapped
+onto the channels above (:func:`manual_control_channels`: 1500 µs + v/2;
+throttle 1000 µs + z), so both sources share one path, dead zone and
+debounce. The per-axis switches are aux1..aux4 (altitude, yaw, roll/y,
+pitch/x) when ``enabled_extensions`` bits 2..5 say they are valid: below
+-400 auto, -400..400 semi, above 400 manual (the same thresholds as 1300 /
+1700 µs); an aux whose bit is clear is released (the flight mode's preset).
+aux5, aux6 are kept on channels 9, 10 with no function. INT16_MAX on x, y,
+z or r marks that axis invalid (common.xml): it reads as centred. Buttons
+are kept and do nothing, as in PX4 (whose switches act only for an RC
+source; QGroundControl turns joystick buttons into commands itself).
+
+Which source flies is PX4's COM_RC_IN_MODE (ManualControlSelector): 0 RC
+only, 1 MAVLink only, 2 either (the first valid one, the other when it is
+lost), 3 the first source ever seen, until restart (PX4's default), 4
+none, 5 RC first with MAVLink as fallback, 6 MAVLink first with RC as
+fallback. "RC" here is RC_CHANNELS_OVERRIDE; each link's MANUAL_CONTROL is
+its own MAVLink source. A source is lost COM_RC_LOSS_T (wall clock) after
+its last message; then the next valid source takes over, or, with none,
+the pilot's axes return to auto (the commander's failsafe).
 """
 
 from __future__ import annotations
 
+import collections
 import enum
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.gcs.interface import FlightMode
+from autopilot.gcs.interface import FlightMode, StickSource
 from autopilot.params import ParamDef
 from mav6.quat import wrap_pi
 
@@ -58,6 +85,9 @@ RC_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("MAN_DEADZONE", 0.05, 0.0, 0.3, "", "Stick dead zone around centre, fraction of half travel"),
     ParamDef("RC_SW_DEBOUNCE", 0.2, 0.0, 2.0, "s", "A mode switch must hold a new position this long"),
 )
+
+# COM_RC_IN_MODE values (PX4's numbering; autopilot/gcs/px4_params.py declares the parameter)
+IN_RC, IN_MAVLINK, IN_EITHER, IN_KEEP_FIRST, IN_DISABLED, IN_RC_FIRST, IN_MAVLINK_FIRST = range(7)
 
 # The flight modes as presets of the per-axis modes (PROTOCOL.md "Flight modes").
 _PRESETS: dict[FlightMode, tuple[AxisMode, AxisMode, AxisMode, AxisMode]] = {
@@ -111,22 +141,76 @@ def switch_position(us: int) -> AxisMode | None:
 
 
 class RcInput:
-    """The last good value of every channel, the debounced switches, and the sticks."""
+    """Every stick source's last good channels, the chosen source (COM_RC_IN_MODE), the
+    debounced switches and the sticks. ``channels_us`` and ``last_wall_s`` are the chosen
+    source's (all 0 and -inf when none is chosen)."""
 
     def __init__(self) -> None:
         self.channels_us = [0] * 18  # 0 = released / never sent
-        self.last_wall_s = -float("inf")
+        self.last_wall_s = -math.inf
+        self.chosen: StickSource | None = None
+        self.buttons = 0  # MANUAL_CONTROL buttons of the chosen source (no function, as PX4)
+        self._src_channels: dict[StickSource, list[int]] = {}
+        self._src_last_wall_s: dict[StickSource, float] = {}
+        self._first: StickSource | None = None  # for COM_RC_IN_MODE 3
         self._switch: list[AxisMode | None] = [None] * N_AXES
         self._pending: list[tuple[AxisMode | None, float] | None] = [None] * N_AXES
 
-    def update(self, channels_us: tuple[int | None, ...], now_wall_s: float, debounce_s: float) -> None:
-        """Apply one override: None leaves a channel, 0 releases it, garbage is ignored."""
-        for i, v in enumerate(channels_us[: len(self.channels_us)]):
+    # --- source selection (PX4's ManualControlSelector) ------------------------------
+    def _last(self, source: StickSource) -> float:
+        return self._src_last_wall_s.get(source, -math.inf)
+
+    def _valid(self, source: StickSource, now_wall_s: float, timeout_s: float, in_mode: int) -> bool:
+        if not now_wall_s - self._last(source) <= timeout_s:
+            return False
+        if in_mode == IN_RC:
+            return not source.is_mavlink
+        if in_mode == IN_MAVLINK:
+            return source.is_mavlink
+        if in_mode == IN_EITHER:
+            return True
+        if in_mode == IN_KEEP_FIRST:
+            return self._first is None or source == self._first
+        if in_mode == IN_RC_FIRST:  # MAVLink only while RC is silent
+            return not source.is_mavlink or now_wall_s - self._last(StickSource.RC) > timeout_s
+        if in_mode == IN_MAVLINK_FIRST:
+            return source.is_mavlink or all(now_wall_s - self._last(s) > timeout_s
+                                            for s in StickSource if s.is_mavlink)
+        return False  # IN_DISABLED, or a value PX4 does not define
+
+    def _choose(self, source: StickSource | None) -> None:
+        self.chosen = source
+        if source is None:
+            self.channels_us = [0] * 18
+            self.last_wall_s = -math.inf
+        else:
+            self.channels_us = list(self._src_channels[source])
+            self.last_wall_s = self._last(source)
+            if self._first is None:
+                self._first = source
+
+    def update(self, channels_us: tuple[int | None, ...], now_wall_s: float, debounce_s: float,
+               source: StickSource = StickSource.RC, in_mode: int = IN_KEEP_FIRST,
+               timeout_s: float = math.inf, buttons: int = 0) -> None:
+        """Apply one sample of ``source``: None leaves a channel, 0 releases it, garbage is ignored.
+
+        As PX4: the chosen source is dropped first if it has timed out or no longer fits
+        ``in_mode``; the sample's source then becomes (or stays) the chosen one if it is
+        valid and no other valid source is chosen."""
+        ch = self._src_channels.setdefault(source, [0] * 18)
+        for i, v in enumerate(channels_us[: len(ch)]):
             if v is None:
                 continue
             if v == 0 or PULSE_MIN_US <= v <= PULSE_MAX_US:
-                self.channels_us[i] = int(v)
-        self.last_wall_s = now_wall_s
+                ch[i] = int(v)
+        self._src_last_wall_s[source] = now_wall_s
+        if self.chosen is not None and not self._valid(self.chosen, now_wall_s, timeout_s, in_mode):
+            self._choose(None)
+        if (self.chosen is None or self.chosen == source) and self._valid(source, now_wall_s, timeout_s, in_mode):
+            self._choose(source)
+            self.buttons = int(buttons)
+        if self.chosen != source:
+            return
         for axis in range(N_AXES):
             want = switch_position(self.channels_us[CH_SWITCH0 + axis])
             if want == self._switch[axis]:
@@ -143,9 +227,30 @@ class RcInput:
                 self._pending[axis] = None
 
     def release_all(self) -> None:
+        for ch in self._src_channels.values():
+            ch[:] = [0] * 18
         self.channels_us = [0] * 18
         self._switch = [None] * N_AXES
         self._pending = [None] * N_AXES
+
+    def check_loss(self, now_wall_s: float, timeout_s: float, in_mode: int) -> StickSource | None:
+        """Once a tick: when the chosen source has timed out (or no longer fits ``in_mode``),
+        hand over to the freshest other valid source (PX4's fallback), or choose none. Returns
+        the source lost with nothing to take over while it held a stick or switch (every
+        channel is then released: the failsafe's business), else None."""
+        lost = self.chosen
+        if lost is None or self._valid(lost, now_wall_s, timeout_s, in_mode):
+            return None
+        others = [s for s in self._src_channels if s != lost and self._valid(s, now_wall_s, timeout_s, in_mode)]
+        if others:
+            self._choose(max(others, key=self._last))
+            return None
+        was_active = self.active()
+        self._choose(None)
+        if not was_active:
+            return None
+        self.release_all()
+        return lost
 
     def active(self) -> bool:
         return any(self.channels_us[:8])
@@ -164,6 +269,71 @@ class RcInput:
             throttle=(min(max(thr_us, STICK_LOW_US), STICK_HIGH_US) - STICK_LOW_US) / (STICK_HIGH_US - STICK_LOW_US),
             throttle_centred=_deflection(thr_us, deadzone),
         )
+
+
+# --- MANUAL_CONTROL -----------------------------------------------------------------
+
+INT16_MAX = 0x7FFF  # MANUAL_CONTROL: "this axis is invalid"
+MC_AXIS_MAX = 1000  # x, y, r, aux in [-1000, 1000]; z in [-1000, 1000], read as 0..1000
+MC_AUX_SEMI, MC_AUX_MANUAL = -400, 400  # aux switch thresholds (= 1300 / 1700 µs)
+MC_RATE_MAX_HZ = 200  # more MANUAL_CONTROL than this from one link within a second is a flood
+MC_RATE_WINDOW_S = 1.0
+
+
+def manual_control_channels(x: int, y: int, z: int, r: int, enabled_extensions: int,
+                            aux: tuple[int, ...]) -> tuple[int | None, ...]:
+    """MANUAL_CONTROL (already checked: :meth:`ManualControlGate.check`) as the 18 channels.
+
+    Sticks: 1500 µs + v/2 (x → channel 2, y → 1, r → 4); throttle 1000 µs + z (z < 0 is
+    idle). aux1..aux6 with their ``enabled_extensions`` bit (2..7) → channels 5..10 at
+    1500 µs + aux/2, a clear bit → 0 (released). Channels 11-18 stay unchanged (None)."""
+    def stick(v: int) -> int:
+        return STICK_CENTRE_US if v == INT16_MAX else STICK_CENTRE_US + int(round(v / 2))
+
+    thr = STICK_CENTRE_US if z == INT16_MAX else STICK_LOW_US + min(max(int(z), 0), MC_AXIS_MAX)
+    switches = [STICK_CENTRE_US + int(round(a / 2)) if enabled_extensions & (1 << (2 + i)) else 0
+                for i, a in enumerate(aux[:6])]
+    return (stick(y), stick(x), thr, stick(r), *switches, *([None] * 8))
+
+
+class ManualControlGate:
+    """The checks a MANUAL_CONTROL passes before it reaches the sticks (one per link).
+
+    Ignored, each counted under its reason: ``system`` (for another system id;
+    0 = broadcast is taken, as PX4), ``range`` (x, y, r outside ±1000 and not
+    INT16_MAX, z outside ±1000, an enabled aux outside ±1000), ``rate`` (more
+    than MC_RATE_MAX_HZ messages from this link within the last second, wall
+    clock: a flood is not a pilot). Ignored messages change nothing, not even
+    the loss timer. Pure: the link passes the wall-clock time.
+    """
+
+    def __init__(self) -> None:
+        self.rejected: collections.Counter[str] = collections.Counter()
+        self._arrivals: collections.deque[float] = collections.deque()
+
+    def check(self, target: int, own_sysid: int, x: int, y: int, z: int, r: int, enabled_extensions: int,
+              aux: tuple[int, ...], now_wall_s: float) -> str | None:
+        """None when the message may be used, else the reason it is ignored (counted)."""
+        arr = self._arrivals
+        arr.append(now_wall_s)
+        while arr and arr[0] <= now_wall_s - MC_RATE_WINDOW_S:
+            arr.popleft()
+        reason = None
+        if target not in (0, own_sysid):
+            reason = "system"
+        elif len(arr) > MC_RATE_MAX_HZ * MC_RATE_WINDOW_S:
+            reason = "rate"
+        elif any(abs(v) > MC_AXIS_MAX and v != INT16_MAX for v in (x, y, z, r)) or any(
+                abs(a) > MC_AXIS_MAX for i, a in enumerate(aux[:6]) if enabled_extensions & (1 << (2 + i))):
+            reason = "range"
+        if reason is not None:
+            self.rejected[reason] += 1
+        return reason
+
+    def summary(self) -> str:
+        """'12 out of range, 3 for another system, 900 too fast' (the non-zero counts)."""
+        names = (("range", "out of range"), ("system", "for another system"), ("rate", "too fast"))
+        return ", ".join(f"{self.rejected[k]} {text}" for k, text in names if self.rejected[k])
 
 
 def manual_thrust_n(throttle: float, hover_n: float, max_n: float) -> float:

@@ -32,6 +32,25 @@ from autopilot.params import ParamRegistry
 RC_CHANNEL_COUNT = 18  # RC_CHANNELS_OVERRIDE / RC_CHANNELS carry 18 channels
 
 
+class StickSource(enum.IntEnum):
+    """Where pilot input comes from (PX4's manual_control_input data_source, for COM_RC_IN_MODE).
+
+    PX4 counts RC_CHANNELS_OVERRIDE as the RC input and MANUAL_CONTROL as the
+    MAVLink input of the link it arrived on (SOURCE_MAVLINK_0 + link instance)."""
+
+    RC = 0  # RC_CHANNELS_OVERRIDE, on any link
+    MAVLINK_0 = 1  # MANUAL_CONTROL on the ground-station link (QGroundControl's joystick)
+    MAVLINK_1 = 2  # MANUAL_CONTROL on the API link (MAVSDK's manual_control)
+
+    @property
+    def is_mavlink(self) -> bool:
+        return self != StickSource.RC
+
+    @property
+    def label(self) -> str:
+        return "RC" if self == StickSource.RC else "Manual control"
+
+
 class FlightMode(enum.Enum):
     """The flight modes, named after PX4's (``px4_modes`` maps them to the wire)."""
 
@@ -203,9 +222,12 @@ class Telemetry:
     mission_finished: bool = False  # the last item is done (MISSION_CURRENT says COMPLETE)
     sensors: SensorHealth = field(default_factory=SensorHealth)
     throttle_pct: float = 0.0  # collective thrust, 0..100
-    rc_channels_us: tuple[int, ...] = (0,) * RC_CHANNEL_COUNT  # 18 values, 0 = none
+    rc_channels_us: tuple[int, ...] = (0,) * RC_CHANNEL_COUNT  # 18 values, 0 = none (the chosen stick source's)
     prearm_ok: bool = False  # arming would be accepted now
     origin: HomePosition | None = None  # the local NED frame's origin (GPS_GLOBAL_ORIGIN); None until set
+    # what the law is flying to this tick (after the pilot's semi axes moved it); NaN until known
+    setpoint_pos_ned_m: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    setpoint_yaw_rad: float = math.nan
 
 
 # --- what crosses from the link to the vehicle ---------------------------------
@@ -254,15 +276,20 @@ class OffboardSetpoint:
 
 @dataclass(frozen=True)
 class RcOverride:
-    """RC_CHANNELS_OVERRIDE decoded (PROTOCOL.md "RC").
+    """Pilot input decoded into RC channels (PROTOCOL.md "RC"): RC_CHANNELS_OVERRIDE, or a
+    checked MANUAL_CONTROL mapped onto the same channels (``autopilot.rc.manual_control_channels``).
 
     ``channels_us`` has 18 entries: None = leave that channel unchanged,
     0 = released (back to the flight mode), else a pulse width in µs.
     ``received_wall_s`` is when it arrived (wall clock), for the RC timeout.
+    ``source`` says which input it is, for COM_RC_IN_MODE; ``buttons`` is
+    MANUAL_CONTROL's button bitmask (kept, as PX4 keeps it; no button acts).
     """
 
     channels_us: tuple[int | None, ...]
     received_wall_s: float
+    source: StickSource = StickSource.RC
+    buttons: int = 0
 
 
 @dataclass(frozen=True)

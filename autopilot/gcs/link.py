@@ -35,6 +35,7 @@ from autopilot.gcs.interface import (
     RcOverride,
     Severity,
     StatusTextEvent,
+    StickSource,
     Telemetry,
     VehicleEvent,
     VehicleInterface,
@@ -44,6 +45,7 @@ from autopilot.gcs.params_protocol import ParamServer
 from autopilot.gcs.px4_modes import decode_custom_mode, decode_set_mode
 from autopilot.gcs.streams import MessageBuilder, StreamSchedule
 from autopilot.gcs.transport import Address, LinkError, UdpMavlink, parse_udp_address
+from autopilot.rc import ManualControlGate, manual_control_channels
 from mav6.geo import GeoOrigin, lla_to_ned
 from mav6.ports import Ports
 
@@ -53,6 +55,7 @@ UINT16_MAX = 0xFFFF
 STATUSTEXT_LEN = 50
 _OFFBOARD_WARN_INTERVAL_S = 5.0
 _REFUSED_WARN_INTERVAL_S = 5.0
+_MANUAL_REJECT_WARN_INTERVAL_S = 5.0  # "MANUAL_CONTROL ignored: …" at most this often
 
 # With a signing key (README "Signing"), these need a good signature: everything that can change
 # the vehicle. Read-only PARAM_REQUEST_LIST/READ and HEARTBEAT are taken unsigned (a keyless client
@@ -61,7 +64,7 @@ _REFUSED_WARN_INTERVAL_S = 5.0
 _UNSIGNED_OK = frozenset({M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST,
                           M.MAVLINK_MSG_ID_PARAM_REQUEST_READ})
 _SIGNED_ONLY_EXTRA = frozenset({  # not handled today; refused unsigned all the same
-    M.MAVLINK_MSG_ID_SETUP_SIGNING, M.MAVLINK_MSG_ID_MANUAL_CONTROL, M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET,
+    M.MAVLINK_MSG_ID_SETUP_SIGNING, M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET,
     M.MAVLINK_MSG_ID_MISSION_REQUEST_PARTIAL_LIST, M.MAVLINK_MSG_ID_MISSION_WRITE_PARTIAL_LIST,
     M.MAVLINK_MSG_ID_PARAM_EXT_SET, M.MAVLINK_MSG_ID_SET_HOME_POSITION, M.MAVLINK_MSG_ID_SET_GPS_GLOBAL_ORIGIN,
 })
@@ -119,8 +122,16 @@ class GcsLink:
         name: str = "gcs",
         signing_key: bytes | None = None,
         signing_link_id: int = 0,
+        mavlink_instance: int | None = None,
     ) -> None:
         self.name = name
+        # this link's MANUAL_CONTROL is PX4's SOURCE_MAVLINK_<instance> (COM_RC_IN_MODE tells them apart);
+        # by default the API link is instance 1, any other instance 0
+        if mavlink_instance is None:
+            mavlink_instance = 1 if name == "api" else 0
+        self.stick_source = StickSource(StickSource.MAVLINK_0 + min(max(mavlink_instance, 0), 1))
+        self.manual_gate = ManualControlGate()
+        self._last_manual_warn_wall_s = -math.inf
         self.vehicle = vehicle
         self.sysid = sysid
         self.compid = compid
@@ -168,6 +179,7 @@ class GcsLink:
             M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: self._targeted(self._on_position_target_local),
             M.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT: self._targeted(self._on_position_target_global),
             M.MAVLINK_MSG_ID_RC_CHANNELS_OVERRIDE: self._on_rc_override,
+            M.MAVLINK_MSG_ID_MANUAL_CONTROL: self._on_manual_control,
         }
         self._signed_only = (frozenset(self._dispatch) - _UNSIGNED_OK) | _SIGNED_ONLY_EXTRA
 
@@ -352,6 +364,24 @@ class GcsLink:
         if msg.target_system != self.sysid:
             return  # overrides only for this system id (PROTOCOL.md "RC")
         self.vehicle.rc_override(RcOverride(decode_rc_override(msg), self._now_wall_s))
+
+    def _on_manual_control(self, msg: mavlink.MAVLink_message, sender: Address) -> None:
+        """MANUAL_CONTROL as a stick source (autopilot.rc): checked, mapped onto the RC channels.
+        An ignored one is counted by reason and summed up in a STATUSTEXT at most every 5 s."""
+        ext = int(getattr(msg, "enabled_extensions", 0) or 0)
+        aux = tuple(int(getattr(msg, f"aux{i}", 0) or 0) for i in range(1, 7))
+        x, y, z, r = int(msg.x), int(msg.y), int(msg.z), int(msg.r)
+        if self.manual_gate.check(msg.target, self.sysid, x, y, z, r, ext, aux, self._now_wall_s) is not None:
+            self._warn_manual_rejected()
+            return
+        self.vehicle.rc_override(RcOverride(manual_control_channels(x, y, z, r, ext, aux), self._now_wall_s,
+                                            self.stick_source, int(msg.buttons)))
+
+    def _warn_manual_rejected(self) -> None:
+        if self._now_wall_s - self._last_manual_warn_wall_s < _MANUAL_REJECT_WARN_INTERVAL_S:
+            return
+        self._last_manual_warn_wall_s = self._now_wall_s
+        self.statustext(Severity.WARNING, f"MANUAL_CONTROL ignored: {self.manual_gate.summary()}")
 
     # --- send -------------------------------------------------------------------
     def _send_mission_current(self, tel: Telemetry) -> None:

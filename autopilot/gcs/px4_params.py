@@ -60,15 +60,18 @@ GCS_PX4_PARAMS: tuple[ParamDef, ...] = (
     _i("CAL_MAG2_ID", 0, 0, 0, "", "Third magnetometer: none"),
     _i("SENS_BOARD_ROT", 0, 0, 0, "", "Autopilot orientation in the frame: 0 = none (fixed)"),
     # --- RC -------------------------------------------------------------------
-    _i("COM_RC_IN_MODE", 1, 1, 1, "",
-       "RC input source: 1 = the ground-station link (RC_CHANNELS_OVERRIDE); there is no receiver"),
+    # PX4's numbering and default (autopilot/rc.py): "RC" is RC_CHANNELS_OVERRIDE (there is no receiver),
+    # "MAVLink" is MANUAL_CONTROL. QGC asks for no radio calibration: RC_MAP_* below are all set.
+    _i("COM_RC_IN_MODE", 3, 0, 6, "",
+       "Stick source: 0 RC only, 1 MAVLink (MANUAL_CONTROL) only, 2 either with fallback, 3 the first "
+       "one kept, 4 none, 5 RC first, MAVLink fallback, 6 MAVLink first, RC fallback"),
     _i("RC_MAP_ROLL", 1, 1, 1, "", "RC channel of the roll stick (PROTOCOL.md RC table)"),
     _i("RC_MAP_PITCH", 2, 2, 2, "", "RC channel of the pitch stick"),
     _i("RC_MAP_THROTTLE", 3, 3, 3, "", "RC channel of the throttle stick"),
     _i("RC_MAP_YAW", 4, 4, 4, "", "RC channel of the yaw stick"),
     _i("RC_MAP_FLTMODE", 0, 0, 0, "", "No flight-mode switch channel: channels 5-8 are axis-mode switches"),
     _f("COM_RC_LOSS_T", 0.5, 0.0, 35.0, "s",
-       "RC override loss timeout (wall clock): semi/manual axes return to auto and hold"),
+       "Stick input (RC override, MANUAL_CONTROL) loss timeout, wall clock: pilot axes return to auto, hold"),
     _i("NAV_RCL_ACT", 1, 1, 1, "",
        "Action on RC loss: 1 = hold (semi/manual axes return to auto and hold position)"),
     # --- data link / offboard -------------------------------------------------

@@ -38,6 +38,7 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     M.MAVLINK_MSG_ID_RC_CHANNELS: 5.0,
     M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: 5.0,
     M.MAVLINK_MSG_ID_NAMED_VALUE_INT: 2.0,  # PHASE and AXMODE
+    M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 4.0,  # the law's setpoint (PX4 streams it too); the cockpit shows it
 }
 
 PHASE_NAME = b"PHASE"
@@ -148,6 +149,7 @@ class MessageBuilder:
             M.MAVLINK_MSG_ID_RC_CHANNELS: lambda t: [self.rc_channels(t)],
             M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: lambda t: [self.servo_output_raw(t)],
             M.MAVLINK_MSG_ID_NAMED_VALUE_INT: lambda t: [self.phase(t), self.axmode(t)],
+            M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: self.position_target_local_ned,
             M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: lambda t: [self.autopilot_version()],
             M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: self.gps_global_origin,
         }
@@ -233,6 +235,15 @@ class MessageBuilder:
         x, y, z = t.pos_ned_m
         vx, vy, vz = t.vel_ned_m_s
         return self.mav.local_position_ned_encode(t.time_boot_ms, x, y, z, vx, vy, vz)
+
+    def position_target_local_ned(self, t: Telemetry) -> list[mavlink.MAVLink_message]:
+        """The position and yaw the law is flying to (nothing until the first tick made one)."""
+        if not all(math.isfinite(v) for v in (*t.setpoint_pos_ned_m, t.setpoint_yaw_rad)):
+            return []
+        x, y, z = t.setpoint_pos_ned_m
+        mask = 0b0000_1101_1111_1000  # position and yaw used; velocity, acceleration, yaw rate ignored
+        return [self.mav.position_target_local_ned_encode(t.time_boot_ms, M.MAV_FRAME_LOCAL_NED, mask, x, y, z,
+                                                          0, 0, 0, 0, 0, 0, t.setpoint_yaw_rad, 0)]
 
     def global_position_int(self, t: Telemetry) -> mavlink.MAVLink_message:
         vx, vy, vz = t.vel_ned_m_s

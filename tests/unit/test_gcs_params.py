@@ -46,7 +46,8 @@ def test_px4_params_declared_and_honest():
         assert name in reg, name
     assert reg["SYS_AUTOSTART"] != 0  # QGC: airframe set up
     assert all(reg[n] != 0 for n in ("CAL_GYRO0_ID", "CAL_ACC0_ID", "CAL_MAG0_ID"))  # QGC: sensors ready
-    assert reg["COM_RC_IN_MODE"] == 1  # no receiver: QGC does not ask for a radio calibration
+    assert reg["COM_RC_IN_MODE"] == 3  # PX4's default: the first stick source (RC override or MANUAL_CONTROL) kept
+    assert all(reg[n] != 0 for n in ("RC_MAP_ROLL", "RC_MAP_PITCH", "RC_MAP_YAW", "RC_MAP_THROTTLE"))  # QGC: set up
     assert reg["MAV_TYPE"] == M.MAV_TYPE_HEXAROTOR
     assert reg["SYS_FAILURE_EN"] == 0  # failure injection off unless asked for
     # the distance/height fence is honoured (autopilot.failsafe) but off until a limit is set;
