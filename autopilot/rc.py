@@ -27,7 +27,7 @@ manual_control plugin) is a second stick source, with PX4's scaling
 reads 0..1000 as throttle idle..full, 500 centred). The values are mapped
 onto the channels above (:func:`manual_control_channels`: 1500 µs + v/2;
 throttle 1000 µs + z), so both sources share one path, dead zone and
-debounce. The per-axis switches are aux1..aux4 (altitude, yaw, roll/y,
+debounce, and RC_CHANNELS shows what the vehicle follows. The per-axis switches are aux1..aux4 (altitude, yaw, roll/y,
 pitch/x) when ``enabled_extensions`` bits 2..5 say they are valid: below
 -400 auto, -400..400 semi, above 400 manual (the same thresholds as 1300 /
 1700 µs); an aux whose bit is clear is released (the flight mode's preset).
@@ -285,14 +285,18 @@ def manual_control_channels(x: int, y: int, z: int, r: int, enabled_extensions: 
     """MANUAL_CONTROL (already checked: :meth:`ManualControlGate.check`) as the 18 channels.
 
     Sticks: 1500 µs + v/2 (x → channel 2, y → 1, r → 4); throttle 1000 µs + z (z < 0 is
-    idle). aux1..aux6 with their ``enabled_extensions`` bit (2..7) → channels 5..10 at
-    1500 µs + aux/2, a clear bit → 0 (released). Channels 11-18 stay unchanged (None)."""
+    idle). aux1..aux4 with their ``enabled_extensions`` bit (2..5) → channels 5..8 at the
+    switch's position (1000 auto, 1500 semi, 2000 manual), aux5, aux6 → channels 9, 10 at
+    1500 µs + aux/2; a clear bit → 0 (released). Channels 11-18 stay unchanged (None)."""
     def stick(v: int) -> int:
         return STICK_CENTRE_US if v == INT16_MAX else STICK_CENTRE_US + int(round(v / 2))
 
+    def switch(a: int) -> int:  # the switch position itself, so rounding cannot move a threshold
+        return STICK_LOW_US if a < MC_AUX_SEMI else STICK_HIGH_US if a > MC_AUX_MANUAL else STICK_CENTRE_US
+
     thr = STICK_CENTRE_US if z == INT16_MAX else STICK_LOW_US + min(max(int(z), 0), MC_AXIS_MAX)
-    switches = [STICK_CENTRE_US + int(round(a / 2)) if enabled_extensions & (1 << (2 + i)) else 0
-                for i, a in enumerate(aux[:6])]
+    switches = [(switch(a) if i < N_AXES else STICK_CENTRE_US + int(round(a / 2)))
+                if enabled_extensions & (1 << (2 + i)) else 0 for i, a in enumerate(aux[:6])]
     return (stick(y), stick(x), thr, stick(r), *switches, *([None] * 8))
 
 
