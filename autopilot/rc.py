@@ -334,10 +334,10 @@ class ManualControlGate:
             self.rejected[reason] += 1
         return reason
 
-    def summary(self) -> str:
-        """'12 out of range, 3 for another system, 900 too fast' (the non-zero counts)."""
+    def summary(self) -> list[str]:
+        """['12 out of range', '3 for another system', '900 too fast']: the non-zero counts so far."""
         names = (("range", "out of range"), ("system", "for another system"), ("rate", "too fast"))
-        return ", ".join(f"{self.rejected[k]} {text}" for k, text in names if self.rejected[k])
+        return [f"{self.rejected[k]} {text}" for k, text in names if self.rejected[k]]
 
 
 def manual_thrust_n(throttle: float, hover_n: float, max_n: float) -> float:

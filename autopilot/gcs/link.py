@@ -55,7 +55,10 @@ UINT16_MAX = 0xFFFF
 STATUSTEXT_LEN = 50
 _OFFBOARD_WARN_INTERVAL_S = 5.0
 _REFUSED_WARN_INTERVAL_S = 5.0
-_MANUAL_REJECT_WARN_INTERVAL_S = 5.0  # "MANUAL_CONTROL ignored: …" at most this often
+# "MANUAL_CONTROL ignored: <counts>": once a burst of bad input has had this long to arrive (so one
+# line sums it up), and then at most every _MANUAL_REJECT_WARN_INTERVAL_S while it goes on
+_MANUAL_REJECT_GATHER_S = 1.0
+_MANUAL_REJECT_WARN_INTERVAL_S = 5.0
 
 # With a signing key (README "Signing"), these need a good signature: everything that can change
 # the vehicle. Read-only PARAM_REQUEST_LIST/READ and HEARTBEAT are taken unsigned (a keyless client
@@ -132,6 +135,7 @@ class GcsLink:
         self.stick_source = StickSource(StickSource.MAVLINK_0 + min(max(mavlink_instance, 0), 1))
         self.manual_gate = ManualControlGate()
         self._last_manual_warn_wall_s = -math.inf
+        self._manual_warn_due_wall_s: float | None = None
         self.vehicle = vehicle
         self.sysid = sysid
         self.compid = compid
@@ -367,7 +371,7 @@ class GcsLink:
 
     def _on_manual_control(self, msg: mavlink.MAVLink_message, sender: Address) -> None:
         """MANUAL_CONTROL as a stick source (autopilot.rc): checked, mapped onto the RC channels.
-        An ignored one is counted by reason and summed up in a STATUSTEXT at most every 5 s."""
+        An ignored one is counted by reason and summed up in a STATUSTEXT (``_warn_manual_rejected``)."""
         ext = int(getattr(msg, "enabled_extensions", 0) or 0)
         aux = tuple(int(getattr(msg, f"aux{i}", 0) or 0) for i in range(1, 7))
         x, y, z, r = int(msg.x), int(msg.y), int(msg.z), int(msg.r)
@@ -378,10 +382,18 @@ class GcsLink:
                                             self.stick_source, int(msg.buttons)))
 
     def _warn_manual_rejected(self) -> None:
-        if self._now_wall_s - self._last_manual_warn_wall_s < _MANUAL_REJECT_WARN_INTERVAL_S:
+        if self._manual_warn_due_wall_s is None:
+            self._manual_warn_due_wall_s = max(self._now_wall_s + _MANUAL_REJECT_GATHER_S,
+                                               self._last_manual_warn_wall_s + _MANUAL_REJECT_WARN_INTERVAL_S)
+
+    def _send_manual_rejected(self) -> None:
+        due = self._manual_warn_due_wall_s
+        if due is None or self._now_wall_s < due:
             return
+        self._manual_warn_due_wall_s = None
         self._last_manual_warn_wall_s = self._now_wall_s
-        self.statustext(Severity.WARNING, f"MANUAL_CONTROL ignored: {self.manual_gate.summary()}")
+        for count in self.manual_gate.summary():  # one line a reason, each within one STATUSTEXT
+            self.statustext(Severity.WARNING, f"MANUAL_CONTROL ignored: {count}")
 
     # --- send -------------------------------------------------------------------
     def _send_mission_current(self, tel: Telemetry) -> None:
@@ -440,6 +452,7 @@ class GcsLink:
                 self._send(m)
         self.params.tick(now_wall_s)
         self.missions.tick(now_wall_s)
+        self._send_manual_rejected()
 
 
 class GcsLinkSet:

@@ -129,7 +129,7 @@ def test_gate_ignores_bad_input_with_a_counted_reason():
     assert gate_check(g, 0.07, ext=1 << 3, aux=(0, 5000, 0, 0, 0, 0)) == "range"
     assert gate_check(g, 0.08, ext=0, aux=(0, 5000, 0, 0, 0, 0)) is None  # aux2 not enabled: not looked at
     assert dict(g.rejected) == {"system": 1, "range": 4}
-    assert g.summary() == "4 out of range, 1 for another system"
+    assert g.summary() == ["4 out of range", "1 for another system"]
 
 
 def test_gate_drops_a_flood_and_takes_a_steady_stream_again():
