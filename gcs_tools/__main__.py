@@ -180,6 +180,30 @@ def build_parser() -> argparse.ArgumentParser:
     de.add_argument("-i", "--instance", type=int, default=None, metavar="N",
                     help="instance to use (default: the first free one from 0)")
     de.add_argument("--seed", type=int, default=0, help="simulator seed (default 0)")
+    pi = sub.add_parser("pilot", help="fly it yourself: a terminal cockpit (keys or a gamepad, per-axis "
+                                      "auto/semi/manual)",
+                        formatter_class=argparse.RawDescriptionHelpFormatter,
+                        description="A terminal cockpit (Textual). Keys fly spring-centred sticks (a released "
+                                    "key is back at centre within 1 s), flip each axis between auto, semi and "
+                                    "manual, and arm, take off, land, return or hold. The panel shows per axis "
+                                    "its mode, setpoint and estimate, the Table I phase, flight mode, armed "
+                                    "state, battery and the vehicle's messages. Sticks go out at a steady "
+                                    "rate whatever the screen does. Quitting (q) releases everything and "
+                                    "leaves the vehicle holding.",
+                        epilog="Keys: " + "arrows roll/pitch, w/s throttle, a/d yaw (shift: full stick); "
+                               "1-4 cycle the switch of alt, yaw, roll/y, pitch/x (auto, semi, manual), 0 "
+                               "releases them (the flight mode decides); t take off, g arm, k disarm, l land, "
+                               "r return, h hold, p position mode; q quit.")
+    pi.add_argument("--send", choices=("manual", "rc"), default="manual",
+                    help="MANUAL_CONTROL (default, what QGroundControl's joystick sends) or RC_CHANNELS_OVERRIDE")
+    pi.add_argument("--rate", type=float, default=25.0, metavar="HZ", help="stick rate, wall clock (default 25)")
+    pi.add_argument("--gamepad", action="store_true",
+                    help="add a gamepad's sticks to the keys' (needs the gamepad extra: pygame)")
+    pi.add_argument("--gamepad-axes", default="3,-4,-1,0", metavar="R,P,T,Y",
+                    help="the pad's axis numbers for roll, pitch, throttle, yaw; '-' inverts (default 3,-4,-1,0: "
+                         "Mode 2 on an Xbox-style pad under Linux)")
+    _connection(pi)
+
     ma = sub.add_parser("manual", help="a scripted stick session (RC_CHANNELS_OVERRIDE), recording what the "
                                        "vehicle did",
                         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -290,6 +314,10 @@ def dispatch(args) -> int:
         from gcs_tools.demo import cmd_demo
 
         return cmd_demo(args)
+    if args.command == "pilot":
+        from gcs_tools.pilot import cmd_pilot
+
+        return cmd_pilot(args)
     if args.command == "manual":
         from gcs_tools.manual import cmd_manual
 
