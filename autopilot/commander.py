@@ -184,7 +184,8 @@ class Commander:
 
     # --- helpers -------------------------------------------------------------
     def say(self, text: str, severity: Severity = Severity.INFO) -> None:
-        self._events.append(StatusTextEvent(severity, text[:50]))
+        # whole: the link splits a text over 50 bytes into chunks (id, chunk_seq) that clients join
+        self._events.append(StatusTextEvent(severity, text))
 
     def _est_pos(self) -> np.ndarray:
         return self.est.pos_ned_m[0].copy() if self.est is not None else np.zeros(3)

@@ -33,7 +33,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from gcs_tools.connect import M, StatusText, ToolError, Vehicle
+from gcs_tools.connect import LANDED_STATE_NAMES, M, ToolError, Vehicle
 
 AXES = ("alt", "yaw", "roll/y", "pitch/x")  # AXMODE's order (2 bits an axis)
 MODE_NAMES = ("auto", "semi", "manual", "?")
@@ -167,9 +167,9 @@ class CockpitLink(threading.Thread):
         self._texts: collections.deque[str] = collections.deque(maxlen=200)
         self.final_texts: list[str] = []  # what the vehicle said while the cockpit closed
         self._snap = Snapshot()
+        self._chunks: dict[int, list[str]] = {}  # STATUSTEXT id → the chunks so far (a text over 50 bytes)
         self._sent = 0
         self._last_sent = StickState()
-        vehicle.on_statustext = self._on_statustext
 
     # --- called from the screen's thread ------------------------------------------
     def press(self, key: str) -> bool:
@@ -209,12 +209,22 @@ class CockpitLink(threading.Thread):
         return StickState(*(self.sticks[n].value(now) for n in ("roll", "pitch", "throttle", "yaw")),
                           switches=list(self.switches))
 
-    def _on_statustext(self, st: StatusText) -> None:
-        line = f"{self.vehicle.time_s:7.1f} s  {st.text}"
+    def _on_statustext(self, m) -> None:
+        """One STATUSTEXT, or a chunk of one: chunks of the same id are joined, the last one is
+        shorter than 50 bytes (common.xml)."""
+        text = m.text if isinstance(m.text, str) else m.text.decode(errors="replace")
+        text = text.rstrip("\x00")
+        msg_id = int(getattr(m, "id", 0) or 0)
+        if msg_id:
+            parts = self._chunks.setdefault(msg_id, [])
+            parts.append(text)
+            if len(text.encode()) >= 50 and len(parts) < 20:
+                return
+            text = "".join(self._chunks.pop(msg_id))
         with self._lock:
-            self._texts.append(line)
+            self._texts.append(f"{self.vehicle.time_s:7.1f} s  {text}")
         if self._stop.is_set():
-            self.final_texts.append(st.text)
+            self.final_texts.append(text)
 
     def service(self) -> None:
         """Send the sticks when due (also called while a command waits for its answer)."""
@@ -247,7 +257,8 @@ class CockpitLink(threading.Thread):
         with self._lock:
             sn = self._snap
             sn.connected = True
-            sn.time_s, sn.mode, sn.armed, sn.landed = self.vehicle.time_s, st.mode, st.armed, st.landed_state
+            sn.time_s, sn.mode, sn.armed = self.vehicle.time_s, st.mode, st.armed
+            sn.landed = LANDED_STATE_NAMES.get(st.landed_state, "?")
             p = last.get("LOCAL_POSITION_NED")
             if p is not None:
                 sn.pos_ned_m = (p.x, p.y, p.z)
@@ -263,7 +274,9 @@ class CockpitLink(threading.Thread):
                 sn.battery_v = None if b.voltage_battery == UINT16_MAX else b.voltage_battery / 1000.0
 
     def _on_message(self, m) -> None:
-        if m.get_type() == "NAMED_VALUE_INT":
+        if m.get_type() == "STATUSTEXT":
+            self._on_statustext(m)
+        elif m.get_type() == "NAMED_VALUE_INT":
             name = m.name if isinstance(m.name, str) else m.name.decode(errors="replace")
             with self._lock:
                 if name.rstrip("\x00") == "AXMODE":
@@ -360,13 +373,14 @@ class Gamepad:
             import os
 
             os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
-            os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+            os.environ.setdefault("SDL_VIDEODRIVER", "dummy")  # no window: events only (joystick)
+            os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
             import pygame
         except ImportError:
             raise ToolError("--gamepad needs pygame: pip install 'mav6-sitl[gamepad]'") from None
         self.map = parse_axes(axes)
         self._pygame = pygame
-        pygame.init()
+        pygame.display.init()  # the event queue (event.pump) lives in the video subsystem
         pygame.joystick.init()
         if pygame.joystick.get_count() <= index:
             raise ToolError(f"no gamepad {index} found (pygame sees {pygame.joystick.get_count()})")

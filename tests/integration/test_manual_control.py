@@ -135,7 +135,7 @@ def test_manual_control_aux_switches_fly_one_axis_manual_one_semi_two_auto_and_l
     piloted = window(rec, t["roll right"], t["bad input"] + 3.0)
     assert np.all(ax[piloted] == AXMODE_WANTED), np.unique(ax[piloted])
     assert any(v == AXMODE_WANTED for _, v in axmodes), axmodes
-    # (the commander cuts a STATUSTEXT at 50 characters: "... pitch/x au")
+    # (over 50 bytes, so in two STATUSTEXT chunks; pymavlink shows them apart)
     assert any(s.startswith("Axes alt auto, yaw manual, roll/y semi, pitch/x") for _, s in texts), texts
 
     # semi roll/y: 2 s of full right stick moved the vehicle east by ~MAN_SEMI_VXY x 2 s, then it holds

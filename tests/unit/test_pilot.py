@@ -1,0 +1,95 @@
+"""The cockpit's pure parts (gcs_tools.pilot): spring-centred sticks, the messages it sends,
+and the gamepad options. No network, no screen."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import pytest  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from autopilot.gcs.interface import FlightMode  # noqa: E402
+from autopilot.rc import AxisMode, RcInput, manual_control_channels  # noqa: E402
+from gcs_tools.connect import ToolError  # noqa: E402
+from gcs_tools.pilot import (  # noqa: E402
+    KEY_HOLD_S,
+    STICK_RETURN_S,
+    SpringStick,
+    StickState,
+    encode_manual_control,
+    encode_rc_override,
+    parse_axes,
+)
+from tests.support import ROOT  # noqa: E402
+
+MAV = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+
+
+def test_a_stick_holds_while_the_key_repeats_and_springs_back_within_a_second():
+    s = SpringStick()
+    s.press(0.5, 10.0)
+    assert s.value(10.0 + KEY_HOLD_S) == 0.5  # held through the terminal's first auto-repeat delay
+    s.press(0.5, 10.5)  # a repeat
+    assert s.value(10.5 + KEY_HOLD_S + STICK_RETURN_S / 2) == pytest.approx(0.25)  # half way back
+    assert s.value(10.5 + KEY_HOLD_S + STICK_RETURN_S) == 0.0
+    assert KEY_HOLD_S + STICK_RETURN_S <= 1.0  # the stated return time
+    s.press(7.0, 20.0)
+    assert s.value(20.0) == 1.0  # never beyond full deflection
+
+
+def roundtrip(msg):
+    return MAV.decode(bytearray(msg.pack(MAV)))
+
+
+def test_manual_control_as_the_autopilot_reads_it():
+    st = StickState(roll=0.5, pitch=-1.0, throttle=0.2, yaw=0.25, switches=["manual", None, "semi", "auto"])
+    m = roundtrip(encode_manual_control(MAV, 1, st))
+    assert (m.target, m.x, m.y, m.z, m.r) == (1, -1000, 500, 600, 250)
+    assert m.enabled_extensions == 0b0011_0100  # aux1, aux3, aux4 set; aux2 (yaw) released
+    rc = RcInput()
+    rc.update(manual_control_channels(m.x, m.y, m.z, m.r, m.enabled_extensions,
+                                      (m.aux1, m.aux2, m.aux3, m.aux4, m.aux5, m.aux6)), 0.0, 0.0)
+    assert rc.axis_modes(FlightMode.AUTO_LOITER) == (AxisMode.MANUAL, AxisMode.AUTO, AxisMode.SEMI, AxisMode.AUTO)
+    s = rc.sticks(0.0)
+    assert (s.roll, s.pitch, s.yaw, s.throttle_centred) == pytest.approx((0.5, -1.0, 0.25, 0.2))
+
+
+def test_rc_override_and_its_release():
+    st = StickState(roll=1.0, throttle=-0.5, switches=[None, "manual", None, None])
+    m = roundtrip(encode_rc_override(MAV, 1, 1, st))
+    assert [m.chan1_raw, m.chan2_raw, m.chan3_raw, m.chan4_raw] == [2000, 1500, 1250, 1500]
+    assert [m.chan5_raw, m.chan6_raw, m.chan7_raw, m.chan8_raw] == [0, 2000, 0, 0]  # 0 = released
+    assert m.chan9_raw == 0xFFFF  # 9-18 left alone
+    off = roundtrip(encode_rc_override(MAV, 1, 1, None))
+    assert [getattr(off, f"chan{i}_raw") for i in range(1, 9)] == [0] * 8
+
+
+def test_gamepad_axes_option():
+    assert parse_axes("3,-4,-1,0") == [(3, 1.0), (4, -1.0), (1, -1.0), (0, 1.0)]
+    for bad in ("1,2,3", "a,b,c,d", "1,2,3,4,5"):
+        with pytest.raises(ToolError):
+            parse_axes(bad)
+
+
+def run_pilot(*args: str):
+    env = dict(os.environ, SDL_JOYSTICK_DEVICE="", SDL_VIDEODRIVER="dummy", SDL_AUDIODRIVER="dummy")
+    return subprocess.run([sys.executable, "-m", "gcs_tools", "pilot", *args], capture_output=True, text=True,
+                          timeout=60, cwd=ROOT, env=env)
+
+
+@pytest.mark.parametrize("args, error", [
+    (("--gamepad", "-i", "77"), "no gamepad 0 found"),  # pygame is there (the test extra), no pad is
+    (("--gamepad", "--gamepad-axes", "1,2"), "--gamepad-axes takes four axis numbers"),
+    (("-i", "77", "--timeout", "0.5"), "no heartbeat on udpin:0.0.0.0:14627 within 0.5 s"),
+    (("--rate", "500"), "--rate must be between 5 and 100 Hz"),
+])
+def test_bad_starts_fail_in_one_sentence(args, error):
+    r = run_pilot(*args)
+    assert r.returncode == 1
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert lines == [f"gcs_tools: error: {lines[0].removeprefix('gcs_tools: error: ')}"], r.stderr
+    assert error in lines[0] and "Traceback" not in r.stderr
