@@ -178,7 +178,7 @@ def harmless_gcs_message(param_names: list[str]) -> Callable[[Fuzzer], M.MAVLink
     handled = {M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_COMMAND_LONG, M.MAVLINK_MSG_ID_COMMAND_INT,
                M.MAVLINK_MSG_ID_SET_MODE, M.MAVLINK_MSG_ID_PARAM_SET, M.MAVLINK_MSG_ID_RC_CHANNELS_OVERRIDE,
                M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED, M.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT,
-               M.MAVLINK_MSG_ID_MANUAL_CONTROL}  # a stick source: bad ones are tests/integration/test_manual_control.py's
+               M.MAVLINK_MSG_ID_MANUAL_CONTROL}  # a stick source (bad ones: test_manual_control.py)
     handled |= {c.id for c in ALL_CLASSES if c.msgname.startswith(("MISSION_", "PARAM_"))}
     unhandled = [c for c in ALL_CLASSES if c.id not in handled]
     targeted = [c for c in ALL_CLASSES if c.id in handled and "target_system" in c.fieldnames]
