@@ -125,6 +125,7 @@ class Vehicle:
         self.on_statustext = on_statustext
         self.state = VehicleState()
         self.statustexts: collections.deque[StatusText] = collections.deque(maxlen=50)
+        self._chunks: dict[int, list[str]] = {}  # STATUSTEXT id → chunks of a text over 50 bytes
         self.target_system = 1
         self.target_component = 1
         self._next_heartbeat_s = 0.0
@@ -212,12 +213,28 @@ class Vehicle:
         elif t == "EXTENDED_SYS_STATE":
             st.landed_state = m.landed_state
         elif t == "STATUSTEXT":
-            s = StatusText(now, m.severity, m.text)
-            self.statustexts.append(s)
-            if self.on_statustext is not None:
-                self.on_statustext(s)
+            text = self._join_statustext(m)
+            if text is not None:
+                s = StatusText(now, m.severity, text)
+                self.statustexts.append(s)
+                if self.on_statustext is not None:
+                    self.on_statustext(s)
         for h in self._handlers:
             h(m)
+
+    def _join_statustext(self, m) -> str | None:
+        """The text of a STATUSTEXT, or None while a longer one is still arriving in chunks (common.xml:
+        the same non-zero id, chunk_seq counting up, the last chunk shorter than 50 bytes)."""
+        text = m.text if isinstance(m.text, str) else m.text.decode(errors="replace")
+        text = text.rstrip("\x00")
+        msg_id = int(getattr(m, "id", 0) or 0)
+        if not msg_id:
+            return text
+        parts = self._chunks.setdefault(msg_id, [])
+        parts.append(text)
+        if len(text.encode()) >= 50 and len(parts) < 20:
+            return None
+        return "".join(self._chunks.pop(msg_id))
 
     def pump(self, timeout_s: float = 0.05):
         """Receive one message from the vehicle (or None); raises ToolError when the link is lost."""

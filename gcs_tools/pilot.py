@@ -33,7 +33,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 
-from gcs_tools.connect import LANDED_STATE_NAMES, M, ToolError, Vehicle
+from gcs_tools.connect import LANDED_STATE_NAMES, M, StatusText, ToolError, Vehicle
 
 AXES = ("alt", "yaw", "roll/y", "pitch/x")  # AXMODE's order (2 bits an axis)
 MODE_NAMES = ("auto", "semi", "manual", "?")
@@ -167,9 +167,9 @@ class CockpitLink(threading.Thread):
         self._texts: collections.deque[str] = collections.deque(maxlen=200)
         self.final_texts: list[str] = []  # what the vehicle said while the cockpit closed
         self._snap = Snapshot()
-        self._chunks: dict[int, list[str]] = {}  # STATUSTEXT id → the chunks so far (a text over 50 bytes)
         self._sent = 0
         self._last_sent = StickState()
+        vehicle.on_statustext = self._on_statustext  # (texts over 50 bytes arrive joined)
 
     # --- called from the screen's thread ------------------------------------------
     def press(self, key: str) -> bool:
@@ -209,22 +209,11 @@ class CockpitLink(threading.Thread):
         return StickState(*(self.sticks[n].value(now) for n in ("roll", "pitch", "throttle", "yaw")),
                           switches=list(self.switches))
 
-    def _on_statustext(self, m) -> None:
-        """One STATUSTEXT, or a chunk of one: chunks of the same id are joined, the last one is
-        shorter than 50 bytes (common.xml)."""
-        text = m.text if isinstance(m.text, str) else m.text.decode(errors="replace")
-        text = text.rstrip("\x00")
-        msg_id = int(getattr(m, "id", 0) or 0)
-        if msg_id:
-            parts = self._chunks.setdefault(msg_id, [])
-            parts.append(text)
-            if len(text.encode()) >= 50 and len(parts) < 20:
-                return
-            text = "".join(self._chunks.pop(msg_id))
+    def _on_statustext(self, st: StatusText) -> None:
         with self._lock:
-            self._texts.append(f"{self.vehicle.time_s:7.1f} s  {text}")
+            self._texts.append(f"{self.vehicle.time_s:7.1f} s  {st.text}")
         if self._stop.is_set():
-            self.final_texts.append(text)
+            self.final_texts.append(st.text)
 
     def service(self) -> None:
         """Send the sticks when due (also called while a command waits for its answer)."""
@@ -274,9 +263,7 @@ class CockpitLink(threading.Thread):
                 sn.battery_v = None if b.voltage_battery == UINT16_MAX else b.voltage_battery / 1000.0
 
     def _on_message(self, m) -> None:
-        if m.get_type() == "STATUSTEXT":
-            self._on_statustext(m)
-        elif m.get_type() == "NAMED_VALUE_INT":
+        if m.get_type() == "NAMED_VALUE_INT":
             name = m.name if isinstance(m.name, str) else m.name.decode(errors="replace")
             with self._lock:
                 if name.rstrip("\x00") == "AXMODE":
@@ -451,7 +438,7 @@ def panel_text(s: Snapshot, link_desc: str) -> str:
 def make_app(link: CockpitLink, link_desc: str):
     """The Textual app (imported here so ``gcs_tools --help`` stays instant)."""
     from textual.app import App, ComposeResult
-    from textual.widgets import Footer, RichLog, Static
+    from textual.widgets import RichLog, Static
 
     class CockpitApp(App):
         TITLE = "3P-MAV6 cockpit"
@@ -471,7 +458,6 @@ def make_app(link: CockpitLink, link_desc: str):
             yield Static("", id="panel")
             yield RichLog(id="texts", max_lines=200, wrap=True)
             yield Static(HELP, id="help")
-            yield Footer()
 
         def on_mount(self) -> None:
             self.query_one("#texts", RichLog).border_title = "vehicle messages (STATUSTEXT)"

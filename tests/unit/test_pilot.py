@@ -93,3 +93,50 @@ def test_bad_starts_fail_in_one_sentence(args, error):
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert lines == [f"gcs_tools: error: {lines[0].removeprefix('gcs_tools: error: ')}"], r.stderr
     assert error in lines[0] and "Traceback" not in r.stderr
+
+
+def test_a_long_statustext_arrives_joined():
+    from gcs_tools.connect import Vehicle
+
+    v = Vehicle.__new__(Vehicle)  # no connection: only the joining
+    v._chunks = {}
+    text = "Axes alt manual, yaw manual, roll/y manual, pitch/x manual"
+    chunks = [text[:50], text[50:]]
+    got = [v._join_statustext(MAV.statustext_encode(6, c.encode(), 7, i)) for i, c in enumerate(chunks)]
+    assert got == [None, text]
+    assert v._join_statustext(MAV.statustext_encode(6, b"Mode Hold", 0, 0)) == "Mode Hold"
+
+
+def test_the_screen_hands_each_key_to_the_link_and_q_closes():
+    import asyncio
+
+    from gcs_tools.pilot import Snapshot, make_app
+
+    class FakeLink:
+        def __init__(self) -> None:
+            self.keys: list[str] = []
+
+        def press(self, key: str) -> bool:
+            self.keys.append(key)
+            return True
+
+        def snapshot(self) -> Snapshot:
+            return Snapshot(connected=True, mode="POSCTL", armed=True, phase=4, axmode=0b01010101,
+                            texts=["   1.0 s  Mode Position"])
+
+    link = FakeLink()
+    app = make_app(link, "fake")
+
+    async def drive():
+        async with app.run_test(size=(110, 34)) as pilot:
+            for k in ("right", "shift+right", "w", "W", "1", "0", "t"):
+                await pilot.press(k)
+            await pilot.pause(0.15)  # one redraw of the panel
+            text = str(app.query_one("#panel").render())
+            await pilot.press("q")
+        return text
+
+    text = asyncio.run(drive())
+    assert link.keys == ["right", "shift+right", "w", "W", "1", "0", "t"]
+    assert "mode POSCTL" in text and "Table I phase 4 pitch/x" in text and "semi" in text
+    assert app.return_code in (0, None)
