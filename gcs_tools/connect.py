@@ -303,10 +303,11 @@ class Vehicle:
         if ack.result in (M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_IN_PROGRESS) or not check:
             return ack.result
         raise ToolError(f"the vehicle refused {label} ({MAV_RESULT_NAMES.get(ack.result, ack.result)})"
-                        + self._reason_since(sent_s))
+                        + self._reason_since(sent_s, each=each))
 
-    def _reason_since(self, sent_s: float, wait_s: float = 0.5) -> str:
-        """': <STATUSTEXT>' the vehicle sent since ``sent_s`` (waiting up to ``wait_s`` for it), or ''."""
+    def _reason_since(self, sent_s: float, wait_s: float = 0.5, each: Callable[[], None] | None = None) -> str:
+        """': <STATUSTEXT>' the vehicle sent since ``sent_s`` (waiting up to ``wait_s`` for it), or ''.
+        ``each`` is called while waiting (a stick stream must not pause)."""
         deadline = time.monotonic() + wait_s
         while True:
             texts = [s.text for s in self.statustexts if s.wall_s >= sent_s]
@@ -314,6 +315,8 @@ class Vehicle:
                 return ": " + texts[-1]
             if time.monotonic() >= deadline:
                 return ""
+            if each is not None:
+                each()
             self.pump()
 
     def set_mode(self, name: str, each: Callable[[], None] | None = None, timeout_s: float = 5.0) -> None:

@@ -30,6 +30,9 @@ FLIGHT_TIMEOUT_S = 150.0  # wall clock, the whole client script
 DURATION_S = 120.0  # simulated; the client ends the flight long before
 OTHERS_HOLD_M = 0.6  # the coordinates not flown stay this close (heading: OTHERS_HOLD_DEG)
 OTHERS_HOLD_DEG = 5.0
+# MANUAL_CONTROL's loss timeout counts wall-clock time: on a loaded machine (two cores shared by several
+# flights) a process descheduled for over PX4's 0.5 s would end Position mode; that is not this test's subject
+PARAMS = {"COM_RC_LOSS_T": 1.5}
 
 
 class Mavsdk4Client:
@@ -92,7 +95,7 @@ def check_segments(out: dict) -> None:
 
 
 def test_mavsdk4_manual_control_position_mode_flies_each_axis(tmp_path):
-    stack = Stack(tmp_path, duration_s=DURATION_S, connect=False, speed="4")
+    stack = Stack(tmp_path, duration_s=DURATION_S, connect=False, speed="4", params=PARAMS)
     holder: dict = {}
 
     async def main():
@@ -124,7 +127,7 @@ def _free_tcp_port() -> int:
 
 def test_mavsdk3_manual_control_position_mode_flies_each_axis(tmp_path):
     py = mavsdk3_python()  # the test session made it (tests/conftest.py); a missing one fails below
-    stack = Stack(tmp_path, duration_s=DURATION_S, connect=False, speed="4")
+    stack = Stack(tmp_path, duration_s=DURATION_S, connect=False, speed="4", params=PARAMS)
     try:
         proc = subprocess.run([str(py), str(ROOT / "tests" / "integration" / "mavsdk_manual_flight.py"),
                                "--udp-port", str(stack.ports.api_remote), "--grpc-port", str(_free_tcp_port()),

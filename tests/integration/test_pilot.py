@@ -37,6 +37,9 @@ from tests.support import ROOT
 
 TAKEOFF_ALT_M = 6.0
 KEY_REPEAT_S = 0.05  # a held key, as a terminal's auto-repeat sends it
+# The stick stream counts wall-clock time: on a loaded machine (two cores shared by several flights) a
+# process descheduled for over PX4's 0.5 s would read as a stick loss that is not this test's subject
+PARAMS = {"MIS_TAKEOFF_ALT": TAKEOFF_ALT_M, "COM_RC_LOSS_T": 1.5}
 SCREENSHOT = ROOT / "docs" / "cockpit.svg"  # the README's picture: refreshed with MAV6_UPDATE_SCREENSHOT=1
 
 
@@ -132,7 +135,7 @@ async def fly_cockpit(stack: Stack, tmp_path) -> dict:
 
 
 def test_cockpit_flies_semi_east_manual_altitude_bumpless_and_quit_holds(tmp_path):
-    stack = Stack(tmp_path, duration_s=200.0, connect=False, speed="4", params={"MIS_TAKEOFF_ALT": TAKEOFF_ALT_M})
+    stack = Stack(tmp_path, duration_s=200.0, connect=False, speed="4", params=PARAMS)
     try:
         marks = asyncio.run(fly_cockpit(stack, tmp_path))
     finally:
