@@ -12,7 +12,8 @@ deterministic: a centred input, arm, take off, Position mode, then one stick at
 a time (pitch forward, roll right, throttle up, yaw right), each held until
 the vehicle has moved that far and then centred until it is still. What each
 segment did is returned: where it started and ended, and how far the other
-three coordinates strayed meanwhile.
+three coordinates strayed meanwhile. Then the sticks stop, and the vehicle must
+fail safe from Position mode to Hold.
 """
 
 from __future__ import annotations
@@ -125,6 +126,9 @@ async def fly(client) -> dict:
             stick[:] = CENTRE
             await until(stillness(st), 30.0, f"stillness after {name}", track)
             out["segments"][name] = {"start": start, "end": st.coords(), "deviation": dev}
+        sender.cancel()  # the sticks stop: MANUAL_CONTROL loss, and Position mode fails safe to Hold
+        await until(lambda: st.mode == "HOLD", 30.0, "Hold after the sticks stopped")
+        out["mode_after_loss"] = st.mode
         return out
     finally:
         sender.cancel()

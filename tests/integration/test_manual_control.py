@@ -8,7 +8,8 @@ with ``--goto`` to a hold 10 m up, then, on the vehicle's clock (time_boot_ms):
    yaw stick right for 2 s (manual: a yaw rate), then centred;
 3. bad input beside the good stream: values out of range, and a full-deflection stream
    for system 7 on the ground-station link; a flood of thousands of MANUAL_CONTROL a
-   second from a second client on the API link;
+   second from a second client on the API link; and, not bad but second, full-deflection
+   RC_CHANNELS_OVERRIDE (the first source keeps control: COM_RC_IN_MODE 3, PX4's default);
 4. the stream stops: MANUAL_CONTROL loss, every axis back to auto, holding.
 
 Every assertion about the flight is made on the two logs, which share the simulated clock.
@@ -103,6 +104,9 @@ def fly(tmp_path):
                 send_manual(stack.master, 1, 3000, 0, 500, 0)  # x out of range
                 send_manual(stack.master, 1, 0, 0, 500, 0, aux=(AUTO, MANUAL, 5000, AUTO))  # an aux out of range
                 send_manual(stack.master, 7, 0, 1000, 0, 1000, aux=(MANUAL,) * 4)  # for system 7: everything hard
+                # RC overrides, hard too: MANUAL_CONTROL came first and keeps control (COM_RC_IN_MODE 3)
+                stack.master.mav.rc_channels_override_send(1, 1, 2000, 2000, 1000, 2000, 2000, 2000, 2000, 2000,
+                                                           *([65535] * 10))
                 if flood_sent < 3000:  # a flood from another client, on the API link
                     for _ in range(500):
                         send_manual(api, 1, 0, -1000, 0, -1000, aux=(MANUAL,) * 4)
@@ -156,7 +160,8 @@ def test_manual_control_aux_switches_fly_one_axis_manual_one_semi_two_auto_and_l
     assert turned > 5.0  # 0.15 of MAN_YAW_RATE (45°/s) for 2 s is 13.5°, less the law's lag
     assert x_dev < 0.5 and h_dev < 0.3
 
-    # bad input: ignored, counted, and nothing jumped (system 7 asked for zero thrust and full tilt)
+    # bad input: ignored, counted, and nothing jumped (system 7 and the RC override asked for zero thrust
+    # and full tilt)
     bad = window(rec, t["bad input"], t["bad input"] + 3.0)
     tilt = np.degrees(np.max(np.abs(rec.truth_euler[bad, :2])))
     assert tilt < 3.0 and np.max(np.abs(-pos[bad, 2] + HOLD[2])) < 0.3

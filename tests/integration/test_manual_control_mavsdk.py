@@ -2,7 +2,8 @@
 MAVSDK 4.x (the native binding, in this interpreter) and 3.x (the gRPC wrapper, run as a
 subprocess under an interpreter that has it). The same flight (``mavsdk_manual_flight.fly``):
 pitch forward, roll right, throttle up, yaw right, one at a time, each must move the vehicle
-that way while the other three coordinates hold.
+that way while the other three coordinates hold; then the sticks stop and Position mode must
+fail safe to Hold.
 
 The SITL is paced at 4x: the sticks go out at a wall-clock rate, and the segments end on what
 the vehicle did, so the speed only sets how finely they are sampled.
@@ -79,7 +80,7 @@ class Mavsdk4Client:
 
 
 def check_segments(out: dict) -> None:
-    assert out["mode"] == "POSCTL"
+    assert out["mode"] == "POSCTL" and out["mode_after_loss"] == "HOLD"
     for name, _, idx, amount in SEGMENTS:
         seg = out["segments"][name]
         start, end, dev = seg["start"], seg["end"], seg["deviation"]
