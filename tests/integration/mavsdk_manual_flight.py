@@ -30,10 +30,7 @@ SEGMENTS = (
     ("north", (1.0, 0.0, 0.5, 0.0), 0, 3.0),  # x: pitch forward
     ("east", (0.0, 1.0, 0.5, 0.0), 1, 3.0),  # y: roll right
     ("up", (0.0, 0.0, 0.9, 0.0), 2, 2.0),  # z above centre: climb
-    # r: turn clockwise. A quarter stick and a short turn: the heading setpoint leads the vehicle (up to 45°),
-    # and the law's x/y loops are not yet rotated into the heading frame (MODEL.md), so a turn past
-    # ~60° destabilises the position hold (seen: an outward spiral at 103°)
-    ("yaw", (0.0, 0.0, 0.5, 0.25), 3, 10.0),
+    ("yaw", (0.0, 0.0, 0.5, 1.0), 3, 45.0),  # r: turn clockwise (the heading setpoint leads by up to 45°)
 )
 STICK_PERIOD_S = 0.05  # MANUAL_CONTROL at 20 Hz (wall clock), as QGroundControl's joystick sends it
 STILL_M_S = 0.15  # "still": speed under this ...

@@ -38,9 +38,7 @@ SCRIPT = (
     ("switches", 1.5, (0, 0, 500, 0)),
     ("roll right", 2.0, (0, 1000, 500, 0)),
     ("centred", 1.0, (0, 0, 500, 0)),
-    # a gentle turn: the law's x/y loops are not yet rotated into the heading frame (MODEL.md),
-    # so a large heading change would make the auto x axis wander (seen: 0.8 m at 33°)
-    ("yaw right", 2.0, (0, 0, 500, 150)),
+    ("yaw right", 2.0, (0, 0, 500, 400)),
     ("hold", 4.0, (0, 0, 500, 0)),
     ("bad input", 3.0, (0, 0, 500, 0)),
     ("stopped", 6.0, None),
@@ -157,7 +155,7 @@ def test_manual_control_aux_switches_fly_one_axis_manual_one_semi_two_auto_and_l
           f"auto x within {x_dev:.2f} m, auto h within {h_dev:.2f} m")
     assert 3.0 < moved_east < 5.0
     assert np.ptp(y_hold) < 0.3
-    assert turned > 5.0  # 0.15 of MAN_YAW_RATE (45°/s) for 2 s is 13.5°, less the law's lag
+    assert turned > 20.0  # 0.4 of MAN_YAW_RATE (45°/s) for 2 s is 36°, less the law's lag
     assert x_dev < 0.5 and h_dev < 0.3
 
     # bad input: ignored, counted, and nothing jumped (system 7 and the RC override asked for zero thrust
