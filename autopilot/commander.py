@@ -165,6 +165,7 @@ class Commander:
         self._mission_finished = False
         self._gcs_heartbeat_wall_s = -math.inf
         self.rc = RcInput()
+        self._rc_polled_wall_s = -math.inf  # the previous tick's wall time (see _manual_step)
         self.manual = ManualControl()
         self._manual_out: ManualOutput | None = None
         self._last_phase = 0
@@ -313,7 +314,11 @@ class Commander:
     def _manual_step(self) -> ManualOutput:
         now = self.now_wall_s
         self.rc.settle(now, self.params["RC_SW_DEBOUNCE"])
-        lost = self.rc.check_loss(now, self.params["COM_RC_LOSS_T"], int(self.params["COM_RC_IN_MODE"]))
+        # The loss is judged at the previous tick's wall time: every stick message that arrived before it
+        # has been read since (the runner polls the links after each tick), so an autopilot that was
+        # itself descheduled does not take a queue it has not read yet for a lost pilot.
+        polled, self._rc_polled_wall_s = self._rc_polled_wall_s, now
+        lost = self.rc.check_loss(polled, self.params["COM_RC_LOSS_T"], int(self.params["COM_RC_IN_MODE"]))
         if lost is not None:  # every channel released: the axes go back to the flight mode's preset
             if self.mode in self._PILOT_MODES or any(m != AxisMode.AUTO for m in self.manual.modes):
                 self.say(f"{lost.label} lost: every axis auto, holding", Severity.WARNING)
