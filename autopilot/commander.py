@@ -166,6 +166,7 @@ class Commander:
         self._gcs_heartbeat_wall_s = -math.inf
         self.rc = RcInput()
         self._rc_polled_wall_s = -math.inf  # the previous tick's wall time (see _manual_step)
+        self._rc_unused_said_wall_s = -math.inf
         self.manual = ManualControl()
         self._manual_out: ManualOutput | None = None
         self._last_phase = 0
@@ -867,9 +868,13 @@ class Commander:
         return True
 
     def rc_override(self, override: RcOverride) -> None:
-        self.rc.update(override.channels_us, override.received_wall_s, self.params["RC_SW_DEBOUNCE"],
-                       override.source, int(self.params["COM_RC_IN_MODE"]), self.params["COM_RC_LOSS_T"],
-                       override.buttons)
+        unused = self.rc.update(override.channels_us, override.received_wall_s, self.params["RC_SW_DEBOUNCE"],
+                                override.source, int(self.params["COM_RC_IN_MODE"]), self.params["COM_RC_LOSS_T"],
+                                override.buttons)
+        # sticks that fly nothing are said so, at most every 5 s (wall clock): a pilot must know
+        if unused is not None and override.received_wall_s - self._rc_unused_said_wall_s >= 5.0:
+            self._rc_unused_said_wall_s = override.received_wall_s
+            self.say(unused, Severity.WARNING)
 
     def mission_items(self) -> list[MissionItem]:
         return list(self._mission)

@@ -27,8 +27,9 @@ manual_control plugin) is a second stick source, with PX4's scaling
 reads 0..1000 as throttle idle..full, 500 centred). The values are mapped
 onto the channels above (:func:`manual_control_channels`: 1500 µs + v/2;
 throttle 1000 µs + z), so both sources share one path, dead zone and
-debounce, and RC_CHANNELS shows what the vehicle follows. The per-axis switches are aux1..aux4 (altitude, yaw, roll/y,
-pitch/x) when ``enabled_extensions`` bits 2..5 say they are valid: below
+debounce, and RC_CHANNELS shows what the vehicle follows. The per-axis
+switches are aux1..aux4 (altitude, yaw, roll/y, pitch/x) when
+``enabled_extensions`` bits 2..5 say they are valid: below
 -400 auto, -400..400 semi, above 400 manual (the same thresholds as 1300 /
 1700 µs); an aux whose bit is clear is released (the flight mode's preset).
 aux5, aux6 are kept on channels 9, 10 with no function. INT16_MAX on x, y,
@@ -43,7 +44,9 @@ none, 5 RC first with MAVLink as fallback, 6 MAVLink first with RC as
 fallback. "RC" here is RC_CHANNELS_OVERRIDE; each link's MANUAL_CONTROL is
 its own MAVLink source. A source is lost COM_RC_LOSS_T (wall clock) after
 its last message; then the next valid source takes over, or, with none,
-the pilot's axes return to auto (the commander's failsafe).
+the pilot's axes return to auto (the commander's failsafe). A sample that
+is not used says why (:meth:`RcInput.update`), so a pilot whose sticks do
+nothing is told (PX4 is silent there).
 """
 
 from __future__ import annotations
@@ -191,12 +194,13 @@ class RcInput:
 
     def update(self, channels_us: tuple[int | None, ...], now_wall_s: float, debounce_s: float,
                source: StickSource = StickSource.RC, in_mode: int = IN_KEEP_FIRST,
-               timeout_s: float = math.inf, buttons: int = 0) -> None:
+               timeout_s: float = math.inf, buttons: int = 0) -> str | None:
         """Apply one sample of ``source``: None leaves a channel, 0 releases it, garbage is ignored.
 
         As PX4: the chosen source is dropped first if it has timed out or no longer fits
         ``in_mode``; the sample's source then becomes (or stays) the chosen one if it is
-        valid and no other valid source is chosen."""
+        valid and no other valid source is chosen. Returns None when the sample flies, else
+        why not ('RC unused: Manual control (GCS link) flies', '... unused: COM_RC_IN_MODE 0')."""
         ch = self._src_channels.setdefault(source, [0] * 18)
         for i, v in enumerate(channels_us[: len(ch)]):
             if v is None:
@@ -210,7 +214,9 @@ class RcInput:
             self._choose(source)
             self.buttons = int(buttons)
         if self.chosen != source:
-            return
+            if self.chosen is not None:
+                return f"{source.where} unused: {self.chosen.where} flies"
+            return f"{source.where} unused: COM_RC_IN_MODE {in_mode}"
         for axis in range(N_AXES):
             want = switch_position(self.channels_us[CH_SWITCH0 + axis])
             if want == self._switch[axis]:
@@ -218,6 +224,7 @@ class RcInput:
             elif self._pending[axis] is None or self._pending[axis][0] != want:
                 self._pending[axis] = (want, now_wall_s)
         self.settle(now_wall_s, debounce_s)
+        return None
 
     def settle(self, now_wall_s: float, debounce_s: float) -> None:
         for axis in range(N_AXES):

@@ -50,6 +50,12 @@ class StickSource(enum.IntEnum):
     def label(self) -> str:
         return "RC" if self == StickSource.RC else "Manual control"
 
+    @property
+    def where(self) -> str:
+        """The label with the link, where there are two ('Manual control (API link)')."""
+        return {StickSource.RC: "RC", StickSource.MAVLINK_0: "Manual control (GCS link)",
+                StickSource.MAVLINK_1: "Manual control (API link)"}[self]
+
 
 class FlightMode(enum.Enum):
     """The flight modes, named after PX4's (``px4_modes`` maps them to the wire)."""

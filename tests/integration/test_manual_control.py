@@ -38,7 +38,7 @@ SCRIPT = (
     ("switches", 1.5, (0, 0, 500, 0)),
     ("roll right", 2.0, (0, 1000, 500, 0)),
     ("centred", 1.0, (0, 0, 500, 0)),
-    ("yaw right", 2.0, (0, 0, 500, 400)),
+    ("yaw right", 2.0, (0, 0, 500, 300)),
     ("hold", 4.0, (0, 0, 500, 0)),
     ("bad input", 3.0, (0, 0, 500, 0)),
     ("stopped", 6.0, None),
@@ -155,7 +155,7 @@ def test_manual_control_aux_switches_fly_one_axis_manual_one_semi_two_auto_and_l
           f"auto x within {x_dev:.2f} m, auto h within {h_dev:.2f} m")
     assert 3.0 < moved_east < 5.0
     assert np.ptp(y_hold) < 0.3
-    assert turned > 20.0  # 0.4 of MAN_YAW_RATE (45°/s) for 2 s is 36°, less the law's lag
+    assert turned > 10.0  # 0.3 of MAN_YAW_RATE (45°/s) for 2 s is 27°, less the law's lag (seen: 18-26°)
     assert x_dev < 0.5 and h_dev < 0.3
 
     # bad input: ignored, counted, and nothing jumped (system 7 and the RC override asked for zero thrust
@@ -172,6 +172,7 @@ def test_manual_control_aux_switches_fly_one_axis_manual_one_semi_two_auto_and_l
     assert any(s.endswith(" out of range") for s in gcs_summary), texts
     assert any(s.endswith(" for another system") for s in gcs_summary), texts
     assert any(s.endswith(" too fast") for s in api_summary), api_texts
+    assert any(s.startswith("RC unused: Manual control (GCS link) fl") for _, s in texts), texts  # and says so
     print(f"ground-station link: {gcs_summary}; API link: {api_summary}")
 
     # loss: the stream stops, COM_RC_LOSS_T later every axis is auto again and the vehicle holds

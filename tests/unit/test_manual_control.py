@@ -139,3 +139,14 @@ def test_gate_drops_a_flood_and_takes_a_steady_stream_again():
     assert verdicts.count(None) == MC_RATE_MAX_HZ and g.rejected["rate"] == n - MC_RATE_MAX_HZ
     # a 50 Hz stream, starting once the flood is out of the window, is taken whole
     assert all(gate_check(g, 2.5 + k * 0.02) is None for k in range(200))
+
+
+def test_a_sample_that_flies_nothing_says_why():
+    rc = RcInput()
+    assert rc.update(mc(), 0.0, 0.0, MAV0, IN_KEEP_FIRST, TIMEOUT_S) is None
+    assert rc.update((1600,) + (None,) * 17, 0.1, 0.0, RC, IN_KEEP_FIRST, TIMEOUT_S) == \
+        "RC unused: Manual control (GCS link) flies"
+    assert rc.update(mc(), 0.2, 0.0, MAV1, IN_KEEP_FIRST, TIMEOUT_S) == \
+        "Manual control (API link) unused: Manual control (GCS link) flies"
+    rc2 = RcInput()
+    assert rc2.update(mc(), 0.0, 0.0, MAV0, IN_RC, TIMEOUT_S) == "Manual control (GCS link) unused: COM_RC_IN_MODE 0"
