@@ -34,6 +34,7 @@ import time
 from dataclasses import dataclass, field
 
 from gcs_tools.connect import LANDED_STATE_NAMES, M, StatusText, ToolError, Vehicle
+from gcs_tools.ui import SEVERITY_NAMES
 
 AXES = ("alt", "yaw", "roll/y", "pitch/x")  # AXMODE's order (2 bits an axis)
 MODE_NAMES = ("auto", "semi", "manual", "?")
@@ -210,8 +211,9 @@ class CockpitLink(threading.Thread):
                           switches=list(self.switches))
 
     def _on_statustext(self, st: StatusText) -> None:
+        sev = "" if st.severity >= 5 else f"{SEVERITY_NAMES.get(st.severity, st.severity)}: "  # warnings and worse
         with self._lock:
-            self._texts.append(f"{self.vehicle.time_s:7.1f} s  {st.text}")
+            self._texts.append(f"{self.vehicle.time_s:7.1f} s  {sev}{st.text}")
         if self._stop.is_set():
             self.final_texts.append(st.text)
 
