@@ -4,7 +4,7 @@ real cockpit (its MAVLink thread and all), connected over UDP to the real stack.
 One flight, the SITL paced at 4x (the sticks go out at 25 Hz of wall clock):
 
 1. ``t``: take off (retried, as a person would, until the vehicle is ready to arm); Hold.
-2. ``3``: roll/y to semi; hold the right arrow for 2 s (the key's auto-repeat, every 50 ms):
+2. ``3``: roll/y to semi; hold the right arrow for 4 s (the key's auto-repeat, every 50 ms):
    the vehicle moves east while x, height and heading hold.
 3. ``1`` ``1``: altitude to manual, 3 s at the centred throttle, ``1``: back to auto. The
    transfer is bumpless both ways: no thrust step, the height stays put.
@@ -94,7 +94,9 @@ async def fly_cockpit(stack: Stack, tmp_path) -> dict:
             await pilot.press("3")  # roll/y: semi
             await until(lambda s: axis_mode(s, 2) == "semi", 10.0, "roll/y semi", pilot)
             marks["east_start"] = link.snapshot().time_s
-            await sim_wait(pilot, 2.0, key="right")  # hold the right arrow
+            # hold the right arrow: half stick, 1 m/s on a semi axis. The stick then stays out KEY_HOLD_S of
+            # wall clock, which is more or less flight as the machine's load paces the SITL (at most 4x)
+            await sim_wait(pilot, 4.0, key="right")
             marks["east_released"] = link.snapshot().time_s
             await sim_wait(pilot, 8.0)  # the stick springs back; the vehicle stops and holds
             marks["east_end"] = link.snapshot().time_s
@@ -152,7 +154,7 @@ def test_cockpit_flies_semi_east_manual_altitude_bumpless_and_quit_holds(tmp_pat
     x_dev = np.max(np.abs(pos[seg, 0] - before[0]))
     h_dev = np.max(np.abs(pos[seg, 2] - before[2]))
     yaw_dev = np.max(np.abs(yaw[seg] - yaw[seg][0]))
-    print(f"\ncockpit: roll/y semi, right arrow held 2 s: {east:.2f} m east; x within {x_dev:.2f} m, "
+    print(f"\ncockpit: roll/y semi, right arrow held 4 s: {east:.2f} m east; x within {x_dev:.2f} m, "
           f"height within {h_dev:.2f} m, heading within {yaw_dev:.1f}°")
     assert east > 2.0
     assert x_dev < 0.5 and h_dev < 0.3 and yaw_dev < 3.0
