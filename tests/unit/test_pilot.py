@@ -140,3 +140,24 @@ def test_the_screen_hands_each_key_to_the_link_and_q_closes():
     assert link.keys == ["right", "shift+right", "w", "W", "1", "0", "t"]
     assert "mode POSCTL" in text and "Table I phase 4 pitch/x" in text and "semi" in text
     assert app.return_code in (0, None)
+
+
+def test_gamepad_axes_are_read_mapped_and_inverted():
+    from gcs_tools.pilot import Gamepad
+
+    class FakePygame:
+        class event:
+            @staticmethod
+            def pump() -> None:
+                pass
+
+    class FakeStick:  # an Xbox-style pad under Linux: left x 0, left y 1, right x 3, right y 4 (y down)
+        axes = {0: 0.25, 1: -0.5, 3: 1.0, 4: -1.0}
+
+        def get_axis(self, i: int) -> float:
+            return self.axes.get(i, 0.0)
+
+    pad = Gamepad.__new__(Gamepad)  # no SDL: the mapping only
+    pad._pygame, pad.js, pad.map = FakePygame, FakeStick(), parse_axes("3,-4,-1,0")
+    # right stick full right and pushed forward; left stick half up (throttle) and a little right (yaw)
+    assert pad.read() == (1.0, 1.0, 0.5, 0.25)
