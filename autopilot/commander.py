@@ -868,6 +868,7 @@ class Commander:
         return True
 
     def rc_override(self, override: RcOverride) -> None:
+        was_active = self.rc.chosen == override.source and self.rc.active()
         unused = self.rc.update(override.channels_us, override.received_wall_s, self.params["RC_SW_DEBOUNCE"],
                                 override.source, int(self.params["COM_RC_IN_MODE"]), self.params["COM_RC_LOSS_T"],
                                 override.buttons)
@@ -875,6 +876,8 @@ class Commander:
         if unused is not None and override.received_wall_s - self._rc_unused_said_wall_s >= 5.0:
             self._rc_unused_said_wall_s = override.received_wall_s
             self.say(unused, Severity.WARNING)
+        if was_active and self.rc.chosen == override.source and not self.rc.active():  # every channel 0
+            self.say(f"{override.source.label} released" + (": holding" if self.mode == FlightMode.AUTO_LOITER else ""))
 
     def mission_items(self) -> list[MissionItem]:
         return list(self._mission)

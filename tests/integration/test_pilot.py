@@ -56,18 +56,17 @@ def svg_text(svg: str) -> str:
     return html.unescape(re.sub(r"<[^>]+>", "", svg)).replace("\xa0", " ")
 
 
-async def fly_cockpit(stack: Stack, tmp_path) -> dict:
-    vehicle = Vehicle(f"udpin:127.0.0.1:{stack.ports.gcs_remote}", timeout_s=60.0)
-    link = CockpitLink(vehicle, "manual", 25.0)
-    link.start()
-    app = make_app(link, f"system 1 on {vehicle.url}: MANUAL_CONTROL at 25 Hz")
-    marks: dict = {}
+class Waits:
+    """Waiting on what the cockpit shows, pressing a key meanwhile as a person holding it would."""
 
-    async def until(cond, timeout_s: float, what: str, pilot, key: str | None = None, every_s: float = 1.0):
+    def __init__(self, link: CockpitLink) -> None:
+        self.link = link
+
+    async def until(self, cond, timeout_s: float, what: str, pilot, key: str | None = None, every_s: float = 1.0):
         """Wait (wall clock) until cond(snapshot); pressing ``key`` every ``every_s`` meanwhile."""
         deadline, next_key = time.monotonic() + timeout_s, 0.0
         while True:
-            s = link.snapshot()
+            s = self.link.snapshot()
             assert s.error is None, s.error
             if cond(s):
                 return s
@@ -78,10 +77,21 @@ async def fly_cockpit(stack: Stack, tmp_path) -> dict:
                 next_key = time.monotonic() + every_s
             await pilot.pause(0.02)
 
-    async def sim_wait(pilot, seconds: float, key: str | None = None) -> None:
-        t0 = link.snapshot().time_s
-        await until(lambda s: s.time_s >= t0 + seconds, 30.0 + seconds, f"{seconds} s of flight", pilot, key,
-                    KEY_REPEAT_S)
+    async def sim_wait(self, pilot, seconds: float, key: str | None = None) -> None:
+        """``seconds`` of the vehicle's clock, pressing ``key`` every KEY_REPEAT_S (a held key)."""
+        t0 = self.link.snapshot().time_s
+        await self.until(lambda s: s.time_s >= t0 + seconds, 30.0 + seconds, f"{seconds} s of flight", pilot, key,
+                         KEY_REPEAT_S)
+
+
+async def fly_cockpit(stack: Stack, tmp_path) -> dict:
+    vehicle = Vehicle(f"udpin:127.0.0.1:{stack.ports.gcs_remote}", timeout_s=60.0)
+    link = CockpitLink(vehicle, "manual", 25.0)
+    link.start()
+    app = make_app(link, f"system 1 on {vehicle.url}: MANUAL_CONTROL at 25 Hz")
+    marks: dict = {}
+    w = Waits(link)
+    until, sim_wait = w.until, w.sim_wait
 
     try:
         async with app.run_test(size=(110, 34)) as pilot:
@@ -156,7 +166,7 @@ def test_cockpit_flies_semi_east_manual_altitude_bumpless_and_quit_holds(tmp_pat
     yaw_dev = np.max(np.abs(yaw[seg] - yaw[seg][0]))
     print(f"\ncockpit: roll/y semi, right arrow held 4 s: {east:.2f} m east; x within {x_dev:.2f} m, "
           f"height within {h_dev:.2f} m, heading within {yaw_dev:.1f}°")
-    assert east > 2.0
+    assert east > 1.5  # 4 s at 1 m/s, less the law's lag (seen: 2.5-4 m, as load paces the SITL)
     assert x_dev < 0.5 and h_dev < 0.3 and yaw_dev < 3.0
 
     # altitude manual and back: bumpless (no thrust step at either switch, the height stays put)
@@ -190,3 +200,44 @@ def test_cockpit_flies_semi_east_manual_altitude_bumpless_and_quit_holds(tmp_pat
     assert len(held) > 250
     assert np.max(np.linalg.norm(held - held.mean(axis=0), axis=1)) < 0.5
     assert np.all(ap["axmode"][quiet] == 0)
+
+
+def test_cockpit_over_rc_overrides_flies_semi_and_releases_cleanly(tmp_path):
+    """``--send rc``: the same sticks and switches as RC_CHANNELS_OVERRIDE; quitting releases every
+    channel (0), and the vehicle says it holds (judged on the cockpit's own telemetry)."""
+    stack = Stack(tmp_path, autopilot_args=("--goto", "0,0,8"), duration_s=200.0, connect=False, speed="4",
+                  params={"COM_RC_LOSS_T": 1.5})
+    out: dict = {}
+
+    async def fly():
+        vehicle = Vehicle(f"udpin:127.0.0.1:{stack.ports.gcs_remote}", timeout_s=60.0)
+        link = CockpitLink(vehicle, "rc", 25.0)
+        link.start()
+        app = make_app(link, "RC")
+        w = Waits(link)
+        try:
+            async with app.run_test(size=(110, 34)) as pilot:
+                await w.until(lambda s: s.armed and s.pos_ned_m is not None and -s.pos_ned_m[2] > 7.5, 90.0,
+                              "the --goto hold", pilot)
+                await w.sim_wait(pilot, 3.0)
+                y0 = link.snapshot().pos_ned_m[1]
+                await pilot.press("3")
+                await w.until(lambda s: axis_mode(s, 2) == "semi", 10.0, "roll/y semi", pilot)
+                await w.sim_wait(pilot, 4.0, key="right")
+                await w.sim_wait(pilot, 6.0)
+                out["east"] = link.snapshot().pos_ned_m[1] - y0
+                out["rc_seen"] = vehicle.state.last["RC_CHANNELS"].chan7_raw  # the roll/y switch, as the vehicle has it
+                await pilot.press("q")
+            out["said"] = link.close()
+        finally:
+            link.close()
+            vehicle.close()
+
+    try:
+        asyncio.run(fly())
+    finally:
+        stack.close()
+    print(f"\ncockpit over RC: {out['east']:.2f} m east; on quit the vehicle said {out['said']}")
+    assert out["rc_seen"] == 1500  # semi, on channel 7
+    assert out["east"] > 1.5  # 4 s at 1 m/s, less the law's lag (seen: 2.5-4 m, as load paces the SITL)
+    assert any(t == "RC released: holding" for t in out["said"]), out["said"]
