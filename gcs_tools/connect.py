@@ -310,11 +310,12 @@ class Vehicle:
         ``each`` is called while waiting (a stick stream must not pause)."""
         deadline = time.monotonic() + wait_s
         while True:
-            texts = [s.text for s in self.statustexts if s.wall_s >= sent_s]
-            if texts:
-                return ": " + texts[-1]
+            since = [s for s in self.statustexts if s.wall_s >= sent_s]
+            warnings = [s.text for s in since if s.severity <= M.MAV_SEVERITY_WARNING]  # a refusal's reason
+            if warnings:
+                return ": " + warnings[-1]
             if time.monotonic() >= deadline:
-                return ""
+                return ": " + since[-1].text if since else ""
             if each is not None:
                 each()
             self.pump()
