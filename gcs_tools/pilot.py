@@ -344,8 +344,8 @@ class CockpitLink(threading.Thread):
         if self.send_kind == "rc":  # an explicit release: the vehicle sees no loss
             for _ in range(3):
                 self._send_sticks(None)
-        # the vehicle says what it does now the input has stopped (MANUAL_CONTROL: after COM_RC_LOSS_T)
-        deadline = time.monotonic() + 5.0  # COM_RC_LOSS_T is 0.5 s by default (PX4's), at most 35 s
+        # flying, the vehicle says what it does now the input has stopped (MANUAL_CONTROL: after COM_RC_LOSS_T)
+        deadline = time.monotonic() + (5.0 if st.armed else 0.0)  # COM_RC_LOSS_T: 0.5 s by default (PX4's)
         while time.monotonic() < deadline and not any(("holding" in t or "Hold" in t) for t in self.final_texts):
             v.pump(0.02)
 

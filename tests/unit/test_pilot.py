@@ -161,3 +161,49 @@ def test_gamepad_axes_are_read_mapped_and_inverted():
     pad._pygame, pad.js, pad.map = FakePygame, FakeStick(), parse_axes("3,-4,-1,0")
     # right stick full right and pushed forward; left stick half up (throttle) and a little right (yaw)
     assert pad.read() == (1.0, 1.0, 0.5, 0.25)
+
+
+class FakeVehicle:
+    """What CockpitLink uses of gcs_tools.connect.Vehicle; pump() blocks like a quiet link."""
+
+    def __init__(self) -> None:
+        from gcs_tools.connect import VehicleState
+
+        self.master = type("Master", (), {"mav": MAV})()
+        self.target_system, self.target_component = 1, 1
+        self.state = VehicleState(mode="LOITER")
+        self.time_s = 0.0
+        self.sent: list[tuple[float, object]] = []
+        self.on_statustext = None
+
+    def add_handler(self, fn) -> None:
+        pass
+
+    def send(self, msg) -> None:
+        import time
+
+        self.sent.append((time.monotonic(), msg))
+
+    def pump(self, timeout_s: float = 0.05):
+        import time
+
+        time.sleep(timeout_s)
+
+
+def test_sticks_go_out_at_a_steady_rate_from_their_own_thread_and_rc_quits_with_a_release():
+    import time
+
+    from gcs_tools.pilot import CockpitLink
+
+    v = FakeVehicle()
+    link = CockpitLink(v, "rc", rate_hz=25.0)
+    link.start()
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 1.0:  # the measuring window: no screen runs, the sticks still flow
+        time.sleep(0.05)
+    n = sum(1 for t, _ in v.sent if t - t0 <= 1.0)
+    link.close()
+    assert 15 <= n <= 27, n  # 25 Hz (loosely: a loaded machine delays a thread)
+    last = v.sent[-1][1]
+    assert last.get_type() == "RC_CHANNELS_OVERRIDE"
+    assert [getattr(last, f"chan{i}_raw") for i in range(1, 9)] == [0] * 8  # quitting released every channel
