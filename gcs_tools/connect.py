@@ -125,6 +125,7 @@ class Vehicle:
         self.on_statustext = on_statustext
         self.state = VehicleState()
         self.statustexts: collections.deque[StatusText] = collections.deque(maxlen=50)
+        self._chunks: dict[int, list[str]] = {}  # STATUSTEXT id → chunks of a text over 50 bytes
         self.target_system = 1
         self.target_component = 1
         self._next_heartbeat_s = 0.0
@@ -212,12 +213,28 @@ class Vehicle:
         elif t == "EXTENDED_SYS_STATE":
             st.landed_state = m.landed_state
         elif t == "STATUSTEXT":
-            s = StatusText(now, m.severity, m.text)
-            self.statustexts.append(s)
-            if self.on_statustext is not None:
-                self.on_statustext(s)
+            text = self._join_statustext(m)
+            if text is not None:
+                s = StatusText(now, m.severity, text)
+                self.statustexts.append(s)
+                if self.on_statustext is not None:
+                    self.on_statustext(s)
         for h in self._handlers:
             h(m)
+
+    def _join_statustext(self, m) -> str | None:
+        """The text of a STATUSTEXT, or None while a longer one is still arriving in chunks (common.xml:
+        the same non-zero id, chunk_seq counting up, the last chunk shorter than 50 bytes)."""
+        text = m.text if isinstance(m.text, str) else m.text.decode(errors="replace")
+        text = text.rstrip("\x00")
+        msg_id = int(getattr(m, "id", 0) or 0)
+        if not msg_id:
+            return text
+        parts = self._chunks.setdefault(msg_id, [])
+        parts.append(text)
+        if len(text.encode()) >= 50 and len(parts) < 20:
+            return None
+        return "".join(self._chunks.pop(msg_id))
 
     def pump(self, timeout_s: float = 0.05):
         """Receive one message from the vehicle (or None); raises ToolError when the link is lost."""
@@ -286,17 +303,21 @@ class Vehicle:
         if ack.result in (M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_IN_PROGRESS) or not check:
             return ack.result
         raise ToolError(f"the vehicle refused {label} ({MAV_RESULT_NAMES.get(ack.result, ack.result)})"
-                        + self._reason_since(sent_s))
+                        + self._reason_since(sent_s, each=each))
 
-    def _reason_since(self, sent_s: float, wait_s: float = 0.5) -> str:
-        """': <STATUSTEXT>' the vehicle sent since ``sent_s`` (waiting up to ``wait_s`` for it), or ''."""
+    def _reason_since(self, sent_s: float, wait_s: float = 0.5, each: Callable[[], None] | None = None) -> str:
+        """': <STATUSTEXT>' the vehicle sent since ``sent_s`` (waiting up to ``wait_s`` for it), or ''.
+        ``each`` is called while waiting (a stick stream must not pause)."""
         deadline = time.monotonic() + wait_s
         while True:
-            texts = [s.text for s in self.statustexts if s.wall_s >= sent_s]
-            if texts:
-                return ": " + texts[-1]
+            since = [s for s in self.statustexts if s.wall_s >= sent_s]
+            warnings = [s.text for s in since if s.severity <= M.MAV_SEVERITY_WARNING]  # a refusal's reason
+            if warnings:
+                return ": " + warnings[-1]
             if time.monotonic() >= deadline:
-                return ""
+                return ": " + since[-1].text if since else ""
+            if each is not None:
+                each()
             self.pump()
 
     def set_mode(self, name: str, each: Callable[[], None] | None = None, timeout_s: float = 5.0) -> None:
