@@ -13,6 +13,7 @@ GCS_LOCAL_PORT = 18570  # autopilot sends from here ...
 GCS_REMOTE_PORT = 14550  # ... to QGroundControl here
 API_LOCAL_PORT = 14580  # autopilot sends from here ...
 API_REMOTE_PORT = 14540  # ... to MAVSDK here
+TRUTH_PORT = 19600  # the SITL offers its truth side stream here (sitl/truth_stream.py), to viewers that ask
 
 SYSTEM_ID = 1
 AUTOPILOT_COMPONENT_ID = 1
@@ -45,8 +46,12 @@ class Ports:
     def api_remote(self) -> int:
         return API_REMOTE_PORT + self.instance
 
+    @property
+    def truth(self) -> int:
+        return TRUTH_PORT + self.instance
+
     def all(self) -> tuple[int, ...]:
-        return (self.sim, self.gcs_local, self.gcs_remote, self.api_local, self.api_remote)
+        return (self.sim, self.gcs_local, self.gcs_remote, self.api_local, self.api_remote, self.truth)
 
     def free(self, host: str = "127.0.0.1") -> bool:
         """True when every port of this instance can be bound on ``host`` now."""

@@ -92,6 +92,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--spin-us", type=float, default=1000.0, metavar="US",
                    help="when not pacing (--speed max, or behind), poll for the answer up to US microseconds "
                         "before blocking: faster lockstep for a busy core; 0 never spins (default 1000)")
+    p.add_argument("--truth-port", type=int, default=None, metavar="P",
+                   help="UDP port on 127.0.0.1 where viewers ask for the truth side stream (default 19600 plus "
+                        "the instance number, skipped with a warning when busy; 0 = none); it never slows the lockstep "
+                        "(sitl/truth_stream.py)")
     p.add_argument("--no-ground", action="store_true", help="no ground contact (free fall checks)")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help='a timed fault, e.g. "t=15 motor=1 thrust=0" (repeatable; grammar below)')
@@ -149,6 +153,19 @@ def _run(args) -> int:
                        bind_port=args.port, spin_budget_s=max(args.spin_us, 0.0) * 1e-6)
     except OSError as e:
         return fail(f"cannot open the simulator socket on UDP port {args.port}: {e.strerror}")
+    truth = None
+    truth_port = Ports(args.instance).truth if args.truth_port is None else args.truth_port
+    if truth_port:
+        from sitl.truth_stream import TruthStream
+
+        try:
+            truth = TruthStream(truth_port)
+        except OSError as e:
+            if args.truth_port is not None:  # asked for by name: a start-up error
+                link.close()
+                return fail(f"cannot open the truth side stream on UDP port {truth_port}: {e.strerror}")
+            # the default port: a side service only, so two SITLs sharing an instance still fly
+            print(f"sitl: no truth side stream (UDP port {truth_port}: {e.strerror})", file=sys.stderr)
     config = RunConfig(speed=args.speed, duration_s=args.duration, resend_s=args.resend_ms / 1000.0)
     try:
         from mav6.kernels import SITL, cold_kernels, say_progress
@@ -156,7 +173,7 @@ def _run(args) -> int:
         say_progress("sitl", cold_kernels(SITL), lambda t: print(t, file=sys.stderr, flush=True))
         warm_up(vehicle, sim.config)
         release_llvm_pages()  # every per-tick kernel is loaded: LLVM is not needed again
-        stats = run_lockstep(sim, link, config, log, faults=faults)
+        stats = run_lockstep(sim, link, config, log, faults=faults, on_tick=truth.on_tick if truth else None)
         print(f"sitl: ran {stats.ticks} steps ({stats.ticks * sim.period_us * 1e-6:.1f} s simulated) in "
               f"{stats.wall_s:.2f} s wall, {stats.resends} resends", file=sys.stderr)
     except KeyboardInterrupt:
@@ -165,6 +182,8 @@ def _run(args) -> int:
         if log is not None:
             log.close()
         link.close()
+        if truth is not None:
+            truth.close()
     return 0
 
 
