@@ -16,6 +16,7 @@ Quick start (two terminals):
   gcs_tools stack --speed 4          # SITL + autopilot, 4x real time
   gcs_tools goto 15 20 30 --tlog flight.tlog
   gcs_tools plot flight.tlog         # flight.png (Fig. 5) and flight_path.png
+  gcs_tools view --api               # the flight live on http://127.0.0.1:8080
 Or all of it in one command: gcs_tools demo
 """
 
@@ -62,6 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="autopilot parameter file (loaded at start, saved on every change)")
     s.add_argument("--log", metavar="FILE", default=None,
                    help="the autopilot's per-tick CSV log (estimate, setpoint, phase) to FILE")
+    _view_option(s)
 
     g = sub.add_parser("goto", help="arm, take off and fly to a local NED point (offboard), then hold",
                        formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -180,6 +182,7 @@ def build_parser() -> argparse.ArgumentParser:
     de.add_argument("-i", "--instance", type=int, default=None, metavar="N",
                     help="instance to use (default: the first free one from 0)")
     de.add_argument("--seed", type=int, default=0, help="simulator seed (default 0)")
+    _view_option(de)
     pi = sub.add_parser("pilot", help="fly it yourself: a terminal cockpit (keys or a gamepad, per-axis "
                                       "auto/semi/manual)",
                         formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -222,7 +225,37 @@ def build_parser() -> argparse.ArgumentParser:
     ma.add_argument("--csv", metavar="FILE", default=None, help="record what the vehicle did to FILE")
     _connection(ma)
     add_batch_parser(sub)
+    add_view_parser(sub)
     return p
+
+
+def _view_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--view", nargs="?", type=int, const=-1, default=None, metavar="PORT",
+                   help="also serve the live page (gcs_tools view) on http://127.0.0.1:PORT (default 8080+N); it "
+                        "listens on the API port 14540+N, leaving QGroundControl's 14550+N free")
+
+
+def add_view_parser(sub) -> None:
+    v = sub.add_parser("view", help="the flight live in the browser (3-D vehicle, Fig. 5, phases), or a replay",
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       description="Serve a page on http://127.0.0.1:PORT showing the vehicle in 3-D as its rotor "
+                                   "table draws it (rotors coloured by spin, each one's command), its trail, the "
+                                   "setpoint, home and the mission; the paper's Fig. 5 as live charts (estimate, "
+                                   "setpoint, truth, Table I phase); phase, axis modes, flight mode, battery, wind "
+                                   "and STATUSTEXT. Live, it listens on the ground-station port and asks the SITL "
+                                   "for its truth side stream; it sends no command. With FILE (.tlog, or the "
+                                   "autopilot's --log CSV) it replays the flight with a time slider.",
+                       epilog="Examples:\n  gcs_tools view                 # the stack of instance 0, page on :8080\n"
+                              "  gcs_tools view --api -i 2      # instance 2 beside gcs_tools goto -i 2\n"
+                              "  gcs_tools view demo/flight.tlog")
+    v.add_argument("file", nargs="?", default=None, help="a .tlog or the autopilot's --log .csv to replay")
+    v.add_argument("--port", type=int, default=None, metavar="PORT",
+                   help="the page's HTTP port on 127.0.0.1 (default 8080+N)")
+    v.add_argument("--vehicle", default=None, help="vehicle file to draw (default: the 3P-MAV6)")
+    v.add_argument("--truth-port", type=int, default=None, metavar="P",
+                   help="the SITL's truth side stream (default UDP 19600+N on 127.0.0.1)")
+    v.add_argument("--no-truth", action="store_true", help="do not ask the SITL for truth")
+    _connection(v)
 
 
 def add_batch_parser(sub) -> None:
@@ -285,7 +318,7 @@ def dispatch(args) -> int:
             print("gcs_tools: error: --params and --log are for one vehicle (--count 1)", file=sys.stderr)
             return 2
         extra = (["--params", args.params] if args.params else []) + (["--log", args.log] if args.log else [])
-        return run_stack(args.count, args.instance, args.speed, args.seed, args.vehicle, extra)
+        return run_stack(args.count, args.instance, args.speed, args.seed, args.vehicle, extra, view=args.view)
     if args.command == "goto":
         from gcs_tools.fly import cmd_goto
 
@@ -322,6 +355,10 @@ def dispatch(args) -> int:
         from gcs_tools.manual import cmd_manual
 
         return cmd_manual(args)
+    if args.command == "view":
+        from gcs_tools.view import cmd_view
+
+        return cmd_view(args)
     if args.command == "batch":
         from gcs_tools.batch import main_batch
 

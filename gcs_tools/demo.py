@@ -17,7 +17,7 @@ from gcs_tools.connect import ToolError, Vehicle, default_url
 from gcs_tools.fly import fly_to, summary_lines
 from gcs_tools.plot import plot_files
 from gcs_tools.record import Recorder
-from gcs_tools.stack import exit_status, start_stack, stop_stack
+from gcs_tools.stack import exit_status, start_stack, start_viewer, stop_stack
 from gcs_tools.ui import say, statustext_printer
 from mav6.ports import Ports
 
@@ -43,6 +43,7 @@ def cmd_demo(args) -> int:
         f"{SCENARIO[0]:g} {SCENARIO[1]:g} {SCENARIO[2]:g}")
     wall0 = time.monotonic()
     members = start_stack(1, instance, args.speed, args.seed, extra_autopilot=["--log", str(ap_log)], quiet=True)
+    viewer = start_viewer(instance, args.view) if getattr(args, "view", None) is not None else None
 
     def watchdog() -> None:
         for m in members:
@@ -60,6 +61,10 @@ def cmd_demo(args) -> int:
             v.watchdog = watchdog
             v.on_statustext = statustext_printer(lambda: v.time_s)
             res = fly_to(v, *SCENARIO)
+    except BaseException:
+        if viewer is not None:
+            stop_stack([viewer])
+        raise
     finally:
         stop_stack(members)
     wall = time.monotonic() - wall0
@@ -70,4 +75,14 @@ def cmd_demo(args) -> int:
     say(f"phases began: {phases}")
     say(f"flown in {wall:.0f} s of wall-clock time")
     say(f"wrote {tlog}, {tcsv}, {ap_log}, {f5}, {fp}")
+    if viewer is not None:
+        if viewer.proc.poll() is not None:
+            raise ToolError(exit_status(viewer)[1])
+        say("the page stays up with the flight's end; Ctrl-C stops it")
+        try:
+            viewer.proc.wait()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            stop_stack([viewer])
     return 0

@@ -88,6 +88,22 @@ def start_stack(count: int = 1, instance: int = 0, speed: str = "1", seed: int =
     return members
 
 
+def start_viewer(instance: int, port: int | None = None, timeout_s: float = 120.0, quiet: bool = False) -> Member:
+    """``gcs_tools view`` of ``instance`` as a child, on the API port (QGroundControl's stays free);
+    ``port`` None or negative: its default. Its own lower CPU priority keeps it off the flight's way."""
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))
+    cmd = [sys.executable, "-m", "gcs_tools", "view", "-i", str(instance), "--api", "--timeout", f"{timeout_s:g}"]
+    if port is not None and port >= 0:
+        cmd += ["--port", str(port)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL if quiet else None, stderr=subprocess.PIPE,
+                            stdin=subprocess.DEVNULL, text=True, env=env, start_new_session=True)
+    m = Member(f"view {instance}", proc)
+    m.reader = threading.Thread(target=_drain, args=(m, True), daemon=True)
+    m.reader.start()
+    return m
+
+
 def stop_stack(members: list[Member], timeout_s: float = 5.0) -> None:
     for m in members:
         if m.proc.poll() is None:
@@ -148,11 +164,13 @@ def supervise(members: list[Member], poll_s: float = 0.2) -> int:
 
 
 def run_stack(count: int, instance: int, speed: str, seed: int, vehicle: str | None,
-              extra_autopilot: list[str] | None = None) -> int:
+              extra_autopilot: list[str] | None = None, view: int | None = None) -> int:
     from mav6.process import sigterm_as_interrupt
 
     sigterm_as_interrupt()  # `kill` stops the stack as cleanly as Ctrl-C
     members = start_stack(count, instance, speed, seed, vehicle, extra_autopilot=extra_autopilot)
+    if view is not None:  # of the first vehicle; it prints its URL when the vehicle answers
+        members.append(start_viewer(instance, view))
     print(describe(count, instance), flush=True)
     print("Ctrl-C stops the stack.", flush=True)
     return supervise(members)
