@@ -25,7 +25,9 @@ is bit-identical with or without viewers (tests/integration/test_view.py).
 
 from __future__ import annotations
 
+import math
 import socket
+import sys
 import time
 
 from mav6.mavlink_io import new_codec, pack_frame
@@ -77,7 +79,13 @@ class TruthStream:
         if not self.viewers or now < self._next_send:
             return
         self._next_send = now + self.period_s
-        data = self._datagram(sim)
+        try:
+            data = self._datagram(sim)
+        except Exception as e:  # noqa: BLE001 - a side service must never stop the flight
+            print(f"sitl: truth side stream stopped: {e}", file=sys.stderr, flush=True)
+            self.viewers.clear()
+            self._next_poll = math.inf
+            return
         for addr in list(self.viewers):
             try:
                 self.sock.sendto(data, addr)
@@ -101,7 +109,7 @@ class TruthStream:
             mav.attitude_quaternion_encode(t_ms, w, qx, qy, qz, p, q, r),
             mav.gps_global_origin_encode(int(round(home.lat_deg * 1e7)), int(round(home.lon_deg * 1e7)),
                                          int(round(home.alt_amsl_m * 1000)), sim.time_us),
-            mav.wind_cov_encode(sim.time_us, wn, we, wd, nan, nan, nan, nan, nan, nan, nan),
+            mav.wind_cov_encode(sim.time_us, wn, we, wd, nan, nan, nan, nan, nan),
             mav.actuator_output_status_encode(sim.time_us, (1 << len(rotors)) - 1, rotors + [0.0] * (32 - len(rotors))),
         ]
         return b"".join(pack_frame(mav, m) for m in msgs)

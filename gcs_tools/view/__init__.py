@@ -13,8 +13,10 @@ then a time slider (and play) picks the moment shown.
 from __future__ import annotations
 
 import collections
+import contextlib
 import copy
 import errno
+import io
 import math
 import os
 import socket
@@ -52,11 +54,17 @@ def open_server(port: int):
     _check_tcp_free(port)
     import viser
 
-    server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+    with contextlib.redirect_stdout(io.StringIO()):  # viser prints a banner; we print one line
+        server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
     if server.get_port() != port:  # taken between the check and the bind
-        server.stop()
+        stop_server(server)
         raise ToolError(f"port {port} (the page's HTTP port) is already in use: pick another with --port")
     return server
+
+
+def stop_server(server) -> None:
+    with contextlib.redirect_stdout(io.StringIO()):
+        server.stop()
 
 
 def _lower_priority() -> None:
@@ -121,7 +129,7 @@ def run_live(args) -> int:
             sys.stdout.flush()
             _live_loop(feed, state, page)
         finally:
-            server.stop()
+            stop_server(server)
     except KeyboardInterrupt:
         return 0
     finally:
@@ -222,4 +230,4 @@ def run_replay(args) -> int:
     except KeyboardInterrupt:
         return 0
     finally:
-        server.stop()
+        stop_server(server)

@@ -25,13 +25,14 @@ from gcs_tools.view.state import AXES, AXIS_MODES, PHASE_NAMES, SEVERITY, Flight
 from mav6.quat import quat_from_euler
 from mav6.vehicle import VehicleConfig
 
-VEHICLE_DRAW_SCALE = 4.0
+VEHICLE_DRAW_SCALE = 5.0
 CW_RGB, CCW_RGB = (214, 39, 40), (31, 119, 180)  # spin seen from above: red clockwise, blue counter-clockwise
 EST_RGB, TRUTH_RGB, SP_RGB, HOME_RGB, WP_RGB = (31, 119, 180), (44, 160, 44), (255, 127, 14), (23, 190, 207), \
     (148, 103, 189)
 CHARTS = (("x", "x (north), m", 1.0), ("y", "y (east), m", 1.0), ("h", "h (height), m", 1.0),
           ("roll", "φ (roll), °", 180 / math.pi), ("pitch", "θ (pitch), °", 180 / math.pi),
           ("yaw", "ψ (yaw), °", 180 / math.pi))
+FOLLOW_OFFSET_M = np.array([-9.0, -7.0, -5.0])  # the following camera's place from the vehicle, NED
 MAX_CHART_POINTS = 1200  # points sent per chart series per update (the rows are strided down to this)
 LOG_LINES = 14
 
@@ -75,6 +76,7 @@ class Page:
         self._mission_drawn: tuple = ()
         self._trail_len = self._truth_trail_len = 0
 
+        self.follow = gui.add_checkbox("camera follows the vehicle", initial_value=False)
         self.status = gui.add_html("<div id='mav6-status'>waiting for the vehicle…</div>")
         self.fig5 = gui.add_folder("Fig. 5: x, y, h, φ, θ, ψ against simulated time")
         self.charts: dict = {}  # made at the first data, made again when a source joins (a new series layout)
@@ -110,10 +112,9 @@ class Page:
             # the command as a bar rising from the rotor (up is −z), its length ∝ the command
             self.rotor_bars.append(sc.add_box(f"/vehicle/cmd{i + 1}", dimensions=(0.04 * s, 0.04 * s, 1.0),
                                               color=rgb, position=p, scale=(1.0, 1.0, 1e-3)))
-            spin = "CW" if r.spin > 0 else "CCW"
             side = 1.0 if r.layer == "top" else -1.0
             self.rotor_labels.append(sc.add_label(
-                f"/vehicle/label{i + 1}", f"M{i + 1} {spin}", font_screen_scale=0.8,
+                f"/vehicle/label{i + 1}", f"M{i + 1}", font_screen_scale=0.7,
                 position=(p[0] * 1.25, p[1] * 1.25, p[2] - side * 0.25 * s),
                 anchor="bottom-center" if side > 0 else "top-center"))
 
@@ -122,18 +123,19 @@ class Page:
         sc = self.server.scene
         if st.est_pos is not None:
             self.body.position = st.est_pos
+            if self.follow.value:
+                p = np.asarray(st.est_pos)
+                for client in self.server.get_clients().values():
+                    client.camera.look_at = tuple(p.tolist())
+                    client.camera.position = tuple((p + FOLLOW_OFFSET_M).tolist())
             self.body.wxyz = tuple(quat_from_euler(*st.est_eul).tolist())
         cmds = st.motor_cmd
-        speeds = st.rotor_speed
         for i, (bar, lab, p) in enumerate(zip(self.rotor_bars, self.rotor_labels, self.rotor_pos, strict=True)):
             c = cmds[i] if i < len(cmds) else 0.0
             length = max(c, 1e-3) * 0.5 * VEHICLE_DRAW_SCALE
             bar.scale = (1.0, 1.0, length)
             bar.position = (p[0], p[1], p[2] - length / 2)
-            spin = "CW" if self.vehicle.rotors[i].spin > 0 else "CCW"
-            text = f"M{i + 1} {spin} {c:.2f}"
-            if i < len(speeds):
-                text += f" (ω {speeds[i]:.2f})"
+            text = f"M{i + 1} {c:.2f}"
             if lab.text != text:
                 lab.text = text
         if st.truth_pos is not None:
@@ -207,6 +209,13 @@ class Page:
             "armed": int(st.armed), "axmode": ",".join(modes), "truth": int(st.truth_pos is not None),
         }
         data = " ".join(f'data-{k}="{html.escape(str(v))}"' for k, v in attrs.items())
+        rotor_cells = []
+        for i, r in enumerate(self.vehicle.rotors):
+            c = st.motor_cmd[i] if i < len(st.motor_cmd) else math.nan
+            w = st.rotor_speed[i] if i < len(st.rotor_speed) else math.nan
+            rgb = _rgb_hex(CW_RGB if r.spin > 0 else CCW_RGB)
+            rotor_cells.append(f"<td style='padding:0 4px;color:{rgb}'>M{i + 1} {'CW' if r.spin > 0 else 'CCW'}"
+                               f"<br>{c:.2f}" + ("" if math.isnan(w) else f"<br><small>ω {w:.2f}</small>") + "</td>")
         sp = "—" if st.sp_pos is None else f"x {st.sp_pos[0]:.1f}, y {st.sp_pos[1]:.1f}, h {-st.sp_pos[2]:.1f} m"
         title = html.escape(self.title)
         return (f"<div id='mav6-status' {data} style='font-size:0.85em'>"
@@ -217,6 +226,8 @@ class Page:
                 f"<table style='border-collapse:collapse;margin:2px 0'><tr>{''.join(cells)}</tr></table>"
                 "axes: " + ", ".join(f"{a} <b>{m}</b>" for a, m in zip(AXES, modes, strict=True)) + "<br>"
                 f"estimate x {pos[0]:.2f}, y {pos[1]:.2f}, h {-pos[2]:.2f} m · setpoint {sp}<br>"
+                f"<table style='border-collapse:collapse'><tr><td>rotor<br>command<br><small>true ω/ω<sub>max</sub>"
+                f"</small></td>{''.join(rotor_cells)}</tr></table>"
                 f"battery {batt} · wind {wind}<br>"
                 f"<small>blue: estimate (vehicle drawn ×{VEHICLE_DRAW_SCALE:g}), green: truth, orange: setpoint, "
                 "rotors red CW / blue CCW, bar = command</small></div>")
