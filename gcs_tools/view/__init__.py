@@ -30,7 +30,9 @@ from gcs_tools.ui import say
 SCENE_HZ = 10.0
 CHART_HZ = 1.0
 SNAPSHOT_S = 0.1  # replay: the scene is kept every this many simulated seconds
-NICE = 10  # the viewer's CPU priority below the flight's
+# The viewer's CPU priority: a little below the flight's. It needs ~5 % of a core while a page is open;
+# at nice 10 a loaded machine (load 6 on 2 cores) starved it for seconds and a page missed whole phases.
+NICE = 2
 
 
 def default_http_port(instance: int) -> int:
@@ -119,14 +121,16 @@ def run_live(args) -> int:
     feed = LiveFeed(host, udp_port, truth)
     state = FlightState()
     try:
-        feed.wait_vehicle(state, args.timeout)
         server = open_server(port)
         try:
             from gcs_tools.view.page import Page
 
-            page = Page(server, _vehicle(args.vehicle), f"vehicle {feed.system_id} on {feed.url}")
-            say(f"view: http://127.0.0.1:{port} (vehicle {feed.system_id} on {feed.url}); Ctrl-C stops")
+            page = Page(server, _vehicle(args.vehicle), f"vehicle on {feed.url}")
+            page.waiting(feed.url)
+            say(f"view: http://127.0.0.1:{port} (waiting for the vehicle on {feed.url}); Ctrl-C stops")
             sys.stdout.flush()
+            feed.wait_vehicle(state, args.timeout)
+            page.title = f"vehicle {feed.system_id} on {feed.url}"
             _live_loop(feed, state, page)
         finally:
             stop_server(server)
@@ -138,6 +142,7 @@ def run_live(args) -> int:
 
 
 def _live_loop(feed, state, page) -> None:
+    feed.on_phase_change = lambda: page.draw_panel(state)
     next_scene = next_chart = 0.0
     drawn_scene = drawn_chart = -1
     while True:

@@ -57,6 +57,7 @@ class LiveFeed:
         self._next_hello = 0.0
         self._next_mission = 0.0
         self.last_heard = 0.0
+        self.on_phase_change = None  # called right after a message that changed the Table I phase
         self._acked: int | None = None  # the mission count whose download was acknowledged
 
     def close(self) -> None:
@@ -108,7 +109,10 @@ class LiveFeed:
                         if m.get_srcSystem() != self.system_id:
                             continue
                         self.last_heard = time.monotonic()
+                    changes = len(state.phase_changes)
                     state.ingest(m)
+                    if len(state.phase_changes) != changes and self.on_phase_change is not None:
+                        self.on_phase_change()  # drawn at once: a phase can be shorter than a frame
         if self.vehicle_addr is not None:
             self._mission_download(state)
         return n

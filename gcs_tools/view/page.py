@@ -70,8 +70,10 @@ class Page:
         self.setpoint_label = sc.add_label("/setpoint/label", "setpoint", visible=False)
         self.home = sc.add_cylinder("/home", radius=0.8, height=0.02, color=HOME_RGB, visible=False)
         self.home_label = sc.add_label("/home/label", "home", visible=False)
-        self.trail = None
-        self.truth_trail = None
+        # made now, degenerate, so the browser compiles their shaders while it loads, not mid-flight
+        still = np.zeros((1, 2, 3))
+        self.trail = sc.add_line_segments("/trail", still, colors=EST_RGB, thickness=0.06)
+        self.truth_trail = sc.add_line_segments("/truth_trail", still, colors=TRUTH_RGB, thickness=0.06)
         self.mission_nodes: list = []
         self._mission_drawn: tuple = ()
         self._trail_len = self._truth_trail_len = 0
@@ -79,10 +81,14 @@ class Page:
         self.follow = gui.add_checkbox("camera follows the vehicle", initial_value=False)
         self.status = gui.add_html("<div id='mav6-status'>waiting for the vehicle…</div>")
         self.fig5 = gui.add_folder("Fig. 5: x, y, h, φ, θ, ψ against simulated time")
-        self.charts: dict = {}  # made at the first data, made again when a source joins (a new series layout)
+        self.charts: dict = {}  # made again when a source joins or is missing (a new series layout)
+        self._chart_sources: dict[str, tuple[str, ...]] = {}
+        zeros = np.zeros(2)
+        for order, (key, label, _) in enumerate(CHARTS):
+            self._make_chart(key, label, order, (zeros,) * 5, tuple(
+                [{"label": "t, s"}] + [self._series(n) for n in ("estimate", "setpoint", "truth", "phase")]))
         with gui.add_folder("STATUSTEXT"):
             self.log = gui.add_html("<div id='mav6-log'></div>")
-        self._chart_sources: dict[str, tuple[str, ...]] = {}
         self.title = title
 
     # --- building -----------------------------------------------------------------
@@ -119,6 +125,10 @@ class Page:
                 anchor="bottom-center" if side > 0 else "top-center"))
 
     # --- drawing ------------------------------------------------------------------
+    def waiting(self, url: str) -> None:
+        self.status.content = (f"<div id='mav6-status' data-waiting='1'>waiting for the vehicle's heartbeat on "
+                               f"{html.escape(url)}…</div>")
+
     def draw_scene(self, st: FlightState) -> None:
         sc = self.server.scene
         if st.est_pos is not None:
@@ -159,8 +169,6 @@ class Page:
             return handle, drawn
         p = np.asarray(pts, dtype=float)
         segs = np.stack([p[:-1], p[1:]], axis=1)
-        if handle is None:
-            return sc.add_line_segments(name, segs, colors=rgb, thickness=0.06), len(pts)
         handle.points = segs
         return handle, len(pts)
 
@@ -245,35 +253,42 @@ class Page:
         idx = np.unique(np.concatenate([np.arange(0, len(t), stride), [len(t) - 1]]))
         changes = [(tc, p) for tc, p in st.phase_changes if until_t is None or tc <= until_t]
         for order, (key, label, k) in enumerate(CHARTS):
-            cols = [("est", "estimate", EST_RGB, None), ("sp", "setpoint", SP_RGB, [6, 4]),
-                    ("tru", "truth", TRUTH_RGB, [2, 2])]
             data, series = [t[idx]], [{"label": "t, s"}]
-            for prefix, name, rgb, dash in cols:
+            for prefix, name in (("est", "estimate"), ("sp", "setpoint"), ("tru", "truth")):
                 col = a.get(f"{prefix}_{key}")
                 v = _fill(col[idx] * k) if col is not None else None
-                if v is None:
-                    continue
-                s = {"label": name, "stroke": _rgb_hex(rgb), "width": 1.5, "scale": "y"}
-                if dash:
-                    s["dash"] = dash
-                data.append(v)
-                series.append(s)
+                if v is not None:
+                    data.append(v)
+                    series.append(self._series(name))
             # the Table I phase as a step line on its own right-hand scale: each step is a phase change
             ph = np.zeros(len(idx))
             for tc, p in changes:
                 ph[t[idx] >= tc] = p
             data.append(ph)
-            series.append({"label": "phase", "stroke": "#7f7f7f", "width": 1, "scale": "phase", "dash": [1, 3]})
+            series.append(self._series("phase"))
             names = tuple(s["label"] for s in series)
-            chart = self.charts.get(key)
-            if chart is not None and self._chart_sources.get(key) == names:
-                chart.data = tuple(data)
-                continue
-            if chart is not None:
-                chart.remove()
-            with self.fig5:
-                self.charts[key] = self.server.gui.add_uplot(
-                    tuple(data), tuple(series), title=label, order=float(order), aspect=2.4,
-                    scales={"x": {"time": False}, "y": {"auto": True}, "phase": {"range": [0, 4.5]}},
-                    axes=({}, {"scale": "y"}, {"side": 1, "scale": "phase", "grid": {"show": False}, "size": 30}))
-            self._chart_sources[key] = names
+            if self._chart_sources.get(key) == names:
+                self.charts[key].data = tuple(data)
+            else:
+                self._make_chart(key, label, order, tuple(data), tuple(series))
+
+    @staticmethod
+    def _series(name: str) -> dict:
+        rgb, dash = {"estimate": (EST_RGB, None), "setpoint": (SP_RGB, [6, 4]), "truth": (TRUTH_RGB, [2, 2])}.get(
+            name, ((127, 127, 127), [1, 3]))
+        s = {"label": name, "stroke": _rgb_hex(rgb), "width": 1.5 if name != "phase" else 1.0,
+             "scale": "phase" if name == "phase" else "y"}
+        if dash:
+            s["dash"] = dash
+        return s
+
+    def _make_chart(self, key: str, label: str, order: int, data: tuple, series: tuple) -> None:
+        old = self.charts.get(key)
+        if old is not None:
+            old.remove()
+        with self.fig5:
+            self.charts[key] = self.server.gui.add_uplot(
+                data, series, title=label, order=float(order), aspect=2.4,
+                scales={"x": {"time": False}, "y": {"auto": True}, "phase": {"range": [0, 4.5]}},
+                axes=({}, {"scale": "y"}, {"side": 1, "scale": "phase", "grid": {"show": False}, "size": 30}))
+        self._chart_sources[key] = tuple(s["label"] for s in series)

@@ -1,0 +1,137 @@
+"""Lockstep rate with ``gcs_tools view`` attached against none, in one run.
+
+Each repeat flies the reference flight twice, in alternating order so both
+share the machine's noise: the real ``python -m autopilot -i N --goto
+15,20,30`` and ``python -m sitl -i N --speed max --duration D``, once alone
+and once with ``gcs_tools view -i N`` listening on the ground-station port
+and holding the SITL's truth side stream (``sitl/truth_stream.py``), and with
+``--browser`` also a headless Chromium page open on it for the whole flight.
+The figure is the SITL's own "ran K steps ... in W s wall" line (its clock
+starts at the first tick, so process start-up is not counted). Prints the
+medians, the ratio (viewer ÷ none; the issue asks ≥ 0.95) and each repeat.
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # run as a script from any directory
+
+from mav6.ports import Ports  # noqa: E402
+
+SITL_SUMMARY = re.compile(r"ran (\d+) steps .* in ([\d.]+) s wall")
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+
+
+def free_instance(start: int = 400) -> int:
+    return next(n for n in range(start, start + 500) if Ports(n).free())
+
+
+def _start(*args: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", *args], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _stop(p: subprocess.Popen) -> str:
+    if p.poll() is None:
+        p.send_signal(2)
+    try:
+        return p.communicate(timeout=10)[1]
+    except subprocess.TimeoutExpired:
+        p.kill()
+        return p.communicate()[1]
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds a process has used (Linux /proc)."""
+    import os
+
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+VIEWER_CPU: list[float] = []
+
+
+def flight(duration_s: float, view: bool, browser_pw=None) -> float:
+    """Steps per wall-clock second of one flight."""
+    n = free_instance()
+    ap = _start("autopilot", "-i", str(n), "--goto", "15,20,30")
+    viewer = page = browser = None
+    try:
+        if view:
+            port = 8400 + n
+            viewer = _start("gcs_tools", "view", "-i", str(n), "--port", str(port), "--timeout", "60")
+            line = viewer.stdout.readline()  # the page is served
+            if "http://" not in line:
+                raise SystemExit(f"the viewer did not start: {line}{_stop(viewer)}")
+            if browser_pw is not None:
+                browser = browser_pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+                page = browser.new_page(viewport={"width": 1400, "height": 900})
+                page.goto(f"http://127.0.0.1:{port}/")
+                page.wait_for_selector("#mav6-status", timeout=60_000)
+        sitl = _start("sitl", "-i", str(n), "--speed", "max", "--duration", f"{duration_s:g}")
+        if browser_pw is not None:
+            while sitl.poll() is None:  # keep Playwright's event loop turning while the page is open
+                page.wait_for_timeout(200)
+        cpu0 = cpu_s(viewer.pid) if viewer is not None else 0.0
+        sitl.wait()
+        err = _stop(sitl)
+        if viewer is not None:
+            VIEWER_CPU.append(cpu_s(viewer.pid) - cpu0)
+    finally:
+        if browser is not None:
+            browser.close()
+        for p in (viewer, ap):
+            if p is not None:
+                _stop(p)
+    m = SITL_SUMMARY.search(err)
+    if m is None:
+        raise SystemExit(f"no SITL summary in: {err}")
+    return int(m.group(1)) / float(m.group(2))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=40.0, help="simulated seconds per flight (default 40)")
+    ap.add_argument("--repeats", type=int, default=5, help="pairs of flights (default 5)")
+    ap.add_argument("--browser", action="store_true", help="also keep a headless Chromium page open")
+    args = ap.parse_args()
+    pw_ctx = browser_pw = None
+    if args.browser:
+        from playwright.sync_api import sync_playwright
+
+        pw_ctx = sync_playwright()
+        browser_pw = pw_ctx.start()
+    none, viewed = [], []
+    try:
+        for r in range(args.repeats):
+            order = (False, True) if r % 2 == 0 else (True, False)
+            for view in order:
+                rate = flight(args.duration, view, browser_pw if view else None)
+                (viewed if view else none).append(rate)
+            print(f"repeat {r + 1}: none {none[-1]:.0f} steps/s, viewer {viewed[-1]:.0f} steps/s, "
+                  f"ratio {viewed[-1] / none[-1]:.3f}", flush=True)
+    finally:
+        if pw_ctx is not None:
+            pw_ctx.stop()
+    a, b = statistics.median(none), statistics.median(viewed)
+    what = "viewer + headless Chromium page" if args.browser else "viewer (no page open)"
+    print(f"lockstep, no viewer: {a:.0f} steps/s ({a / 250:.1f}x real time)")
+    print(f"lockstep, {what}: {b:.0f} steps/s ({b / 250:.1f}x real time)")
+    print(f"ratio {b / a:.3f} (medians of {args.repeats}; target >= 0.95)")
+    print(f"the viewer's CPU during a flight: median {statistics.median(VIEWER_CPU):.2f} s "
+          f"(the flight: {args.duration / (b / 250):.1f} s wall)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

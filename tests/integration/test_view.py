@@ -1,0 +1,173 @@
+"""``gcs_tools view`` in a real browser during a real lockstep flight.
+
+Debian's Chromium (installed by ``.ci/run``), driven by Playwright, opens the
+page while the reference flight (``python -m autopilot --goto 15,20,30``
+against ``python -m sitl --speed max``) runs with the viewer and the SITL's
+truth side stream attached. The page is read through its status block's
+``data-*`` attributes; a MutationObserver installed before the page loads
+records every state the page showed, so a short phase cannot slip between
+two polls. The page is closed mid-flight, and the flight's two logs are then
+compared byte for byte with the same flight flown without any viewer.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sitl.log import read_log
+from tests.support import ROOT, free_instance, start, stop
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+DURATION_S = "40"
+# The watched flight runs paced at 4x real time, as a person would watch it; the unwatched one flat out.
+# Lockstep makes the two bit-identical whatever the pacing, so the comparison covers both. Flat out (~15x)
+# a headless software-rendered page takes its updates in batches a second or more apart and shows only the
+# latest (viser drops superseded updates for a page that is behind): a short phase can be skipped.
+WATCHED_SPEED = "4"  # the reference flight reaches phase 4 at ~25 s and arrives at ~38 s
+FRAMES = "new Promise(r => { let n = 0; const f = () => ++n >= 10 ? r() : requestAnimationFrame(f); " \
+         "requestAnimationFrame(f); })"
+RECORDER = """
+window.__shown = [];
+new MutationObserver(() => {
+  const e = document.getElementById('mav6-status');
+  if (!e || !e.dataset.t) return;
+  const last = window.__shown[window.__shown.length - 1];
+  const s = {t: +e.dataset.t, phase: +e.dataset.phase, begun: e.dataset.begun, x: +e.dataset.x, y: +e.dataset.y,
+             h: +e.dataset.h, truth: +e.dataset.truth};
+  if (!last || last.t !== s.t || last.phase !== s.phase || last.begun !== s.begun) window.__shown.push(s);
+}).observe(document, {subtree: true, childList: true, attributes: true, characterData: true});
+"""
+
+
+def free_tcp_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def fly(tmp: Path, name: str, with_view: bool) -> dict:
+    """One reference flight; with_view: viewer + browser page, closed after phase 4 is shown."""
+    n = free_instance()
+    ap_log, truth_log = tmp / f"{name}_ap.csv", tmp / f"{name}_truth.csv"
+    autopilot = start("autopilot", "-i", str(n), "--goto", "15,20,30", "--log", str(ap_log))
+    out: dict = {"ap_log": ap_log, "truth_log": truth_log}
+    viewer = sitl = None
+    try:
+        if not with_view:
+            sitl = start("sitl", "-i", str(n), "--speed", "max", "--duration", DURATION_S, "--log", str(truth_log))
+            sitl.wait(timeout=120)
+            return out
+        from playwright.sync_api import sync_playwright
+
+        port = free_tcp_port()
+        viewer = start("gcs_tools", "view", "-i", str(n), "--port", str(port), "--timeout", "60")
+        url = viewer.stdout.readline()  # "view: http://127.0.0.1:PORT (waiting ...)": the page is being served
+        assert f"http://127.0.0.1:{port}" in url, url + viewer.stderr.read()
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            page.add_init_script(RECORDER)
+            page.goto(f"http://127.0.0.1:{port}/")
+            # the page is up and drawing the vehicle (the autopilot sends heartbeats before the SITL starts)
+            page.wait_for_selector("#mav6-status[data-t]", timeout=60_000)
+            page.evaluate(FRAMES)  # and has rendered the scene (software WebGL compiles its shaders first)
+            sitl = start("sitl", "-i", str(n), "--speed", WATCHED_SPEED, "--duration", DURATION_S,
+                         "--log", str(truth_log))
+            page.wait_for_function("window.__shown.some(s => s.phase === 4 && s.truth === 1)", timeout=120_000)
+            out["shown"] = page.evaluate("window.__shown")
+            page.screenshot(path=str(tmp / "phase4.png"))
+            page.close()  # mid-flight: the flight goes on to DURATION_S with the viewer alone
+            browser.close()
+        out["closed_at_s"] = out["shown"][-1]["t"]
+        sitl.wait(timeout=120)
+        assert viewer.poll() is None, "the viewer outlives a closed page"
+        return out
+    finally:
+        for proc in (sitl, autopilot, viewer):
+            if proc is not None:
+                stop(proc)
+
+
+@pytest.fixture(scope="module")
+def flights(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("view")
+    wall0 = time.monotonic()
+    viewed = fly(tmp, "viewed", with_view=True)
+    plain = fly(tmp, "plain", with_view=False)
+    print(f"\ntwo reference flights, one watched: {time.monotonic() - wall0:.1f} s wall")
+    return viewed, plain
+
+
+def _changes(t, phase):
+    idx = np.flatnonzero(np.diff(phase)) + 1
+    return [(float(t[i]), int(phase[i])) for i in idx]
+
+
+def test_page_shows_the_phases_in_table_one_order(flights):
+    viewed, _ = flights
+    shown = [s for s in viewed["shown"] if s["phase"] > 0]
+    phases = [s["phase"] for s in shown]
+    seq = [p for k, p in enumerate(phases) if k == 0 or p != phases[k - 1]]
+    ap = read_log(viewed["ap_log"])
+    logged = [p for _, p in _changes(ap["time_s"], ap["phase"].astype(int)) if p > 0]
+    assert seq == logged, f"page showed phases {seq}, the vehicle reported {logged}"
+    # phases begun, as the page lists them: 1, then 2, 3, 4, in that order (2 may begin with 3: the yaw
+    # error is zero from the start, so the vehicle reports 1 -> 3)
+    begun = [s["begun"] for s in shown]
+    steps = [b for k, b in enumerate(begun) if k == 0 or b != begun[k - 1]]
+    assert steps[0] == "1" and steps[-1] == "1,2,3,4", steps
+    assert all(b in ("1", "1,2", "1,2,3", "1,2,3,4") for b in steps), steps
+    assert steps == sorted(steps, key=len)
+
+
+def test_vehicle_moves_on_the_page_where_the_truth_does(flights):
+    viewed, _ = flights
+    shown = [s for s in viewed["shown"] if s["phase"] > 0]
+    first, last = shown[0], shown[-1]
+    assert last["h"] - first["h"] > 10.0 and last["y"] - first["y"] > 10.0, (first, last)
+    tr = read_log(viewed["truth_log"])
+    for s in (first, last):  # what the page showed at its time t is where the vehicle was then
+        i = int(np.searchsorted(tr["time_s"], s["t"]))
+        true = np.array([tr["x_m"][i], tr["y_m"][i], -tr["z_m"][i]])
+        assert np.linalg.norm(true - [s["x"], s["y"], s["h"]]) < 1.5, (s, true)
+
+
+def test_closing_the_page_mid_flight_leaves_the_flight_bit_identical(flights):
+    viewed, plain = flights
+    assert viewed["closed_at_s"] < float(DURATION_S) - 5.0, "closed well before the flight's end"
+    for key in ("ap_log", "truth_log"):
+        a, b = viewed[key].read_bytes(), plain[key].read_bytes()
+        assert len(a) > 1000 and a == b, f"{key} differs with a viewer attached"
+
+
+def test_view_without_a_stack_says_so_in_one_line():
+    n = free_instance()
+    r = subprocess.run([sys.executable, "-m", "gcs_tools", "view", "-i", str(n), "--port", str(free_tcp_port()),
+                        "--timeout", "1"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "no heartbeat" in lines[0] and "is the stack running" in lines[0], r.stderr
+
+
+def test_view_with_its_port_in_use_says_so_in_one_line():
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        r = subprocess.run([sys.executable, "-m", "gcs_tools", "view", "-i", str(free_instance()), "--port",
+                            str(port), "--timeout", "1"], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"port {port}" in lines[0] and "in use" in lines[0], r.stderr
