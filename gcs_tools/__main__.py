@@ -250,7 +250,7 @@ def add_view_parser(sub) -> None:
                               "  gcs_tools view demo/flight.tlog")
     v.add_argument("file", nargs="?", default=None, help="a .tlog or the autopilot's --log .csv to replay")
     v.add_argument("--port", type=int, default=None, metavar="PORT",
-                   help="the page's HTTP port on 127.0.0.1 (default 8080+N)")
+                   help="the page's HTTP port on 127.0.0.1 (default 8080+N; 0: any free port)")
     v.add_argument("--vehicle", default=None, help="vehicle file to draw (default: the 3P-MAV6)")
     v.add_argument("--truth-port", type=int, default=None, metavar="P",
                    help="the SITL's truth side stream (default UDP 19600+N on 127.0.0.1)")

@@ -58,7 +58,7 @@ def open_server(port: int):
 
     with contextlib.redirect_stdout(io.StringIO()):  # viser prints a banner; we print one line
         server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
-    if server.get_port() != port:  # taken between the check and the bind
+    if port and server.get_port() != port:  # taken between the check and the bind (0: any free port)
         stop_server(server)
         raise ToolError(f"port {port} (the page's HTTP port) is already in use: pick another with --port")
     return server
@@ -127,7 +127,7 @@ def run_live(args) -> int:
 
             page = Page(server, _vehicle(args.vehicle), f"vehicle on {feed.url}")
             page.waiting(feed.url)
-            say(f"view: http://127.0.0.1:{port} (waiting for the vehicle on {feed.url}); Ctrl-C stops")
+            say(f"view: http://127.0.0.1:{server.get_port()} (waiting for the vehicle on {feed.url}); Ctrl-C stops")
             sys.stdout.flush()
             feed.wait_vehicle(state, args.timeout)
             page.title = f"vehicle {feed.system_id} on {feed.url}"
@@ -204,7 +204,7 @@ def run_replay(args) -> int:
                                     step=0.1, initial_value=round(t0, 1))
             playing = gui.add_checkbox("play", initial_value=False)
             speed = gui.add_dropdown("speed", ("1x", "4x", "16x"), initial_value="4x")
-        say(f"view: http://127.0.0.1:{port} (replay of {rec.path}); Ctrl-C stops")
+        say(f"view: http://127.0.0.1:{server.get_port()} (replay of {rec.path}); Ctrl-C stops")
         sys.stdout.flush()
         import bisect
 
