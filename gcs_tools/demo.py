@@ -79,6 +79,9 @@ def cmd_demo(args) -> int:
         if viewer.proc.poll() is not None:
             raise ToolError(exit_status(viewer)[1])
         say("the page stays up with the flight's end; Ctrl-C stops it")
+        from mav6.process import sigterm_as_interrupt
+
+        sigterm_as_interrupt()  # a `kill` stops the page too
         try:
             viewer.proc.wait()
         except KeyboardInterrupt:

@@ -213,7 +213,8 @@ class Page:
             "{:.1f} m/s (N {:.1f}, E {:.1f}, D {:.1f})".format(math.hypot(*st.wind_ned), *st.wind_ned)
         attrs = {
             "phase": phase, "begun": ",".join(map(str, begun)), "t": f"{st.t_s:.2f}",
-            "x": f"{pos[0]:.3f}", "y": f"{pos[1]:.3f}", "h": f"{-pos[2]:.3f}", "mode": st.mode,
+            "pos-t": f"{st.est_pos_t_s:.3f}", "x": f"{pos[0]:.3f}", "y": f"{pos[1]:.3f}", "h": f"{-pos[2]:.3f}",
+            "mode": st.mode,
             "armed": int(st.armed), "axmode": ",".join(modes), "truth": int(st.truth_pos is not None),
         }
         data = " ".join(f'data-{k}="{html.escape(str(v))}"' for k, v in attrs.items())
@@ -222,8 +223,9 @@ class Page:
             c = st.motor_cmd[i] if i < len(st.motor_cmd) else math.nan
             w = st.rotor_speed[i] if i < len(st.rotor_speed) else math.nan
             rgb = _rgb_hex(CW_RGB if r.spin > 0 else CCW_RGB)
-            rotor_cells.append(f"<td style='padding:0 4px;color:{rgb}'>M{i + 1} {'CW' if r.spin > 0 else 'CCW'}"
-                               f"<br>{c:.2f}" + ("" if math.isnan(w) else f"<br><small>ω {w:.2f}</small>") + "</td>")
+            rotor_cells.append(f"<td style='padding:0 3px;color:{rgb};white-space:nowrap'>M{i + 1} "
+                               f"{'CW' if r.spin > 0 else 'CCW'}<br>{c:.2f}<br>"
+                               + ("—" if math.isnan(w) else f"{w:.2f}") + "</td>")
         sp = "—" if st.sp_pos is None else f"x {st.sp_pos[0]:.1f}, y {st.sp_pos[1]:.1f}, h {-st.sp_pos[2]:.1f} m"
         title = html.escape(self.title)
         return (f"<div id='mav6-status' {data} style='font-size:0.85em'>"
@@ -234,8 +236,8 @@ class Page:
                 f"<table style='border-collapse:collapse;margin:2px 0'><tr>{''.join(cells)}</tr></table>"
                 "axes: " + ", ".join(f"{a} <b>{m}</b>" for a, m in zip(AXES, modes, strict=True)) + "<br>"
                 f"estimate x {pos[0]:.2f}, y {pos[1]:.2f}, h {-pos[2]:.2f} m · setpoint {sp}<br>"
-                f"<table style='border-collapse:collapse'><tr><td>rotor<br>command<br><small>true ω/ω<sub>max</sub>"
-                f"</small></td>{''.join(rotor_cells)}</tr></table>"
+                f"<table style='border-collapse:collapse;font-size:0.9em'><tr><td style='white-space:nowrap'>rotor"
+                f"<br>command<br>true ω/ω<sub>max</sub></td>{''.join(rotor_cells)}</tr></table>"
                 f"battery {batt} · wind {wind}<br>"
                 f"<small>blue: estimate (vehicle drawn ×{VEHICLE_DRAW_SCALE:g}), green: truth, orange: setpoint, "
                 "rotors red CW / blue CCW, bar = command</small></div>")

@@ -55,6 +55,7 @@ class FlightState:
     phase_changes: list[tuple[float, int]] = field(default_factory=list)
     begun: dict[int, float] = field(default_factory=dict)  # Table I phase → time it began (this episode)
     est_pos: tuple[float, float, float] | None = None
+    est_pos_t_s: float = math.nan  # the time of est_pos (the clock t_s may be ahead: other messages move it)
     est_eul: tuple[float, float, float] = (0.0, 0.0, 0.0)
     sp_pos: tuple[float, float, float] | None = None
     sp_yaw: float = math.nan
@@ -120,7 +121,7 @@ class FlightState:
             self.truth_pos = tuple(pos.tolist())
             _append_trail(self.truth_trail, self.truth_pos)
         else:
-            self.est_pos = (m.x, m.y, m.z)
+            self.est_pos, self.est_pos_t_s = (m.x, m.y, m.z), t
             _append_trail(self.trail, self.est_pos)
         self._row(t)
 
@@ -268,7 +269,7 @@ class FlightState:
     def ingest_csv_row(self, r: dict[str, float]) -> None:
         """One row of the autopilot's ``--log`` (estimate, setpoint, phase, commands at a tick)."""
         t = self._clock(int(round(r["time_s"] * 1000)))
-        self.est_pos = (r["x_m"], r["y_m"], r["z_m"])
+        self.est_pos, self.est_pos_t_s = (r["x_m"], r["y_m"], r["z_m"]), t
         self.est_eul = (r["roll_rad"], r["pitch_rad"], r["yaw_rad"])
         if r["armed"] > 0.5:
             self.sp_pos, self.sp_yaw = (r["sp_x_m"], r["sp_y_m"], r["sp_z_m"]), r["sp_yaw_rad"]

@@ -40,7 +40,8 @@ new MutationObserver(() => {
   const e = document.getElementById('mav6-status');
   if (!e || !e.dataset.t) return;
   const last = window.__shown[window.__shown.length - 1];
-  const s = {t: +e.dataset.t, phase: +e.dataset.phase, begun: e.dataset.begun, x: +e.dataset.x, y: +e.dataset.y,
+  const s = {t: +e.dataset.t, pos_t: +e.dataset.posT, phase: +e.dataset.phase, begun: e.dataset.begun,
+             x: +e.dataset.x, y: +e.dataset.y,
              h: +e.dataset.h, truth: +e.dataset.truth};
   if (!last || last.t !== s.t || last.phase !== s.phase || last.begun !== s.begun) window.__shown.push(s);
 }).observe(document, {subtree: true, childList: true, attributes: true, characterData: true});
@@ -136,8 +137,8 @@ def test_vehicle_moves_on_the_page_where_the_truth_does(flights):
     first, last = shown[0], shown[-1]
     assert last["h"] - first["h"] > 10.0 and last["y"] - first["y"] > 10.0, (first, last)
     tr = read_log(viewed["truth_log"])
-    for s in (first, last):  # what the page showed at its time t is where the vehicle was then
-        i = int(np.searchsorted(tr["time_s"], s["t"]))
+    for s in (first, last):  # the position the page showed is where the vehicle was at that position's time
+        i = int(np.searchsorted(tr["time_s"], s["pos_t"] - 1e-6))
         true = np.array([tr["x_m"][i], tr["y_m"][i], -tr["z_m"][i]])
         assert np.linalg.norm(true - [s["x"], s["y"], s["h"]]) < 1.5, (s, true)
 
@@ -171,3 +172,33 @@ def test_view_with_its_port_in_use_says_so_in_one_line():
     assert r.returncode == 1
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and f"port {port}" in lines[0] and "in use" in lines[0], r.stderr
+
+
+def test_replay_of_the_flight_log_follows_the_time_slider(flights):
+    """The watched flight's autopilot CSV log, replayed: the slider's end shows the end of the flight
+    (phase 4, at 30 m), its start the vehicle on the ground before take-off."""
+    from playwright.sync_api import sync_playwright
+
+    viewed, _ = flights
+    port = free_tcp_port()
+    viewer = start("gcs_tools", "view", str(viewed["ap_log"]), "--port", str(port))
+    try:
+        first = viewer.stdout.readline()
+        assert "playing" in first and f"to {float(DURATION_S) - 0.04:.1f} s" in first, first
+        assert f"http://127.0.0.1:{port}" in viewer.stdout.readline()
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            page = browser.new_page(viewport={"width": 1400, "height": 900})
+            page.goto(f"http://127.0.0.1:{port}/")
+            page.wait_for_selector("#mav6-status[data-t]", timeout=60_000)
+            state = "document.getElementById('mav6-status').dataset"
+            assert page.evaluate(f"{state}.phase") == "0"
+            page.get_by_role("slider").first.focus()
+            page.keyboard.press("End")
+            page.wait_for_function(f"{state}.phase === '4' && +{state}.t > {float(DURATION_S) - 1}", timeout=30_000)
+            assert abs(float(page.evaluate(f"{state}.h")) - 30.0) < 1.0
+            page.keyboard.press("Home")
+            page.wait_for_function(f"{state}.phase === '0' && +{state}.h < 0.5", timeout=30_000)
+            browser.close()
+    finally:
+        stop(viewer)
