@@ -115,7 +115,7 @@ class Page:
             rgb = CW_RGB if r.spin > 0 else CCW_RGB
             sc.add_cylinder(f"/vehicle/rotor{i + 1}", radius=prop_r, height=0.01 * s, color=rgb, opacity=0.75,
                             position=p)
-            # the command as a bar rising from the rotor (up is −z), its length ∝ the command
+            # the command as a bar from the rotor (up from a top one, down from a bottom one), its length ∝ the command
             self.rotor_bars.append(sc.add_box(f"/vehicle/cmd{i + 1}", dimensions=(0.04 * s, 0.04 * s, 1.0),
                                               color=rgb, position=p, scale=(1.0, 1.0, 1e-3)))
             side = 1.0 if r.layer == "top" else -1.0
@@ -143,8 +143,9 @@ class Page:
         for i, (bar, lab, p) in enumerate(zip(self.rotor_bars, self.rotor_labels, self.rotor_pos, strict=True)):
             c = cmds[i] if i < len(cmds) else 0.0
             length = max(c, 1e-3) * 0.5 * VEHICLE_DRAW_SCALE
+            up = 1.0 if self.vehicle.rotors[i].layer == "top" else -1.0  # a bottom rotor's bar hangs below it
             bar.scale = (1.0, 1.0, length)
-            bar.position = (p[0], p[1], p[2] - length / 2)
+            bar.position = (p[0], p[1], p[2] - up * length / 2)
             text = f"M{i + 1} {c:.2f}"
             if lab.text != text:
                 lab.text = text
@@ -240,7 +241,7 @@ class Page:
                 f"<br>command<br>true ω/ω<sub>max</sub></td>{''.join(rotor_cells)}</tr></table>"
                 f"battery {batt} · wind {wind}<br>"
                 f"<small>blue: estimate (vehicle drawn ×{VEHICLE_DRAW_SCALE:g}), green: truth, orange: setpoint, "
-                "rotors red CW / blue CCW, bar = command</small></div>")
+                "rotors red CW / blue CCW, bar = command (top rotors up, bottom down)</small></div>")
 
     def draw_charts(self, st: FlightState, until_t: float | None = None) -> None:
         a = st.chart_arrays()
