@@ -87,6 +87,10 @@ class Page:
         for order, (key, label, _) in enumerate(CHARTS):
             self._make_chart(key, label, order, (zeros,) * 5, tuple(
                 [{"label": "t, s"}] + [self._series(n) for n in ("estimate", "setpoint", "truth", "phase")]))
+        # one element per phase change, never updated: a page that falls behind skips superseded status
+        # updates (viser keeps the latest of each element), but it gets every one of these
+        self.phase_log = gui.add_folder("Table I phase changes")
+        self._phase_logged = 0
         with gui.add_folder("STATUSTEXT"):
             self.log = gui.add_html("<div id='mav6-log'></div>")
         self.title = title
@@ -191,6 +195,13 @@ class Page:
 
     def draw_panel(self, st: FlightState, until_t: float | None = None) -> None:
         self.status.content = self._status_html(st)
+        if not self.replay:
+            for t, p in st.phase_changes[self._phase_logged:]:
+                with self.phase_log:
+                    name = PHASE_NAMES.get(p, "before take-off")
+                    self.server.gui.add_html(f"<div class='mav6-phase-change' data-t='{t:.3f}' data-phase='{p}'>"
+                                             f"t = {t:.1f} s: phase {p} ({name})</div>", order=t)
+            self._phase_logged = len(st.phase_changes)
         lines = [(t, sev, text) for t, sev, text in st.statustexts if until_t is None or t <= until_t]
         self.log.content = "<div id='mav6-log' style='font-family:monospace;font-size:0.8em'>" + "<br>".join(
             f"{t:7.1f} s {html.escape(SEVERITY.get(sev, str(sev)))}: {html.escape(text)}"

@@ -36,6 +36,7 @@ FRAMES = "new Promise(r => { let n = 0; const f = () => ++n >= 10 ? r() : reques
          "requestAnimationFrame(f); })"
 RECORDER = """
 window.__shown = [];
+window.__logged = [];  // the page's phase-change log entries, in the order they appeared
 new MutationObserver(() => {
   const e = document.getElementById('mav6-status');
   if (!e || !e.dataset.t) return;
@@ -44,6 +45,10 @@ new MutationObserver(() => {
              x: +e.dataset.x, y: +e.dataset.y,
              h: +e.dataset.h, truth: +e.dataset.truth};
   if (!last || last.t !== s.t || last.phase !== s.phase || last.begun !== s.begun) window.__shown.push(s);
+  for (const c of document.querySelectorAll('.mav6-phase-change')) {
+    const key = c.dataset.t + ':' + c.dataset.phase;
+    if (!window.__logged.includes(key)) window.__logged.push(key);
+  }
 }).observe(document, {subtree: true, childList: true, attributes: true, characterData: true});
 """
 
@@ -86,6 +91,7 @@ def fly(tmp: Path, name: str, with_view: bool) -> dict:
                          "--log", str(truth_log))
             page.wait_for_function("window.__shown.some(s => s.phase === 4 && s.truth === 1)", timeout=120_000)
             out["shown"] = page.evaluate("window.__shown")
+            out["logged"] = page.evaluate("window.__logged")
             page.screenshot(path=str(tmp / "phase4.png"))
             page.close()  # mid-flight: the flight goes on to DURATION_S with the viewer alone
             browser.close()
@@ -116,31 +122,36 @@ def _changes(t, phase):
 
 def test_page_shows_the_phases_in_table_one_order(flights):
     viewed, _ = flights
+    ap = read_log(viewed["ap_log"])
+    logged = [(t, p) for t, p in _changes(ap["time_s"], ap["phase"].astype(int)) if p > 0]
+    # the page's phase log: every change the vehicle reported, in order, at the time it happened
+    page_log = [(float(k.split(":")[0]), int(k.split(":")[1])) for k in viewed["logged"]]
+    assert [p for _, p in page_log] == [p for _, p in logged], (page_log, logged)
+    assert all(abs(a - b) < 0.05 for (a, _), (b, _) in zip(page_log, logged, strict=True)), (page_log, logged)
+    # the live status: the phase it showed never went back and ended at 4; the phases it listed as begun
+    # grew 1, then 2, 3, 4 (2 may begin with 3: the yaw error is zero from the start, so the vehicle
+    # reports 1 -> 3). A page that falls behind may skip a status update, never a phase-log entry.
     shown = [s for s in viewed["shown"] if s["phase"] > 0]
     phases = [s["phase"] for s in shown]
-    seq = [p for k, p in enumerate(phases) if k == 0 or p != phases[k - 1]]
-    ap = read_log(viewed["ap_log"])
-    logged = [p for _, p in _changes(ap["time_s"], ap["phase"].astype(int)) if p > 0]
-    assert seq == logged, f"page showed phases {seq}, the vehicle reported {logged}"
-    # phases begun, as the page lists them: 1, then 2, 3, 4, in that order (2 may begin with 3: the yaw
-    # error is zero from the start, so the vehicle reports 1 -> 3)
+    assert phases == sorted(phases) and phases[-1] == 4 and set(phases) <= {1, 2, 3, 4}, phases
     begun = [s["begun"] for s in shown]
     steps = [b for k, b in enumerate(begun) if k == 0 or b != begun[k - 1]]
-    assert steps[0] == "1" and steps[-1] == "1,2,3,4", steps
-    assert all(b in ("1", "1,2", "1,2,3", "1,2,3,4") for b in steps), steps
+    assert steps[-1] == "1,2,3,4" and all(b in ("1", "1,2", "1,2,3", "1,2,3,4") for b in steps), steps
     assert steps == sorted(steps, key=len)
+    print(f"\npage showed phases {[p for k, p in enumerate(phases) if k == 0 or p != phases[k - 1]]}, "
+          f"logged {page_log}")
 
 
 def test_vehicle_moves_on_the_page_where_the_truth_does(flights):
     viewed, _ = flights
-    shown = [s for s in viewed["shown"] if s["phase"] > 0]
-    first, last = shown[0], shown[-1]
-    assert last["h"] - first["h"] > 10.0 and last["y"] - first["y"] > 10.0, (first, last)
+    shown = [s for s in viewed["shown"] if s["pos_t"] > 0]
+    pos = np.array([[s["x"], s["y"], s["h"]] for s in shown])
+    assert np.ptp(pos[:, 1]) > 10.0 and np.ptp(pos[:, 2]) > 10.0, pos  # it climbed and flew east on the page
     tr = read_log(viewed["truth_log"])
-    for s in (first, last):  # the position the page showed is where the vehicle was at that position's time
+    for s in shown:  # each position the page showed is where the vehicle was at that position's time
         i = int(np.searchsorted(tr["time_s"], s["pos_t"] - 1e-6))
         true = np.array([tr["x_m"][i], tr["y_m"][i], -tr["z_m"][i]])
-        assert np.linalg.norm(true - [s["x"], s["y"], s["h"]]) < 1.5, (s, true)
+        assert np.linalg.norm(true - [s["x"], s["y"], s["h"]]) < 1.0, (s, true)
 
 
 def test_closing_the_page_mid_flight_leaves_the_flight_bit_identical(flights):
