@@ -18,7 +18,7 @@ import socket
 import time
 
 from gcs_tools.connect import ToolError
-from gcs_tools.view.replay import mavlink
+from gcs_tools.view.replay import mavlink  # pymavlink's common dialect, MAVLink 2 (set up there)
 from gcs_tools.view.state import FlightState
 from mav6.mavlink_io import new_codec, parse_datagram
 from mav6.ports import AUTOPILOT_COMPONENT_ID
@@ -80,7 +80,7 @@ class LiveFeed:
                         "(gcs_tools stack) with the same -i?")
 
     def poll(self, state: FlightState, timeout_s: float) -> int:
-        """Take what has arrived (waiting up to ``timeout_s``); the number of messages read."""
+        """Take what has arrived (waiting up to ``timeout_s``); the number of messages read on the GCS port."""
         now = time.monotonic()
         if self.truth is not None and now >= self._next_hello:
             self._next_hello = now + TRUTH_HELLO_S
@@ -100,8 +100,8 @@ class LiveFeed:
                 except OSError:  # ICMP from a port nobody listens on: nothing to read
                     break
                 for m in parse_datagram(self.mav, data):
-                    n += 1
                     if s is self.gcs:
+                        n += 1
                         if self.system_id is None and m.get_type() == "HEARTBEAT" \
                                 and m.get_srcComponent() == AUTOPILOT_COMPONENT_ID \
                                 and m.type != mavlink.MAV_TYPE_GCS:

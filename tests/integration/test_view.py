@@ -26,7 +26,7 @@ from tests.support import ROOT, free_instance, start, stop
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-DURATION_S = "40"
+DURATION_S = "34"  # phase 4 begins at ~24 s; the page closes then, and the flight goes on 10 s
 # The watched flight runs paced at 4x real time, as a person would watch it; the unwatched one flat out.
 # Lockstep makes the two bit-identical whatever the pacing, so the comparison covers both. Flat out (~15x)
 # a headless software-rendered page takes its updates in batches a second or more apart and shows only the
@@ -123,14 +123,20 @@ def _changes(t, phase):
 def test_page_shows_the_phases_in_table_one_order(flights):
     viewed, _ = flights
     ap = read_log(viewed["ap_log"])
-    logged = [(t, p) for t, p in _changes(ap["time_s"], ap["phase"].astype(int)) if p > 0]
+    # what the vehicle announces (autopilot/commander.py): every phase that begins, in order, also one that
+    # begins and ends in the tick the next begins (phase 2 here: the yaw error is settled from the start)
+    logged = []
+    last = 0
+    for t, p in _changes(ap["time_s"], ap["phase"].astype(int)):
+        logged += [(t, k) for k in range(last + 1, p + 1)] if p > last else [(t, p)]
+        last = p
     # the page's phase log: every change the vehicle reported, in order, at the time it happened
     page_log = [(float(k.split(":")[0]), int(k.split(":")[1])) for k in viewed["logged"]]
-    assert [p for _, p in page_log] == [p for _, p in logged], (page_log, logged)
+    assert [p for _, p in page_log] == [p for _, p in logged] == [1, 2, 3, 4], (page_log, logged)
     assert all(abs(a - b) < 0.05 for (a, _), (b, _) in zip(page_log, logged, strict=True)), (page_log, logged)
     # the live status: the phase it showed never went back and ended at 4; the phases it listed as begun
-    # grew 1, then 2, 3, 4 (2 may begin with 3: the yaw error is zero from the start, so the vehicle
-    # reports 1 -> 3). A page that falls behind may skip a status update, never a phase-log entry.
+    # grew 1, then 2, 3, 4. A page that falls behind may skip a status update (2 lasts no time here),
+    # never a phase-log entry.
     shown = [s for s in viewed["shown"] if s["phase"] > 0]
     phases = [s["phase"] for s in shown]
     assert phases == sorted(phases) and phases[-1] == 4 and set(phases) <= {1, 2, 3, 4}, phases
