@@ -18,7 +18,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from sitl.log import read_log
 from tests.support import ROOT, free_instance, start, stop
@@ -105,14 +104,18 @@ def fly(tmp: Path, name: str, with_view: bool) -> dict:
                 stop(proc)
 
 
-@pytest.fixture(scope="module")
-def flights(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("view")
+def test_view_during_the_reference_flight(tmp_path):
+    """One test, so that -n 2 never flies this pair twice (xdist may split a module's tests between
+    workers, and a module fixture then runs on each): the checks below run in order on one pair."""
     wall0 = time.monotonic()
-    viewed = fly(tmp, "viewed", with_view=True)
-    plain = fly(tmp, "plain", with_view=False)
+    viewed = fly(tmp_path, "viewed", with_view=True)
+    plain = fly(tmp_path, "plain", with_view=False)
     print(f"\ntwo reference flights, one watched: {time.monotonic() - wall0:.1f} s wall")
-    return viewed, plain
+    flights = (viewed, plain)
+    check_page_shows_the_phases_in_table_one_order(flights)
+    check_vehicle_moves_on_the_page_where_the_truth_does(flights)
+    check_closing_the_page_mid_flight_leaves_the_flight_bit_identical(flights)
+    check_replay_of_the_flight_log_follows_the_time_slider(flights)
 
 
 def _changes(t, phase):
@@ -120,7 +123,7 @@ def _changes(t, phase):
     return [(float(t[i]), int(phase[i])) for i in idx]
 
 
-def test_page_shows_the_phases_in_table_one_order(flights):
+def check_page_shows_the_phases_in_table_one_order(flights):
     viewed, _ = flights
     ap = read_log(viewed["ap_log"])
     # what the vehicle announces (autopilot/commander.py): every phase that begins, in order, also one that
@@ -148,7 +151,7 @@ def test_page_shows_the_phases_in_table_one_order(flights):
           f"logged {page_log}")
 
 
-def test_vehicle_moves_on_the_page_where_the_truth_does(flights):
+def check_vehicle_moves_on_the_page_where_the_truth_does(flights):
     viewed, _ = flights
     shown = [s for s in viewed["shown"] if s["pos_t"] > 0]
     pos = np.array([[s["x"], s["y"], s["h"]] for s in shown])
@@ -160,7 +163,7 @@ def test_vehicle_moves_on_the_page_where_the_truth_does(flights):
         assert np.linalg.norm(true - [s["x"], s["y"], s["h"]]) < 1.0, (s, true)
 
 
-def test_closing_the_page_mid_flight_leaves_the_flight_bit_identical(flights):
+def check_closing_the_page_mid_flight_leaves_the_flight_bit_identical(flights):
     viewed, plain = flights
     assert viewed["closed_at_s"] < float(DURATION_S) - 5.0, "closed well before the flight's end"
     for key in ("ap_log", "truth_log"):
@@ -191,7 +194,7 @@ def test_view_with_its_port_in_use_says_so_in_one_line():
     assert len(lines) == 1 and f"port {port}" in lines[0] and "in use" in lines[0], r.stderr
 
 
-def test_replay_of_the_flight_log_follows_the_time_slider(flights):
+def check_replay_of_the_flight_log_follows_the_time_slider(flights):
     """The watched flight's autopilot CSV log, replayed: the slider's end shows the end of the flight
     (phase 4, at 30 m), its start the vehicle on the ground before take-off."""
     from playwright.sync_api import sync_playwright
