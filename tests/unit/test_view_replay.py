@@ -133,3 +133,36 @@ def test_gcs_tools_view_names_what_a_replay_skipped(tmp_path):
     assert "playing" in lines[0] and "t = 0.0 to 9.8 s" in lines[0], lines
     assert "skipped the last" in lines[1] and "(a record cut short)" in lines[1], lines
     assert lines[2].startswith("view: http://127.0.0.1:"), lines
+
+
+def test_mission_items_and_truth_land_in_the_autopilots_local_frame():
+    """HOME_POSITION says where the autopilot's local frame starts; a waypoint (global, altitude above
+    home) and the SITL's truth (its own home frame, GPS_GLOBAL_ORIGIN) are both drawn in that frame."""
+    from mav6.geo import GeoOrigin, ned_to_lla
+
+    ap = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    sitl = mavlink.MAVLink(None, srcSystem=1, srcComponent=200)
+    origin = GeoOrigin(47.397742, 8.545594, 488.0)  # the autopilot's local origin
+    home_ned = (1.0, -2.0, -0.5)  # home, in that frame
+    lat, lon, alt = ned_to_lla(origin, home_ned)
+    sitl_home_ned = (3.0, 4.0, 0.0)  # the SITL's home frame starts here, in the autopilot's frame
+    s_lat, s_lon, s_alt = ned_to_lla(origin, sitl_home_ned)
+    wp_ned = (10.0, 5.0, -20.5)  # 20 m above home
+    w_lat, w_lon, _ = ned_to_lla(origin, wp_ned)
+    st = FlightState()
+    msgs = [
+        ap.home_position_encode(int(round(float(lat) * 1e7)), int(round(float(lon) * 1e7)),
+                                int(round(float(alt) * 1000)), *home_ned, [1, 0, 0, 0], 0, 0, 0),
+        ap.mission_count_encode(255, 190, 1, 0),
+        ap.mission_item_int_encode(255, 190, 0, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 16, 0, 1, 0, 0, 0, 0,
+                                   int(round(float(w_lat) * 1e7)), int(round(float(w_lon) * 1e7)), 20.0, 0),
+        sitl.gps_global_origin_encode(int(round(float(s_lat) * 1e7)), int(round(float(s_lon) * 1e7)),
+                                      int(round(float(s_alt) * 1000)), 0),
+        sitl.local_position_ned_encode(1000, 1.0, 1.0, -5.0, 0, 0, 0),
+    ]
+    for k, m in enumerate(msgs):
+        m.pack(ap if k < 3 else sitl)  # gives the message its header (source ids) as a received one has
+        assert st.ingest(m), m
+    assert st.missing_mission_items() == []
+    assert st.mission[0][0] == 16 and st.mission[0][1] == pytest.approx(wp_ned, abs=0.05)
+    assert st.truth_pos == pytest.approx((4.0, 5.0, -5.0), abs=0.05)
