@@ -9,6 +9,11 @@ and holding the SITL's truth side stream (``sitl/truth_stream.py``), and with
 The figure is the SITL's own "ran K steps ... in W s wall" line (its clock
 starts at the first tick, so process start-up is not counted). Prints the
 medians, the ratio (viewer ÷ none; the issue asks ≥ 0.95) and each repeat.
+
+A third flight per repeat has only a bare UDP reader on the ground-station
+port (``sink``): with nothing there, every telemetry datagram the autopilot
+sends comes back as an ICMP "port unreachable", which the flight pays for;
+viewer ÷ sink is the viewer's own cost with that difference taken out.
 """
 
 from __future__ import annotations
@@ -61,12 +66,37 @@ def cpu_s(pid: int) -> float:
 VIEWER_CPU: list[float] = []
 
 
-def flight(duration_s: float, view: bool, browser_pw=None) -> float:
-    """Steps per wall-clock second of one flight."""
+def _sink(port: int):
+    """A socket on the GCS port that reads and drops everything (a ground station that only listens)."""
+    import socket
+    import threading
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("0.0.0.0", port))
+    s.settimeout(0.5)
+
+    def drain() -> None:
+        while True:
+            try:
+                s.recv(65535)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+
+    threading.Thread(target=drain, daemon=True).start()
+    return s
+
+
+def flight(duration_s: float, mode: str, browser_pw=None) -> float:
+    """Steps per wall-clock second of one flight; mode none, sink or view."""
+    view = mode == "view"
     n = free_instance()
     ap = _start("autopilot", "-i", str(n), "--goto", "15,20,30")
-    viewer = page = browser = None
+    viewer = page = browser = sink = None
     try:
+        if mode == "sink":
+            sink = _sink(Ports(n).gcs_remote)
         if view:
             port = 8400 + n
             viewer = _start("gcs_tools", "view", "-i", str(n), "--port", str(port), "--timeout", "60")
@@ -88,6 +118,8 @@ def flight(duration_s: float, view: bool, browser_pw=None) -> float:
         if viewer is not None:
             VIEWER_CPU.append(cpu_s(viewer.pid) - cpu0)
     finally:
+        if sink is not None:
+            sink.close()
         if browser is not None:
             browser.close()
         for p in (viewer, ap):
@@ -111,23 +143,25 @@ def main() -> int:
 
         pw_ctx = sync_playwright()
         browser_pw = pw_ctx.start()
-    none, viewed = [], []
+    rates: dict[str, list[float]] = {"none": [], "sink": [], "view": []}
     try:
         for r in range(args.repeats):
-            order = (False, True) if r % 2 == 0 else (True, False)
-            for view in order:
-                rate = flight(args.duration, view, browser_pw if view else None)
-                (viewed if view else none).append(rate)
-            print(f"repeat {r + 1}: none {none[-1]:.0f} steps/s, viewer {viewed[-1]:.0f} steps/s, "
-                  f"ratio {viewed[-1] / none[-1]:.3f}", flush=True)
+            order = ("none", "sink", "view") if r % 2 == 0 else ("view", "sink", "none")
+            for mode in order:
+                rates[mode].append(flight(args.duration, mode, browser_pw if mode == "view" else None))
+            none, sink, viewed = rates["none"], rates["sink"], rates["view"]
+            print(f"repeat {r + 1}: none {none[-1]:.0f}, sink {sink[-1]:.0f}, viewer {viewed[-1]:.0f} steps/s; "
+                  f"viewer/none {viewed[-1] / none[-1]:.3f}, viewer/sink {viewed[-1] / sink[-1]:.3f}", flush=True)
     finally:
         if pw_ctx is not None:
             pw_ctx.stop()
-    a, b = statistics.median(none), statistics.median(viewed)
+    a, b = statistics.median(rates["none"]), statistics.median(rates["view"])
+    c = statistics.median(rates["sink"])
     what = "viewer + headless Chromium page" if args.browser else "viewer (no page open)"
     print(f"lockstep, no viewer: {a:.0f} steps/s ({a / 250:.1f}x real time)")
     print(f"lockstep, {what}: {b:.0f} steps/s ({b / 250:.1f}x real time)")
-    print(f"ratio {b / a:.3f} (medians of {args.repeats}; target >= 0.95)")
+    print(f"lockstep, a bare UDP reader on the GCS port: {c:.0f} steps/s ({c / 250:.1f}x real time)")
+    print(f"ratio viewer/none {b / a:.3f}, viewer/sink {b / c:.3f} (medians of {args.repeats}; target >= 0.95)")
     print(f"the viewer's CPU during a flight: median {statistics.median(VIEWER_CPU):.2f} s "
           f"(the flight: {args.duration / (b / 250):.1f} s wall)")
     return 0

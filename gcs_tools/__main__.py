@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import textwrap
 
 EPILOG = """\
 Quick start (two terminals):
@@ -238,13 +239,14 @@ def _view_option(p: argparse.ArgumentParser) -> None:
 def add_view_parser(sub) -> None:
     v = sub.add_parser("view", help="the flight live in the browser (3-D vehicle, Fig. 5, phases), or a replay",
                        formatter_class=argparse.RawDescriptionHelpFormatter,
-                       description="Serve a page on http://127.0.0.1:PORT showing the vehicle in 3-D as its rotor "
+                       description=textwrap.fill(
+                                   "Serve a page on http://127.0.0.1:PORT showing the vehicle in 3-D as its rotor "
                                    "table draws it (rotors coloured by spin, each one's command), its trail, the "
                                    "setpoint, home and the mission; the paper's Fig. 5 as live charts (estimate, "
                                    "setpoint, truth, Table I phase); phase, axis modes, flight mode, battery, wind "
                                    "and STATUSTEXT. Live, it listens on the ground-station port and asks the SITL "
                                    "for its truth side stream; it sends no command. With FILE (.tlog, or the "
-                                   "autopilot's --log CSV) it replays the flight with a time slider.",
+                                   "autopilot's --log CSV) it replays the flight with a time slider.", 79),
                        epilog="Examples:\n  gcs_tools view                 # the stack of instance 0, page on :8080\n"
                               "  gcs_tools view --api -i 2      # instance 2 beside gcs_tools goto -i 2\n"
                               "  gcs_tools view demo/flight.tlog")
