@@ -1,7 +1,7 @@
 """The README's screenshots of ``gcs_tools view`` during the reference flight.
 
 Flies ``python -m autopilot --goto 15,20,30`` against ``python -m sitl
---speed 2`` with the viewer attached, opens the page in Debian's headless
+--speed 1`` with the viewer attached, opens the page in Debian's headless
 Chromium and saves ``docs/view_climb.png`` (phase 1), ``docs/view_phase3.png``
 and ``docs/view_arrival.png`` (phase 4, close to the target, camera following
 the vehicle). Run: ``.venv/bin/python docs/view_screenshots.py``.
@@ -46,13 +46,15 @@ def main() -> int:
             page.goto(f"http://127.0.0.1:{port}/")
             page.wait_for_selector("#mav6-status[data-t]", timeout=60_000)
             page.add_style_tag(content=".mantine-Notification-root{display:none !important}")  # "software WebGL"
-            procs.append(start("sitl", "-i", str(n), "--speed", "2", "--duration", "60"))
-            for cond, name in (("+{s}.h > 14", "view_climb"), ("{s}.phase === '3' && +{s}.y > 9", "view_phase3"),
+            procs.append(start("sitl", "-i", str(n), "--speed", "1", "--duration", "60"))
+            for cond, name in (("{s}.phase === '1' && +{s}.h > 12", "view_climb"),
+                               ("{s}.phase === '3' && +{s}.y > 9", "view_phase3"),
                                ("{s}.phase === '4' && +{s}.x > 12", "view_arrival")):
                 if name == "view_arrival":
                     page.get_by_label("camera follows the vehicle").check()
                 page.wait_for_function(cond.format(s=STATE), timeout=120_000)
-                page.wait_for_timeout(1500)  # the next chart refresh
+                if name != "view_climb":  # (phase 1 is short: no waiting for the charts' next refresh)
+                    page.wait_for_timeout(1200)
                 page.screenshot(path=str(ROOT / "docs" / f"{name}.png"))
                 print(f"wrote docs/{name}.png")
             browser.close()
