@@ -64,6 +64,7 @@ def cpu_s(pid: int) -> float:
 
 
 VIEWER_CPU: list[float] = []
+PAIR_CPU_US: dict[str, list[float]] = {"none": [], "sink": [], "view": []}  # SITL + autopilot CPU per step
 
 
 def _sink(port: int):
@@ -90,8 +91,11 @@ def _sink(port: int):
 
 def flight(duration_s: float, mode: str, browser_pw=None) -> float:
     """Steps per wall-clock second of one flight; mode none, sink or view."""
+    import resource
+
     view = mode == "view"
     n = free_instance()
+    ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     ap = _start("autopilot", "-i", str(n), "--goto", "15,20,30")
     viewer = page = browser = sink = None
     try:
@@ -115,6 +119,8 @@ def flight(duration_s: float, mode: str, browser_pw=None) -> float:
         cpu0 = cpu_s(viewer.pid) if viewer is not None else 0.0
         sitl.wait()
         err = _stop(sitl)
+        _stop(ap)  # both reaped: their CPU is in RUSAGE_CHILDREN (the viewer is still running)
+        ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
         if viewer is not None:
             VIEWER_CPU.append(cpu_s(viewer.pid) - cpu0)
     finally:
@@ -128,7 +134,10 @@ def flight(duration_s: float, mode: str, browser_pw=None) -> float:
     m = SITL_SUMMARY.search(err)
     if m is None:
         raise SystemExit(f"no SITL summary in: {err}")
-    return int(m.group(1)) / float(m.group(2))
+    steps = int(m.group(1))
+    cpu = (ru1.ru_utime + ru1.ru_stime) - (ru0.ru_utime + ru0.ru_stime)  # includes both start-ups
+    PAIR_CPU_US[mode].append(cpu / steps * 1e6)
+    return steps / float(m.group(2))
 
 
 def main() -> int:
@@ -162,6 +171,8 @@ def main() -> int:
     print(f"lockstep, {what}: {b:.0f} steps/s ({b / 250:.1f}x real time)")
     print(f"lockstep, a bare UDP reader on the GCS port: {c:.0f} steps/s ({c / 250:.1f}x real time)")
     print(f"ratio viewer/none {b / a:.3f}, viewer/sink {b / c:.3f} (medians of {args.repeats}; target >= 0.95)")
+    print("SITL + autopilot CPU per step (start-up included), medians: " + ", ".join(
+        f"{k} {statistics.median(v):.0f} µs" for k, v in PAIR_CPU_US.items()))
     print(f"the viewer's CPU during a flight: median {statistics.median(VIEWER_CPU):.2f} s "
           f"(the flight: {args.duration / (b / 250):.1f} s wall)")
     return 0
