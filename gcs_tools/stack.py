@@ -169,7 +169,7 @@ def run_stack(count: int, instance: int, speed: str, seed: int, vehicle: str | N
 
     sigterm_as_interrupt()  # `kill` stops the stack as cleanly as Ctrl-C
     members = start_stack(count, instance, speed, seed, vehicle, extra_autopilot=extra_autopilot)
-    if view is not None:  # of the first vehicle; it prints its URL when the vehicle answers
+    if view is not None:  # of the first vehicle; it prints its URL, then waits for the vehicle
         members.append(start_viewer(instance, view))
     print(describe(count, instance), flush=True)
     print("Ctrl-C stops the stack.", flush=True)
