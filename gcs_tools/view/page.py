@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import html
 import math
+import time
 
 import numpy as np
 
@@ -33,6 +34,7 @@ CHARTS = (("x", "x (north), m", 1.0), ("y", "y (east), m", 1.0), ("h", "h (heigh
           ("roll", "φ (roll), °", 180 / math.pi), ("pitch", "θ (pitch), °", 180 / math.pi),
           ("yaw", "ψ (yaw), °", 180 / math.pi))
 FOLLOW_OFFSET_M = np.array([-9.0, -7.0, -5.0])  # the following camera's place from the vehicle, NED
+TRAIL_PERIOD_S = 0.5
 MAX_CHART_POINTS = 1200  # points sent per chart series per update (the rows are strided down to this)
 LOG_LINES = 14
 
@@ -77,6 +79,7 @@ class Page:
         self.mission_nodes: list = []
         self._mission_drawn: tuple = ()
         self._trail_len = self._truth_trail_len = 0
+        self._next_trail = 0.0
 
         self.follow = gui.add_checkbox("camera follows the vehicle", initial_value=False)
         self.status = gui.add_html("<div id='mav6-status'>waiting for the vehicle…</div>")
@@ -164,9 +167,14 @@ class Page:
         if st.home_ned is not None:
             self.home.visible = self.home_label.visible = True
             self.home.position = st.home_ned
-        self.trail, self._trail_len = self._polyline(sc, "/trail", self.trail, st.trail, self._trail_len, EST_RGB)
-        self.truth_trail, self._truth_trail_len = self._polyline(sc, "/truth_trail", self.truth_trail,
-                                                                 st.truth_trail, self._truth_trail_len, TRUTH_RGB)
+        now = time.monotonic()
+        if now >= self._next_trail:  # the whole polyline goes each time: 2 Hz is plenty for a trail
+            self._next_trail = now + TRAIL_PERIOD_S
+            self.trail, self._trail_len = self._polyline(sc, "/trail", self.trail, st.trail, self._trail_len,
+                                                         EST_RGB)
+            self.truth_trail, self._truth_trail_len = self._polyline(sc, "/truth_trail", self.truth_trail,
+                                                                     st.truth_trail, self._truth_trail_len,
+                                                                     TRUTH_RGB)
         self._draw_mission(sc, st)
 
     def _polyline(self, sc, name, handle, pts, drawn, rgb):
