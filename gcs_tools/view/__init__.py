@@ -229,7 +229,7 @@ def run_replay(args) -> int:
             _, snap, n_trail, n_truth = snaps[k]
             snap.trail, snap.truth_trail = full.trail[:n_trail], full.truth_trail[:n_truth]
             snap.statustexts = full.statustexts
-            page.draw_scene(snap)
+            page.draw_scene(snap, every_trail=True)
             page.draw_panel(snap, until_t=t)
             if abs(t - last_chart) >= 1.0 or not playing.value:
                 page.draw_charts(full, until_t=t)

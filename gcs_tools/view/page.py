@@ -136,7 +136,7 @@ class Page:
         self.status.content = (f"<div id='mav6-status' data-waiting='1'>waiting for the vehicle's heartbeat on "
                                f"{html.escape(url)}…</div>")
 
-    def draw_scene(self, st: FlightState) -> None:
+    def draw_scene(self, st: FlightState, every_trail: bool = False) -> None:
         sc = self.server.scene
         if st.est_pos is not None:
             self.body.position = st.est_pos
@@ -168,7 +168,7 @@ class Page:
             self.home.visible = self.home_label.visible = True
             self.home.position = st.home_ned
         now = time.monotonic()
-        if now >= self._next_trail:  # the whole polyline goes each time: 2 Hz is plenty for a trail
+        if every_trail or now >= self._next_trail:  # the whole polyline goes each time: 2 Hz is plenty live
             self._next_trail = now + TRAIL_PERIOD_S
             self.trail, self._trail_len = self._polyline(sc, "/trail", self.trail, st.trail, self._trail_len,
                                                          EST_RGB)
