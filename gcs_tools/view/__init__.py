@@ -148,9 +148,6 @@ def _live_loop(feed, state, page) -> None:
     while True:
         feed.poll(state, 0.02)
         now = time.monotonic()
-        if not page.server.get_clients():  # no page open: keep the state, draw nothing (a page that
-            drawn_scene = drawn_chart = -1  # opens gets everything at its first frame; the phase log
-            continue  # above is kept up all the same)
         if now >= next_scene and state.revision != drawn_scene:
             next_scene, drawn_scene = now + 1.0 / SCENE_HZ, state.revision
             page.draw_scene(state)
