@@ -148,6 +148,9 @@ def _live_loop(feed, state, page) -> None:
     while True:
         feed.poll(state, 0.02)
         now = time.monotonic()
+        if not page.pages_open:  # no page open: keep the state, draw nothing (a page that opens gets it
+            drawn_scene = drawn_chart = -1  # all at the next frame; the phase log is kept up regardless)
+            continue
         if now >= next_scene and state.revision != drawn_scene:
             next_scene, drawn_scene = now + 1.0 / SCENE_HZ, state.revision
             page.draw_scene(state)

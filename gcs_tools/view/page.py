@@ -97,6 +97,19 @@ class Page:
         with gui.add_folder("STATUSTEXT"):
             self.log = gui.add_html("<div id='mav6-log'></div>")
         self.title = title
+        # Pages open now, counted at the websocket: viser's own get_clients() lists a page only after its
+        # first camera message, which a headless page may send late or never.
+        self.pages_open = 0
+        ws = server._websock_server  # (viser 1.1's infra server; pyproject pins viser < 2)
+
+        def opened(_conn) -> None:
+            self.pages_open += 1
+
+        def closed(_conn) -> None:
+            self.pages_open -= 1
+
+        ws.on_client_connect(opened)
+        ws.on_client_disconnect(closed)
 
     # --- building -----------------------------------------------------------------
     def _build_vehicle(self, sc) -> None:
