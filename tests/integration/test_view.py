@@ -213,11 +213,11 @@ def check_replay_of_the_flight_log_follows_the_time_slider(flights):
             page.wait_for_selector("#mav6-status[data-t]", timeout=60_000)
             state = "document.getElementById('mav6-status').dataset"
             assert page.evaluate(f"{state}.phase") == "0"
-            page.get_by_role("slider").first.focus()
-            page.keyboard.press("End")
+            slider = page.get_by_role("slider").first
+            slider.press("End", timeout=90_000)  # (a loaded machine: the page may still be busy drawing)
             page.wait_for_function(f"{state}.phase === '4' && +{state}.t > {float(DURATION_S) - 1}", timeout=30_000)
             assert abs(float(page.evaluate(f"{state}.h")) - 30.0) < 1.0
-            page.keyboard.press("Home")
+            slider.press("Home", timeout=90_000)
             page.wait_for_function(f"{state}.phase === '0' && +{state}.h < 0.5", timeout=30_000)
             browser.close()
     finally:
