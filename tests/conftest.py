@@ -8,7 +8,9 @@ first), the session:
   four processes compile the same kernels on two cores;
 - makes ``.venv-mavsdk3``, a virtual environment with MAVSDK-Python's 3.x API,
   in which the tests run the scripts that users bring written for 3.x (our
-  own tests and ``.[test]`` use 4.x). It is made once and kept.
+  own tests and ``.[test]`` use 4.x). It is made once and kept;
+- installs Debian's Chromium when it is missing (apt-get), the browser the
+  ``gcs_tools view`` tests drive with Playwright.
 
 Both are idempotent and quick when already done (under a second).
 """
@@ -20,7 +22,7 @@ import sys
 
 from hypothesis import settings
 
-from tests.support import ROOT, ensure_mavsdk3
+from tests.support import ROOT, ensure_chromium, ensure_mavsdk3
 
 # Property tests draw the same examples on every run, so a CI result never
 # depends on luck; the examples themselves are still hypothesis's search.
@@ -35,3 +37,4 @@ def pytest_configure(config) -> None:
     if r.returncode != 0:
         raise RuntimeError(f"compiling the flight kernels failed:\n{r.stderr}")
     ensure_mavsdk3()
+    ensure_chromium()

@@ -63,3 +63,22 @@ def ensure_mavsdk3() -> Path:
     if r.returncode != 0:
         raise RuntimeError(f"installing {MAVSDK3_REQUIREMENT} into {MAVSDK3_VENV} failed:\n{r.stderr}")
     return py
+
+
+CHROMIUM = Path("/usr/bin/chromium")
+
+
+def ensure_chromium() -> Path:
+    """Debian's Chromium, which the gcs_tools view tests drive with Playwright: installed with
+    apt-get when missing (an apt-get update only when the package index does not know it)."""
+    if CHROMIUM.exists():
+        return CHROMIUM
+    sudo = [] if os.geteuid() == 0 else ["sudo"]
+    env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
+    if subprocess.run(["apt-cache", "show", "chromium"], capture_output=True).returncode != 0:
+        subprocess.run([*sudo, "apt-get", "update", "-q"], env=env, capture_output=True)
+    r = subprocess.run([*sudo, "apt-get", "install", "-y", "-q", "--no-install-recommends", "chromium"], env=env,
+                       capture_output=True, text=True)
+    if r.returncode != 0 or not CHROMIUM.exists():
+        raise RuntimeError(f"installing Debian's chromium for the view tests failed:\n{r.stderr[-2000:]}")
+    return CHROMIUM
