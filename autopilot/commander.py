@@ -71,6 +71,9 @@ COMMANDER_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("LNDMC_XY_VEL_MAX", 0.5, 0.05, 5.0, "m/s", "Land detector: horizontal speed below this"),
     ParamDef("LNDMC_TRIG_TIME", 1.0, 0.1, 10.0, "s", "Land detector: conditions held this long"),
     ParamDef("NAV_ALT_TOL", 0.5, 0.05, 10.0, "m", "Altitude error at which a climb or descent target is reached"),
+    ParamDef("NAV_SP_ACC", 0.5, 0.05, 5.0, "m/s²",
+             "Acceleration of the setpoint on a leg flown below the law's own speed: it starts and stops on "
+             "ramps, so the vehicle does not lag and then catch up faster than asked"),
     # PX4's name and numbering; 4 (terminate) is left out: with a motor lost this airframe still flies.
     ParamDef("COM_ACT_FAIL_ACT", 2, 0, 3, "",
              "Action when a motor failure is detected: 0 warn and continue, 1 hold, 2 land, 3 return", "int"),
@@ -546,15 +549,24 @@ class Commander:
             return
         d = target[:2] - self.nav.pos_ned_m[:2]
         dist = float(np.hypot(*d))
-        step = speed * self._dt_s
+        # a trapezoid: speed up from the setpoint's own speed, slow down to stop at the target
+        acc = self.params["NAV_SP_ACC"]
+        v_now = min(speed, float(np.hypot(*self.nav.vel_ned_m_s[:2])) + acc * self._dt_s,
+                    math.sqrt(2.0 * acc * dist))
+        # and never run more than a metre ahead of the vehicle: the law then flies the asked
+        # speed by its feed-forward instead of catching up a growing error at its own top speed
+        lead = float(np.dot(self.nav.pos_ned_m[:2] - self._est_pos()[:2], d)) / dist if dist > 0 else 0.0
+        if lead > 1.0:
+            v_now = 0.0
+        step = v_now * self._dt_s
         pos = self.nav.pos_ned_m.copy()
         pos[2] = target[2]
-        if dist <= step:
+        if dist <= max(step, 1e-3):
             pos[:2] = target[:2]
             vel = np.zeros(3)
         else:
             pos[:2] += d / dist * step
-            vel = np.array([d[0] / dist * speed, d[1] / dist * speed, 0.0])
+            vel = np.array([d[0] / dist * v_now, d[1] / dist * v_now, 0.0])
         self.nav = _Nav(pos, yaw, vel)
 
     def _item_done(self, item: MissionItem) -> bool:

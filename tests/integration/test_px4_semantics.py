@@ -289,8 +289,8 @@ def mission_flight(tmp_path_factory):
         _until(stack, lambda m: m.get_type() == "MISSION_ITEM_REACHED" and m.seq == len(mission) - 1, 120.0,
                "the last item of the first mission")
         t_done = stack.wait("LOCAL_POSITION_NED").time_boot_ms
-        _until(stack, lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms > t_done + 6000, 30.0,
-               "six seconds of hold after the mission")
+        _until(stack, lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms > t_done + 10000, 40.0,
+               "ten seconds of hold after the mission")
         out["t_done_ms"] = t_done
         out["mission_current_after"] = stack.wait("MISSION_CURRENT")
         out["first"] = list(stack.records)
@@ -363,7 +363,8 @@ def test_do_change_speed_and_nav_delay(mission_flight):
     t = [_pos_before(recs, r).time_boot_ms for r in reached]
     pos = _of(recs, "LOCAL_POSITION_NED")
     first_leg = max(_speed(m) for m in pos if m.time_boot_ms <= t[0])
-    slow_legs = max(_speed(m) for m in pos if t[1] < m.time_boot_ms <= t[4])
+    # from a second after DO_CHANGE_SPEED: the vehicle first slows down from the first leg's speed
+    slow_legs = max(_speed(m) for m in pos if t[1] + 1000 < m.time_boot_ms <= t[4])
     print(f"\ntop speed {first_leg:.2f} m/s before DO_CHANGE_SPEED, {slow_legs:.2f} m/s after (1 m/s asked); "
           f"NAV_DELAY held {(t[3] - t[2]) / 1000:.2f} s")
     assert first_leg > 1.5
@@ -385,8 +386,9 @@ def test_mission_ending_on_a_waypoint_holds_there(mission_flight):
     recs = f["first"]
     last_reached = _of(recs, "MISSION_ITEM_REACHED")[-1]
     i = next(i for i, m in enumerate(recs) if m is last_reached)
-    # Reached at NAV_ACC_RAD (2 m); then it goes on to the point and stays: the last 2 s of 6.
-    settled = [m for m in recs[i:] if m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms > f["t_done_ms"] + 4000]
+    # Reached at NAV_ACC_RAD (2 m); then it goes on to the point and stays: the last 2 s of 10 (the
+    # setpoint slows to a stop at the point on a NAV_SP_ACC ramp, and the law follows it).
+    settled = [m for m in recs[i:] if m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms > f["t_done_ms"] + 8000]
     assert settled
     # (the item is reached at its 2 m radius on a 1 m/s leg; the law closes the rest in its own time)
     assert max(math.hypot(m.x - 4.0, m.y - 6.0) for m in settled) < 1.0
