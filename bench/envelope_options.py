@@ -32,7 +32,7 @@ OPTIONS = {
     "altitude integral only": OFF,
     "+ velocity damping before the phase (CTL_HOLD_VEL=1)": {**OFF, "CTL_HOLD_VEL": 1},
     "+ x/y integral inside σ4 (CTL_XY_I=0.05)": {**OFF, "CTL_HOLD_VEL": 1, "CTL_XY_I": 0.05},
-    "+ disturbance estimate (CTL_DOB_T=0.5): the defaults": {},
+    "velocity damping + disturbance estimate (CTL_DOB_T=0.5), no x/y integral: the defaults": {},
     "defaults + x/y integral (CTL_XY_I=0.05)": {"CTL_XY_I": 0.05},
 }
 
