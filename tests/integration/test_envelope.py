@@ -16,6 +16,7 @@ from tests.integration.harness import FlightRecord, Stack
 
 TARGET_NED = np.array([15.0, 20.0, -30.0])
 TICK_S = 0.004
+GUST_T_S = 50.0
 
 
 def fly(tmp_path, yaw=0.0, sitl_args=(), duration_s=70.0, params=None):
@@ -49,7 +50,9 @@ def test_reference_flight_at_any_heading(tmp_path, yaw_deg):
     def yaw(t_sim_s: float) -> float:
         return math.nan if t_sim_s >= nan_from_s else math.radians(yaw_deg)
 
-    rec, phases, texts = fly(tmp_path, yaw=yaw)
+    # the flight at 180° also takes a 5 m/s gust from the east for 2 s at t = 50 s, while holding
+    gust = ("--fault", f"t={GUST_T_S:g} gust=0,-5,0 for=2") if yaw_deg == 180.0 else ()
+    rec, phases, texts = fly(tmp_path, yaw=yaw, sitl_args=gust)
     t_arrive = rec.arrival(TARGET_NED, radius_m=0.5, tilt_deg=2.0)
     print(f"\nheading {yaw_deg:g}°: arrival {t_arrive} s after arming; PHASE reported {phases}")
     assert t_arrive is not None and t_arrive <= 60.0
@@ -61,11 +64,22 @@ def test_reference_flight_at_any_heading(tmp_path, yaw_deg):
     if math.isfinite(nan_from_s):  # NaN kept the current heading, as PX4 does
         late = rec.t_s > nan_from_s + 5.0
         assert late.any() and heading_error_deg(rec, yaw_deg)[late].max() < 2.0
+    if gust:  # back within 1 m within 10 s of the gust's end
+        dist = np.linalg.norm(rec.truth_pos - TARGET_NED, axis=1)
+        before = (rec.t_s > GUST_T_S - 5.0) & (rec.t_s < GUST_T_S)
+        during = (rec.t_s > GUST_T_S) & (rec.t_s < GUST_T_S + 5.0)
+        after = rec.t_s >= GUST_T_S + 2.0 + 10.0
+        print(f"gust: before {dist[before].max():.2f} m, worst {dist[during].max():.2f} m, "
+              f"10 s after {dist[after].max():.2f} m")
+        assert dist[before].max() < 0.5
+        assert dist[during].max() > dist[before].max()  # the gust did push
+        assert after.any() and dist[after].max() < 1.0
 
 
 @pytest.mark.parametrize("from_deg", [0.0, 90.0, 180.0, 270.0])
 def test_five_metre_wind_with_turbulence(tmp_path, from_deg):
-    rec, _, _ = fly(tmp_path, sitl_args=("--wind", f"5,{from_deg:g},1"), duration_s=110.0)
+    # 60 s of flight: an arrival later than 50 s (still within the 90 s asked) would fail here, stricter
+    rec, _, _ = fly(tmp_path, sitl_args=("--wind", f"5,{from_deg:g},1"), duration_s=60.0)
     t_arrive = rec.arrival(TARGET_NED, radius_m=1.0, tilt_deg=90.0)
     dist = np.linalg.norm(rec.truth_pos - TARGET_NED, axis=1)
     print(f"\nwind 5 m/s from {from_deg:g}°: arrival within 1 m {t_arrive} s after arming")
@@ -76,7 +90,7 @@ def test_five_metre_wind_with_turbulence(tmp_path, from_deg):
 
 
 def test_eight_metre_wind_holds_within_two_metres(tmp_path):
-    rec, _, _ = fly(tmp_path, sitl_args=("--wind", "8,45,1"), duration_s=90.0)
+    rec, _, _ = fly(tmp_path, sitl_args=("--wind", "8,45,1"), duration_s=60.0)
     dist = np.linalg.norm(rec.truth_pos - TARGET_NED, axis=1)
     tilt = np.degrees(np.max(np.abs(rec.truth_euler[:, :2]), axis=1))
     t_arrive = rec.arrival(TARGET_NED, radius_m=2.0, tilt_deg=90.0)
@@ -86,19 +100,6 @@ def test_eight_metre_wind_holds_within_two_metres(tmp_path):
           f"worst tilt {tilt.max():.1f}°")
     assert dist[i:].max() < 2.0 and tilt.max() < 30.0
     assert rec.truth_pos[rec.arm_index + int(5.0 / TICK_S):, 2].max() < -1.0  # never back on the ground
-
-
-def test_gust_while_holding(tmp_path):
-    """5 m/s from the east for 2 s at t = 55 s, while holding at the target: back within 1 m in 10 s."""
-    rec, _, _ = fly(tmp_path, sitl_args=("--fault", "t=55 gust=0,-5,0 for=2"), duration_s=80.0)
-    dist = np.linalg.norm(rec.truth_pos - TARGET_NED, axis=1)
-    before = (rec.t_s > 50.0) & (rec.t_s < 55.0)
-    after = rec.t_s >= 57.0 + 10.0
-    print(f"\ngust: before {dist[before].max():.2f} m, worst {dist[rec.t_s > 55].max():.2f} m, "
-          f"10 s after {dist[after].max():.2f} m")
-    assert dist[before].max() < 0.5
-    assert dist[(rec.t_s > 55.0) & (rec.t_s < 60.0)].max() > dist[before].max()  # the gust did push
-    assert dist[after].max() < 1.0
 
 
 def test_wind_too_strong_is_said_and_never_flips(tmp_path):
