@@ -35,7 +35,7 @@ import numpy as np
 
 from autopilot.control import AxisOverrides, Setpoint
 from autopilot.core import CoreOutput
-from autopilot.failsafe import Action, FailsafeInputs, Failsafes
+from autopilot.failsafe import RCL_ACTIONS, Action, FailsafeInputs, Failsafes
 from autopilot.gcs.interface import (
     AutopilotVersion,
     BatteryState,
@@ -74,9 +74,10 @@ COMMANDER_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("NAV_SP_ACC", 0.5, 0.05, 5.0, "m/s²",
              "Acceleration of the setpoint on a leg flown below the law's own speed: it starts and stops on "
              "ramps, so the vehicle does not lag and then catch up faster than asked"),
-    # PX4's name and numbering; 4 (terminate) is left out: with a motor lost this airframe still flies.
-    ParamDef("COM_ACT_FAIL_ACT", 2, 0, 3, "",
-             "Action when a motor failure is detected: 0 warn and continue, 1 hold, 2 land, 3 return", "int"),
+    # PX4's name, numbering and range
+    ParamDef("COM_ACT_FAIL_ACT", 2, 0, 4, "",
+             "Action when a motor failure is detected: 0 warn and continue, 1 hold, 2 land, 3 return, "
+             "4 terminate", "int"),
 )
 
 # Modes a pilot may arm in (PX4 refuses arming in LAND and RTL).
@@ -231,8 +232,10 @@ class Commander:
                     and np.linalg.norm(v) < 0.5)
 
     def _switch(self, mode: FlightMode, announce: bool = True) -> None:
-        if mode != self.mode and announce:
-            self.say(f"Mode {QGC_NAMES[mode]}")  # the name QGroundControl shows
+        if mode != self.mode:
+            self._landing = False  # a landing ends with its mode: Hold in the air is IN_AIR (issue 18)
+            if announce:
+                self.say(f"Mode {QGC_NAMES[mode]}")  # the name QGroundControl shows
         self.mode = mode
 
     # --- the tick ------------------------------------------------------------
@@ -310,6 +313,14 @@ class Commander:
         self._hold_here()
         self._switch(FlightMode.AUTO_LAND)
 
+    def _rc_loss_failsafe(self) -> None:
+        """NAV_RCL_ACT once the sticks are gone (issue 18): 1 hold is what the axes already do; 2 return,
+        3 land, 5 terminate, 6 disarm (in the air: terminate) act as PX4's, in flight."""
+        action = RCL_ACTIONS.get(int(self.params["NAV_RCL_ACT"]))
+        if action is not None and action != Action.HOLD and self.armed and not self.landed:
+            self.say(f"RC loss failsafe: {action.value}", Severity.CRITICAL)
+            self._failsafe_action(action)
+
     # --- the pilot's axes (autopilot.rc) -----------------------------------------
     _HOLD_MODES = frozenset({FlightMode.AUTO_LOITER, FlightMode.MANUAL, FlightMode.STABILIZED,
                              FlightMode.ALTCTL, FlightMode.POSCTL})
@@ -329,6 +340,7 @@ class Commander:
                 if self.mode in self._PILOT_MODES:
                     self._hold_here()
                     self._switch(FlightMode.AUTO_LOITER)
+                self._rc_loss_failsafe()
             else:  # the pilot flew nothing (e.g. a cockpit that switched to Hold and closed)
                 self.say(f"{lost.label} released" + (": holding" if self.mode == FlightMode.AUTO_LOITER else ""))
         before = self.manual.modes
@@ -868,7 +880,8 @@ class Commander:
             left = 100.0 * float(health.effectiveness[0, i])
             self.say(f"Motor {i + 1} failure detected: {left:.0f}% thrust left", Severity.CRITICAL)
         act = int(self.params["COM_ACT_FAIL_ACT"])
-        action = {0: Action.WARN, 1: Action.HOLD, 2: Action.LAND, 3: Action.RETURN}.get(act, Action.LAND)
+        action = {0: Action.WARN, 1: Action.HOLD, 2: Action.LAND, 3: Action.RETURN,
+                  4: Action.TERMINATE}.get(act, Action.LAND)
         if action != Action.WARN and self.armed and not self.landed:
             self.say(f"Motor failure: {action.value}", Severity.CRITICAL)
         self._failsafe_action(action)

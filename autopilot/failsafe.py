@@ -6,11 +6,11 @@ condition fires once when it starts and re-arms when it clears, so an
 action is never re-issued every tick, and a pilot can take over afterwards.
 
 - ground-station link lost (no GCS HEARTBEAT for COM_DL_LOSS_T): NAV_DLL_ACT
-  0 none, 1 hold, 2 return, 3 land;
+  0 none, 1 hold, 2 return, 3 land, 5 terminate, 6 disarm (= terminate in the air);
 - offboard setpoints lost (in OFFBOARD, for COM_OF_LOSS_T): COM_OBL_RC_ACT
-  3 return, 4 land, 5 hold;
-- RC overrides lost (COM_RC_LOSS_T): semi/manual axes back to auto and hold
-  (NAV_RCL_ACT 1; handled in the commander with the sticks);
+  0-2 hold (no sticks), 3 return, 4 land, 5 hold, 6 terminate, 7 disarm;
+- RC overrides lost (COM_RC_LOSS_T): semi/manual axes back to auto, then
+  NAV_RCL_ACT as NAV_DLL_ACT (handled in the commander with the sticks);
 - position estimate lost (GPS): hold attitude and altitude, land;
 - battery below BAT_LOW_THR: warn; below BAT_CRIT_THR: COM_LOW_BAT_ACT 2 land,
   3 return; below BAT_EMERGEN_THR: land (for 2 and 3);
@@ -61,8 +61,13 @@ class Trigger:
     severity: Severity = Severity.CRITICAL
 
 
-_DLL_ACTIONS = {1: Action.HOLD, 2: Action.RETURN, 3: Action.LAND}
-_OBL_ACTIONS = {3: Action.RETURN, 4: Action.LAND, 5: Action.HOLD}
+# PX4's numbering. 6 (disarm / lockdown) in the air stops the motors: the same as terminate here.
+_DLL_ACTIONS = {1: Action.HOLD, 2: Action.RETURN, 3: Action.LAND, 5: Action.TERMINATE, 6: Action.TERMINATE}
+RCL_ACTIONS = _DLL_ACTIONS  # NAV_RCL_ACT has NAV_DLL_ACT's values (applied in the commander, with the sticks)
+# 0-2 are PX4's pilot modes (position, altitude, manual); the sticks travel on the ground-station link, so
+# without them PX4's fallback applies: hold.
+_OBL_ACTIONS = {0: Action.HOLD, 1: Action.HOLD, 2: Action.HOLD, 3: Action.RETURN, 4: Action.LAND,
+                5: Action.HOLD, 6: Action.TERMINATE, 7: Action.TERMINATE}
 _GF_ACTIONS = {1: Action.WARN, 2: Action.HOLD, 3: Action.RETURN, 4: Action.TERMINATE, 5: Action.LAND}
 
 

@@ -31,6 +31,12 @@ class ParamDef:
 
     ``kind`` is ``"float"`` (MAV_PARAM_TYPE_REAL32) or ``"int"``
     (MAV_PARAM_TYPE_INT32). ``unit`` is SI-style text shown to users.
+
+    For a PX4 parameter, ``min``/``max`` are PX4's range, so a PX4 file
+    is never refused as "out of range". The values this vehicle truly
+    honours may be fewer: ``values`` (an enum's honoured values) or
+    ``honoured`` (a sub-range); a value of PX4's range outside them is
+    refused with ``why`` (one sentence, sent as STATUSTEXT).
     """
 
     name: str
@@ -40,6 +46,9 @@ class ParamDef:
     unit: str
     description: str
     kind: str = "float"
+    values: tuple[float, ...] | None = None
+    honoured: tuple[float, float] | None = None
+    why: str = ""
 
     def __post_init__(self) -> None:
         if not (0 < len(self.name) <= PARAM_ID_MAX_LEN):
@@ -48,6 +57,16 @@ class ParamDef:
             raise ValueError(f"parameter {self.name}: kind must be 'float' or 'int'")
         if not (self.min <= self.default <= self.max):
             raise ValueError(f"parameter {self.name}: default {self.default} outside [{self.min}, {self.max}]")
+        if not self.honours(self.default):
+            raise ValueError(f"parameter {self.name}: default {self.default} is not a value it honours")
+        if (self.values is not None or self.honoured is not None) and not self.why:
+            raise ValueError(f"parameter {self.name}: say why the values it does not honour are refused")
+
+    def honours(self, v: float) -> bool:
+        """Is ``v`` (inside the range) a value this vehicle can really fly with?"""
+        if self.values is not None and v not in self.values:
+            return False
+        return self.honoured is None or self.honoured[0] <= v <= self.honoured[1]
 
     def check(self, value: float) -> float:
         """Return ``value`` as this parameter's type, or raise :class:`ParamError`."""
@@ -63,6 +82,8 @@ class ParamDef:
             v = float(int(v))
         if not (self.min <= v <= self.max):
             raise ParamError(f"{self.name}={value:g} is outside its range [{self.min:g}, {self.max:g}] {self.unit}")
+        if not self.honours(v):
+            raise ParamError(f"{self.name}={v:g} cannot be honoured: {self.why}")
         return v
 
 
@@ -88,6 +109,7 @@ class ParamRegistry:
         self._order = sorted(self._defs)  # index order of PARAM_VALUE: stable, alphabetical
         self._values = {n: float(d.default) for n, d in self._defs.items()}
         self.version = 0
+        self.autosave_path: Path | None = None  # saved here at every accepted change (save_to)
 
     # --- lookup -------------------------------------------------------------
     def __contains__(self, name: str) -> bool:
@@ -132,11 +154,35 @@ class ParamRegistry:
                     raise ParamError(f"{name}={v:g} refused: {reason}")
             self._values[name] = v
             self.version += 1
+            self._autosave()
         return v
+
+    def set_default(self, name: str, value: float) -> None:
+        """Change a parameter's default before anything is loaded (PX4's ``param set-default``:
+        MAV_SYS_ID is the instance + 1 in multi-vehicle SITL). The value follows the default."""
+        d = self._defs[name]
+        v = d.check(value)
+        self._defs[name] = ParamDef(d.name, v, d.min, d.max, d.unit, d.description, d.kind, d.values,
+                                    d.honoured, d.why)
+        self._values[name] = v
+
+    def save_to(self, path: str | Path | None) -> None:
+        """Save to ``path`` at every accepted change from now on (None: stop), atomically, so a
+        value is on disk by the time its set is answered."""
+        self.autosave_path = Path(path) if path is not None else None
+
+    def _autosave(self) -> None:
+        if self.autosave_path is None:
+            return
+        try:
+            self.save(self.autosave_path)
+        except OSError:
+            pass  # a read-only file must not stop a flight; the value still applies
 
     def reset_defaults(self) -> None:
         self._values = {n: float(d.default) for n, d in self._defs.items()}
         self.version += 1
+        self._autosave()
 
     # --- file ---------------------------------------------------------------
     # The file is QGroundControl's parameter-file text (tab separated:
@@ -179,6 +225,12 @@ class ParamRegistry:
                 pending[name] = self._defs[name].check(value)
             except ParamError as e:
                 warnings.append(f"{path}:{lineno}: {e}")
-        for name, v in pending.items():
-            self.set(name, v)
+        autosave, self.autosave_path = self.autosave_path, None  # one save after the whole file, not one per line
+        try:
+            for name, v in pending.items():
+                self.set(name, v)
+        finally:
+            self.autosave_path = autosave
+        if pending:
+            self._autosave()
         return warnings

@@ -49,6 +49,7 @@ class FlightProcess:
             raise ValueError(f"--estimator must be 'ekf' or 'truth', not {estimator!r}")
         self.params = params
         self.params_file = params_file
+        params.save_to(params_file)  # saved at each accepted set, before its PARAM_VALUE echo (issue 18)
         self.estimator_kind = estimator
         self.ekf = Estimator(1, EstimatorConfig.from_params(params))
         self.truth = TruthEstimator()
@@ -69,11 +70,6 @@ class FlightProcess:
         self._param_version = self.params.version
         self.core.configure(self.params)
         self.ekf.config = EstimatorConfig.from_params(self.params)
-        if self.params_file is not None:
-            try:
-                self.params.save(self.params_file)
-            except OSError:
-                pass  # a read-only file must not stop a flight; the values still apply
 
     def step(self, tick: SimTick, now_wall_s: float) -> tuple[np.ndarray, bool]:
         """One simulator tick → (motor commands (n,), armed)."""

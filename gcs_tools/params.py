@@ -233,14 +233,23 @@ def cmd_params(args) -> int:
             wanted = read_file(args.file)
             params = fetch_all(v)
             unknown = [n for n in wanted if n not in params]
-            changed = 0
+            changed, refused = 0, []
             for name, (value, _) in wanted.items():
                 if name in params and not same_value(params[name].value, value):
-                    p = set_param(v, name, value, params[name].type)
+                    try:  # a value the vehicle cannot honour is refused with its reason; the rest still load
+                        p = set_param(v, name, value, params[name].type)
+                    except ToolError as e:
+                        say(f"refused: {e}")
+                        refused.append(name)
+                        continue
                     say(f"{name} = {p.text()} (was {params[name].text()})")
                     changed += 1
-            say(f"loaded {args.file}: {changed} changed, {len(wanted) - changed - len(unknown)} already equal"
+            equal = len(wanted) - changed - len(refused) - len(unknown)
+            say(f"loaded {args.file}: {changed} changed, {equal} already equal"
+                + (f", {len(refused)} refused ({', '.join(refused[:5])})" if refused else "")
                 + (f", {len(unknown)} unknown to the vehicle ({', '.join(unknown[:5])})" if unknown else ""))
+            if refused:
+                return 1
         elif args.action == "diff":
             params = fetch_all(v)
             if args.against:

@@ -12,12 +12,13 @@ MPC_XY_VEL_MAX (guided speed limits) and SYS_HITL (warning at connect)).
 MAVSDK's Action plugin reads and writes MIS_TAKEOFF_ALT, RTL_RETURN_ALT and
 MPC_XY_CRUISE.
 
-Same names, units and numbering as PX4, so a client's metadata describes
-them correctly; ranges are PX4's or narrower where this vehicle cannot do
-more (a range of one value marks a fact of the simulation that cannot be
-changed). The commander reads the values; which failsafe actions it honours
-is its documentation's business: a value it does not implement must be
-refused by narrowing the range here, never silently ignored.
+Same names, units, numbering *and ranges* as PX4 (v1.15's parameter
+reference), so a PX4 parameter file is never refused as out of range. Each
+value has its PX4 behaviour here; a value of PX4's range that this vehicle
+truly cannot honour (another airframe, a hardware-in-the-loop switch, a
+sensor id that is a fact of the simulation) is listed as not honoured with
+the reason, refused with that reason in a STATUSTEXT, and the PARAM_VALUE
+echo (the value kept) still goes out at once. Never silently ignored.
 """
 
 from __future__ import annotations
@@ -30,89 +31,128 @@ SITL_MAG_DEVICE_ID = 197388
 PX4_AIRFRAME_HEXA_COAX = 11001  # PX4 "Hexarotor Coaxial" (Y6) airframe
 
 
-def _i(name: str, default: int, lo: int, hi: int, unit: str, text: str) -> ParamDef:
-    return ParamDef(name, default, lo, hi, unit, text, "int")
+INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1
+# PX4's failsafe action enum (NAV_RCL_ACT, NAV_DLL_ACT): 4 is not one of its values.
+PX4_FAILSAFE_ACTIONS = (0, 1, 2, 3, 5, 6)
 
 
-def _f(name: str, default: float, lo: float, hi: float, unit: str, text: str) -> ParamDef:
-    return ParamDef(name, default, lo, hi, unit, text, "float")
+def _i(name: str, default: int, lo: int, hi: int, unit: str, text: str,
+       values: tuple[int, ...] | None = None, why: str = "") -> ParamDef:
+    return ParamDef(name, default, lo, hi, unit, text, "int", values, None, why)
+
+
+def _f(name: str, default: float, lo: float, hi: float, unit: str, text: str,
+       honoured: tuple[float, float] | None = None, why: str = "") -> ParamDef:
+    return ParamDef(name, default, lo, hi, unit, text, "float", None, honoured, why)
+
+
+def _fixed(name: str, value: int, lo: int, hi: int, text: str, why: str) -> ParamDef:
+    """An int PX4 parameter whose value is a fact of this simulation: PX4's range, one honoured value."""
+    return _i(name, value, lo, hi, "", text, (value,), why)
 
 
 GCS_PX4_PARAMS: tuple[ParamDef, ...] = (
     # --- identity / airframe -------------------------------------------------
-    _i("SYS_AUTOSTART", PX4_AIRFRAME_HEXA_COAX, PX4_AIRFRAME_HEXA_COAX, PX4_AIRFRAME_HEXA_COAX, "",
-       "Airframe: 11001 = PX4's Hexarotor Coaxial (Y6), the 3P-MAV6 layout (fixed)"),
-    _i("SYS_AUTOCONFIG", 0, 0, 0, "", "Reset parameters to airframe defaults on boot: not used (always 0)"),
-    _i("MAV_SYS_ID", 1, 1, 250, "", "MAVLink system id (takes effect at restart; -i does not change it)"),
-    _i("MAV_COMP_ID", 1, 1, 1, "", "MAVLink component id of the autopilot (fixed)"),
-    _i("MAV_TYPE", 13, 13, 13, "", "MAV_TYPE sent in HEARTBEAT: 13 = hexarotor (fixed)"),
-    _i("SYS_HITL", 0, 0, 0, "", "Hardware-in-the-loop: 0, this is software-in-the-loop (fixed)"),
+    _fixed("SYS_AUTOSTART", PX4_AIRFRAME_HEXA_COAX, 0, 9999999,
+           "Airframe: 11001 = PX4's Hexarotor Coaxial (Y6), the 3P-MAV6 layout",
+           "the simulated airframe is the 3P-MAV6 Y6 (11001)"),
+    _i("SYS_AUTOCONFIG", 0, 0, 2, "", "Reset parameters to airframe defaults on boot: 0 keep",
+       (0,), "reset the parameters by deleting the --params file instead"),
+    _i("MAV_SYS_ID", 1, 1, 250, "",
+       "MAVLink system id, at the next start; default instance + 1 (PX4's multi-vehicle rule)"),
+    _fixed("MAV_COMP_ID", 1, 1, 250, "MAVLink component id of the autopilot", "the autopilot is component 1"),
+    _fixed("MAV_TYPE", 13, 0, 43, "MAV_TYPE sent in HEARTBEAT: 13 = hexarotor",
+           "the simulated vehicle is a hexarotor (13)"),
+    _fixed("SYS_HITL", 0, -1, 2, "Hardware-in-the-loop: 0, this is software-in-the-loop",
+           "this is software-in-the-loop with its own simulator"),
     _i("SYS_FAILURE_EN", 0, 0, 1, "", "Allow MAV_CMD_INJECT_FAILURE (1) or deny it (0)"),
-    _i("SYS_HAS_MAG", 1, 1, 1, "", "Vehicle has a magnetometer (the SITL simulates one)"),
-    _i("SYS_VEHICLE_RESP", 0, 0, 0, "", "Not used (PX4's responsiveness slider): 0"),
-    _i("CAL_GYRO0_ID", SITL_IMU_DEVICE_ID, SITL_IMU_DEVICE_ID, SITL_IMU_DEVICE_ID, "",
-       "Device id of the simulated gyro (non-zero: no calibration needed)"),
-    _i("CAL_ACC0_ID", SITL_IMU_DEVICE_ID, SITL_IMU_DEVICE_ID, SITL_IMU_DEVICE_ID, "",
-       "Device id of the simulated accelerometer (non-zero: no calibration needed)"),
-    _i("CAL_MAG0_ID", SITL_MAG_DEVICE_ID, SITL_MAG_DEVICE_ID, SITL_MAG_DEVICE_ID, "",
-       "Device id of the simulated magnetometer (non-zero: no calibration needed)"),
-    _i("CAL_MAG1_ID", 0, 0, 0, "", "Second magnetometer: none"),
-    _i("CAL_MAG2_ID", 0, 0, 0, "", "Third magnetometer: none"),
-    _i("SENS_BOARD_ROT", 0, 0, 0, "", "Autopilot orientation in the frame: 0 = none (fixed)"),
+    _fixed("SYS_HAS_MAG", 1, 0, 2, "Vehicle has a magnetometer (the SITL simulates one)",
+           "the simulated vehicle has a magnetometer and the estimator needs it"),
+    _f("SYS_VEHICLE_RESP", -1.0, -1.0, 1.0, "",
+       "PX4's responsiveness slider: -1 = off (the Table I gains CTL_* set the response)",
+       (-1.0, -1.0), "the response is set by the Table I gains (CTL_*)"),
+    _fixed("CAL_GYRO0_ID", SITL_IMU_DEVICE_ID, INT32_MIN, INT32_MAX,
+           "Device id of the simulated gyro (non-zero: calibrated)", "it is the id of the simulated gyro"),
+    _fixed("CAL_ACC0_ID", SITL_IMU_DEVICE_ID, INT32_MIN, INT32_MAX,
+           "Device id of the simulated accelerometer (non-zero: calibrated)",
+           "it is the id of the simulated accelerometer"),
+    _fixed("CAL_MAG0_ID", SITL_MAG_DEVICE_ID, INT32_MIN, INT32_MAX,
+           "Device id of the simulated magnetometer (non-zero: calibrated)",
+           "it is the id of the simulated magnetometer"),
+    _fixed("CAL_MAG1_ID", 0, INT32_MIN, INT32_MAX, "Second magnetometer: none", "there is one magnetometer"),
+    _fixed("CAL_MAG2_ID", 0, INT32_MIN, INT32_MAX, "Third magnetometer: none", "there is one magnetometer"),
+    _fixed("SENS_BOARD_ROT", 0, -1, 40, "Autopilot orientation in the frame: 0 = none",
+           "the simulated IMU is aligned with the body frame"),
     # --- RC -------------------------------------------------------------------
     # PX4's numbering and default (autopilot/rc.py): "RC" is RC_CHANNELS_OVERRIDE (there is no receiver),
     # "MAVLink" is MANUAL_CONTROL. QGC asks for no radio calibration: RC_MAP_* below are all set.
     _i("COM_RC_IN_MODE", 3, 0, 6, "",
        "Stick source: 0 RC only, 1 MAVLink (MANUAL_CONTROL) only, 2 either with fallback, 3 the first "
        "one kept, 4 none, 5 RC first, MAVLink fallback, 6 MAVLink first, RC fallback"),
-    _i("RC_MAP_ROLL", 1, 1, 1, "", "RC channel of the roll stick (PROTOCOL.md RC table)"),
-    _i("RC_MAP_PITCH", 2, 2, 2, "", "RC channel of the pitch stick"),
-    _i("RC_MAP_THROTTLE", 3, 3, 3, "", "RC channel of the throttle stick"),
-    _i("RC_MAP_YAW", 4, 4, 4, "", "RC channel of the yaw stick"),
-    _i("RC_MAP_FLTMODE", 0, 0, 0, "", "No flight-mode switch channel: channels 5-8 are axis-mode switches"),
+    *(_i(f"RC_MAP_{axis}", ch, 0, 18, "", f"RC channel of the {axis.lower()} stick (PROTOCOL.md RC table)",
+         (ch,), "the stick channels are fixed by the RC table (PROTOCOL.md)")
+      for axis, ch in (("ROLL", 1), ("PITCH", 2), ("THROTTLE", 3), ("YAW", 4))),
+    _i("RC_MAP_FLTMODE", 0, 0, 18, "", "No flight-mode switch channel: channels 5-8 are axis-mode switches",
+       (0,), "channels 5-8 are the axis-mode switches"),
     _f("COM_RC_LOSS_T", 0.5, 0.0, 35.0, "s",
-       "Stick input (RC override, MANUAL_CONTROL) loss timeout, wall clock: pilot axes return to auto, hold"),
-    _i("NAV_RCL_ACT", 1, 1, 1, "",
-       "Action on RC loss: 1 = hold (semi/manual axes return to auto and hold position)"),
+       "Stick input (RC override, MANUAL_CONTROL) loss timeout, wall clock: pilot axes return to auto, "
+       "then NAV_RCL_ACT"),
+    _i("NAV_RCL_ACT", 1, 0, 6, "",
+       "Action on RC loss in flight: 0 axes to auto only, 1 hold, 2 return, 3 land, 5 terminate, 6 disarm",
+       PX4_FAILSAFE_ACTIONS, "4 is not one of PX4's actions"),
     # --- data link / offboard -------------------------------------------------
-    _i("NAV_DLL_ACT", 0, 0, 3, "", "Action on ground-station link loss: 0 none, 1 hold, 2 return, 3 land"),
+    _i("NAV_DLL_ACT", 0, 0, 6, "",
+       "Action on ground-station link loss: 0 none, 1 hold, 2 return, 3 land, 5 terminate, 6 disarm",
+       PX4_FAILSAFE_ACTIONS, "4 is not one of PX4's actions"),
     _i("COM_DL_LOSS_T", 10, 5, 300, "s", "Ground-station link (heartbeat) loss timeout"),
     _f("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "s", "Offboard setpoint loss timeout"),
-    _i("COM_OBL_RC_ACT", 5, 3, 5, "", "Action on offboard loss: 3 return, 4 land, 5 hold"),
+    _i("COM_OBL_RC_ACT", 5, 0, 7, "",
+       "Action on offboard loss: 0-2 (position, altitude, manual: no sticks, so) hold, 3 return, 4 land, "
+       "5 hold, 6 terminate, 7 disarm"),
     # --- take-off, RTL, speeds ------------------------------------------------
-    _f("MIS_TAKEOFF_ALT", 2.5, 0.5, 100.0, "m", "Take-off altitude above home (NAV_TAKEOFF without altitude)"),
-    _f("RTL_RETURN_ALT", 30.0, 0.0, 150.0, "m", "RTL: climb to at least this altitude above home before returning"),
-    _f("RTL_DESCEND_ALT", 10.0, 0.0, 150.0, "m", "RTL: descend to this altitude above home before landing"),
+    _f("MIS_TAKEOFF_ALT", 2.5, 0.0, 1000.0, "m", "Take-off altitude above home (NAV_TAKEOFF without altitude)",
+       (0.5, 500.0), "a take-off climbs 0.5 to 500 m"),
+    _f("RTL_RETURN_ALT", 30.0, 0.0, 1000.0, "m", "RTL: climb to at least this altitude above home before returning"),
+    _f("RTL_DESCEND_ALT", 10.0, 0.0, 500.0, "m", "RTL: descend to this altitude above home before landing"),
     _f("RTL_LAND_DELAY", 0.0, -1.0, 300.0, "s", "RTL: hover time before landing; -1 = hover, do not land"),
     _f("MPC_XY_CRUISE", 5.0, 0.5, 20.0, "m/s", "Default horizontal speed in missions, RTL and repositions"),
-    _f("MPC_XY_VEL_MAX", 12.0, 0.5, 20.0, "m/s", "Maximum horizontal speed"),
+    _f("MPC_XY_VEL_MAX", 12.0, 0.0, 20.0, "m/s", "Maximum horizontal speed",
+       (0.5, 20.0), "below 0.5 m/s the vehicle could not move"),
     _f("MPC_Z_VEL_MAX_UP", 3.0, 0.5, 8.0, "m/s", "Maximum climb rate"),
     _f("MPC_Z_VEL_MAX_DN", 1.5, 0.5, 4.0, "m/s", "Maximum descent rate"),
-    _f("MPC_LAND_SPEED", 0.7, 0.2, 2.0, "m/s", "Descent rate of the last metres of a landing"),
+    _f("MPC_LAND_SPEED", 0.7, 0.2, 4.0, "m/s", "Descent rate of the last metres of a landing"),
     _f("MPC_TKO_SPEED", 1.5, 0.5, 5.0, "m/s", "Climb rate of a take-off"),
     _f("NAV_ACC_RAD", 2.0, 0.05, 200.0, "m", "Default acceptance radius of a mission waypoint"),
     _f("COM_DISARM_LAND", 2.0, -1.0, 20.0, "s", "Disarm this long after landing; -1 = never"),
-    # --- geofence: a distance/height limit about home (autopilot.failsafe); fence items are not
-    # honoured, so MISSION_FENCE is not advertised
+    # --- geofence: a distance/height limit about home (autopilot.failsafe)
     _i("GF_ACTION", 1, 0, 5, "",
        "Geofence breach action: 0 none, 1 warning, 2 hold, 3 return, 4 terminate (motors off), 5 land"),
     _f("GF_MAX_HOR_DIST", 0.0, 0.0, 10000.0, "m", "Maximum horizontal distance from home: 0 = no limit"),
     _f("GF_MAX_VER_DIST", 0.0, 0.0, 10000.0, "m", "Maximum altitude above home: 0 = no limit"),
-    # --- battery ----------------------------------------------------------------
-    _i("BAT1_SOURCE", 0, 0, 0, "", "Battery 1 measurement source: 0 = power module (the simulated one)"),
-    _i("BAT1_N_CELLS", 4, 1, 12, "", "Battery 1 cells in series (the simulated pack is 4S)"),
-    _f("BAT1_CAPACITY", 5000.0, 100.0, 50000.0, "mAh", "Battery 1 capacity"),
-    _f("BAT1_V_CHARGED", 4.2, 3.5, 4.35, "V", "Battery 1 cell voltage when full (as the simulated pack)"),
-    _f("BAT1_V_EMPTY", 3.3, 2.5, 3.9, "V", "Battery 1 cell voltage when empty (as the simulated pack)"),
+    # --- battery: the SITL measures the simulated pack; these describe it ------
+    _fixed("BAT1_SOURCE", 0, -1, 2, "Battery 1 measurement source: 0 = power module (the simulated one)",
+           "the simulated pack is measured as by a power module"),
+    _fixed("BAT1_N_CELLS", 4, 0, 16, "Battery 1 cells in series", "the simulated pack is 4S (mav6.toml)"),
+    _f("BAT1_CAPACITY", 5000.0, -1.0, 100000.0, "mAh",
+       "Battery 1 capacity: informational, the SITL reports the remaining charge of its 5000 mAh pack"),
+    _f("BAT1_V_CHARGED", 4.2, 3.5, 4.35, "V",
+       "Battery 1 full cell voltage: informational, the SITL reports the remaining charge"),
+    _f("BAT1_V_EMPTY", 3.3, 2.5, 3.9, "V",
+       "Battery 1 empty cell voltage: informational, the SITL reports the remaining charge"),
     _f("BAT_LOW_THR", 0.15, 0.12, 0.5, "", "Low battery: remaining fraction that warns"),
     _f("BAT_CRIT_THR", 0.07, 0.05, 0.5, "", "Critical battery: remaining fraction that triggers COM_LOW_BAT_ACT"),
     _f("BAT_EMERGEN_THR", 0.05, 0.03, 0.5, "", "Emergency battery: remaining fraction that lands at once"),
     _i("COM_LOW_BAT_ACT", 0, 0, 3, "",
-       "Low battery action: 0 warning, 2 land at critical, 3 return at critical and land at emergency"),
+       "Low battery action: 0 warning, 2 land at critical, 3 return at critical and land at emergency",
+       (0, 2, 3), "1 is not one of PX4's actions"),
     # --- arming checks and circuit breakers -----------------------------------
     _i("COM_ARM_WO_GPS", 0, 0, 1, "", "Allow arming without a GPS fix (1) or not (0)"),
-    _i("CBRK_SUPPLY_CHK", 894281, 894281, 894281, "", "Power-supply check disabled (SITL has no supply rail)"),
-    _i("CBRK_USB_CHK", 197848, 197848, 197848, "", "USB-link check disabled (SITL has no USB)"),
-    _i("CBRK_IO_SAFETY", 22027, 22027, 22027, "", "IO safety switch disabled (SITL has no switch)"),
-    _i("CBRK_AIRSPD_CHK", 162128, 162128, 162128, "", "Airspeed check disabled (a multirotor has no airspeed sensor)"),
+    _fixed("CBRK_SUPPLY_CHK", 894281, 0, 894281, "Power-supply check disabled (SITL has no supply rail)",
+           "the simulation has no supply rail to check"),
+    _fixed("CBRK_USB_CHK", 197848, 0, 197848, "USB-link check disabled (SITL has no USB)",
+           "the simulation has no USB link to check"),
+    _fixed("CBRK_IO_SAFETY", 22027, 0, 22027, "IO safety switch disabled (SITL has no switch)",
+           "the simulation has no safety switch"),
+    _fixed("CBRK_AIRSPD_CHK", 162128, 0, 162128, "Airspeed check disabled (a multirotor has no airspeed sensor)",
+           "a multirotor has no airspeed sensor"),
 )

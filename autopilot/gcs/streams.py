@@ -139,7 +139,7 @@ class MessageBuilder:
             M.MAVLINK_MSG_ID_ATTITUDE: lambda t: [self.attitude(t)],
             M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: lambda t: [self.attitude_quaternion(t)],
             M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: lambda t: [self.local_position_ned(t)],
-            M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: lambda t: [self.global_position_int(t)],
+            M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self.global_position_int,
             M.MAVLINK_MSG_ID_GPS_RAW_INT: lambda t: [self.gps_raw_int(t)],
             M.MAVLINK_MSG_ID_VFR_HUD: lambda t: [self.vfr_hud(t)],
             M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: lambda t: [self.extended_sys_state(t)],
@@ -245,16 +245,19 @@ class MessageBuilder:
         return [self.mav.position_target_local_ned_encode(t.time_boot_ms, M.MAV_FRAME_LOCAL_NED, mask, x, y, z,
                                                           0, 0, 0, 0, 0, 0, t.setpoint_yaw_rad, 0)]
 
-    def global_position_int(self, t: Telemetry) -> mavlink.MAVLink_message:
+    def global_position_int(self, t: Telemetry) -> list[mavlink.MAVLink_message]:
+        """Only while the global position is valid, as PX4 (else QGroundControl puts the vehicle at 0°N 0°E)."""
+        if not (math.isfinite(t.lat_deg) and math.isfinite(t.lon_deg) and t.sensors.estimator_ok):
+            return []
         vx, vy, vz = t.vel_ned_m_s
-        return self.mav.global_position_int_encode(
+        return [self.mav.global_position_int_encode(
             t.time_boot_ms, _deg_e7(t.lat_deg), _deg_e7(t.lon_deg),
             _clip_int(t.alt_amsl_m * 1000.0, -(2**31), 2**31 - 1, 0),
             _clip_int(t.alt_rel_m * 1000.0, -(2**31), 2**31 - 1, 0),
             _clip_int(vx * 100.0, -32768, 32767, 0), _clip_int(vy * 100.0, -32768, 32767, 0),
             _clip_int(vz * 100.0, -32768, 32767, 0),
             _clip_int(_heading_deg(t.euler_rad[2]) * 100.0, 0, 35999, UINT16_MAX),
-        )
+        )]
 
     def gps_raw_int(self, t: Telemetry) -> mavlink.MAVLink_message:
         g = t.gps
