@@ -89,6 +89,8 @@ def _run(args) -> int:
     except (VehicleFileError, AddressError) as e:
         return fail(str(e))
     params = build_registry()
+    # PX4's multi-vehicle rule: instance N is system N+1 unless the parameter file says MAV_SYS_ID (issue 18)
+    params.set_default("MAV_SYS_ID", min(args.instance + 1, int(params.definition("MAV_SYS_ID").max)))
     params_file = Path(args.params) if args.params else None
     if params_file is not None:
         if params_file.exists():
@@ -120,10 +122,11 @@ def _run(args) -> int:
         opened: list[GcsLink] = []
         try:
             key = load_signing_key(args.signing_key) if args.signing_key else None
+            sysid = int(params["MAV_SYS_ID"])
             opened.append(GcsLink(process.commander, ("0.0.0.0", ports.gcs_local), gcs_addr.sockaddr, name="gcs",
-                                  signing_key=key, signing_link_id=0))
+                                  sysid=sysid, signing_key=key, signing_link_id=0))
             opened.append(GcsLink(process.commander, ("0.0.0.0", ports.api_local), api_addr.sockaddr, name="api",
-                                  signing_key=key, signing_link_id=1))
+                                  sysid=sysid, signing_key=key, signing_link_id=1))
         except LinkError as e:
             for link in opened:
                 link.close()

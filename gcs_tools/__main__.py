@@ -32,6 +32,10 @@ def _connection(p: argparse.ArgumentParser, api_help: bool = True) -> None:
         g.add_argument("--api", action="store_true",
                        help="use the API/MAVSDK port 14540+N instead of QGroundControl's 14550+N (to run "
                             "beside another tool or QGroundControl)")
+    g.add_argument("--sysid", type=int, default=None, metavar="S",
+                   help="the vehicle with system id S (several vehicles on one port: gcs_tools stack --count K "
+                        "sends them all to the first instance's port, instance N as system N+1); default: "
+                        "the first vehicle heard")
     g.add_argument("--timeout", type=float, default=10.0, metavar="S",
                    help="seconds (wall clock) to wait for the vehicle's first heartbeat (default 10)")
 

@@ -114,7 +114,7 @@ class Vehicle:
     """A connected vehicle (system ``target_system``), see the module docstring."""
 
     def __init__(self, url: str, timeout_s: float = 10.0, recorder=None,
-                 on_statustext: Callable[[StatusText], None] | None = None) -> None:
+                 on_statustext: Callable[[StatusText], None] | None = None, sysid: int | None = None) -> None:
         _check_udpin_free(url)
         try:
             self.master = mavutil.mavlink_connection(url, source_system=GCS_SYSID, source_component=GCS_COMPID)
@@ -128,6 +128,7 @@ class Vehicle:
         self._chunks: dict[int, list[str]] = {}  # STATUSTEXT id → chunks of a text over 50 bytes
         self.target_system = 1
         self.target_component = 1
+        self.wanted_sysid = sysid  # None: the first vehicle heard
         self._next_heartbeat_s = 0.0
         self._last_vehicle_hb_s = 0.0
         self._clock_moved_s = time.monotonic()
@@ -167,11 +168,15 @@ class Vehicle:
             m = self._recv(0.2)
             if m is None:
                 continue
-            if m.get_type() == "HEARTBEAT" and m.type != M.MAV_TYPE_GCS and m.autopilot != M.MAV_AUTOPILOT_INVALID:
+            if m.get_type() == "HEARTBEAT" and m.type != M.MAV_TYPE_GCS and m.autopilot != M.MAV_AUTOPILOT_INVALID \
+                    and self.wanted_sysid in (None, m.get_srcSystem()):
                 self.target_system, self.target_component = m.get_srcSystem(), m.get_srcComponent()
                 self._on_message(m)
                 return
             others += 1
+        if others and self.wanted_sysid is not None:
+            raise ToolError(f"no HEARTBEAT from system {self.wanted_sysid} on {self.url} within {timeout_s:g} s "
+                            "(instance N of gcs_tools stack is system N+1)")
         if others:
             raise ToolError(f"messages arrive on {self.url} but no vehicle HEARTBEAT within {timeout_s:g} s: "
                             "is that a vehicle's port?")
@@ -370,7 +375,7 @@ def _command_name(cmd: int) -> str:
 def open_vehicle(args, recorder=None, on_statustext=None) -> Vehicle:
     """The vehicle of the common options (``--connect``, ``-i``, ``--api``, ``--timeout``)."""
     url = args.connect or default_url(args.instance, getattr(args, "api", False))
-    return Vehicle(url, args.timeout, recorder, on_statustext)
+    return Vehicle(url, args.timeout, recorder, on_statustext, getattr(args, "sysid", None))
 
 
 __all__ = ["M", "PX4_MODES", "StatusText", "ToolError", "Vehicle", "decode_mode", "default_url", "mode_key",

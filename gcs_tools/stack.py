@@ -71,6 +71,8 @@ def start_stack(count: int = 1, instance: int = 0, speed: str = "1", seed: int =
     for k in range(count):
         i = instance + k
         ap = [sys.executable, "-m", "autopilot", "-i", str(i)] + (extra_autopilot or [])
+        if count > 1:  # PX4's multi-vehicle SITL: every vehicle's GCS link to the one QGroundControl port
+            ap += ["--gcs", f"udpout:127.0.0.1:{Ports(instance).gcs_remote}"]
         si = [sys.executable, "-m", "sitl", "-i", str(i), "--speed", speed, "--seed", str(seed + k)]
         if vehicle:
             ap += ["--vehicle", vehicle]
@@ -120,12 +122,18 @@ def stop_stack(members: list[Member], timeout_s: float = 5.0) -> None:
 
 
 def describe(count: int, instance: int) -> str:
+    """Where each vehicle is seen. One vehicle: every port +N (test runs side by side stay apart);
+    several: all on the first instance's QGroundControl port, told apart by system id (instance + 1)."""
     lines = []
+    qgc = Ports(instance).gcs_remote
     for k in range(count):
-        p = Ports(instance + k)
-        lines.append(f"vehicle {k + 1} (instance {instance + k}): QGroundControl on UDP {p.gcs_remote} "
-                     f"(its default{'' if p.gcs_remote == 14550 else ' +' + str(instance + k)}), "
-                     f"MAVSDK udpin://0.0.0.0:{p.api_remote}, pymavlink udpin:0.0.0.0:{p.gcs_remote}")
+        i = instance + k
+        p = Ports(i)
+        gcs = qgc if count > 1 else p.gcs_remote
+        lines.append(f"vehicle {k + 1} (instance {i}, system id {i + 1}): QGroundControl on UDP {gcs} "
+                     f"(its default{'' if gcs == 14550 else ' +' + str(gcs - 14550)}), "
+                     f"MAVSDK udpin://0.0.0.0:{p.api_remote}, pymavlink udpin:0.0.0.0:{gcs}"
+                     + (f" (gcs_tools --sysid {i + 1} -i {instance})" if count > 1 else ""))
     return "\n".join(lines)
 
 

@@ -42,6 +42,10 @@ class Stack:
         self.truth_log = tmp_path / f"truth{self.instance}.csv"
         self.ap_log = tmp_path / f"autopilot{self.instance}.csv"
         self.params_file = params_file or tmp_path / f"params{self.instance}.txt"
+        if params_file is None:
+            # System id 1 on any instance, as a user's MAV_SYS_ID would pin it: these tests address
+            # system 1 (the default, instance + 1, is the multi-vehicle test's, test_multi_vehicle.py).
+            params = {"MAV_SYS_ID": 1, **(params or {})}
         if params:
             self.params_file.write_text("".join(f"{k} {v}\n" for k, v in params.items()))
         self.autopilot = start("autopilot", "-i", str(self.instance), "--log", str(self.ap_log),

@@ -53,7 +53,7 @@ def test_demo_tlog_reads_back_with_the_flight(demo):
         seen[t] = seen.get(t, 0) + 1
         if t == "NAMED_VALUE_INT" and m.name == "PHASE":
             phases.add(m.value)
-        if t == "HEARTBEAT" and m.get_srcSystem() == 1:
+        if t == "HEARTBEAT" and m.get_srcComponent() == 1 and m.type != mavutil.mavlink.MAV_TYPE_GCS:
             armed |= bool(m.base_mode & 128)
         if t == "LOCAL_POSITION_NED":
             last_pos = (m.x, m.y, m.z)
