@@ -43,6 +43,7 @@ from autopilot.gcs.interface import (
     FlightMode,
     GpsRaw,
     HomePosition,
+    ImuReport,
     LandedState,
     MavResult,
     MissionCurrentChangedEvent,
@@ -180,6 +181,7 @@ class Commander:
         self._sim_injections: list[tuple[int, int, int]] = []  # INJECT_FAILURE for the SITL, next tick
         self.failsafes = Failsafes()
         self._blind = False  # landing without a position estimate: lateral loops open, attitude level
+        self._sensors: tuple = (None, None, None)  # latest (ImuSample, MagSample, BaroSample), for telemetry
 
     def script_goto(self, pos_ned_m, yaw_rad: float) -> None:
         """Arm as soon as the pre-arm checks pass and fly to ``pos_ned_m`` (``--goto``).
@@ -652,6 +654,24 @@ class Commander:
         if self.mode in (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL, FlightMode.AUTO_TAKEOFF):
             self._switch(FlightMode.AUTO_LOITER)
         self._hold_here()
+
+    def on_sensors(self, imu, mag, baro) -> None:
+        """The tick's raw samples (the runner's; ``mag``/``baro`` None on ticks without one): kept as they
+        are, converted only when a stream asks (HIGHRES_IMU and its kin)."""
+        _, last_mag, last_baro = self._sensors
+        self._sensors = (imu, mag if mag is not None else last_mag, baro if baro is not None else last_baro)
+
+    def imu_report(self) -> ImuReport | None:
+        imu, mag, baro = self._sensors
+        if imu is None:
+            return None
+        nan3 = (math.nan,) * 3
+        return ImuReport(
+            imu.time_us - (self._t0_us or imu.time_us), tuple(float(v) for v in imu.accel_frd_m_s2[0]),
+            tuple(float(v) for v in imu.gyro_frd_rad_s[0]),
+            tuple(float(v) for v in mag.field_frd_gauss[0]) if mag is not None else nan3,
+            float(baro.pressure_hpa[0]) if baro is not None else math.nan,
+            float(baro.temperature_c[0]) if baro is not None else math.nan)
 
     # --- VehicleInterface ------------------------------------------------------
     def telemetry(self) -> Telemetry:

@@ -100,6 +100,7 @@ class FlightProcess:
         if tick.battery is not None:
             b = tick.battery
             battery = BatteryState(b.voltage_v, b.current_a, float(b.remaining_pct), b.consumed_mah, b.cells)
+        self.commander.on_sensors(tick.imu, tick.mag, tick.baro)  # for HIGHRES_IMU (issue 18)
         origin = self._origin() if self.commander.origin is None else None  # the commander keeps its first
         decision = self.commander.on_estimate(est, origin, t_us, now_wall_s, gps, battery)
         out = self.core.step(est, decision.setpoint, decision.flying, decision.armed, dt_s,

@@ -105,6 +105,7 @@ class CommandHandler:
             M.MAV_CMD_DO_SET_MISSION_CURRENT: self._set_mission_current,
             M.MAV_CMD_MISSION_START: self._mission_start,
             M.MAV_CMD_INJECT_FAILURE: self._inject_failure,
+            M.MAV_CMD_PREFLIGHT_CALIBRATION: self._calibration,
         }
 
     def supported(self, command: int) -> bool:
@@ -202,3 +203,35 @@ class CommandHandler:
         if "SYS_FAILURE_EN" not in p or p["SYS_FAILURE_EN"] != 1:
             return CommandOutcome.denied("Failure injection is disabled: set SYS_FAILURE_EN to 1")
         return self._vehicle.inject_failure(_int_or(a.p1, -1), _int_or(a.p2, -1), _int_or(a.p3, 0))
+
+    # --- calibration (simulated sensors are calibrated already) ---------------------
+    def _calibration(self, a: CommandArgs) -> CommandOutcome:
+        """MAV_CMD_PREFLIGHT_CALIBRATION as PX4 answers it: ACCEPTED, then the "[cal] …" STATUSTEXTs
+        QGroundControl and MAVSDK's calibration plugin parse (started: 2 <sensor>, progress <N>, done).
+        The simulated gyro, accelerometer, magnetometer and barometer need no calibration (their
+        CAL_*_ID are set), so it completes at once; nothing is changed. RC, ESC and airspeed are
+        refused with their reason."""
+        if self._vehicle.telemetry().armed:
+            return CommandOutcome(MavResult.TEMPORARILY_REJECTED, "[cal] calibration denied: system armed")
+        # COMMAND_LONG's param5/6 arrive as lat_deg/lon_deg (plain numbers here)
+        p = [_int_or(v, 0) for v in (a.p1, a.p2, a.p3, a.p4, a.lat_deg, a.lon_deg, a.raw_p7)]
+        gyro, mag, baro, rc, accel, airspeed, p7 = p
+        if rc:
+            return CommandOutcome.unsupported("[cal] RC calibration: sticks come from the GCS")
+        if p7 == 1:
+            return CommandOutcome.unsupported("[cal] ESC calibration: simulated motors need none")
+        if airspeed:
+            return CommandOutcome.unsupported("[cal] airspeed calibration: no airspeed sensor")
+        kind = ("gyro" if gyro == 1 else "mag" if mag == 1 else "baro" if baro == 1 or p7 == 3
+                else "level" if accel == 2 else "accel" if accel in (1, 4) else None)
+        if kind is None:
+            if not any(p):  # all zero: PX4's "cancel calibration"; nothing runs
+                return CommandOutcome.ok()
+            return CommandOutcome(MavResult.DENIED, "[cal] calibration: no such sensor on this vehicle")
+        enc = self._builder.mav.statustext_encode
+        info = M.MAV_SEVERITY_INFO
+        self._after_ack = [enc(info, f"[cal] calibration started: 2 {kind}".encode(), 0, 0),
+                           enc(info, b"[cal] simulated sensor, already calibrated", 0, 0),
+                           enc(info, b"[cal] progress <100>", 0, 0),
+                           enc(info, f"[cal] calibration done: {kind}".encode(), 0, 0)]
+        return CommandOutcome.ok()

@@ -87,6 +87,9 @@ class FakeVehicle:
         out, self._events = self._events, []
         return out
 
+    def imu_report(self):
+        return None  # no sensors: the IMU streams send nothing
+
     def say(self, severity: Severity, text: str) -> None:
         self._events.append(StatusTextEvent(severity, text))
 

@@ -198,6 +198,20 @@ class SensorHealth:
 
 
 @dataclass(frozen=True)
+class ImuReport:
+    """The latest raw sensor samples as the SITL gave them (HIGHRES_IMU, SCALED_IMU, SCALED_PRESSURE).
+
+    Simulated sensors need no calibration: these are the calibrated values."""
+
+    time_us: int  # simulated time since the autopilot started
+    accel_frd_m_s2: tuple[float, float, float]  # specific force: (0, 0, -9.81) level at rest
+    gyro_frd_rad_s: tuple[float, float, float]
+    mag_frd_gauss: tuple[float, float, float]  # NaN until the first magnetometer sample
+    pressure_hpa: float  # NaN until the first barometer sample
+    temperature_c: float
+
+
+@dataclass(frozen=True)
 class Telemetry:
     """One snapshot of everything the link's streams need (single vehicle).
 
@@ -442,6 +456,11 @@ class VehicleInterface(Protocol):
 
     def drain_events(self) -> list[VehicleEvent]:
         """Events since the last call (the link set calls this once per tick)."""
+        ...
+
+    def imu_report(self) -> ImuReport | None:
+        """The latest raw sensor samples (None before the first): asked only by the IMU streams, so
+        the per-tick snapshot does not carry them."""
         ...
 
     def on_param_changed(self, name: str) -> None:

@@ -7,6 +7,7 @@ schedule, changed by SET_MESSAGE_INTERVAL (-1 off, 0 default).
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
@@ -14,6 +15,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.gcs import px4_modes
 from autopilot.gcs.interface import FlightMode, Telemetry, VehicleInterface
+from mav6.quat import dcm_from_euler
 
 M = mavlink
 UINT16_MAX = 0xFFFF
@@ -40,6 +42,18 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     M.MAVLINK_MSG_ID_NAMED_VALUE_INT: 2.0,  # PHASE and AXMODE
     M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: 4.0,  # the law's setpoint (PX4 streams it too); the cockpit shows it
 }
+
+# Streams MAVSDK's telemetry plugin and QGroundControl ask for by SET_MESSAGE_INTERVAL (set_rate_imu,
+# set_rate_scaled_imu, set_rate_raw_imu, set_rate_odometry, set_rate_actuator_output_status, ...): off until
+# asked, at the rate asked. SYSTEM_TIME and ALTITUDE also stream by default, as PX4's.
+ON_REQUEST_STREAMS: tuple[int, ...] = (
+    M.MAVLINK_MSG_ID_HIGHRES_IMU, M.MAVLINK_MSG_ID_SCALED_IMU, M.MAVLINK_MSG_ID_RAW_IMU,
+    M.MAVLINK_MSG_ID_SCALED_PRESSURE, M.MAVLINK_MSG_ID_ODOMETRY, M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS,
+)
+DEFAULT_RATES_HZ.update({M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0, M.MAVLINK_MSG_ID_ALTITUDE: 1.0})
+STANDARD_GRAVITY = 9.80665
+HIGHRES_IMU_ALL_FIELDS = 0x1FFF  # acc, gyro, mag (bits 0-8), abs/diff pressure, pressure alt, temperature
+HIGHRES_IMU_NO_MAG_BARO = 0x3F  # acc and gyro only (before the first magnetometer/barometer sample)
 
 PHASE_NAME = b"PHASE"
 AXMODE_NAME = b"AXMODE"
@@ -68,9 +82,10 @@ class StreamSchedule:
         self._defaults: dict[int, float | None] = {
             mid: 1.0 / hz for mid, hz in DEFAULT_RATES_HZ.items()
         }
+        self._defaults.update({mid: None for mid in ON_REQUEST_STREAMS})
         for key, hz in (rates_hz or {}).items():
             mid = message_id_of(key)
-            if mid not in DEFAULT_RATES_HZ:
+            if mid not in self._defaults:
                 raise ValueError(f"message {key} is not a stream this link can send")
             if not (hz >= 0 and math.isfinite(hz)):
                 raise ValueError(f"stream rate of {key} must be a finite number >= 0 Hz, not {hz}")
@@ -113,6 +128,13 @@ class StreamSchedule:
             s.next_due_wall_s = now_wall_s + s.interval_s
 
 
+def pressure_altitude_m(pressure_hpa: float) -> float:
+    """ISA altitude of a static pressure (troposphere), m; NaN for NaN."""
+    if not (math.isfinite(pressure_hpa) and pressure_hpa > 0):
+        return math.nan
+    return 44330.77 * (1.0 - (pressure_hpa / 1013.25) ** 0.190263)
+
+
 def _deg_e7(deg: float) -> int:
     return int(round(deg * 1e7)) if math.isfinite(deg) else 0
 
@@ -152,6 +174,14 @@ class MessageBuilder:
             M.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED: self.position_target_local_ned,
             M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: lambda t: [self.autopilot_version()],
             M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: self.gps_global_origin,
+            M.MAVLINK_MSG_ID_HIGHRES_IMU: self.highres_imu,
+            M.MAVLINK_MSG_ID_SCALED_IMU: self.scaled_imu,
+            M.MAVLINK_MSG_ID_RAW_IMU: self.raw_imu,
+            M.MAVLINK_MSG_ID_SCALED_PRESSURE: self.scaled_pressure,
+            M.MAVLINK_MSG_ID_ODOMETRY: lambda t: [self.odometry(t)],
+            M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: lambda t: [self.actuator_output_status(t)],
+            M.MAVLINK_MSG_ID_SYSTEM_TIME: lambda t: [self.system_time(t)],
+            M.MAVLINK_MSG_ID_ALTITUDE: lambda t: [self.altitude(t)],
         }
 
     def can_build(self, msg_id: int) -> bool:
@@ -301,6 +331,70 @@ class MessageBuilder:
         return [self.mav.gps_global_origin_encode(
             _deg_e7(o.lat_deg), _deg_e7(o.lon_deg), _clip_int(o.alt_amsl_m * 1000.0, -(2**31), 2**31 - 1, 0),
             t.time_boot_ms * 1000)]
+
+    # --- sensors (simulated: already calibrated) ------------------------------
+    def highres_imu(self, t: Telemetry) -> list[mavlink.MAVLink_message]:
+        r = self.vehicle.imu_report()
+        if r is None:
+            return []
+        have_mag_baro = math.isfinite(r.pressure_hpa) and math.isfinite(r.mag_frd_gauss[0])
+        alt = pressure_altitude_m(r.pressure_hpa)
+        return [self.mav.highres_imu_encode(
+            r.time_us, *r.accel_frd_m_s2, *r.gyro_frd_rad_s, *(0.0 if not math.isfinite(v) else v
+                                                              for v in r.mag_frd_gauss),
+            r.pressure_hpa if math.isfinite(r.pressure_hpa) else 0.0, 0.0, alt if math.isfinite(alt) else 0.0,
+            r.temperature_c if math.isfinite(r.temperature_c) else 0.0,
+            HIGHRES_IMU_ALL_FIELDS & ~(1 << 10) if have_mag_baro else HIGHRES_IMU_NO_MAG_BARO, 0)]
+
+    def _scaled(self, r) -> tuple[list[int], list[int], list[int], int]:
+        acc = [_clip_int(a / STANDARD_GRAVITY * 1000.0, -32768, 32767, 0) for a in r.accel_frd_m_s2]  # mG
+        gyro = [_clip_int(w * 1000.0, -32768, 32767, 0) for w in r.gyro_frd_rad_s]  # mrad/s
+        mag = [_clip_int(b * 1000.0, -32768, 32767, 0) for b in r.mag_frd_gauss]  # mgauss
+        return acc, gyro, mag, _clip_int(r.temperature_c * 100.0, -32768, 32767, 0)
+
+    def scaled_imu(self, t: Telemetry) -> list[mavlink.MAVLink_message]:
+        r = self.vehicle.imu_report()
+        if r is None:
+            return []
+        acc, gyro, mag, temp = self._scaled(r)
+        return [self.mav.scaled_imu_encode(t.time_boot_ms, *acc, *gyro, *mag, temp)]
+
+    def raw_imu(self, t: Telemetry) -> list[mavlink.MAVLink_message]:
+        """The simulated sensors have no ADC: RAW_IMU carries SCALED_IMU's units (mG, mrad/s, mgauss)."""
+        r = self.vehicle.imu_report()
+        if r is None:
+            return []
+        acc, gyro, mag, temp = self._scaled(r)
+        return [self.mav.raw_imu_encode(r.time_us, *acc, *gyro, *mag, 0, temp)]
+
+    def scaled_pressure(self, t: Telemetry) -> list[mavlink.MAVLink_message]:
+        r = self.vehicle.imu_report()
+        if r is None or not math.isfinite(r.pressure_hpa):
+            return []
+        return [self.mav.scaled_pressure_encode(t.time_boot_ms, r.pressure_hpa, 0.0,
+                                                _clip_int(r.temperature_c * 100.0, -32768, 32767, 0))]
+
+    def odometry(self, t: Telemetry) -> mavlink.MAVLink_message:
+        """Pose in local NED, velocity and rates in body FRD (PX4's child frame)."""
+        r_ned_frd = dcm_from_euler(*t.euler_rad)
+        v_frd = [float(x) for x in r_ned_frd.T @ t.vel_ned_m_s]
+        nan21 = [math.nan] * 21
+        return self.mav.odometry_encode(
+            t.time_boot_ms * 1000, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD, *t.pos_ned_m, list(t.q_ned_frd),
+            *v_frd, *t.omega_frd_rad_s, nan21, nan21, 0, M.MAV_ESTIMATOR_TYPE_NAIVE, 0)
+
+    def actuator_output_status(self, t: Telemetry) -> mavlink.MAVLink_message:
+        outs = list(t.motor_outputs)[:32]
+        return self.mav.actuator_output_status_encode(t.time_boot_ms * 1000, (1 << len(outs)) - 1,
+                                                      outs + [0.0] * (32 - len(outs)))
+
+    def system_time(self, t: Telemetry) -> mavlink.MAVLink_message:
+        return self.mav.system_time_encode(int(time.time() * 1e6), t.time_boot_ms)
+
+    def altitude(self, t: Telemetry) -> mavlink.MAVLink_message:
+        local = -t.pos_ned_m[2]
+        amsl = t.alt_amsl_m if math.isfinite(t.alt_amsl_m) else math.nan
+        return self.mav.altitude_encode(t.time_boot_ms * 1000, local, amsl, local, t.alt_rel_m, math.nan, math.nan)
 
     # --- battery ------------------------------------------------------------
     def _charge_state(self, t: Telemetry) -> int:

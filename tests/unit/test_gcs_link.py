@@ -373,7 +373,7 @@ def test_set_message_interval_changes_rate(h):
     command_long(h, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 0)  # default 20 Hz
     assert ack_for(h, M.MAV_CMD_SET_MESSAGE_INTERVAL).result == M.MAV_RESULT_ACCEPTED
     assert 8 <= _count(h.collect(0.5), "ATTITUDE") <= 13
-    command_long(h, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_SCALED_IMU, 1000)
+    command_long(h, M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_DISTANCE_SENSOR, 1000)  # no rangefinder
     assert ack_for(h, M.MAV_CMD_SET_MESSAGE_INTERVAL).result == M.MAV_RESULT_UNSUPPORTED
 
 
