@@ -60,6 +60,7 @@ from autopilot.gcs.interface import (
 from autopilot.gcs.px4_modes import QGC_NAMES
 from autopilot.messages import EstimatedState
 from autopilot.mission import MavCmd, MissionItem, item_alt_amsl_m
+from autopilot.offboard import OffboardOutput, OffboardTracker
 from autopilot.params import ParamDef, ParamRegistry
 from autopilot.rc import AxisMode, ManualControl, ManualOutput, RcInput, describe, pack_axmode
 from mav6.failures import InjectedFault, map_inject_failure
@@ -182,6 +183,8 @@ class Commander:
         self.failsafes = Failsafes()
         self._blind = False  # landing without a position estimate: lateral loops open, attitude level
         self._sensors: tuple = (None, None, None)  # latest (ImuSample, MagSample, BaroSample), for telemetry
+        self._ofb = OffboardTracker()  # offboard forms (autopilot.offboard)
+        self._ofb_out: OffboardOutput | None = None
 
     def script_goto(self, pos_ned_m, yaw_rad: float) -> None:
         """Arm as soon as the pre-arm checks pass and fly to ``pos_ned_m`` (``--goto``).
@@ -236,6 +239,10 @@ class Commander:
     def _switch(self, mode: FlightMode, announce: bool = True) -> None:
         if mode != self.mode:
             self._landing = False  # a landing ends with its mode: Hold in the air is IN_AIR (issue 18)
+            self._ofb_out = None
+            if mode == FlightMode.OFFBOARD:  # every offboard form starts from the current setpoint: no jump
+                eul = self.est.euler_rad[0] if self.est is not None else (0.0, 0.0, 0.0)
+                self._ofb.reset(self.nav.pos_ned_m, self.nav.yaw_rad, float(eul[0]), float(eul[1]))
             if announce:
                 self.say(f"Mode {QGC_NAMES[mode]}")  # the name QGroundControl shows
         self.mode = mode
@@ -274,7 +281,8 @@ class Commander:
         self._auto_disarm()
         flying = self.armed and not self.landed
         sp = Setpoint(mo.pos_ned_m[None, :].copy(), mo.vel_ned_m_s[None, :].copy(), np.array([mo.yaw_rad]))
-        return TickDecision(sp, np.array([flying]), np.array([self.armed]), self._overrides(mo), None,
+        return TickDecision(sp, np.array([flying]), np.array([self.armed]),
+                            self._offboard_overrides() or self._overrides(mo), None,
                             _semi_mask(mo.modes), np.array([True]) if self._blind else None)
 
     # --- failsafes (autopilot.failsafe) ----------------------------------------
@@ -371,6 +379,16 @@ class Commander:
             yaw_rate_on=np.array([mo.yaw_rate_sp_rad_s is not None]),
             thrust_n=np.array([mo.thrust_n or 0.0]), thrust_on=np.array([mo.thrust_n is not None]))
 
+    def _offboard_overrides(self) -> AxisOverrides | None:
+        """The attitude and rate forms of offboard fly the law's inner loop alone (autopilot.offboard)."""
+        o = self._ofb_out
+        if o is None or o.tilt_rad is None or self.mode != FlightMode.OFFBOARD:
+            return None
+        return AxisOverrides(
+            tilt_sp_rad=np.array([o.tilt_rad]), tilt_on=np.ones((1, 2), dtype=bool),
+            yaw_rate_sp_rad_s=np.array([o.yaw_rate_rad_s or 0.0]), yaw_rate_on=np.array([o.yaw_rate_rad_s is not None]),
+            thrust_n=np.array([o.thrust_n or 0.0]), thrust_on=np.array([o.thrust_n is not None]))
+
     def on_output(self, out: CoreOutput) -> None:
         self.last_output = out
         if out.motor_health.newly_failed.any():
@@ -414,6 +432,9 @@ class Commander:
         """Is the target above where the vehicle is, or the manual throttle up (so the law should fly)?"""
         if not self.landed:
             return True
+        o = self._ofb_out
+        if self.mode == FlightMode.OFFBOARD and o is not None and o.thrust_n is not None:
+            return o.thrust_n > 0.3 * self._hover_thrust_n  # an offboard thrust, as a manual throttle
         mo = self._manual_out
         if mo is not None and mo.thrust_n is not None:
             return mo.thrust_n > 0.3 * self._hover_thrust_n
@@ -427,11 +448,11 @@ class Commander:
                 self.say("Takeoff complete")
                 self._switch(FlightMode.AUTO_LOITER)
         elif m == FlightMode.OFFBOARD:
-            sp = self._offboard
             if self._offboard_fresh():  # when stale, the offboard failsafe acts (autopilot.failsafe)
-                yaw = sp.yaw_rad if math.isfinite(sp.yaw_rad) else self.nav.yaw_rad
-                vel = np.zeros(3) if sp.vel_ned_m_s is None else np.array(sp.vel_ned_m_s, dtype=float)
-                self.nav = _Nav(np.array(sp.pos_ned_m, dtype=float), yaw, vel)
+                eul = self.est.euler_rad[0] if self.est is not None else np.zeros(3)
+                out = self._ofb.step(self._offboard, self._est_pos(), eul, self._dt_s, self.params)
+                self.nav = _Nav(out.pos_ned_m, out.yaw_rad, out.vel_ned_m_s)
+                self._ofb_out = out
         elif m == FlightMode.AUTO_LOITER:
             self._approach_step()
         elif m == FlightMode.AUTO_LAND:
@@ -615,7 +636,8 @@ class Commander:
         v = self.est.vel_ned_m_s[0]
         low_thrust = self._thrust_n < 0.85 * self._hover_thrust_n
         mo = self._manual_out
-        if mo is not None and mo.thrust_n is not None:
+        o = self._ofb_out if self.mode == FlightMode.OFFBOARD else None
+        if (mo is not None and mo.thrust_n is not None) or (o is not None and o.thrust_n is not None):
             wants_down = True  # a manual throttle below hover, with the vehicle not moving: on the ground
         else:
             z_sp = mo.pos_ned_m[2] if mo is not None else self.nav.pos_ned_m[2]
@@ -907,9 +929,7 @@ class Commander:
         self._failsafe_action(action)
 
     def set_offboard_target(self, setpoint: OffboardSetpoint) -> bool:
-        if not all(math.isfinite(v) for v in setpoint.pos_ned_m):
-            return False
-        self._offboard = setpoint
+        self._offboard = setpoint  # any form, validated by the link (autopilot.gcs.offboard_decode)
         return True
 
     def rc_override(self, override: RcOverride) -> None:

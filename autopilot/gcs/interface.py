@@ -281,17 +281,28 @@ class CommandOutcome:
 
 @dataclass(frozen=True)
 class OffboardSetpoint:
-    """A position setpoint from SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT.
+    """An offboard setpoint in any PX4 form (SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT,
+    SET_ATTITUDE_TARGET), decoded and validated by the link (``autopilot.gcs.offboard_decode``).
 
-    ``pos_ned_m`` is about home. ``yaw_rad`` NaN keeps the current heading.
-    ``vel_ned_m_s`` is an optional velocity feed-forward (None = none).
-    ``received_wall_s`` is when it arrived (wall clock), for the setpoint timeout.
+    Local NED about home, body frames already rotated by the heading. NaN in a
+    component (or None for a whole vector) means "not given" (type_mask
+    ignore): each axis has at least one of position, velocity, acceleration,
+    unless the attitude form (``q_ned_frd`` or ``body_rates_frd_rad_s``) is
+    used. ``yaw_rad`` NaN keeps the heading (or ``yaw_rate_rad_s`` moves it);
+    ``thrust`` is PX4's normalised collective thrust 0..1 (NaN: hold the
+    altitude). ``received_wall_s`` is when it arrived (wall clock), for the
+    setpoint timeout. See ``autopilot.offboard`` for which law each form flies.
     """
 
     pos_ned_m: tuple[float, float, float]
     yaw_rad: float
     vel_ned_m_s: tuple[float, float, float] | None
     received_wall_s: float
+    acc_ned_m_s2: tuple[float, float, float] | None = None
+    yaw_rate_rad_s: float = math.nan
+    q_ned_frd: tuple[float, float, float, float] | None = None
+    body_rates_frd_rad_s: tuple[float, float, float] | None = None
+    thrust: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -434,7 +445,7 @@ class VehicleInterface(Protocol):
         ...
 
     def set_offboard_target(self, setpoint: OffboardSetpoint) -> bool:
-        """Store an offboard position setpoint; False if it was not accepted."""
+        """Store an offboard setpoint (any form, validated by the link); False if it was not accepted."""
         ...
 
     def rc_override(self, override: RcOverride) -> None:

@@ -20,7 +20,6 @@ import logging
 import math
 from collections.abc import Iterable, Mapping, Sequence
 
-import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.gcs.commands import CommandHandler, args_from_command_int, args_from_command_long
@@ -41,12 +40,12 @@ from autopilot.gcs.interface import (
     VehicleInterface,
 )
 from autopilot.gcs.mission_protocol import MissionServer
+from autopilot.gcs.offboard_decode import decode_attitude, decode_global, decode_local
 from autopilot.gcs.params_protocol import ParamServer
 from autopilot.gcs.px4_modes import decode_custom_mode, decode_set_mode
 from autopilot.gcs.streams import MessageBuilder, StreamSchedule
 from autopilot.gcs.transport import Address, LinkError, UdpMavlink, parse_udp_address
 from autopilot.rc import ManualControlGate, manual_control_channels
-from mav6.geo import GeoOrigin, lla_to_ned
 from mav6.ports import Ports
 
 M = mavlink
@@ -72,10 +71,6 @@ _SIGNED_ONLY_EXTRA = frozenset({  # not handled today; refused unsigned all the 
     M.MAVLINK_MSG_ID_PARAM_EXT_SET, M.MAVLINK_MSG_ID_SET_HOME_POSITION, M.MAVLINK_MSG_ID_SET_GPS_GLOBAL_ORIGIN,
 })
 
-# SET_POSITION_TARGET_* type_mask bits
-_POS_IGNORE = 0b111
-_VEL_IGNORE = 0b111 << 3
-_YAW_IGNORE = 1 << 10
 
 __all__ = ["GcsLink", "GcsLinkSet", "LinkError", "decode_rc_override"]
 
@@ -156,7 +151,7 @@ class GcsLink:
         self._last_phase: int | None = None
         self._last_axmode: int | None = None
         self._last_mission: tuple[int, int, bool] | None = None
-        self._last_offboard_warn_wall_s = -math.inf
+        self._offboard_warned: dict[str, float] = {}
         self.handler_errors = 0
         self._dispatch = {
             M.MAVLINK_MSG_ID_HEARTBEAT: self._on_heartbeat,
@@ -182,6 +177,7 @@ class GcsLink:
             M.MAVLINK_MSG_ID_MISSION_SET_CURRENT: self._targeted(self._on_mission_set_current),
             M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: self._targeted(self._on_position_target_local),
             M.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT: self._targeted(self._on_position_target_global),
+            M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET: self._targeted(self._on_attitude_target),
             M.MAVLINK_MSG_ID_RC_CHANNELS_OVERRIDE: self._on_rc_override,
             M.MAVLINK_MSG_ID_MANUAL_CONTROL: self._on_manual_control,
         }
@@ -313,56 +309,27 @@ class GcsLink:
         self._send_mission_current(self.vehicle.telemetry())
 
     def _warn_offboard(self, text: str) -> None:
-        if self._now_wall_s - self._last_offboard_warn_wall_s >= _OFFBOARD_WARN_INTERVAL_S:
-            self._last_offboard_warn_wall_s = self._now_wall_s
+        """Each reason at most once per _OFFBOARD_WARN_INTERVAL_S (a refused stream comes at 20 Hz)."""
+        if self._now_wall_s - self._offboard_warned.get(text, -math.inf) >= _OFFBOARD_WARN_INTERVAL_S:
+            self._offboard_warned[text] = self._now_wall_s
             self.statustext(Severity.WARNING, text)
 
-    def _offboard(self, pos_ned_m, vel_ned_m_s, yaw_rad: float) -> None:
-        sp = OffboardSetpoint(tuple(float(v) for v in pos_ned_m), yaw_rad,
-                              None if vel_ned_m_s is None else tuple(float(v) for v in vel_ned_m_s),
-                              self._now_wall_s)
-        if not all(math.isfinite(v) for v in sp.pos_ned_m):
-            self._warn_offboard("Offboard setpoint refused: position is not finite")
+    def _offboard(self, decoded: OffboardSetpoint | str) -> None:
+        """Store a decoded setpoint (any PX4 form), or say why it was refused (offboard_decode)."""
+        if isinstance(decoded, str):
+            self._warn_offboard(decoded)
             return
-        self.vehicle.set_offboard_target(sp)
-
-    def _position_target_parts(self, msg: mavlink.MAVLink_message) -> tuple[bool, tuple | None, float]:
-        mask = msg.type_mask
-        if mask & _POS_IGNORE:
-            self._warn_offboard("Offboard: only position setpoints are supported (type_mask ignores position)")
-            return False, None, math.nan
-        vel = None if mask & _VEL_IGNORE else (msg.vx, msg.vy, msg.vz)
-        yaw = math.nan if mask & _YAW_IGNORE else float(msg.yaw)
-        return True, vel, yaw
+        self.vehicle.set_offboard_target(decoded)
 
     def _on_position_target_local(self, msg: mavlink.MAVLink_message, sender: Address) -> None:
-        if msg.coordinate_frame != M.MAV_FRAME_LOCAL_NED:
-            self._warn_offboard(f"Offboard: frame {msg.coordinate_frame} not supported, use MAV_FRAME_LOCAL_NED")
-            return
-        ok, vel, yaw = self._position_target_parts(msg)
-        if ok:
-            self._offboard((msg.x, msg.y, msg.z), vel, yaw)
+        tel = self.vehicle.telemetry()
+        self._offboard(decode_local(msg, tel.pos_ned_m, tel.euler_rad[2], self._now_wall_s))
 
     def _on_position_target_global(self, msg: mavlink.MAVLink_message, sender: Address) -> None:
-        home = self.vehicle.telemetry().home
-        if home is None:
-            self._warn_offboard("Offboard: global setpoint refused, home position not set yet")
-            return
-        frame = msg.coordinate_frame
-        if frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT):
-            alt_amsl = msg.alt
-        elif frame in (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
-            alt_amsl = home.alt_amsl_m + msg.alt
-        else:
-            self._warn_offboard(f"Offboard: frame {frame} not supported for a global setpoint")
-            return
-        ok, vel, yaw = self._position_target_parts(msg)
-        if not ok:
-            return
-        origin = GeoOrigin(home.lat_deg, home.lon_deg, home.alt_amsl_m)
-        # NED about home, shifted by where home sits in the local frame (normally at its origin).
-        pos = lla_to_ned(origin, msg.lat_int / 1e7, msg.lon_int / 1e7, alt_amsl) + np.asarray(home.pos_ned_m)
-        self._offboard(pos, vel, yaw)
+        self._offboard(decode_global(msg, self.vehicle.telemetry().home, self._now_wall_s))
+
+    def _on_attitude_target(self, msg: mavlink.MAVLink_message, sender: Address) -> None:
+        self._offboard(decode_attitude(msg, self._now_wall_s))
 
     def _on_rc_override(self, msg: mavlink.MAVLink_message, sender: Address) -> None:
         if msg.target_system != self.sysid:

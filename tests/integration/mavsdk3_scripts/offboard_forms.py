@@ -1,0 +1,88 @@
+"""MAVSDK 3.x: the offboard forms of the published examples (velocity NED and body, position + velocity,
+attitude), judged by the test from the vehicle's own telemetry printed here."""
+
+import argparse
+import asyncio
+import json
+import statistics
+import time
+
+from mavsdk import System
+from mavsdk.offboard import Attitude, PositionNedYaw, VelocityBodyYawspeed, VelocityNedYaw
+
+
+async def first(gen, cond):
+    async for v in gen:
+        if cond(v):
+            return v
+
+
+async def collect(gen, seconds, each=None):
+    out, t_end = [], time.monotonic() + seconds
+    async for v in gen:
+        out.append(v)
+        if each is not None:
+            await each()
+        if time.monotonic() >= t_end:
+            return out
+
+
+def late(samples):
+    return statistics.median(samples[3 * len(samples) // 4:])
+
+
+async def main(a):
+    drone = System(port=a.grpc_port)
+    await drone.connect(system_address=f"udpin://0.0.0.0:{a.udp_port}")
+    await first(drone.core.connection_state(), lambda s: s.is_connected)
+    tel, act, off = drone.telemetry, drone.action, drone.offboard
+    await first(tel.health(), lambda h: h.is_global_position_ok and h.is_home_position_ok)
+    await act.set_takeoff_altitude(5.0)
+    await act.arm()
+    await act.takeoff()
+    await first(tel.flight_mode(), lambda m: m.name == "HOLD")
+    out = {}
+    v = a.v
+    await off.set_velocity_ned(VelocityNedYaw(v, 0.0, 0.0, 0.0))
+    await off.start()
+    out["mode"] = (await first(tel.flight_mode(), lambda m: m.name == "OFFBOARD")).name
+    pv = await collect(tel.position_velocity_ned(), a.window)
+    out["ned"] = [late([getattr(p.velocity, k) for p in pv]) for k in ("north_m_s", "east_m_s", "down_m_s")]
+    await off.set_velocity_body(VelocityBodyYawspeed(0.0, v, 0.0, 0.0))
+    pv = await collect(tel.position_velocity_ned(), a.window)
+    out["body"] = [late([getattr(p.velocity, k) for p in pv]) for k in ("north_m_s", "east_m_s", "down_m_s")]
+    start = await first(tel.position_velocity_ned(), lambda p: True)
+    p0, t0 = start.position, time.monotonic()
+
+    def target():
+        return p0.north_m + v * (time.monotonic() - t0) * a.speed
+
+    async def stream():
+        await off.set_position_velocity_ned(PositionNedYaw(target(), p0.east_m, p0.down_m, 0.0),
+                                            VelocityNedYaw(v, 0.0, 0.0, 0.0))
+
+    await stream()
+    pv = await collect(tel.position_velocity_ned(), a.window, stream)
+    out["pv_vn"] = late([p.velocity.north_m_s for p in pv])
+    out["pv_lag_m"] = target() - pv[-1].position.north_m
+    await off.set_attitude(Attitude(a.roll, 0.0, 0.0, a.thrust))
+    att = await collect(tel.attitude_euler(), 1.5)
+    out["roll_deg"] = late([x.roll_deg for x in att])
+    await off.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
+    await collect(tel.position_velocity_ned(), 1.0)
+    await off.stop()
+    out["mode_after"] = (await first(tel.flight_mode(), lambda m: m.name != "OFFBOARD")).name
+    await act.land()
+    await first(tel.landed_state(), lambda s: s.name == "ON_GROUND")
+    print(json.dumps(out))
+
+
+p = argparse.ArgumentParser()
+p.add_argument("--grpc-port", type=int, required=True)
+p.add_argument("--udp-port", type=int, required=True)
+p.add_argument("--speed", type=float, required=True)
+p.add_argument("--window", type=float, required=True)
+p.add_argument("--v", type=float, required=True)
+p.add_argument("--roll", type=float, required=True)
+p.add_argument("--thrust", type=float, required=True)
+asyncio.run(asyncio.wait_for(main(p.parse_args()), 140))

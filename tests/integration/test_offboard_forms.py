@@ -1,0 +1,243 @@
+"""Offboard in every PX4 form, as users' MAVSDK scripts fly it (issue 18).
+
+One paced flight (``--speed 2``: MAVSDK streams its setpoints at 20 Hz of
+wall clock and the loss timeout counts wall time) per client:
+
+* MAVSDK 4.x: take off, then ``offboard.start()`` with a velocity NED
+  setpoint, a body-frame velocity, a moving position + velocity
+  feed-forward, an attitude + thrust, then ``offboard.stop()`` (Hold) and
+  land. Each form is judged on the vehicle's own telemetry over its window.
+* MAVSDK 3.x: the same forms from the 3.x API (a subprocess script).
+* pymavlink (what MAVSDK cannot send): every senseless type_mask answered as
+  PX4's rules say, with its reason in a STATUSTEXT, while the flight in
+  progress goes on untouched; body rates.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import statistics
+import time
+
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
+from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
+from mavsdk.asyncio.plugins.offboard import (  # noqa: E402
+    Attitude,
+    OffboardAsync,
+    PositionNedYaw,
+    VelocityBodyYawspeed,
+    VelocityNedYaw,
+)
+from mavsdk.asyncio.plugins.telemetry import LandedState, TelemetryAsync  # noqa: E402
+
+from tests.integration.harness import M, Stack  # noqa: E402
+from tests.integration.mavsdk3 import run_mavsdk3  # noqa: E402
+
+SPEED = "2"
+WINDOW_S = 4.0  # wall seconds each form flies (8 simulated: the law's four poles at -1 rad/s settle in ~6)
+V = 1.0  # m/s
+ROLL_DEG = 8.0
+HOVER_THRUST = 0.5  # MPC_THR_HOVER's default: what a PX4 script's hover thrust means here
+
+
+async def first(gen, cond, timeout_s: float, what: str):
+    async def scan():
+        async for v in gen:
+            if cond(v):
+                return v
+    try:
+        return await asyncio.wait_for(scan(), timeout_s)
+    except TimeoutError:
+        raise AssertionError(f"MAVSDK: no {what} within {timeout_s} s") from None
+
+
+async def collect(gen, seconds: float, each=None) -> list:
+    out, t_end = [], time.monotonic() + seconds
+    async for v in gen:
+        out.append(v)
+        if each is not None:
+            await each()
+        if time.monotonic() >= t_end:
+            return out
+    return out
+
+
+def late_median(samples: list[float]) -> float:
+    """The median of the last quarter of a window (once the vehicle has answered the new form)."""
+    return statistics.median(samples[3 * len(samples) // 4:])
+
+
+async def fly_forms(system) -> dict:
+    tel, act, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
+    out: dict = {}
+    await first(tel.subscribe_health(), lambda h: h.is_global_position_ok and h.is_home_position_ok, 60.0, "health")
+    await act.set_takeoff_altitude(5.0)
+    await act.arm()
+    await act.takeoff()
+    await first(tel.subscribe_flight_mode(), lambda m: m.name == "HOLD", 60.0, "hold after takeoff")
+
+    await off.set_velocity_ned(VelocityNedYaw(V, 0.0, 0.0, 0.0))
+    await off.start()
+    out["mode"] = (await first(tel.subscribe_flight_mode(), lambda m: m.name == "OFFBOARD", 10.0,
+                               "OFFBOARD after offboard.start")).name
+    pv = await collect(tel.subscribe_position_velocity_ned(), WINDOW_S)
+    out["ned"] = [late_median([getattr(p.velocity, a) for p in pv]) for a in ("north_m_s", "east_m_s", "down_m_s")]
+
+    await off.set_velocity_body(VelocityBodyYawspeed(0.0, V, 0.0, 0.0))  # heading north: right is east
+    pv = await collect(tel.subscribe_position_velocity_ned(), WINDOW_S)
+    out["body"] = [late_median([getattr(p.velocity, a) for p in pv]) for a in ("north_m_s", "east_m_s", "down_m_s")]
+
+    start = (await tel.position_velocity_ned()).position
+    t0 = time.monotonic()
+    p0 = (start.north_m, start.east_m, start.down_m)
+
+    def target(now: float):  # a point moving north at V (simulated time runs at SPEED x wall)
+        return (p0[0] + V * (now - t0) * float(SPEED), p0[1], p0[2])
+
+    async def stream_pv():
+        n, e, d = target(time.monotonic())
+        await off.set_position_velocity_ned(PositionNedYaw(n, e, d, 0.0), VelocityNedYaw(V, 0.0, 0.0, 0.0))
+
+    await stream_pv()
+    pv = await collect(tel.subscribe_position_velocity_ned(), WINDOW_S, stream_pv)
+    last = pv[-1]
+    out["pv_vn"] = late_median([p.velocity.north_m_s for p in pv])
+    out["pv_lag_m"] = target(time.monotonic())[0] - last.position.north_m
+
+    await off.set_attitude(Attitude(ROLL_DEG, 0.0, 0.0, HOVER_THRUST))
+    att = await collect(tel.subscribe_attitude_euler(), 1.5)
+    out["roll_deg"] = late_median([a.roll_deg for a in att])
+    await off.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))  # stop the drift before leaving
+    await collect(tel.subscribe_position_velocity_ned(), 1.0)
+    await off.stop()
+    out["mode_after"] = (await first(tel.subscribe_flight_mode(), lambda m: m.name != "OFFBOARD", 10.0,
+                                     "mode after offboard.stop")).name
+    await act.land()
+    await first(tel.subscribe_landed_state(), lambda s: s == LandedState.ON_GROUND, 60.0, "landing")
+    return out
+
+
+def _judge(out: dict) -> None:
+    assert out["mode"] == "OFFBOARD"
+    vn, ve, vd = out["ned"]
+    assert abs(vn - V) < 0.25 and abs(ve) < 0.25 and abs(vd) < 0.25, out["ned"]
+    vn, ve, vd = out["body"]
+    assert abs(ve - V) < 0.25 and abs(vn) < 0.25 and abs(vd) < 0.25, out["body"]
+    assert abs(out["pv_vn"] - V) < 0.25, out["pv_vn"]
+    assert abs(out["pv_lag_m"]) < 1.0, out["pv_lag_m"]  # the feed-forward keeps it on the moving point
+    assert abs(out["roll_deg"] - ROLL_DEG) < 2.0, out["roll_deg"]
+    assert out["mode_after"] == "HOLD", out["mode_after"]
+
+
+def test_offboard_forms_mavsdk4(tmp_path):
+    stack = Stack(tmp_path, duration_s=200.0, connect=False, speed=SPEED)
+    result: dict = {}
+
+    async def main():
+        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(cfg) as m:
+            await m.add_any_connection(f"udpin://0.0.0.0:{stack.ports.api_remote}")
+            system = await m.first_autopilot(30.0)
+            assert system is not None
+            result.update(await fly_forms(system))
+
+    try:
+        asyncio.run(asyncio.wait_for(main(), 150.0))
+    finally:
+        _, err = stack.close()
+    assert "Traceback" not in err, err[-3000:]
+    _judge(result)
+
+
+def test_offboard_forms_mavsdk3(tmp_path):
+    stack = Stack(tmp_path, duration_s=200.0, connect=False, speed=SPEED)
+    try:
+        result = run_mavsdk3("offboard_forms.py", "--udp-port", str(stack.ports.api_remote), "--speed", SPEED,
+                             "--window", str(WINDOW_S), "--v", str(V), "--roll", str(ROLL_DEG),
+                             "--thrust", str(HOVER_THRUST), timeout_s=170.0)
+    finally:
+        _, err = stack.close()
+    assert "Traceback" not in err, err[-3000:]
+    _judge(result)
+
+
+# --- what MAVSDK cannot send: senseless setpoints, body rates (pymavlink) ---------------------------------
+
+IGNORE_ALL_PVA = 0b0000_0001_1111_1111  # x..z, vx..vz, ax..az ignored
+FORCE = 1 << 9
+ATT_IGNORE_RATES = 0b0000_0111
+
+
+def _bad_inputs(stack: Stack, each) -> list[tuple[str, str]]:
+    """Each senseless setpoint, and the STATUSTEXT that answers it."""
+    mav = stack.master.mav
+    cases = [
+        ("all ignored", lambda: mav.set_position_target_local_ned_send(
+            0, 1, 1, M.MAV_FRAME_LOCAL_NED, IGNORE_ALL_PVA, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0), "gives x no setpoint"),
+        ("force", lambda: mav.set_position_target_local_ned_send(
+            0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b1101_1111_1000 | FORCE, 0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 0),
+         "force setpoints"),
+        ("NaN position", lambda: mav.set_position_target_local_ned_send(
+            0, 1, 1, M.MAV_FRAME_LOCAL_NED, 0b1101_1111_1000, math.nan, 0, -5, 0, 0, 0, 0, 0, 0, 0, 0),
+         "x is not a number"),
+        ("terrain frame", lambda: mav.set_position_target_local_ned_send(
+            0, 1, 1, M.MAV_FRAME_GLOBAL_TERRAIN_ALT, 0b1101_1111_1000, 0, 0, -5, 0, 0, 0, 0, 0, 0, 0, 0),
+         "not a local frame"),
+        ("no attitude, no rates", lambda: mav.set_attitude_target_send(
+            0, 1, 1, 0b1000_0111, [1, 0, 0, 0], 0, 0, 0, 0.5), "ignores attitude and rates"),
+        ("some rates", lambda: mav.set_attitude_target_send(
+            0, 1, 1, 0b1000_0001, [1, 0, 0, 0], 0, 0, 0, 0.5), "only some body rates"),
+        ("not a unit quaternion", lambda: mav.set_attitude_target_send(
+            0, 1, 1, ATT_IGNORE_RATES, [2, 0, 0, 0], 0, 0, 0, 0.5), "not a unit quaternion"),
+        ("thrust > 1", lambda: mav.set_attitude_target_send(
+            0, 1, 1, ATT_IGNORE_RATES, [1, 0, 0, 0], 0, 0, 0, 1.5), "outside 0..1"),
+    ]
+    answers = []
+    for name, send, expect in cases:
+        send()
+        answers.append((name, stack.wait("STATUSTEXT", lambda m, e=expect: e in m.text, 5.0, each).text))
+    return answers
+
+
+def test_senseless_setpoints_refused_with_reason_flight_untouched_and_body_rates(tmp_path):
+    hold = (3.0, -2.0, -6.0)
+    stack = Stack(tmp_path, duration_s=200.0, speed=SPEED)
+    try:
+        stack.wait("HEARTBEAT", timeout_s=30.0)
+        state = {"next": 0.0, "target": hold}
+
+        def stream():
+            now = time.monotonic()
+            if now >= state["next"]:
+                stack.send_position_target(*state["target"])
+                state["next"] = now + 0.05
+
+        for _ in range(5):
+            stream()
+            stack.wait("HEARTBEAT", each=stream)
+        assert stack.command(M.MAV_CMD_DO_SET_MODE, M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6, each=stream) == 0
+        stack.arm_when_ready(each=stream)
+        stack.wait("LOCAL_POSITION_NED", lambda m: math.dist((m.x, m.y, m.z), hold) < 0.5, 60.0, each=stream)
+        answers = []
+        answers = _bad_inputs(stack, stream)
+        # untouched: still in OFFBOARD, still at the hold point a few simulated seconds later
+        stack.wait("HEARTBEAT", each=stream)
+        here = stack.wait("LOCAL_POSITION_NED", each=stream)
+        mode = stack.wait_mode("OFFBOARD", each=stream)
+        # body rates: roll right at 0.1 rad/s for a simulated second, with hover thrust
+        t_end = time.monotonic() + 1.0 / float(SPEED)
+        while time.monotonic() < t_end:
+            stack.master.mav.set_attitude_target_send(0, 1, 1, 0b1000_0000, [1, 0, 0, 0], 0.1, 0, 0, HOVER_THRUST)
+            stack.pump(0.02)
+        roll = stack.wait("ATTITUDE").roll
+        for _ in range(10):  # level again, then back to the position form
+            stack.master.mav.set_attitude_target_send(0, 1, 1, ATT_IGNORE_RATES, [1, 0, 0, 0], 0, 0, 0, HOVER_THRUST)
+            stack.pump(0.02)
+    finally:
+        _, err = stack.close()
+    assert "Traceback" not in err, err[-3000:]
+    assert len(answers) == 8, answers
+    assert math.dist((here.x, here.y, here.z), hold) < 0.5, here
+    assert mode is not None
+    assert 0.05 < roll < 0.2, roll  # ≈ 0.1 rad after a simulated second at 0.1 rad/s
