@@ -58,8 +58,9 @@ from autopilot.gcs.interface import (
     VehicleEvent,
 )
 from autopilot.gcs.px4_modes import QGC_NAMES
+from autopilot.geofence import Geofence
 from autopilot.messages import EstimatedState
-from autopilot.mission import MavCmd, MissionItem, item_alt_amsl_m
+from autopilot.mission import MavCmd, MissionItem, MissionType, item_alt_amsl_m
 from autopilot.offboard import OffboardOutput, OffboardTracker
 from autopilot.params import ParamDef, ParamRegistry
 from autopilot.rc import AxisMode, ManualControl, ManualOutput, RcInput, describe, pack_axmode
@@ -185,6 +186,8 @@ class Commander:
         self._sensors: tuple = (None, None, None)  # latest (ImuSample, MagSample, BaroSample), for telemetry
         self._ofb = OffboardTracker()  # offboard forms (autopilot.offboard)
         self._ofb_out: OffboardOutput | None = None
+        self._plans: dict[int, list[MissionItem]] = {MissionType.FENCE: [], MissionType.RALLY: []}
+        self._fence: Geofence | None = None  # the fence plan in the local frame, built once the origin is known
 
     def script_goto(self, pos_ned_m, yaw_rad: float) -> None:
         """Arm as soon as the pre-arm checks pass and fly to ``pos_ned_m`` (``--goto``).
@@ -296,10 +299,43 @@ class Commander:
             offboard_setpoint_wall_s=self._offboard.received_wall_s if self._offboard else -math.inf,
             position_ok=bool(e is not None and e.position_ok[0] and e.velocity_ok[0]),
             battery_remaining=self.battery.remaining_pct / 100.0,
-            dist_from_home_m=math.hypot(north - home_n, east - home_e), alt_above_home_m=home_d - down)
+            dist_from_home_m=math.hypot(north - home_n, east - home_e), alt_above_home_m=home_d - down,
+            fence_breached=self._fence_breached())
         for trig in self.failsafes.update(x, self.params):
             self.say(trig.text, trig.severity)
             self._failsafe_action(trig.action)
+
+    # --- geofence and rally points (autopilot.geofence) -------------------------------
+    def _fence_breached(self) -> bool:
+        if not self._plans[MissionType.FENCE] or self.origin is None or self.est is None:
+            return False
+        if self._fence is None:
+            self._fence = Geofence(self._plans[MissionType.FENCE], self.origin)
+        return self._fence.breached(self.est.pos_ned_m[0])
+
+    def _rtl_destination(self) -> np.ndarray:
+        """PX4's RTL_TYPE 0: the closest (horizontally) of home and the rally points, in the local frame."""
+        home = self._home_ned()
+        best, here = home, self._est_pos()
+        if self.origin is not None:
+            for it in self._plans[MissionType.RALLY]:
+                p = lla_to_ned(self.origin, it.lat_deg, it.lon_deg, self.origin.alt_m)
+                p[2] = home[2]
+                if np.hypot(*(p[:2] - here[:2])) < np.hypot(*(best[:2] - here[:2])):
+                    best = p
+        return np.array(best, dtype=float)
+
+    def plan_items(self, mission_type: int) -> list[MissionItem]:
+        return list(self._plans.get(mission_type, []))
+
+    def replace_plan(self, mission_type: int, items: Sequence[MissionItem]) -> CommandOutcome:
+        if mission_type not in self._plans:
+            return CommandOutcome.unsupported(f"Mission type {mission_type} is not supported")
+        self._plans[mission_type] = list(items)
+        if mission_type == MissionType.FENCE:
+            self._fence = None
+            self.failsafes.clear("geofence")  # a new fence is judged afresh
+        return CommandOutcome.ok()
 
     def _failsafe_action(self, action: Action) -> None:
         if action == Action.WARN or not self.armed:
@@ -485,7 +521,8 @@ class Commander:
             self.nav.pos_ned_m = target
             if self._reached(target):
                 self._rtl_stage = RtlStage.RETURN
-                self._set_target([home[0], home[1], target[2]], self.nav.yaw_rad)
+                dest = self._rtl_destination()  # home or the closest rally point
+                self._set_target([dest[0], dest[1], target[2]], self.nav.yaw_rad)
         elif s == RtlStage.RETURN:
             if self._reached(self.nav.pos_ned_m):
                 self._rtl_stage = RtlStage.DESCEND

@@ -14,7 +14,8 @@ action is never re-issued every tick, and a pilot can take over afterwards.
 - position estimate lost (GPS): hold attitude and altitude, land;
 - battery below BAT_LOW_THR: warn; below BAT_CRIT_THR: COM_LOW_BAT_ACT 2 land,
   3 return; below BAT_EMERGEN_THR: land (for 2 and 3);
-- geofence, GF_MAX_HOR_DIST / GF_MAX_VER_DIST from home (0 = no limit):
+- geofence, GF_MAX_HOR_DIST / GF_MAX_VER_DIST from home (0 = no limit), or
+  outside the uploaded fence (polygons and circles, ``autopilot.geofence``):
   GF_ACTION 1 warn, 2 hold, 3 return, 4 terminate (motors off), 5 land.
 
 Link timeouts count wall-clock time (a ground station's packets arrive on
@@ -51,6 +52,7 @@ class FailsafeInputs:
     battery_remaining: float  # [0, 1], NaN unknown
     dist_from_home_m: float
     alt_above_home_m: float
+    fence_breached: bool = False  # outside the uploaded fence (autopilot.geofence)
 
 
 @dataclass(frozen=True)
@@ -87,6 +89,10 @@ class Failsafes:
 
     def active(self, name: str) -> bool:
         return name in self._active
+
+    def clear(self, name: str) -> None:
+        """Re-arm a condition (e.g. after a new fence is uploaded)."""
+        self._active.discard(name)
 
     def update(self, x: FailsafeInputs, p) -> list[Trigger]:
         """Conditions that started this tick (``p``: the parameter registry)."""
@@ -125,7 +131,7 @@ class Failsafes:
         gf = int(p["GF_ACTION"])
         h_max, v_max = p["GF_MAX_HOR_DIST"], p["GF_MAX_VER_DIST"]
         breach = airborne and gf != 0 and ((h_max > 0 and x.dist_from_home_m > h_max)
-                                           or (v_max > 0 and x.alt_above_home_m > v_max))
+                                           or (v_max > 0 and x.alt_above_home_m > v_max) or x.fence_breached)
         if self._edge("geofence", breach) and gf in _GF_ACTIONS:
             out.append(Trigger("geofence", _GF_ACTIONS[gf], "Geofence breached"))
         return out

@@ -68,6 +68,7 @@ class FakeVehicle:
         self.offboard: OffboardSetpoint | None = None
         self.rc: RcOverride | None = None
         self.gcs_heartbeats = 0
+        self._plans: dict[int, list[MissionItem]] = {}
 
     # --- state ----------------------------------------------------------------
     def telemetry(self) -> Telemetry:
@@ -86,6 +87,13 @@ class FakeVehicle:
     def drain_events(self) -> list[VehicleEvent]:
         out, self._events = self._events, []
         return out
+
+    def plan_items(self, mission_type: int) -> list[MissionItem]:
+        return list(self._plans.get(mission_type, []))
+
+    def replace_plan(self, mission_type: int, items) -> CommandOutcome:
+        self._plans[mission_type] = list(items)
+        return CommandOutcome.ok()
 
     def imu_report(self):
         return None  # no sensors: the IMU streams send nothing

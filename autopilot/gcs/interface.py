@@ -465,6 +465,14 @@ class VehicleInterface(Protocol):
         """The current mission item."""
         ...
 
+    def plan_items(self, mission_type: int) -> list[MissionItem]:
+        """The stored fence (MISSION_TYPE_FENCE = 1) or rally points (2), as uploaded."""
+        ...
+
+    def replace_plan(self, mission_type: int, items: Sequence[MissionItem]) -> CommandOutcome:
+        """Replace the fence or the rally points by a validated plan ([] clears it)."""
+        ...
+
     def drain_events(self) -> list[VehicleEvent]:
         """Events since the last call (the link set calls this once per tick)."""
         ...

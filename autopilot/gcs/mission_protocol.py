@@ -6,8 +6,10 @@ cannot fly ends the upload with a MISSION_ACK error and leaves the old mission
 in place; so does a timeout or a new MISSION_COUNT (which restarts the
 upload). Items are re-requested after ``ITEM_TIMEOUT_S`` of silence, at most
 ``MAX_RETRIES`` times. Download is stateless: MISSION_REQUEST_LIST → COUNT,
-then each requested item. Fence and rally are not supported: their lists
-have 0 items, an empty upload is accepted, a non-empty one refused.
+then each requested item. Fence and rally plans (MISSION_TYPE_FENCE /
+_RALLY) travel the same way, validated by ``autopilot.geofence`` (a polygon
+of fewer than 3 vertices or crossing itself is refused with its MISSION_ACK
+error and reason); the vehicle keeps each plan apart from the mission.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.gcs.interface import Severity, VehicleInterface
 from autopilot.gcs.transport import Address
+from autopilot.geofence import check_fence, check_rally
 from autopilot.mission import (
     MAX_MISSION_ITEMS,
     MissionItem,
@@ -97,11 +100,9 @@ class MissionServer:
     def handle_count(self, msg: mavlink.MAVLink_message, sender: Address, now_wall_s: float) -> None:
         sys, comp, mtype = msg.get_srcSystem(), msg.get_srcComponent(), msg.mission_type
         self._upload = None  # a new COUNT abandons any upload in progress (old mission kept)
-        if mtype != MissionType.MISSION:
-            result = MissionResult.ACCEPTED if msg.count == 0 else MissionResult.UNSUPPORTED
-            if result != MissionResult.ACCEPTED:
-                self._statustext(Severity.WARNING, f"Mission type {mtype} (fence/rally) is not supported")
-            self._ack(sender, sys, comp, result, mtype)
+        if mtype not in (MissionType.MISSION, MissionType.FENCE, MissionType.RALLY):
+            self._statustext(Severity.WARNING, f"Mission type {mtype} is not supported")
+            self._ack(sender, sys, comp, MissionResult.UNSUPPORTED, mtype)
             return
         if msg.count > MAX_MISSION_ITEMS:
             self._statustext(Severity.WARNING, f"Mission of {msg.count} items refused: at most {MAX_MISSION_ITEMS}")
@@ -134,7 +135,7 @@ class MissionServer:
             self._request_next()  # duplicate or out of order: ask again for the one we need
             return
         item = item_from_int(msg) if is_int else item_from_float(msg)
-        issue = check_item(item)
+        issue = check_item(item) if up.mission_type == MissionType.MISSION else None
         if issue is not None:
             self._upload = None
             self._statustext(Severity.WARNING, f"Mission refused: {issue.text}")
@@ -148,6 +149,18 @@ class MissionServer:
             self._finish(up)
 
     def _finish(self, up: _Upload) -> None:
+        if up.mission_type != MissionType.MISSION:
+            plan_issue = (check_fence if up.mission_type == MissionType.FENCE else check_rally)(up.items)
+            if plan_issue is not None:
+                self._statustext(Severity.WARNING, plan_issue.text)
+                self._ack(up.client, up.client_sys, up.client_comp, plan_issue.code, up.mission_type)
+                return
+            outcome = self._vehicle.replace_plan(up.mission_type, list(up.items))
+            result = MissionResult.ACCEPTED if outcome.accepted else MissionResult.DENIED
+            if not outcome.accepted:
+                self._statustext(outcome.severity, outcome.reason or "Plan refused by the vehicle")
+            self._ack(up.client, up.client_sys, up.client_comp, result, up.mission_type)
+            return
         issue = check_mission(up.items)
         if issue is not None:
             self._statustext(Severity.WARNING, f"Mission refused: {issue.text}")
@@ -184,7 +197,7 @@ class MissionServer:
         if mtype == MissionType.MISSION:
             count = len(self._vehicle.mission_items())
         elif mtype in (MissionType.FENCE, MissionType.RALLY):
-            count = 0
+            count = len(self._vehicle.plan_items(mtype))
         else:
             self._ack(sender, msg.get_srcSystem(), msg.get_srcComponent(), MissionResult.UNSUPPORTED, mtype)
             return
@@ -194,12 +207,15 @@ class MissionServer:
         sys, comp, mtype = msg.get_srcSystem(), msg.get_srcComponent(), msg.mission_type
         if self._upload is not None and mtype == self._upload.mission_type:
             return  # a request while we are the receiver makes no sense: ignore
-        items = self._vehicle.mission_items() if mtype == MissionType.MISSION else []
+        if mtype == MissionType.MISSION:
+            items = self._vehicle.mission_items()
+        else:
+            items = self._vehicle.plan_items(mtype) if mtype in (MissionType.FENCE, MissionType.RALLY) else []
         if not 0 <= msg.seq < len(items):
             self._ack(sender, sys, comp, MissionResult.INVALID_SEQUENCE, mtype)
             return
         it = items[msg.seq]
-        current = 1 if it.seq == self._vehicle.mission_current() else 0
+        current = 1 if mtype == MissionType.MISSION and it.seq == self._vehicle.mission_current() else 0
         if is_int:
             m = self._mav.mission_item_int_encode(
                 sys, comp, it.seq, it.frame, it.command, current, it.autocontinue,
@@ -220,6 +236,11 @@ class MissionServer:
             if not outcome.accepted:
                 self._statustext(outcome.severity, outcome.reason or "Mission clear refused by the vehicle")
                 result = MissionResult.DENIED
+        for plan in (MissionType.FENCE, MissionType.RALLY):
+            if mtype in (plan, MissionType.ALL):
+                self._upload = None
+                if not self._vehicle.replace_plan(plan, []).accepted:
+                    result = MissionResult.DENIED
         self._ack(sender, sys, comp, result, mtype)
 
     def handle_set_current(self, msg: mavlink.MAVLink_message, sender: Address) -> None:

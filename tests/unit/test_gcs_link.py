@@ -126,7 +126,7 @@ def test_request_autopilot_version(h):
             | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
             | M.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
     assert v.capabilities & need == need
-    assert not v.capabilities & M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+    assert v.capabilities & M.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE  # fence items are honoured (issue 18)
     major, minor = v.flight_sw_version >> 24, (v.flight_sw_version >> 16) & 0xFF
     assert (major, minor) >= (1, 15)
     assert v.flight_sw_version & 0xFF == M.FIRMWARE_VERSION_TYPE_OFFICIAL

@@ -202,16 +202,45 @@ def test_clear_all_and_empty_upload(h):
     assert h.vehicle.mission_items() == []
 
 
-@pytest.mark.parametrize("mtype", [MissionType.FENCE, MissionType.RALLY])
-def test_fence_and_rally_have_no_items(h, mtype):
-    assert download(h, mission_type=mtype) == []
-    h.mav.mission_count_send(1, 1, 0, mtype)
+def _vertex(seq: int, n: int, north_e7: int, east_e7: int, cmd: int = 5001) -> MissionItem:
+    return MissionItem(seq, MavFrame.GLOBAL_INT, cmd, param1=float(n), x=deg_to_e7(47.3978) + north_e7,
+                       y=deg_to_e7(8.5456) + east_e7, mission_type=MissionType.FENCE)
+
+
+def _upload_plan(h: LinkHarness, items: list[MissionItem], mtype: int):
+    h.mav.mission_count_send(1, 1, len(items), mtype)
+    while True:
+        m = next_reply(h, ("MISSION_ACK", "MISSION_REQUEST_INT", "MISSION_REQUEST"))
+        assert m is not None, "the vehicle stopped talking"
+        if m.get_type() == "MISSION_ACK":
+            return m
+        it = items[m.seq]
+        h.mav.mission_item_int_send(1, 1, it.seq, it.frame, it.command, 0, 1, it.param1, it.param2, it.param3,
+                                    it.param4, it.x, it.y, it.z, mtype)
+
+
+def test_fence_and_rally_upload_validated_download_clear(h):
+    square = [_vertex(i, 4, dn, de) for i, (dn, de) in enumerate([(0, 0), (900, 0), (900, 900), (0, 900)])]
+    assert _upload_plan(h, square, MissionType.FENCE).type == M.MAV_MISSION_ACCEPTED
+    assert [(m.command, m.x, m.y) for m in download(h, mission_type=MissionType.FENCE)] == \
+        [(it.command, it.x, it.y) for it in square]
+    two = [_vertex(i, 2, dn, de) for i, (dn, de) in enumerate([(0, 0), (900, 0)])]
+    ack = _upload_plan(h, two, MissionType.FENCE)
+    assert ack.type == M.MAV_MISSION_INVALID_PARAM1 and ack.mission_type == MissionType.FENCE
+    bowtie = [_vertex(i, 4, dn, de) for i, (dn, de) in enumerate([(0, 0), (900, 900), (900, 0), (0, 900)])]
+    assert _upload_plan(h, bowtie, MissionType.FENCE).type == M.MAV_MISSION_INVALID
+    zero_circle = [MissionItem(0, MavFrame.GLOBAL_INT, 5003, param1=0.0, x=deg_to_e7(47.3978), y=deg_to_e7(8.5456),
+                               mission_type=MissionType.FENCE)]
+    assert _upload_plan(h, zero_circle, MissionType.FENCE).type == M.MAV_MISSION_INVALID_PARAM1
+    assert len(download(h, mission_type=MissionType.FENCE)) == 4  # the refusals kept the square
+    rally = [MissionItem(0, MavFrame.GLOBAL_RELATIVE_ALT_INT, 5100, x=deg_to_e7(47.3979), y=deg_to_e7(8.5457),
+                         z=10.0, mission_type=MissionType.RALLY)]
+    assert _upload_plan(h, rally, MissionType.RALLY).type == M.MAV_MISSION_ACCEPTED
+    assert _upload_plan(h, square[:1], MissionType.RALLY).type == M.MAV_MISSION_UNSUPPORTED  # not a rally point
+    assert len(download(h, mission_type=MissionType.RALLY)) == 1
+    h.mav.mission_clear_all_send(1, 1, MissionType.ALL)
     assert h.wait("MISSION_ACK").type == M.MAV_MISSION_ACCEPTED
-    h.mav.mission_count_send(1, 1, 3, mtype)
-    ack = h.wait("MISSION_ACK")
-    assert ack.type == M.MAV_MISSION_UNSUPPORTED and ack.mission_type == mtype
-    h.mav.mission_clear_all_send(1, 1, mtype)
-    assert h.wait("MISSION_ACK").type == M.MAV_MISSION_ACCEPTED
+    assert download(h, mission_type=MissionType.FENCE) == [] and download(h, mission_type=MissionType.RALLY) == []
 
 
 def test_set_current_and_request_out_of_range(h):
