@@ -113,6 +113,23 @@ def _semi_mask(modes) -> np.ndarray | None:
     return np.array([[m == AxisMode.SEMI for m in modes]])
 
 
+@dataclass
+class _Orbit:
+    """MAV_CMD_DO_ORBIT: a circle about ``centre_ned_m`` (its z is the height), direction sign(radius)."""
+
+    centre_ned_m: np.ndarray
+    radius_m: float  # > 0 clockwise seen from above, < 0 counter-clockwise (MAVLink)
+    speed_m_s: float
+    yaw_behaviour: int  # ORBIT_YAW_BEHAVIOUR: 0 face the centre, 1 initial heading, 2 uncontrolled, 3 tangent, 4 RC
+    angle_rad: float
+    initial_yaw_rad: float
+
+
+ORBIT_RADIUS_MAX_M = 1000.0  # PX4's MC_ORBIT_RAD_MAX default
+ORBIT_SPEED_DEFAULT_M_S = 1.0  # PX4's orbit default tangential speed
+ORBIT_ACCEL_MAX_M_S2 = 2.0  # centripetal limit: the speed is lowered to sqrt(a·r), as PX4 limits it
+
+
 @dataclass(frozen=True)
 class TickDecision:
     """What the commander decided for one tick (N = 1 arrays, for the core)."""
@@ -188,6 +205,7 @@ class Commander:
         self._ofb_out: OffboardOutput | None = None
         self._plans: dict[int, list[MissionItem]] = {MissionType.FENCE: [], MissionType.RALLY: []}
         self._fence: Geofence | None = None  # the fence plan in the local frame, built once the origin is known
+        self._orbit: _Orbit | None = None  # MAV_CMD_DO_ORBIT in progress (mode Hold, as PX4 reports it here)
 
     def script_goto(self, pos_ned_m, yaw_rad: float) -> None:
         """Arm as soon as the pre-arm checks pass and fly to ``pos_ned_m`` (``--goto``).
@@ -209,6 +227,7 @@ class Commander:
 
     def _hold_here(self) -> None:
         self._goal = None
+        self._orbit = None
         self.nav = _Nav(self._est_pos(), self._est_yaw(), np.zeros(3))
         if self.landed:
             self.nav.pos_ned_m[2] = self._est_pos()[2]
@@ -241,6 +260,7 @@ class Commander:
 
     def _switch(self, mode: FlightMode, announce: bool = True) -> None:
         if mode != self.mode:
+            self._orbit = None  # any mode change ends an orbit
             self._landing = False  # a landing ends with its mode: Hold in the air is IN_AIR (issue 18)
             self._ofb_out = None
             if mode == FlightMode.OFFBOARD:  # every offboard form starts from the current setpoint: no jump
@@ -284,9 +304,14 @@ class Commander:
         self._auto_disarm()
         flying = self.armed and not self.landed
         sp = Setpoint(mo.pos_ned_m[None, :].copy(), mo.vel_ned_m_s[None, :].copy(), np.array([mo.yaw_rad]))
+        force = _semi_mask(mo.modes)
+        if self._orbit is not None and self.mode == FlightMode.AUTO_LOITER:
+            # a continuous trajectory whose heading turns with it: every loop stays closed, as for a pilot's
+            # semi-automatic axis (the yaw phase would otherwise never settle on a turning heading)
+            force = np.ones((1, 4), dtype=bool)
         return TickDecision(sp, np.array([flying]), np.array([self.armed]),
                             self._offboard_overrides() or self._overrides(mo), None,
-                            _semi_mask(mo.modes), np.array([True]) if self._blind else None)
+                            force, np.array([True]) if self._blind else None)
 
     # --- failsafes (autopilot.failsafe) ----------------------------------------
     def _failsafe_step(self) -> None:
@@ -490,7 +515,10 @@ class Commander:
                 self.nav = _Nav(out.pos_ned_m, out.yaw_rad, out.vel_ned_m_s)
                 self._ofb_out = out
         elif m == FlightMode.AUTO_LOITER:
-            self._approach_step()
+            if self._orbit is not None:
+                self._orbit_step()
+            else:
+                self._approach_step()
         elif m == FlightMode.AUTO_LAND:
             self._descend()
         elif m == FlightMode.AUTO_RTL:
@@ -916,6 +944,57 @@ class Commander:
         self._switch(FlightMode.AUTO_LOITER)
         self._approach_step()
         return CommandOutcome.ok()
+
+    def orbit(self, radius_m: float, speed_m_s: float, yaw_behaviour: int, lat_deg: float, lon_deg: float,
+              alt_amsl_m: float) -> CommandOutcome:
+        """MAV_CMD_DO_ORBIT as PX4: circle the centre (NaN: here) at ``radius_m`` (sign: direction), at
+        ``speed_m_s`` (NaN: the default), with the yaw behaviour; refused when the circle would leave the
+        fence. The vehicle flies onto the circle, then round it until another command or mode."""
+        if self.origin is None or not self.armed or self.landed:
+            return CommandOutcome.denied("Orbit refused: not flying")
+        if not (math.isfinite(radius_m) and radius_m != 0.0):
+            return CommandOutcome.denied("Orbit refused: radius must be non-zero")
+        r = abs(radius_m)
+        if r > ORBIT_RADIUS_MAX_M:
+            return CommandOutcome.denied(f"Orbit refused: radius {r:g} m over {ORBIT_RADIUS_MAX_M:g} m")
+        if yaw_behaviour not in (0, 1, 2, 3, 4):
+            return CommandOutcome.denied(f"Orbit refused: yaw behaviour {yaw_behaviour} unknown")
+        here = self._est_pos()
+        la, lo, al = (float(x) for x in ned_to_lla(self.origin, here))
+        centre = lla_to_ned(self.origin, lat_deg if math.isfinite(lat_deg) else la,
+                            lon_deg if math.isfinite(lon_deg) else lo, alt_amsl_m if math.isfinite(alt_amsl_m) else al)
+        if self._plans[MissionType.FENCE] or self.params["GF_MAX_HOR_DIST"] > 0:
+            home = self._home_ned()
+            for a in np.linspace(0.0, 2.0 * math.pi, 72, endpoint=False):
+                p = centre + np.array([r * math.cos(a), r * math.sin(a), 0.0])
+                h_max = self.params["GF_MAX_HOR_DIST"]
+                if (self._fence is None and self._plans[MissionType.FENCE]):
+                    self._fence = Geofence(self._plans[MissionType.FENCE], self.origin)
+                if (self._fence is not None and self._fence.breached(p)) \
+                        or (h_max > 0 and np.hypot(*(p[:2] - home[:2])) > h_max):
+                    return CommandOutcome.denied("Orbit refused: the circle leaves the geofence")
+        v = speed_m_s if math.isfinite(speed_m_s) and speed_m_s > 0 else ORBIT_SPEED_DEFAULT_M_S
+        v = min(v, math.sqrt(ORBIT_ACCEL_MAX_M_S2 * r), self.params["MPC_XY_VEL_MAX"])
+        d = here[:2] - centre[:2]
+        angle = math.atan2(d[1], d[0]) if np.hypot(*d) > 1e-3 else 0.0
+        self._goal = None
+        self._switch(FlightMode.AUTO_LOITER)
+        self._orbit = _Orbit(centre, float(radius_m), v, int(yaw_behaviour), angle, self._est_yaw())
+        self.say(f"Orbit: radius {r:g} m at {v:.1f} m/s")
+        self._orbit_step()
+        return CommandOutcome.ok()
+
+    def _orbit_step(self) -> None:
+        o = self._orbit
+        r = abs(o.radius_m)
+        sign = 1.0 if o.radius_m > 0 else -1.0  # clockwise seen from above: north → east
+        o.angle_rad = (o.angle_rad + sign * o.speed_m_s / r * self._dt_s) % (2.0 * math.pi)
+        c, s_ = math.cos(o.angle_rad), math.sin(o.angle_rad)
+        pos = o.centre_ned_m + np.array([r * c, r * s_, 0.0])
+        vel = sign * o.speed_m_s * np.array([-s_, c, 0.0])
+        yaw = {0: math.atan2(-s_, -c), 1: o.initial_yaw_rad, 3: math.atan2(vel[1], vel[0])}.get(o.yaw_behaviour,
+                                                                                                 self.nav.yaw_rad)
+        self.nav = _Nav(pos, yaw, vel)
 
     def change_speed(self, speed_m_s: float) -> CommandOutcome:
         if not (math.isfinite(speed_m_s) and 0 < speed_m_s <= self.params["MPC_XY_VEL_MAX"]):

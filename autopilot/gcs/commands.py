@@ -106,6 +106,7 @@ class CommandHandler:
             M.MAV_CMD_MISSION_START: self._mission_start,
             M.MAV_CMD_INJECT_FAILURE: self._inject_failure,
             M.MAV_CMD_PREFLIGHT_CALIBRATION: self._calibration,
+            M.MAV_CMD_DO_ORBIT: self._orbit,
         }
 
     def supported(self, command: int) -> bool:
@@ -182,6 +183,11 @@ class CommandHandler:
         speed = a.p1 if math.isfinite(a.p1) and a.p1 > 0 else math.nan  # -1 / 0: default speed
         yaw = a.p4 if math.isfinite(a.p4) else math.nan
         return self._vehicle.reposition(a.lat_deg, a.lon_deg, a.alt_amsl_m, yaw, speed)
+
+    def _orbit(self, a: CommandArgs) -> CommandOutcome:
+        # PX4 reads NaN as "default" in every field; param3 NaN or out of range: the default (face the centre)
+        yaw_behaviour = _int_or(a.p3, 0)
+        return self._vehicle.orbit(a.p1, a.p2, yaw_behaviour, a.lat_deg, a.lon_deg, a.alt_amsl_m)
 
     def _change_speed(self, a: CommandArgs) -> CommandOutcome:
         speed_type = _int_or(a.p1, 1)

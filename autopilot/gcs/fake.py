@@ -95,6 +95,9 @@ class FakeVehicle:
         self._plans[mission_type] = list(items)
         return CommandOutcome.ok()
 
+    def orbit(self, radius_m, speed_m_s, yaw_behaviour, lat_deg, lon_deg, alt_amsl_m) -> CommandOutcome:
+        return CommandOutcome.ok() if radius_m else CommandOutcome.denied("Orbit refused: radius must be non-zero")
+
     def imu_report(self):
         return None  # no sensors: the IMU streams send nothing
 

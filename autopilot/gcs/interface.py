@@ -431,6 +431,12 @@ class VehicleInterface(Protocol):
         """Set the horizontal cruise speed for missions and repositions."""
         ...
 
+    def orbit(self, radius_m: float, speed_m_s: float, yaw_behaviour: int, lat_deg: float, lon_deg: float,
+              alt_amsl_m: float) -> CommandOutcome:
+        """MAV_CMD_DO_ORBIT: circle a centre (NaN: here) at a radius (sign: direction, + clockwise),
+        speed (NaN: default) and ORBIT_YAW_BEHAVIOUR; refused with the reason when it cannot be flown."""
+        ...
+
     def start_mission(self, first_seq: int, last_seq: int) -> CommandOutcome:
         """Switch to AUTO_MISSION starting at ``first_seq`` (0, 0 = the whole mission)."""
         ...

@@ -1,0 +1,74 @@
+"""MAVSDK 3.x: refused orbits (radius 0, beyond the fence), then half a lap of a good one."""
+
+import argparse
+import asyncio
+import json
+import math
+
+from mavsdk import System
+from mavsdk.action import OrbitYawBehavior
+
+R = 6_371_000.0
+
+
+async def first(gen, cond):
+    async for v in gen:
+        if cond(v):
+            return v
+
+
+async def main(a):
+    drone = System(port=a.grpc_port)
+    await drone.connect(system_address=f"udpin://0.0.0.0:{a.udp_port}")
+    await first(drone.core.connection_state(), lambda s: s.is_connected)
+    tel, act = drone.telemetry, drone.action
+    await first(tel.health(), lambda h: h.is_global_position_ok and h.is_home_position_ok)
+    home = await first(tel.home(), lambda h: True)
+    k = math.cos(math.radians(home.latitude_deg))
+
+    def ne(p):
+        return (math.radians(p.latitude_deg - home.latitude_deg) * R,
+                math.radians(p.longitude_deg - home.longitude_deg) * R * k)
+
+    await drone.param.set_param_float("GF_MAX_HOR_DIST", a.fence)
+    await act.set_takeoff_altitude(a.alt)
+    await act.arm()
+    await act.takeoff()
+    await first(tel.flight_mode(), lambda m: m.name == "HOLD")
+    lat = home.latitude_deg + math.degrees(a.radius / R)
+    face = OrbitYawBehavior.HOLD_INITIAL_HEADING
+    out = {"refused": []}
+    for name, radius in (("radius 0", 0.0), ("beyond the fence", a.fence)):
+        try:
+            await act.do_orbit(radius, a.speed, face, lat, home.longitude_deg, home.absolute_altitude_m + a.alt)
+        except Exception as e:  # MAVSDK's ActionError: the test judges it
+            out["refused"].append((name, str(e)))
+    out["mode_after_refusals"] = (await first(tel.flight_mode(), lambda m: True)).name
+    await act.do_orbit(a.radius, a.speed, face, lat, home.longitude_deg, home.absolute_altitude_m + a.alt)
+    swept, last, radii = 0.0, None, []
+    async for p in tel.position():
+        n, e = ne(p)
+        n -= a.radius
+        ang = math.atan2(e, n)
+        if last is not None:
+            swept += (ang - last + math.pi) % (2 * math.pi) - math.pi
+        last = ang
+        radii.append(math.hypot(n, e))
+        if abs(swept) > math.pi:
+            break
+    heading = (await first(tel.heading(), lambda h: True)).heading_deg
+    n, e = ne(await first(tel.position(), lambda p: True))
+    n -= a.radius
+    out.update(swept=swept, radii=radii[len(radii) // 2:], heading_deg=heading,
+               to_centre_deg=math.degrees(math.atan2(-e, -n)) % 360.0)
+    print(json.dumps(out))
+
+
+p = argparse.ArgumentParser()
+p.add_argument("--grpc-port", type=int, required=True)
+p.add_argument("--udp-port", type=int, required=True)
+p.add_argument("--radius", type=float, required=True)
+p.add_argument("--speed", type=float, required=True)
+p.add_argument("--alt", type=float, required=True)
+p.add_argument("--fence", type=float, required=True)
+asyncio.run(asyncio.wait_for(main(p.parse_args()), 140))

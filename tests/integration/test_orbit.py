@@ -1,0 +1,121 @@
+"""MAV_CMD_DO_ORBIT as PX4 flies it, from MAVSDK's ``action.do_orbit`` (4.x and 3.x), lockstep at max speed.
+
+Bad orbits first, each refused (COMMAND_DENIED, the reason in a STATUSTEXT) while
+the vehicle keeps hovering: radius 0, and a circle that leaves the geofence
+(GF_MAX_HOR_DIST). Then an orbit about a centre RADIUS_M north of the vehicle,
+holding the initial heading: judged on the vehicle's own positions over half a
+lap (distance from the centre, heading kept, direction of travel). Facing the
+centre turns the heading all round the circle: the law's x/y errors are taken
+in the heading frame only with issue 12, so that behaviour is left to it.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+import numpy as np
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
+from mavsdk.asyncio.plugins.action import ActionAsync, OrbitYawBehavior  # noqa: E402
+from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
+
+from mav6.geo import GeoOrigin, lla_to_ned, ned_to_lla  # noqa: E402
+from tests.integration.harness import Stack  # noqa: E402
+from tests.integration.mavsdk3 import run_mavsdk3  # noqa: E402
+
+RADIUS_M = 8.0
+SPEED_M_S = 1.0  # PX4's default orbit speed
+ALT_M = 6.0
+FENCE_M = 30.0
+
+
+async def first(gen, cond, timeout_s: float, what: str):
+    async def scan():
+        async for v in gen:
+            if cond(v):
+                return v
+    try:
+        return await asyncio.wait_for(scan(), timeout_s)
+    except TimeoutError:
+        raise AssertionError(f"MAVSDK: no {what} within {timeout_s} s") from None
+
+
+async def fly(system) -> dict:
+    tel, act, par = TelemetryAsync(system), ActionAsync(system), ParamAsync(system)
+    out: dict = {"refused": []}
+    await first(tel.subscribe_health(), lambda h: h.is_global_position_ok and h.is_home_position_ok, 60.0, "health")
+    h = await tel.home()
+    home = GeoOrigin(h.latitude_deg, h.longitude_deg, h.absolute_altitude_m)
+    await par.set_param_float("GF_MAX_HOR_DIST", FENCE_M)
+    await act.set_takeoff_altitude(ALT_M)
+    await act.arm()
+    await act.takeoff()
+    await first(tel.subscribe_flight_mode(), lambda m: m.name == "HOLD", 60.0, "hold after takeoff")
+    lat, lon, _ = ned_to_lla(home, np.array([RADIUS_M, 0.0, 0.0]))
+    face = OrbitYawBehavior.HOLD_INITIAL_HEADING
+    for name, radius in (("radius 0", 0.0), ("beyond the fence", FENCE_M)):
+        try:
+            await act.do_orbit(radius, SPEED_M_S, face, float(lat), float(lon), home.alt_m + ALT_M)
+        except Exception as e:  # MAVSDK's ActionError (COMMAND_DENIED)
+            out["refused"].append((name, str(e)))
+    out["mode_after_refusals"] = (await tel.flight_mode()).name
+    await act.do_orbit(RADIUS_M, SPEED_M_S, face, float(lat), float(lon), home.alt_m + ALT_M)
+    centre = np.array([RADIUS_M, 0.0])
+    swept, last, samples = 0.0, None, []
+    async for p in tel.subscribe_position():  # half a lap: the angle about the centre swept by the vehicle
+        ne = lla_to_ned(home, p.latitude_deg, p.longitude_deg, p.absolute_altitude_m)[:2] - centre
+        a = math.atan2(ne[1], ne[0])
+        if last is not None:
+            swept += (a - last + math.pi) % (2 * math.pi) - math.pi
+        last = a
+        samples.append(float(np.hypot(*ne)))
+        if abs(swept) > math.pi:
+            break
+    heading = (await tel.heading()).heading_deg
+    p = await tel.position()
+    ne = lla_to_ned(home, p.latitude_deg, p.longitude_deg, p.absolute_altitude_m)[:2] - centre
+    out.update(swept=swept, radii=samples[len(samples) // 2:], heading_deg=heading,
+               to_centre_deg=math.degrees(math.atan2(-ne[1], -ne[0])) % 360.0)
+    return out
+
+
+def _judge(out: dict) -> None:
+    assert [n for n, _ in out["refused"]] == ["radius 0", "beyond the fence"], out["refused"]
+    assert out["mode_after_refusals"] == "HOLD"
+    assert out["swept"] > math.pi, out["swept"]  # clockwise (positive radius): north → east → south
+    # the nested-saturation law (poles at -1 rad/s) lags a point turning at v/r: within 1.5 m, 1 m on average
+    assert max(abs(r - RADIUS_M) for r in out["radii"]) < 1.5, out["radii"]
+    assert abs(sum(out["radii"]) / len(out["radii"]) - RADIUS_M) < 1.0, out["radii"]
+    assert abs((out["heading_deg"] + 180) % 360 - 180) < 10.0, out  # the initial heading, north
+
+
+def test_orbit_mavsdk4(tmp_path):
+    stack = Stack(tmp_path, duration_s=300.0, connect=False)
+    result: dict = {}
+
+    async def main():
+        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(cfg) as m:
+            await m.add_any_connection(f"udpin://0.0.0.0:{stack.ports.api_remote}")
+            system = await m.first_autopilot(30.0)
+            assert system is not None
+            result.update(await fly(system))
+
+    try:
+        asyncio.run(asyncio.wait_for(main(), 150.0))
+    finally:
+        _, err = stack.close()
+    assert "Traceback" not in err, err[-3000:]
+    _judge(result)
+
+
+def test_orbit_mavsdk3(tmp_path):
+    stack = Stack(tmp_path, duration_s=300.0, connect=False)
+    try:
+        out = run_mavsdk3("orbit.py", "--udp-port", str(stack.ports.api_remote), "--radius", str(RADIUS_M),
+                          "--speed", str(SPEED_M_S), "--alt", str(ALT_M), "--fence", str(FENCE_M))
+    finally:
+        _, err = stack.close()
+    assert "Traceback" not in err, err[-3000:]
+    _judge(out)
