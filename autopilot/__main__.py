@@ -51,6 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log", metavar="FILE", default=None,
                    help="write the estimate, setpoint, Table I phase and motor commands of every tick to "
                         "FILE (CSV, simulated time; compare with the SITL's --log truth)")
+    p.add_argument("--log-dir", metavar="DIR", default=None,
+                   help="folder of the per-flight ULog logs (one per armed period, served by the MAVLink log "
+                        "protocol; default ~/.local/state/mav6/logs/instance-N)")
     p.add_argument("--spin-us", type=float, default=1000.0, metavar="US",
                    help="while the SITL runs flat out (--speed max: its next tick follows our answer within "
                         "US/2), poll for the next tick up to US microseconds before blocking; 0 never spins "
@@ -105,11 +108,16 @@ def _run(args) -> int:
             except OSError as e:
                 return fail(f"cannot write parameter file {params_file}: {e.strerror}")
     from autopilot.flight_log import FlightLog
+    from autopilot.ulog import FlightUlog, LogStore, TeeLog
 
     try:
         log = FlightLog(args.log, len(vehicle.rotors)) if args.log else None
+        log_dir = Path(args.log_dir) if args.log_dir else \
+            Path.home() / ".local" / "state" / "mav6" / "logs" / f"instance-{args.instance}"
+        log_store = LogStore(log_dir)
     except OSError as e:
-        return fail(f"cannot write log {args.log}: {e.strerror}")
+        return fail(f"cannot write log {e.filename}: {e.strerror}")
+    log = TeeLog(log, FlightUlog(log_store, params, len(vehicle.rotors)))  # per-flight ULog (issue 18)
     process = FlightProcess(vehicle.rotors, params, args.estimator, params_file, log)  # runs no kernel yet
     if args.goto is not None:
         x, y, h, yaw = args.goto
@@ -124,9 +132,9 @@ def _run(args) -> int:
             key = load_signing_key(args.signing_key) if args.signing_key else None
             sysid = int(params["MAV_SYS_ID"])
             opened.append(GcsLink(process.commander, ("0.0.0.0", ports.gcs_local), gcs_addr.sockaddr, name="gcs",
-                                  sysid=sysid, signing_key=key, signing_link_id=0))
+                                  sysid=sysid, signing_key=key, signing_link_id=0, log_store=log_store))
             opened.append(GcsLink(process.commander, ("0.0.0.0", ports.api_local), api_addr.sockaddr, name="api",
-                                  sysid=sysid, signing_key=key, signing_link_id=1))
+                                  sysid=sysid, signing_key=key, signing_link_id=1, log_store=log_store))
         except LinkError as e:
             for link in opened:
                 link.close()

@@ -39,6 +39,7 @@ from autopilot.gcs.interface import (
     VehicleEvent,
     VehicleInterface,
 )
+from autopilot.gcs.log_protocol import LogServer
 from autopilot.gcs.mission_protocol import MissionServer
 from autopilot.gcs.offboard_decode import decode_attitude, decode_global, decode_local
 from autopilot.gcs.params_protocol import ParamServer
@@ -121,6 +122,7 @@ class GcsLink:
         signing_key: bytes | None = None,
         signing_link_id: int = 0,
         mavlink_instance: int | None = None,
+        log_store=None,
     ) -> None:
         self.name = name
         # this link's MANUAL_CONTROL is PX4's SOURCE_MAVLINK_<instance> (COM_RC_IN_MODE tells them apart);
@@ -145,6 +147,7 @@ class GcsLink:
         self._now_wall_s = 0.0
         self.params = ParamServer(self.mav, vehicle, self._send, self.statustext)
         self.missions = MissionServer(self.mav, vehicle, self._send, self.statustext)
+        self.logs = LogServer(self.mav, log_store, self._send, self.statustext, lambda: vehicle.telemetry().armed)
         self.commands = CommandHandler(vehicle, self.schedule, self.builder, self._send_list, lambda: self._now_wall_s)
         self._statustext_id = 0
         self._last_identity: tuple[object, ...] | None = None  # (mode, armed)
@@ -180,6 +183,10 @@ class GcsLink:
             M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET: self._targeted(self._on_attitude_target),
             M.MAVLINK_MSG_ID_RC_CHANNELS_OVERRIDE: self._on_rc_override,
             M.MAVLINK_MSG_ID_MANUAL_CONTROL: self._on_manual_control,
+            M.MAVLINK_MSG_ID_LOG_REQUEST_LIST: self._targeted(self.logs.handle_request_list),
+            M.MAVLINK_MSG_ID_LOG_REQUEST_DATA: self._targeted(self.logs.handle_request_data),
+            M.MAVLINK_MSG_ID_LOG_REQUEST_END: self._targeted(self.logs.handle_request_end),
+            M.MAVLINK_MSG_ID_LOG_ERASE: self._targeted(self.logs.handle_erase),
         }
         self._signed_only = (frozenset(self._dispatch) - _UNSIGNED_OK) | _SIGNED_ONLY_EXTRA
 
@@ -420,6 +427,7 @@ class GcsLink:
         self.params.tick(now_wall_s)
         self.missions.tick(now_wall_s)
         self._send_manual_rejected()
+        self.logs.tick()
 
 
 class GcsLinkSet:

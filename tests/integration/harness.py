@@ -48,8 +48,9 @@ class Stack:
             params = {"MAV_SYS_ID": 1, **(params or {})}
         if params:
             self.params_file.write_text("".join(f"{k} {v}\n" for k, v in params.items()))
+        self.ulog_dir = tmp_path / f"ulog{self.instance}"  # per-flight ULogs stay in the test's folder
         self.autopilot = start("autopilot", "-i", str(self.instance), "--log", str(self.ap_log),
-                               "--params", str(self.params_file), *autopilot_args)
+                               "--params", str(self.params_file), "--log-dir", str(self.ulog_dir), *autopilot_args)
         self.master = None
         if connect:
             self.master = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.ports.gcs_remote}",

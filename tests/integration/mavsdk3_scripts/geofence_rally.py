@@ -33,7 +33,7 @@ async def main(a):
     await drone.connect(system_address=f"udpin://0.0.0.0:{a.udp_port}")
     await first(drone.core.connection_state(), lambda s: s.is_connected)
     tel, act, geo, raw, par = drone.telemetry, drone.action, drone.geofence, drone.mission_raw, drone.param
-    await first(tel.health(), lambda h: h.is_global_position_ok and h.is_home_position_ok)
+    await first(tel.health(), lambda h: h.is_global_position_ok and h.is_home_position_ok and h.is_armable)
     home = await first(tel.home(), lambda h: True)
 
     def poly(corners):

@@ -36,7 +36,7 @@ async def main(a):
     await drone.connect(system_address=f"udpin://0.0.0.0:{a.udp_port}")
     await first(drone.core.connection_state(), lambda s: s.is_connected)
     tel, act, off = drone.telemetry, drone.action, drone.offboard
-    await first(tel.health(), lambda h: h.is_global_position_ok and h.is_home_position_ok)
+    await first(tel.health(), lambda h: h.is_global_position_ok and h.is_home_position_ok and h.is_armable)
     await act.set_takeoff_altitude(5.0)
     await act.arm()
     await act.takeoff()

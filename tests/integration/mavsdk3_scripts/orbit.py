@@ -22,7 +22,7 @@ async def main(a):
     await drone.connect(system_address=f"udpin://0.0.0.0:{a.udp_port}")
     await first(drone.core.connection_state(), lambda s: s.is_connected)
     tel, act = drone.telemetry, drone.action
-    await first(tel.health(), lambda h: h.is_global_position_ok and h.is_home_position_ok)
+    await first(tel.health(), lambda h: h.is_global_position_ok and h.is_home_position_ok and h.is_armable)
     home = await first(tel.home(), lambda h: True)
     k = math.cos(math.radians(home.latitude_deg))
 
