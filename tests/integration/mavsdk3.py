@@ -2,8 +2,9 @@
 
 MAVSDK 3.x and 4.x cannot share one interpreter, so the 3.x scripts in
 ``mavsdk3_scripts/`` run under a second interpreter whose venv holds
-``mavsdk>=3,<4`` (``mavsdk3_python()``). Each script prints one JSON object
-on its last stdout line; a missing venv or a failed script fails the test.
+``mavsdk>=3,<4`` (``tests.support.mavsdk3_python()``, made once per test
+session). Each script prints one JSON object on its last stdout line; a
+missing venv or a failed script fails the test.
 """
 
 from __future__ import annotations
@@ -13,19 +14,9 @@ import socket
 import subprocess
 from pathlib import Path
 
-from tests.support import ROOT
+from tests.support import ROOT, mavsdk3_python
 
 SCRIPTS = Path(__file__).resolve().parent / "mavsdk3_scripts"
-
-try:  # the lead's shared helper (tests/support.py), when it is there
-    from tests.support import mavsdk3_python  # type: ignore[attr-defined]
-except ImportError:
-    def mavsdk3_python() -> Path:
-        """The interpreter of ``.venv-mavsdk3`` at the repository root (made once:
-        ``python3 -m venv .venv-mavsdk3 && .venv-mavsdk3/bin/pip install 'mavsdk>=3,<4'``)."""
-        py = ROOT / ".venv-mavsdk3" / "bin" / "python"
-        assert py.exists(), f"MAVSDK 3.x interpreter missing: {py} (see tests/integration/mavsdk3.py)"
-        return py
 
 
 def free_tcp_port() -> int:
@@ -37,6 +28,7 @@ def free_tcp_port() -> int:
 
 def run_mavsdk3(script: str, *args: str, timeout_s: float = 150.0) -> dict:
     """Run ``mavsdk3_scripts/<script>`` under MAVSDK 3.x and return its JSON answer."""
+    assert mavsdk3_python().exists(), f"MAVSDK 3.x interpreter missing: {mavsdk3_python()}"
     proc = subprocess.run([str(mavsdk3_python()), str(SCRIPTS / script), "--grpc-port", str(free_tcp_port()),
                            *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout_s)
     lines = [ln for ln in proc.stdout.splitlines() if ln.strip()]

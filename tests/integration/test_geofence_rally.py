@@ -55,7 +55,8 @@ async def fly(system) -> dict:
     tel, act, geo = TelemetryAsync(system), ActionAsync(system), GeofenceAsync(system)
     raw, par = MissionRawAsync(system), ParamAsync(system)
     out: dict = {"refused": []}
-    await first(tel.subscribe_health(), lambda h: h.is_global_position_ok and h.is_home_position_ok and h.is_armable, 60.0, "health")
+    await first(tel.subscribe_health(), lambda h: h.is_global_position_ok and h.is_home_position_ok and h.is_armable,
+                60.0, "health")
     h = await tel.home()
     home = GeoOrigin(h.latitude_deg, h.longitude_deg, h.absolute_altitude_m)
 

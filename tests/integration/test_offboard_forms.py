@@ -71,7 +71,8 @@ def late_median(samples: list[float]) -> float:
 async def fly_forms(system) -> dict:
     tel, act, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
     out: dict = {}
-    await first(tel.subscribe_health(), lambda h: h.is_global_position_ok and h.is_home_position_ok and h.is_armable, 60.0, "health")
+    await first(tel.subscribe_health(), lambda h: h.is_global_position_ok and h.is_home_position_ok and h.is_armable,
+                60.0, "health")
     await act.set_takeoff_altitude(5.0)
     await act.arm()
     await act.takeoff()

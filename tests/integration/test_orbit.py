@@ -44,7 +44,8 @@ async def first(gen, cond, timeout_s: float, what: str):
 async def fly(system) -> dict:
     tel, act, par = TelemetryAsync(system), ActionAsync(system), ParamAsync(system)
     out: dict = {"refused": []}
-    await first(tel.subscribe_health(), lambda h: h.is_global_position_ok and h.is_home_position_ok and h.is_armable, 60.0, "health")
+    await first(tel.subscribe_health(), lambda h: h.is_global_position_ok and h.is_home_position_ok and h.is_armable,
+                60.0, "health")
     h = await tel.home()
     home = GeoOrigin(h.latitude_deg, h.longitude_deg, h.absolute_altitude_m)
     await par.set_param_float("GF_MAX_HOR_DIST", FENCE_M)
