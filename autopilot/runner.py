@@ -49,7 +49,8 @@ class FlightProcess:
             raise ValueError(f"--estimator must be 'ekf' or 'truth', not {estimator!r}")
         self.params = params
         self.params_file = params_file
-        params.save_to(params_file)  # saved at each accepted set, before its PARAM_VALUE echo (issue 18)
+        if params_file is not None:  # (a scratch process for the warm-up leaves the real one's file alone)
+            params.save_to(params_file)  # saved at each accepted set, before its PARAM_VALUE echo (issue 18)
         self.estimator_kind = estimator
         self.ekf = Estimator(1, EstimatorConfig.from_params(params))
         self.truth = TruthEstimator()
