@@ -88,6 +88,7 @@ class OffboardTracker:
         self.vel = np.zeros(3)
         self.yaw = 0.0
         self.tilt = [0.0, 0.0]
+        self._rates = False  # the last tick flew the body-rate form
 
     def reset(self, pos_ned_m, yaw_rad: float, roll_rad: float = 0.0, pitch_rad: float = 0.0) -> None:
         """Start from here (entering OFFBOARD): no jump in any setpoint."""
@@ -101,6 +102,7 @@ class OffboardTracker:
         roll, pitch, _ = (float(v) for v in est_euler)
         if sp.q_ned_frd is not None or sp.body_rates_frd_rad_s is not None:
             return self._attitude(sp, est_pos, roll, pitch, dt_s, params)
+        self._rates = False
         pos = np.array(sp.pos_ned_m, dtype=float)
         vel = np.array(sp.vel_ned_m_s if sp.vel_ned_m_s is not None else (math.nan,) * 3, dtype=float)
         acc = np.array(sp.acc_ned_m_s2 if sp.acc_ned_m_s2 is not None else (math.nan,) * 3, dtype=float)
@@ -138,12 +140,15 @@ class OffboardTracker:
             self.yaw = y
         else:
             wx, wy, wz = sp.body_rates_frd_rad_s
+            if not self._rates:  # the rate form starts from the attitude the vehicle has now
+                self.tilt = [roll, pitch]
             phi, theta = self.tilt
             # ZYX Euler kinematics: body rates → (φ̇, θ̇); ψ̇ goes to the law's yaw-rate setpoint
             phi_dot = wx + (wy * math.sin(phi) + wz * math.cos(phi)) * math.tan(theta)
             theta_dot = wy * math.cos(phi) - wz * math.sin(phi)
             self.tilt = [phi + phi_dot * dt_s, theta + theta_dot * dt_s]
             yaw_rate = (wy * math.sin(phi) + wz * math.cos(phi)) / max(math.cos(theta), 1e-3)
+        self._rates = sp.q_ned_frd is None
         self.tilt = [min(max(a, -tilt_max), tilt_max) for a in self.tilt]
         thrust = None
         if math.isfinite(sp.thrust):

@@ -89,6 +89,10 @@ async def fly_forms(system) -> dict:
     pv = await collect(tel.subscribe_position_velocity_ned(), WINDOW_S)
     out["body"] = [late_median([getattr(p.velocity, a) for p in pv]) for a in ("north_m_s", "east_m_s", "down_m_s")]
 
+    # stop first: the moving point starts where the vehicle is, not where a telemetry sample saw it moving
+    # (a setpoint step beyond PH_Y_TOL would restart Table I, by design)
+    await off.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
+    await collect(tel.subscribe_position_velocity_ned(), 1.5)
     start = (await tel.position_velocity_ned()).position
     t0 = time.monotonic()
     p0 = (start.north_m, start.east_m, start.down_m)
@@ -226,12 +230,14 @@ def test_senseless_setpoints_refused_with_reason_flight_untouched_and_body_rates
         stack.wait("HEARTBEAT", each=stream)
         here = stack.wait("LOCAL_POSITION_NED", each=stream)
         mode = stack.wait_mode("OFFBOARD", each=stream)
-        # body rates: roll right at 0.1 rad/s for a simulated second, with hover thrust
-        t_end = time.monotonic() + 1.0 / float(SPEED)
-        while time.monotonic() < t_end:
+        # body rates: roll right at 0.1 rad/s for a simulated second (ATTITUDE's clock), with hover thrust
+        t0 = stack.wait("ATTITUDE", each=stream).time_boot_ms
+        roll = None
+        while roll is None:
             stack.master.mav.set_attitude_target_send(0, 1, 1, 0b1000_0000, [1, 0, 0, 0], 0.1, 0, 0, HOVER_THRUST)
-            stack.pump(0.02)
-        roll = stack.wait("ATTITUDE").roll
+            m = stack.pump(0.02)
+            if m is not None and m.get_type() == "ATTITUDE" and m.time_boot_ms >= t0 + 1000:
+                roll = m.roll
         for _ in range(10):  # level again, then back to the position form
             stack.master.mav.set_attitude_target_send(0, 1, 1, ATT_IGNORE_RATES, [1, 0, 0, 0], 0, 0, 0, HOVER_THRUST)
             stack.pump(0.02)

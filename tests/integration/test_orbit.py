@@ -85,9 +85,10 @@ def _judge(out: dict) -> None:
     assert [n for n, _ in out["refused"]] == ["radius 0", "beyond the fence"], out["refused"]
     assert out["mode_after_refusals"] == "HOLD"
     assert out["swept"] > math.pi, out["swept"]  # clockwise (positive radius): north → east → south
-    # the nested-saturation law (poles at -1 rad/s) lags a point turning at v/r: within 1.5 m, 1 m on average
-    assert max(abs(r - RADIUS_M) for r in out["radii"]) < 1.5, out["radii"]
-    assert abs(sum(out["radii"]) / len(out["radii"]) - RADIUS_M) < 1.0, out["radii"]
+    # the nested-saturation law (poles at -1 rad/s) does not follow a point turning at v/r exactly:
+    # within 20 % of the radius at every sample, 15 % on average
+    assert max(abs(r - RADIUS_M) for r in out["radii"]) < 0.2 * RADIUS_M, out["radii"]
+    assert abs(sum(out["radii"]) / len(out["radii"]) - RADIUS_M) < 0.15 * RADIUS_M, out["radii"]
     assert abs((out["heading_deg"] + 180) % 360 - 180) < 10.0, out  # the initial heading, north
 
 

@@ -51,6 +51,8 @@ async def main(a):
     await off.set_velocity_body(VelocityBodyYawspeed(0.0, v, 0.0, 0.0))
     pv = await collect(tel.position_velocity_ned(), a.window)
     out["body"] = [late([getattr(p.velocity, k) for p in pv]) for k in ("north_m_s", "east_m_s", "down_m_s")]
+    await off.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))  # stop first (see the 4.x test)
+    await collect(tel.position_velocity_ned(), 1.5)
     start = await first(tel.position_velocity_ned(), lambda p: True)
     p0, t0 = start.position, time.monotonic()
 
