@@ -50,8 +50,8 @@ def test_px4_params_declared_and_honest():
     assert all(reg[n] != 0 for n in ("RC_MAP_ROLL", "RC_MAP_PITCH", "RC_MAP_YAW", "RC_MAP_THROTTLE"))  # QGC: set up
     assert reg["MAV_TYPE"] == M.MAV_TYPE_HEXAROTOR
     assert reg["SYS_FAILURE_EN"] == 0  # failure injection off unless asked for
-    # the distance/height fence is honoured (autopilot.failsafe) but off until a limit is set;
-    # fence *items* are not, so MISSION_FENCE is not advertised
+    # the distance/height fence is honoured (autopilot.failsafe) but off until a limit is set; fence
+    # *items* are honoured too (autopilot.geofence) and are off until uploaded
     assert reg["GF_MAX_HOR_DIST"] == 0 and reg["GF_MAX_VER_DIST"] == 0
 
 
