@@ -35,7 +35,7 @@ from tests.integration.harness import M, Stack  # noqa: E402
 from tests.integration.mavsdk3 import run_mavsdk3  # noqa: E402
 
 SPEED = "2"
-WINDOW_S = 4.0  # wall seconds each form flies (8 simulated: the law's four poles at -1 rad/s settle in ~6)
+WINDOW_S = 4.0  # each form flies WINDOW_S x SPEED simulated seconds (8: the law's poles at -1 rad/s settle in ~6)
 V = 1.0  # m/s
 ROLL_DEG = 8.0
 HOVER_THRUST = 0.5  # MPC_THR_HOVER's default: what a PX4 script's hover thrust means here
@@ -52,13 +52,22 @@ async def first(gen, cond, timeout_s: float, what: str):
         raise AssertionError(f"MAVSDK: no {what} within {timeout_s} s") from None
 
 
+SIM = {"t": 0.0}  # the vehicle's simulated clock (s), from ATTITUDE's time (run_clock)
+
+
+async def run_clock(tel) -> None:
+    async for att in tel.subscribe_attitude_euler():
+        SIM["t"] = att.timestamp_us * 1e-6
+
+
 async def collect(gen, seconds: float, each=None) -> list:
-    out, t_end = [], time.monotonic() + seconds
+    """Samples of ``gen`` over ``seconds`` of *simulated* time (SPEED x wall only on an idle machine)."""
+    out, t_end = [], SIM["t"] + seconds * float(SPEED)
     async for v in gen:
         out.append(v)
         if each is not None:
             await each()
-        if time.monotonic() >= t_end:
+        if SIM["t"] >= t_end:
             return out
     return out
 
@@ -70,6 +79,14 @@ def late_median(samples: list[float]) -> float:
 
 async def fly_forms(system) -> dict:
     tel, act, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
+    clock = asyncio.ensure_future(run_clock(tel))
+    try:
+        return await _fly_forms(tel, act, off)
+    finally:
+        clock.cancel()
+
+
+async def _fly_forms(tel, act, off) -> dict:
     out: dict = {}
     await first(tel.subscribe_health(), lambda h: h.is_global_position_ok and h.is_home_position_ok and h.is_armable,
                 60.0, "health")
@@ -94,21 +111,31 @@ async def fly_forms(system) -> dict:
     await off.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))
     await collect(tel.subscribe_position_velocity_ned(), 1.5)
     start = (await tel.position_velocity_ned()).position
-    t0 = time.monotonic()
     p0 = (start.north_m, start.east_m, start.down_m)
+    clock: dict = {}  # the moving point runs on the vehicle's simulated clock (ATTITUDE's time), not the wall
 
-    def target(now: float):  # a point moving north at V (simulated time runs at SPEED x wall)
-        return (p0[0] + V * (now - t0) * float(SPEED), p0[1], p0[2])
+    def target() -> tuple[float, float, float]:
+        return (p0[0] + V * (clock["t"] - clock["t0"]), p0[1], p0[2])
 
-    async def stream_pv():
-        n, e, d = target(time.monotonic())
+    async def stream_pv(att=None):
+        if att is not None:
+            clock.setdefault("t0", att.timestamp_us * 1e-6)
+            clock["t"] = att.timestamp_us * 1e-6
+        if "t" not in clock:
+            return
+        n, e, d = target()
         await off.set_position_velocity_ned(PositionNedYaw(n, e, d, 0.0), VelocityNedYaw(V, 0.0, 0.0, 0.0))
 
-    await stream_pv()
-    pv = await collect(tel.subscribe_position_velocity_ned(), WINDOW_S, stream_pv)
-    last = pv[-1]
-    out["pv_vn"] = late_median([p.velocity.north_m_s for p in pv])
-    out["pv_lag_m"] = target(time.monotonic())[0] - last.position.north_m
+    vn: list[float] = []
+    t_end = SIM["t"] + WINDOW_S * float(SPEED)
+    async for att in tel.subscribe_attitude_euler():
+        await stream_pv(att)
+        vn.append((await tel.position_velocity_ned()).velocity.north_m_s)  # the latest, as each attitude comes
+        if att.timestamp_us * 1e-6 >= t_end:
+            break
+    last = (await tel.position_velocity_ned()).position
+    out["pv_vn"] = late_median(vn)
+    out["pv_lag_m"] = target()[0] - last.north_m
 
     await off.set_attitude(Attitude(ROLL_DEG, 0.0, 0.0, HOVER_THRUST))
     att = await collect(tel.subscribe_attitude_euler(), 1.5)
@@ -230,14 +257,15 @@ def test_senseless_setpoints_refused_with_reason_flight_untouched_and_body_rates
         stack.wait("HEARTBEAT", each=stream)
         here = stack.wait("LOCAL_POSITION_NED", each=stream)
         mode = stack.wait_mode("OFFBOARD", each=stream)
-        # body rates: roll right at 0.1 rad/s for a simulated second (ATTITUDE's clock), with hover thrust
+        # body rates: roll right at 0.1 rad/s for two simulated seconds (ATTITUDE's clock), with hover thrust
         t0 = stack.wait("ATTITUDE", each=stream).time_boot_ms
-        roll = None
-        while roll is None:
+        att = None
+        while att is None:
             stack.master.mav.set_attitude_target_send(0, 1, 1, 0b1000_0000, [1, 0, 0, 0], 0.1, 0, 0, HOVER_THRUST)
             m = stack.pump(0.02)
-            if m is not None and m.get_type() == "ATTITUDE" and m.time_boot_ms >= t0 + 1000:
-                roll = m.roll
+            if m is not None and m.get_type() == "ATTITUDE" and m.time_boot_ms >= t0 + 2000:
+                att = m
+        roll, roll_rate = att.roll, att.rollspeed
         for _ in range(10):  # level again, then back to the position form
             stack.master.mav.set_attitude_target_send(0, 1, 1, ATT_IGNORE_RATES, [1, 0, 0, 0], 0, 0, 0, HOVER_THRUST)
             stack.pump(0.02)
@@ -247,4 +275,7 @@ def test_senseless_setpoints_refused_with_reason_flight_untouched_and_body_rates
     assert len(answers) == 8, answers
     assert math.dist((here.x, here.y, here.z), hold) < 0.5, here
     assert mode is not None
-    assert 0.05 < roll < 0.2, roll  # ≈ 0.1 rad after a simulated second at 0.1 rad/s
+    assert 0.07 < roll_rate < 0.13, roll_rate  # the commanded body rate
+    # the angle setpoint ramps at 0.1 rad/s; the law's angle chain (φ̈ = -4φ̇ - 6(φ - φ_d)) follows a ramp
+    # 4/6 s behind: ≈ 0.2 - 0.067 rad after two seconds
+    assert 0.09 < roll < 0.2, roll

@@ -5,7 +5,6 @@ import argparse
 import asyncio
 import json
 import statistics
-import time
 
 from mavsdk import System
 from mavsdk.offboard import Attitude, PositionNedYaw, VelocityBodyYawspeed, VelocityNedYaw
@@ -17,13 +16,22 @@ async def first(gen, cond):
             return v
 
 
+SIM = {"t": 0.0, "speed": 1.0}  # the vehicle's simulated clock (s), from ATTITUDE's time
+
+
+async def run_clock(tel):
+    async for att in tel.attitude_euler():
+        SIM["t"] = att.timestamp_us * 1e-6
+
+
 async def collect(gen, seconds, each=None):
-    out, t_end = [], time.monotonic() + seconds
+    """Samples over ``seconds`` x speed of simulated time."""
+    out, t_end = [], SIM["t"] + seconds * SIM["speed"]
     async for v in gen:
         out.append(v)
         if each is not None:
             await each()
-        if time.monotonic() >= t_end:
+        if SIM["t"] >= t_end:
             return out
 
 
@@ -36,6 +44,8 @@ async def main(a):
     await drone.connect(system_address=f"udpin://0.0.0.0:{a.udp_port}")
     await first(drone.core.connection_state(), lambda s: s.is_connected)
     tel, act, off = drone.telemetry, drone.action, drone.offboard
+    SIM["speed"] = a.speed
+    asyncio.ensure_future(run_clock(tel))
     await first(tel.health(), lambda h: h.is_global_position_ok and h.is_home_position_ok and h.is_armable)
     await act.set_takeoff_altitude(5.0)
     await act.arm()
@@ -54,19 +64,21 @@ async def main(a):
     await off.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, 0.0))  # stop first (see the 4.x test)
     await collect(tel.position_velocity_ned(), 1.5)
     start = await first(tel.position_velocity_ned(), lambda p: True)
-    p0, t0 = start.position, time.monotonic()
+    p0 = start.position
+    t0 = SIM["t"]  # the moving point runs on the vehicle's simulated clock, see the 4.x test
 
     def target():
-        return p0.north_m + v * (time.monotonic() - t0) * a.speed
+        return p0.north_m + v * (SIM["t"] - t0)
 
-    async def stream():
+    vn, t_end = [], t0 + a.window * a.speed
+    async for pv in tel.position_velocity_ned():
         await off.set_position_velocity_ned(PositionNedYaw(target(), p0.east_m, p0.down_m, 0.0),
                                             VelocityNedYaw(v, 0.0, 0.0, 0.0))
-
-    await stream()
-    pv = await collect(tel.position_velocity_ned(), a.window, stream)
-    out["pv_vn"] = late([p.velocity.north_m_s for p in pv])
-    out["pv_lag_m"] = target() - pv[-1].position.north_m
+        vn.append(pv.velocity.north_m_s)
+        if SIM["t"] >= t_end:
+            break
+    out["pv_vn"] = late(vn)
+    out["pv_lag_m"] = target() - pv.position.north_m
     await off.set_attitude(Attitude(a.roll, 0.0, 0.0, a.thrust))
     att = await collect(tel.attitude_euler(), 1.5)
     out["roll_deg"] = late([x.roll_deg for x in att])
