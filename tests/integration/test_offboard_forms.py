@@ -1,6 +1,6 @@
 """Offboard in every PX4 form, as users' MAVSDK scripts fly it (issue 18).
 
-One paced flight (``--speed 2``: MAVSDK streams its setpoints at 20 Hz of
+One paced flight (``--speed 4``: MAVSDK streams its setpoints at 20 Hz of
 wall clock and the loss timeout counts wall time) per client:
 
 * MAVSDK 4.x: take off, then ``offboard.start()`` with a velocity NED
@@ -34,8 +34,8 @@ from mavsdk.asyncio.plugins.telemetry import LandedState, TelemetryAsync  # noqa
 from tests.integration.harness import M, Stack  # noqa: E402
 from tests.integration.mavsdk3 import run_mavsdk3  # noqa: E402
 
-SPEED = "2"
-WINDOW_S = 4.0  # each form flies WINDOW_S x SPEED simulated seconds (8: the law's poles at -1 rad/s settle in ~6)
+SPEED = "4"
+WINDOW_S = 2.0  # each form flies WINDOW_S x SPEED simulated seconds (8: the law's poles at -1 rad/s settle in ~6)
 V = 1.0  # m/s
 ROLL_DEG = 8.0
 HOVER_THRUST = 0.5  # MPC_THR_HOVER's default: what a PX4 script's hover thrust means here
