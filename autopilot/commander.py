@@ -35,7 +35,7 @@ import numpy as np
 
 from autopilot.control import AxisOverrides, Setpoint
 from autopilot.core import CoreOutput
-from autopilot.failsafe import Action, FailsafeInputs, Failsafes
+from autopilot.failsafe import RCL_ACTIONS, Action, FailsafeInputs, Failsafes
 from autopilot.gcs.interface import (
     AutopilotVersion,
     BatteryState,
@@ -43,6 +43,7 @@ from autopilot.gcs.interface import (
     FlightMode,
     GpsRaw,
     HomePosition,
+    ImuReport,
     LandedState,
     MavResult,
     MissionCurrentChangedEvent,
@@ -57,8 +58,10 @@ from autopilot.gcs.interface import (
     VehicleEvent,
 )
 from autopilot.gcs.px4_modes import QGC_NAMES
+from autopilot.geofence import Geofence
 from autopilot.messages import EstimatedState
-from autopilot.mission import MavCmd, MissionItem, item_alt_amsl_m
+from autopilot.mission import MavCmd, MissionItem, MissionType, item_alt_amsl_m
+from autopilot.offboard import OffboardOutput, OffboardTracker
 from autopilot.params import ParamDef, ParamRegistry
 from autopilot.rc import AxisMode, ManualControl, ManualOutput, RcInput, describe, pack_axmode
 from mav6.failures import InjectedFault, map_inject_failure
@@ -74,9 +77,10 @@ COMMANDER_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("NAV_SP_ACC", 0.5, 0.05, 5.0, "m/s²",
              "Acceleration of the setpoint on a leg flown below the law's own speed: it starts and stops on "
              "ramps, so the vehicle does not lag and then catch up faster than asked"),
-    # PX4's name and numbering; 4 (terminate) is left out: with a motor lost this airframe still flies.
-    ParamDef("COM_ACT_FAIL_ACT", 2, 0, 3, "",
-             "Action when a motor failure is detected: 0 warn and continue, 1 hold, 2 land, 3 return", "int"),
+    # PX4's name, numbering and range
+    ParamDef("COM_ACT_FAIL_ACT", 2, 0, 4, "",
+             "Action when a motor failure is detected: 0 warn and continue, 1 hold, 2 land, 3 return, "
+             "4 terminate", "int"),
 )
 
 # Modes a pilot may arm in (PX4 refuses arming in LAND and RTL).
@@ -107,6 +111,23 @@ def _semi_mask(modes) -> np.ndarray | None:
     if AxisMode.SEMI not in modes:
         return None
     return np.array([[m == AxisMode.SEMI for m in modes]])
+
+
+@dataclass
+class _Orbit:
+    """MAV_CMD_DO_ORBIT: a circle about ``centre_ned_m`` (its z is the height), direction sign(radius)."""
+
+    centre_ned_m: np.ndarray
+    radius_m: float  # > 0 clockwise seen from above, < 0 counter-clockwise (MAVLink)
+    speed_m_s: float
+    yaw_behaviour: int  # ORBIT_YAW_BEHAVIOUR: 0 face the centre, 1 initial heading, 2 uncontrolled, 3 tangent, 4 RC
+    angle_rad: float
+    initial_yaw_rad: float
+
+
+ORBIT_RADIUS_MAX_M = 1000.0  # PX4's MC_ORBIT_RAD_MAX default
+ORBIT_SPEED_DEFAULT_M_S = 1.0  # PX4's orbit default tangential speed
+ORBIT_ACCEL_MAX_M_S2 = 2.0  # centripetal limit: the speed is lowered to sqrt(a·r), as PX4 limits it
 
 
 @dataclass(frozen=True)
@@ -179,6 +200,12 @@ class Commander:
         self._sim_injections: list[tuple[int, int, int]] = []  # INJECT_FAILURE for the SITL, next tick
         self.failsafes = Failsafes()
         self._blind = False  # landing without a position estimate: lateral loops open, attitude level
+        self._sensors: tuple = (None, None, None)  # latest (ImuSample, MagSample, BaroSample), for telemetry
+        self._ofb = OffboardTracker()  # offboard forms (autopilot.offboard)
+        self._ofb_out: OffboardOutput | None = None
+        self._plans: dict[int, list[MissionItem]] = {MissionType.FENCE: [], MissionType.RALLY: []}
+        self._fence: Geofence | None = None  # the fence plan in the local frame, built once the origin is known
+        self._orbit: _Orbit | None = None  # MAV_CMD_DO_ORBIT in progress (mode Hold, as PX4 reports it here)
 
     def script_goto(self, pos_ned_m, yaw_rad: float) -> None:
         """Arm as soon as the pre-arm checks pass and fly to ``pos_ned_m`` (``--goto``).
@@ -200,6 +227,7 @@ class Commander:
 
     def _hold_here(self) -> None:
         self._goal = None
+        self._orbit = None
         self.nav = _Nav(self._est_pos(), self._est_yaw(), np.zeros(3))
         if self.landed:
             self.nav.pos_ned_m[2] = self._est_pos()[2]
@@ -231,8 +259,15 @@ class Commander:
                     and np.linalg.norm(v) < 0.5)
 
     def _switch(self, mode: FlightMode, announce: bool = True) -> None:
-        if mode != self.mode and announce:
-            self.say(f"Mode {QGC_NAMES[mode]}")  # the name QGroundControl shows
+        if mode != self.mode:
+            self._orbit = None  # any mode change ends an orbit
+            self._landing = False  # a landing ends with its mode: Hold in the air is IN_AIR (issue 18)
+            self._ofb_out = None
+            if mode == FlightMode.OFFBOARD:  # every offboard form starts from the current setpoint: no jump
+                eul = self.est.euler_rad[0] if self.est is not None else (0.0, 0.0, 0.0)
+                self._ofb.reset(self.nav.pos_ned_m, self.nav.yaw_rad, float(eul[0]), float(eul[1]))
+            if announce:
+                self.say(f"Mode {QGC_NAMES[mode]}")  # the name QGroundControl shows
         self.mode = mode
 
     # --- the tick ------------------------------------------------------------
@@ -269,8 +304,14 @@ class Commander:
         self._auto_disarm()
         flying = self.armed and not self.landed
         sp = Setpoint(mo.pos_ned_m[None, :].copy(), mo.vel_ned_m_s[None, :].copy(), np.array([mo.yaw_rad]))
-        return TickDecision(sp, np.array([flying]), np.array([self.armed]), self._overrides(mo), None,
-                            _semi_mask(mo.modes), np.array([True]) if self._blind else None)
+        force = _semi_mask(mo.modes)
+        if self._orbit is not None and self.mode == FlightMode.AUTO_LOITER:
+            # a continuous trajectory whose heading turns with it: every loop stays closed, as for a pilot's
+            # semi-automatic axis (the yaw phase would otherwise never settle on a turning heading)
+            force = np.ones((1, 4), dtype=bool)
+        return TickDecision(sp, np.array([flying]), np.array([self.armed]),
+                            self._offboard_overrides() or self._overrides(mo), None,
+                            force, np.array([True]) if self._blind else None)
 
     # --- failsafes (autopilot.failsafe) ----------------------------------------
     def _failsafe_step(self) -> None:
@@ -283,10 +324,43 @@ class Commander:
             offboard_setpoint_wall_s=self._offboard.received_wall_s if self._offboard else -math.inf,
             position_ok=bool(e is not None and e.position_ok[0] and e.velocity_ok[0]),
             battery_remaining=self.battery.remaining_pct / 100.0,
-            dist_from_home_m=math.hypot(north - home_n, east - home_e), alt_above_home_m=home_d - down)
+            dist_from_home_m=math.hypot(north - home_n, east - home_e), alt_above_home_m=home_d - down,
+            fence_breached=self._fence_breached())
         for trig in self.failsafes.update(x, self.params):
             self.say(trig.text, trig.severity)
             self._failsafe_action(trig.action)
+
+    # --- geofence and rally points (autopilot.geofence) -------------------------------
+    def _fence_breached(self) -> bool:
+        if not self._plans[MissionType.FENCE] or self.origin is None or self.est is None:
+            return False
+        if self._fence is None:
+            self._fence = Geofence(self._plans[MissionType.FENCE], self.origin)
+        return self._fence.breached(self.est.pos_ned_m[0])
+
+    def _rtl_destination(self) -> np.ndarray:
+        """PX4's RTL_TYPE 0: the closest (horizontally) of home and the rally points, in the local frame."""
+        home = self._home_ned()
+        best, here = home, self._est_pos()
+        if self.origin is not None:
+            for it in self._plans[MissionType.RALLY]:
+                p = lla_to_ned(self.origin, it.lat_deg, it.lon_deg, self.origin.alt_m)
+                p[2] = home[2]
+                if np.hypot(*(p[:2] - here[:2])) < np.hypot(*(best[:2] - here[:2])):
+                    best = p
+        return np.array(best, dtype=float)
+
+    def plan_items(self, mission_type: int) -> list[MissionItem]:
+        return list(self._plans.get(mission_type, []))
+
+    def replace_plan(self, mission_type: int, items: Sequence[MissionItem]) -> CommandOutcome:
+        if mission_type not in self._plans:
+            return CommandOutcome.unsupported(f"Mission type {mission_type} is not supported")
+        self._plans[mission_type] = list(items)
+        if mission_type == MissionType.FENCE:
+            self._fence = None
+            self.failsafes.clear("geofence")  # a new fence is judged afresh
+        return CommandOutcome.ok()
 
     def _failsafe_action(self, action: Action) -> None:
         if action == Action.WARN or not self.armed:
@@ -310,6 +384,14 @@ class Commander:
         self._hold_here()
         self._switch(FlightMode.AUTO_LAND)
 
+    def _rc_loss_failsafe(self) -> None:
+        """NAV_RCL_ACT once the sticks are gone (issue 18): 1 hold is what the axes already do; 2 return,
+        3 land, 5 terminate, 6 disarm (in the air: terminate) act as PX4's, in flight."""
+        action = RCL_ACTIONS.get(int(self.params["NAV_RCL_ACT"]))
+        if action is not None and action != Action.HOLD and self.armed and not self.landed:
+            self.say(f"RC loss failsafe: {action.value}", Severity.CRITICAL)
+            self._failsafe_action(action)
+
     # --- the pilot's axes (autopilot.rc) -----------------------------------------
     _HOLD_MODES = frozenset({FlightMode.AUTO_LOITER, FlightMode.MANUAL, FlightMode.STABILIZED,
                              FlightMode.ALTCTL, FlightMode.POSCTL})
@@ -329,6 +411,7 @@ class Commander:
                 if self.mode in self._PILOT_MODES:
                     self._hold_here()
                     self._switch(FlightMode.AUTO_LOITER)
+                self._rc_loss_failsafe()
             else:  # the pilot flew nothing (e.g. a cockpit that switched to Hold and closed)
                 self.say(f"{lost.label} released" + (": holding" if self.mode == FlightMode.AUTO_LOITER else ""))
         before = self.manual.modes
@@ -356,6 +439,16 @@ class Commander:
             yaw_rate_sp_rad_s=np.array([mo.yaw_rate_sp_rad_s or 0.0]),
             yaw_rate_on=np.array([mo.yaw_rate_sp_rad_s is not None]),
             thrust_n=np.array([mo.thrust_n or 0.0]), thrust_on=np.array([mo.thrust_n is not None]))
+
+    def _offboard_overrides(self) -> AxisOverrides | None:
+        """The attitude and rate forms of offboard fly the law's inner loop alone (autopilot.offboard)."""
+        o = self._ofb_out
+        if o is None or o.tilt_rad is None or self.mode != FlightMode.OFFBOARD:
+            return None
+        return AxisOverrides(
+            tilt_sp_rad=np.array([o.tilt_rad]), tilt_on=np.ones((1, 2), dtype=bool),
+            yaw_rate_sp_rad_s=np.array([o.yaw_rate_rad_s or 0.0]), yaw_rate_on=np.array([o.yaw_rate_rad_s is not None]),
+            thrust_n=np.array([o.thrust_n or 0.0]), thrust_on=np.array([o.thrust_n is not None]))
 
     def on_output(self, out: CoreOutput) -> None:
         self.last_output = out
@@ -400,6 +493,9 @@ class Commander:
         """Is the target above where the vehicle is, or the manual throttle up (so the law should fly)?"""
         if not self.landed:
             return True
+        o = self._ofb_out
+        if self.mode == FlightMode.OFFBOARD and o is not None and o.thrust_n is not None:
+            return o.thrust_n > 0.3 * self._hover_thrust_n  # an offboard thrust, as a manual throttle
         mo = self._manual_out
         if mo is not None and mo.thrust_n is not None:
             return mo.thrust_n > 0.3 * self._hover_thrust_n
@@ -413,13 +509,16 @@ class Commander:
                 self.say("Takeoff complete")
                 self._switch(FlightMode.AUTO_LOITER)
         elif m == FlightMode.OFFBOARD:
-            sp = self._offboard
             if self._offboard_fresh():  # when stale, the offboard failsafe acts (autopilot.failsafe)
-                yaw = sp.yaw_rad if math.isfinite(sp.yaw_rad) else self.nav.yaw_rad
-                vel = np.zeros(3) if sp.vel_ned_m_s is None else np.array(sp.vel_ned_m_s, dtype=float)
-                self.nav = _Nav(np.array(sp.pos_ned_m, dtype=float), yaw, vel)
+                eul = self.est.euler_rad[0] if self.est is not None else np.zeros(3)
+                out = self._ofb.step(self._offboard, self._est_pos(), eul, self._dt_s, self.params)
+                self.nav = _Nav(out.pos_ned_m, out.yaw_rad, out.vel_ned_m_s)
+                self._ofb_out = out
         elif m == FlightMode.AUTO_LOITER:
-            self._approach_step()
+            if self._orbit is not None:
+                self._orbit_step()
+            else:
+                self._approach_step()
         elif m == FlightMode.AUTO_LAND:
             self._descend()
         elif m == FlightMode.AUTO_RTL:
@@ -450,7 +549,8 @@ class Commander:
             self.nav.pos_ned_m = target
             if self._reached(target):
                 self._rtl_stage = RtlStage.RETURN
-                self._set_target([home[0], home[1], target[2]], self.nav.yaw_rad)
+                dest = self._rtl_destination()  # home or the closest rally point
+                self._set_target([dest[0], dest[1], target[2]], self.nav.yaw_rad)
         elif s == RtlStage.RETURN:
             if self._reached(self.nav.pos_ned_m):
                 self._rtl_stage = RtlStage.DESCEND
@@ -601,7 +701,8 @@ class Commander:
         v = self.est.vel_ned_m_s[0]
         low_thrust = self._thrust_n < 0.85 * self._hover_thrust_n
         mo = self._manual_out
-        if mo is not None and mo.thrust_n is not None:
+        o = self._ofb_out if self.mode == FlightMode.OFFBOARD else None
+        if (mo is not None and mo.thrust_n is not None) or (o is not None and o.thrust_n is not None):
             wants_down = True  # a manual throttle below hover, with the vehicle not moving: on the ground
         else:
             z_sp = mo.pos_ned_m[2] if mo is not None else self.nav.pos_ned_m[2]
@@ -640,6 +741,24 @@ class Commander:
         if self.mode in (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL, FlightMode.AUTO_TAKEOFF):
             self._switch(FlightMode.AUTO_LOITER)
         self._hold_here()
+
+    def on_sensors(self, imu, mag, baro) -> None:
+        """The tick's raw samples (the runner's; ``mag``/``baro`` None on ticks without one): kept as they
+        are, converted only when a stream asks (HIGHRES_IMU and its kin)."""
+        _, last_mag, last_baro = self._sensors
+        self._sensors = (imu, mag if mag is not None else last_mag, baro if baro is not None else last_baro)
+
+    def imu_report(self) -> ImuReport | None:
+        imu, mag, baro = self._sensors
+        if imu is None:
+            return None
+        nan3 = (math.nan,) * 3
+        return ImuReport(
+            imu.time_us - (self._t0_us or imu.time_us), tuple(float(v) for v in imu.accel_frd_m_s2[0]),
+            tuple(float(v) for v in imu.gyro_frd_rad_s[0]),
+            tuple(float(v) for v in mag.field_frd_gauss[0]) if mag is not None else nan3,
+            float(baro.pressure_hpa[0]) if baro is not None else math.nan,
+            float(baro.temperature_c[0]) if baro is not None else math.nan)
 
     # --- VehicleInterface ------------------------------------------------------
     def telemetry(self) -> Telemetry:
@@ -826,6 +945,57 @@ class Commander:
         self._approach_step()
         return CommandOutcome.ok()
 
+    def orbit(self, radius_m: float, speed_m_s: float, yaw_behaviour: int, lat_deg: float, lon_deg: float,
+              alt_amsl_m: float) -> CommandOutcome:
+        """MAV_CMD_DO_ORBIT as PX4: circle the centre (NaN: here) at ``radius_m`` (sign: direction), at
+        ``speed_m_s`` (NaN: the default), with the yaw behaviour; refused when the circle would leave the
+        fence. The vehicle flies onto the circle, then round it until another command or mode."""
+        if self.origin is None or not self.armed or self.landed:
+            return CommandOutcome.denied("Orbit refused: not flying")
+        if not (math.isfinite(radius_m) and radius_m != 0.0):
+            return CommandOutcome.denied("Orbit refused: radius must be non-zero")
+        r = abs(radius_m)
+        if r > ORBIT_RADIUS_MAX_M:
+            return CommandOutcome.denied(f"Orbit refused: radius {r:g} m over {ORBIT_RADIUS_MAX_M:g} m")
+        if yaw_behaviour not in (0, 1, 2, 3, 4):
+            return CommandOutcome.denied(f"Orbit refused: yaw behaviour {yaw_behaviour} unknown")
+        here = self._est_pos()
+        la, lo, al = (float(x) for x in ned_to_lla(self.origin, here))
+        centre = lla_to_ned(self.origin, lat_deg if math.isfinite(lat_deg) else la,
+                            lon_deg if math.isfinite(lon_deg) else lo, alt_amsl_m if math.isfinite(alt_amsl_m) else al)
+        if self._plans[MissionType.FENCE] or self.params["GF_MAX_HOR_DIST"] > 0:
+            home = self._home_ned()
+            for a in np.linspace(0.0, 2.0 * math.pi, 72, endpoint=False):
+                p = centre + np.array([r * math.cos(a), r * math.sin(a), 0.0])
+                h_max = self.params["GF_MAX_HOR_DIST"]
+                if (self._fence is None and self._plans[MissionType.FENCE]):
+                    self._fence = Geofence(self._plans[MissionType.FENCE], self.origin)
+                if (self._fence is not None and self._fence.breached(p)) \
+                        or (h_max > 0 and np.hypot(*(p[:2] - home[:2])) > h_max):
+                    return CommandOutcome.denied("Orbit refused: the circle leaves the geofence")
+        v = speed_m_s if math.isfinite(speed_m_s) and speed_m_s > 0 else ORBIT_SPEED_DEFAULT_M_S
+        v = min(v, math.sqrt(ORBIT_ACCEL_MAX_M_S2 * r), self.params["MPC_XY_VEL_MAX"])
+        d = here[:2] - centre[:2]
+        angle = math.atan2(d[1], d[0]) if np.hypot(*d) > 1e-3 else 0.0
+        self._goal = None
+        self._switch(FlightMode.AUTO_LOITER)
+        self._orbit = _Orbit(centre, float(radius_m), v, int(yaw_behaviour), angle, self._est_yaw())
+        self.say(f"Orbit: radius {r:g} m at {v:.1f} m/s")
+        self._orbit_step()
+        return CommandOutcome.ok()
+
+    def _orbit_step(self) -> None:
+        o = self._orbit
+        r = abs(o.radius_m)
+        sign = 1.0 if o.radius_m > 0 else -1.0  # clockwise seen from above: north → east
+        o.angle_rad = (o.angle_rad + sign * o.speed_m_s / r * self._dt_s) % (2.0 * math.pi)
+        c, s_ = math.cos(o.angle_rad), math.sin(o.angle_rad)
+        pos = o.centre_ned_m + np.array([r * c, r * s_, 0.0])
+        vel = sign * o.speed_m_s * np.array([-s_, c, 0.0])
+        yaw = {0: math.atan2(-s_, -c), 1: o.initial_yaw_rad, 3: math.atan2(vel[1], vel[0])}.get(o.yaw_behaviour,
+                                                                                                 self.nav.yaw_rad)
+        self.nav = _Nav(pos, yaw, vel)
+
     def change_speed(self, speed_m_s: float) -> CommandOutcome:
         if not (math.isfinite(speed_m_s) and 0 < speed_m_s <= self.params["MPC_XY_VEL_MAX"]):
             return CommandOutcome.denied(f"Speed {speed_m_s:g} m/s out of range")
@@ -868,15 +1038,14 @@ class Commander:
             left = 100.0 * float(health.effectiveness[0, i])
             self.say(f"Motor {i + 1} failure detected: {left:.0f}% thrust left", Severity.CRITICAL)
         act = int(self.params["COM_ACT_FAIL_ACT"])
-        action = {0: Action.WARN, 1: Action.HOLD, 2: Action.LAND, 3: Action.RETURN}.get(act, Action.LAND)
+        action = {0: Action.WARN, 1: Action.HOLD, 2: Action.LAND, 3: Action.RETURN,
+                  4: Action.TERMINATE}.get(act, Action.LAND)
         if action != Action.WARN and self.armed and not self.landed:
             self.say(f"Motor failure: {action.value}", Severity.CRITICAL)
         self._failsafe_action(action)
 
     def set_offboard_target(self, setpoint: OffboardSetpoint) -> bool:
-        if not all(math.isfinite(v) for v in setpoint.pos_ned_m):
-            return False
-        self._offboard = setpoint
+        self._offboard = setpoint  # any form, validated by the link (autopilot.gcs.offboard_decode)
         return True
 
     def rc_override(self, override: RcOverride) -> None:

@@ -6,15 +6,16 @@ condition fires once when it starts and re-arms when it clears, so an
 action is never re-issued every tick, and a pilot can take over afterwards.
 
 - ground-station link lost (no GCS HEARTBEAT for COM_DL_LOSS_T): NAV_DLL_ACT
-  0 none, 1 hold, 2 return, 3 land;
+  0 none, 1 hold, 2 return, 3 land, 5 terminate, 6 disarm (= terminate in the air);
 - offboard setpoints lost (in OFFBOARD, for COM_OF_LOSS_T): COM_OBL_RC_ACT
-  3 return, 4 land, 5 hold;
-- RC overrides lost (COM_RC_LOSS_T): semi/manual axes back to auto and hold
-  (NAV_RCL_ACT 1; handled in the commander with the sticks);
+  0-2 hold (no sticks), 3 return, 4 land, 5 hold, 6 terminate, 7 disarm;
+- RC overrides lost (COM_RC_LOSS_T): semi/manual axes back to auto, then
+  NAV_RCL_ACT as NAV_DLL_ACT (handled in the commander with the sticks);
 - position estimate lost (GPS): hold attitude and altitude, land;
 - battery below BAT_LOW_THR: warn; below BAT_CRIT_THR: COM_LOW_BAT_ACT 2 land,
   3 return; below BAT_EMERGEN_THR: land (for 2 and 3);
-- geofence, GF_MAX_HOR_DIST / GF_MAX_VER_DIST from home (0 = no limit):
+- geofence, GF_MAX_HOR_DIST / GF_MAX_VER_DIST from home (0 = no limit), or
+  outside the uploaded fence (polygons and circles, ``autopilot.geofence``):
   GF_ACTION 1 warn, 2 hold, 3 return, 4 terminate (motors off), 5 land.
 
 Link timeouts count wall-clock time (a ground station's packets arrive on
@@ -51,6 +52,7 @@ class FailsafeInputs:
     battery_remaining: float  # [0, 1], NaN unknown
     dist_from_home_m: float
     alt_above_home_m: float
+    fence_breached: bool = False  # outside the uploaded fence (autopilot.geofence)
 
 
 @dataclass(frozen=True)
@@ -61,8 +63,13 @@ class Trigger:
     severity: Severity = Severity.CRITICAL
 
 
-_DLL_ACTIONS = {1: Action.HOLD, 2: Action.RETURN, 3: Action.LAND}
-_OBL_ACTIONS = {3: Action.RETURN, 4: Action.LAND, 5: Action.HOLD}
+# PX4's numbering. 6 (disarm / lockdown) in the air stops the motors: the same as terminate here.
+_DLL_ACTIONS = {1: Action.HOLD, 2: Action.RETURN, 3: Action.LAND, 5: Action.TERMINATE, 6: Action.TERMINATE}
+RCL_ACTIONS = _DLL_ACTIONS  # NAV_RCL_ACT has NAV_DLL_ACT's values (applied in the commander, with the sticks)
+# 0-2 are PX4's pilot modes (position, altitude, manual); the sticks travel on the ground-station link, so
+# without them PX4's fallback applies: hold.
+_OBL_ACTIONS = {0: Action.HOLD, 1: Action.HOLD, 2: Action.HOLD, 3: Action.RETURN, 4: Action.LAND,
+                5: Action.HOLD, 6: Action.TERMINATE, 7: Action.TERMINATE}
 _GF_ACTIONS = {1: Action.WARN, 2: Action.HOLD, 3: Action.RETURN, 4: Action.TERMINATE, 5: Action.LAND}
 
 
@@ -82,6 +89,10 @@ class Failsafes:
 
     def active(self, name: str) -> bool:
         return name in self._active
+
+    def clear(self, name: str) -> None:
+        """Re-arm a condition (e.g. after a new fence is uploaded)."""
+        self._active.discard(name)
 
     def update(self, x: FailsafeInputs, p) -> list[Trigger]:
         """Conditions that started this tick (``p``: the parameter registry)."""
@@ -120,7 +131,7 @@ class Failsafes:
         gf = int(p["GF_ACTION"])
         h_max, v_max = p["GF_MAX_HOR_DIST"], p["GF_MAX_VER_DIST"]
         breach = airborne and gf != 0 and ((h_max > 0 and x.dist_from_home_m > h_max)
-                                           or (v_max > 0 and x.alt_above_home_m > v_max))
+                                           or (v_max > 0 and x.alt_above_home_m > v_max) or x.fence_breached)
         if self._edge("geofence", breach) and gf in _GF_ACTIONS:
             out.append(Trigger("geofence", _GF_ACTIONS[gf], "Geofence breached"))
         return out

@@ -49,6 +49,8 @@ class FlightProcess:
             raise ValueError(f"--estimator must be 'ekf' or 'truth', not {estimator!r}")
         self.params = params
         self.params_file = params_file
+        if params_file is not None:  # (a scratch process for the warm-up leaves the real one's file alone)
+            params.save_to(params_file)  # saved at each accepted set, before its PARAM_VALUE echo (issue 18)
         self.estimator_kind = estimator
         self.ekf = Estimator(1, EstimatorConfig.from_params(params))
         self.truth = TruthEstimator()
@@ -69,11 +71,6 @@ class FlightProcess:
         self._param_version = self.params.version
         self.core.configure(self.params)
         self.ekf.config = EstimatorConfig.from_params(self.params)
-        if self.params_file is not None:
-            try:
-                self.params.save(self.params_file)
-            except OSError:
-                pass  # a read-only file must not stop a flight; the values still apply
 
     def step(self, tick: SimTick, now_wall_s: float) -> tuple[np.ndarray, bool]:
         """One simulator tick → (motor commands (n,), armed)."""
@@ -104,6 +101,7 @@ class FlightProcess:
         if tick.battery is not None:
             b = tick.battery
             battery = BatteryState(b.voltage_v, b.current_a, float(b.remaining_pct), b.consumed_mah, b.cells)
+        self.commander.on_sensors(tick.imu, tick.mag, tick.baro)  # for HIGHRES_IMU (issue 18)
         origin = self._origin() if self.commander.origin is None else None  # the commander keeps its first
         decision = self.commander.on_estimate(est, origin, t_us, now_wall_s, gps, battery)
         out = self.core.step(est, decision.setpoint, decision.flying, decision.armed, dt_s,

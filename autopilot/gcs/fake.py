@@ -68,6 +68,7 @@ class FakeVehicle:
         self.offboard: OffboardSetpoint | None = None
         self.rc: RcOverride | None = None
         self.gcs_heartbeats = 0
+        self._plans: dict[int, list[MissionItem]] = {}
 
     # --- state ----------------------------------------------------------------
     def telemetry(self) -> Telemetry:
@@ -86,6 +87,19 @@ class FakeVehicle:
     def drain_events(self) -> list[VehicleEvent]:
         out, self._events = self._events, []
         return out
+
+    def plan_items(self, mission_type: int) -> list[MissionItem]:
+        return list(self._plans.get(mission_type, []))
+
+    def replace_plan(self, mission_type: int, items) -> CommandOutcome:
+        self._plans[mission_type] = list(items)
+        return CommandOutcome.ok()
+
+    def orbit(self, radius_m, speed_m_s, yaw_behaviour, lat_deg, lon_deg, alt_amsl_m) -> CommandOutcome:
+        return CommandOutcome.ok() if radius_m else CommandOutcome.denied("Orbit refused: radius must be non-zero")
+
+    def imu_report(self):
+        return None  # no sensors: the IMU streams send nothing
 
     def say(self, severity: Severity, text: str) -> None:
         self._events.append(StatusTextEvent(severity, text))

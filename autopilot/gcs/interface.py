@@ -198,6 +198,20 @@ class SensorHealth:
 
 
 @dataclass(frozen=True)
+class ImuReport:
+    """The latest raw sensor samples as the SITL gave them (HIGHRES_IMU, SCALED_IMU, SCALED_PRESSURE).
+
+    Simulated sensors need no calibration: these are the calibrated values."""
+
+    time_us: int  # simulated time since the autopilot started
+    accel_frd_m_s2: tuple[float, float, float]  # specific force: (0, 0, -9.81) level at rest
+    gyro_frd_rad_s: tuple[float, float, float]
+    mag_frd_gauss: tuple[float, float, float]  # NaN until the first magnetometer sample
+    pressure_hpa: float  # NaN until the first barometer sample
+    temperature_c: float
+
+
+@dataclass(frozen=True)
 class Telemetry:
     """One snapshot of everything the link's streams need (single vehicle).
 
@@ -267,17 +281,28 @@ class CommandOutcome:
 
 @dataclass(frozen=True)
 class OffboardSetpoint:
-    """A position setpoint from SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT.
+    """An offboard setpoint in any PX4 form (SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT,
+    SET_ATTITUDE_TARGET), decoded and validated by the link (``autopilot.gcs.offboard_decode``).
 
-    ``pos_ned_m`` is about home. ``yaw_rad`` NaN keeps the current heading.
-    ``vel_ned_m_s`` is an optional velocity feed-forward (None = none).
-    ``received_wall_s`` is when it arrived (wall clock), for the setpoint timeout.
+    Local NED about home, body frames already rotated by the heading. NaN in a
+    component (or None for a whole vector) means "not given" (type_mask
+    ignore): each axis has at least one of position, velocity, acceleration,
+    unless the attitude form (``q_ned_frd`` or ``body_rates_frd_rad_s``) is
+    used. ``yaw_rad`` NaN keeps the heading (or ``yaw_rate_rad_s`` moves it);
+    ``thrust`` is PX4's normalised collective thrust 0..1 (NaN: hold the
+    altitude). ``received_wall_s`` is when it arrived (wall clock), for the
+    setpoint timeout. See ``autopilot.offboard`` for which law each form flies.
     """
 
     pos_ned_m: tuple[float, float, float]
     yaw_rad: float
     vel_ned_m_s: tuple[float, float, float] | None
     received_wall_s: float
+    acc_ned_m_s2: tuple[float, float, float] | None = None
+    yaw_rate_rad_s: float = math.nan
+    q_ned_frd: tuple[float, float, float, float] | None = None
+    body_rates_frd_rad_s: tuple[float, float, float] | None = None
+    thrust: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -406,6 +431,12 @@ class VehicleInterface(Protocol):
         """Set the horizontal cruise speed for missions and repositions."""
         ...
 
+    def orbit(self, radius_m: float, speed_m_s: float, yaw_behaviour: int, lat_deg: float, lon_deg: float,
+              alt_amsl_m: float) -> CommandOutcome:
+        """MAV_CMD_DO_ORBIT: circle a centre (NaN: here) at a radius (sign: direction, + clockwise),
+        speed (NaN: default) and ORBIT_YAW_BEHAVIOUR; refused with the reason when it cannot be flown."""
+        ...
+
     def start_mission(self, first_seq: int, last_seq: int) -> CommandOutcome:
         """Switch to AUTO_MISSION starting at ``first_seq`` (0, 0 = the whole mission)."""
         ...
@@ -420,7 +451,7 @@ class VehicleInterface(Protocol):
         ...
 
     def set_offboard_target(self, setpoint: OffboardSetpoint) -> bool:
-        """Store an offboard position setpoint; False if it was not accepted."""
+        """Store an offboard setpoint (any form, validated by the link); False if it was not accepted."""
         ...
 
     def rc_override(self, override: RcOverride) -> None:
@@ -440,8 +471,21 @@ class VehicleInterface(Protocol):
         """The current mission item."""
         ...
 
+    def plan_items(self, mission_type: int) -> list[MissionItem]:
+        """The stored fence (MISSION_TYPE_FENCE = 1) or rally points (2), as uploaded."""
+        ...
+
+    def replace_plan(self, mission_type: int, items: Sequence[MissionItem]) -> CommandOutcome:
+        """Replace the fence or the rally points by a validated plan ([] clears it)."""
+        ...
+
     def drain_events(self) -> list[VehicleEvent]:
         """Events since the last call (the link set calls this once per tick)."""
+        ...
+
+    def imu_report(self) -> ImuReport | None:
+        """The latest raw sensor samples (None before the first): asked only by the IMU streams, so
+        the per-tick snapshot does not carry them."""
         ...
 
     def on_param_changed(self, name: str) -> None:

@@ -42,10 +42,15 @@ class Stack:
         self.truth_log = tmp_path / f"truth{self.instance}.csv"
         self.ap_log = tmp_path / f"autopilot{self.instance}.csv"
         self.params_file = params_file or tmp_path / f"params{self.instance}.txt"
+        if params_file is None:
+            # System id 1 on any instance, as a user's MAV_SYS_ID would pin it: these tests address
+            # system 1 (the default, instance + 1, is the multi-vehicle test's, test_multi_vehicle.py).
+            params = {"MAV_SYS_ID": 1, **(params or {})}
         if params:
             self.params_file.write_text("".join(f"{k} {v}\n" for k, v in params.items()))
+        self.ulog_dir = tmp_path / f"ulog{self.instance}"  # per-flight ULogs stay in the test's folder
         self.autopilot = start("autopilot", "-i", str(self.instance), "--log", str(self.ap_log),
-                               "--params", str(self.params_file), *autopilot_args)
+                               "--params", str(self.params_file), "--log-dir", str(self.ulog_dir), *autopilot_args)
         self.master = None
         if connect:
             self.master = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.ports.gcs_remote}",
