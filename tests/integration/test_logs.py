@@ -19,19 +19,9 @@ from pyulog import ULog  # noqa: E402
 
 from tests.integration.harness import Stack  # noqa: E402
 from tests.integration.mavsdk3 import run_mavsdk3  # noqa: E402
+from tests.integration.mavsdk4 import first  # noqa: E402
 
 ALT_M = 4.0
-
-
-async def first(gen, cond, timeout_s: float, what: str):
-    async def scan():
-        async for v in gen:
-            if cond(v):
-                return v
-    try:
-        return await asyncio.wait_for(scan(), timeout_s)
-    except TimeoutError:
-        raise AssertionError(f"MAVSDK: no {what} within {timeout_s} s") from None
 
 
 def _check_ulog(path) -> None:

@@ -20,7 +20,6 @@ import math
 import statistics
 import time
 
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
 from mavsdk.asyncio.plugins.offboard import (  # noqa: E402
     Attitude,
@@ -33,23 +32,13 @@ from mavsdk.asyncio.plugins.telemetry import LandedState, TelemetryAsync  # noqa
 
 from tests.integration.harness import M, Stack  # noqa: E402
 from tests.integration.mavsdk3 import run_mavsdk3  # noqa: E402
+from tests.integration.mavsdk4 import first, fly_mavsdk4  # noqa: E402
 
 SPEED = "4"
 WINDOW_S = 2.0  # each form flies WINDOW_S x SPEED simulated seconds (8: the law's poles at -1 rad/s settle in ~6)
 V = 1.0  # m/s
 ROLL_DEG = 8.0
 HOVER_THRUST = 0.5  # MPC_THR_HOVER's default: what a PX4 script's hover thrust means here
-
-
-async def first(gen, cond, timeout_s: float, what: str):
-    async def scan():
-        async for v in gen:
-            if cond(v):
-                return v
-    try:
-        return await asyncio.wait_for(scan(), timeout_s)
-    except TimeoutError:
-        raise AssertionError(f"MAVSDK: no {what} within {timeout_s} s") from None
 
 
 SIM = {"t": 0.0}  # the vehicle's simulated clock (s), from ATTITUDE's time (run_clock)
@@ -164,22 +153,7 @@ def _judge(out: dict) -> None:
 
 def test_offboard_forms_mavsdk4(tmp_path):
     stack = Stack(tmp_path, duration_s=200.0, connect=False, speed=SPEED)
-    result: dict = {}
-
-    async def main():
-        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-        async with Mavsdk(cfg) as m:
-            await m.add_any_connection(f"udpin://0.0.0.0:{stack.ports.api_remote}")
-            system = await m.first_autopilot(30.0)
-            assert system is not None
-            result.update(await fly_forms(system))
-
-    try:
-        asyncio.run(asyncio.wait_for(main(), 150.0))
-    finally:
-        _, err = stack.close()
-    assert "Traceback" not in err, err[-3000:]
-    _judge(result)
+    _judge(fly_mavsdk4(stack, fly_forms))
 
 
 def test_offboard_forms_mavsdk3(tmp_path):

@@ -11,11 +11,9 @@ in the heading frame only with issue 12, so that behaviour is left to it.
 
 from __future__ import annotations
 
-import asyncio
 import math
 
 import numpy as np
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
 from mavsdk.asyncio.plugins.action import ActionAsync, OrbitYawBehavior  # noqa: E402
 from mavsdk.asyncio.plugins.param import ParamAsync  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
@@ -23,22 +21,12 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 from mav6.geo import GeoOrigin, lla_to_ned, ned_to_lla  # noqa: E402
 from tests.integration.harness import Stack  # noqa: E402
 from tests.integration.mavsdk3 import run_mavsdk3  # noqa: E402
+from tests.integration.mavsdk4 import first, fly_mavsdk4  # noqa: E402
 
 RADIUS_M = 8.0
 SPEED_M_S = 1.0  # PX4's default orbit speed
 ALT_M = 6.0
 FENCE_M = 30.0
-
-
-async def first(gen, cond, timeout_s: float, what: str):
-    async def scan():
-        async for v in gen:
-            if cond(v):
-                return v
-    try:
-        return await asyncio.wait_for(scan(), timeout_s)
-    except TimeoutError:
-        raise AssertionError(f"MAVSDK: no {what} within {timeout_s} s") from None
 
 
 async def fly(system) -> dict:
@@ -94,22 +82,7 @@ def _judge(out: dict) -> None:
 
 def test_orbit_mavsdk4(tmp_path):
     stack = Stack(tmp_path, duration_s=300.0, connect=False)
-    result: dict = {}
-
-    async def main():
-        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
-        async with Mavsdk(cfg) as m:
-            await m.add_any_connection(f"udpin://0.0.0.0:{stack.ports.api_remote}")
-            system = await m.first_autopilot(30.0)
-            assert system is not None
-            result.update(await fly(system))
-
-    try:
-        asyncio.run(asyncio.wait_for(main(), 150.0))
-    finally:
-        _, err = stack.close()
-    assert "Traceback" not in err, err[-3000:]
-    _judge(result)
+    _judge(fly_mavsdk4(stack, fly))
 
 
 def test_orbit_mavsdk3(tmp_path):
