@@ -274,7 +274,7 @@ class MessageBuilder:
         if not all(math.isfinite(v) for v in (*t.setpoint_pos_ned_m, t.setpoint_yaw_rad)):
             return []
         x, y, z = t.setpoint_pos_ned_m
-        mask = 0b0000_1101_1111_1000  # position and yaw used; velocity, acceleration, yaw rate ignored
+        mask = 0b0000_1001_1111_1000  # position and yaw used; velocity, acceleration, yaw rate (bit 11) ignored
         return [self.mav.position_target_local_ned_encode(t.time_boot_ms, M.MAV_FRAME_LOCAL_NED, mask, x, y, z,
                                                           0, 0, 0, 0, 0, 0, t.setpoint_yaw_rad, 0)]
 
