@@ -102,6 +102,10 @@ def _run(args) -> int:
                     print(f"autopilot: warning: {w}", file=sys.stderr)
             except ParamError as e:
                 return fail(str(e))
+            try:  # written back whole: the file then lists every parameter, as a missing one would
+                params.save(params_file)
+            except OSError as e:
+                print(f"autopilot: warning: cannot write parameter file {params_file}: {e.strerror}", file=sys.stderr)
         else:
             try:
                 params.save(params_file)

@@ -30,7 +30,7 @@ def test_cold_autopilot_heartbeats_while_compiling_then_flies_ready(tmp_path):
         not_ready = [t for t in texts if t.startswith("Not ready: compiling flight kernels")]
         assert not_ready, texts  # said while compiling, before ready
         # parameters are served while the kernels compile, and after
-        gcs.mav.param_request_read_send(1, 1, b"MPC_XY_CRUISE", -1)
+        gcs.mav.param_request_read_send(hb.get_srcSystem(), 1, b"MPC_XY_CRUISE", -1)
         assert gcs.recv_match(type="PARAM_VALUE", blocking=True, timeout=10) is not None
     finally:
         _, err = stop(ap)
