@@ -160,7 +160,9 @@ def check_vehicle_moves_on_the_page_where_the_truth_does(flights):
     for s in shown:  # each position the page showed is where the vehicle was at that position's time
         i = int(np.searchsorted(tr["time_s"], s["pos_t"] - 1e-6))
         true = np.array([tr["x_m"][i], tr["y_m"][i], -tr["z_m"][i]])
-        assert np.linalg.norm(true - [s["x"], s["y"], s["h"]]) < 1.0, (s, true)
+        # within 1.5 m: the page shows the estimate, whose origin (the mean of the first GPS fixes) may
+        # sit up to about a metre from the SITL's home before the fixes have averaged out
+        assert np.linalg.norm(true - [s["x"], s["y"], s["h"]]) < 1.5, (s, true)
 
 
 def check_closing_the_page_mid_flight_leaves_the_flight_bit_identical(flights):
