@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-from collections.abc import AsyncIterator, Callable
 
 import numpy as np
 import pytest
@@ -31,20 +30,9 @@ from mavsdk.asyncio.plugins.telemetry import LandedState, TelemetryAsync  # noqa
 
 from mav6.geo import GeoOrigin, lla_to_ned, ned_to_lla  # noqa: E402
 from tests.integration.harness import Stack  # noqa: E402
+from tests.integration.mavsdk4 import first  # noqa: E402
 
 FLIGHT_TIMEOUT_S = 150.0  # wall clock, the whole client script
-
-
-async def first(gen: AsyncIterator, cond: Callable[[object], bool], timeout_s: float, what: str):
-    """The first value of a MAVSDK subscription that satisfies ``cond``."""
-    async def scan():
-        async for v in gen:
-            if cond(v):
-                return v
-    try:
-        return await asyncio.wait_for(scan(), timeout_s)
-    except TimeoutError:
-        raise AssertionError(f"MAVSDK: no {what} within {timeout_s} s") from None
 
 
 async def connect(m: Mavsdk, stack: Stack):
