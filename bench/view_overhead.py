@@ -162,8 +162,8 @@ def main() -> int:
             print(f"repeat {r + 1}: none {none[-1]:.0f}, sink {sink[-1]:.0f}, viewer {viewed[-1]:.0f} steps/s; "
                   f"viewer/none {viewed[-1] / none[-1]:.3f}, viewer/sink {viewed[-1] / sink[-1]:.3f}", flush=True)
     finally:
-        if pw_ctx is not None:
-            pw_ctx.stop()
+        if browser_pw is not None:
+            browser_pw.stop()  # the Playwright object stops its driver; its context manager has no stop()
     a, b = statistics.median(rates["none"]), statistics.median(rates["view"])
     c = statistics.median(rates["sink"])
     what = "viewer + headless Chromium page" if args.browser else "viewer (no page open)"
