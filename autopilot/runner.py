@@ -126,8 +126,9 @@ def prepare_kernels(process: FlightProcess, links: Links | None, rotors: tuple[R
                     params: ParamRegistry, say=None, jobs: int | None = None) -> None:
     """Load every kernel (compiling a cold cache first) while the ground-station links are served.
 
-    On a cold cache (``mav6.kernels``) the compile runs in child processes,
-    ``jobs`` at a time (default: the cores), and the terminal and every
+    On a cold cache (``mav6.kernels``) the compile runs on ``jobs`` cores
+    (default: all): the flight core's kernels in this process (a thread), the
+    estimator's in a child process at the same time; and the terminal and every
     ground station hear its progress: QGroundControl shows the vehicle at
     once, with a STATUSTEXT that it is not ready yet, and can read its
     parameters meanwhile. Pre-arm checks refuse arming until the estimator
@@ -165,7 +166,7 @@ def prepare_kernels(process: FlightProcess, links: Links | None, rotors: tuple[R
     def work() -> None:
         try:
             if cold and jobs > 0:
-                compile_groups(AUTOPILOT, jobs, progress)
+                compile_groups(AUTOPILOT, jobs, progress, here="core")  # the estimator in a child
                 if progress.error:  # compile in-process instead: a real error is then raised here
                     say(f"autopilot: parallel compile failed ({progress.error}); compiling here")
             warm_up(rotors, params)

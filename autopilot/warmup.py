@@ -6,9 +6,11 @@ simulator link opens, the first real tick costs what every tick does. Each
 function below runs on throw-away state: the real FlightProcess starts from
 its own, and parameters are read, never written.
 
-``estimator_fusion``, ``estimator_predict`` and ``core`` are the groups that
-``mav6.kernels`` compiles in parallel processes; ``everything`` is what the
-flight process itself runs once the cache is warm.
+``estimator`` and ``core`` are the two groups that ``mav6.kernels`` compiles
+in parallel processes, one per core (their CPU is about equal: 7.2 and 6.4 s
+at NUMBA_OPT=1 on the AMD EPYC machines; the estimator's barometer update and
+read-out ride with the core to balance them); ``everything`` is what the flight process itself
+runs once the cache is warm.
 """
 
 from __future__ import annotations
@@ -36,26 +38,19 @@ def _estimator():
     return Estimator(1, EstimatorConfig.from_params(build_registry()))
 
 
-def estimator_fusion() -> None:
-    """The magnetometer and GPS updates (the two largest kernels)."""
-    ekf = _estimator()
-    _, mag, _, gps = _samples(4000)
-    ekf.fuse_mag(mag)
-    ekf.fuse_gps(gps)
-
-
-def estimator_predict() -> None:
-    """The prediction, the barometer update and the state read-out."""
+def estimator() -> None:
+    """The prediction and the magnetometer and GPS updates (they share their sub-kernels)."""
     ekf = _estimator()
     for k in (1, 2):
-        imu, _, baro, _ = _samples(k * 4000)
+        imu, mag, _, gps = _samples(k * 4000)
         ekf.predict(imu)
-        ekf.fuse_baro(baro)
-    ekf.state()
+        ekf.fuse_mag(mag)
+        ekf.fuse_gps(gps)
 
 
 def core() -> None:
-    """Phases, law, allocation, failure detector and the core's glue, on a vehicle hovering at rest."""
+    """Phases, law, allocation, failure detector and the core's glue, on a vehicle hovering at rest;
+    and the estimator's barometer update and state read-out (here to balance the two groups' compile time)."""
     from autopilot.commander import Commander
     from autopilot.core import FlightCore
     from autopilot.registry import build_registry
@@ -69,6 +64,10 @@ def core() -> None:
     est = EstimatedState(time_us=8000, pos_ned_m=z3, vel_ned_m_s=z3, q_ned_frd=np.array([[1.0, 0, 0, 0]]),
                          euler_rad=z3, omega_frd_rad_s=z3, accel_ned_m_s2=z3, gyro_bias_frd_rad_s=z3,
                          attitude_ok=ok, velocity_ok=ok, position_ok=ok, heading_ok=ok)
+    ekf = _estimator()
+    for k in (1, 2):  # (the kernel runs whatever the filter's state: no prediction needed)
+        ekf.fuse_baro(_samples(k * 4000)[2])
+    ekf.state()
     decision = commander.on_estimate(est, None, 8000, 0.0)
     for _ in range(2):
         fc.step(est, decision.setpoint, ok, ok, 0.004, decision.overrides, decision.available,

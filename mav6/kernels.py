@@ -9,9 +9,11 @@ of that is numba's type inference and lowering, not LLVM's optimiser
 (``NUMBA_OPT=0`` saves 15 %), so the lever is to compile the independent
 groups of kernels at the same time, one process each, on both cores.
 
-The groups: the estimator's kernels in two halves and the flight core's
-(law, phases, allocation, failure detector) for the autopilot, and the
-physics and sensors for the SITL. Each group's warm-up function runs its
+The groups: the estimator's kernels and the flight core's (law, phases,
+allocation, failure detector, plus the estimator's read-out, to balance the
+two) for the autopilot, and the physics and sensors for the SITL. Three
+groups on two cores (as before) finished at 13.4 s; two balanced ones, one per
+core, do better (README "Start-up"). Each group's warm-up function runs its
 kernels once on scratch state; a child process (``python -m mav6.kernels
 --group NAME``) that does so writes the group's cache and prints one line
 per kernel compiled, which the parent counts for its progress line. The
@@ -41,16 +43,16 @@ class KernelGroup:
 
 
 GROUPS: dict[str, KernelGroup] = {g.name: g for g in (
-    KernelGroup("ekf-fusion", ("autopilot.estimation.eskf_kernels",), "autopilot.warmup:estimator_fusion"),
-    KernelGroup("ekf-predict", ("autopilot.estimation.eskf_kernels",), "autopilot.warmup:estimator_predict"),
+    KernelGroup("estimator", ("autopilot.estimation.eskf_kernels",), "autopilot.warmup:estimator"),
     KernelGroup("core", ("autopilot.control.law", "autopilot.control.phases", "autopilot.allocation",
-                         "autopilot.fault_detection", "autopilot.core"), "autopilot.warmup:core"),
+                         "autopilot.fault_detection", "autopilot.core", "autopilot.estimation.eskf_kernels"),
+                "autopilot.warmup:core"),
     KernelGroup("sitl", ("sitl.dynamics", "sitl.sensors", "sitl.simulation", "sitl.battery"),
                 "sitl.runner:warm_up_default"),
 )}
-AUTOPILOT = ("ekf-fusion", "core", "ekf-predict")  # longest first: two at a time fill two cores
+AUTOPILOT = ("estimator", "core")  # two groups of about equal compile time, one per core
 SITL = ("sitl",)
-ALL = ("ekf-fusion", "core", "ekf-predict", "sitl")
+ALL = ("estimator", "core", "sitl")
 
 
 def dispatchers(module_names: Sequence[str]) -> list:
@@ -103,32 +105,42 @@ class Progress:
 
 
 def compile_groups(group_names: Sequence[str], jobs: int = 2, progress: Progress | None = None,
-                   on_kernel: Callable[[Progress], None] | None = None) -> Progress:
-    """Compile the cold kernels of these groups, ``jobs`` child processes at a time.
+                   on_kernel: Callable[[Progress], None] | None = None, here: str | None = None) -> Progress:
+    """Compile the cold kernels of these groups, ``jobs`` processes at a time.
 
-    Only groups with a cold kernel are run. Returns when every child has
-    finished; a child that fails leaves ``progress.error`` set (the caller
-    then compiles in-process, which reports the real error)."""
+    Only groups with a cold kernel are run, each in a child process; with
+    ``here`` (one of the groups), that group is compiled in this process
+    instead, while the children run (it has numba imported already, and what
+    it compiles needs no reload from the cache afterwards: 1 s less to ready
+    on two cores than a second child). Returns when all are done; a child that
+    fails leaves ``progress.error`` set (the caller then compiles in-process,
+    which reports the real error)."""
     progress = progress if progress is not None else Progress()
     cold = {g: cold_kernels([g]) for g in group_names}
     todo = [g for g in group_names if cold[g]]
     progress.total = len({k for g in todo for k in cold[g]})
+    local = here if here in todo and jobs >= 2 else None
     names_done: set[str] = set()
     lock = threading.Lock()
+
+    def mark(name: str) -> None:
+        with lock:
+            names_done.add(name)
+            progress.done = len(names_done)
+        if on_kernel is not None:
+            on_kernel(progress)
 
     def pump(proc: subprocess.Popen) -> None:
         for line in proc.stdout:
             if line.startswith("compiled "):
-                with lock:
-                    names_done.add(line.split(" ", 1)[1].strip())
-                    progress.done = len(names_done)
-                if on_kernel is not None:
-                    on_kernel(progress)
+                mark(line.split(" ", 1)[1].strip())
 
     running: list[tuple[subprocess.Popen, threading.Thread, str]] = []
-    pending = list(todo)
-    while pending or running:
-        while pending and len(running) < max(1, jobs):
+    pending = [g for g in todo if g != local]
+    slots = max(1, jobs - 1) if local else max(1, jobs)
+
+    def start_children() -> None:
+        while pending and len(running) < slots:
             g = pending.pop(0)
             proc = subprocess.Popen([sys.executable, "-m", "mav6.kernels", "--group", g],
                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -136,20 +148,24 @@ def compile_groups(group_names: Sequence[str], jobs: int = 2, progress: Progress
             t = threading.Thread(target=pump, args=(proc,), daemon=True)
             t.start()
             running.append((proc, t, g))
-        proc, t, g = running[0]
-        for p, th, name in running:  # wait for whichever finishes first
-            if p.poll() is not None:
-                proc, t, g = p, th, name
-                break
-        else:
+
+    start_children()
+    if local is not None:
+        on_each_compiled(GROUPS[local].modules, lambda k: mark(k) if k in cold[local] else None)
+        run_warm_up(GROUPS[local])  # errors here are real ones: raised to the caller
+    while pending or running:
+        start_children()
+        finished = next(((p, th, name) for p, th, name in running if p.poll() is not None), None)
+        if finished is None:
             time.sleep(0.05)  # polling child processes, not synchronising with a flight
             continue
+        proc, t, g = finished
         t.join()
         err = proc.stderr.read()
         proc.stderr.close()
         if proc.returncode != 0 and progress.error is None:
             progress.error = f"group {g}: exit {proc.returncode}: {err.strip().splitlines()[-1:] or ''}"
-        running.remove((proc, t, g))
+        running.remove(finished)
     progress.finished = True
     return progress
 
@@ -228,7 +244,8 @@ def main(argv: list[str] | None = None) -> int:
             shown[0] = pr.done
             print(f"  {pr.line()}", file=sys.stderr, flush=True)
 
-    prog = compile_groups(groups, args.jobs, on_kernel=show)
+    # the autopilot's two groups: one here, one in a child (as the autopilot does); else children only
+    prog = compile_groups(groups, args.jobs, on_kernel=show, here="core" if args.side == "autopilot" else None)
     if prog.error:
         print(f"flight kernels: {prog.error}", file=sys.stderr)
         return 1

@@ -140,9 +140,9 @@ def _inhibit_unaligned(Pv, aligned, yaw_aligned, tilt_align_var):
     """Decorrelate the accel bias until the tilt is aligned, yaw until it is aligned (eskf docstring)."""
     tilt_var = Pv[_ATT_N, _ATT_N] + Pv[_ATT_E, _ATT_E]
     if aligned and tilt_var > tilt_align_var:
-        _decorrelate(Pv, _BA0, _BA0 + 3)
+        _decorrelate(Pv, np.int64(_BA0), _BA0 + 3)  # np.int64: one compile, not one per literal
     if aligned and not yaw_aligned:
-        _decorrelate(Pv, _ATT_D, _ATT_D + 1)
+        _decorrelate(Pv, np.int64(_ATT_D), _ATT_D + 1)
 
 
 @numba.njit(cache=True)
@@ -303,10 +303,10 @@ def fuse_mag(m_frd_in, t_us, P, pos, vel, corr_pos, corr_vel, q, bg, ba, aligned
         reset = usable and tilt_ok and (not yaw_aligned[v] or (stale and not accept))
         dx[:] = 0.0
         if accept:
-            _scalar_update(Pv, dx, col, _ATT_D, innov, r_var)
+            _scalar_update(Pv, dx, col, np.int64(_ATT_D), innov, r_var)
         if reset:
             dx[_ATT_D] = innov
-            _reset_state(Pv, _ATT_D, r_var)
+            _reset_state(Pv, np.int64(_ATT_D), r_var)
             yaw_aligned[v] = True
         _inject(v, dx, pos, vel, corr_pos, corr_vel, q, bg, ba, qa, qb)
         if accept or reset:
