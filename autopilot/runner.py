@@ -1,9 +1,8 @@
 """The flight process's loop: simulator ticks in, motor commands out, links serviced.
 
-Single-threaded. Each HIL_SENSOR tick runs, in order: estimator (predict
-with the IMU, then the magnetometer, barometer and GPS samples of the tick),
-commander (mode logic → setpoint), flight core (phases → law → allocation),
-and the answer goes back at once. Between ticks, and whenever the
+Single-threaded. Each HIL_SENSOR tick runs through the tick pipeline
+(:mod:`autopilot.pipeline`: estimator, commander, flight core), and the
+answer goes back at once. Between ticks, and whenever the
 simulator is quiet, the ground-station links are polled and their streams
 sent. Nothing on a socket can raise out of here: the links drop what they
 cannot parse.
@@ -19,14 +18,12 @@ from typing import Protocol
 import numpy as np
 
 from autopilot.commander import Commander
-from autopilot.core import FlightCore
-from autopilot.estimation import Estimator, EstimatorConfig
 from autopilot.flight_log import FlightLog
-from autopilot.gcs.interface import BatteryState, GpsRaw, Severity
+from autopilot.gcs.interface import Severity
 from autopilot.hil_link import SimLink, SimTick
 from autopilot.params import ParamRegistry
+from autopilot.pipeline import Commanders, TickPipeline
 from autopilot.rc import pack_axmode
-from autopilot.truth_estimator import TruthEstimator
 from mav6.geo import GeoOrigin
 from mav6.vehicle import RotorSpec
 from mav6.waiting import DEFAULT_BUDGET_S, SpinWait
@@ -41,78 +38,36 @@ class Links(Protocol):
 
 
 class FlightProcess:
-    """Everything of one vehicle's flight software, minus the sockets' loop."""
+    """Everything of one vehicle's flight software, minus the sockets' loop: the tick pipeline
+    (:mod:`autopilot.pipeline`) with the vehicle's one commander, its parameters and its log."""
 
     def __init__(self, rotors: tuple[RotorSpec, ...], params: ParamRegistry, estimator: str = "ekf",
                  params_file: Path | None = None, log: FlightLog | None = None) -> None:
-        if estimator not in ("ekf", "truth"):
-            raise ValueError(f"--estimator must be 'ekf' or 'truth', not {estimator!r}")
         self.params = params
         self.params_file = params_file
+        self.commander = Commander(params, len(rotors))
+        self.pipeline = TickPipeline(rotors, params, Commanders([self.commander]), estimator)
         if params_file is not None:  # (a scratch process for the warm-up leaves the real one's file alone)
             params.save_to(params_file)  # saved at each accepted set, before its PARAM_VALUE echo (issue 18)
-        self.estimator_kind = estimator
-        self.ekf = Estimator(1, EstimatorConfig.from_params(params))
-        self.truth = TruthEstimator()
-        self.core = FlightCore(rotors, params, 1)
-        self.commander = Commander(params, len(rotors))
-        self._param_version = params.version
-        self._last_t_us: int | None = None
+        self.ekf, self.core = self.pipeline.ekf, self.pipeline.core
         self.ticks = 0
         self.log = log
 
     def _origin(self) -> GeoOrigin | None:
-        if self.estimator_kind == "truth":
-            return self.truth.origin
-        return self.ekf.geo_origin(0) if bool(self.ekf.origin_set[0]) else None
-
-    def on_params_changed(self) -> None:
-        """Apply changed parameters: gains take effect on the next tick, in flight too."""
-        self._param_version = self.params.version
-        self.core.configure(self.params)
-        self.ekf.config = EstimatorConfig.from_params(self.params)
+        return self.pipeline.origins()[0]
 
     def step(self, tick: SimTick, now_wall_s: float) -> tuple[np.ndarray, bool]:
         """One simulator tick → (motor commands (n,), armed)."""
-        if self.params.version != self._param_version:
-            self.on_params_changed()
-        t_us = tick.imu.time_us
-        dt_s = 0.004 if self._last_t_us is None else min(max((t_us - self._last_t_us) * 1e-6, 1e-4), 0.1)
-        self._last_t_us = t_us
-        self.ekf.predict(tick.imu)
-        if tick.mag is not None:
-            self.ekf.fuse_mag(tick.mag)
-        if tick.baro is not None:
-            self.ekf.fuse_baro(tick.baro)
-        if tick.gps is not None:
-            self.ekf.fuse_gps(tick.gps)
-        if tick.truth is not None and self.estimator_kind == "truth":  # truth is for debugging only
-            self.truth.update(tick.truth)
-        est = self.truth.state() if self.estimator_kind == "truth" else self.ekf.state()
-        if est is None:  # truth requested but the SITL sent none
+        r = self.pipeline.step(tick, now_wall_s)
+        if r is None:  # truth requested but the SITL sent none
             return np.zeros(self.core.allocator.n_rotors), False
-        gps = None
-        if tick.gps is not None:
-            g = tick.gps
-            gps = GpsRaw(int(g.fix_type[0]), int(g.satellites[0]), float(g.eph_m[0]), float(g.epv_m[0]),
-                         float(g.lat_deg[0]), float(g.lon_deg[0]), float(g.alt_amsl_m[0]),
-                         tuple(float(v) for v in g.vel_ned_m_s[0]))
-        battery = None
-        if tick.battery is not None:
-            b = tick.battery
-            battery = BatteryState(b.voltage_v, b.current_a, float(b.remaining_pct), b.consumed_mah, b.cells)
-        self.commander.on_sensors(tick.imu, tick.mag, tick.baro)  # for HIGHRES_IMU (issue 18)
-        origin = self._origin() if self.commander.origin is None else None  # the commander keeps its first
-        decision = self.commander.on_estimate(est, origin, t_us, now_wall_s, gps, battery)
-        out = self.core.step(est, decision.setpoint, decision.flying, decision.armed, dt_s,
-                             decision.overrides, decision.available, decision.force_loops, decision.no_position)
-        self.commander.on_output(out)
         self.ticks += 1
         if self.log is not None:
-            self.log.record(t_us, est, decision.setpoint, int(out.phase[0]), bool(decision.armed[0]),
-                            bool(decision.flying[0]), float(out.law.thrust_n[0]), out.motor_cmd[0],
+            d, out = r.decision, r.out
+            self.log.record(int(tick.imu.time_us), r.est, d.setpoint, int(out.phase[0]), bool(d.armed[0]),
+                            bool(d.flying[0]), float(out.law.thrust_n[0]), out.motor_cmd[0],
                             pack_axmode(self.commander.manual.modes))
-        return out.motor_cmd[0], self.commander.armed
+        return r.motor_cmd[0], self.commander.armed
 
 
 def warm_up(rotors: tuple[RotorSpec, ...], params: ParamRegistry) -> None:

@@ -29,10 +29,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from autopilot.control import Setpoint
-from autopilot.core import FlightCore
-from autopilot.estimation import Estimator, EstimatorConfig
+from autopilot.commander import Commander
+from autopilot.hil_link import SimTick
 from autopilot.messages import BaroSample, GpsSample, ImuSample, MagSample
+from autopilot.pipeline import Commanders, ScriptedGotos, TickPipeline
 from autopilot.registry import build_registry
 from mav6 import hil_wire
 from mav6.vehicle import VehicleConfig, load_vehicle
@@ -73,6 +73,9 @@ class BatchConfig:
     arrival_tilt_rad: float = ARRIVAL_TILT_RAD  # (in wind the vehicle holds tilted: inf)
     arrival_speed_m_s: float = math.inf  # ... and slower than this
     wind_ned_m_s: tuple | None = None  # (n, 3) steady wind of each flight, NED m/s, instead of the drawn one
+    # who flies the goto: "vectorised" (autopilot.pipeline.ScriptedGotos, ~0.1 µs a vehicle-tick) or "real"
+    # (one autopilot.commander.Commander per vehicle, ~60 µs: modes, failsafes and the motor-failure action run)
+    commander: str = "vectorised"
 
 
 @dataclass
@@ -111,9 +114,9 @@ class BatchResult:
         }
 
 
-def wire_samples(frame: SensorFrame, time_us: int) -> tuple[ImuSample, MagSample | None, BaroSample | None,
-                                                             GpsSample | None]:
-    """The estimator's inputs exactly as the autopilot decodes them from the wire."""
+def wire_samples(frame: SensorFrame, time_us: int) -> SimTick:
+    """One sensor frame of N vehicles as the autopilot decodes it from the wire (its roundings applied):
+    the tick pipeline's input (the in-process tests use it too)."""
     f32 = hil_wire.f32
     imu = ImuSample(time_us, f32(frame.imu.accel_frd_m_s2), f32(frame.imu.gyro_frd_rad_s))
     mag = MagSample(time_us, f32(frame.mag_frd_gauss)) if frame.mag_updated else None
@@ -128,28 +131,21 @@ def wire_samples(frame: SensorFrame, time_us: int) -> tuple[ImuSample, MagSample
             fix_type=np.full(n, g.fix_type), satellites=np.full(n, g.satellites),
             eph_m=np.full(n, float(hil_wire.gps_accuracy_m(g.eph_m))),
             epv_m=np.full(n, float(hil_wire.gps_accuracy_m(g.epv_m))))
-    return imu, mag, baro, gps
+    return SimTick(imu, mag, baro, gps, None, None)
 
 
-class GotoCommander:
-    """The commander's scripted goto (``--goto``), vectorised: arm when the estimator is
-    ready (attitude, heading, position, velocity), then fly to the target."""
-
-    def __init__(self, n: int, target_ned_m, yaw_rad) -> None:
-        """``target_ned_m`` (3,) or (n, 3); ``yaw_rad`` a number or (n,)."""
-        self.armed = np.zeros(n, dtype=bool)
-        self.sp = Setpoint(np.broadcast_to(np.asarray(target_ned_m, dtype=float), (n, 3)).copy(), np.zeros((n, 3)),
-                           np.broadcast_to(np.asarray(yaw_rad, dtype=float), (n,)).copy())
-        self.arm_time_s = np.full(n, np.nan)
-
-    def decide(self, est, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        ready = est.attitude_ok & est.heading_ok & est.position_ok & est.velocity_ok
-        newly = ready & ~self.armed
-        if newly.any():
-            self.armed |= newly
-            self.arm_time_s[newly] = t_s
-        # flying once armed: the target is above the vehicle, as the commander decides it
-        return self.armed.copy(), self.armed.copy()
+def make_commanders(config: BatchConfig, n_rotors: int, params, target: np.ndarray, yaw: np.ndarray):
+    """The batch's commanders: the scripted goto vectorised, or one real commander per vehicle."""
+    if config.commander == "vectorised":
+        return ScriptedGotos(config.n, target, yaw)
+    if config.commander != "real":
+        raise ValueError(f"commander must be 'vectorised' or 'real', not {config.commander!r}")
+    each = []
+    for i in range(config.n):
+        c = Commander(params, n_rotors)
+        c.script_goto(target[i], float(yaw[i]))
+        each.append(c)
+    return Commanders(each)
 
 
 def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
@@ -187,9 +183,7 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
     params = build_registry()
     for k, v in config.params.items():
         params.set(k, v)
-    est = Estimator(n, EstimatorConfig.from_params(params))
-    core = FlightCore(vehicle.rotors, params, n)
-    cmd_ = GotoCommander(n, target, yaw)
+    pipeline = TickPipeline(vehicle.rotors, params, make_commanders(config, vehicle.n_rotors, params, target, yaw))
 
     ticks = int(round(config.duration_s * 1e6 / sim.period_us))
     rec_t, rec_p, rec_e = [], [], []
@@ -199,41 +193,30 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
     start = sim.pos_ned_m.copy()
     approach = (target - start) / np.maximum(np.linalg.norm(target - start, axis=1, keepdims=True), 1e-9)
     overshoot = np.zeros(n)
-    last_t_us = None
+    arm_time_s = np.full(n, np.nan)
     for k in range(ticks):
         t_us = sim.time_us
         t_s = t_us * 1e-6
         for v in np.flatnonzero(np.isfinite(fail_t) & (np.abs(fail_t - t_s) < 0.5 * sim.period_us * 1e-6)):
             sim.thrust_scale[v, fail_motor[v]] = 0.0
-        frame = sim.sense()
-        imu, mag, baro, gps = wire_samples(frame, t_us)
-        est.predict(imu)
-        if mag is not None:
-            est.fuse_mag(mag)
-        if baro is not None:
-            est.fuse_baro(baro)
-        if gps is not None:
-            est.fuse_gps(gps)
-        state = est.state()
-        armed, flying = cmd_.decide(state, t_s)
-        dt_s = 0.004 if last_t_us is None else min(max((t_us - last_t_us) * 1e-6, 1e-4), 0.1)
-        last_t_us = t_us
-        out = core.step(state, cmd_.sp, flying, armed, dt_s)
-        motor = hil_wire.f32(out.motor_cmd) * armed[:, None]
+        r = pipeline.step(wire_samples(sim.sense(), t_us), now_wall_s=t_s)  # (no link: wall time is sim time)
+        armed = r.armed
+        arm_time_s[armed & np.isnan(arm_time_s)] = t_s
+        motor = hil_wire.f32(r.motor_cmd) * armed[:, None]
 
         # metrics on the truth
         pos = sim.pos_ned_m
         eul = _euler(sim.q_ned_frd)
         tilt = np.max(np.abs(eul[:, :2]), axis=1)
-        flying_now = np.isfinite(cmd_.arm_time_s) & (t_s - cmd_.arm_time_s > 3.0)
+        flying_now = np.isfinite(arm_time_s) & (t_s - arm_time_s > 3.0)
         worst_tilt = np.maximum(worst_tilt, np.where(flying_now, tilt, 0.0))
         dist = np.linalg.norm(pos - target, axis=1)
         slow = np.linalg.norm(sim.vel_ned_m_s, axis=1) < config.arrival_speed_m_s
         new_arrival = np.isnan(arrival) & flying_now & (dist < config.arrival_radius_m) \
             & (tilt < config.arrival_tilt_rad) & slow
-        arrival[new_arrival] = t_s - cmd_.arm_time_s[new_arrival]
+        arrival[new_arrival] = t_s - arm_time_s[new_arrival]
         overshoot = np.maximum(overshoot, np.einsum("ij,ij->i", pos - target, approach))
-        crashed |= flying_now & ((sim.on_ground & (t_s - cmd_.arm_time_s > 5.0)) | (tilt > math.radians(60)))
+        crashed |= flying_now & ((sim.on_ground & (t_s - arm_time_s > 5.0)) | (tilt > math.radians(60)))
         if k % config.record_every == 0:
             rec_t.append(t_s)
             rec_p.append(pos.copy())

@@ -1,9 +1,9 @@
 """The SITL's simulation and the autopilot's flight process coupled in one process, no UDP.
 
 For closed-loop checks that need the real physics, sensors, estimator and core but not the
-link (fast: no sockets, no second process). The sensor frame is handed over as the
-autopilot's typed samples (without the wire's roundings), so a flight here is close to,
-not bit-identical with, the lockstep MAVLink flight.
+link (fast: no sockets, no second process). The sensor frame reaches the autopilot's tick
+pipeline as the batch hands it over (``gcs_tools.batch.wire_samples``: the wire's roundings
+applied), through the same FlightProcess as the flight process's.
 """
 
 from __future__ import annotations
@@ -12,26 +12,12 @@ from collections.abc import Callable
 
 import numpy as np
 
-from autopilot.hil_link import SimTick
-from autopilot.messages import BaroSample, GpsSample, ImuSample, MagSample
 from autopilot.registry import build_registry
 from autopilot.runner import FlightProcess
+from gcs_tools.batch import wire_samples
 from mav6.vehicle import load_vehicle
 from sitl.faults import FaultSchedule
-from sitl.sensors import SensorFrame
 from sitl.simulation import SimConfig, Simulation
-
-
-def to_tick(f: SensorFrame) -> SimTick:
-    imu = ImuSample(f.time_us, f.imu.accel_frd_m_s2[:1].copy(), f.imu.gyro_frd_rad_s[:1].copy())
-    mag = MagSample(f.time_us, f.mag_frd_gauss[:1].copy()) if f.mag_updated else None
-    baro = BaroSample(f.time_us, f.pressure_hpa[:1].copy(), f.temperature_c[:1].copy()) if f.baro_updated else None
-    gps = None
-    if f.gps is not None:
-        g = f.gps
-        gps = GpsSample(f.time_us, g.lat_deg[:1], g.lon_deg[:1], g.alt_amsl_m[:1], g.vel_ned_m_s[:1],
-                        np.array([g.fix_type]), np.array([g.satellites]), np.array([g.eph_m]), np.array([g.epv_m]))
-    return SimTick(imu, mag, baro, gps, None, None)
 
 
 def fly(t_end_s: float, goto_ned_m=(0.0, 0.0, -10.0), faults: FaultSchedule | None = None,
@@ -52,7 +38,7 @@ def fly(t_end_s: float, goto_ned_m=(0.0, 0.0, -10.0), faults: FaultSchedule | No
         if each is not None:
             each(sim, fp)
         frame = sim.sense()
-        cmd, armed = fp.step(to_tick(frame), sim.time_us * 1e-6)
+        cmd, armed = fp.step(wire_samples(frame, frame.time_us), sim.time_us * 1e-6)
         cmd = cmd if armed else np.zeros_like(cmd)
         rows.append(np.concatenate(([sim.time_us * 1e-6], sim.pos_ned_m[0], sim.q_ned_frd[0], cmd,
                                     sim.rotor_omega_rad_s[0])))

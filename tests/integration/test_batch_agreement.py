@@ -3,7 +3,9 @@ real SITL and autopilot processes in lockstep over MAVLink.
 
 Stated tolerance: none. With the same seed and no dispersion, the batch
 applies the wire's roundings (mav6.hil_wire) and runs the same functions, so
-the truth trajectories are equal bit for bit.
+the truth trajectories are equal bit for bit; and so with the batch's vectorised
+scripted goto (autopilot.pipeline.ScriptedGotos) as with one real commander
+per vehicle (autopilot.pipeline.Commanders).
 """
 
 from __future__ import annotations
@@ -40,3 +42,8 @@ def test_batch_flight_equals_the_lockstep_mavlink_flight(tmp_path):
     from mav6.quat import quat_to_euler
 
     np.testing.assert_array_equal(batch.euler_rad[:, 0], quat_to_euler(lockstep_att))
+
+    # the same flight through the one tick pipeline with the real commander (one per vehicle) instead of
+    # its vectorised scripted goto: the commander's modes, failsafes and actions run, and decide the same
+    real = run_batch(BatchConfig(n=1, duration_s=DURATION_S, seed=4, record_every=1, commander="real"))
+    np.testing.assert_array_equal(real.pos_ned_m[:, 0], lockstep)

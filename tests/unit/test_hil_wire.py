@@ -29,7 +29,8 @@ def test_wire_roundings_equal_a_real_encode_decode():
                           sim.accel_ned_m_s2[0])
             datagram = sitl.encode_tick(frame, truth, heartbeat=False, battery=None)
             tick = ap._decode(parse_datagram(ap.mav, datagram), ("127.0.0.1", 1))
-            imu, mag, baro, gps = wire_samples(frame, frame.time_us)
+            w = wire_samples(frame, frame.time_us)
+            imu, mag, baro, gps = w.imu, w.mag, w.baro, w.gps
             np.testing.assert_array_equal(imu.accel_frd_m_s2, tick.imu.accel_frd_m_s2)
             np.testing.assert_array_equal(imu.gyro_frd_rad_s, tick.imu.gyro_frd_rad_s)
             assert (mag is None) == (tick.mag is None) and (baro is None) == (tick.baro is None)

@@ -1,0 +1,276 @@
+"""The tick pipeline: one tick's sensor samples to motor commands, for N vehicles.
+
+The one place where the flight software's per-tick order is written:
+
+1. parameters changed since the last tick take effect (gains, estimator);
+2. the estimator predicts with the IMU, then fuses the magnetometer, the
+   barometer and the GPS samples that came with the tick;
+3. the commanders (one per vehicle, or a vectorised stand-in that behaves as
+   they do) turn the estimate into a setpoint and a decision of who flies;
+4. the flight core flies it: Table I phases, the law, the allocation, the
+   motor-failure detector;
+5. the commanders hear what the core did (phase changes, a failed motor).
+
+It is called by the flight process (``autopilot.runner``, N = 1, samples
+decoded from the wire), by the batch (``gcs_tools.batch``, N vehicles, the
+same samples rounded as the wire rounds them, ``mav6.hil_wire``) and by the
+in-process tests (``tests/inprocess.py``). No sockets and no clocks: the
+caller passes the tick's samples and the wall-clock time (the commander's
+link timeouts count wall time).
+
+Which commanders fly a batch: :class:`Commanders` holds one real
+:class:`autopilot.commander.Commander` per vehicle, so a batch flies exactly
+what the flight process flies (missions, RTL, failsafes, the motor-failure
+action); it costs about 60 µs per vehicle and tick (the commander is Python).
+:class:`ScriptedGotos` is the commander's scripted goto (``--goto``)
+vectorised over N, about 0.1 µs per vehicle and tick, for the goto
+campaigns; ``tests/integration/test_batch_agreement.py`` holds the two to
+the same flight bit for bit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from autopilot.commander import Commander, TickDecision
+from autopilot.control import Setpoint
+from autopilot.core import CoreOutput, FlightCore
+from autopilot.estimation import Estimator, EstimatorConfig
+from autopilot.gcs.interface import BatteryState, GpsRaw
+from autopilot.hil_link import SimTick
+from autopilot.messages import EstimatedState
+from autopilot.params import ParamRegistry
+from autopilot.truth_estimator import TruthEstimator
+from mav6.geo import GeoOrigin
+from mav6.vehicle import RotorSpec
+
+DT_DEFAULT_S = 0.004  # the first tick's dt (one 250 Hz period)
+DT_MIN_S, DT_MAX_S = 1e-4, 0.1  # a tick's dt is clamped to this: a stalled or repeated tick cannot kick the law
+
+
+def tick_dt_s(t_us: int, last_t_us: int | None) -> float:
+    """The control step between two ticks' sensor times, clamped."""
+    if last_t_us is None:
+        return DT_DEFAULT_S
+    return min(max((t_us - last_t_us) * 1e-6, DT_MIN_S), DT_MAX_S)
+
+
+class CommanderSet(Protocol):
+    """Who decides each vehicle's setpoint: N commanders seen as one."""
+
+    n: int
+
+    def decide(self, tick: SimTick, est: EstimatedState, origins: Sequence[GeoOrigin | None] | None,
+               t_us: int, now_wall_s: float) -> TickDecision: ...
+
+    def needs_origin(self) -> np.ndarray: ...  # (N,) bool: still waiting for its estimator's origin
+
+    def on_output(self, out: CoreOutput) -> None: ...
+
+    @property
+    def armed(self) -> np.ndarray: ...  # (N,) bool
+
+
+def row(x, i: int):
+    """Vehicle ``i`` of an N-vehicle record (dataclasses of (N, ...) arrays, nested): the same type, N = 1."""
+    if isinstance(x, np.ndarray):
+        return x[i:i + 1]
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return type(x)(**{f.name: row(getattr(x, f.name), i) for f in dataclasses.fields(x)})
+    return x
+
+
+def _gps_raw(tick: SimTick, i: int) -> GpsRaw | None:
+    g = tick.gps
+    if g is None:
+        return None
+    return GpsRaw(int(g.fix_type[i]), int(g.satellites[i]), float(g.eph_m[i]), float(g.epv_m[i]),
+                  float(g.lat_deg[i]), float(g.lon_deg[i]), float(g.alt_amsl_m[i]),
+                  tuple(float(v) for v in g.vel_ned_m_s[i]))
+
+
+def _battery(tick: SimTick) -> BatteryState | None:
+    b = tick.battery
+    if b is None:
+        return None
+    return BatteryState(b.voltage_v, b.current_a, float(b.remaining_pct), b.consumed_mah, b.cells)
+
+
+class Commanders:
+    """One real commander per vehicle (the flight process has one)."""
+
+    def __init__(self, commanders: Sequence[Commander]) -> None:
+        self.each = list(commanders)
+        self.n = len(self.each)
+
+    @property
+    def armed(self) -> np.ndarray:
+        return np.array([c.armed for c in self.each])
+
+    def needs_origin(self) -> np.ndarray:
+        return np.array([c.origin is None for c in self.each])
+
+    def decide(self, tick: SimTick, est: EstimatedState, origins: Sequence[GeoOrigin | None] | None,
+               t_us: int, now_wall_s: float) -> TickDecision:
+        if self.n == 1:  # the flight process: the tick's records are the vehicle's own
+            c = self.each[0]
+            c.on_sensors(tick.imu, tick.mag, tick.baro)  # for HIGHRES_IMU (issue 18)
+            return c.on_estimate(est, origins[0] if origins else None, t_us, now_wall_s, _gps_raw(tick, 0),
+                                 _battery(tick))
+        battery = _battery(tick)
+        decisions = [c.on_estimate(row(est, i), origins[i] if origins else None, t_us, now_wall_s,
+                                   _gps_raw(tick, i), battery) for i, c in enumerate(self.each)]
+        return stack_decisions(decisions, self.each[0].n_rotors)
+
+    def on_output(self, out: CoreOutput) -> None:
+        if self.n == 1:
+            self.each[0].on_output(out)
+            return
+        for i, c in enumerate(self.each):
+            c.on_output(row(out, i))
+
+
+def stack_decisions(decisions: Sequence[TickDecision], n_rotors: int) -> TickDecision:
+    """N one-vehicle decisions as one N-vehicle decision (an absent part is each field's neutral value)."""
+    def cat(get, neutral):
+        parts = [get(d) for d in decisions]
+        if all(p is None for p in parts):
+            return None
+        return np.concatenate([neutral() if p is None else p for p in parts])
+
+    sps = [d.setpoint for d in decisions]
+    sp = Setpoint(np.concatenate([s.pos_ned_m for s in sps]), np.concatenate([s.vel_ned_m_s for s in sps]),
+                  np.concatenate([s.yaw_rad for s in sps]))
+    overrides = None
+    if any(d.overrides is not None for d in decisions):
+        from autopilot.control import AxisOverrides
+
+        none = AxisOverrides(np.zeros((1, 2)), np.zeros((1, 2), bool), np.zeros(1), np.zeros(1, bool),
+                             np.zeros(1), np.zeros(1, bool))
+        ov = [d.overrides or none for d in decisions]
+        overrides = AxisOverrides(*(np.concatenate([getattr(o, f.name) for o in ov])
+                                    for f in dataclasses.fields(AxisOverrides)))
+    return TickDecision(sp, np.concatenate([d.flying for d in decisions]),
+                        np.concatenate([d.armed for d in decisions]), overrides,
+                        cat(lambda d: d.available, lambda: np.ones((1, n_rotors), dtype=bool)),
+                        cat(lambda d: d.force_loops, lambda: np.zeros((1, 4), dtype=bool)),
+                        cat(lambda d: d.no_position, lambda: np.zeros(1, dtype=bool)))
+
+
+class ScriptedGotos:
+    """The commander's scripted goto (:meth:`Commander.script_goto`), vectorised over N.
+
+    Each vehicle arms at the first tick its estimate is ready (attitude,
+    heading, position, velocity) and flies to its target; nothing else (no
+    modes, no failsafes). For goto campaigns of many vehicles, where N real
+    commanders would cost more than the rest of the flight software together."""
+
+    def __init__(self, n: int, target_ned_m, yaw_rad) -> None:
+        """``target_ned_m`` (3,) or (n, 3); ``yaw_rad`` a number or (n,)."""
+        self.n = n
+        self._armed = np.zeros(n, dtype=bool)
+        self.sp = Setpoint(np.broadcast_to(np.asarray(target_ned_m, dtype=float), (n, 3)).copy(), np.zeros((n, 3)),
+                           np.broadcast_to(np.asarray(yaw_rad, dtype=float), (n,)).copy())
+        self.arm_time_us = np.full(n, -1, dtype=np.int64)
+
+    @property
+    def armed(self) -> np.ndarray:
+        return self._armed
+
+    def needs_origin(self) -> np.ndarray:
+        return np.zeros(self.n, dtype=bool)
+
+    def decide(self, tick: SimTick, est: EstimatedState, origins, t_us: int, now_wall_s: float) -> TickDecision:
+        ready = est.attitude_ok & est.heading_ok & est.position_ok & est.velocity_ok
+        newly = ready & ~self._armed
+        if newly.any():
+            self._armed |= newly
+            self.arm_time_us[newly] = t_us
+        # flying once armed: the target is above the vehicle, as the commander decides it
+        return TickDecision(self.sp, self._armed.copy(), self._armed.copy(), None, None)
+
+    def on_output(self, out: CoreOutput) -> None:
+        pass
+
+
+@dataclass(frozen=True)
+class TickResult:
+    motor_cmd: np.ndarray  # (N, n) in [0, 1], as the core commanded (the caller zeroes a disarmed one)
+    armed: np.ndarray  # (N,) bool, after the commanders heard the core's output
+    est: EstimatedState
+    decision: TickDecision
+    out: CoreOutput
+
+
+class TickPipeline:
+    """Estimator → commanders → flight core for N vehicles, one tick per :meth:`step`."""
+
+    def __init__(self, rotors: tuple[RotorSpec, ...], params: ParamRegistry, commanders: CommanderSet,
+                 estimator: str = "ekf") -> None:
+        if estimator not in ("ekf", "truth"):
+            raise ValueError(f"--estimator must be 'ekf' or 'truth', not {estimator!r}")
+        if estimator == "truth" and commanders.n != 1:
+            raise ValueError("the truth estimator is for one vehicle (debugging), not a batch")
+        self.params = params
+        self.n = commanders.n
+        self.commanders = commanders
+        self.estimator_kind = estimator
+        self.ekf = Estimator(self.n, EstimatorConfig.from_params(params))
+        self.truth = TruthEstimator()
+        self.core = FlightCore(rotors, params, self.n)
+        self._param_version = params.version
+        self._last_t_us: int | None = None
+
+    def origins(self) -> list[GeoOrigin | None]:
+        """Each vehicle's estimator origin (home), None until it is set."""
+        if self.estimator_kind == "truth":
+            return [self.truth.origin]
+        return [self.ekf.geo_origin(i) if bool(self.ekf.origin_set[i]) else None for i in range(self.n)]
+
+    def on_params_changed(self) -> None:
+        """Apply changed parameters: gains take effect on the next tick, in flight too."""
+        self._param_version = self.params.version
+        self.core.configure(self.params)
+        self.ekf.config = EstimatorConfig.from_params(self.params)
+
+    def estimate(self, tick: SimTick) -> EstimatedState | None:
+        """Steps 1-2: the estimate after this tick's samples (None: truth asked for and none came)."""
+        if self.params.version != self._param_version:
+            self.on_params_changed()
+        self.ekf.predict(tick.imu)
+        if tick.mag is not None:
+            self.ekf.fuse_mag(tick.mag)
+        if tick.baro is not None:
+            self.ekf.fuse_baro(tick.baro)
+        if tick.gps is not None:
+            self.ekf.fuse_gps(tick.gps)
+        if self.estimator_kind == "truth":  # truth is for debugging only
+            if tick.truth is not None:
+                self.truth.update(tick.truth)
+            return self.truth.state()
+        return self.ekf.state()
+
+    def step(self, tick: SimTick, now_wall_s: float) -> TickResult | None:
+        """One tick, steps 1-5. None when there is no estimate to fly on (the motors stay off)."""
+        t_us = int(tick.imu.time_us)
+        dt_s = tick_dt_s(t_us, self._last_t_us)
+        self._last_t_us = t_us
+        est = self.estimate(tick)
+        if est is None:
+            return None
+        # the origin is looked up only until each commander has its own (it keeps the first)
+        origins = self.origins() if self.commanders.needs_origin().any() else None
+        decision = self.commanders.decide(tick, est, origins, t_us, now_wall_s)
+        out = self.core.step(est, decision.setpoint, decision.flying, decision.armed, dt_s,
+                             decision.overrides, decision.available, decision.force_loops, decision.no_position)
+        self.commanders.on_output(out)  # (a motor-failure action may disarm: armed is read after it)
+        return TickResult(out.motor_cmd, self.commanders.armed.copy(), est, decision, out)
+
+
+__all__ = ["CommanderSet", "Commanders", "ScriptedGotos", "TickPipeline", "TickResult", "row", "stack_decisions",
+           "tick_dt_s"]
