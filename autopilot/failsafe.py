@@ -76,6 +76,7 @@ _GF_ACTIONS = {1: Action.WARN, 2: Action.HOLD, 3: Action.RETURN, 4: Action.TERMI
 class Failsafes:
     def __init__(self) -> None:
         self._active: set[str] = set()
+        self.fired: list[str] = []  # every trigger's name, in order (a campaign's record of what fired)
 
     def _edge(self, name: str, condition: bool) -> bool:
         """True once when ``condition`` starts holding; re-armed when it stops."""
@@ -134,4 +135,5 @@ class Failsafes:
                                            or (v_max > 0 and x.alt_above_home_m > v_max) or x.fence_breached)
         if self._edge("geofence", breach) and gf in _GF_ACTIONS:
             out.append(Trigger("geofence", _GF_ACTIONS[gf], "Geofence breached"))
+        self.fired.extend(t.name for t in out)
         return out

@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from autopilot.commander import Commander
+from autopilot.gcs.interface import MissionItemReachedEvent
 from autopilot.hil_link import SimTick
 from autopilot.messages import BaroSample, GpsSample, ImuSample, MagSample
 from autopilot.pipeline import Commanders, ScriptedGotos, TickPipeline
@@ -43,6 +44,7 @@ from sitl.simulation import SimConfig, Simulation
 
 ARRIVAL_RADIUS_M = 0.5
 ARRIVAL_TILT_RAD = math.radians(2.0)
+TOUCHDOWN_MAX_M_S = 2.0  # a landing touching down faster than this is a crash (PX4 lands at MPC_LAND_SPEED 0.7)
 
 
 @dataclass(frozen=True)
@@ -76,6 +78,13 @@ class BatchConfig:
     # who flies the goto: "vectorised" (autopilot.pipeline.ScriptedGotos, ~0.1 µs a vehicle-tick) or "real"
     # (one autopilot.commander.Commander per vehicle, ~60 µs: modes, failsafes and the motor-failure action run)
     commander: str = "vectorised"
+    # what each vehicle flies: "goto" (target_ned_m) or "mission" (these items, a .plan's or .waypoints' as
+    # gcs_tools.mission reads them: started in AUTO_MISSION and armed once the pre-arm checks pass, as a pilot
+    # would; flown by the real commander, so its RTL, land and DO items, failsafes and actions run)
+    scenario: str = "goto"
+    mission: tuple = ()  # (MissionItem, ...)
+    # explicit motor failures on top of the drawn ones: (flight index, motor index 0-based, time s, thrust left 0..1)
+    motor_failures: tuple[tuple[int, int, float, float], ...] = ()
 
 
 @dataclass
@@ -88,10 +97,16 @@ class BatchResult:
     overshoot_m: np.ndarray  # (N,) farthest past the target along the approach, m
     worst_tilt_deg: np.ndarray  # (N,)
     final_error_m: np.ndarray  # (N,)
-    crashed: np.ndarray  # (N,) bool: hit the ground after take-off, or tilted past 60°
+    crashed: np.ndarray  # (N,) bool: tilted past 60°, or hit the ground (a goto: at all after take-off; a
+    #                       mission: faster than TOUCHDOWN_MAX_M_S)
     motor_fail_s: np.ndarray  # (N,) failure time, NaN = none
     mass_kg: np.ndarray  # (N,) true mass
-    targets_ned_m: np.ndarray | None = None  # (N, 3) each flight's target
+    targets_ned_m: np.ndarray | None = None  # (N, 3) each flight's target (a mission's: where it ends)
+    # what the real commanders did (NaN / 0 / empty with the vectorised goto, which has none of it)
+    disarmed_s: np.ndarray | None = None  # (N,) s after arming when it disarmed again (landed), NaN = never
+    motor_detected_s: np.ndarray | None = None  # (N,) when the detector declared a motor failed, NaN = never
+    items_reached: np.ndarray | None = None  # (N,) mission items reached (MISSION_ITEM_REACHED)
+    failsafes: list[tuple[str, ...]] | None = None  # per flight, the failsafes that fired, in order
 
     @property
     def success(self) -> np.ndarray:
@@ -143,9 +158,60 @@ def make_commanders(config: BatchConfig, n_rotors: int, params, target: np.ndarr
     each = []
     for i in range(config.n):
         c = Commander(params, n_rotors)
-        c.script_goto(target[i], float(yaw[i]))
+        if config.scenario == "mission":
+            c.replace_mission(config.mission)
+        else:
+            c.script_goto(target[i], float(yaw[i]))
         each.append(c)
     return Commanders(each)
+
+
+def _check_scenario(config: BatchConfig, n_rotors: int) -> None:
+    """A campaign that cannot be flown is refused before it starts, with the reason."""
+    from autopilot.mission import check_mission
+
+    if config.scenario not in ("goto", "mission"):
+        raise ValueError(f"scenario must be 'goto' or 'mission', not {config.scenario!r}")
+    if config.scenario == "mission":
+        if config.commander != "real":
+            raise ValueError("a mission is flown by the real commander: commander='real'")
+        if not config.mission:
+            raise ValueError("scenario 'mission' needs mission items")
+        issue = check_mission(config.mission)
+        if issue is not None:
+            raise ValueError(f"the mission cannot be flown: {issue.text}")
+    for flight, motor, t_s, left in config.motor_failures:
+        if not (0 <= flight < config.n and 0 <= motor < n_rotors and t_s >= 0 and 0.0 <= left <= 1.0):
+            raise ValueError(f"motor failure {(flight, motor, t_s, left)}: wants (flight 0..{config.n - 1}, "
+                             f"motor 0..{n_rotors - 1}, time >= 0 s, thrust left 0..1)")
+
+
+def _mission_end_ned_m(items, vehicle: VehicleConfig) -> np.ndarray:
+    """Where a mission leaves the vehicle: home after an RTL, else its last item with a position."""
+    from autopilot.mission import MavCmd, item_pos_ned_m
+    from mav6.geo import GeoOrigin
+
+    home = GeoOrigin(vehicle.home.lat_deg, vehicle.home.lon_deg, vehicle.home.alt_amsl_m)
+    end = np.zeros(3)
+    for item in items:
+        if item.command == MavCmd.NAV_RETURN_TO_LAUNCH:
+            end = np.zeros(3)
+        elif item.command in (MavCmd.NAV_WAYPOINT, MavCmd.NAV_LAND, MavCmd.NAV_TAKEOFF) and (item.x or item.y):
+            end = item_pos_ned_m(item, home)
+            if item.command == MavCmd.NAV_LAND:
+                end[2] = 0.0
+    return end
+
+
+def _start_missions(commanders: Commanders, waiting: np.ndarray) -> None:
+    """Each vehicle still ``waiting`` (never armed): AUTO_MISSION, then arm once the pre-arm checks pass."""
+    from autopilot.gcs.interface import FlightMode
+
+    for c in (c for c, w in zip(commanders.each, waiting, strict=True) if w):
+        if not c.armed:
+            if c.mode != FlightMode.AUTO_MISSION:
+                c.set_mode(FlightMode.AUTO_MISSION)
+            c.arm(True, False)
 
 
 def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
@@ -173,6 +239,13 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
         target[:, 0] = r_t * np.cos(a_t)
         target[:, 1] = r_t * np.sin(a_t)
 
+    _check_scenario(config, vehicle.n_rotors)
+    fail_left = np.zeros(n)
+    for flight, motor, t_fail, left in config.motor_failures:
+        fail_motor[flight], fail_t[flight], fail_left[flight] = motor, t_fail, left
+    if config.scenario == "mission":
+        target[:] = _mission_end_ned_m(config.mission, vehicle)
+
     wind = WindConfig(turbulence_m_s=d.turbulence_m_s)
     sim = Simulation(vehicle, SimConfig(seed=config.seed, wind=wind), n=n)
     sim.body = BodyArrays.of(sim.model, n, mass_scale, inertia_scale)
@@ -183,7 +256,11 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
     params = build_registry()
     for k, v in config.params.items():
         params.set(k, v)
-    pipeline = TickPipeline(vehicle.rotors, params, make_commanders(config, vehicle.n_rotors, params, target, yaw))
+    commanders = make_commanders(config, vehicle.n_rotors, params, target, yaw)
+    pipeline = TickPipeline(vehicle.rotors, params, commanders)
+    real = commanders if isinstance(commanders, Commanders) else None
+    disarmed_s, detected_s = np.full(n, np.nan), np.full(n, np.nan)
+    reached = np.zeros(n, dtype=int)
 
     ticks = int(round(config.duration_s * 1e6 / sim.period_us))
     rec_t, rec_p, rec_e = [], [], []
@@ -194,14 +271,24 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
     approach = (target - start) / np.maximum(np.linalg.norm(target - start, axis=1, keepdims=True), 1e-9)
     overshoot = np.zeros(n)
     arm_time_s = np.full(n, np.nan)
+    was_on_ground, descent_m_s = sim.on_ground.copy(), np.zeros(n)
     for k in range(ticks):
         t_us = sim.time_us
         t_s = t_us * 1e-6
         for v in np.flatnonzero(np.isfinite(fail_t) & (np.abs(fail_t - t_s) < 0.5 * sim.period_us * 1e-6)):
-            sim.thrust_scale[v, fail_motor[v]] = 0.0
+            sim.thrust_scale[v, fail_motor[v]] = fail_left[v]
+        if real is not None and config.scenario == "mission":
+            _start_missions(real, np.isnan(arm_time_s))
         r = pipeline.step(wire_samples(sim.sense(), t_us), now_wall_s=t_s)  # (no link: wall time is sim time)
         armed = r.armed
         arm_time_s[armed & np.isnan(arm_time_s)] = t_s
+        if real is not None:
+            disarmed_s[~armed & np.isfinite(arm_time_s) & np.isnan(disarmed_s)] = t_s
+            detected_s[r.out.motor_health.newly_failed.any(axis=1) & np.isnan(detected_s)] = t_s
+            for i, c in enumerate(real.each):
+                for ev in c.drain_events():
+                    if isinstance(ev, MissionItemReachedEvent):
+                        reached[i] += 1
         motor = hil_wire.f32(r.motor_cmd) * armed[:, None]
 
         # metrics on the truth
@@ -216,7 +303,12 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
             & (tilt < config.arrival_tilt_rad) & slow
         arrival[new_arrival] = t_s - arm_time_s[new_arrival]
         overshoot = np.maximum(overshoot, np.einsum("ij,ij->i", pos - target, approach))
-        crashed |= flying_now & ((sim.on_ground & (t_s - arm_time_s > 5.0)) | (tilt > math.radians(60)))
+        if config.scenario == "goto":  # a goto never comes down: any ground contact after take-off is a crash
+            down = sim.on_ground & (t_s - arm_time_s > 5.0)
+        else:  # a mission lands: a crash is a touchdown faster than TOUCHDOWN_MAX_M_S
+            down = sim.on_ground & ~was_on_ground & (descent_m_s > TOUCHDOWN_MAX_M_S)
+        crashed |= flying_now & (down | (tilt > math.radians(60)))
+        was_on_ground, descent_m_s = sim.on_ground.copy(), sim.vel_ned_m_s[:, 2].copy()
         if k % config.record_every == 0:
             rec_t.append(t_s)
             rec_p.append(pos.copy())
@@ -229,7 +321,9 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
     return BatchResult(config=config, t_s=np.array(rec_t), pos_ned_m=np.array(rec_p), euler_rad=np.array(rec_e),
                        arrival_s=arrival, overshoot_m=overshoot, worst_tilt_deg=np.degrees(worst_tilt),
                        final_error_m=np.linalg.norm(sim.pos_ned_m - target, axis=1), crashed=crashed,
-                       motor_fail_s=fail_t, mass_kg=sim.body.mass_kg.copy(), targets_ned_m=target)
+                       motor_fail_s=fail_t, mass_kg=sim.body.mass_kg.copy(), targets_ned_m=target,
+                       disarmed_s=disarmed_s - arm_time_s, motor_detected_s=detected_s, items_reached=reached,
+                       failsafes=[tuple(c.failsafes.fired) for c in real.each] if real is not None else [()] * n)
 
 
 def _euler(q: np.ndarray) -> np.ndarray:
