@@ -36,11 +36,13 @@ import numpy as np
 from autopilot.control import AxisOverrides, Setpoint
 from autopilot.core import CoreOutput
 from autopilot.failsafe import RCL_ACTIONS, Action, FailsafeInputs, Failsafes
+from autopilot.follow_target import TARGET_MAX_DIST_M, FollowState, FollowTarget, TargetFix
 from autopilot.gcs.interface import (
     AutopilotVersion,
     BatteryState,
     CommandOutcome,
     FlightMode,
+    FollowTargetFix,
     GpsRaw,
     HomePosition,
     ImuReport,
@@ -206,6 +208,7 @@ class Commander:
         self._plans: dict[int, list[MissionItem]] = {MissionType.FENCE: [], MissionType.RALLY: []}
         self._fence: Geofence | None = None  # the fence plan in the local frame, built once the origin is known
         self._orbit: _Orbit | None = None  # MAV_CMD_DO_ORBIT in progress (mode Hold, as PX4 reports it here)
+        self._follow = FollowTarget()  # AUTO_FOLLOW_TARGET (autopilot.follow_target)
 
     def script_goto(self, pos_ned_m, yaw_rad: float) -> None:
         """Arm as soon as the pre-arm checks pass and fly to ``pos_ned_m`` (``--goto``).
@@ -305,7 +308,8 @@ class Commander:
         flying = self.armed and not self.landed
         sp = Setpoint(mo.pos_ned_m[None, :].copy(), mo.vel_ned_m_s[None, :].copy(), np.array([mo.yaw_rad]))
         force = _semi_mask(mo.modes)
-        if self._orbit is not None and self.mode == FlightMode.AUTO_LOITER:
+        if (self._orbit is not None and self.mode == FlightMode.AUTO_LOITER) \
+                or self.mode == FlightMode.AUTO_FOLLOW_TARGET:
             # a continuous trajectory whose heading turns with it: every loop stays closed, as for a pilot's
             # semi-automatic axis (the yaw phase would otherwise never settle on a turning heading)
             force = np.ones((1, 4), dtype=bool)
@@ -525,6 +529,8 @@ class Commander:
             self._rtl()
         elif m == FlightMode.AUTO_MISSION:
             self._mission_step()
+        elif m == FlightMode.AUTO_FOLLOW_TARGET:
+            self._follow_step()
 
     def _descend(self) -> None:
         """Move the altitude setpoint down at the landing speed, never more than 1 m below the vehicle."""
@@ -894,8 +900,47 @@ class Commander:
                 return CommandOutcome.denied("Mission refused: no mission uploaded")
             self._restart_mission(0 if self._mission_finished else self._mission_seq)
             self._hold_here()
+        elif mode == FlightMode.AUTO_FOLLOW_TARGET:
+            if self.origin is None or not self.armed or self.landed:
+                return CommandOutcome.denied("Follow me refused: not flying")
+            self._hold_here()  # until the first fix, as PX4
+            self._follow.reset()
+            self._switch(mode)
+            self.say(f"Follow me: {self._follow.state.value}, holding")
+            return CommandOutcome.ok()
         self._switch(mode)
         return CommandOutcome.ok()
+
+    # --- follow-me (autopilot.follow_target) ------------------------------------------
+    def follow_target(self, fix: FollowTargetFix) -> CommandOutcome:
+        if self.origin is None:
+            return CommandOutcome.denied("Follow target ignored: no position estimate yet")
+        has_alt = math.isfinite(fix.alt_amsl_m)
+        if not has_alt and int(self.params["FLW_TGT_ALT_M"]) == 2:
+            return CommandOutcome.denied("Follow target refused: no altitude, and FLW_TGT_ALT_M 2 tracks it")
+        pos = lla_to_ned(self.origin, fix.lat_deg, fix.lon_deg, fix.alt_amsl_m if has_alt else self.origin.alt_m)
+        away = float(np.hypot(*(pos[:2] - self._home_ned()[:2])))
+        if away > TARGET_MAX_DIST_M:
+            return CommandOutcome.denied(f"Follow target refused: {away / 1000:.0f} km from home "
+                                         f"(over {TARGET_MAX_DIST_M / 1000:.0f} km)")
+        self._follow.add_fix(TargetFix((float(pos[0]), float(pos[1]), float(pos[2]) if has_alt else math.nan),
+                                       fix.vel_ned_m_s, self.time_us * 1e-6, fix.received_wall_s), self.params)
+        return CommandOutcome.ok()
+
+    def _follow_step(self) -> None:
+        if not self.armed or self.landed:
+            return
+        before = self._follow.state
+        sp = self._follow.step(self.time_us * 1e-6, self.now_wall_s, self._dt_s, self._est_pos(), self._home_ned(),
+                               self.params)
+        if sp is not None:
+            self.nav = _Nav(sp.pos_ned_m, sp.yaw_rad, sp.vel_ned_m_s)
+        elif before == FollowState.FOLLOWING:
+            self._hold_here()  # no fresh fix: hold where it is, as PX4
+        if self._follow.state != before:
+            lost = self._follow.state == FollowState.LOST
+            self.say("Follow me: target lost, holding" if lost else "Follow me: following the target",
+                     Severity.WARNING if lost else Severity.INFO)
 
     def _start_takeoff(self) -> None:
         alt = self._takeoff_alt_rel_m if math.isfinite(self._takeoff_alt_rel_m) else self.params["MIS_TAKEOFF_ALT"]

@@ -6,6 +6,7 @@ from autopilot.commander import COMMANDER_PARAMS
 from autopilot.control import CONTROL_PARAMS
 from autopilot.core import CORE_PARAMS
 from autopilot.estimation import ESTIMATOR_PARAMS
+from autopilot.follow_target import FOLLOW_PARAMS
 from autopilot.gcs.px4_params import GCS_PX4_PARAMS
 from autopilot.offboard import OFFBOARD_PARAMS
 from autopilot.params import ParamDef, ParamRegistry
@@ -13,7 +14,7 @@ from autopilot.rc import RC_PARAMS
 
 ALL_PARAMS: tuple[ParamDef, ...] = (
     CONTROL_PARAMS + CORE_PARAMS + ESTIMATOR_PARAMS + COMMANDER_PARAMS + RC_PARAMS + GCS_PX4_PARAMS
-    + OFFBOARD_PARAMS
+    + OFFBOARD_PARAMS + FOLLOW_PARAMS
 )
 
 

@@ -165,6 +165,10 @@ class FakeVehicle:
         self.offboard = setpoint
         return True
 
+    def follow_target(self, fix) -> CommandOutcome:
+        self.log.add("follow_target", fix)
+        return CommandOutcome.ok()
+
     def rc_override(self, override: RcOverride) -> None:
         self.log.add("rc_override", override)
         merged = list(self.rc.channels_us) if self.rc else [0] * 18

@@ -70,6 +70,7 @@ class FlightMode(enum.Enum):
     AUTO_RTL = "AUTO_RTL"
     AUTO_LAND = "AUTO_LAND"
     OFFBOARD = "OFFBOARD"
+    AUTO_FOLLOW_TARGET = "AUTO_FOLLOW_TARGET"
 
 
 class MavResult(enum.IntEnum):
@@ -306,6 +307,22 @@ class OffboardSetpoint:
 
 
 @dataclass(frozen=True)
+class FollowTargetFix:
+    """A FOLLOW_TARGET fix (follow-me), decoded and range-checked by the link.
+
+    ``alt_amsl_m`` NaN: no altitude given; ``vel_ned_m_s`` None: the sender
+    does not estimate the target's velocity (est_capabilities without VEL).
+    ``received_wall_s`` is when it arrived (wall clock), for the target timeout.
+    """
+
+    lat_deg: float
+    lon_deg: float
+    alt_amsl_m: float
+    vel_ned_m_s: tuple[float, float, float] | None
+    received_wall_s: float
+
+
+@dataclass(frozen=True)
 class RcOverride:
     """Pilot input decoded into RC channels (PROTOCOL.md "RC"): RC_CHANNELS_OVERRIDE, or a
     checked MANUAL_CONTROL mapped onto the same channels (``autopilot.rc.manual_control_channels``).
@@ -452,6 +469,10 @@ class VehicleInterface(Protocol):
 
     def set_offboard_target(self, setpoint: OffboardSetpoint) -> bool:
         """Store an offboard setpoint (any form, validated by the link); False if it was not accepted."""
+        ...
+
+    def follow_target(self, fix: FollowTargetFix) -> CommandOutcome:
+        """A follow-me target fix (FOLLOW_TARGET); refused with the reason when it cannot be a target."""
         ...
 
     def rc_override(self, override: RcOverride) -> None:

@@ -23,6 +23,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.gcs.commands import CommandHandler, args_from_command_int, args_from_command_long
+from autopilot.gcs.follow_decode import decode_follow_target
 from autopilot.gcs.interface import (
     RC_CHANNEL_COUNT,
     CommandOutcome,
@@ -181,6 +182,7 @@ class GcsLink:
             M.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: self._targeted(self._on_position_target_local),
             M.MAVLINK_MSG_ID_SET_POSITION_TARGET_GLOBAL_INT: self._targeted(self._on_position_target_global),
             M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET: self._targeted(self._on_attitude_target),
+            M.MAVLINK_MSG_ID_FOLLOW_TARGET: self._on_follow_target,  # no target fields: every vehicle hears it
             M.MAVLINK_MSG_ID_RC_CHANNELS_OVERRIDE: self._on_rc_override,
             M.MAVLINK_MSG_ID_MANUAL_CONTROL: self._on_manual_control,
             M.MAVLINK_MSG_ID_LOG_REQUEST_LIST: self._targeted(self.logs.handle_request_list),
@@ -337,6 +339,12 @@ class GcsLink:
 
     def _on_attitude_target(self, msg: mavlink.MAVLink_message, sender: Address) -> None:
         self._offboard(decode_attitude(msg, self._now_wall_s))
+
+    def _on_follow_target(self, msg: mavlink.MAVLink_message, sender: Address) -> None:
+        fix = decode_follow_target(msg, self._now_wall_s)
+        outcome = self.vehicle.follow_target(fix) if not isinstance(fix, str) else CommandOutcome.denied(fix)
+        if not outcome.accepted and outcome.reason:
+            self._warn_offboard(outcome.reason)  # a refused stream comes at the sender's rate: said every 5 s
 
     def _on_rc_override(self, msg: mavlink.MAVLink_message, sender: Address) -> None:
         if msg.target_system != self.sysid:

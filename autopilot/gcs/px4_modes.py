@@ -59,6 +59,7 @@ _ENCODING: dict[FlightMode, tuple[int, int]] = {
     FlightMode.AUTO_RTL: (Px4MainMode.AUTO, Px4AutoSubMode.RTL),
     FlightMode.AUTO_LAND: (Px4MainMode.AUTO, Px4AutoSubMode.LAND),
     FlightMode.OFFBOARD: (Px4MainMode.OFFBOARD, 0),
+    FlightMode.AUTO_FOLLOW_TARGET: (Px4MainMode.AUTO, Px4AutoSubMode.FOLLOW_TARGET),
 }
 _DECODING = {v: k for k, v in _ENCODING.items()}
 
@@ -74,6 +75,7 @@ MAVUTIL_NAMES: dict[FlightMode, str] = {
     FlightMode.AUTO_RTL: "RTL",
     FlightMode.AUTO_LAND: "LAND",
     FlightMode.OFFBOARD: "OFFBOARD",
+    FlightMode.AUTO_FOLLOW_TARGET: "FOLLOWME",
 }
 # The names QGroundControl's PX4 plugin shows.
 QGC_NAMES: dict[FlightMode, str] = {
@@ -87,6 +89,7 @@ QGC_NAMES: dict[FlightMode, str] = {
     FlightMode.AUTO_RTL: "Return",
     FlightMode.AUTO_LAND: "Land",
     FlightMode.OFFBOARD: "Offboard",
+    FlightMode.AUTO_FOLLOW_TARGET: "Follow Me",
 }
 
 

@@ -85,7 +85,7 @@ def test_mavutil_decodes_every_mode_name(mode):
 def test_unavailable_modes_decode_to_none():
     assert px4_modes.decode_main_sub(px4_modes.Px4MainMode.ACRO, 0) is None
     assert px4_modes.decode_main_sub(px4_modes.Px4MainMode.AUTO, 0) is None
-    assert px4_modes.decode_main_sub(px4_modes.Px4MainMode.AUTO, px4_modes.Px4AutoSubMode.FOLLOW_TARGET) is None
+    assert px4_modes.decode_main_sub(px4_modes.Px4MainMode.AUTO, px4_modes.Px4AutoSubMode.PRECLAND) is None
     assert px4_modes.decode_main_sub(px4_modes.Px4MainMode.POSCTL, 1) is None  # orbit
 
 
