@@ -917,12 +917,12 @@ class Commander:
             return CommandOutcome.denied("Follow target ignored: no position estimate yet")
         has_alt = math.isfinite(fix.alt_amsl_m)
         if not has_alt and int(self.params["FLW_TGT_ALT_M"]) == 2:
-            return CommandOutcome.denied("Follow target refused: no altitude, and FLW_TGT_ALT_M 2 tracks it")
+            return CommandOutcome.denied("Follow target: no altitude for FLW_TGT_ALT_M 2")
         pos = lla_to_ned(self.origin, fix.lat_deg, fix.lon_deg, fix.alt_amsl_m if has_alt else self.origin.alt_m)
         away = float(np.hypot(*(pos[:2] - self._home_ned()[:2])))
         if away > TARGET_MAX_DIST_M:
-            return CommandOutcome.denied(f"Follow target refused: {away / 1000:.0f} km from home "
-                                         f"(over {TARGET_MAX_DIST_M / 1000:.0f} km)")
+            return CommandOutcome.denied(f"Follow target: {away / 1000:.0f} km from home, "
+                                         f"over {TARGET_MAX_DIST_M / 1000:.0f} km")
         self._follow.add_fix(TargetFix((float(pos[0]), float(pos[1]), float(pos[2]) if has_alt else math.nan),
                                        fix.vel_ned_m_s, self.time_us * 1e-6, fix.received_wall_s), self.params)
         return CommandOutcome.ok()

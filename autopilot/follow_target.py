@@ -10,8 +10,10 @@ parameters. Which law it flies:
   time (``p = RS·p_pred + (1 - RS)·p_fix``, FLW_TGT_RS = 0 takes every fix as
   it is, as PX4's "lower values increase the responsiveness"); the target's
   velocity is the fix's own when FOLLOW_TARGET says it has one
-  (est_capabilities bit VEL), else the difference of successive fixes, blended
-  the same way. Between fixes the target is dead-reckoned on that velocity.
+  (est_capabilities bit VEL), else the difference of fixes at least
+  ``VEL_BASELINE_S`` apart (fixes that arrive close together, as a fast
+  simulation bunches them, would give spikes), blended the same way.
+  Between fixes the target is dead-reckoned on that velocity.
 * **where to be**: on a circle of radius FLW_TGT_DST about the target, at the
   orbit angle ``course + FLW_TGT_FA`` (PX4's convention: 0° in front of the
   target's course, 90° its right, 180° behind, the default). The course is the
@@ -59,11 +61,12 @@ FOLLOW_PARAMS: tuple[ParamDef, ...] = (
 
 TARGET_TIMEOUT_S = 2.0  # wall clock: no fix for this long and the vehicle holds
 COURSE_MIN_SPEED_M_S = 0.5  # below this the target's course is kept, not re-estimated from noise
+VEL_BASELINE_S = 0.5  # simulated time between the two fixes a velocity is taken from
 TARGET_MAX_DIST_M = 10_000.0  # a fix further than this from home is refused (a bad fix, not a target)
 
 
 class FollowState(enum.Enum):
-    WAITING = "waiting for the target's position"  # no fix yet since the mode began
+    WAITING = "waiting for the target"  # no fix yet since the mode began
     FOLLOWING = "following"
     LOST = "target lost"  # fixes stopped: holding
 
@@ -104,7 +107,7 @@ class FollowTarget:
         self._vel = np.zeros(3)
         self._time_s = 0.0
         self._wall_s = -math.inf
-        self._raw: np.ndarray | None = None  # the previous fix as it came, for velocity by differences
+        self._anchor: tuple[np.ndarray, float] | None = None  # (fix as it came, its time): velocity baseline
         self._course: float | None = None
         self._angle: float | None = None  # orbit angle of the setpoint about the target (0 = north of it)
         self.state = FollowState.WAITING
@@ -115,7 +118,7 @@ class FollowTarget:
         vel = None if fix.vel_ned_m_s is None else np.array(fix.vel_ned_m_s, dtype=float)
         fresh = self.fresh(fix.received_wall_s)
         if not fresh:  # the first fix, or the first after a loss: taken as it is
-            self._pos, self._vel, self._raw = pos, vel if vel is not None else np.zeros(3), pos
+            self._pos, self._vel, self._anchor = pos, vel if vel is not None else np.zeros(3), (pos, fix.time_s)
             self._time_s, self._wall_s = fix.time_s, fix.received_wall_s
             return
         rs = float(params["FLW_TGT_RS"])
@@ -123,12 +126,14 @@ class FollowTarget:
         pred = self._pos + self._vel * max(dt, 0.0)
         if not math.isfinite(pos[2]):
             pos[2] = pred[2]
-        if vel is None and dt > 0:
-            vel = (pos - self._raw) / dt
+        if vel is None:
+            a_pos, a_time = self._anchor
+            if fix.time_s - a_time >= VEL_BASELINE_S:
+                vel = (pos - a_pos) / (fix.time_s - a_time)
+                self._anchor = (pos, fix.time_s)
         if vel is not None:
             self._vel = rs * self._vel + (1.0 - rs) * np.nan_to_num(vel)
         self._pos = rs * pred + (1.0 - rs) * pos
-        self._raw = pos
         self._time_s, self._wall_s = fix.time_s, fix.received_wall_s
 
     def fresh(self, now_wall_s: float) -> bool:
@@ -178,4 +183,4 @@ class FollowTarget:
 
 
 __all__ = ["COURSE_MIN_SPEED_M_S", "FOLLOW_PARAMS", "FollowSetpoint", "FollowState", "FollowTarget",
-           "TARGET_MAX_DIST_M", "TARGET_TIMEOUT_S", "TargetFix"]
+           "TARGET_MAX_DIST_M", "TARGET_TIMEOUT_S", "TargetFix", "VEL_BASELINE_S"]

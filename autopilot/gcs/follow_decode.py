@@ -20,9 +20,9 @@ EST_CAP_VEL = 1 << 1  # FOLLOW_TARGET.est_capabilities: POS = bit 0, VEL = 1, AC
 def decode_follow_target(msg, now_wall_s: float) -> FollowTargetFix | str:
     """The fix of a FOLLOW_TARGET message, or why it was refused (one sentence for a STATUSTEXT)."""
     if not -900_000_000 <= msg.lat <= 900_000_000:
-        return f"Follow target refused: latitude {msg.lat} degE7 is not valid"
+        return f"Follow target: latitude {msg.lat} invalid"
     if not -1_800_000_000 <= msg.lon <= 1_800_000_000:
-        return f"Follow target refused: longitude {msg.lon} degE7 is not valid"
+        return f"Follow target: longitude {msg.lon} invalid"
     alt = float(msg.alt)
     vel = tuple(float(v) for v in msg.vel)
     use_vel = msg.est_capabilities & EST_CAP_VEL and all(math.isfinite(v) for v in vel)

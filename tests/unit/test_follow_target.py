@@ -138,8 +138,8 @@ def _msg(lat=473977420, lon=85455940, alt=500.0, caps=1, vel=(1.0, 2.0, 0.0)):
 
 
 def test_decoder_refuses_what_a_nan_becomes_in_degE7():
-    assert "latitude -2147483648 degE7 is not valid" in decode_follow_target(_msg(lat=-2**31), 0.0)
-    assert "longitude 2147483647 degE7 is not valid" in decode_follow_target(_msg(lon=2**31 - 1), 0.0)
+    assert "Follow target: latitude -2147483648 invalid" in decode_follow_target(_msg(lat=-2**31), 0.0)
+    assert "Follow target: longitude 2147483647 invalid" in decode_follow_target(_msg(lon=2**31 - 1), 0.0)
     fix = decode_follow_target(_msg(), 3.0)
     assert fix.lat_deg == pytest.approx(47.397742) and fix.received_wall_s == 3.0
     assert fix.vel_ned_m_s is None  # POS only: the velocity is not the sender's estimate
@@ -157,5 +157,16 @@ def test_commander_refuses_a_far_target_or_a_missing_altitude_it_must_track():
     assert c.follow_target(FollowTargetFix(47.3978, 8.5456, math.nan, None, 0.0)).accepted
     c.params.set("FLW_TGT_ALT_M", 2)
     no_alt = c.follow_target(FollowTargetFix(47.3978, 8.5456, math.nan, None, 0.0))
-    assert not no_alt.accepted and "FLW_TGT_ALT_M 2" in no_alt.reason
+    assert not no_alt.accepted and no_alt.reason == "Follow target: no altitude for FLW_TGT_ALT_M 2"
     assert c.set_mode(FlightMode.AUTO_FOLLOW_TARGET).reason == "Follow me refused: not flying"
+
+
+def test_fixes_bunched_in_time_give_no_velocity_spike():
+    """A fast simulation can hand two fixes over one tick apart: the velocity waits for a baseline."""
+    p = params(FLW_TGT_RS=0.0)
+    ft = FollowTarget()
+    ft.add_fix(TargetFix((0.0, 0.0, 0.0), None, 0.0, 0.0), p)
+    ft.add_fix(TargetFix((0.0, 0.5, 0.0), None, 0.004, 0.004), p)  # 0.5 m in one 4 ms tick
+    assert ft.target_now(0.004)[1] == pytest.approx(0.5) and np.allclose(ft._vel, 0.0)
+    ft.add_fix(TargetFix((0.0, 1.0, 0.0), None, 1.0, 1.0), p)
+    np.testing.assert_allclose(ft._vel, [0.0, 1.0, 0.0])  # 1 m over the 1 s since the baseline's start
