@@ -68,7 +68,7 @@ def test_the_follow_angle_counts_clockwise_from_the_targets_course(fa_deg, offse
     np.testing.assert_allclose(sp.vel_ned_m_s, [0.0, 1.0, 0.0], atol=0.02)  # the target's velocity as feed-forward
     assert sp.pos_ned_m[2] == pytest.approx(-9.0)
     to_target = math.atan2(*(target[:2] - sp.pos_ned_m[:2])[::-1])
-    assert sp.yaw_rad == pytest.approx(to_target, abs=1e-6)
+    assert abs((sp.yaw_rad - to_target + math.pi) % (2 * math.pi) - math.pi) < 1e-6
 
 
 def test_the_orbit_angle_turns_no_faster_than_flw_tgt_max_vel():
