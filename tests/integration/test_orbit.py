@@ -3,10 +3,12 @@
 Bad orbits first, each refused (COMMAND_DENIED, the reason in a STATUSTEXT) while
 the vehicle keeps hovering: radius 0, and a circle that leaves the geofence
 (GF_MAX_HOR_DIST). Then an orbit about a centre RADIUS_M north of the vehicle,
-holding the initial heading: judged on the vehicle's own positions over half a
-lap (distance from the centre, heading kept, direction of travel). Facing the
-centre turns the heading all round the circle: the law's x/y errors are taken
-in the heading frame only with issue 12, so that behaviour is left to it.
+judged on the vehicle's own positions over half a lap (distance from the
+centre, direction of travel) and on its heading: MAVSDK 4.x holds the initial
+heading (north, all the way), MAVSDK 3.x asks PX4's default yaw behaviour, the
+front to the centre (the heading turns all round the circle; sampled against
+the bearing to the centre from the first quarter lap on, and at the end, where
+it points south, away from the initial heading).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ RADIUS_M = 8.0
 SPEED_M_S = 1.0  # PX4's default orbit speed
 ALT_M = 6.0
 FENCE_M = 30.0
+FACE_TOL_DEG = 15.0
 
 
 async def fly(system) -> dict:
@@ -69,7 +72,7 @@ async def fly(system) -> dict:
     return out
 
 
-def _judge(out: dict) -> None:
+def _judge(out: dict, face_centre: bool = False) -> None:
     assert [n for n, _ in out["refused"]] == ["radius 0", "beyond the fence"], out["refused"]
     assert out["mode_after_refusals"] == "HOLD"
     assert out["swept"] > math.pi, out["swept"]  # clockwise (positive radius): north → east → south
@@ -77,7 +80,14 @@ def _judge(out: dict) -> None:
     # within 20 % of the radius at every sample, 15 % on average
     assert max(abs(r - RADIUS_M) for r in out["radii"]) < 0.2 * RADIUS_M, out["radii"]
     assert abs(sum(out["radii"]) / len(out["radii"]) - RADIUS_M) < 0.15 * RADIUS_M, out["radii"]
-    assert abs((out["heading_deg"] + 180) % 360 - 180) < 10.0, out  # the initial heading, north
+    if not face_centre:
+        assert abs((out["heading_deg"] + 180) % 360 - 180) < 10.0, out  # the initial heading, north
+        return
+    # the heading setpoint turns at v/r; the law's yaw chain follows that ramp a little behind
+    errors = [abs((h - c + 180.0) % 360.0 - 180.0) for h, c in out["facing"]]
+    assert len(errors) > 10 and max(errors) < FACE_TOL_DEG, errors
+    assert abs((out["heading_deg"] - out["to_centre_deg"] + 180.0) % 360.0 - 180.0) < FACE_TOL_DEG, out
+    assert abs((out["heading_deg"] + 180) % 360 - 180) > 150.0, out  # south: not the initial heading
 
 
 def test_orbit_mavsdk4(tmp_path):
@@ -89,8 +99,8 @@ def test_orbit_mavsdk3(tmp_path):
     stack = Stack(tmp_path, duration_s=300.0, connect=False)
     try:
         out = run_mavsdk3("orbit.py", "--udp-port", str(stack.ports.api_remote), "--radius", str(RADIUS_M),
-                          "--speed", str(SPEED_M_S), "--alt", str(ALT_M), "--fence", str(FENCE_M))
+                          "--speed", str(SPEED_M_S), "--alt", str(ALT_M), "--fence", str(FENCE_M), "--face", "centre")
     finally:
         _, err = stack.close()
     assert "Traceback" not in err, err[-3000:]
-    _judge(out)
+    _judge(out, face_centre=True)

@@ -1,4 +1,5 @@
-"""MAVSDK 3.x: refused orbits (radius 0, beyond the fence), then half a lap of a good one."""
+"""MAVSDK 3.x: refused orbits (radius 0, beyond the fence), then half a lap of a good one, with the yaw
+behaviour asked (--face centre: the heading is sampled against the bearing to the centre all the way)."""
 
 import argparse
 import asyncio
@@ -36,7 +37,14 @@ async def main(a):
     await act.takeoff()
     await first(tel.flight_mode(), lambda m: m.name == "HOLD")
     lat = home.latitude_deg + math.degrees(a.radius / R)
-    face = OrbitYawBehavior.HOLD_INITIAL_HEADING
+    face = OrbitYawBehavior.HOLD_FRONT_TO_CIRCLE_CENTER if a.face == "centre" else OrbitYawBehavior.HOLD_INITIAL_HEADING
+    heading = {"deg": None}
+
+    async def track_heading():  # the latest heading, beside the position stream (both from GLOBAL_POSITION_INT)
+        async for h in tel.heading():
+            heading["deg"] = h.heading_deg
+
+    tracker = asyncio.ensure_future(track_heading())
     out = {"refused": []}
     for name, radius in (("radius 0", 0.0), ("beyond the fence", a.fence)):
         try:
@@ -45,7 +53,7 @@ async def main(a):
             out["refused"].append((name, str(e)))
     out["mode_after_refusals"] = (await first(tel.flight_mode(), lambda m: True)).name
     await act.do_orbit(a.radius, a.speed, face, lat, home.longitude_deg, home.absolute_altitude_m + a.alt)
-    swept, last, radii = 0.0, None, []
+    swept, last, radii, facing = 0.0, None, [], []
     async for p in tel.position():
         n, e = ne(p)
         n -= a.radius
@@ -54,12 +62,15 @@ async def main(a):
             swept += (ang - last + math.pi) % (2 * math.pi) - math.pi
         last = ang
         radii.append(math.hypot(n, e))
+        if heading["deg"] is not None:  # (heading, bearing from the vehicle to the centre), degrees
+            facing.append((heading["deg"], math.degrees(math.atan2(-e, -n)) % 360.0))
         if abs(swept) > math.pi:
             break
+    tracker.cancel()
     heading = (await first(tel.heading(), lambda h: True)).heading_deg
     n, e = ne(await first(tel.position(), lambda p: True))
     n -= a.radius
-    out.update(swept=swept, radii=radii[len(radii) // 2:], heading_deg=heading,
+    out.update(swept=swept, radii=radii[len(radii) // 2:], heading_deg=heading, facing=facing[len(facing) // 4:],
                to_centre_deg=math.degrees(math.atan2(-e, -n)) % 360.0)
     print(json.dumps(out))
 
@@ -71,4 +82,5 @@ p.add_argument("--radius", type=float, required=True)
 p.add_argument("--speed", type=float, required=True)
 p.add_argument("--alt", type=float, required=True)
 p.add_argument("--fence", type=float, required=True)
+p.add_argument("--face", choices=("initial", "centre"), default="initial")
 asyncio.run(asyncio.wait_for(main(p.parse_args()), 140))
