@@ -10,7 +10,9 @@ wall clock and the loss timeout counts wall time) per client:
 * MAVSDK 3.x: the same forms from the 3.x API (a subprocess script).
 * pymavlink (what MAVSDK cannot send): every senseless type_mask answered as
   PX4's rules say, with its reason in a STATUSTEXT, while the flight in
-  progress goes on untouched; body rates.
+  progress goes on untouched; a SET_POSITION_TARGET_GLOBAL_INT position
+  (relative altitude) flown to; acceleration-only setpoints (the velocity
+  integrates them); body rates.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import math
 import statistics
 import time
 
+import numpy as np
 from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
 from mavsdk.asyncio.plugins.offboard import (  # noqa: E402
     Attitude,
@@ -30,6 +33,7 @@ from mavsdk.asyncio.plugins.offboard import (  # noqa: E402
 )
 from mavsdk.asyncio.plugins.telemetry import LandedState, TelemetryAsync  # noqa: E402
 
+from mav6.geo import GeoOrigin, ned_to_lla  # noqa: E402
 from tests.integration.harness import M, Stack  # noqa: E402
 from tests.integration.mavsdk3 import run_mavsdk3  # noqa: E402
 from tests.integration.mavsdk4 import first, fly_mavsdk4  # noqa: E402
@@ -173,6 +177,12 @@ def test_offboard_forms_mavsdk3(tmp_path):
 IGNORE_ALL_PVA = 0b0000_0001_1111_1111  # x..z, vx..vz, ax..az ignored
 FORCE = 1 << 9
 ATT_IGNORE_RATES = 0b0000_0111
+POS_YAW = 0b1001_1111_1000  # x, y, z and yaw
+ACC_YAW = 0b1000_0011_1111  # ax, ay, az and yaw: position and velocity ignored
+GLOBAL_OFFSET = (4.0, -1.0, 7.0)  # the global setpoint: m north and east of home, m above it
+ACC_M_S2 = 0.5
+ACC_S = 2.0  # so the velocity it integrates is 1 m/s
+CRUISE_S = 6.0  # the law's chain follows a velocity ramp seconds behind: judged once settled
 
 
 def _bad_inputs(stack: Stack, each) -> list[tuple[str, str]]:
@@ -211,12 +221,12 @@ def test_senseless_setpoints_refused_with_reason_flight_untouched_and_body_rates
     stack = Stack(tmp_path, duration_s=200.0, speed=SPEED)
     try:
         stack.wait("HEARTBEAT", timeout_s=30.0)
-        state = {"next": 0.0, "target": hold}
+        state = {"next": 0.0, "send": lambda: stack.send_position_target(*hold)}
 
         def stream():
             now = time.monotonic()
             if now >= state["next"]:
-                stack.send_position_target(*state["target"])
+                state["send"]()
                 state["next"] = now + 0.05
 
         for _ in range(5):
@@ -231,6 +241,33 @@ def test_senseless_setpoints_refused_with_reason_flight_untouched_and_body_rates
         stack.wait("HEARTBEAT", each=stream)
         here = stack.wait("LOCAL_POSITION_NED", each=stream)
         mode = stack.wait_mode("OFFBOARD", each=stream)
+        # SET_POSITION_TARGET_GLOBAL_INT: a point given by lat/lon and height above home
+        h = stack.wait("HOME_POSITION", each=stream)
+        n, e, up = GLOBAL_OFFSET
+        lat, lon, _ = ned_to_lla(GeoOrigin(h.latitude * 1e-7, h.longitude * 1e-7, h.altitude * 1e-3),
+                                 np.array([n, e, 0.0]))
+        goal = (h.x + n, h.y + e, h.z - up)  # where that is in LOCAL_POSITION_NED's frame
+        state["send"] = lambda: stack.master.mav.set_position_target_global_int_send(
+            0, 1, 1, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, POS_YAW, int(round(float(lat) * 1e7)),
+            int(round(float(lon) * 1e7)), up, 0, 0, 0, 0, 0, 0, 0, 0)
+        at_global = stack.wait("LOCAL_POSITION_NED", lambda m: math.dist((m.x, m.y, m.z), goal) < 0.5, 60.0,
+                               each=stream)
+        # acceleration only (simulated seconds): ACC_M_S2 north for ACC_S, none for CRUISE_S (the velocity it
+        # integrated is kept), as much south for ACC_S, none for CRUISE_S (stopped)
+        acc = {"a": 0.0}
+        state["send"] = lambda: stack.master.mav.set_position_target_local_ned_send(
+            0, 1, 1, M.MAV_FRAME_LOCAL_NED, ACC_YAW, 0, 0, 0, 0, 0, 0, acc["a"], 0, 0, 0, 0)
+        legs = []
+        for a, seconds in ((ACC_M_S2, ACC_S), (0.0, CRUISE_S), (-ACC_M_S2, ACC_S), (0.0, CRUISE_S)):
+            acc["a"] = a
+            state["next"] = 0.0  # sent at once: the stream's period is 0.2 simulated seconds at this speed
+            t = stack.wait("LOCAL_POSITION_NED", each=stream)
+            legs.append(t)
+            t_end = t.time_boot_ms + 1000 * seconds
+            legs.append(stack.wait("LOCAL_POSITION_NED", lambda m, t_end=t_end: m.time_boot_ms >= t_end, 30.0,
+                                   each=stream))
+        t_acc, cruise, stopped = legs[0], legs[3], legs[7]
+        state["send"] = lambda: stack.send_position_target(stopped.x, stopped.y, stopped.z)
         # body rates: roll right at 0.1 rad/s for two simulated seconds (ATTITUDE's clock), with hover thrust
         t0 = stack.wait("ATTITUDE", each=stream).time_boot_ms
         att = None
@@ -247,6 +284,15 @@ def test_senseless_setpoints_refused_with_reason_flight_untouched_and_body_rates
         _, err = stack.close()
     assert "Traceback" not in err, err[-3000:]
     assert len(answers) == 8, answers
+    assert at_global.time_boot_ms > here.time_boot_ms  # reached (the wait's condition: within 0.5 m)
+    # the velocity setpoint integrates the acceleration: ACC_M_S2 x ACC_S = 1 m/s kept, then 0 again. Each leg
+    # ends at the first LOCAL_POSITION_NED past its time (10 Hz of wall clock: 0.4 simulated s at this speed),
+    # so the acceleration acts 2.0 to 2.4 s: 1.0 to 1.2 m/s
+    assert 0.9 < cruise.vx < 1.3, cruise
+    assert abs(stopped.vx) < 0.2, stopped
+    # the setpoint's velocity integral is about 8 m: the vehicle stops where its own velocity comes to zero
+    assert 5.0 < stopped.x - t_acc.x < 12.0, (t_acc, stopped)
+    assert abs(stopped.z - t_acc.z) < 0.5 and abs(stopped.y - t_acc.y) < 0.5, (t_acc, stopped)  # az = ay = 0
     assert math.dist((here.x, here.y, here.z), hold) < 0.5, here
     assert mode is not None
     assert 0.07 < roll_rate < 0.13, roll_rate  # the commanded body rate
