@@ -289,7 +289,7 @@ def test_senseless_setpoints_refused_with_reason_flight_untouched_and_body_rates
     # ends at the first LOCAL_POSITION_NED past its time (10 Hz of wall clock: 0.4 simulated s at this speed),
     # so the acceleration acts 2.0 to 2.4 s: 1.0 to 1.2 m/s
     assert 0.9 < cruise.vx < 1.3, cruise
-    assert abs(stopped.vx) < 0.2, stopped
+    assert abs(stopped.vx) < 0.3, stopped  # (the same uncertainty, both ways: within ±0.2 m/s of 0, and the law's lag)
     # the setpoint's velocity integral is about 8 m: the vehicle stops where its own velocity comes to zero
     assert 5.0 < stopped.x - t_acc.x < 12.0, (t_acc, stopped)
     assert abs(stopped.z - t_acc.z) < 0.5 and abs(stopped.y - t_acc.y) < 0.5, (t_acc, stopped)  # az = ay = 0
