@@ -50,7 +50,20 @@ def station(end_ne, dist_m: float, fa_deg: float) -> tuple[float, float]:
 
 async def fly(system, stack: Stack, cfg: dict) -> dict:
     tel, act, par, fm = TelemetryAsync(system), ActionAsync(system), ParamAsync(system), FollowMeAsync(system)
-    out: dict = {}
+    out: dict = {"texts": []}
+
+    async def texts():  # the STATUSTEXTs, as MAVSDK shows them
+        async for t in tel.subscribe_status_text():
+            out["texts"].append(t.text)
+
+    collector = asyncio.ensure_future(texts())
+    try:
+        return await _fly(tel, act, par, fm, stack, cfg, out)
+    finally:
+        collector.cancel()
+
+
+async def _fly(tel, act, par, fm, stack: Stack, cfg: dict, out: dict) -> dict:
     await first(tel.subscribe_health(), lambda h: h.is_global_position_ok and h.is_home_position_ok and h.is_armable,
                 60.0, "health")
     h = await tel.home()
@@ -140,6 +153,8 @@ def test_follow_me_mavsdk4_and_a_nan_target_from_pymavlink(tmp_path):
     stack = Stack(tmp_path, duration_s=300.0)
     out = fly_mavsdk4(stack, lambda system: fly(system, stack, cfg))
     _judge(out, cfg)
+    said = [t for t in out["texts"] if t.startswith("Follow me")]
+    assert said[:2] == ["Follow me: waiting for the target, holding", "Follow me: following the target"], said
     assert out["bad"] == ["Follow target: latitude -2147483648 invalid",
                           "Follow target: longitude 2147483647 invalid"], out["bad"]
     # untouched: still following, still where it was
