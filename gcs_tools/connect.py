@@ -38,11 +38,11 @@ PREARM_CHECK = M.MAV_SYS_STATUS_PREARM_CHECK
 # PX4 flight modes: name → (main mode, sub mode) (px4_custom_mode.h); names as pymavlink prints them.
 PX4_MODES: dict[str, tuple[int, int]] = {
     "MANUAL": (1, 0), "ALTCTL": (2, 0), "POSCTL": (3, 0), "TAKEOFF": (4, 2), "LOITER": (4, 3),
-    "MISSION": (4, 4), "RTL": (4, 5), "LAND": (4, 6), "OFFBOARD": (6, 0), "STABILIZED": (7, 0),
+    "MISSION": (4, 4), "RTL": (4, 5), "LAND": (4, 6), "FOLLOWME": (4, 8), "OFFBOARD": (6, 0), "STABILIZED": (7, 0),
 }
 MODE_ALIASES = {"HOLD": "LOITER", "AUTO.LOITER": "LOITER", "AUTO.MISSION": "MISSION", "AUTO.RTL": "RTL",
                 "RETURN": "RTL", "AUTO.LAND": "LAND", "AUTO.TAKEOFF": "TAKEOFF", "POSITION": "POSCTL",
-                "ALTITUDE": "ALTCTL"}
+                "ALTITUDE": "ALTCTL", "AUTO.FOLLOW_TARGET": "FOLLOWME", "FOLLOW_ME": "FOLLOWME"}
 MAV_RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
                     5: "IN_PROGRESS", 6: "CANCELLED"}
 LANDED_STATE_NAMES = {0: "unknown", 1: "on ground", 2: "in air", 3: "taking off", 4: "landing"}
