@@ -21,6 +21,8 @@ PX4 semantics, since clients assume them:
 - AUTO_RTL climbs to RTL_RETURN_ALT (if lower), flies home, descends to
   RTL_DESCEND_ALT, waits RTL_LAND_DELAY, lands and disarms.
 - DO_REPOSITION flies to a point and holds there (AUTO_LOITER).
+- AUTO_FOLLOW_TARGET (follow-me, entered only in flight) follows FOLLOW_TARGET
+  fixes by ``autopilot.follow_target``; without a fresh fix it holds.
 - Home is the estimator's NED origin until arming, then where it armed.
 """
 
