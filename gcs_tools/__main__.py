@@ -295,6 +295,13 @@ def add_batch_parser(sub) -> None:
                    help="probability that a flight loses one motor between 10 and 40 s (0)")
     b.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="an autopilot parameter for every flight, e.g. CTL_HOLD_VEL=1 (repeatable)")
+    b.add_argument("--mission", default=None, metavar="FILE",
+                   help="fly this QGroundControl .plan or .waypoints mission instead of the goto (take-off, items, "
+                        "RTL or land; implies --commander real)")
+    b.add_argument("--commander", choices=("vectorised", "real"), default=None,
+                   help="vectorised: the scripted goto over N at once (fast, default for a goto); real: one real "
+                        "commander per vehicle, so modes, failsafes and the motor-failure action run (~60 µs a "
+                        "vehicle-tick; default for --mission)")
     b.add_argument("--plot", default="batch_spread.png", help="PNG of the spread ('' for none)")
     b.add_argument("--save", default=None, help="write per-flight figures to this .npz")
     b.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -110,8 +110,12 @@ class BatchResult:
 
     @property
     def success(self) -> np.ndarray:
-        """Arrived, still within the arrival radius at the end, and never crashed."""
-        return np.isfinite(self.arrival_s) & (self.final_error_m < self.config.arrival_radius_m) & ~self.crashed
+        """A goto: arrived, still within the arrival radius at the end, and never crashed.
+        A mission: landed and disarmed within the arrival radius of where it ends, and never crashed."""
+        near = (self.final_error_m < self.config.arrival_radius_m) & ~self.crashed
+        if self.config.scenario == "mission":
+            return np.isfinite(self.disarmed_s) & near
+        return np.isfinite(self.arrival_s) & near
 
     def summary(self) -> dict[str, float]:
         a = self.arrival_s[np.isfinite(self.arrival_s)]
@@ -380,9 +384,10 @@ def run_campaign(config: BatchConfig, workers: int = 2, show_progress: bool = Tr
         config=config, t_s=parts[0].t_s,
         pos_ned_m=np.concatenate([p.pos_ned_m for p in parts], axis=1),
         euler_rad=np.concatenate([p.euler_rad for p in parts], axis=1),
+        failsafes=[f for p in parts for f in p.failsafes],
         **{f: np.concatenate([getattr(p, f) for p in parts]) for f in
            ("arrival_s", "overshoot_m", "worst_tilt_deg", "final_error_m", "crashed", "motor_fail_s", "mass_kg",
-            "targets_ned_m")})
+            "targets_ned_m", "disarmed_s", "motor_detected_s", "items_reached")})
 
 
 def summary_table(result: BatchResult):
@@ -392,12 +397,20 @@ def summary_table(result: BatchResult):
     c = result.config
     where = (f"targets within {c.dispersion.target_radius_m:g} m at {-c.target_ned_m[2]:g} m" if
              c.dispersion.target_radius_m > 0 else f"{tuple(round(x, 1) for x in c.target_ned_m)} (NED)")
+    if c.scenario == "mission":
+        where = f"fly a mission of {len(c.mission)} items"
     t = Table(title=f"{int(s['flights'])} flights of {c.duration_s:g} s to {where}")
     t.add_column("figure")
     t.add_column("value", justify="right")
     tilt = "" if not math.isfinite(c.arrival_tilt_rad) else f", tilt < {math.degrees(c.arrival_tilt_rad):g}°"
-    t.add_row(f"success rate (arrived within {c.arrival_radius_m:g} m{tilt}, still there at the end, no crash)",
-              f"{100 * s['success_rate']:.1f} %")
+    if c.scenario == "mission":
+        t.add_row(f"success rate (landed and disarmed within {c.arrival_radius_m:g} m of the mission's end, no crash)",
+                  f"{100 * s['success_rate']:.1f} %")
+        t.add_row("failsafes fired (flights)", f"{sum(1 for f in result.failsafes if f)}")
+        t.add_row("motor failures detected", f"{int(np.sum(np.isfinite(result.motor_detected_s)))}")
+    else:
+        t.add_row(f"success rate (arrived within {c.arrival_radius_m:g} m{tilt}, still there at the end, no crash)",
+                  f"{100 * s['success_rate']:.1f} %")
     t.add_row("crashed", f"{int(np.sum(result.crashed))}")
     t.add_row("arrival time, median / 95th percentile", f"{s['arrival_median_s']:.1f} s / {s['arrival_p95_s']:.1f} s")
     t.add_row("overshoot, median / worst", f"{s['overshoot_median_m']:.2f} m / {s['overshoot_max_m']:.2f} m")
@@ -506,11 +519,27 @@ def main_batch(args) -> int:
         except ParamError as e:
             print(f"gcs_tools: error: {e}", file=sys.stderr)
             return 2
+    scenario: dict = {}
+    if getattr(args, "mission", None):
+        from gcs_tools.connect import ToolError
+        from gcs_tools.mission import read_mission
+
+        try:
+            items = tuple(read_mission(args.mission).items)
+        except ToolError as e:  # names the file and the bad line or item
+            print(f"gcs_tools: error: {e}", file=sys.stderr)
+            return 2
+        if args.commander == "vectorised":
+            print("gcs_tools: error: a mission is flown by the real commander (--commander real)", file=sys.stderr)
+            return 2
+        scenario = {"scenario": "mission", "mission": items, "commander": "real"}
+    elif getattr(args, "commander", None):
+        scenario = {"commander": args.commander}
     wind_args = {"arrival_tilt_rad": math.inf, "arrival_speed_m_s": 0.5} if (args.envelope or d.wind_max_m_s > 0
                                                                               or d.turbulence_m_s > 0) else {}
     config = BatchConfig(n=args.count, duration_s=duration, seed=args.seed,
                          target_ned_m=(args.target[0], args.target[1], -args.target[2]), dispersion=d, params=params,
-                         arrival_radius_m=radius, **wind_args)
+                         arrival_radius_m=radius, **wind_args, **scenario)
     laws = {"defaults" if not params else "these parameters": config}
     if compare:
         laws["CTL_PAPER=1"] = dataclasses.replace(config, params={**params, "CTL_PAPER": 1})
@@ -525,6 +554,9 @@ def main_batch(args) -> int:
     except KeyboardInterrupt:
         print("gcs_tools: batch interrupted", file=sys.stderr)
         return 130
+    except ValueError as e:  # a campaign that cannot be flown (run_batch says why)
+        print(f"gcs_tools: error: {e}", file=sys.stderr)
+        return 2
     wall = _time.monotonic() - t0
     result = next(iter(results.values()))
     console.print(summary_table(result))
