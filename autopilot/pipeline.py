@@ -77,12 +77,28 @@ class CommanderSet(Protocol):
 
 
 def row(x, i: int):
-    """Vehicle ``i`` of an N-vehicle record (dataclasses of (N, ...) arrays, nested): the same type, N = 1."""
+    """Vehicle ``i`` of an N-vehicle record (dataclasses of (N, ...) arrays, nested), read as the record
+    is: ``row(est, i).pos_ned_m`` is ``est.pos_ned_m[i:i + 1]`` (N = 1). Fields are sliced when first
+    read (a commander reads a few of the core output's forty), which a copy of the record would not."""
     if isinstance(x, np.ndarray):
         return x[i:i + 1]
     if dataclasses.is_dataclass(x) and not isinstance(x, type):
-        return type(x)(**{f.name: row(getattr(x, f.name), i) for f in dataclasses.fields(x)})
+        return _Row(x, i)
     return x
+
+
+class _Row:
+    """One vehicle's view of an N-vehicle record (see :func:`row`); each field is sliced once, when read."""
+
+    def __init__(self, record, i: int) -> None:
+        self._record, self._i = record, i
+
+    def __getattr__(self, name: str):  # only for names not yet in the instance's __dict__
+        if name.startswith("__"):
+            raise AttributeError(name)
+        value = row(getattr(self._record, name), self._i)
+        setattr(self, name, value)
+        return value
 
 
 def _gps_raw(tick: SimTick, i: int) -> GpsRaw | None:
