@@ -107,6 +107,7 @@ class BatchResult:
     motor_detected_s: np.ndarray | None = None  # (N,) when the detector declared a motor failed, NaN = never
     items_reached: np.ndarray | None = None  # (N,) mission items reached (MISSION_ITEM_REACHED)
     failsafes: list[tuple[str, ...]] | None = None  # per flight, the failsafes that fired, in order
+    armed_at_s: np.ndarray | None = None  # (N,) simulated time of arming, NaN = never
 
     @property
     def success(self) -> np.ndarray:
@@ -326,7 +327,8 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
                        arrival_s=arrival, overshoot_m=overshoot, worst_tilt_deg=np.degrees(worst_tilt),
                        final_error_m=np.linalg.norm(sim.pos_ned_m - target, axis=1), crashed=crashed,
                        motor_fail_s=fail_t, mass_kg=sim.body.mass_kg.copy(), targets_ned_m=target,
-                       disarmed_s=disarmed_s - arm_time_s, motor_detected_s=detected_s, items_reached=reached,
+                       disarmed_s=disarmed_s - arm_time_s, armed_at_s=arm_time_s, motor_detected_s=detected_s,
+                       items_reached=reached,
                        failsafes=[tuple(c.failsafes.fired) for c in real.each] if real is not None else [()] * n)
 
 
@@ -387,7 +389,7 @@ def run_campaign(config: BatchConfig, workers: int = 2, show_progress: bool = Tr
         failsafes=[f for p in parts for f in p.failsafes],
         **{f: np.concatenate([getattr(p, f) for p in parts]) for f in
            ("arrival_s", "overshoot_m", "worst_tilt_deg", "final_error_m", "crashed", "motor_fail_s", "mass_kg",
-            "targets_ned_m", "disarmed_s", "motor_detected_s", "items_reached")})
+            "targets_ned_m", "disarmed_s", "motor_detected_s", "items_reached", "armed_at_s")})
 
 
 def summary_table(result: BatchResult):

@@ -43,7 +43,10 @@ def index_after_arming(rec: FlightRecord, t_s: float) -> int:
     return int(np.searchsorted(rec.t_s, rec.t_s[rec.arm_index] + t_s))
 
 
-@pytest.mark.parametrize("yaw_deg", [30.0, 90.0, 135.0, 180.0, -90.0])
+# End to end here: a heading with a NaN heading streamed late (90°), one with a gust (180°); the
+# other headings (30°, 135°, -90°) and winds (5 m/s from 0°, 180°, 270°; 8 m/s) fly the same pipeline
+# in process, in test_batch_envelope.py (the batch flies the lockstep flight bit for bit).
+@pytest.mark.parametrize("yaw_deg", [90.0, 180.0])
 def test_reference_flight_at_any_heading(tmp_path, yaw_deg):
     nan_from_s = 50.0 if yaw_deg == 90.0 else math.inf  # then stream a heading of NaN: keep the heading
 
@@ -76,7 +79,7 @@ def test_reference_flight_at_any_heading(tmp_path, yaw_deg):
         assert after.any() and dist[after].max() < 1.0
 
 
-@pytest.mark.parametrize("from_deg", [0.0, 90.0, 180.0, 270.0])
+@pytest.mark.parametrize("from_deg", [90.0])
 def test_five_metre_wind_with_turbulence(tmp_path, from_deg):
     # 60 s of flight: an arrival later than 50 s (still within the 90 s asked) would fail here, stricter
     rec, _, _ = fly(tmp_path, sitl_args=("--wind", f"5,{from_deg:g},1"), duration_s=60.0)
@@ -87,19 +90,6 @@ def test_five_metre_wind_with_turbulence(tmp_path, from_deg):
     i = index_after_arming(rec, t_arrive)
     hold = dist[i:i + int(10.0 / TICK_S)]
     assert len(hold) == int(10.0 / TICK_S) and hold.max() < 1.0, f"worst hold error {hold.max():.2f} m"
-
-
-def test_eight_metre_wind_holds_within_two_metres(tmp_path):
-    rec, _, _ = fly(tmp_path, sitl_args=("--wind", "8,45,1"), duration_s=60.0)
-    dist = np.linalg.norm(rec.truth_pos - TARGET_NED, axis=1)
-    tilt = np.degrees(np.max(np.abs(rec.truth_euler[:, :2]), axis=1))
-    t_arrive = rec.arrival(TARGET_NED, radius_m=2.0, tilt_deg=90.0)
-    assert t_arrive is not None
-    i = index_after_arming(rec, t_arrive)
-    print(f"\nwind 8 m/s: within 2 m {t_arrive} s after arming, then worst {dist[i:].max():.2f} m, "
-          f"worst tilt {tilt.max():.1f}°")
-    assert dist[i:].max() < 2.0 and tilt.max() < 30.0
-    assert rec.truth_pos[rec.arm_index + int(5.0 / TICK_S):, 2].max() < -1.0  # never back on the ground
 
 
 def test_wind_too_strong_is_said_and_never_flips(tmp_path):
