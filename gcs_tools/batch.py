@@ -352,22 +352,62 @@ def _worker(args) -> BatchResult:
     return run_batch(config, progress=report)
 
 
-def run_campaign(config: BatchConfig, workers: int = 2, show_progress: bool = True) -> BatchResult:
-    """``config.n`` flights split over ``workers`` processes (one per core).
+CHUNK_FLIGHTS = 250  # flights per chunk: large enough to keep the vectorised kernels busy (~2.5 µs a vehicle-tick)
 
-    Worker k flies its share with seed ``config.seed * 1000 + k``, so a
-    campaign is reproducible for a given (seed, n, workers)."""
+
+def chunk_configs(config: BatchConfig, chunk: int = CHUNK_FLIGHTS) -> list[BatchConfig]:
+    """The campaign cut into chunks of ``chunk`` flights; chunk k flies with seed (campaign seed, k).
+
+    A flight's draws depend on the campaign seed, the chunk size and its index only, so a campaign
+    gives the same per-flight results whatever flies the chunks: one worker, two, or another machine.
+    Per-flight inputs (yaw, wind, explicit motor failures) go with their flights."""
+    out = []
+    for k, lo in enumerate(range(0, config.n, chunk)):
+        hi = min(lo + chunk, config.n)
+        yaw = np.broadcast_to(np.asarray(config.yaw_rad, dtype=float), (config.n,))[lo:hi]
+        wind = None if config.wind_ned_m_s is None else \
+            tuple(map(tuple, np.asarray(config.wind_ned_m_s, dtype=float).reshape(config.n, 3)[lo:hi]))
+        fails = tuple((f - lo, m, t, left) for f, m, t, left in config.motor_failures if lo <= f < hi)
+        out.append(dataclasses.replace(config, n=hi - lo, seed=hash_seed(config.seed, k), yaw_rad=yaw,
+                                       wind_ned_m_s=wind, motor_failures=fails))
+    return out
+
+
+def hash_seed(seed: int, chunk_index: int) -> int:
+    """One chunk's seed from the campaign's: numpy's SeedSequence of (seed, k), so chunks are independent."""
+    return int(np.random.SeedSequence([seed, chunk_index]).generate_state(1, np.uint32)[0])
+
+
+def merge_results(config: BatchConfig, parts: list[BatchResult]) -> BatchResult:
+    """The chunks' results as one campaign's, flights in order."""
+    return BatchResult(
+        config=config, t_s=parts[0].t_s,
+        pos_ned_m=np.concatenate([p.pos_ned_m for p in parts], axis=1),
+        euler_rad=np.concatenate([p.euler_rad for p in parts], axis=1),
+        failsafes=[f for p in parts for f in p.failsafes],
+        **{f: np.concatenate([getattr(p, f) for p in parts]) for f in
+           ("arrival_s", "overshoot_m", "worst_tilt_deg", "final_error_m", "crashed", "motor_fail_s", "mass_kg",
+            "targets_ned_m", "disarmed_s", "motor_detected_s", "items_reached", "armed_at_s")})
+
+
+def run_campaign(config: BatchConfig, workers: int = 2, show_progress: bool = True,
+                 chunk: int = CHUNK_FLIGHTS) -> BatchResult:
+    """``config.n`` flights in chunks of ``chunk`` (:func:`chunk_configs`), ``workers`` processes at a time.
+
+    The result does not depend on ``workers``: each chunk's seed is (campaign seed, chunk index)."""
     import multiprocessing as mp
 
-    workers = max(1, min(workers, config.n))
-    shares = [len(a) for a in np.array_split(np.arange(config.n), workers)]
-    configs = [dataclasses.replace(config, n=s, seed=config.seed * 1000 + k) for k, s in enumerate(shares)]
+    configs = chunk_configs(config, chunk)
+    workers = max(1, min(workers, len(configs)))
+    sizes = [c.n for c in configs]
+    if workers == 1 and not show_progress:
+        return merge_results(config, [run_batch(c) for c in configs])
     ctx = mp.get_context("fork")
     manager = ctx.Manager()
     queue = manager.Queue()
     with ctx.Pool(workers) as pool:
-        pending = pool.map_async(_worker, [(c, k, queue) for k, c in enumerate(configs)])
-        done = [0.0] * workers
+        pending = pool.map_async(_worker, [(c, k, queue) for k, c in enumerate(configs)], chunksize=1)
+        done = [0.0] * len(configs)
         if show_progress:
             from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
@@ -379,17 +419,10 @@ def run_campaign(config: BatchConfig, workers: int = 2, show_progress: bool = Tr
                     while not queue.empty():
                         k, frac = queue.get()
                         done[k] = frac
-                    bar.update(task, completed=sum(d * s for d, s in zip(done, shares, strict=True)) / config.n)
+                    bar.update(task, completed=sum(d * s for d, s in zip(done, sizes, strict=True)) / config.n)
         parts = pending.get()
     manager.shutdown()
-    return BatchResult(
-        config=config, t_s=parts[0].t_s,
-        pos_ned_m=np.concatenate([p.pos_ned_m for p in parts], axis=1),
-        euler_rad=np.concatenate([p.euler_rad for p in parts], axis=1),
-        failsafes=[f for p in parts for f in p.failsafes],
-        **{f: np.concatenate([getattr(p, f) for p in parts]) for f in
-           ("arrival_s", "overshoot_m", "worst_tilt_deg", "final_error_m", "crashed", "motor_fail_s", "mass_kg",
-            "targets_ned_m", "disarmed_s", "motor_detected_s", "items_reached", "armed_at_s")})
+    return merge_results(config, parts)
 
 
 def summary_table(result: BatchResult):
@@ -552,7 +585,7 @@ def main_batch(args) -> int:
         for name, c in laws.items():
             if compare and not args.quiet:
                 console.print(f"[bold]{name}[/bold]")
-            results[name] = run_campaign(c, workers=args.workers, show_progress=not args.quiet)
+            results[name] = run_campaign(c, workers=args.workers, show_progress=not args.quiet, chunk=args.chunk)
     except KeyboardInterrupt:
         print("gcs_tools: batch interrupted", file=sys.stderr)
         return 130

@@ -64,3 +64,18 @@ def test_a_mission_campaign_refuses_what_cannot_be_flown(campaign):
         run_batch(replace(config, motor_failures=((7, 0, 1.0, 0.0),)))
     with pytest.raises(ValueError, match="scenario"):
         run_batch(replace(config, scenario="loop-the-loop"))
+
+
+def test_a_campaign_gives_the_same_flights_on_one_worker_and_on_two():
+    """Chunk k flies with seed (campaign seed, k): the number of workers changes nothing."""
+    from gcs_tools.batch import Dispersion, run_campaign
+
+    config = BatchConfig(n=5, duration_s=8.0, seed=11, dispersion=Dispersion(mass_rel=0.05, wind_max_m_s=3.0),
+                         record_every=50)
+    one = run_campaign(config, workers=1, show_progress=False, chunk=2)
+    two = run_campaign(config, workers=2, show_progress=False, chunk=2)
+    assert one.pos_ned_m.shape[1] == 5
+    np.testing.assert_array_equal(one.pos_ned_m, two.pos_ned_m)
+    np.testing.assert_array_equal(one.mass_kg, two.mass_kg)
+    assert len(set(np.round(one.mass_kg, 9))) == 5  # the chunks' draws are not copies of each other
+    assert one.pos_ned_m[-1, :, 2].max() < -2.0  # they flew
