@@ -230,8 +230,24 @@ def build_parser() -> argparse.ArgumentParser:
     ma.add_argument("--csv", metavar="FILE", default=None, help="record what the vehicle did to FILE")
     _connection(ma)
     add_batch_parser(sub)
+    add_campaign_parser(sub)
     add_view_parser(sub)
     return p
+
+
+def add_campaign_parser(sub) -> None:
+    c = sub.add_parser("campaign", help="fly a campaign file (sweeps, dispersions, missions) on Dask, rows as Parquet",
+                       description="Fly the campaign a TOML file describes (README \"Campaigns\") in chunks on a "
+                                   "Dask cluster: this machine's cores by default, or --scheduler. Writes "
+                                   "OUT/flights.parquet (a row per flight), OUT/summary.csv (per sweep point) and "
+                                   "OUT/campaign.png; started again with the same --out it flies only what is "
+                                   "missing.")
+    c.add_argument("file", help="the campaign file (.toml)")
+    c.add_argument("--out", default=None, help="results folder (default: the file's name without .toml)")
+    c.add_argument("--workers", type=int, default=2, help="local worker processes, one per core (default 2)")
+    c.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786",
+                   help="an existing Dask scheduler instead of a local cluster (its workers need this package)")
+    c.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def _view_option(p: argparse.ArgumentParser) -> None:
@@ -375,6 +391,13 @@ def dispatch(args) -> int:
         from gcs_tools.view import cmd_view
 
         return cmd_view(args)
+    if args.command == "campaign":
+        from gcs_tools.campaign import cmd_campaign
+
+        if args.workers < 1:
+            print("gcs_tools: error: --workers must be at least 1", file=sys.stderr)
+            return 2
+        return cmd_campaign(args)
     if args.command == "batch":
         from gcs_tools.batch import main_batch
 

@@ -59,6 +59,7 @@ class Dispersion:
     target_radius_m: float = 0.0  # each target moved horizontally, uniform over a disc of this radius
     motor_fail_prob: float = 0.0  # probability that one random motor stops ...
     motor_fail_window_s: tuple[float, float] = (10.0, 40.0)  # ... at a uniform time in this window
+    motor_fail_thrust_left: float = 0.0  # ... keeping this fraction of its thrust (0: stopped)
 
 
 @dataclass(frozen=True)
@@ -108,6 +109,7 @@ class BatchResult:
     items_reached: np.ndarray | None = None  # (N,) mission items reached (MISSION_ITEM_REACHED)
     failsafes: list[tuple[str, ...]] | None = None  # per flight, the failsafes that fired, in order
     armed_at_s: np.ndarray | None = None  # (N,) simulated time of arming, NaN = never
+    wind_ned_m_s: np.ndarray | None = None  # (N, 3) each flight's steady wind (air velocity, NED)
 
     @property
     def success(self) -> np.ndarray:
@@ -245,7 +247,7 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
         target[:, 1] = r_t * np.sin(a_t)
 
     _check_scenario(config, vehicle.n_rotors)
-    fail_left = np.zeros(n)
+    fail_left = np.full(n, float(d.motor_fail_thrust_left))
     for flight, motor, t_fail, left in config.motor_failures:
         fail_motor[flight], fail_t[flight], fail_left[flight] = motor, t_fail, left
     if config.scenario == "mission":
@@ -258,6 +260,7 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
                                       np.zeros(n)], axis=1)
     if config.wind_ned_m_s is not None:
         sim.wind.gust_ned_m_s = np.array(config.wind_ned_m_s, dtype=float).reshape(n, 3)
+    wind_ned = sim.wind.gust_ned_m_s.copy()
     params = build_registry()
     for k, v in config.params.items():
         params.set(k, v)
@@ -327,8 +330,8 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
                        arrival_s=arrival, overshoot_m=overshoot, worst_tilt_deg=np.degrees(worst_tilt),
                        final_error_m=np.linalg.norm(sim.pos_ned_m - target, axis=1), crashed=crashed,
                        motor_fail_s=fail_t, mass_kg=sim.body.mass_kg.copy(), targets_ned_m=target,
-                       disarmed_s=disarmed_s - arm_time_s, armed_at_s=arm_time_s, motor_detected_s=detected_s,
-                       items_reached=reached,
+                       disarmed_s=disarmed_s - arm_time_s, armed_at_s=arm_time_s, wind_ned_m_s=wind_ned,
+                       motor_detected_s=detected_s, items_reached=reached,
                        failsafes=[tuple(c.failsafes.fired) for c in real.each] if real is not None else [()] * n)
 
 
@@ -387,7 +390,7 @@ def merge_results(config: BatchConfig, parts: list[BatchResult]) -> BatchResult:
         failsafes=[f for p in parts for f in p.failsafes],
         **{f: np.concatenate([getattr(p, f) for p in parts]) for f in
            ("arrival_s", "overshoot_m", "worst_tilt_deg", "final_error_m", "crashed", "motor_fail_s", "mass_kg",
-            "targets_ned_m", "disarmed_s", "motor_detected_s", "items_reached", "armed_at_s")})
+            "targets_ned_m", "disarmed_s", "motor_detected_s", "items_reached", "armed_at_s", "wind_ned_m_s")})
 
 
 def run_campaign(config: BatchConfig, workers: int = 2, show_progress: bool = True,

@@ -1,0 +1,71 @@
+"""Campaign files (gcs_tools.campaign): what is read, and a one-sentence error naming each wrong field."""
+
+from __future__ import annotations
+
+import pytest
+
+from gcs_tools.campaign import CampaignError, load_campaign, parse_campaign, tasks
+from tests.support import ROOT
+
+
+def test_the_example_file_reads_as_a_grid_of_three_points():
+    c = load_campaign(ROOT / "examples" / "campaign_sweep.toml")
+    assert [p["CTL_DOB_T"] for p in c.points] == [0.25, 0.5, 1.0]
+    assert c.base.n == 40 and c.chunk == 20 and c.base.params["CTL_HOLD_VEL"] == 1.0
+    ts = tasks(c)
+    assert len(ts) == 6 and sum(t.config.n for t in ts) == 120
+    assert len({t.config.seed for t in ts}) == 6  # every chunk its own seed
+    assert {t.config.params["CTL_DOB_T"] for t in ts if t.point == 2} == {1.0}
+
+
+def test_a_random_sweep_draws_within_its_bounds_and_is_seeded():
+    doc = {"campaign": {"count": 2, "seed": 3}, "sweep": {"mode": "random", "draws": 5, "MPC_XY_CRUISE": [2, 6]}}
+    a, b = parse_campaign(doc), parse_campaign(doc)
+    values = [p["MPC_XY_CRUISE"] for p in a.points]
+    assert len(values) == 5 and all(2 <= v <= 6 for v in values) and len(set(values)) == 5
+    assert values == [p["MPC_XY_CRUISE"] for p in b.points]
+
+
+def test_a_mission_campaign_reads_its_plan_relative_to_the_file(tmp_path):
+    f = tmp_path / "c.toml"
+    (tmp_path / "m.plan").write_text((ROOT / "examples" / "out_and_back.plan").read_text())
+    f.write_text('[campaign]\ncount = 2\nscenario = "mission"\nmission = "m.plan"\n')
+    c = load_campaign(f)
+    assert c.base.scenario == "mission" and c.base.commander == "real" and len(c.base.mission) == 3
+
+
+@pytest.mark.parametrize("doc, names", [
+    ({"campaign": {}, "sweeps": {}}, "[sweeps]"),
+    ({}, "[campaign]"),
+    ({"campaign": {"cuont": 3}}, "'cuont'"),
+    ({"campaign": {"count": "many"}}, "count"),
+    ({"campaign": {"count": 2.5}}, "count"),
+    ({"campaign": {"count": 0}}, "count"),
+    ({"campaign": {"scenario": "loop"}}, "scenario"),
+    ({"campaign": {"scenario": "mission"}}, "mission"),
+    ({"campaign": {"scenario": "mission", "mission": "/no/such.plan"}}, "mission"),
+    ({"campaign": {"target_ned_m": [1, 2]}}, "target_ned_m"),
+    ({"campaign": {}, "dispersion": {"mass": 0.1}}, "'mass'"),
+    ({"campaign": {}, "dispersion": {"motor_fail_prob": 2.0}}, "motor_fail_prob"),
+    ({"campaign": {}, "dispersion": {"heading_random": 1}}, "heading_random"),
+    ({"campaign": {}, "dispersion": {"motor_fail_window_s": [30, 10]}}, "motor_fail_window_s"),
+    ({"campaign": {}, "params": {"NO_SUCH_PARAM": 1}}, "NO_SUCH_PARAM"),
+    ({"campaign": {}, "params": {"MPC_XY_CRUISE": 1e9}}, "MPC_XY_CRUISE"),
+    ({"campaign": {}, "sweep": {"MPC_XY_CRUISE": 3}}, "MPC_XY_CRUISE"),
+    ({"campaign": {}, "sweep": {"mode": "random", "MPC_XY_CRUISE": [1, 2, 3]}}, "MPC_XY_CRUISE"),
+    ({"campaign": {}, "sweep": {"mode": "latin"}}, "mode"),
+])
+def test_each_wrong_field_is_named(doc, names):
+    with pytest.raises(CampaignError) as e:
+        parse_campaign(doc)
+    text = str(e.value)
+    assert names in text and "\n" not in text and "Traceback" not in text
+
+
+def test_a_file_that_is_not_toml_is_said_so(tmp_path):
+    f = tmp_path / "bad.toml"
+    f.write_text("[campaign\ncount = 3\n")
+    with pytest.raises(CampaignError, match="not TOML"):
+        load_campaign(f)
+    with pytest.raises(CampaignError, match="No such file"):
+        load_campaign(tmp_path / "missing.toml")
