@@ -298,8 +298,14 @@ def run(c: Campaign, out_dir: Path, workers: int = 2, scheduler: str | None = No
     if todo:
         cluster = None
         if scheduler is None:  # this machine's cores, one single-threaded worker process each
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None, silence_logs=40)
+            import dask
+
+            # the workers are forked from this process once it has loaded the flight kernels, so each
+            # starts in 0.1 s instead of ~3 s of imports and kernel loading (bench/campaign.py)
+            run_batch(dataclasses.replace(c.base, n=1, duration_s=0.02, motor_failures=()))
+            with dask.config.set({"distributed.worker.multiprocessing-method": "fork"}):
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                       dashboard_address=None, silence_logs=40)
         client = Client(cluster if cluster is not None else scheduler)
         try:
             say(f"{len(todo)} chunks of up to {c.chunk} flights on "

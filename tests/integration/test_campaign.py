@@ -147,9 +147,9 @@ def test_a_worker_killed_mid_campaign_costs_only_a_retry(tmp_path):
     f, out = _file(tmp_path, LONGER), tmp_path / "out"
     proc = _start_cli(f, out)
     _wait_for_chunks(proc, out, 1)
-    # the local cluster's worker processes are this campaign's descendants that run dask's worker
+    # the local cluster's worker processes are forked from the campaign: its children with its command line
     me = psutil.Process(proc.pid)
-    workers = [p for p in me.children(recursive=True) if "spawn_main" in " ".join(p.cmdline())]
+    workers = [p for p in me.children(recursive=True) if p.cmdline() == me.cmdline()]
     assert workers, [p.cmdline() for p in me.children(recursive=True)]
     os.kill(workers[0].pid, signal.SIGKILL)
     _, err = proc.communicate(timeout=600)
