@@ -1,4 +1,4 @@
-"""The commander: arming, flight modes, navigation and the land detector.
+"""The commander: arming, the mode machine and failsafe dispatch (PX4's commander module).
 
 One vehicle (the flight process). It implements the ground-station seam
 (:class:`autopilot.gcs.interface.VehicleInterface`) and, once per simulator
@@ -6,6 +6,16 @@ tick, turns the estimate and the active mode into a :class:`Setpoint` and
 a decision of who flies, which the :class:`autopilot.core.FlightCore`
 flies. No sockets, no clocks: the runner passes the simulated time of the
 tick and the wall-clock time (for link timeouts, which count wall time).
+
+Its rooms, as PX4's:
+
+- where an automatic mode flies: :mod:`autopilot.navigator` (one class per
+  mode: take-off, hold/reposition, orbit, land, RTL, the mission executor);
+- on the ground or flying: :mod:`autopilot.land_detector`;
+- which failsafe fired: :mod:`autopilot.failsafe` (the commander applies the action);
+- the pilot's sticks and per-axis modes: :mod:`autopilot.rc`;
+- offboard forms: :mod:`autopilot.offboard`;
+- the snapshot the link streams: :mod:`autopilot.telemetry`.
 
 PX4 semantics, since clients assume them:
 
@@ -26,7 +36,6 @@ PX4 semantics, since clients assume them:
 
 from __future__ import annotations
 
-import enum
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -46,12 +55,9 @@ from autopilot.gcs.interface import (
     ImuReport,
     LandedState,
     MavResult,
-    MissionCurrentChangedEvent,
-    MissionItemReachedEvent,
     OffboardSetpoint,
     PhaseBeganEvent,
     RcOverride,
-    SensorHealth,
     Severity,
     StatusTextEvent,
     Telemetry,
@@ -59,24 +65,26 @@ from autopilot.gcs.interface import (
 )
 from autopilot.gcs.px4_modes import QGC_NAMES
 from autopilot.geofence import Geofence
+from autopilot.land_detector import LAND_DETECTOR_PARAMS, LandDetector, LandDetectorInputs
 from autopilot.messages import EstimatedState
-from autopilot.mission import MavCmd, MissionItem, MissionType, item_alt_amsl_m
+from autopilot.mission import MissionItem, MissionType
+from autopilot.navigator import NAVIGATOR_PARAMS, NavContext, Navigator, NavSetpoint
+from autopilot.navigator.orbit import ORBIT_RADIUS_MAX_M, YAW_BEHAVIOURS, orbit_speed
 from autopilot.offboard import OffboardOutput, OffboardTracker
 from autopilot.params import ParamDef, ParamRegistry
-from autopilot.rc import AxisMode, ManualControl, ManualOutput, RcInput, describe, pack_axmode
+from autopilot.rc import NED_INDEX, YAW, AxisMode, ManualControl, ManualOutput, RcInput, describe, pack_axmode
+from autopilot.telemetry import build_telemetry, imu_report, landed_state
+from mav6.atmosphere import GRAVITY_M_S2
 from mav6.failures import InjectedFault, map_inject_failure
 from mav6.geo import GeoOrigin, lla_to_ned, ned_to_lla
 
+# The registry's order is kept (PARAM_REQUEST_LIST indices): the land detector's and the navigator's
+# own parameters sit in their modules and are listed here where they always were.
 COMMANDER_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("COM_DISARM_PRFLT", 10.0, -1.0, 60.0, "s",
              "Disarm when armed on the ground this long without taking off (-1: never)"),
-    ParamDef("LNDMC_Z_VEL_MAX", 0.25, 0.05, 2.0, "m/s", "Land detector: vertical speed below this"),
-    ParamDef("LNDMC_XY_VEL_MAX", 0.5, 0.05, 5.0, "m/s", "Land detector: horizontal speed below this"),
-    ParamDef("LNDMC_TRIG_TIME", 1.0, 0.1, 10.0, "s", "Land detector: conditions held this long"),
-    ParamDef("NAV_ALT_TOL", 0.5, 0.05, 10.0, "m", "Altitude error at which a climb or descent target is reached"),
-    ParamDef("NAV_SP_ACC", 0.5, 0.05, 5.0, "m/s²",
-             "Acceleration of the setpoint on a leg flown below the law's own speed: it starts and stops on "
-             "ramps, so the vehicle does not lag and then catch up faster than asked"),
+    *LAND_DETECTOR_PARAMS,
+    *NAVIGATOR_PARAMS,
     # PX4's name, numbering and range
     ParamDef("COM_ACT_FAIL_ACT", 2, 0, 4, "",
              "Action when a motor failure is detected: 0 warn and continue, 1 hold, 2 land, 3 return, "
@@ -87,23 +95,12 @@ COMMANDER_PARAMS: tuple[ParamDef, ...] = (
 _ARMABLE = frozenset({FlightMode.MANUAL, FlightMode.STABILIZED, FlightMode.ALTCTL, FlightMode.POSCTL,
                       FlightMode.AUTO_TAKEOFF, FlightMode.AUTO_LOITER, FlightMode.AUTO_MISSION,
                       FlightMode.OFFBOARD})
+# COM_ACT_FAIL_ACT's numbering
+_MOTOR_FAIL_ACTIONS = {0: Action.WARN, 1: Action.HOLD, 2: Action.LAND, 3: Action.RETURN, 4: Action.TERMINATE}
 
-
-class RtlStage(enum.Enum):
-    CLIMB = 1
-    RETURN = 2
-    DESCEND = 3
-    WAIT = 4
-    LAND = 5
-
-
-@dataclass
-class _Nav:
-    """Where the commander wants the vehicle: NED position, heading, feed-forward."""
-
-    pos_ned_m: np.ndarray
-    yaw_rad: float
-    vel_ned_m_s: np.ndarray
+AIR_MARGIN_M = 0.3  # the setpoint this far above (below) the vehicle asks to fly (to land)
+IDLE_THRUST_FRACTION = 0.3  # a manual or offboard thrust above this fraction of hover asks to fly
+REPOSITION_MAX_M = 10_000.0  # a DO_REPOSITION farther than this is refused
 
 
 def _semi_mask(modes) -> np.ndarray | None:
@@ -111,23 +108,6 @@ def _semi_mask(modes) -> np.ndarray | None:
     if AxisMode.SEMI not in modes:
         return None
     return np.array([[m == AxisMode.SEMI for m in modes]])
-
-
-@dataclass
-class _Orbit:
-    """MAV_CMD_DO_ORBIT: a circle about ``centre_ned_m`` (its z is the height), direction sign(radius)."""
-
-    centre_ned_m: np.ndarray
-    radius_m: float  # > 0 clockwise seen from above, < 0 counter-clockwise (MAVLink)
-    speed_m_s: float
-    yaw_behaviour: int  # ORBIT_YAW_BEHAVIOUR: 0 face the centre, 1 initial heading, 2 uncontrolled, 3 tangent, 4 RC
-    angle_rad: float
-    initial_yaw_rad: float
-
-
-ORBIT_RADIUS_MAX_M = 1000.0  # PX4's MC_ORBIT_RAD_MAX default
-ORBIT_SPEED_DEFAULT_M_S = 1.0  # PX4's orbit default tangential speed
-ORBIT_ACCEL_MAX_M_S2 = 2.0  # centripetal limit: the speed is lowered to sqrt(a·r), as PX4 limits it
 
 
 @dataclass(frozen=True)
@@ -155,7 +135,6 @@ class Commander:
         self.n_rotors = n_rotors
         self.armed = False
         self.mode = FlightMode.AUTO_LOITER
-        self.landed = True
         self.time_us = 0
         self._dt_s = 0.0
         self._t0_us: int | None = None
@@ -163,30 +142,18 @@ class Commander:
         self.est: EstimatedState | None = None
         self.origin: GeoOrigin | None = None
         self.home: HomePosition | None = None
-        self.nav = _Nav(np.zeros(3), 0.0, np.zeros(3))
         self._events: list[VehicleEvent] = []
+        self.navigator = Navigator(self._emit)
+        self.land_detector = LandDetector()
         self._offboard: OffboardSetpoint | None = None
-        self._mission: list[MissionItem] = []
-        self._mission_seq = 0
-        self._takeoff_alt_rel_m = math.nan
-        self._rtl_stage = RtlStage.CLIMB
-        self._stage_since_us = 0
-        self._land_candidate_since_us: int | None = None
-        self._landed_since_us = 0
         self._has_flown = False
         self._armed_since_us = 0
-        self._landing = False
         self._thrust_n = 0.0
-        self._hover_thrust_n = params["MDL_MASS"] * 9.80665
+        self._hover_thrust_n = params["MDL_MASS"] * GRAVITY_M_S2
         self.last_output: CoreOutput | None = None
         self.gps = GpsRaw()
         self.battery = BatteryState()
-        self.cruise_speed_m_s = math.nan
         self._scripted_goto: tuple[np.ndarray, float] | None = None
-        self._goal: tuple[np.ndarray, float] | None = None  # a mission item's or reposition's target
-        self._item_active = False
-        self._item_hold_since_us: int | None = None
-        self._mission_finished = False
         self._gcs_heartbeat_wall_s = -math.inf
         self.rc = RcInput()
         self._rc_polled_wall_s = -math.inf  # the previous tick's wall time (see _manual_step)
@@ -205,7 +172,6 @@ class Commander:
         self._ofb_out: OffboardOutput | None = None
         self._plans: dict[int, list[MissionItem]] = {MissionType.FENCE: [], MissionType.RALLY: []}
         self._fence: Geofence | None = None  # the fence plan in the local frame, built once the origin is known
-        self._orbit: _Orbit | None = None  # MAV_CMD_DO_ORBIT in progress (mode Hold, as PX4 reports it here)
 
     def script_goto(self, pos_ned_m, yaw_rad: float) -> None:
         """Arm as soon as the pre-arm checks pass and fly to ``pos_ned_m`` (``--goto``).
@@ -214,10 +180,32 @@ class Commander:
         only on simulated time, so a flight is reproducible bit for bit."""
         self._scripted_goto = (np.asarray(pos_ned_m, dtype=float), float(yaw_rad))
 
+    # --- state the rooms hold ------------------------------------------------------
+    @property
+    def landed(self) -> bool:
+        return self.land_detector.landed
+
+    @property
+    def nav(self) -> NavSetpoint:
+        """The navigator's setpoint (what the automatic modes ask)."""
+        return self.navigator.sp
+
+    @property
+    def cruise_speed_m_s(self) -> float:
+        return self.navigator.cruise_speed_m_s
+
     # --- helpers -------------------------------------------------------------
     def say(self, text: str, severity: Severity = Severity.INFO) -> None:
         # whole: the link splits a text over 50 bytes into chunks (id, chunk_seq) that clients join
         self._events.append(StatusTextEvent(severity, text))
+
+    def _emit(self, event: VehicleEvent) -> None:
+        self._events.append(event)
+
+    def _ctx(self) -> NavContext:
+        """The vehicle as the navigator sees it now."""
+        return NavContext(self.time_us, self._dt_s, self.est, self.params, self.armed, self.landed,
+                          self.origin, self.home, self._plans[MissionType.RALLY])
 
     def _est_pos(self) -> np.ndarray:
         return self.est.pos_ned_m[0].copy() if self.est is not None else np.zeros(3)
@@ -226,15 +214,7 @@ class Commander:
         return float(self.est.euler_rad[0, 2]) if self.est is not None else 0.0
 
     def _hold_here(self) -> None:
-        self._goal = None
-        self._orbit = None
-        self.nav = _Nav(self._est_pos(), self._est_yaw(), np.zeros(3))
-        if self.landed:
-            self.nav.pos_ned_m[2] = self._est_pos()[2]
-
-    def _set_target(self, pos_ned_m, yaw_rad: float | None = None) -> None:
-        yaw = self._est_yaw() if yaw_rad is None or not math.isfinite(yaw_rad) else float(yaw_rad)
-        self.nav = _Nav(np.asarray(pos_ned_m, dtype=float).copy(), yaw, np.zeros(3))
+        self.navigator.hold_here(self._ctx())
 
     def _home_ned(self) -> np.ndarray:
         return np.array(self.home.pos_ned_m) if self.home is not None else np.zeros(3)
@@ -251,17 +231,9 @@ class Commander:
             return False, "no position estimate (waiting for GPS)"
         return True, ""
 
-    def _reached(self, target: np.ndarray, xy_tol: float | None = None) -> bool:
-        p = self._est_pos()
-        v = self.est.vel_ned_m_s[0] if self.est is not None else np.zeros(3)
-        xy = self.params["NAV_ACC_RAD"] if xy_tol is None else xy_tol
-        return bool(np.hypot(*(p[:2] - target[:2])) < xy and abs(p[2] - target[2]) < self.params["NAV_ALT_TOL"]
-                    and np.linalg.norm(v) < 0.5)
-
     def _switch(self, mode: FlightMode, announce: bool = True) -> None:
         if mode != self.mode:
-            self._orbit = None  # any mode change ends an orbit
-            self._landing = False  # a landing ends with its mode: Hold in the air is IN_AIR (issue 18)
+            self.navigator.on_mode_change()  # ends an orbit and a landing descent
             self._ofb_out = None
             if mode == FlightMode.OFFBOARD:  # every offboard form starts from the current setpoint: no jump
                 eul = self.est.euler_rad[0] if self.est is not None else (0.0, 0.0, 0.0)
@@ -291,27 +263,44 @@ class Commander:
             self._scripted_goto = None
             if self.arm(True, False).accepted:
                 self.say("Scripted goto started")
-                self._set_target(target, yaw)
+                self.navigator.set_target(self._ctx(), target, yaw)
         self._update_mode()
         mo = self._manual_step()
         self._failsafe_step()
         flying = self.armed and self._wants_air()
         if flying and self.landed:
-            self.landed = False
+            self.land_detector.took_off()
             self._has_flown = True
-            self._land_candidate_since_us = None
-        self._land_detector(flying)
+        self._land_detector()
         self._auto_disarm()
         flying = self.armed and not self.landed
         sp = Setpoint(mo.pos_ned_m[None, :].copy(), mo.vel_ned_m_s[None, :].copy(), np.array([mo.yaw_rad]))
         force = _semi_mask(mo.modes)
-        if self._orbit is not None and self.mode == FlightMode.AUTO_LOITER:
+        if self.navigator.orbit.active and self.mode == FlightMode.AUTO_LOITER:
             # a continuous trajectory whose heading turns with it: every loop stays closed, as for a pilot's
             # semi-automatic axis (the yaw phase would otherwise never settle on a turning heading)
             force = np.ones((1, 4), dtype=bool)
         return TickDecision(sp, np.array([flying]), np.array([self.armed]),
                             self._offboard_overrides() or self._overrides(mo), None,
                             force, np.array([True]) if self._blind else None)
+
+    def _update_mode(self) -> None:
+        """The active mode's setpoint for this tick: offboard's own, or the navigator's."""
+        if self.mode == FlightMode.OFFBOARD:
+            if self._offboard_fresh():  # when stale, the offboard failsafe acts (autopilot.failsafe)
+                eul = self.est.euler_rad[0] if self.est is not None else np.zeros(3)
+                out = self._ofb.step(self._offboard, self._est_pos(), eul, self._dt_s, self.params)
+                self.navigator.sp = NavSetpoint(out.pos_ned_m, out.yaw_rad, out.vel_ned_m_s)
+                self._ofb_out = out
+            return
+        self._navigate()
+
+    def _navigate(self) -> None:
+        """The navigator's active mode for this tick; switch when it hands over (a take-off done, RTL)."""
+        ctx = self._ctx()
+        handover = self.navigator.on_active(self.mode, ctx)
+        if handover is not None:
+            self._switch(handover)
 
     # --- failsafes (autopilot.failsafe) ----------------------------------------
     def _failsafe_step(self) -> None:
@@ -331,24 +320,16 @@ class Commander:
             self._failsafe_action(trig.action)
 
     # --- geofence and rally points (autopilot.geofence) -------------------------------
+    def _fence_plan(self) -> Geofence | None:
+        """The uploaded fence in the local frame (built once the origin is known), None without one."""
+        if self._fence is None and self._plans[MissionType.FENCE] and self.origin is not None:
+            self._fence = Geofence(self._plans[MissionType.FENCE], self.origin)
+        return self._fence
+
     def _fence_breached(self) -> bool:
         if not self._plans[MissionType.FENCE] or self.origin is None or self.est is None:
             return False
-        if self._fence is None:
-            self._fence = Geofence(self._plans[MissionType.FENCE], self.origin)
-        return self._fence.breached(self.est.pos_ned_m[0])
-
-    def _rtl_destination(self) -> np.ndarray:
-        """PX4's RTL_TYPE 0: the closest (horizontally) of home and the rally points, in the local frame."""
-        home = self._home_ned()
-        best, here = home, self._est_pos()
-        if self.origin is not None:
-            for it in self._plans[MissionType.RALLY]:
-                p = lla_to_ned(self.origin, it.lat_deg, it.lon_deg, self.origin.alt_m)
-                p[2] = home[2]
-                if np.hypot(*(p[:2] - here[:2])) < np.hypot(*(best[:2] - here[:2])):
-                    best = p
-        return np.array(best, dtype=float)
+        return self._fence_plan().breached(self.est.pos_ned_m[0])
 
     def plan_items(self, mission_type: int) -> list[MissionItem]:
         return list(self._plans.get(mission_type, []))
@@ -370,7 +351,7 @@ class Commander:
             self._disarm("Disarmed (terminated)")
             return
         if action == Action.RETURN and self.home is not None and not self._blind:
-            self._rtl_stage = RtlStage.CLIMB
+            self.navigator.rtl.start()
             self._hold_here()
             self._switch(FlightMode.AUTO_RTL)
             return
@@ -416,15 +397,16 @@ class Commander:
                 self.say(f"{lost.label} released" + (": holding" if self.mode == FlightMode.AUTO_LOITER else ""))
         before = self.manual.modes
         thrust_max = self.params["MDL_K"] * self.params["MDL_OMEGA_MAX"] ** 2 * self.n_rotors
+        nav = self.nav
         mo = self.manual.step(self.rc, self.mode, self.params, self._est_pos(), self._est_yaw(),
-                              self.nav.pos_ned_m, self.nav.vel_ned_m_s, self.nav.yaw_rad, self._dt_s,
+                              nav.pos_ned_m, nav.vel_ned_m_s, nav.yaw_rad, self._dt_s,
                               self._hover_thrust_n, thrust_max)
-        if self.mode in self._HOLD_MODES and self._goal is None:
-            for axis, value in mo.hold_updates.items():
-                if axis == 1:  # rc.YAW
-                    self.nav.yaw_rad = float(value)
+        if self.mode in self._HOLD_MODES and self.navigator.goal is None:
+            for axis, value in mo.hold_updates.items():  # where the pilot left an axis, the hold stays
+                if axis == YAW:
+                    nav.yaw_rad = float(value)
                 else:
-                    self.nav.pos_ned_m[{0: 2, 2: 1, 3: 0}[axis]] = float(value)
+                    nav.pos_ned_m[NED_INDEX[axis]] = float(value)
         if mo.modes != before:
             self.say(describe(mo.modes))
         self._manual_out = mo
@@ -489,243 +471,52 @@ class Commander:
             self._wind_warned = True
             self.say("Wind too strong to hold position: drifting", Severity.WARNING)
 
+    # --- on the ground or flying (autopilot.land_detector) ---------------------------
+    def _direct_thrust(self) -> float | None:
+        """The manual or offboard thrust flown instead of an altitude setpoint, None when there is none."""
+        o = self._ofb_out
+        if self.mode == FlightMode.OFFBOARD and o is not None and o.thrust_n is not None:
+            return o.thrust_n
+        mo = self._manual_out
+        if mo is not None and mo.thrust_n is not None:
+            return mo.thrust_n
+        return None
+
+    def _z_sp(self) -> float:
+        """The altitude setpoint the law flies (the pilot's, else the navigator's), NED down."""
+        mo = self._manual_out
+        return mo.pos_ned_m[2] if mo is not None else self.nav.pos_ned_m[2]
+
     def _wants_air(self) -> bool:
         """Is the target above where the vehicle is, or the manual throttle up (so the law should fly)?"""
         if not self.landed:
             return True
-        o = self._ofb_out
-        if self.mode == FlightMode.OFFBOARD and o is not None and o.thrust_n is not None:
-            return o.thrust_n > 0.3 * self._hover_thrust_n  # an offboard thrust, as a manual throttle
-        mo = self._manual_out
-        if mo is not None and mo.thrust_n is not None:
-            return mo.thrust_n > 0.3 * self._hover_thrust_n
-        z_sp = mo.pos_ned_m[2] if mo is not None else self.nav.pos_ned_m[2]
-        return bool(z_sp < self._est_pos()[2] - 0.3)
+        thrust = self._direct_thrust()
+        if thrust is not None:
+            return thrust > IDLE_THRUST_FRACTION * self._hover_thrust_n
+        return bool(self._z_sp() < self._est_pos()[2] - AIR_MARGIN_M)
 
-    def _update_mode(self) -> None:
-        m = self.mode
-        if m == FlightMode.AUTO_TAKEOFF:
-            if self.armed and self._reached(self.nav.pos_ned_m, xy_tol=1e9):
-                self.say("Takeoff complete")
-                self._switch(FlightMode.AUTO_LOITER)
-        elif m == FlightMode.OFFBOARD:
-            if self._offboard_fresh():  # when stale, the offboard failsafe acts (autopilot.failsafe)
-                eul = self.est.euler_rad[0] if self.est is not None else np.zeros(3)
-                out = self._ofb.step(self._offboard, self._est_pos(), eul, self._dt_s, self.params)
-                self.nav = _Nav(out.pos_ned_m, out.yaw_rad, out.vel_ned_m_s)
-                self._ofb_out = out
-        elif m == FlightMode.AUTO_LOITER:
-            if self._orbit is not None:
-                self._orbit_step()
-            else:
-                self._approach_step()
-        elif m == FlightMode.AUTO_LAND:
-            self._descend()
-        elif m == FlightMode.AUTO_RTL:
-            self._rtl()
-        elif m == FlightMode.AUTO_MISSION:
-            self._mission_step()
-
-    def _descend(self) -> None:
-        """Move the altitude setpoint down at the landing speed, never more than 1 m below the vehicle."""
-        if not self.armed or self.landed:
-            return
-        self._landing = True
-        v = self.params["MPC_LAND_SPEED"]
-        z_sp = self.nav.pos_ned_m[2] + v * self._dt_s
-        self.nav.pos_ned_m[2] = min(z_sp, self._est_pos()[2] + 1.0)
-        self.nav.vel_ned_m_s = np.array([0.0, 0.0, v])
-
-    def _rtl(self) -> None:
-        if not self.armed or self.landed:
-            return
-        home = self._home_ned()
-        ret_alt = self.params["RTL_RETURN_ALT"]
-        desc_alt = self.params["RTL_DESCEND_ALT"]
-        p = self._est_pos()
-        s = self._rtl_stage
-        if s == RtlStage.CLIMB:
-            target = np.array([self.nav.pos_ned_m[0], self.nav.pos_ned_m[1], min(p[2], home[2] - ret_alt)])
-            self.nav.pos_ned_m = target
-            if self._reached(target):
-                self._rtl_stage = RtlStage.RETURN
-                dest = self._rtl_destination()  # home or the closest rally point
-                self._set_target([dest[0], dest[1], target[2]], self.nav.yaw_rad)
-        elif s == RtlStage.RETURN:
-            if self._reached(self.nav.pos_ned_m):
-                self._rtl_stage = RtlStage.DESCEND
-        elif s == RtlStage.DESCEND:
-            # A ramp at MPC_Z_VEL_MAX_DN, not a jump: a jump would restart Table I and open the
-            # x/y loops (phase 1 first) for the whole descent, and the vehicle would drift off home.
-            z_goal = max(self.nav.pos_ned_m[2], home[2] - desc_alt)
-            v = self.params["MPC_Z_VEL_MAX_DN"]
-            self.nav.pos_ned_m[2] = min(self.nav.pos_ned_m[2] + v * self._dt_s, z_goal)
-            self.nav.vel_ned_m_s = np.array([0.0, 0.0, v if self.nav.pos_ned_m[2] < z_goal else 0.0])
-            if self.nav.pos_ned_m[2] >= z_goal and self._reached(self.nav.pos_ned_m):
-                self._rtl_stage = RtlStage.WAIT
-                self._stage_since_us = self.time_us
-        elif s == RtlStage.WAIT:
-            delay = self.params["RTL_LAND_DELAY"]
-            if delay >= 0 and self.time_us - self._stage_since_us >= delay * 1e6:
-                self._rtl_stage = RtlStage.LAND
-        elif s == RtlStage.LAND:
-            self._descend()
-
-    # --- missions ---------------------------------------------------------------
-    def _mission_step(self) -> None:
-        """Fly the current mission item; report it reached and move on (PX4's navigator)."""
-        if not self.armed or self.origin is None:
-            return
-        if self._mission_finished or self._mission_seq >= len(self._mission):
-            self._approach_step()  # finished: hold at the last target (each item is reported once)
-            return
-        item = self._mission[self._mission_seq]
-        if not self._item_active:
-            self._begin_item(item)
-            self._item_active = True
-        self._approach_step()
-        if self._item_done(item):
-            self._events.append(MissionItemReachedEvent(self._mission_seq))
-            self._item_active = False
-            self._item_hold_since_us = None
-            if item.command == MavCmd.NAV_RETURN_TO_LAUNCH:
-                self._rtl_stage = RtlStage.CLIMB
-                self._switch(FlightMode.AUTO_RTL)
-                return
-            if self._mission_seq + 1 < len(self._mission):
-                self._mission_seq += 1
-                self._events.append(MissionCurrentChangedEvent(self._mission_seq))
-            else:
-                self._mission_finished = True
-                self.say("Mission finished")
-
-    def _item_target(self, item: MissionItem) -> np.ndarray:
-        """The item's NED position; an item without lat/lon means "here" at its altitude."""
-        home_alt = self.home.alt_amsl_m if self.home is not None else self.origin.alt_m
-        alt = item_alt_amsl_m(item, home_alt)
-        here = self._est_pos()
-        if item.has_position:
-            return lla_to_ned(self.origin, item.lat_deg, item.lon_deg, alt)
-        down = self.origin.alt_m - alt
-        return np.array([here[0], here[1], down])
-
-    def _begin_item(self, item: MissionItem) -> None:
-        cmd = item.command
-        self._landing = False
-        if cmd == MavCmd.DO_CHANGE_SPEED:
-            speed = item.param2
-            self.cruise_speed_m_s = math.nan if speed == -1 else float(speed)
-            return
-        if cmd == MavCmd.NAV_RETURN_TO_LAUNCH:
-            return
-        if cmd == MavCmd.NAV_DELAY:  # wait where the vehicle is going (MAVSDK's loiter_time_s)
-            self._goal = (self.nav.pos_ned_m.copy(), self.nav.yaw_rad) if self._goal is None else self._goal
-            return
-        target = self._item_target(item)
-        if cmd == MavCmd.NAV_TAKEOFF:
-            here = self._est_pos()
-            target[:2] = here[:2]
-            if not self.landed:  # PX4: a takeoff item flown in the air is reached at once
-                target = here
-        if cmd == MavCmd.NAV_LAND:
-            target[2] = self._est_pos()[2]  # fly there at this height first, then descend
-        # A first waypoint flown from the ground needs no implicit takeoff: Table I
-        # closes the altitude loop first, so the vehicle climbs before it moves.
-        yaw = math.radians(item.param4) if cmd in (MavCmd.NAV_WAYPOINT, MavCmd.NAV_TAKEOFF) \
-            and math.isfinite(item.param4) else self.nav.yaw_rad
-        self._goal = (target, yaw)
-
-    def _approach_step(self) -> None:
-        """Move the setpoint toward the goal: at once (the law's own speed limit)
-        or, when a lower cruise speed is asked, at that speed with feed-forward."""
-        if self._goal is None:
-            return
-        target, yaw = self._goal
-        speed = self.cruise_speed_m_s if math.isfinite(self.cruise_speed_m_s) else self.params["MPC_XY_CRUISE"]
-        natural = 9.80665 * self.params["CTL_ROLL_SAT4"] * self.params["CTL_TSCALE"]
-        if speed >= natural or self._dt_s <= 0:
-            if not np.array_equal(self.nav.pos_ned_m, target) or self.nav.yaw_rad != yaw:
-                self._set_target(target, yaw)
-            return
-        d = target[:2] - self.nav.pos_ned_m[:2]
-        dist = float(np.hypot(*d))
-        # a trapezoid: speed up from the setpoint's own speed, slow down to stop at the target
-        acc = self.params["NAV_SP_ACC"]
-        v_now = min(speed, float(np.hypot(*self.nav.vel_ned_m_s[:2])) + acc * self._dt_s,
-                    math.sqrt(2.0 * acc * dist))
-        # and never run more than a metre ahead of the vehicle: the law then flies the asked
-        # speed by its feed-forward instead of catching up a growing error at its own top speed
-        lead = float(np.dot(self.nav.pos_ned_m[:2] - self._est_pos()[:2], d)) / dist if dist > 0 else 0.0
-        if lead > 1.0:
-            v_now = 0.0
-        step = v_now * self._dt_s
-        pos = self.nav.pos_ned_m.copy()
-        pos[2] = target[2]
-        if dist <= max(step, 1e-3):
-            pos[:2] = target[:2]
-            vel = np.zeros(3)
-        else:
-            pos[:2] += d / dist * step
-            vel = np.array([d[0] / dist * v_now, d[1] / dist * v_now, 0.0])
-        self.nav = _Nav(pos, yaw, vel)
-
-    def _item_done(self, item: MissionItem) -> bool:
-        cmd = item.command
-        if cmd in (MavCmd.DO_CHANGE_SPEED, MavCmd.NAV_RETURN_TO_LAUNCH):
+    def _wants_down(self) -> bool:
+        """Does the setpoint ask to go down? A manual throttle below hover with the vehicle still: yes."""
+        if self._direct_thrust() is not None:
             return True
-        if self._goal is None:
-            return False
-        target = self._goal[0]
-        if cmd == MavCmd.NAV_LAND:
-            if self.landed:
-                return True
-            if self._landing or self._reached(np.array([target[0], target[1], self._est_pos()[2]])):
-                self._goal = (np.array([target[0], target[1], self.nav.pos_ned_m[2]]), self.nav.yaw_rad)
-                self._descend()
-                self._goal = (self.nav.pos_ned_m.copy(), self.nav.yaw_rad)
-            return False
-        radius = item.param2 if cmd == MavCmd.NAV_WAYPOINT and math.isfinite(item.param2) and item.param2 > 0 \
-            else self.params["NAV_ACC_RAD"]
-        p = self._est_pos()
-        there = bool(np.hypot(*(p[:2] - target[:2])) < radius and abs(p[2] - target[2]) < self.params["NAV_ALT_TOL"])
-        if not there:
-            return False
-        hold_s = item.param1 if cmd in (MavCmd.NAV_WAYPOINT, MavCmd.NAV_LOITER_TIME, MavCmd.NAV_DELAY) else 0.0
-        if self._item_hold_since_us is None:
-            self._item_hold_since_us = self.time_us
-        return self.time_us - self._item_hold_since_us >= hold_s * 1e6
+        return bool(self._z_sp() > self._est_pos()[2] + AIR_MARGIN_M)
 
-    def _land_detector(self, flying: bool) -> None:
+    def _land_detector(self) -> None:
         if self.landed or self.est is None:
             return
-        v = self.est.vel_ned_m_s[0]
-        low_thrust = self._thrust_n < 0.85 * self._hover_thrust_n
-        mo = self._manual_out
-        o = self._ofb_out if self.mode == FlightMode.OFFBOARD else None
-        if (mo is not None and mo.thrust_n is not None) or (o is not None and o.thrust_n is not None):
-            wants_down = True  # a manual throttle below hover, with the vehicle not moving: on the ground
-        else:
-            z_sp = mo.pos_ned_m[2] if mo is not None else self.nav.pos_ned_m[2]
-            wants_down = z_sp > self._est_pos()[2] + 0.3
-        calm = abs(v[2]) < self.params["LNDMC_Z_VEL_MAX"] and (
-            self._blind or np.hypot(v[0], v[1]) < self.params["LNDMC_XY_VEL_MAX"])  # unaided velocity drifts
-        if calm and low_thrust and wants_down:
-            if self._land_candidate_since_us is None:
-                self._land_candidate_since_us = self.time_us
-            elif self.time_us - self._land_candidate_since_us >= self.params["LNDMC_TRIG_TIME"] * 1e6:
-                self.landed = True
-                self._landed_since_us = self.time_us
-                self.say("Landing detected")
-                if self.mode == FlightMode.AUTO_MISSION:
-                    self._mission_step()  # a LAND item is reached at touchdown: report it in this tick
-        else:
-            self._land_candidate_since_us = None
+        x = LandDetectorInputs(self.est.vel_ned_m_s[0], self._thrust_n, self._hover_thrust_n, self._wants_down(),
+                               self._blind)
+        if self.land_detector.update(x, self.time_us, self.params):
+            self.say("Landing detected")
+            if self.mode == FlightMode.AUTO_MISSION:
+                self._navigate()  # a LAND item is reached at touchdown: report it in this tick
 
     def _auto_disarm(self) -> None:
         if not (self.armed and self.landed):
             return
         if self._has_flown:
-            if self.time_us - self._landed_since_us >= self.params["COM_DISARM_LAND"] * 1e6 \
+            if self.time_us - self.land_detector.landed_since_us >= self.params["COM_DISARM_LAND"] * 1e6 \
                     and self.params["COM_DISARM_LAND"] >= 0:
                 self._disarm("Disarmed after landing")
         else:
@@ -735,7 +526,7 @@ class Commander:
 
     def _disarm(self, why: str) -> None:
         self.armed = False
-        self._landing = False
+        self.navigator.landing = False
         self._blind = False
         self.say(why)
         if self.mode in (FlightMode.AUTO_LAND, FlightMode.AUTO_RTL, FlightMode.AUTO_TAKEOFF):
@@ -749,72 +540,25 @@ class Commander:
         self._sensors = (imu, mag if mag is not None else last_mag, baro if baro is not None else last_baro)
 
     def imu_report(self) -> ImuReport | None:
-        imu, mag, baro = self._sensors
-        if imu is None:
-            return None
-        nan3 = (math.nan,) * 3
-        return ImuReport(
-            imu.time_us - (self._t0_us or imu.time_us), tuple(float(v) for v in imu.accel_frd_m_s2[0]),
-            tuple(float(v) for v in imu.gyro_frd_rad_s[0]),
-            tuple(float(v) for v in mag.field_frd_gauss[0]) if mag is not None else nan3,
-            float(baro.pressure_hpa[0]) if baro is not None else math.nan,
-            float(baro.temperature_c[0]) if baro is not None else math.nan)
+        return imu_report(*self._sensors, self._t0_us)
 
     # --- VehicleInterface ------------------------------------------------------
     def telemetry(self) -> Telemetry:
-        e = self.est
-        if e is None:
-            pos = vel = eul = om = (0.0, 0.0, 0.0)
-            q = (1.0, 0.0, 0.0, 0.0)
-        else:
-            pos, vel, eul, om = (tuple(float(x) for x in a[0]) for a in
-                                 (e.pos_ned_m, e.vel_ned_m_s, e.euler_rad, e.omega_frd_rad_s))
-            q = tuple(float(x) for x in e.q_ned_frd[0])
-        lat = lon = alt = math.nan
-        if self.origin is not None:
-            la, lo, al = ned_to_lla(self.origin, np.array(pos))
-            lat, lon, alt = float(la), float(lo), float(al)
-        alt_rel = -pos[2] + (self._home_ned()[2] if self.home is not None else 0.0)
         out = self.last_output
-        motors = tuple(float(c) for c in out.motor_cmd[0]) if out is not None else (0.0,) * self.n_rotors
-        phase = int(out.phase[0]) if out is not None else 0
-        thrust_max = self.params["MDL_K"] * self.params["MDL_OMEGA_MAX"] ** 2 * self.n_rotors
         ok, _ = self._estimator_ready()
-        fence = self.params["GF_ACTION"] != 0 and (self.params["GF_MAX_HOR_DIST"] > 0
-                                                   or self.params["GF_MAX_VER_DIST"] > 0)
-        health = SensorHealth(estimator_ok=bool(e is not None and e.attitude_ok[0] and e.position_ok[0]),
-                              gps_healthy=self.gps.fix_type >= 3, mag_healthy=bool(e is not None and e.heading_ok[0]),
-                              fence_enabled=bool(fence), fence_ok=not self.failsafes.active("geofence"))
-        return Telemetry(
-            time_boot_ms=(self.time_us - (self._t0_us or 0)) // 1000, armed=self.armed, mode=self.mode,
-            landed_state=self._landed_state(), pos_ned_m=pos, vel_ned_m_s=vel, euler_rad=eul,
-            omega_frd_rad_s=om, q_ned_frd=q, lat_deg=lat, lon_deg=lon, alt_amsl_m=alt, alt_rel_m=alt_rel,
-            home=self.home, gps=self.gps, battery=self.battery, motor_outputs=motors, phase=phase,
-            axmode=pack_axmode(self.manual.modes),
-            mission_seq=self._mission_seq, mission_finished=self._mission_finished and bool(self._mission),
-            sensors=health,
-            throttle_pct=100.0 * self._thrust_n / thrust_max if self.armed else 0.0,
-            rc_channels_us=tuple(self.rc.channels_us), prearm_ok=ok and not self.armed,
-            origin=None if self.origin is None else HomePosition(self.origin.lat_deg, self.origin.lon_deg,
-                                                                 self.origin.alt_m),
-            **self._setpoint_telemetry(),
-        )
-
-    def _setpoint_telemetry(self) -> dict:
-        """The setpoint the law flies (POSITION_TARGET_LOCAL_NED), once a tick has made one."""
-        mo = self._manual_out
-        if mo is None:
-            return {}
-        return {"setpoint_pos_ned_m": tuple(float(v) for v in mo.pos_ned_m), "setpoint_yaw_rad": float(mo.yaw_rad)}
+        mission = self.navigator.mission
+        return build_telemetry(
+            time_boot_ms=(self.time_us - (self._t0_us or 0)) // 1000, est=self.est, origin=self.origin,
+            home=self.home, armed=self.armed, mode=self.mode, landed=self._landed_state(),
+            motor_cmd=out.motor_cmd[0] if out is not None else None, n_rotors=self.n_rotors,
+            phase=int(out.phase[0]) if out is not None else 0, params=self.params,
+            prearm_ok=ok and not self.armed, gps=self.gps, battery=self.battery,
+            fence_ok=not self.failsafes.active("geofence"), axmode=pack_axmode(self.manual.modes),
+            mission_seq=mission.seq, mission_finished=mission.finished and bool(mission.items),
+            thrust_n=self._thrust_n, rc_channels_us=self.rc.channels_us, setpoint=self._manual_out)
 
     def _landed_state(self) -> LandedState:
-        if self.landed:
-            return LandedState.ON_GROUND
-        if self._landing:
-            return LandedState.LANDING
-        if -self._est_pos()[2] < 1.0 and self.nav.pos_ned_m[2] < self._est_pos()[2]:
-            return LandedState.TAKEOFF
-        return LandedState.IN_AIR
+        return landed_state(self.landed, self.navigator.landing, self._est_pos()[2], self.nav.pos_ned_m[2])
 
     def arm(self, arm: bool, force: bool) -> CommandOutcome:
         if not arm:
@@ -827,43 +571,42 @@ class Commander:
         if self.armed:
             return CommandOutcome.ok()
         if not force:
-            ok, why = self._estimator_ready()
-            if not ok:
+            why = self._arming_refusal()
+            if why:
                 return CommandOutcome.denied(f"Arming denied: {why}")
-            if self.mode not in _ARMABLE:
-                return CommandOutcome.denied(f"Arming denied: not in {self.mode.value}")
-            if self.mode == FlightMode.OFFBOARD and not self._offboard_fresh():
-                return CommandOutcome.denied("Arming denied: no offboard setpoint")
-            if self.mode == FlightMode.AUTO_MISSION and not self._mission:
-                return CommandOutcome.denied("Arming denied: no mission")
-            crit = self.params["BAT_CRIT_THR"] * 100.0
-            if math.isfinite(self.battery.remaining_pct) and self.battery.remaining_pct < crit:
-                return CommandOutcome.denied("Arming denied: battery critical")
         self.armed = True
         self._armed_since_us = self.time_us
         self._has_flown = False
-        self._landing = False
+        self.navigator.landing = False
         if self.origin is not None:  # home is where it armed, as PX4
             p = self._est_pos()
             la, lo, al = ned_to_lla(self.origin, p)
             self.home = HomePosition(float(la), float(lo), float(al), tuple(float(x) for x in p))
         self.say("Armed")
+        mission = self.navigator.mission
         if self.mode == FlightMode.AUTO_TAKEOFF:
-            self._start_takeoff()
+            self.navigator.takeoff.start(self._ctx())
         elif self.mode == FlightMode.AUTO_LOITER:
             self._hold_here()
         elif self.mode == FlightMode.AUTO_MISSION:
-            self._restart_mission(self._mission_seq if not self._mission_finished else 0)
+            mission.restart(mission.seq if not mission.finished else 0)
         return CommandOutcome.ok()
 
-    def _restart_mission(self, seq: int) -> None:
-        self._mission_finished = False
-        self._item_active = False
-        self._item_hold_since_us = None
-        self._goal = None
-        if seq != self._mission_seq:
-            self._mission_seq = seq
-            self._events.append(MissionCurrentChangedEvent(seq))
+    def _arming_refusal(self) -> str:
+        """Why the pre-arm checks refuse ("" when they pass)."""
+        ok, why = self._estimator_ready()
+        if not ok:
+            return why
+        if self.mode not in _ARMABLE:
+            return f"not in {self.mode.value}"
+        if self.mode == FlightMode.OFFBOARD and not self._offboard_fresh():
+            return "no offboard setpoint"
+        if self.mode == FlightMode.AUTO_MISSION and not self.navigator.mission.items:
+            return "no mission"
+        crit = self.params["BAT_CRIT_THR"] * 100.0
+        if math.isfinite(self.battery.remaining_pct) and self.battery.remaining_pct < crit:
+            return "battery critical"
+        return ""
 
     def _offboard_fresh(self) -> bool:
         sp = self._offboard
@@ -874,33 +617,29 @@ class Commander:
             return CommandOutcome.ok()
         if mode == FlightMode.OFFBOARD and not self._offboard_fresh():
             return CommandOutcome.denied("Offboard refused: no setpoint stream")
-        if mode in (FlightMode.MANUAL, FlightMode.STABILIZED, FlightMode.ALTCTL, FlightMode.POSCTL):
+        if mode in self._PILOT_MODES:
             self._hold_here()
+        nav = self.navigator
         if mode == FlightMode.AUTO_LOITER:
             self._hold_here()
         elif mode == FlightMode.AUTO_TAKEOFF:
-            self._takeoff_alt_rel_m = self.params["MIS_TAKEOFF_ALT"]
+            nav.takeoff.alt_rel_m = self.params["MIS_TAKEOFF_ALT"]
             if self.armed:
-                self._start_takeoff()
+                nav.takeoff.start(self._ctx())
         elif mode == FlightMode.AUTO_LAND:
             self._hold_here()
         elif mode == FlightMode.AUTO_RTL:
             if self.home is None:
                 return CommandOutcome.denied("RTL refused: no home position")
-            self._rtl_stage = RtlStage.CLIMB
+            nav.rtl.start()
             self._hold_here()
         elif mode == FlightMode.AUTO_MISSION:
-            if not self._mission:
+            if not nav.mission.items:
                 return CommandOutcome.denied("Mission refused: no mission uploaded")
-            self._restart_mission(0 if self._mission_finished else self._mission_seq)
+            nav.mission.restart(0 if nav.mission.finished else nav.mission.seq)
             self._hold_here()
         self._switch(mode)
         return CommandOutcome.ok()
-
-    def _start_takeoff(self) -> None:
-        alt = self._takeoff_alt_rel_m if math.isfinite(self._takeoff_alt_rel_m) else self.params["MIS_TAKEOFF_ALT"]
-        p = self._est_pos()
-        self._set_target([p[0], p[1], self._home_ned()[2] - alt], self._est_yaw())
 
     def takeoff(self, alt_rel_m: float | None, lat_deg: float | None = None, lon_deg: float | None = None,
                 yaw_rad: float | None = None) -> CommandOutcome:
@@ -909,10 +648,10 @@ class Commander:
         alt = self.params["MIS_TAKEOFF_ALT"] if alt_rel_m is None or not math.isfinite(alt_rel_m) else alt_rel_m
         if not 0.5 <= alt <= 500.0:
             return CommandOutcome(MavResult.DENIED, f"Takeoff refused: altitude {alt:g} m out of range")
-        self._takeoff_alt_rel_m = alt
+        self.navigator.takeoff.alt_rel_m = alt
         self._switch(FlightMode.AUTO_TAKEOFF)
         if self.armed:
-            self._start_takeoff()
+            self.navigator.takeoff.start(self._ctx())
         return CommandOutcome.ok()
 
     def land(self) -> CommandOutcome:
@@ -925,6 +664,12 @@ class Commander:
     def return_to_launch(self) -> CommandOutcome:
         return self.set_mode(FlightMode.AUTO_RTL)
 
+    def _lla_or_here(self, lat_deg: float, lon_deg: float, alt_amsl_m: float) -> np.ndarray:
+        """A point in the local frame; a NaN coordinate is the vehicle's own."""
+        la, lo, al = (float(x) for x in ned_to_lla(self.origin, self._est_pos()))
+        return lla_to_ned(self.origin, lat_deg if math.isfinite(lat_deg) else la,
+                          lon_deg if math.isfinite(lon_deg) else lo, alt_amsl_m if math.isfinite(alt_amsl_m) else al)
+
     def reposition(self, lat_deg: float, lon_deg: float, alt_amsl_m: float, yaw_rad: float,
                    speed_m_s: float) -> CommandOutcome:
         if self.origin is None:
@@ -932,17 +677,12 @@ class Commander:
         if not self.armed or self.landed:
             return CommandOutcome.denied("Reposition refused: not flying")
         here = self._est_pos()
-        la, lo, al = (float(x) for x in ned_to_lla(self.origin, here))
-        target = lla_to_ned(self.origin, lat_deg if math.isfinite(lat_deg) else la,
-                            lon_deg if math.isfinite(lon_deg) else lo,
-                            alt_amsl_m if math.isfinite(alt_amsl_m) else al)
-        if np.hypot(*(target[:2] - here[:2])) > 10_000:
+        target = self._lla_or_here(lat_deg, lon_deg, alt_amsl_m)
+        if np.hypot(*(target[:2] - here[:2])) > REPOSITION_MAX_M:
             return CommandOutcome.denied("Reposition refused: target over 10 km away")
-        if math.isfinite(speed_m_s) and speed_m_s > 0:
-            self.cruise_speed_m_s = speed_m_s
-        self._goal = (target, yaw_rad if math.isfinite(yaw_rad) else self.nav.yaw_rad)
+        self.navigator.loiter.set_goal(target, yaw_rad, speed_m_s)
         self._switch(FlightMode.AUTO_LOITER)
-        self._approach_step()
+        self.navigator.approach_step(self._ctx())
         return CommandOutcome.ok()
 
     def orbit(self, radius_m: float, speed_m_s: float, yaw_behaviour: int, lat_deg: float, lon_deg: float,
@@ -957,53 +697,41 @@ class Commander:
         r = abs(radius_m)
         if r > ORBIT_RADIUS_MAX_M:
             return CommandOutcome.denied(f"Orbit refused: radius {r:g} m over {ORBIT_RADIUS_MAX_M:g} m")
-        if yaw_behaviour not in (0, 1, 2, 3, 4):
+        if yaw_behaviour not in YAW_BEHAVIOURS:
             return CommandOutcome.denied(f"Orbit refused: yaw behaviour {yaw_behaviour} unknown")
-        here = self._est_pos()
-        la, lo, al = (float(x) for x in ned_to_lla(self.origin, here))
-        centre = lla_to_ned(self.origin, lat_deg if math.isfinite(lat_deg) else la,
-                            lon_deg if math.isfinite(lon_deg) else lo, alt_amsl_m if math.isfinite(alt_amsl_m) else al)
-        if self._plans[MissionType.FENCE] or self.params["GF_MAX_HOR_DIST"] > 0:
-            home = self._home_ned()
-            for a in np.linspace(0.0, 2.0 * math.pi, 72, endpoint=False):
-                p = centre + np.array([r * math.cos(a), r * math.sin(a), 0.0])
-                h_max = self.params["GF_MAX_HOR_DIST"]
-                if (self._fence is None and self._plans[MissionType.FENCE]):
-                    self._fence = Geofence(self._plans[MissionType.FENCE], self.origin)
-                if (self._fence is not None and self._fence.breached(p)) \
-                        or (h_max > 0 and np.hypot(*(p[:2] - home[:2])) > h_max):
-                    return CommandOutcome.denied("Orbit refused: the circle leaves the geofence")
-        v = speed_m_s if math.isfinite(speed_m_s) and speed_m_s > 0 else ORBIT_SPEED_DEFAULT_M_S
-        v = min(v, math.sqrt(ORBIT_ACCEL_MAX_M_S2 * r), self.params["MPC_XY_VEL_MAX"])
-        d = here[:2] - centre[:2]
-        angle = math.atan2(d[1], d[0]) if np.hypot(*d) > 1e-3 else 0.0
-        self._goal = None
+        centre = self._lla_or_here(lat_deg, lon_deg, alt_amsl_m)
+        if self._circle_leaves_fence(centre, r):
+            return CommandOutcome.denied("Orbit refused: the circle leaves the geofence")
+        v = orbit_speed(speed_m_s, r, self.params["MPC_XY_VEL_MAX"])
+        self.navigator.goal = None
         self._switch(FlightMode.AUTO_LOITER)
-        self._orbit = _Orbit(centre, float(radius_m), v, int(yaw_behaviour), angle, self._est_yaw())
+        ctx = self._ctx()
+        self.navigator.orbit.start(ctx, centre, radius_m, v, yaw_behaviour)
         self.say(f"Orbit: radius {r:g} m at {v:.1f} m/s")
-        self._orbit_step()
+        self.navigator.orbit.on_active(ctx)
         return CommandOutcome.ok()
 
-    def _orbit_step(self) -> None:
-        o = self._orbit
-        r = abs(o.radius_m)
-        sign = 1.0 if o.radius_m > 0 else -1.0  # clockwise seen from above: north → east
-        o.angle_rad = (o.angle_rad + sign * o.speed_m_s / r * self._dt_s) % (2.0 * math.pi)
-        c, s_ = math.cos(o.angle_rad), math.sin(o.angle_rad)
-        pos = o.centre_ned_m + np.array([r * c, r * s_, 0.0])
-        vel = sign * o.speed_m_s * np.array([-s_, c, 0.0])
-        yaw = {0: math.atan2(-s_, -c), 1: o.initial_yaw_rad, 3: math.atan2(vel[1], vel[0])}.get(o.yaw_behaviour,
-                                                                                                 self.nav.yaw_rad)
-        self.nav = _Nav(pos, yaw, vel)
+    def _circle_leaves_fence(self, centre: np.ndarray, r: float) -> bool:
+        """Does any of 72 points of the circle lie outside the fence plan or GF_MAX_HOR_DIST from home?"""
+        h_max = self.params["GF_MAX_HOR_DIST"]
+        if not (self._plans[MissionType.FENCE] or h_max > 0):
+            return False
+        home = self._home_ned()
+        fence = self._fence_plan()
+        for a in np.linspace(0.0, 2.0 * math.pi, 72, endpoint=False):
+            p = centre + np.array([r * math.cos(a), r * math.sin(a), 0.0])
+            if (fence is not None and fence.breached(p)) or (h_max > 0 and np.hypot(*(p[:2] - home[:2])) > h_max):
+                return True
+        return False
 
     def change_speed(self, speed_m_s: float) -> CommandOutcome:
         if not (math.isfinite(speed_m_s) and 0 < speed_m_s <= self.params["MPC_XY_VEL_MAX"]):
             return CommandOutcome.denied(f"Speed {speed_m_s:g} m/s out of range")
-        self.cruise_speed_m_s = speed_m_s
+        self.navigator.cruise_speed_m_s = speed_m_s
         return CommandOutcome.ok()
 
     def start_mission(self, first_seq: int, last_seq: int) -> CommandOutcome:
-        if not self._mission:
+        if not self.navigator.mission.items:
             return CommandOutcome.denied("Mission refused: no mission uploaded")
         if first_seq:
             r = self.set_mission_current(first_seq)
@@ -1012,9 +740,9 @@ class Commander:
         return self.set_mode(FlightMode.AUTO_MISSION)
 
     def set_mission_current(self, seq: int) -> CommandOutcome:
-        if not 0 <= seq < max(len(self._mission), 1):
+        if not 0 <= seq < max(len(self.navigator.mission.items), 1):
             return CommandOutcome.denied(f"Mission item {seq} does not exist")
-        self._restart_mission(seq)
+        self.navigator.mission.restart(seq)
         return CommandOutcome.ok()
 
     def inject_failure(self, unit: int, failure_type: int, instance: int) -> CommandOutcome:
@@ -1037,9 +765,7 @@ class Commander:
         for i in np.flatnonzero(health.newly_failed[0]):
             left = 100.0 * float(health.effectiveness[0, i])
             self.say(f"Motor {i + 1} failure detected: {left:.0f}% thrust left", Severity.CRITICAL)
-        act = int(self.params["COM_ACT_FAIL_ACT"])
-        action = {0: Action.WARN, 1: Action.HOLD, 2: Action.LAND, 3: Action.RETURN,
-                  4: Action.TERMINATE}.get(act, Action.LAND)
+        action = _MOTOR_FAIL_ACTIONS.get(int(self.params["COM_ACT_FAIL_ACT"]), Action.LAND)
         if action != Action.WARN and self.armed and not self.landed:
             self.say(f"Motor failure: {action.value}", Severity.CRITICAL)
         self._failsafe_action(action)
@@ -1061,19 +787,17 @@ class Commander:
             self.say(f"{override.source.label} released" + (": holding" if self.mode == FlightMode.AUTO_LOITER else ""))
 
     def mission_items(self) -> list[MissionItem]:
-        return list(self._mission)
+        return list(self.navigator.mission.items)
 
     def replace_mission(self, items: Sequence[MissionItem]) -> CommandOutcome:
         # PX4 accepts a new mission in flight too; it then starts from item 0.
-        self._mission = list(items)
-        self._mission_seq = -1  # so the restart below announces item 0
-        self._restart_mission(0)
+        self.navigator.mission.replace(items)
         if self.mode == FlightMode.AUTO_MISSION:
             self._hold_here()
         return CommandOutcome.ok()
 
     def mission_current(self) -> int:
-        return self._mission_seq
+        return self.navigator.mission.seq
 
     def drain_events(self) -> list[VehicleEvent]:
         ev, self._events = self._events, []
@@ -1084,7 +808,7 @@ class Commander:
 
     def on_param_changed(self, name: str) -> None:
         if name == "MDL_MASS":
-            self._hover_thrust_n = self.params["MDL_MASS"] * 9.80665
+            self._hover_thrust_n = self.params["MDL_MASS"] * GRAVITY_M_S2
 
 
 __all__ = ["COMMANDER_PARAMS", "Commander", "TickDecision"]

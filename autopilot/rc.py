@@ -72,6 +72,8 @@ class AxisMode(enum.IntEnum):
 # Axis order: as AXMODE packs them (2 bits an axis, bits 0-1 altitude, ...).
 ALT, YAW, ROLL_Y, PITCH_X = 0, 1, 2, 3
 AXIS_NAMES = ("alt", "yaw", "roll/y", "pitch/x")
+# Where each positional axis lives in the setpoint: its NED index (down, east, north); yaw has none.
+NED_INDEX = {ALT: 2, ROLL_Y: 1, PITCH_X: 0}
 N_AXES = 4
 
 CH_ROLL, CH_PITCH, CH_THROTTLE, CH_YAW = 0, 1, 2, 3  # 0-based channel indices
@@ -357,8 +359,6 @@ def manual_thrust_n(throttle: float, hover_n: float, max_n: float) -> float:
 
 # --- per-axis manual / semi-automatic control -------------------------------------
 
-# Where each axis lives in the setpoint: NED position index (None for yaw).
-_POS_INDEX = {ALT: 2, ROLL_Y: 1, PITCH_X: 0}
 _ALL_AUTO = (AxisMode.AUTO,) * N_AXES
 
 
@@ -411,7 +411,7 @@ class ManualControl:
         for axis, (old, new) in enumerate(zip(self.modes, modes, strict=True)):
             if old == new:
                 continue
-            idx = _POS_INDEX.get(axis)
+            idx = NED_INDEX.get(axis)
             if new == AxisMode.SEMI:  # start from the setpoint it had (from manual: from here)
                 if idx is not None:
                     self._semi_pos[idx] = nav_pos[idx] if old == AxisMode.AUTO else est_pos[idx]
@@ -429,7 +429,7 @@ class ManualControl:
         vel = np.array(nav_vel, dtype=float)
         yaw = nav_yaw
         for axis, value in holds.items():  # the hold target moves to where the pilot left it
-            idx = _POS_INDEX.get(axis)
+            idx = NED_INDEX.get(axis)
             if idx is None:
                 yaw = value
             else:
@@ -438,7 +438,7 @@ class ManualControl:
         yaw_rate = np.radians(params["MAN_YAW_RATE"])
         rates = {ALT: -s.throttle_centred * v_z, ROLL_Y: s.roll * v_xy, PITCH_X: s.pitch * v_xy}
         for axis, rate in rates.items():
-            idx = _POS_INDEX[axis]
+            idx = NED_INDEX[axis]
             if modes[axis] == AxisMode.SEMI:
                 p = self._semi_pos[idx] + rate * dt_s
                 self._semi_pos[idx] = min(max(p, est_pos[idx] - self.LEASH_M), est_pos[idx] + self.LEASH_M)

@@ -1,0 +1,14 @@
+"""AUTO_LAND: descend over where the vehicle is at MPC_LAND_SPEED until the land detector sees it down."""
+
+from __future__ import annotations
+
+from autopilot.gcs.interface import FlightMode
+from autopilot.navigator.base import NavContext, NavigatorMode
+
+
+class Land(NavigatorMode):
+    mode = FlightMode.AUTO_LAND
+
+    def on_active(self, ctx: NavContext) -> FlightMode | None:
+        self.nav.descend(ctx)
+        return None
