@@ -18,6 +18,8 @@ from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+from mav6.param_file import ParamFileError, parse_param_file
+
 PARAM_ID_MAX_LEN = 16
 
 
@@ -199,32 +201,27 @@ class ParamRegistry:
         tmp.replace(path)  # atomic: a crash mid-write never leaves half a file
 
     def load(self, path: str | Path) -> list[str]:
-        """Load a parameter file; return warnings (unknown names are skipped, bad
-        values refused). Raises :class:`ParamError` if the file cannot be parsed at all."""
+        """Load a parameter file (``mav6.param_file``: QGroundControl's format, or NAME VALUE lines);
+        return warnings (unknown names are skipped, values out of range refused). Raises
+        :class:`ParamError` if a line cannot be parsed at all."""
         warnings: list[str] = []
         try:
             text = Path(path).read_text()
         except OSError as e:
             raise ParamError(f"cannot read parameter file {path}: {e.strerror}") from None
+        try:
+            lines = parse_param_file(text, str(path))
+        except ParamFileError as e:
+            raise ParamError(str(e)) from None
         pending: dict[str, float] = {}
-        for lineno, raw in enumerate(text.splitlines(), 1):
-            line = raw.strip()
-            if not line or line.startswith("#"):
-                continue
-            fields = line.split("\t") if "\t" in line else line.split()
-            if len(fields) >= 4:
-                name, value = fields[2], fields[3]
-            elif len(fields) >= 2:
-                name, value = fields[0], fields[1]
-            else:
-                raise ParamError(f"{path}:{lineno}: expected 'name value' or QGC's 5 tab-separated fields")
-            if name not in self._defs:
-                warnings.append(f"{path}:{lineno}: unknown parameter {name} ignored")
+        for ln in lines:
+            if ln.name not in self._defs:
+                warnings.append(f"{path} line {ln.line}: unknown parameter {ln.name} ignored")
                 continue
             try:
-                pending[name] = self._defs[name].check(value)
+                pending[ln.name] = self._defs[ln.name].check(ln.value)
             except ParamError as e:
-                warnings.append(f"{path}:{lineno}: {e}")
+                warnings.append(f"{path} line {ln.line}: {e}")
         autosave, self.autosave_path = self.autosave_path, None  # one save after the whole file, not one per line
         try:
             for name, v in pending.items():

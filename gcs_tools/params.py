@@ -16,7 +16,6 @@ needed for the defaults), or with a saved file.
 from __future__ import annotations
 
 import fnmatch
-import math
 import struct
 import time
 from dataclasses import dataclass
@@ -27,6 +26,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
 from gcs_tools.connect import M, ToolError, Vehicle, open_vehicle
 from gcs_tools.ui import err_console, say
+from mav6.param_file import ParamFileError, parse_param_file
 
 INT_TYPES = {M.MAV_PARAM_TYPE_UINT8: "<B", M.MAV_PARAM_TYPE_INT8: "<b", M.MAV_PARAM_TYPE_UINT16: "<H",
              M.MAV_PARAM_TYPE_INT16: "<h", M.MAV_PARAM_TYPE_UINT32: "<I", M.MAV_PARAM_TYPE_INT32: "<i"}
@@ -146,33 +146,18 @@ def set_param(v: Vehicle, name: str, value: float, ptype: int) -> Param:
 
 # --- files -------------------------------------------------------------------
 def read_file(path: str | Path) -> dict[str, tuple[float, int | None]]:
-    """name → (value, MAV_PARAM_TYPE or None) from a parameter file; ToolError names the bad line."""
+    """name → (value, MAV_PARAM_TYPE or None) from a parameter file (``mav6.param_file``, the parser the
+    autopilot uses too); ToolError names the bad line."""
     p = Path(path)
     try:
         text = p.read_text()
     except OSError as e:
         raise ToolError(f"cannot read {p}: {e.strerror}") from None
-    out: dict[str, tuple[float, int | None]] = {}
-    for ln, raw in enumerate(text.splitlines(), 1):
-        line = raw.strip()
-        if not line or line.startswith("#"):
-            continue
-        f = line.split("\t") if "\t" in line else line.split()
-        if len(f) >= 5:
-            name, value, ptype = f[2], f[3], f[4]
-        elif len(f) == 2:
-            name, value, ptype = f[0], f[1], None
-        else:
-            raise ToolError(f"{p} line {ln}: expected 'NAME VALUE' or QGroundControl's 5 tab-separated fields")
-        try:
-            val = float(value)
-            pt = int(ptype) if ptype is not None else None
-        except ValueError:
-            raise ToolError(f"{p} line {ln}: {value!r} is not a number") from None
-        if not math.isfinite(val):
-            raise ToolError(f"{p} line {ln}: {name} = {value} is not a finite number")
-        out[name] = (val, pt)
-    return out
+    try:
+        lines = parse_param_file(text, str(p))
+    except ParamFileError as e:
+        raise ToolError(str(e)) from None
+    return {ln.name: (ln.value, ln.type) for ln in lines}
 
 
 def write_file(path: str | Path, params: dict[str, Param], sysid: int, compid: int) -> None:
