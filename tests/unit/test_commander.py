@@ -20,7 +20,7 @@ from autopilot.gcs.interface import (
 )
 from autopilot.mission import MavCmd
 from autopilot.registry import build_registry
-from tests.unit.autopilot_support import N_ROTORS, ORIGIN, PointMass, estimate, item
+from tests.unit.autopilot_support import N_ROTORS, ORIGIN, PointMass, estimate, item, texts
 
 
 def _ready(**kw) -> PointMass:
@@ -97,7 +97,7 @@ def test_home_is_where_it_armed():
     v.tick()
     v.commander.arm(True, False)
     assert v.commander.home.pos_ned_m == pytest.approx((3.0, -4.0, 0.0))
-    assert "Armed" in v.texts()
+    assert "Armed" in texts(v.commander.drain_events())
 
 
 def test_disarm_in_the_air_needs_force():
@@ -188,7 +188,7 @@ def test_orbit_refusals_and_the_circle_in_hold():
         "Orbit refused: the circle leaves the geofence"
     c.params.set("GF_MAX_HOR_DIST", 0.0)
     assert c.orbit(5.0, 1.0, 0, math.nan, math.nan, math.nan).accepted
-    assert c.mode == FlightMode.AUTO_LOITER and "Orbit: radius 5 m at 1.0 m/s" in v.texts()
+    assert c.mode == FlightMode.AUTO_LOITER and "Orbit: radius 5 m at 1.0 m/s" in texts(c.drain_events())
     v.tick()
     assert v.decision.force_loops is not None and v.decision.force_loops.all()
     c.land()

@@ -73,7 +73,7 @@ def test_waypoint_hold_time_param1_is_waited_where_the_vehicle_is(nav, params):
                          item(1, MavCmd.NAV_WAYPOINT, (0, 0), 10.0)])
     nav.events.clear()
     t = 0
-    for _ in range(99):  # 1.98 s at the waypoint
+    for _ in range(100):  # 0 to 1.98 s at the waypoint
         nav.mission.on_active(context(pos=(5, 0, -10), params=params, time_us=t))
         t += 20_000
     assert _mission_events(nav.events) == []
