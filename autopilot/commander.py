@@ -12,6 +12,7 @@ Its rooms, as PX4's:
 - where an automatic mode flies: :mod:`autopilot.navigator` (one class per
   mode: take-off, hold/reposition, orbit, land, RTL, the mission executor);
 - on the ground or flying: :mod:`autopilot.land_detector`;
+- the pre-arm checks and the auto-disarm: :mod:`autopilot.arming`;
 - which failsafe fired: :mod:`autopilot.failsafe` (the commander applies the action);
 - the pilot's sticks and per-axis modes: :mod:`autopilot.rc`;
 - offboard forms: :mod:`autopilot.offboard`;
@@ -42,27 +43,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from autopilot.arming import COM_DISARM_PRFLT, auto_disarm_reason, estimator_refusal, prearm_refusal
 from autopilot.control import AxisOverrides, Setpoint
 from autopilot.core import CoreOutput
 from autopilot.failsafe import RCL_ACTIONS, Action, FailsafeInputs, Failsafes
-from autopilot.gcs.interface import (
-    AutopilotVersion,
-    BatteryState,
-    CommandOutcome,
-    FlightMode,
-    GpsRaw,
-    HomePosition,
-    ImuReport,
-    LandedState,
-    MavResult,
-    OffboardSetpoint,
-    PhaseBeganEvent,
-    RcOverride,
-    Severity,
-    StatusTextEvent,
-    Telemetry,
-    VehicleEvent,
-)
+from autopilot.gcs.interface import AutopilotVersion, CommandOutcome, ImuReport, MavResult, RcOverride, Telemetry
 from autopilot.gcs.px4_modes import QGC_NAMES
 from autopilot.geofence import Geofence
 from autopilot.land_detector import LAND_DETECTOR_PARAMS, LandDetector, LandDetectorInputs
@@ -74,6 +59,18 @@ from autopilot.offboard import OffboardOutput, OffboardTracker
 from autopilot.params import ParamDef, ParamRegistry
 from autopilot.rc import NED_INDEX, YAW, AxisMode, ManualControl, ManualOutput, RcInput, describe, pack_axmode
 from autopilot.telemetry import build_telemetry, imu_report, landed_state
+from autopilot.vehicle_status import (
+    BatteryState,
+    FlightMode,
+    GpsRaw,
+    HomePosition,
+    LandedState,
+    OffboardSetpoint,
+    PhaseBeganEvent,
+    Severity,
+    StatusTextEvent,
+    VehicleEvent,
+)
 from mav6.atmosphere import GRAVITY_M_S2
 from mav6.failures import InjectedFault, map_inject_failure
 from mav6.geo import GeoOrigin, lla_to_ned, ned_to_lla
@@ -81,8 +78,7 @@ from mav6.geo import GeoOrigin, lla_to_ned, ned_to_lla
 # The registry's order is kept (PARAM_REQUEST_LIST indices): the land detector's and the navigator's
 # own parameters sit in their modules and are listed here where they always were.
 COMMANDER_PARAMS: tuple[ParamDef, ...] = (
-    ParamDef("COM_DISARM_PRFLT", 10.0, -1.0, 60.0, "s",
-             "Disarm when armed on the ground this long without taking off (-1: never)"),
+    COM_DISARM_PRFLT,
     *LAND_DETECTOR_PARAMS,
     *NAVIGATOR_PARAMS,
     # PX4's name, numbering and range
@@ -91,10 +87,6 @@ COMMANDER_PARAMS: tuple[ParamDef, ...] = (
              "4 terminate", "int"),
 )
 
-# Modes a pilot may arm in (PX4 refuses arming in LAND and RTL).
-_ARMABLE = frozenset({FlightMode.MANUAL, FlightMode.STABILIZED, FlightMode.ALTCTL, FlightMode.POSCTL,
-                      FlightMode.AUTO_TAKEOFF, FlightMode.AUTO_LOITER, FlightMode.AUTO_MISSION,
-                      FlightMode.OFFBOARD})
 # COM_ACT_FAIL_ACT's numbering
 _MOTOR_FAIL_ACTIONS = {0: Action.WARN, 1: Action.HOLD, 2: Action.LAND, 3: Action.RETURN, 4: Action.TERMINATE}
 
@@ -219,17 +211,8 @@ class Commander:
     def _home_ned(self) -> np.ndarray:
         return np.array(self.home.pos_ned_m) if self.home is not None else np.zeros(3)
 
-    def _estimator_ready(self) -> tuple[bool, str]:
-        e = self.est
-        if e is None:
-            return False, "no sensor data yet"
-        if not e.attitude_ok[0]:
-            return False, "attitude estimate not ready"
-        if not e.heading_ok[0]:
-            return False, "heading estimate not ready"
-        if not (e.position_ok[0] and e.velocity_ok[0]) and self.params["COM_ARM_WO_GPS"] == 0:
-            return False, "no position estimate (waiting for GPS)"
-        return True, ""
+    def _estimator_ready(self) -> bool:
+        return not estimator_refusal(self.est, self.params)
 
     def _switch(self, mode: FlightMode, announce: bool = True) -> None:
         if mode != self.mode:
@@ -258,7 +241,7 @@ class Commander:
             self.origin = origin
             self.home = HomePosition(origin.lat_deg, origin.lon_deg, origin.alt_m, (0.0, 0.0, 0.0))
             self.say("Home set")
-        if self._scripted_goto is not None and not self.armed and self._estimator_ready()[0]:
+        if self._scripted_goto is not None and not self.armed and self._estimator_ready():
             target, yaw = self._scripted_goto
             self._scripted_goto = None
             if self.arm(True, False).accepted:
@@ -515,14 +498,10 @@ class Commander:
     def _auto_disarm(self) -> None:
         if not (self.armed and self.landed):
             return
-        if self._has_flown:
-            if self.time_us - self.land_detector.landed_since_us >= self.params["COM_DISARM_LAND"] * 1e6 \
-                    and self.params["COM_DISARM_LAND"] >= 0:
-                self._disarm("Disarmed after landing")
-        else:
-            t = self.params["COM_DISARM_PRFLT"]
-            if t >= 0 and self.time_us - self._armed_since_us >= t * 1e6 and not self._wants_air():
-                self._disarm("Disarmed: no takeoff")
+        why = auto_disarm_reason(self.time_us, self.land_detector.landed_since_us, self._armed_since_us,
+                                 self._has_flown, not self._has_flown and self._wants_air(), self.params)
+        if why is not None:
+            self._disarm(why)
 
     def _disarm(self, why: str) -> None:
         self.armed = False
@@ -545,7 +524,7 @@ class Commander:
     # --- VehicleInterface ------------------------------------------------------
     def telemetry(self) -> Telemetry:
         out = self.last_output
-        ok, _ = self._estimator_ready()
+        ok = self._estimator_ready()
         mission = self.navigator.mission
         return build_telemetry(
             time_boot_ms=(self.time_us - (self._t0_us or 0)) // 1000, est=self.est, origin=self.origin,
@@ -594,19 +573,8 @@ class Commander:
 
     def _arming_refusal(self) -> str:
         """Why the pre-arm checks refuse ("" when they pass)."""
-        ok, why = self._estimator_ready()
-        if not ok:
-            return why
-        if self.mode not in _ARMABLE:
-            return f"not in {self.mode.value}"
-        if self.mode == FlightMode.OFFBOARD and not self._offboard_fresh():
-            return "no offboard setpoint"
-        if self.mode == FlightMode.AUTO_MISSION and not self.navigator.mission.items:
-            return "no mission"
-        crit = self.params["BAT_CRIT_THR"] * 100.0
-        if math.isfinite(self.battery.remaining_pct) and self.battery.remaining_pct < crit:
-            return "battery critical"
-        return ""
+        return prearm_refusal(self.est, self.params, self.mode, self._offboard_fresh(),
+                              bool(self.navigator.mission.items), self.battery.remaining_pct)
 
     def _offboard_fresh(self) -> bool:
         sp = self._offboard

@@ -28,7 +28,46 @@ import enum
 import math
 from dataclasses import dataclass
 
-from autopilot.gcs.interface import FlightMode, Severity
+from autopilot.params import ParamDef
+from autopilot.vehicle_status import FlightMode, Severity
+
+# PX4's failsafe action enum (NAV_RCL_ACT, NAV_DLL_ACT): 4 is not one of its values.
+PX4_FAILSAFE_ACTIONS = (0, 1, 2, 3, 5, 6)
+
+
+def _int(name: str, default: int, lo: int, hi: int, unit: str, text: str, values=None, why: str = "") -> ParamDef:
+    return ParamDef(name, default, lo, hi, unit, text, "int", values, None, why)
+
+
+# PX4's names, numbering and ranges. Ground stations read them too: autopilot.gcs.px4_params lists them.
+NAV_RCL_ACT = _int("NAV_RCL_ACT", 1, 0, 6, "",
+                   "Action on RC loss in flight: 0 axes to auto only, 1 hold, 2 return, 3 land, 5 terminate, 6 disarm",
+                   PX4_FAILSAFE_ACTIONS, "4 is not one of PX4's actions")
+DATALINK_PARAMS: tuple[ParamDef, ...] = (
+    _int("NAV_DLL_ACT", 0, 0, 6, "",
+         "Action on ground-station link loss: 0 none, 1 hold, 2 return, 3 land, 5 terminate, 6 disarm",
+         PX4_FAILSAFE_ACTIONS, "4 is not one of PX4's actions"),
+    _int("COM_DL_LOSS_T", 10, 5, 300, "s", "Ground-station link (heartbeat) loss timeout"),
+    ParamDef("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "s", "Offboard setpoint loss timeout"),
+    _int("COM_OBL_RC_ACT", 5, 0, 7, "",
+         "Action on offboard loss: 0-2 (position, altitude, manual: no sticks, so) hold, 3 return, 4 land, "
+         "5 hold, 6 terminate, 7 disarm"),
+)
+GEOFENCE_PARAMS: tuple[ParamDef, ...] = (
+    _int("GF_ACTION", 1, 0, 5, "",
+         "Geofence breach action: 0 none, 1 warning, 2 hold, 3 return, 4 terminate (motors off), 5 land"),
+    ParamDef("GF_MAX_HOR_DIST", 0.0, 0.0, 10000.0, "m", "Maximum horizontal distance from home: 0 = no limit"),
+    ParamDef("GF_MAX_VER_DIST", 0.0, 0.0, 10000.0, "m", "Maximum altitude above home: 0 = no limit"),
+)
+BATTERY_PARAMS: tuple[ParamDef, ...] = (
+    ParamDef("BAT_LOW_THR", 0.15, 0.12, 0.5, "", "Low battery: remaining fraction that warns"),
+    ParamDef("BAT_CRIT_THR", 0.07, 0.05, 0.5, "", "Critical battery: remaining fraction that triggers COM_LOW_BAT_ACT"),
+    ParamDef("BAT_EMERGEN_THR", 0.05, 0.03, 0.5, "", "Emergency battery: remaining fraction that lands at once"),
+    _int("COM_LOW_BAT_ACT", 0, 0, 3, "",
+         "Low battery action: 0 warning, 2 land at critical, 3 return at critical and land at emergency",
+         (0, 2, 3), "1 is not one of PX4's actions"),
+)
+FAILSAFE_PARAMS: tuple[ParamDef, ...] = (NAV_RCL_ACT, *DATALINK_PARAMS, *GEOFENCE_PARAMS, *BATTERY_PARAMS)
 
 
 class Action(enum.Enum):

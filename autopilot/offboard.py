@@ -41,8 +41,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.gcs.interface import OffboardSetpoint
 from autopilot.params import ParamDef
+from autopilot.vehicle_status import OffboardSetpoint
 
 OFFBOARD_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("OFB_LEASH_XY", 0.0, 0.0, 20.0, "m",

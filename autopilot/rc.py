@@ -58,8 +58,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.gcs.interface import FlightMode, StickSource
 from autopilot.params import ParamDef
+from autopilot.vehicle_status import FlightMode, StickSource
 from mav6.quat import wrap_pi
 
 
@@ -91,7 +91,18 @@ RC_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("RC_SW_DEBOUNCE", 0.2, 0.0, 2.0, "s", "A mode switch must hold a new position this long"),
 )
 
-# COM_RC_IN_MODE values (PX4's numbering; autopilot/gcs/px4_params.py declares the parameter)
+# The stick-source parameters: PX4's names, numbering and defaults (autopilot.gcs.px4_params lists them for
+# ground stations). "RC" is RC_CHANNELS_OVERRIDE (there is no receiver), "MAVLink" is MANUAL_CONTROL.
+COM_RC_IN_MODE = ParamDef(
+    "COM_RC_IN_MODE", 3, 0, 6, "",
+    "Stick source: 0 RC only, 1 MAVLink (MANUAL_CONTROL) only, 2 either with fallback, 3 the first "
+    "one kept, 4 none, 5 RC first, MAVLink fallback, 6 MAVLink first, RC fallback", "int")
+COM_RC_LOSS_T = ParamDef(
+    "COM_RC_LOSS_T", 0.5, 0.0, 35.0, "s",
+    "Stick input (RC override, MANUAL_CONTROL) loss timeout, wall clock: pilot axes return to auto, "
+    "then NAV_RCL_ACT")
+
+# COM_RC_IN_MODE values
 IN_RC, IN_MAVLINK, IN_EITHER, IN_KEEP_FIRST, IN_DISABLED, IN_RC_FIRST, IN_MAVLINK_FIRST = range(7)
 
 # The flight modes as presets of the per-axis modes (PROTOCOL.md "Flight modes").

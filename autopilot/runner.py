@@ -22,11 +22,11 @@ from autopilot.commander import Commander
 from autopilot.core import FlightCore
 from autopilot.estimation import Estimator, EstimatorConfig
 from autopilot.flight_log import FlightLog
-from autopilot.gcs.interface import BatteryState, GpsRaw, Severity
 from autopilot.hil_link import SimLink, SimTick
 from autopilot.params import ParamRegistry
 from autopilot.rc import pack_axmode
 from autopilot.truth_estimator import TruthEstimator
+from autopilot.vehicle_status import BatteryState, GpsRaw, Severity
 from mav6.geo import GeoOrigin
 from mav6.vehicle import RotorSpec
 from mav6.waiting import DEFAULT_BUDGET_S, SpinWait

@@ -9,17 +9,9 @@ import math
 
 import numpy as np
 
-from autopilot.gcs.interface import (
-    BatteryState,
-    FlightMode,
-    GpsRaw,
-    HomePosition,
-    ImuReport,
-    LandedState,
-    SensorHealth,
-    Telemetry,
-)
+from autopilot.gcs.interface import ImuReport, SensorHealth, Telemetry
 from autopilot.messages import EstimatedState
+from autopilot.vehicle_status import BatteryState, FlightMode, GpsRaw, HomePosition, LandedState
 from mav6.geo import GeoOrigin, ned_to_lla
 
 TAKEOFF_BELOW_M = 1.0  # below this height, climbing toward the setpoint reads as TAKEOFF

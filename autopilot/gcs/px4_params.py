@@ -19,11 +19,26 @@ truly cannot honour (another airframe, a hardware-in-the-loop switch, a
 sensor id that is a fact of the simulation) is listed as not honoured with
 the reason, refused with that reason in a STATUSTEXT, and the PARAM_VALUE
 echo (the value kept) still goes out at once. Never silently ignored.
+
+Each parameter is declared beside the code that reads it (STYLE.md §5): the
+failsafes' (NAV_*_ACT, COM_*_LOSS_T, GF_*, BAT_*) in ``autopilot.failsafe``,
+the navigator's (MIS_TAKEOFF_ALT, RTL_*, MPC_*, NAV_ACC_RAD) in
+``autopilot.navigator``, the stick source's in ``autopilot.rc``, the arming
+ones in ``autopilot.arming``. Declared here are only those no flight code
+reads (the airframe's identity, calibration ids, RC_MAP_*, BAT1_*, circuit
+breakers, MPC_TKO_SPEED). :data:`GCS_PX4_PARAMS` lists them all, in PX4's
+groups, as ground stations read them.
 """
 
 from __future__ import annotations
 
+from autopilot.arming import COM_ARM_WO_GPS, COM_DISARM_LAND
+from autopilot.failsafe import BATTERY_PARAMS, DATALINK_PARAMS, GEOFENCE_PARAMS, NAV_RCL_ACT
+from autopilot.navigator.base import NAV_ACC_RAD, SPEED_PARAMS
+from autopilot.navigator.rtl import RTL_PARAMS
+from autopilot.navigator.takeoff import MIS_TAKEOFF_ALT
 from autopilot.params import ParamDef
+from autopilot.rc import COM_RC_IN_MODE, COM_RC_LOSS_T
 
 # PX4 SITL's simulated-sensor device ids: a non-zero CAL_*_ID tells QGC "calibrated".
 SITL_IMU_DEVICE_ID = 1310988
@@ -32,8 +47,6 @@ PX4_AIRFRAME_HEXA_COAX = 11001  # PX4 "Hexarotor Coaxial" (Y6) airframe
 
 
 INT32_MIN, INT32_MAX = -(2**31), 2**31 - 1
-# PX4's failsafe action enum (NAV_RCL_ACT, NAV_DLL_ACT): 4 is not one of its values.
-PX4_FAILSAFE_ACTIONS = (0, 1, 2, 3, 5, 6)
 
 
 def _i(name: str, default: int, lo: int, hi: int, unit: str, text: str,
@@ -86,49 +99,25 @@ GCS_PX4_PARAMS: tuple[ParamDef, ...] = (
     # --- RC -------------------------------------------------------------------
     # PX4's numbering and default (autopilot/rc.py): "RC" is RC_CHANNELS_OVERRIDE (there is no receiver),
     # "MAVLink" is MANUAL_CONTROL. QGC asks for no radio calibration: RC_MAP_* below are all set.
-    _i("COM_RC_IN_MODE", 3, 0, 6, "",
-       "Stick source: 0 RC only, 1 MAVLink (MANUAL_CONTROL) only, 2 either with fallback, 3 the first "
-       "one kept, 4 none, 5 RC first, MAVLink fallback, 6 MAVLink first, RC fallback"),
+    COM_RC_IN_MODE,
     *(_i(f"RC_MAP_{axis}", ch, 0, 18, "", f"RC channel of the {axis.lower()} stick (PROTOCOL.md RC table)",
          (ch,), "the stick channels are fixed by the RC table (PROTOCOL.md)")
       for axis, ch in (("ROLL", 1), ("PITCH", 2), ("THROTTLE", 3), ("YAW", 4))),
     _i("RC_MAP_FLTMODE", 0, 0, 18, "", "No flight-mode switch channel: channels 5-8 are axis-mode switches",
        (0,), "channels 5-8 are the axis-mode switches"),
-    _f("COM_RC_LOSS_T", 0.5, 0.0, 35.0, "s",
-       "Stick input (RC override, MANUAL_CONTROL) loss timeout, wall clock: pilot axes return to auto, "
-       "then NAV_RCL_ACT"),
-    _i("NAV_RCL_ACT", 1, 0, 6, "",
-       "Action on RC loss in flight: 0 axes to auto only, 1 hold, 2 return, 3 land, 5 terminate, 6 disarm",
-       PX4_FAILSAFE_ACTIONS, "4 is not one of PX4's actions"),
+    COM_RC_LOSS_T,
+    NAV_RCL_ACT,
     # --- data link / offboard -------------------------------------------------
-    _i("NAV_DLL_ACT", 0, 0, 6, "",
-       "Action on ground-station link loss: 0 none, 1 hold, 2 return, 3 land, 5 terminate, 6 disarm",
-       PX4_FAILSAFE_ACTIONS, "4 is not one of PX4's actions"),
-    _i("COM_DL_LOSS_T", 10, 5, 300, "s", "Ground-station link (heartbeat) loss timeout"),
-    _f("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "s", "Offboard setpoint loss timeout"),
-    _i("COM_OBL_RC_ACT", 5, 0, 7, "",
-       "Action on offboard loss: 0-2 (position, altitude, manual: no sticks, so) hold, 3 return, 4 land, "
-       "5 hold, 6 terminate, 7 disarm"),
+    *DATALINK_PARAMS,
     # --- take-off, RTL, speeds ------------------------------------------------
-    _f("MIS_TAKEOFF_ALT", 2.5, 0.0, 1000.0, "m", "Take-off altitude above home (NAV_TAKEOFF without altitude)",
-       (0.5, 500.0), "a take-off climbs 0.5 to 500 m"),
-    _f("RTL_RETURN_ALT", 30.0, 0.0, 1000.0, "m", "RTL: climb to at least this altitude above home before returning"),
-    _f("RTL_DESCEND_ALT", 10.0, 0.0, 500.0, "m", "RTL: descend to this altitude above home before landing"),
-    _f("RTL_LAND_DELAY", 0.0, -1.0, 300.0, "s", "RTL: hover time before landing; -1 = hover, do not land"),
-    _f("MPC_XY_CRUISE", 5.0, 0.5, 20.0, "m/s", "Default horizontal speed in missions, RTL and repositions"),
-    _f("MPC_XY_VEL_MAX", 12.0, 0.0, 20.0, "m/s", "Maximum horizontal speed",
-       (0.5, 20.0), "below 0.5 m/s the vehicle could not move"),
-    _f("MPC_Z_VEL_MAX_UP", 3.0, 0.5, 8.0, "m/s", "Maximum climb rate"),
-    _f("MPC_Z_VEL_MAX_DN", 1.5, 0.5, 4.0, "m/s", "Maximum descent rate"),
-    _f("MPC_LAND_SPEED", 0.7, 0.2, 4.0, "m/s", "Descent rate of the last metres of a landing"),
+    MIS_TAKEOFF_ALT,
+    *RTL_PARAMS,
+    *SPEED_PARAMS,
     _f("MPC_TKO_SPEED", 1.5, 0.5, 5.0, "m/s", "Climb rate of a take-off"),
-    _f("NAV_ACC_RAD", 2.0, 0.05, 200.0, "m", "Default acceptance radius of a mission waypoint"),
-    _f("COM_DISARM_LAND", 2.0, -1.0, 20.0, "s", "Disarm this long after landing; -1 = never"),
+    NAV_ACC_RAD,
+    COM_DISARM_LAND,
     # --- geofence: a distance/height limit about home (autopilot.failsafe)
-    _i("GF_ACTION", 1, 0, 5, "",
-       "Geofence breach action: 0 none, 1 warning, 2 hold, 3 return, 4 terminate (motors off), 5 land"),
-    _f("GF_MAX_HOR_DIST", 0.0, 0.0, 10000.0, "m", "Maximum horizontal distance from home: 0 = no limit"),
-    _f("GF_MAX_VER_DIST", 0.0, 0.0, 10000.0, "m", "Maximum altitude above home: 0 = no limit"),
+    *GEOFENCE_PARAMS,
     # --- battery: the SITL measures the simulated pack; these describe it ------
     _fixed("BAT1_SOURCE", 0, -1, 2, "Battery 1 measurement source: 0 = power module (the simulated one)",
            "the simulated pack is measured as by a power module"),
@@ -139,14 +128,9 @@ GCS_PX4_PARAMS: tuple[ParamDef, ...] = (
        "Battery 1 full cell voltage: informational, the SITL reports the remaining charge"),
     _f("BAT1_V_EMPTY", 3.3, 2.5, 3.9, "V",
        "Battery 1 empty cell voltage: informational, the SITL reports the remaining charge"),
-    _f("BAT_LOW_THR", 0.15, 0.12, 0.5, "", "Low battery: remaining fraction that warns"),
-    _f("BAT_CRIT_THR", 0.07, 0.05, 0.5, "", "Critical battery: remaining fraction that triggers COM_LOW_BAT_ACT"),
-    _f("BAT_EMERGEN_THR", 0.05, 0.03, 0.5, "", "Emergency battery: remaining fraction that lands at once"),
-    _i("COM_LOW_BAT_ACT", 0, 0, 3, "",
-       "Low battery action: 0 warning, 2 land at critical, 3 return at critical and land at emergency",
-       (0, 2, 3), "1 is not one of PX4's actions"),
+    *BATTERY_PARAMS,
     # --- arming checks and circuit breakers -----------------------------------
-    _i("COM_ARM_WO_GPS", 0, 0, 1, "", "Allow arming without a GPS fix (1) or not (0)"),
+    COM_ARM_WO_GPS,
     _fixed("CBRK_SUPPLY_CHK", 894281, 0, 894281, "Power-supply check disabled (SITL has no supply rail)",
            "the simulation has no supply rail to check"),
     _fixed("CBRK_USB_CHK", 197848, 0, 197848, "USB-link check disabled (SITL has no USB)",

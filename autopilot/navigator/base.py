@@ -12,10 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.gcs.interface import FlightMode, HomePosition
 from autopilot.messages import EstimatedState
 from autopilot.mission import MissionItem
 from autopilot.params import ParamDef
+from autopilot.vehicle_status import FlightMode, HomePosition
 from mav6.geo import GeoOrigin
 
 NAVIGATOR_PARAMS: tuple[ParamDef, ...] = (
@@ -24,6 +24,18 @@ NAVIGATOR_PARAMS: tuple[ParamDef, ...] = (
              "Acceleration of the setpoint on a leg flown below the law's own speed: it starts and stops on "
              "ramps, so the vehicle does not lag and then catch up faster than asked"),
 )
+
+# PX4's speed limits and acceptance radius, read here (the approach, the landing descent, RTL) and by
+# the offboard forms and the orbit; ground stations read them too (autopilot.gcs.px4_params lists them).
+SPEED_PARAMS: tuple[ParamDef, ...] = (
+    ParamDef("MPC_XY_CRUISE", 5.0, 0.5, 20.0, "m/s", "Default horizontal speed in missions, RTL and repositions"),
+    ParamDef("MPC_XY_VEL_MAX", 12.0, 0.0, 20.0, "m/s", "Maximum horizontal speed",
+             honoured=(0.5, 20.0), why="below 0.5 m/s the vehicle could not move"),
+    ParamDef("MPC_Z_VEL_MAX_UP", 3.0, 0.5, 8.0, "m/s", "Maximum climb rate"),
+    ParamDef("MPC_Z_VEL_MAX_DN", 1.5, 0.5, 4.0, "m/s", "Maximum descent rate"),
+    ParamDef("MPC_LAND_SPEED", 0.7, 0.2, 4.0, "m/s", "Descent rate of the last metres of a landing"),
+)
+NAV_ACC_RAD = ParamDef("NAV_ACC_RAD", 2.0, 0.05, 200.0, "m", "Default acceptance radius of a mission waypoint")
 
 REACHED_SPEED_M_S = 0.5  # a target is reached only when the vehicle has (almost) stopped there
 
@@ -95,4 +107,4 @@ class NavigatorMode:
         """The mode ended."""
 
 
-__all__ = ["NAVIGATOR_PARAMS", "NavContext", "NavSetpoint", "NavigatorMode"]
+__all__ = ["NAVIGATOR_PARAMS", "NAV_ACC_RAD", "SPEED_PARAMS", "NavContext", "NavSetpoint", "NavigatorMode"]

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from autopilot.gcs.interface import FlightMode
 from autopilot.navigator.base import NavContext, NavigatorMode
+from autopilot.vehicle_status import FlightMode
 
 
 class Land(NavigatorMode):

@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 
-from autopilot.gcs.interface import FlightMode
 from autopilot.navigator.base import NavContext, NavigatorMode
+from autopilot.vehicle_status import FlightMode
 
 
 class Loiter(NavigatorMode):

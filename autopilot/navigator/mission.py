@@ -16,9 +16,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from autopilot.gcs.interface import FlightMode, MissionCurrentChangedEvent, MissionItemReachedEvent
 from autopilot.mission import MavCmd, MissionItem, item_alt_amsl_m
 from autopilot.navigator.base import NavContext, NavigatorMode
+from autopilot.vehicle_status import FlightMode, MissionCurrentChangedEvent, MissionItemReachedEvent
 from mav6.geo import lla_to_ned
 
 _DONE_AT_ONCE = frozenset({MavCmd.DO_CHANGE_SPEED, MavCmd.NAV_RETURN_TO_LAUNCH})

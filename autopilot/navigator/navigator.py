@@ -15,7 +15,6 @@ from collections.abc import Callable
 
 import numpy as np
 
-from autopilot.gcs.interface import FlightMode, Severity, StatusTextEvent, VehicleEvent
 from autopilot.navigator.base import NavContext, NavigatorMode, NavSetpoint
 from autopilot.navigator.land import Land
 from autopilot.navigator.loiter import Loiter
@@ -23,6 +22,7 @@ from autopilot.navigator.mission import MissionExecutor
 from autopilot.navigator.orbit import Orbit
 from autopilot.navigator.rtl import Rtl
 from autopilot.navigator.takeoff import Takeoff
+from autopilot.vehicle_status import FlightMode, Severity, StatusTextEvent, VehicleEvent
 from mav6.atmosphere import GRAVITY_M_S2
 
 

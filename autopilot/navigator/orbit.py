@@ -7,8 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from autopilot.gcs.interface import FlightMode
 from autopilot.navigator.base import NavContext, NavigatorMode, NavSetpoint
+from autopilot.vehicle_status import FlightMode
 
 ORBIT_RADIUS_MAX_M = 1000.0  # PX4's MC_ORBIT_RAD_MAX default
 ORBIT_SPEED_DEFAULT_M_S = 1.0  # PX4's orbit default tangential speed

@@ -7,9 +7,17 @@ import enum
 
 import numpy as np
 
-from autopilot.gcs.interface import FlightMode
 from autopilot.navigator.base import NavContext, NavigatorMode
+from autopilot.params import ParamDef
+from autopilot.vehicle_status import FlightMode
 from mav6.geo import lla_to_ned
+
+RTL_PARAMS: tuple[ParamDef, ...] = (  # PX4's; ground stations read them (autopilot.gcs.px4_params lists them)
+    ParamDef("RTL_RETURN_ALT", 30.0, 0.0, 1000.0, "m",
+             "RTL: climb to at least this altitude above home before returning"),
+    ParamDef("RTL_DESCEND_ALT", 10.0, 0.0, 500.0, "m", "RTL: descend to this altitude above home before landing"),
+    ParamDef("RTL_LAND_DELAY", 0.0, -1.0, 300.0, "s", "RTL: hover time before landing; -1 = hover, do not land"),
+)
 
 
 class RtlStage(enum.Enum):

@@ -4,8 +4,13 @@ from __future__ import annotations
 
 import math
 
-from autopilot.gcs.interface import FlightMode
 from autopilot.navigator.base import NavContext, NavigatorMode
+from autopilot.params import ParamDef
+from autopilot.vehicle_status import FlightMode
+
+MIS_TAKEOFF_ALT = ParamDef("MIS_TAKEOFF_ALT", 2.5, 0.0, 1000.0, "m",
+                           "Take-off altitude above home (NAV_TAKEOFF without altitude)",
+                           honoured=(0.5, 500.0), why="a take-off climbs 0.5 to 500 m")
 
 TAKEOFF_XY_TOL_M = 1e9  # a take-off is complete at its altitude, wherever the vehicle drifted to
 
