@@ -43,6 +43,7 @@ import numpy as np
 
 from autopilot.params import ParamDef
 from autopilot.vehicle_status import OffboardSetpoint
+from mav6.atmosphere import GRAVITY_M_S2
 
 OFFBOARD_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("OFB_LEASH_XY", 0.0, 0.0, 20.0, "m",
@@ -152,7 +153,7 @@ class OffboardTracker:
         self.tilt = [min(max(a, -tilt_max), tilt_max) for a in self.tilt]
         thrust = None
         if math.isfinite(sp.thrust):
-            hover_n = params["MDL_MASS"] * 9.80665
+            hover_n = params["MDL_MASS"] * GRAVITY_M_S2
             thrust = min(max(sp.thrust, 0.0), 1.0) / params["MPC_THR_HOVER"] * hover_n
         # thrust not given: the altitude loop holds self.pos[2], the height where the form began
         self.pos[:2] = np.asarray(est_pos, dtype=float)[:2]  # x/y loops are replaced by the angle setpoints

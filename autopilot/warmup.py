@@ -16,13 +16,12 @@ from __future__ import annotations
 import numpy as np
 
 from autopilot.messages import BaroSample, EstimatedState, GpsSample, ImuSample, MagSample
-
-_G = 9.80665
+from mav6.atmosphere import GRAVITY_M_S2
 
 
 def _samples(t_us: int) -> tuple[ImuSample, MagSample, BaroSample, GpsSample]:
     one = np.ones(1)
-    return (ImuSample(t_us, np.array([[0.0, 0.0, -_G]]), np.zeros((1, 3))),
+    return (ImuSample(t_us, np.array([[0.0, 0.0, -GRAVITY_M_S2]]), np.zeros((1, 3))),
             MagSample(t_us, np.array([[0.21, 0.0, 0.43]])),
             BaroSample(t_us, 1013.25 * one, 15.0 * one),
             GpsSample(t_us, 47.0 * one, 8.0 * one, 500.0 * one, np.zeros((1, 3)), 3 * one.astype(int),

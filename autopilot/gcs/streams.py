@@ -15,6 +15,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.gcs import px4_modes
 from autopilot.gcs.interface import FlightMode, Telemetry, VehicleInterface
+from mav6.atmosphere import GRAVITY_M_S2
 from mav6.quat import dcm_from_euler
 
 M = mavlink
@@ -51,7 +52,6 @@ ON_REQUEST_STREAMS: tuple[int, ...] = (
     M.MAVLINK_MSG_ID_SCALED_PRESSURE, M.MAVLINK_MSG_ID_ODOMETRY, M.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS,
 )
 DEFAULT_RATES_HZ.update({M.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0, M.MAVLINK_MSG_ID_ALTITUDE: 1.0})
-STANDARD_GRAVITY = 9.80665
 HIGHRES_IMU_ALL_FIELDS = 0x1FFF  # acc, gyro, mag (bits 0-8), abs/diff pressure, pressure alt, temperature
 HIGHRES_IMU_NO_MAG_BARO = 0x3F  # acc and gyro only (before the first magnetometer/barometer sample)
 
@@ -350,7 +350,7 @@ class MessageBuilder:
             HIGHRES_IMU_ALL_FIELDS & ~(1 << 10) if have_mag_baro else HIGHRES_IMU_NO_MAG_BARO, 0)]
 
     def _scaled(self, r) -> tuple[list[int], list[int], list[int], int]:
-        acc = [_clip_int(a / STANDARD_GRAVITY * 1000.0, -32768, 32767, 0) for a in r.accel_frd_m_s2]  # mG
+        acc = [_clip_int(a / GRAVITY_M_S2 * 1000.0, -32768, 32767, 0) for a in r.accel_frd_m_s2]  # mG
         gyro = [_clip_int(w * 1000.0, -32768, 32767, 0) for w in r.gyro_frd_rad_s]  # mrad/s
         mag = [_clip_int(b * 1000.0, -32768, 32767, 0) for b in r.mag_frd_gauss]  # mgauss
         return acc, gyro, mag, _clip_int(r.temperature_c * 100.0, -32768, 32767, 0)
