@@ -5,7 +5,7 @@ BATTERY_STATUS into typed samples, and answers with HIL_ACTUATOR_CONTROLS.
 Lockstep bookkeeping lives here too: an answer is stored per ``time_usec``,
 so a resent HIL_SENSOR gets the very same answer without the estimator or
 controller stepping again. Only link code imports pymavlink; the per-tick
-frames go through ``mav6.fast_mavlink`` (pymavlink's bytes, a fifth of the cost).
+frames go through ``mav6.link.fast_mavlink`` (pymavlink's bytes, a fifth of the cost).
 
 Who the SITL is: the first address that sends a HIL_SENSOR with finite IMU
 fields becomes the peer for the rest of the run (answers go there), and
@@ -31,11 +31,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from autopilot.messages import BaroSample, GpsSample, ImuSample, MagSample
-from mav6.fast_mavlink import frame as frame_of
-from mav6.fast_mavlink import parse as parse_tick
-from mav6.mavlink_io import new_codec, pack_frame
-from mav6.ports import AUTOPILOT_COMPONENT_ID, SITL_COMPONENT_ID, SYSTEM_ID
-from mav6.urls import UdpAddress
+from mav6.link.fast_mavlink import frame as frame_of
+from mav6.link.fast_mavlink import parse as parse_tick
+from mav6.link.mavlink_io import new_codec, pack_frame
+from mav6.link.ports import AUTOPILOT_COMPONENT_ID, SITL_COMPONENT_ID, SYSTEM_ID
+from mav6.link.urls import UdpAddress
 
 MAG_BITS = 0b111 << 6
 ABS_PRESSURE_BIT = 1 << 9
@@ -135,7 +135,7 @@ class SimLink:
             if self.peer is not None and (addr[0], addr[1]) != self.peer:
                 self.foreign_datagrams += 1
                 continue
-            msgs = parse_tick(self.mav, data)  # mav6.fast_mavlink, pymavlink for anything else
+            msgs = parse_tick(self.mav, data)  # mav6.link.fast_mavlink, pymavlink for anything else
             if not msgs:
                 self.bad_datagrams += 1
                 continue

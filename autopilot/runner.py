@@ -28,8 +28,8 @@ from autopilot.rc import pack_axmode
 from autopilot.truth_estimator import TruthEstimator
 from autopilot.vehicle_status import BatteryState, GpsRaw, Severity
 from mav6.geo import GeoOrigin
+from mav6.link.waiting import DEFAULT_BUDGET_S, SpinWait
 from mav6.vehicle import RotorSpec
-from mav6.waiting import DEFAULT_BUDGET_S, SpinWait
 
 
 class Links(Protocol):
@@ -210,7 +210,7 @@ def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
 
     While the SITL runs flat out (``--speed max``: its next tick follows our
     answer within half of ``spin_budget_s``, its own compute time) the wait
-    for the next tick spins before it blocks (``mav6.waiting``). A paced SITL
+    for the next tick spins before it blocks (``mav6.link.waiting``). A paced SITL
     (``--speed 1``, or 4: a tick every 1 ms of wall) sleeps between ticks and
     is never waited for by spinning.
     """

@@ -11,7 +11,7 @@
   no physics, no estimator, no control. The floor of any lockstep link
   written with pymavlink in Python, waiting in ``select`` as such a link
   does: the issue's baseline;
-- the same ping-pong waiting as our processes do (``mav6.waiting``: poll,
+- the same ping-pong waiting as our processes do (``mav6.link.waiting``: poll,
   then block), printed for reference, so that the gain the spin-wait gives
   is not mistaken for the rest of the work.
 
@@ -38,9 +38,9 @@ sys.path.insert(0, str(ROOT))  # run as a script from any directory
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from mav6.ports import Ports  # noqa: E402
-from mav6.waiting import DEFAULT_BUDGET_S as SPIN_BUDGET_S  # noqa: E402
-from mav6.waiting import SpinWait  # noqa: E402
+from mav6.link.ports import Ports  # noqa: E402
+from mav6.link.waiting import DEFAULT_BUDGET_S as SPIN_BUDGET_S  # noqa: E402
+from mav6.link.waiting import SpinWait  # noqa: E402
 
 LOCKSTEP_RATE_HZ = 250.0
 FIRST_INSTANCE = 300

@@ -40,7 +40,7 @@ sys.path.insert(0, str(ROOT))
 
 from pymavlink import mavutil  # noqa: E402
 
-from mav6.ports import Ports  # noqa: E402
+from mav6.link.ports import Ports  # noqa: E402
 
 PACKAGES = ("mav6", "sitl", "autopilot", "gcs_tools")
 

@@ -28,8 +28,8 @@ from autopilot.hil_link import SimLink  # noqa: E402
 from autopilot.registry import build_registry  # noqa: E402
 from autopilot.runner import FlightProcess  # noqa: E402
 from mav6.geo import GeoOrigin  # noqa: E402
-from mav6.ports import Ports  # noqa: E402
-from mav6.urls import UdpAddress  # noqa: E402
+from mav6.link.ports import Ports  # noqa: E402
+from mav6.link.urls import UdpAddress  # noqa: E402
 from mav6.vehicle import load_vehicle  # noqa: E402
 from sitl.hil_link import HilLink  # noqa: E402
 from sitl.runner import RunConfig, run_lockstep  # noqa: E402
@@ -74,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
 
     # autopilot side, nested labels "ap/..."
     timed(ap_link, "receive", "ap/receive (recvfrom+parse+decode)")
-    timed(ap_hil, "parse_tick", "ap/receive/parse (mav6.fast_mavlink, pymavlink fallback)")
+    timed(ap_hil, "parse_tick", "ap/receive/parse (mav6.link.fast_mavlink, pymavlink fallback)")
     timed(ap_link, "_decode", "ap/receive/_decode (typed samples)")
     timed(process, "step", "ap/step")
     ekf = process.ekf
@@ -106,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     timed(link, "encode_tick", "sitl/encode_tick")
     timed(link, "send", "sitl/sendto")
     timed(link, "receive", "sitl/receive (recvfrom+parse)")
-    timed(sitl_hil, "parse_tick", "sitl/receive/parse (mav6.fast_mavlink, pymavlink fallback)")
+    timed(sitl_hil, "parse_tick", "sitl/receive/parse (mav6.link.fast_mavlink, pymavlink fallback)")
     select_wait = link.wait
 
     def wait(timeout_s: float, spin: bool = False) -> bool:

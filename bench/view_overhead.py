@@ -28,7 +28,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # run as a script from any directory
 
-from mav6.ports import Ports  # noqa: E402
+from mav6.link.ports import Ports  # noqa: E402
 
 SITL_SUMMARY = re.compile(r"ran (\d+) steps .* in ([\d.]+) s wall")
 CHROMIUM = "/usr/bin/chromium"

@@ -25,7 +25,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil  # noqa: E402
 
-from mav6.ports import Ports  # noqa: E402
+from mav6.link.ports import Ports  # noqa: E402
 
 M = mavutil.mavlink
 GCS_SYSID = 255  # QGroundControl's system id

@@ -19,7 +19,7 @@ from gcs_tools.plot import plot_files
 from gcs_tools.record import Recorder
 from gcs_tools.stack import exit_status, start_stack, start_viewer, stop_stack
 from gcs_tools.ui import say, statustext_printer
-from mav6.ports import Ports
+from mav6.link.ports import Ports
 
 SCENARIO = (15.0, 20.0, 30.0)  # MODEL.md "The paper's scenario": (x, y, h, ψ) = (15, 20, 30, 0)
 
@@ -79,7 +79,7 @@ def cmd_demo(args) -> int:
         if viewer.proc.poll() is not None:
             raise ToolError(exit_status(viewer)[1])
         say("the page stays up with the flight's end; Ctrl-C stops it")
-        from mav6.process import sigterm_as_interrupt
+        from mav6.link.process import sigterm_as_interrupt
 
         sigterm_as_interrupt()  # a `kill` stops the page too
         try:

@@ -22,7 +22,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mav6.ports import Ports
+from mav6.link.ports import Ports
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -173,7 +173,7 @@ def supervise(members: list[Member], poll_s: float = 0.2) -> int:
 
 def run_stack(count: int, instance: int, speed: str, seed: int, vehicle: str | None,
               extra_autopilot: list[str] | None = None, view: int | None = None) -> int:
-    from mav6.process import sigterm_as_interrupt
+    from mav6.link.process import sigterm_as_interrupt
 
     sigterm_as_interrupt()  # `kill` stops the stack as cleanly as Ctrl-C
     members = start_stack(count, instance, speed, seed, vehicle, extra_autopilot=extra_autopilot)

@@ -7,9 +7,9 @@ import math
 import sys
 
 from mav6.geo import GeoOrigin
-from mav6.ports import Ports
-from mav6.process import release_llvm_pages, run_stoppable
-from mav6.urls import AddressError, parse_udp_url
+from mav6.link.ports import Ports
+from mav6.link.process import release_llvm_pages, run_stoppable
+from mav6.link.urls import AddressError, parse_udp_url
 from mav6.vehicle import DEFAULT_VEHICLE, VehicleFileError, load_vehicle
 
 

@@ -9,7 +9,7 @@ GPS fix (the rule "a lost datagram changes nothing"). Decodes
 HIL_ACTUATOR_CONTROLS, and the COMMAND_LONG MAV_CMD_INJECT_FAILURE (to
 component 200) an autopilot packs into the same datagram to forward a
 ground station's failure injection. This is the only SITL module that
-imports pymavlink. The per-tick frames go through ``mav6.fast_mavlink``
+imports pymavlink. The per-tick frames go through ``mav6.link.fast_mavlink``
 (the same bytes as pymavlink's, a fifth of the cost), anything else
 through pymavlink.
 
@@ -17,7 +17,7 @@ Only the autopilot may drive the motors: a datagram whose source is not
 the ``--autopilot`` address (resolved IP and port) is counted and dropped
 unread, so another program on the network cannot inject an answer for the
 current step. Every datagram is parsed on its own and at bounded cost
-(``mav6.mavlink_io``); an answer with a non-finite control is dropped too.
+(``mav6.link.mavlink_io``); an answer with a non-finite control is dropped too.
 """
 
 from __future__ import annotations
@@ -29,13 +29,13 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from mav6.fast_mavlink import frame as frame_of
-from mav6.fast_mavlink import parse as parse_tick
 from mav6.geo import GeoOrigin
-from mav6.mavlink_io import new_codec
-from mav6.ports import SITL_COMPONENT_ID, SYSTEM_ID
-from mav6.urls import UdpAddress
-from mav6.waiting import DEFAULT_BUDGET_S, SpinWait
+from mav6.link.fast_mavlink import frame as frame_of
+from mav6.link.fast_mavlink import parse as parse_tick
+from mav6.link.mavlink_io import new_codec
+from mav6.link.ports import SITL_COMPONENT_ID, SYSTEM_ID
+from mav6.link.urls import UdpAddress
+from mav6.link.waiting import DEFAULT_BUDGET_S, SpinWait
 from sitl.sensors import SensorFrame
 
 # fields_updated bits of HIL_SENSOR (common.xml HIL_SENSOR_UPDATED_FLAGS)
@@ -201,7 +201,7 @@ class HilLink:
         return addr[0] == self.autopilot.host or self.autopilot.host == "0.0.0.0"
 
     def wait(self, timeout_s: float, spin: bool = False) -> bool:
-        """True when an answer is waiting; spins first (``mav6.waiting``) when ``spin``."""
+        """True when an answer is waiting; spins first (``mav6.link.waiting``) when ``spin``."""
         return bool(self.waiter.wait(self._fds, timeout_s, spin))
 
     def receive(self) -> list[ActuatorCommand]:
@@ -217,7 +217,7 @@ class HilLink:
             if not self.from_autopilot(addr):
                 self.foreign_datagrams += 1
                 continue
-            msgs = parse_tick(self.mav, data)  # mav6.fast_mavlink, pymavlink for anything else
+            msgs = parse_tick(self.mav, data)  # mav6.link.fast_mavlink, pymavlink for anything else
             if not msgs:
                 self.bad_datagrams += 1
             injections = tuple(

@@ -91,7 +91,7 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
         battery = BatteryReading(float(b.voltage_v[0]), float(b.current_a[0]), float(b.consumed_mah[0]),
                                  float(b.remaining[0]), sim.vehicle.battery.cells)
         datagram = link.encode_tick(frame, truth, heartbeat=sim.tick % ticks_per_s == 0, battery=battery)
-        flat_out = True  # not pacing: spin for the answer (mav6.waiting) rather than block
+        flat_out = True  # not pacing: spin for the answer (mav6.link.waiting) rather than block
         if config.speed != float("inf"):
             ahead = wall0 + sim.time_us * 1e-6 / config.speed - time.monotonic()
             if ahead > 0:

@@ -30,8 +30,8 @@ import socket
 import sys
 import time
 
-from mav6.mavlink_io import new_codec, pack_frame
-from mav6.ports import SITL_COMPONENT_ID, SYSTEM_ID
+from mav6.link.mavlink_io import new_codec, pack_frame
+from mav6.link.ports import SITL_COMPONENT_ID, SYSTEM_ID
 
 LEASE_S = 3.0  # a viewer unheard for this long (wall clock) gets nothing more
 POLL_S = 0.1  # how often (wall clock) the socket is checked for viewers

@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from mav6.ports import Ports
+from mav6.link.ports import Ports
 
 ROOT = Path(__file__).resolve().parent.parent
 _instances = itertools.count(100 + (os.getpid() % 50) * 17)

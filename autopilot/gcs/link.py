@@ -47,7 +47,7 @@ from autopilot.gcs.px4_modes import decode_custom_mode, decode_set_mode
 from autopilot.gcs.streams import MessageBuilder, StreamSchedule
 from autopilot.gcs.transport import Address, LinkError, UdpMavlink, parse_udp_address
 from autopilot.rc import ManualControlGate, manual_control_channels
-from mav6.ports import Ports
+from mav6.link.ports import Ports
 
 M = mavlink
 log = logging.getLogger(__name__)

@@ -3,7 +3,7 @@
 The socket is non-blocking and bound to the local address; datagrams go to
 the configured remote and, like PX4, also to whichever address last sent us
 a packet (so a client on another port works). Each datagram is parsed on its
-own by pymavlink in robust mode (``mav6.mavlink_io.parse_frames``): garbage,
+own by pymavlink in robust mode (``mav6.link.mavlink_io.parse_frames``): garbage,
 truncated frames, wrong CRCs and unknown ids come out as bad data and are
 counted, never raised.
 
@@ -31,7 +31,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from mav6.mavlink_io import is_good, pack_frame, parse_frames
+from mav6.link.mavlink_io import is_good, pack_frame, parse_frames
 
 Address = tuple[str, int]
 

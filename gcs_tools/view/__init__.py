@@ -92,7 +92,7 @@ def cmd_view(args) -> int:
 
 
 def _udpin(args) -> tuple[str, int]:
-    from mav6.ports import Ports
+    from mav6.link.ports import Ports
 
     if args.connect:
         if not args.connect.startswith("udpin:"):
@@ -109,8 +109,8 @@ def _udpin(args) -> tuple[str, int]:
 def run_live(args) -> int:
     from gcs_tools.view.feed import LiveFeed
     from gcs_tools.view.state import FlightState
-    from mav6.ports import Ports
-    from mav6.process import sigterm_as_interrupt
+    from mav6.link.ports import Ports
+    from mav6.link.process import sigterm_as_interrupt
 
     sigterm_as_interrupt()  # stopped by gcs_tools stack / demo as by Ctrl-C
     _lower_priority()

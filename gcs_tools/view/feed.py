@@ -20,8 +20,8 @@ import time
 from gcs_tools.connect import ToolError
 from gcs_tools.view.replay import mavlink  # pymavlink's common dialect, MAVLink 2 (set up there)
 from gcs_tools.view.state import FlightState
-from mav6.mavlink_io import new_codec, parse_datagram
-from mav6.ports import AUTOPILOT_COMPONENT_ID
+from mav6.link.mavlink_io import new_codec, parse_datagram
+from mav6.link.ports import AUTOPILOT_COMPONENT_ID
 
 VIEWER_SYSID, VIEWER_COMPID = 255, 191
 TRUTH_HELLO_S = 1.0  # wall clock between lease renewals (the SITL's lease is 3 s)

@@ -21,7 +21,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from gcs_tools.connect import ToolError  # noqa: E402
-from mav6.mavlink_io import new_codec  # noqa: E402
+from mav6.link.mavlink_io import new_codec  # noqa: E402
 
 TLOG_STAMP_BYTES = 8
 V1_MAGIC, V2_MAGIC = 0xFE, 0xFD

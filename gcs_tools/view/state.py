@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mav6.geo import GeoOrigin, lla_to_ned, ned_to_lla
-from mav6.ports import AUTOPILOT_COMPONENT_ID, SITL_COMPONENT_ID
+from mav6.link.ports import AUTOPILOT_COMPONENT_ID, SITL_COMPONENT_ID
 from mav6.quat import quat_to_euler
 
 # one chart row: t, estimate (x, y, h, φ, θ, ψ), setpoint (x, y, h, ψ), truth (x, y, h, φ, θ, ψ)

@@ -21,7 +21,7 @@ import numpy as np  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
 from mav6.geo import GeoOrigin, lla_to_ned, ned_to_lla  # noqa: E402
-from mav6.ports import Ports  # noqa: E402
+from mav6.link.ports import Ports  # noqa: E402
 from mav6.quat import dcm_from_euler  # noqa: E402
 from mav6.vehicle import load_vehicle  # noqa: E402
 from sitl.log import read_log  # noqa: E402

@@ -24,7 +24,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.registry import build_registry
-from mav6.mavlink_io import new_codec, parse_datagram
+from mav6.link.mavlink_io import new_codec, parse_datagram
 from sitl.log import read_log
 from tests.fuzz_inputs import Fuzzer, any_message, harmless_gcs_message
 from tests.integration.harness import Stack

@@ -21,7 +21,7 @@ from pymavlink import mavutil  # noqa: E402
 
 from gcs_tools.stack import start_stack, stop_stack  # noqa: E402
 from mav6.geo import GeoOrigin  # noqa: E402
-from mav6.ports import Ports  # noqa: E402
+from mav6.link.ports import Ports  # noqa: E402
 from tests.gcs_tools_support import run_tool  # noqa: E402
 from tests.integration.harness import waypoint  # noqa: E402
 

@@ -29,7 +29,7 @@ from pymavlink import mavutil  # noqa: E402
 
 from autopilot.params import ParamRegistry  # noqa: E402
 from autopilot.registry import ALL_PARAMS  # noqa: E402
-from mav6.ports import Ports  # noqa: E402
+from mav6.link.ports import Ports  # noqa: E402
 from tests.integration.mavsdk3 import run_mavsdk3  # noqa: E402
 from tests.support import ROOT, free_instance, start, stop  # noqa: E402
 

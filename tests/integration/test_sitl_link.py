@@ -10,7 +10,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from mav6.geo import GeoOrigin, lla_to_ned
-from mav6.ports import Ports
+from mav6.link.ports import Ports
 from mav6.vehicle import load_vehicle
 from tests.support import free_instance, start, stop
 

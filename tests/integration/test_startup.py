@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from pymavlink import mavutil
 
-from mav6.ports import Ports
+from mav6.link.ports import Ports
 from tests.support import free_instance, start, stop
 
 M = mavutil.mavlink

@@ -1,4 +1,4 @@
-"""mav6.fast_mavlink agrees with pymavlink, its reference, byte for byte and value for value.
+"""mav6.link.fast_mavlink agrees with pymavlink, its reference, byte for byte and value for value.
 It returns None (so the caller uses pymavlink) for anything that is not a clean fast-path
 datagram, and it never raises."""
 
@@ -14,8 +14,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
-from mav6 import fast_mavlink as fm
-from mav6.mavlink_io import MAX_ITEMS_PER_DATAGRAM, new_codec, parse_datagram
+from mav6.link import fast_mavlink as fm
+from mav6.link.mavlink_io import MAX_ITEMS_PER_DATAGRAM, new_codec, parse_datagram
 
 INT_RANGES = {
     "uint8_t": (0, 2**8 - 1), "int8_t": (-(2**7), 2**7 - 1),

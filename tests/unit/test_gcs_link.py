@@ -23,7 +23,7 @@ from autopilot.gcs.interface import (
 )
 from autopilot.gcs.link import GcsLink, GcsLinkSet, LinkError, decode_rc_override, split_statustext
 from autopilot.gcs.testing import LinkHarness, client_port, point_client_at, udp_client
-from mav6.ports import Ports
+from mav6.link.ports import Ports
 
 M = mavlink
 TEST_INSTANCE = 47  # an unusual -i offset, so a running stack on instance 0 is not disturbed

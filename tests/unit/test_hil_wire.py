@@ -8,8 +8,8 @@ import numpy as np
 from autopilot.hil_link import SimLink
 from gcs_tools.batch import wire_samples
 from mav6.geo import GeoOrigin
-from mav6.mavlink_io import parse_datagram
-from mav6.urls import UdpAddress
+from mav6.link.mavlink_io import parse_datagram
+from mav6.link.urls import UdpAddress
 from mav6.vehicle import load_vehicle
 from sitl.hil_link import HilLink, Truth
 from sitl.simulation import SimConfig, Simulation

@@ -20,8 +20,8 @@ from autopilot.gcs.testing import LinkHarness, client_port, point_client_at, udp
 from autopilot.gcs.transport import LinkError, load_signing_key
 from autopilot.hil_link import SimLink
 from mav6.geo import GeoOrigin
-from mav6.mavlink_io import MAX_ITEMS_PER_DATAGRAM, new_codec, parse_datagram, parse_frames
-from mav6.urls import UdpAddress, parse_udp_url
+from mav6.link.mavlink_io import MAX_ITEMS_PER_DATAGRAM, new_codec, parse_datagram, parse_frames
+from mav6.link.urls import UdpAddress, parse_udp_url
 from sitl.hil_link import HilLink
 from tests.fuzz_inputs import ALL_CLASSES, Fuzzer, any_message
 

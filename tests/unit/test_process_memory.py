@@ -1,4 +1,4 @@
-"""mav6.process.release_llvm_pages and the autopilot's warm-up (issue 8, memory)."""
+"""mav6.link.process.release_llvm_pages and the autopilot's warm-up (issue 8, memory)."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[2]
 # resident kB, release, count again, and run the kernel once more.
 PROBE = textwrap.dedent("""
     import numba, numpy as np
-    from mav6.process import release_llvm_pages
+    from mav6.link.process import release_llvm_pages
 
     def llvm_rss_kb():
         kb, in_llvm = 0, False

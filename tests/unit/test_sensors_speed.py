@@ -14,7 +14,7 @@ import pytest
 
 from mav6 import atmosphere
 from mav6.geo import ned_to_lla
-from mav6.mavlink_io import pack_frame
+from mav6.link.mavlink_io import pack_frame
 from mav6.quat import quat_to_dcm
 from mav6.vehicle import load_vehicle
 from sitl.battery import Battery
@@ -282,7 +282,7 @@ def reference_encode_tick(link, frame: SensorFrame, truth, heartbeat: bool, batt
 
 def test_tick_datagrams_are_byte_identical_to_the_numpy_encoder():
     from mav6.geo import GeoOrigin
-    from mav6.urls import UdpAddress
+    from mav6.link.urls import UdpAddress
     from sitl.hil_link import BatteryReading, HilLink, Truth
 
     sim = tumbling_sim(1, seed=11)

@@ -1,4 +1,4 @@
-"""mav6.waiting: spin-then-block returns what select would, and backs off when spinning does not pay."""
+"""mav6.link.waiting: spin-then-block returns what select would, and backs off when spinning does not pay."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import socket
 
 import pytest
 
-from mav6.waiting import BACK_OFF_WAITS, MISSES_TO_BACK_OFF, SpinWait
+from mav6.link.waiting import BACK_OFF_WAITS, MISSES_TO_BACK_OFF, SpinWait
 
 
 @pytest.fixture

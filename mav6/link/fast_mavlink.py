@@ -5,7 +5,7 @@ a lockstep tick takes. Measured with timeit (best of 7, Python 3.11, pymavlink 2
 already using fastcrc for its CRC): one HIL_SENSOR takes ~3.8 µs through
 ``hil_sensor_encode(...).pack`` and ~1.2 µs here. The 5-message SITL datagram (HEARTBEAT,
 HIL_SENSOR, HIL_GPS, HIL_STATE_QUATERNION, BATTERY_STATUS) takes ~43 µs through
-``mav6.mavlink_io.parse_datagram`` and ~7 µs here.
+``mav6.link.mavlink_io.parse_datagram`` and ~7 µs here.
 
 pymavlink stays the reference and the fallback. The wire layout of every message (ids,
 field order, struct formats, array lengths, CRC_EXTRA, default values of extension
@@ -15,7 +15,7 @@ the bytes of ``mav.<name>_encode(*fields).pack(mav)`` on an unsigned link. On a 
 link it calls pymavlink itself. :meth:`FastCodec.decode_datagram` accepts only clean
 unsigned MAVLink 2 frames of its own messages. Anything else (v1, signed, unknown or
 foreign ids, bad CRC, garbage, truncation, too many frames) makes it return None, so the
-caller hands the whole datagram to ``mav6.mavlink_io.parse_datagram``. That function stays
+caller hands the whole datagram to ``mav6.link.mavlink_io.parse_datagram``. That function stays
 the only place where junk is handled.
 
 The CRC (CRC-16/MCRF4XX, the reflected CRC-CCITT) runs at C speed without a byte loop:
@@ -34,7 +34,7 @@ from typing import Any, ClassVar
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from mav6.mavlink_io import MAX_ITEMS_PER_DATAGRAM, advance_seq, parse_datagram
+from mav6.link.mavlink_io import MAX_ITEMS_PER_DATAGRAM, advance_seq, parse_datagram
 
 __all__ = ["DEFAULT_CODEC", "FAST_MESSAGES", "FastCodec", "FastMessage", "decode_datagram", "encode", "frame",
            "mcrf4xx", "parse"]
@@ -231,7 +231,7 @@ class FastCodec:
     def decode_datagram(self, mav: mavlink.MAVLink, data: bytes) -> list[Any] | None:
         """The messages of a datagram of clean fast-path frames, else None (never raises).
 
-        None means "use ``mav6.mavlink_io.parse_datagram`` for the whole datagram". That
+        None means "use ``mav6.link.mavlink_io.parse_datagram`` for the whole datagram". That
         happens for an empty datagram, any frame that is not unsigned MAVLink 2 of a
         message of this codec with a good CRC and a payload no longer than the message,
         bytes outside frames, a truncated frame, more than ``MAX_ITEMS_PER_DATAGRAM``
@@ -282,7 +282,7 @@ frame = DEFAULT_CODEC.frame
 
 
 def parse(mav: mavlink.MAVLink, data: bytes) -> list[Any]:
-    """The good messages of one datagram: the fast path, else ``mav6.mavlink_io.parse_datagram``
+    """The good messages of one datagram: the fast path, else ``mav6.link.mavlink_io.parse_datagram``
     (pymavlink, bounded, never raises) for the whole datagram."""
     return DEFAULT_CODEC.decode_datagram(mav, data) or parse_datagram(mav, data)
 decode_datagram = DEFAULT_CODEC.decode_datagram
