@@ -268,9 +268,14 @@ def test_geofence_terminate_disarms_in_the_air():
     p = build_registry()
     p.set("GF_ACTION", 4)
     p.set("GF_MAX_VER_DIST", 5.0)
-    v = _airborne(alt_m=8.0, params=p)  # the take-off itself breaches
-    assert not v.commander.armed
-    assert "Flight terminated: motors off" in v.texts() or "Disarmed (terminated)" in v.texts()
+    v = _ready(params=p)
+    v.commander.takeoff(8.0)
+    v.commander.arm(True, False)
+    assert v.run(20.0, until=lambda: not v.commander.armed)  # the take-off itself breaches
+    assert -v.pos[2] == pytest.approx(5.0, abs=0.2)
+    t = v.texts()
+    assert t[t.index("Geofence breached"):][:3] == ["Geofence breached", "Flight terminated: motors off",
+                                                   "Disarmed (terminated)"]
 
 
 def test_motor_failure_takes_com_act_fail_act():
