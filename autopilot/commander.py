@@ -32,6 +32,8 @@ PX4 semantics, since clients assume them:
 - AUTO_RTL climbs to RTL_RETURN_ALT (if lower), flies home, descends to
   RTL_DESCEND_ALT, waits RTL_LAND_DELAY, lands and disarms.
 - DO_REPOSITION flies to a point and holds there (AUTO_LOITER).
+- AUTO_FOLLOW_TARGET (follow-me, entered only in flight) follows FOLLOW_TARGET
+  fixes by ``autopilot.follow_target``; without a fresh fix it holds.
 - Home is the estimator's NED origin until arming, then where it armed.
 """
 
@@ -62,6 +64,7 @@ from autopilot.telemetry import build_telemetry, imu_report, landed_state
 from autopilot.vehicle_status import (
     BatteryState,
     FlightMode,
+    FollowTargetFix,
     GpsRaw,
     HomePosition,
     LandedState,
@@ -197,7 +200,7 @@ class Commander:
     def _ctx(self) -> NavContext:
         """The vehicle as the navigator sees it now."""
         return NavContext(self.time_us, self._dt_s, self.est, self.params, self.armed, self.landed,
-                          self.origin, self.home, self._plans[MissionType.RALLY])
+                          self.origin, self.home, self._plans[MissionType.RALLY], self.now_wall_s)
 
     def _est_pos(self) -> np.ndarray:
         return self.est.pos_ned_m[0].copy() if self.est is not None else np.zeros(3)
@@ -259,7 +262,8 @@ class Commander:
         flying = self.armed and not self.landed
         sp = Setpoint(mo.pos_ned_m[None, :].copy(), mo.vel_ned_m_s[None, :].copy(), np.array([mo.yaw_rad]))
         force = _semi_mask(mo.modes)
-        if self.navigator.orbit.active and self.mode == FlightMode.AUTO_LOITER:
+        if (self.navigator.orbit.active and self.mode == FlightMode.AUTO_LOITER) \
+                or self.mode == FlightMode.AUTO_FOLLOW_TARGET:
             # a continuous trajectory whose heading turns with it: every loop stays closed, as for a pilot's
             # semi-automatic axis (the yaw phase would otherwise never settle on a turning heading)
             force = np.ones((1, 4), dtype=bool)
@@ -606,8 +610,20 @@ class Commander:
                 return CommandOutcome.denied("Mission refused: no mission uploaded")
             nav.mission.restart(0 if nav.mission.finished else nav.mission.seq)
             self._hold_here()
+        elif mode == FlightMode.AUTO_FOLLOW_TARGET:
+            if self.origin is None or not self.armed or self.landed:
+                return CommandOutcome.denied("Follow me refused: not flying")
+            self._hold_here()  # until the first fix, as PX4
+            nav.follow.target.reset()
+            self._switch(mode)
+            nav.follow.announce()
+            return CommandOutcome.ok()
         self._switch(mode)
         return CommandOutcome.ok()
+
+    def follow_target(self, fix: FollowTargetFix) -> CommandOutcome:
+        why = self.navigator.follow.add_fix(self._ctx(), fix)
+        return CommandOutcome.denied(why) if why else CommandOutcome.ok()
 
     def takeoff(self, alt_rel_m: float | None, lat_deg: float | None = None, lon_deg: float | None = None,
                 yaw_rad: float | None = None) -> CommandOutcome:

@@ -54,6 +54,7 @@ class FlightMode(enum.Enum):
     AUTO_RTL = "AUTO_RTL"
     AUTO_LAND = "AUTO_LAND"
     OFFBOARD = "OFFBOARD"
+    AUTO_FOLLOW_TARGET = "AUTO_FOLLOW_TARGET"
 
 
 class LandedState(enum.IntEnum):
@@ -142,6 +143,22 @@ class OffboardSetpoint:
 
 
 @dataclass(frozen=True)
+class FollowTargetFix:
+    """A FOLLOW_TARGET fix (follow-me), decoded and range-checked by the link.
+
+    ``alt_amsl_m`` NaN: no altitude given; ``vel_ned_m_s`` None: the sender
+    does not estimate the target's velocity (est_capabilities without VEL).
+    ``received_wall_s`` is when it arrived (wall clock), for the target timeout.
+    """
+
+    lat_deg: float
+    lon_deg: float
+    alt_amsl_m: float
+    vel_ned_m_s: tuple[float, float, float] | None
+    received_wall_s: float
+
+
+@dataclass(frozen=True)
 class StatusTextEvent:
     """A message for the user (sent as STATUSTEXT on every link)."""
 
@@ -174,6 +191,6 @@ class PhaseBeganEvent:
 VehicleEvent = StatusTextEvent | MissionItemReachedEvent | MissionCurrentChangedEvent | PhaseBeganEvent
 
 
-__all__ = ["BatteryState", "FlightMode", "GpsRaw", "HomePosition", "LandedState", "MissionCurrentChangedEvent",
-           "MissionItemReachedEvent", "OffboardSetpoint", "PhaseBeganEvent", "Severity", "StatusTextEvent",
-           "StickSource", "VehicleEvent"]
+__all__ = ["BatteryState", "FlightMode", "FollowTargetFix", "GpsRaw", "HomePosition", "LandedState",
+           "MissionCurrentChangedEvent", "MissionItemReachedEvent", "OffboardSetpoint", "PhaseBeganEvent", "Severity",
+           "StatusTextEvent", "StickSource", "VehicleEvent"]

@@ -29,10 +29,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from autopilot.control import Setpoint
-from autopilot.core import FlightCore
-from autopilot.estimation import Estimator, EstimatorConfig
+from autopilot.commander import Commander
+from autopilot.gcs.interface import MissionItemReachedEvent
+from autopilot.hil_link import SimTick
 from autopilot.messages import BaroSample, GpsSample, ImuSample, MagSample
+from autopilot.pipeline import Commanders, ScriptedGotos, TickPipeline
 from autopilot.registry import build_registry
 from mav6 import hil_wire
 from mav6.vehicle import VehicleConfig, load_vehicle
@@ -43,6 +44,7 @@ from sitl.simulation import SimConfig, Simulation
 
 ARRIVAL_RADIUS_M = 0.5
 ARRIVAL_TILT_RAD = math.radians(2.0)
+TOUCHDOWN_MAX_M_S = 2.0  # a landing touching down faster than this is a crash (PX4 lands at MPC_LAND_SPEED 0.7)
 
 
 @dataclass(frozen=True)
@@ -73,6 +75,16 @@ class BatchConfig:
     arrival_tilt_rad: float = ARRIVAL_TILT_RAD  # (in wind the vehicle holds tilted: inf)
     arrival_speed_m_s: float = math.inf  # ... and slower than this
     wind_ned_m_s: tuple | None = None  # (n, 3) steady wind of each flight, NED m/s, instead of the drawn one
+    # who flies the goto: "vectorised" (autopilot.pipeline.ScriptedGotos, ~0.1 µs a vehicle-tick) or "real"
+    # (one autopilot.commander.Commander per vehicle, ~60 µs: modes, failsafes and the motor-failure action run)
+    commander: str = "vectorised"
+    # what each vehicle flies: "goto" (target_ned_m) or "mission" (these items, a .plan's or .waypoints' as
+    # gcs_tools.mission reads them: started in AUTO_MISSION and armed once the pre-arm checks pass, as a pilot
+    # would; flown by the real commander, so its RTL, land and DO items, failsafes and actions run)
+    scenario: str = "goto"
+    mission: tuple = ()  # (MissionItem, ...)
+    # explicit motor failures on top of the drawn ones: (flight index, motor index 0-based, time s, thrust left 0..1)
+    motor_failures: tuple[tuple[int, int, float, float], ...] = ()
 
 
 @dataclass
@@ -85,15 +97,26 @@ class BatchResult:
     overshoot_m: np.ndarray  # (N,) farthest past the target along the approach, m
     worst_tilt_deg: np.ndarray  # (N,)
     final_error_m: np.ndarray  # (N,)
-    crashed: np.ndarray  # (N,) bool: hit the ground after take-off, or tilted past 60°
+    crashed: np.ndarray  # (N,) bool: tilted past 60°, or hit the ground (a goto: at all after take-off; a
+    #                       mission: faster than TOUCHDOWN_MAX_M_S)
     motor_fail_s: np.ndarray  # (N,) failure time, NaN = none
     mass_kg: np.ndarray  # (N,) true mass
-    targets_ned_m: np.ndarray | None = None  # (N, 3) each flight's target
+    targets_ned_m: np.ndarray | None = None  # (N, 3) each flight's target (a mission's: where it ends)
+    # what the real commanders did (NaN / 0 / empty with the vectorised goto, which has none of it)
+    disarmed_s: np.ndarray | None = None  # (N,) s after arming when it disarmed again (landed), NaN = never
+    motor_detected_s: np.ndarray | None = None  # (N,) when the detector declared a motor failed, NaN = never
+    items_reached: np.ndarray | None = None  # (N,) mission items reached (MISSION_ITEM_REACHED)
+    failsafes: list[tuple[str, ...]] | None = None  # per flight, the failsafes that fired, in order
+    armed_at_s: np.ndarray | None = None  # (N,) simulated time of arming, NaN = never
 
     @property
     def success(self) -> np.ndarray:
-        """Arrived, still within the arrival radius at the end, and never crashed."""
-        return np.isfinite(self.arrival_s) & (self.final_error_m < self.config.arrival_radius_m) & ~self.crashed
+        """A goto: arrived, still within the arrival radius at the end, and never crashed.
+        A mission: landed and disarmed within the arrival radius of where it ends, and never crashed."""
+        near = (self.final_error_m < self.config.arrival_radius_m) & ~self.crashed
+        if self.config.scenario == "mission":
+            return np.isfinite(self.disarmed_s) & near
+        return np.isfinite(self.arrival_s) & near
 
     def summary(self) -> dict[str, float]:
         a = self.arrival_s[np.isfinite(self.arrival_s)]
@@ -111,9 +134,9 @@ class BatchResult:
         }
 
 
-def wire_samples(frame: SensorFrame, time_us: int) -> tuple[ImuSample, MagSample | None, BaroSample | None,
-                                                             GpsSample | None]:
-    """The estimator's inputs exactly as the autopilot decodes them from the wire."""
+def wire_samples(frame: SensorFrame, time_us: int) -> SimTick:
+    """One sensor frame of N vehicles as the autopilot decodes it from the wire (its roundings applied):
+    the tick pipeline's input (the in-process tests use it too)."""
     f32 = hil_wire.f32
     imu = ImuSample(time_us, f32(frame.imu.accel_frd_m_s2), f32(frame.imu.gyro_frd_rad_s))
     mag = MagSample(time_us, f32(frame.mag_frd_gauss)) if frame.mag_updated else None
@@ -128,28 +151,72 @@ def wire_samples(frame: SensorFrame, time_us: int) -> tuple[ImuSample, MagSample
             fix_type=np.full(n, g.fix_type), satellites=np.full(n, g.satellites),
             eph_m=np.full(n, float(hil_wire.gps_accuracy_m(g.eph_m))),
             epv_m=np.full(n, float(hil_wire.gps_accuracy_m(g.epv_m))))
-    return imu, mag, baro, gps
+    return SimTick(imu, mag, baro, gps, None, None)
 
 
-class GotoCommander:
-    """The commander's scripted goto (``--goto``), vectorised: arm when the estimator is
-    ready (attitude, heading, position, velocity), then fly to the target."""
+def make_commanders(config: BatchConfig, n_rotors: int, params, target: np.ndarray, yaw: np.ndarray):
+    """The batch's commanders: the scripted goto vectorised, or one real commander per vehicle."""
+    if config.commander == "vectorised":
+        return ScriptedGotos(config.n, target, yaw)
+    if config.commander != "real":
+        raise ValueError(f"commander must be 'vectorised' or 'real', not {config.commander!r}")
+    each = []
+    for i in range(config.n):
+        c = Commander(params, n_rotors)
+        if config.scenario == "mission":
+            c.replace_mission(config.mission)
+        else:
+            c.script_goto(target[i], float(yaw[i]))
+        each.append(c)
+    return Commanders(each)
 
-    def __init__(self, n: int, target_ned_m, yaw_rad) -> None:
-        """``target_ned_m`` (3,) or (n, 3); ``yaw_rad`` a number or (n,)."""
-        self.armed = np.zeros(n, dtype=bool)
-        self.sp = Setpoint(np.broadcast_to(np.asarray(target_ned_m, dtype=float), (n, 3)).copy(), np.zeros((n, 3)),
-                           np.broadcast_to(np.asarray(yaw_rad, dtype=float), (n,)).copy())
-        self.arm_time_s = np.full(n, np.nan)
 
-    def decide(self, est, t_s: float) -> tuple[np.ndarray, np.ndarray]:
-        ready = est.attitude_ok & est.heading_ok & est.position_ok & est.velocity_ok
-        newly = ready & ~self.armed
-        if newly.any():
-            self.armed |= newly
-            self.arm_time_s[newly] = t_s
-        # flying once armed: the target is above the vehicle, as the commander decides it
-        return self.armed.copy(), self.armed.copy()
+def _check_scenario(config: BatchConfig, n_rotors: int) -> None:
+    """A campaign that cannot be flown is refused before it starts, with the reason."""
+    from autopilot.mission import check_mission
+
+    if config.scenario not in ("goto", "mission"):
+        raise ValueError(f"scenario must be 'goto' or 'mission', not {config.scenario!r}")
+    if config.scenario == "mission":
+        if config.commander != "real":
+            raise ValueError("a mission is flown by the real commander: commander='real'")
+        if not config.mission:
+            raise ValueError("scenario 'mission' needs mission items")
+        issue = check_mission(config.mission)
+        if issue is not None:
+            raise ValueError(f"the mission cannot be flown: {issue.text}")
+    for flight, motor, t_s, left in config.motor_failures:
+        if not (0 <= flight < config.n and 0 <= motor < n_rotors and t_s >= 0 and 0.0 <= left <= 1.0):
+            raise ValueError(f"motor failure {(flight, motor, t_s, left)}: wants (flight 0..{config.n - 1}, "
+                             f"motor 0..{n_rotors - 1}, time >= 0 s, thrust left 0..1)")
+
+
+def _mission_end_ned_m(items, vehicle: VehicleConfig) -> np.ndarray:
+    """Where a mission leaves the vehicle: home after an RTL, else its last item with a position."""
+    from autopilot.mission import MavCmd, item_pos_ned_m
+    from mav6.geo import GeoOrigin
+
+    home = GeoOrigin(vehicle.home.lat_deg, vehicle.home.lon_deg, vehicle.home.alt_amsl_m)
+    end = np.zeros(3)
+    for item in items:
+        if item.command == MavCmd.NAV_RETURN_TO_LAUNCH:
+            end = np.zeros(3)
+        elif item.command in (MavCmd.NAV_WAYPOINT, MavCmd.NAV_LAND, MavCmd.NAV_TAKEOFF) and (item.x or item.y):
+            end = item_pos_ned_m(item, home)
+            if item.command == MavCmd.NAV_LAND:
+                end[2] = 0.0
+    return end
+
+
+def _start_missions(commanders: Commanders, waiting: np.ndarray) -> None:
+    """Each vehicle still ``waiting`` (never armed): AUTO_MISSION, then arm once the pre-arm checks pass."""
+    from autopilot.gcs.interface import FlightMode
+
+    for c in (c for c, w in zip(commanders.each, waiting, strict=True) if w):
+        if not c.armed:
+            if c.mode != FlightMode.AUTO_MISSION:
+                c.set_mode(FlightMode.AUTO_MISSION)
+            c.arm(True, False)
 
 
 def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
@@ -177,6 +244,13 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
         target[:, 0] = r_t * np.cos(a_t)
         target[:, 1] = r_t * np.sin(a_t)
 
+    _check_scenario(config, vehicle.n_rotors)
+    fail_left = np.zeros(n)
+    for flight, motor, t_fail, left in config.motor_failures:
+        fail_motor[flight], fail_t[flight], fail_left[flight] = motor, t_fail, left
+    if config.scenario == "mission":
+        target[:] = _mission_end_ned_m(config.mission, vehicle)
+
     wind = WindConfig(turbulence_m_s=d.turbulence_m_s)
     sim = Simulation(vehicle, SimConfig(seed=config.seed, wind=wind), n=n)
     sim.body = BodyArrays.of(sim.model, n, mass_scale, inertia_scale)
@@ -187,9 +261,11 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
     params = build_registry()
     for k, v in config.params.items():
         params.set(k, v)
-    est = Estimator(n, EstimatorConfig.from_params(params))
-    core = FlightCore(vehicle.rotors, params, n)
-    cmd_ = GotoCommander(n, target, yaw)
+    commanders = make_commanders(config, vehicle.n_rotors, params, target, yaw)
+    pipeline = TickPipeline(vehicle.rotors, params, commanders)
+    real = commanders if isinstance(commanders, Commanders) else None
+    disarmed_s, detected_s = np.full(n, np.nan), np.full(n, np.nan)
+    reached = np.zeros(n, dtype=int)
 
     ticks = int(round(config.duration_s * 1e6 / sim.period_us))
     rec_t, rec_p, rec_e = [], [], []
@@ -199,41 +275,45 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
     start = sim.pos_ned_m.copy()
     approach = (target - start) / np.maximum(np.linalg.norm(target - start, axis=1, keepdims=True), 1e-9)
     overshoot = np.zeros(n)
-    last_t_us = None
+    arm_time_s = np.full(n, np.nan)
+    was_on_ground, descent_m_s = sim.on_ground.copy(), np.zeros(n)
     for k in range(ticks):
         t_us = sim.time_us
         t_s = t_us * 1e-6
         for v in np.flatnonzero(np.isfinite(fail_t) & (np.abs(fail_t - t_s) < 0.5 * sim.period_us * 1e-6)):
-            sim.thrust_scale[v, fail_motor[v]] = 0.0
-        frame = sim.sense()
-        imu, mag, baro, gps = wire_samples(frame, t_us)
-        est.predict(imu)
-        if mag is not None:
-            est.fuse_mag(mag)
-        if baro is not None:
-            est.fuse_baro(baro)
-        if gps is not None:
-            est.fuse_gps(gps)
-        state = est.state()
-        armed, flying = cmd_.decide(state, t_s)
-        dt_s = 0.004 if last_t_us is None else min(max((t_us - last_t_us) * 1e-6, 1e-4), 0.1)
-        last_t_us = t_us
-        out = core.step(state, cmd_.sp, flying, armed, dt_s)
-        motor = hil_wire.f32(out.motor_cmd) * armed[:, None]
+            sim.thrust_scale[v, fail_motor[v]] = fail_left[v]
+        if real is not None and config.scenario == "mission":
+            _start_missions(real, np.isnan(arm_time_s))
+        r = pipeline.step(wire_samples(sim.sense(), t_us), now_wall_s=t_s)  # (no link: wall time is sim time)
+        armed = r.armed
+        arm_time_s[armed & np.isnan(arm_time_s)] = t_s
+        if real is not None:
+            disarmed_s[~armed & np.isfinite(arm_time_s) & np.isnan(disarmed_s)] = t_s
+            detected_s[r.out.motor_health.newly_failed.any(axis=1) & np.isnan(detected_s)] = t_s
+            for i, c in enumerate(real.each):
+                for ev in c.drain_events():
+                    if isinstance(ev, MissionItemReachedEvent):
+                        reached[i] += 1
+        motor = hil_wire.f32(r.motor_cmd) * armed[:, None]
 
         # metrics on the truth
         pos = sim.pos_ned_m
         eul = _euler(sim.q_ned_frd)
         tilt = np.max(np.abs(eul[:, :2]), axis=1)
-        flying_now = np.isfinite(cmd_.arm_time_s) & (t_s - cmd_.arm_time_s > 3.0)
+        flying_now = np.isfinite(arm_time_s) & (t_s - arm_time_s > 3.0)
         worst_tilt = np.maximum(worst_tilt, np.where(flying_now, tilt, 0.0))
         dist = np.linalg.norm(pos - target, axis=1)
         slow = np.linalg.norm(sim.vel_ned_m_s, axis=1) < config.arrival_speed_m_s
         new_arrival = np.isnan(arrival) & flying_now & (dist < config.arrival_radius_m) \
             & (tilt < config.arrival_tilt_rad) & slow
-        arrival[new_arrival] = t_s - cmd_.arm_time_s[new_arrival]
+        arrival[new_arrival] = t_s - arm_time_s[new_arrival]
         overshoot = np.maximum(overshoot, np.einsum("ij,ij->i", pos - target, approach))
-        crashed |= flying_now & ((sim.on_ground & (t_s - cmd_.arm_time_s > 5.0)) | (tilt > math.radians(60)))
+        if config.scenario == "goto":  # a goto never comes down: any ground contact after take-off is a crash
+            down = sim.on_ground & (t_s - arm_time_s > 5.0)
+        else:  # a mission lands: a crash is a touchdown faster than TOUCHDOWN_MAX_M_S
+            down = sim.on_ground & ~was_on_ground & (descent_m_s > TOUCHDOWN_MAX_M_S)
+        crashed |= flying_now & (down | (tilt > math.radians(60)))
+        was_on_ground, descent_m_s = sim.on_ground.copy(), sim.vel_ned_m_s[:, 2].copy()
         if k % config.record_every == 0:
             rec_t.append(t_s)
             rec_p.append(pos.copy())
@@ -246,7 +326,10 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
     return BatchResult(config=config, t_s=np.array(rec_t), pos_ned_m=np.array(rec_p), euler_rad=np.array(rec_e),
                        arrival_s=arrival, overshoot_m=overshoot, worst_tilt_deg=np.degrees(worst_tilt),
                        final_error_m=np.linalg.norm(sim.pos_ned_m - target, axis=1), crashed=crashed,
-                       motor_fail_s=fail_t, mass_kg=sim.body.mass_kg.copy(), targets_ned_m=target)
+                       motor_fail_s=fail_t, mass_kg=sim.body.mass_kg.copy(), targets_ned_m=target,
+                       disarmed_s=disarmed_s - arm_time_s, armed_at_s=arm_time_s, motor_detected_s=detected_s,
+                       items_reached=reached,
+                       failsafes=[tuple(c.failsafes.fired) for c in real.each] if real is not None else [()] * n)
 
 
 def _euler(q: np.ndarray) -> np.ndarray:
@@ -269,22 +352,62 @@ def _worker(args) -> BatchResult:
     return run_batch(config, progress=report)
 
 
-def run_campaign(config: BatchConfig, workers: int = 2, show_progress: bool = True) -> BatchResult:
-    """``config.n`` flights split over ``workers`` processes (one per core).
+CHUNK_FLIGHTS = 250  # flights per chunk: large enough to keep the vectorised kernels busy (~2.5 µs a vehicle-tick)
 
-    Worker k flies its share with seed ``config.seed * 1000 + k``, so a
-    campaign is reproducible for a given (seed, n, workers)."""
+
+def chunk_configs(config: BatchConfig, chunk: int = CHUNK_FLIGHTS) -> list[BatchConfig]:
+    """The campaign cut into chunks of ``chunk`` flights; chunk k flies with seed (campaign seed, k).
+
+    A flight's draws depend on the campaign seed, the chunk size and its index only, so a campaign
+    gives the same per-flight results whatever flies the chunks: one worker, two, or another machine.
+    Per-flight inputs (yaw, wind, explicit motor failures) go with their flights."""
+    out = []
+    for k, lo in enumerate(range(0, config.n, chunk)):
+        hi = min(lo + chunk, config.n)
+        yaw = np.broadcast_to(np.asarray(config.yaw_rad, dtype=float), (config.n,))[lo:hi]
+        wind = None if config.wind_ned_m_s is None else \
+            tuple(map(tuple, np.asarray(config.wind_ned_m_s, dtype=float).reshape(config.n, 3)[lo:hi]))
+        fails = tuple((f - lo, m, t, left) for f, m, t, left in config.motor_failures if lo <= f < hi)
+        out.append(dataclasses.replace(config, n=hi - lo, seed=hash_seed(config.seed, k), yaw_rad=yaw,
+                                       wind_ned_m_s=wind, motor_failures=fails))
+    return out
+
+
+def hash_seed(seed: int, chunk_index: int) -> int:
+    """One chunk's seed from the campaign's: numpy's SeedSequence of (seed, k), so chunks are independent."""
+    return int(np.random.SeedSequence([seed, chunk_index]).generate_state(1, np.uint32)[0])
+
+
+def merge_results(config: BatchConfig, parts: list[BatchResult]) -> BatchResult:
+    """The chunks' results as one campaign's, flights in order."""
+    return BatchResult(
+        config=config, t_s=parts[0].t_s,
+        pos_ned_m=np.concatenate([p.pos_ned_m for p in parts], axis=1),
+        euler_rad=np.concatenate([p.euler_rad for p in parts], axis=1),
+        failsafes=[f for p in parts for f in p.failsafes],
+        **{f: np.concatenate([getattr(p, f) for p in parts]) for f in
+           ("arrival_s", "overshoot_m", "worst_tilt_deg", "final_error_m", "crashed", "motor_fail_s", "mass_kg",
+            "targets_ned_m", "disarmed_s", "motor_detected_s", "items_reached", "armed_at_s")})
+
+
+def run_campaign(config: BatchConfig, workers: int = 2, show_progress: bool = True,
+                 chunk: int = CHUNK_FLIGHTS) -> BatchResult:
+    """``config.n`` flights in chunks of ``chunk`` (:func:`chunk_configs`), ``workers`` processes at a time.
+
+    The result does not depend on ``workers``: each chunk's seed is (campaign seed, chunk index)."""
     import multiprocessing as mp
 
-    workers = max(1, min(workers, config.n))
-    shares = [len(a) for a in np.array_split(np.arange(config.n), workers)]
-    configs = [dataclasses.replace(config, n=s, seed=config.seed * 1000 + k) for k, s in enumerate(shares)]
+    configs = chunk_configs(config, chunk)
+    workers = max(1, min(workers, len(configs)))
+    sizes = [c.n for c in configs]
+    if workers == 1 and not show_progress:
+        return merge_results(config, [run_batch(c) for c in configs])
     ctx = mp.get_context("fork")
     manager = ctx.Manager()
     queue = manager.Queue()
     with ctx.Pool(workers) as pool:
-        pending = pool.map_async(_worker, [(c, k, queue) for k, c in enumerate(configs)])
-        done = [0.0] * workers
+        pending = pool.map_async(_worker, [(c, k, queue) for k, c in enumerate(configs)], chunksize=1)
+        done = [0.0] * len(configs)
         if show_progress:
             from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
@@ -296,16 +419,10 @@ def run_campaign(config: BatchConfig, workers: int = 2, show_progress: bool = Tr
                     while not queue.empty():
                         k, frac = queue.get()
                         done[k] = frac
-                    bar.update(task, completed=sum(d * s for d, s in zip(done, shares, strict=True)) / config.n)
+                    bar.update(task, completed=sum(d * s for d, s in zip(done, sizes, strict=True)) / config.n)
         parts = pending.get()
     manager.shutdown()
-    return BatchResult(
-        config=config, t_s=parts[0].t_s,
-        pos_ned_m=np.concatenate([p.pos_ned_m for p in parts], axis=1),
-        euler_rad=np.concatenate([p.euler_rad for p in parts], axis=1),
-        **{f: np.concatenate([getattr(p, f) for p in parts]) for f in
-           ("arrival_s", "overshoot_m", "worst_tilt_deg", "final_error_m", "crashed", "motor_fail_s", "mass_kg",
-            "targets_ned_m")})
+    return merge_results(config, parts)
 
 
 def summary_table(result: BatchResult):
@@ -315,12 +432,20 @@ def summary_table(result: BatchResult):
     c = result.config
     where = (f"targets within {c.dispersion.target_radius_m:g} m at {-c.target_ned_m[2]:g} m" if
              c.dispersion.target_radius_m > 0 else f"{tuple(round(x, 1) for x in c.target_ned_m)} (NED)")
+    if c.scenario == "mission":
+        where = f"fly a mission of {len(c.mission)} items"
     t = Table(title=f"{int(s['flights'])} flights of {c.duration_s:g} s to {where}")
     t.add_column("figure")
     t.add_column("value", justify="right")
     tilt = "" if not math.isfinite(c.arrival_tilt_rad) else f", tilt < {math.degrees(c.arrival_tilt_rad):g}°"
-    t.add_row(f"success rate (arrived within {c.arrival_radius_m:g} m{tilt}, still there at the end, no crash)",
-              f"{100 * s['success_rate']:.1f} %")
+    if c.scenario == "mission":
+        t.add_row(f"success rate (landed and disarmed within {c.arrival_radius_m:g} m of the mission's end, no crash)",
+                  f"{100 * s['success_rate']:.1f} %")
+        t.add_row("failsafes fired (flights)", f"{sum(1 for f in result.failsafes if f)}")
+        t.add_row("motor failures detected", f"{int(np.sum(np.isfinite(result.motor_detected_s)))}")
+    else:
+        t.add_row(f"success rate (arrived within {c.arrival_radius_m:g} m{tilt}, still there at the end, no crash)",
+                  f"{100 * s['success_rate']:.1f} %")
     t.add_row("crashed", f"{int(np.sum(result.crashed))}")
     t.add_row("arrival time, median / 95th percentile", f"{s['arrival_median_s']:.1f} s / {s['arrival_p95_s']:.1f} s")
     t.add_row("overshoot, median / worst", f"{s['overshoot_median_m']:.2f} m / {s['overshoot_max_m']:.2f} m")
@@ -429,11 +554,27 @@ def main_batch(args) -> int:
         except ParamError as e:
             print(f"gcs_tools: error: {e}", file=sys.stderr)
             return 2
+    scenario: dict = {}
+    if getattr(args, "mission", None):
+        from gcs_tools.connect import ToolError
+        from gcs_tools.mission import read_mission
+
+        try:
+            items = tuple(read_mission(args.mission).items)
+        except ToolError as e:  # names the file and the bad line or item
+            print(f"gcs_tools: error: {e}", file=sys.stderr)
+            return 2
+        if args.commander == "vectorised":
+            print("gcs_tools: error: a mission is flown by the real commander (--commander real)", file=sys.stderr)
+            return 2
+        scenario = {"scenario": "mission", "mission": items, "commander": "real"}
+    elif getattr(args, "commander", None):
+        scenario = {"commander": args.commander}
     wind_args = {"arrival_tilt_rad": math.inf, "arrival_speed_m_s": 0.5} if (args.envelope or d.wind_max_m_s > 0
                                                                               or d.turbulence_m_s > 0) else {}
     config = BatchConfig(n=args.count, duration_s=duration, seed=args.seed,
                          target_ned_m=(args.target[0], args.target[1], -args.target[2]), dispersion=d, params=params,
-                         arrival_radius_m=radius, **wind_args)
+                         arrival_radius_m=radius, **wind_args, **scenario)
     laws = {"defaults" if not params else "these parameters": config}
     if compare:
         laws["CTL_PAPER=1"] = dataclasses.replace(config, params={**params, "CTL_PAPER": 1})
@@ -444,10 +585,13 @@ def main_batch(args) -> int:
         for name, c in laws.items():
             if compare and not args.quiet:
                 console.print(f"[bold]{name}[/bold]")
-            results[name] = run_campaign(c, workers=args.workers, show_progress=not args.quiet)
+            results[name] = run_campaign(c, workers=args.workers, show_progress=not args.quiet, chunk=args.chunk)
     except KeyboardInterrupt:
         print("gcs_tools: batch interrupted", file=sys.stderr)
         return 130
+    except ValueError as e:  # a campaign that cannot be flown (run_batch says why)
+        print(f"gcs_tools: error: {e}", file=sys.stderr)
+        return 2
     wall = _time.monotonic() - t0
     result = next(iter(results.values()))
     console.print(summary_table(result))

@@ -33,6 +33,7 @@ from autopilot.params import ParamRegistry
 from autopilot.vehicle_status import (  # the vehicle's own types, re-exported for the link and its clients
     BatteryState,
     FlightMode,
+    FollowTargetFix,
     GpsRaw,
     HomePosition,
     LandedState,
@@ -311,6 +312,10 @@ class VehicleInterface(Protocol):
 
     def set_offboard_target(self, setpoint: OffboardSetpoint) -> bool:
         """Store an offboard setpoint (any form, validated by the link); False if it was not accepted."""
+        ...
+
+    def follow_target(self, fix: FollowTargetFix) -> CommandOutcome:
+        """A follow-me target fix (FOLLOW_TARGET); refused with the reason when it cannot be a target."""
         ...
 
     def rc_override(self, override: RcOverride) -> None:

@@ -5,8 +5,9 @@
 - ``navigator``: :class:`Navigator`, the state the modes share and the setpoint helpers
   (hold here, approach a goal at the cruise speed, descend);
 - ``takeoff``, ``loiter`` (Hold and DO_REPOSITION), ``orbit`` (DO_ORBIT, flown in Hold),
-  ``land``, ``rtl`` and ``mission`` (the mission executor, with DO items and
-  MISSION_ITEM_REACHED): one mode each.
+  ``land``, ``rtl``, ``mission`` (the mission executor, with DO items and
+  MISSION_ITEM_REACHED) and ``follow`` (follow-me, flying ``autopilot.follow_target``):
+  one mode each.
 
 The commander (``autopilot.commander``) says which mode is active and builds the
 context; nothing here arms, chooses a mode or reads a clock. To add a mode, write a

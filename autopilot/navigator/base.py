@@ -54,7 +54,8 @@ class NavContext:
     """The vehicle as the navigator sees it at one instant (built by the commander).
 
     ``time_us`` is simulated time; ``dt_s`` the step since the previous tick
-    (0 on the first). ``rally`` are the rally points (MISSION_TYPE_RALLY)."""
+    (0 on the first). ``rally`` are the rally points (MISSION_TYPE_RALLY);
+    ``now_wall_s`` the wall clock (follow-me's target timeout)."""
 
     time_us: int
     dt_s: float
@@ -65,6 +66,7 @@ class NavContext:
     origin: GeoOrigin | None
     home: HomePosition | None
     rally: Sequence[MissionItem] = ()
+    now_wall_s: float = 0.0  # wall-clock time, for timeouts of things that arrive on the wall clock
 
     def pos(self) -> np.ndarray:
         """The estimated NED position (a copy; zeros before the first estimate)."""

@@ -16,6 +16,7 @@ from collections.abc import Callable
 import numpy as np
 
 from autopilot.navigator.base import NavContext, NavigatorMode, NavSetpoint
+from autopilot.navigator.follow import FollowMe
 from autopilot.navigator.land import Land
 from autopilot.navigator.loiter import Loiter
 from autopilot.navigator.mission import MissionExecutor
@@ -42,8 +43,9 @@ class Navigator:
         self.land = Land(self)
         self.rtl = Rtl(self)
         self.mission = MissionExecutor(self)
+        self.follow = FollowMe(self)
         self.modes: dict[FlightMode, NavigatorMode] = {
-            m.mode: m for m in (self.takeoff, self.loiter, self.land, self.rtl, self.mission)}
+            m.mode: m for m in (self.takeoff, self.loiter, self.land, self.rtl, self.mission, self.follow)}
 
     def say(self, text: str, severity: Severity = Severity.INFO) -> None:
         self.emit(StatusTextEvent(severity, text))
