@@ -42,9 +42,9 @@ def estimate(pos=(0.0, 0.0, 0.0), vel=(0.0, 0.0, 0.0), yaw_rad: float = 0.0, tim
 
 def context(pos=(0.0, 0.0, -10.0), vel=(0.0, 0.0, 0.0), yaw_rad: float = 0.0, time_us: int = 0,
             dt_s: float = 0.02, armed: bool = True, landed: bool = False, params=None, home=HOME,
-            rally=()) -> NavContext:
+            rally=(), now_wall_s: float = 0.0) -> NavContext:
     return NavContext(time_us, dt_s, estimate(pos, vel, yaw_rad, time_us), params or build_registry(), armed,
-                      landed, ORIGIN, home, tuple(rally))
+                      landed, ORIGIN, home, tuple(rally), now_wall_s)
 
 
 def item(seq: int, command: int, ned=None, alt_rel_m: float = 0.0, param1: float = 0.0, param2: float = 0.0,

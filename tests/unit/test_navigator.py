@@ -321,3 +321,32 @@ def test_orbit_counter_clockwise_with_a_negative_radius_and_tangent_yaw(nav, par
     p, v = nav.sp.pos_ned_m, nav.sp.vel_ned_m_s
     assert math.atan2(p[1], p[0]) == pytest.approx(-0.02)
     assert nav.sp.yaw_rad == pytest.approx(math.atan2(v[1], v[0]))
+
+
+# --- follow-me (the mode; its law is tests/unit/test_follow_target.py's) -------------------------
+
+def test_follow_me_refuses_bad_fixes_follows_fresh_ones_and_holds_when_they_stop(nav, params):
+    from autopilot.follow_target import TARGET_TIMEOUT_S
+    from autopilot.vehicle_status import FollowTargetFix
+    from mav6.geo import ned_to_lla
+    from tests.unit.autopilot_support import ORIGIN
+
+    lat, lon, alt = (float(x) for x in ned_to_lla(ORIGIN, np.array([20.0, 0.0, 0.0])))
+    far = ned_to_lla(ORIGIN, np.array([20_000.0, 0.0, 0.0]))
+    assert nav.follow.add_fix(context(params=params), FollowTargetFix(float(far[0]), float(far[1]), alt, None, 0.0)) \
+        == "Follow target: 20 km from home, over 10 km"
+    params.set("FLW_TGT_ALT_M", 2)
+    assert nav.follow.add_fix(context(params=params), FollowTargetFix(lat, lon, math.nan, None, 0.0)) == \
+        "Follow target: no altitude for FLW_TGT_ALT_M 2"
+    params.set("FLW_TGT_ALT_M", 0)
+    assert nav.follow.add_fix(context(params=params, time_us=0), FollowTargetFix(lat, lon, alt, None, 0.0)) == ""
+    nav.on_active(FlightMode.AUTO_FOLLOW_TARGET, context(pos=(0, 0, -10), params=params, now_wall_s=0.1))
+    assert texts(nav.events) == ["Follow me: following the target"]
+    # behind the target (FLW_TGT_FA 180 with no course yet keeps the vehicle's side), FLW_TGT_DST away
+    d = nav.sp.pos_ned_m[:2] - np.array([20.0, 0.0])
+    assert np.hypot(*d) == pytest.approx(params["FLW_TGT_DST"], rel=0.05)
+    assert nav.sp.pos_ned_m[2] == pytest.approx(-params["FLW_TGT_HT"])
+    nav.on_active(FlightMode.AUTO_FOLLOW_TARGET,
+                  context(pos=(5, 1, -9), params=params, now_wall_s=0.1 + TARGET_TIMEOUT_S + 0.1))
+    assert texts(nav.events)[-1] == "Follow me: target lost, holding"
+    np.testing.assert_array_equal(nav.sp.pos_ned_m, [5, 1, -9])  # holds where it is
