@@ -1,8 +1,9 @@
 """µs per call of the autopilot's math, the numpy reference vs the compiled kernels, at N = 1 and N = 1000.
 
-Estimator (``predict``, ``state``, ``fuse_mag``, ``fuse_baro``, ``fuse_gps``), control law
-(``ControlLaw.update``) and Table I phases (``Phases.update``). The references are the numpy
-implementations kept in tests/unit/test_estimation_speed.py and test_control_speed.py. Both run
+Estimator (``predict``, ``state``, ``fuse_mag``, ``fuse_baro``, ``fuse_gps``). The reference is
+the numpy implementation kept in tests/unit/test_estimation_speed.py (the control law's and the
+phases' numpy references were retired with tests/unit/test_control_speed.py, so the law and the
+phases are timed by bench/tick_profile.py only). Both run
 the same seeded synthetic flight; every call of the timed window is timed with perf_counter and
 the median is printed, with the per-tick total at the 250 Hz tick (fusions amortised: mag and
 baro 50 Hz, GPS 10 Hz) and the ratio reference / new. Noisy machines: compare the two columns
@@ -20,15 +21,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run as a script from any directory
 
-from autopilot.control import ControlLaw, LawGains, PhaseConfig, Phases  # noqa: E402
 from autopilot.estimation import Estimator, EstimatorConfig  # noqa: E402
-from mav6.vehicle import load_vehicle  # noqa: E402
-from tests.unit.closed_loop_model import default_params  # noqa: E402
-from tests.unit.test_control_speed import ReferenceLaw, ReferencePhases, _inputs  # noqa: E402
 from tests.unit.test_estimation_speed import DECL_RAD, ReferenceEstimator, _samples  # noqa: E402
 
-PER_TICK = {"predict": 1.0, "state": 1.0, "fuse_mag": 0.2, "fuse_baro": 0.2, "fuse_gps": 0.04,
-            "law.update": 1.0, "phases.update": 1.0}
+PER_TICK = {"predict": 1.0, "state": 1.0, "fuse_mag": 0.2, "fuse_baro": 0.2, "fuse_gps": 0.04}
 ESTIMATOR = ("predict", "state", "fuse_mag", "fuse_baro", "fuse_gps")
 
 
@@ -57,19 +53,6 @@ def bench_estimator(cls, n: int, warm_s: float, timed_s: float) -> dict[str, lis
     return times
 
 
-def bench_control(law_cls, phases_cls, n: int, seconds: float) -> dict[str, list[float]]:
-    params = default_params()
-    law = law_cls(LawGains.from_params(params, load_vehicle().rotors), n)
-    phases = phases_cls(PhaseConfig.from_params(params), n)
-    times: dict[str, list[float]] = defaultdict(list)
-    for k, (est, sp, flying, limited, _) in enumerate(_inputs(n, seconds, 7)):
-        if k == 50:
-            times.clear()
-        _, masks = _timed(times, "phases.update", phases.update, est, sp, flying)
-        _timed(times, "law.update", law.update, est, sp, masks, 0.004, limited, None)
-    return times
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--n", type=int, nargs="+", default=[1, 1000], help="batch sizes (default 1 1000)")
@@ -81,14 +64,12 @@ def main(argv: list[str] | None = None) -> int:
         bench_estimator(Estimator, n, 0.1, 0.1)  # compile / load the numba cache
         ref = bench_estimator(ReferenceEstimator, n, warm, secs)
         new = bench_estimator(Estimator, n, warm, secs)
-        ref.update(bench_control(ReferenceLaw, ReferencePhases, n, secs + 0.2))
-        new.update(bench_control(ControlLaw, Phases, n, secs + 0.2))
         print(f"N = {n}: median µs per call (calls), reference numpy → compiled, ratio")
         tick_ref = defaultdict(float)
         tick_new = defaultdict(float)
-        for name in (*ESTIMATOR, "law.update", "phases.update"):
+        for name in ESTIMATOR:
             r, w = statistics.median(ref[name]) * 1e6, statistics.median(new[name]) * 1e6
-            group = "estimator" if name in ESTIMATOR else "law + phases"
+            group = "estimator"
             tick_ref[group] += r * PER_TICK[name]
             tick_new[group] += w * PER_TICK[name]
             print(f"  {name:<14} {r:10.1f} → {w:8.1f}   ×{r / w:6.1f}   ({len(new[name])})")
