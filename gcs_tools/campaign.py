@@ -383,11 +383,16 @@ def plot(table, c: Campaign, path: Path) -> None:
     panels = 2 + len(c.swept)
     fig, axes = plt.subplots(1, panels, figsize=(5 * panels, 4.2))
     ax = axes[0]
-    ax.scatter(cols["target_e_m"] + 0 * cols["final_error_m"], cols["final_error_m"], s=4, alpha=0.5)
+    wind = np.hypot(cols["wind_n_m_s"], cols["wind_e_m_s"])
+    for p, values in enumerate(c.points):
+        m = cols["point"] == p
+        label = ", ".join(f"{k}={v:g}" for k, v in values.items()) or "all flights"
+        ax.scatter(wind[m], np.maximum(cols["final_error_m"][m], 1e-3), s=6, alpha=0.6, label=label)
     ax.set_yscale("log")
-    ax.set_xlabel("target east (m)")
+    ax.set_xlabel("steady wind (m/s)")
     ax.set_ylabel("final error (m)")
-    ax.set_title("spread of the final error")
+    ax.set_title("spread: final error against the wind drawn")
+    ax.legend(fontsize=8)
     for i, name in enumerate(c.swept):
         ax = axes[1 + i]
         xs = sorted({float(p[name]) for p in c.points})

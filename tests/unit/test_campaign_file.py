@@ -8,14 +8,14 @@ from gcs_tools.campaign import CampaignError, load_campaign, parse_campaign, tas
 from tests.support import ROOT
 
 
-def test_the_example_file_reads_as_a_grid_of_three_points():
+def test_the_example_file_reads_as_a_grid_of_two_points():
     c = load_campaign(ROOT / "examples" / "campaign_sweep.toml")
-    assert [p["CTL_DOB_T"] for p in c.points] == [0.25, 0.5, 1.0]
-    assert c.base.n == 40 and c.chunk == 20 and c.base.params["CTL_HOLD_VEL"] == 1.0
+    assert [p["CTL_PAPER"] for p in c.points] == [0.0, 1.0]
+    assert c.base.n == 40 and c.chunk == 20 and c.base.dispersion.wind_max_m_s == 8.0
     ts = tasks(c)
-    assert len(ts) == 6 and sum(t.config.n for t in ts) == 120
-    assert len({t.config.seed for t in ts}) == 6  # every chunk its own seed
-    assert {t.config.params["CTL_DOB_T"] for t in ts if t.point == 2} == {1.0}
+    assert len(ts) == 4 and sum(t.config.n for t in ts) == 80
+    assert len({t.config.seed for t in ts}) == 4  # every chunk its own seed
+    assert {t.config.params["CTL_PAPER"] for t in ts if t.point == 1} == {1.0}
 
 
 def test_a_random_sweep_draws_within_its_bounds_and_is_seeded():
