@@ -494,14 +494,19 @@ def plot_spread(result: BatchResult, path, max_paths: int = 200):
     ax_h.set_ylabel("h (m)")
     ax_h.set_title("height spread")
     ax_h.legend(loc="lower right", fontsize=8)
-    a = result.arrival_s[np.isfinite(result.arrival_s)]
-    ax_hist.hist(a, bins=30, color="tab:green")
-    ax_hist.set_xlabel("arrival time after arming (s)")
-    ax_hist.set_ylabel("flights")
-    ax_hist.set_title(f"arrival ({len(a)} of {n} arrived)")
+    arrival_histogram(ax_hist, result.arrival_s)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     return fig
+
+
+def arrival_histogram(ax, arrival_s: np.ndarray) -> None:
+    """Arrival times after arming (NaN: never arrived), as the batch and the campaign plots draw them."""
+    a = arrival_s[np.isfinite(arrival_s)]
+    ax.hist(a, bins=30, color="tab:green")
+    ax.set_xlabel("arrival time after arming (s)")
+    ax.set_ylabel("flights")
+    ax.set_title(f"arrival ({len(a)} of {len(arrival_s)} arrived)")
 
 
 def compare_table(results: dict[str, BatchResult]):

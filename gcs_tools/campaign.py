@@ -47,7 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs_tools.batch import BatchConfig, BatchResult, Dispersion, chunk_configs, run_batch
+from gcs_tools.batch import BatchConfig, BatchResult, Dispersion, arrival_histogram, chunk_configs, run_batch
 
 CAMPAIGN_KEYS = {"count", "duration_s", "seed", "chunk", "scenario", "mission", "target_ned_m", "yaw_deg",
                  "commander", "arrival_radius_m", "arrival_tilt_deg", "arrival_speed_m_s"}
@@ -402,12 +402,7 @@ def plot(table, c: Campaign, path: Path) -> None:
         ax.set_xlabel(name)
         ax.set_ylabel("success rate")
         ax.set_title(f"success against {name}")
-    ax = axes[-1]
-    a = cols["arrival_s"][np.isfinite(cols["arrival_s"])]
-    ax.hist(a, bins=30, color="tab:green")
-    ax.set_xlabel("arrival time after arming (s)")
-    ax.set_ylabel("flights")
-    ax.set_title(f"arrival ({a.size} of {len(cols['arrival_s'])} arrived)")
+    arrival_histogram(axes[-1], cols["arrival_s"])
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -5,17 +5,9 @@ import asyncio
 import json
 import math
 
-from mavsdk import System
+from common import R, armable, connected, first  # this folder
 from mavsdk.geofence import FenceType, GeofenceData, Point, Polygon
 from mavsdk.mission_raw import MissionItem
-
-R = 6_371_000.0
-
-
-async def first(gen, cond):
-    async for v in gen:
-        if cond(v):
-            return v
 
 
 def latlon(home, n, e):
@@ -29,11 +21,9 @@ def ne(home, p):
 
 
 async def main(a):
-    drone = System(port=a.grpc_port)
-    await drone.connect(system_address=f"udpin://0.0.0.0:{a.udp_port}")
-    await first(drone.core.connection_state(), lambda s: s.is_connected)
+    drone = await connected(a)
     tel, act, geo, raw, par = drone.telemetry, drone.action, drone.geofence, drone.mission_raw, drone.param
-    await first(tel.health(), lambda h: h.is_global_position_ok and h.is_home_position_ok and h.is_armable)
+    await armable(tel)
     home = await first(tel.home(), lambda h: True)
 
     def poly(corners):

@@ -6,15 +6,8 @@ import asyncio
 import json
 import statistics
 
-from mavsdk import System
+from common import armable, connected, first  # this folder
 from mavsdk.offboard import Attitude, PositionNedYaw, VelocityBodyYawspeed, VelocityNedYaw
-
-
-async def first(gen, cond):
-    async for v in gen:
-        if cond(v):
-            return v
-
 
 SIM = {"t": 0.0, "speed": 1.0}  # the vehicle's simulated clock (s), from ATTITUDE's time
 
@@ -40,13 +33,11 @@ def late(samples):
 
 
 async def main(a):
-    drone = System(port=a.grpc_port)
-    await drone.connect(system_address=f"udpin://0.0.0.0:{a.udp_port}")
-    await first(drone.core.connection_state(), lambda s: s.is_connected)
+    drone = await connected(a)
     tel, act, off = drone.telemetry, drone.action, drone.offboard
     SIM["speed"] = a.speed
     asyncio.ensure_future(run_clock(tel))
-    await first(tel.health(), lambda h: h.is_global_position_ok and h.is_home_position_ok and h.is_armable)
+    await armable(tel)
     await act.set_takeoff_altitude(5.0)
     await act.arm()
     await act.takeoff()

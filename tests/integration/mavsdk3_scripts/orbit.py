@@ -6,24 +6,14 @@ import asyncio
 import json
 import math
 
-from mavsdk import System
+from common import R, armable, connected, first  # this folder
 from mavsdk.action import OrbitYawBehavior
-
-R = 6_371_000.0
-
-
-async def first(gen, cond):
-    async for v in gen:
-        if cond(v):
-            return v
 
 
 async def main(a):
-    drone = System(port=a.grpc_port)
-    await drone.connect(system_address=f"udpin://0.0.0.0:{a.udp_port}")
-    await first(drone.core.connection_state(), lambda s: s.is_connected)
+    drone = await connected(a)
     tel, act = drone.telemetry, drone.action
-    await first(tel.health(), lambda h: h.is_global_position_ok and h.is_home_position_ok and h.is_armable)
+    await armable(tel)
     home = await first(tel.home(), lambda h: True)
     k = math.cos(math.radians(home.latitude_deg))
 
