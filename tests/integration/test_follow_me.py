@@ -151,7 +151,7 @@ def _judge(out: dict, cfg: dict) -> None:
 def test_follow_me_mavsdk4_and_a_nan_target_from_pymavlink(tmp_path):
     cfg = {"ht": 10.0, "dst": 5.0, "fa": 90.0}  # 90: on the target's right (south, walking east)
     stack = Stack(tmp_path, duration_s=300.0)
-    out = fly_mavsdk4(stack, lambda system: fly(system, stack, cfg))
+    out = fly_mavsdk4(stack, lambda system: fly(system, stack, cfg), isolate=False)  # it uses the stack's link too
     _judge(out, cfg)
     said = [t for t in out["texts"] if t.startswith("Follow me")]
     assert said[:2] == ["Follow me: waiting for the target, holding", "Follow me: following the target"], said

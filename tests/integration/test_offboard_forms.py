@@ -285,10 +285,13 @@ def test_senseless_setpoints_refused_with_reason_flight_untouched_and_body_rates
     assert "Traceback" not in err, err[-3000:]
     assert len(answers) == 8, answers
     assert at_global.time_boot_ms > here.time_boot_ms  # reached (the wait's condition: within 0.5 m)
-    # the velocity setpoint integrates the acceleration: ACC_M_S2 x ACC_S = 1 m/s kept, then 0 again. Each leg
-    # ends at the first LOCAL_POSITION_NED past its time (10 Hz of wall clock: 0.4 simulated s at this speed),
-    # so the acceleration acts 2.0 to 2.4 s: 1.0 to 1.2 m/s
-    assert 0.9 < cruise.vx < 1.3, cruise
+    # the velocity setpoint integrates the acceleration: ACC_M_S2 x (how long it acted) kept, then 0 again.
+    # A leg ends at the first LOCAL_POSITION_NED past its time (10 Hz of wall clock, 0.4 simulated s at this
+    # speed; later when this test's process is descheduled), so how long the acceleration acted is read from
+    # the vehicle's own clock: from the leg's first sample to its last, give or take one stream period
+    acted_s = (legs[1].time_boot_ms - legs[0].time_boot_ms) * 1e-3
+    assert ACC_S <= acted_s < ACC_S + 1.5, acted_s
+    assert abs(cruise.vx - ACC_M_S2 * acted_s) < 0.25, (cruise, acted_s)
     assert abs(stopped.vx) < 0.3, stopped  # (the same uncertainty, both ways: within ±0.2 m/s of 0, and the law's lag)
     # the setpoint's velocity integral is about 8 m: the vehicle stops where its own velocity comes to zero
     assert 5.0 < stopped.x - t_acc.x < 12.0, (t_acc, stopped)
