@@ -7,6 +7,7 @@ import dataclasses
 import math
 
 import numpy as np
+import pytest
 
 from gcs_tools.batch import BatchConfig, Dispersion, run_batch
 
@@ -64,3 +65,11 @@ def test_steady_winds_with_turbulence_are_held():
     t8 = np.flatnonzero(dist[:, 3] < 2.0)
     assert t8.size and dist[t8[0]:, 3].max() < 2.0
     assert r.worst_tilt_deg[3] < 30.0 and not r.crashed.any()
+
+
+@pytest.mark.parametrize("mass_kg", [1.76, 1.44])
+def test_the_reference_flight_arrives_with_a_ten_percent_mass_error(mass_kg):
+    """The autopilot's model 10 % heavy or light (the true mass is 1.6 kg): within 0.5 m and 2° within 60 s."""
+    r = run_batch(BatchConfig(n=1, duration_s=70.0, seed=4, params={"MDL_MASS": mass_kg}))
+    print(f"\nwith MDL_MASS {mass_kg} kg (true 1.6): arrival {r.arrival_s[0]:.1f} s after arming")
+    assert r.arrival_s[0] <= 60.0 and r.final_error_m[0] < 0.5 and not r.crashed[0]

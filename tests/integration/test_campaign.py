@@ -34,8 +34,8 @@ motor_fail_window_s = [3, 5]
 [sweep]
 CTL_DOB_T = [0.25, 1.0]
 """
-# long enough that a run can be caught mid-way: 8 chunks of 2 × 12 s of flight each
-LONGER = SMALL.replace("count = 4", "count = 8").replace("duration_s = 6.0", "duration_s = 12.0")
+# long enough that a run can be caught mid-way: 8 chunks of 2 × 8 s of flight each
+LONGER = SMALL.replace("count = 4", "count = 8").replace("duration_s = 6.0", "duration_s = 8.0")
 
 
 def _file(tmp_path: Path, text: str) -> Path:

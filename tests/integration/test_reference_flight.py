@@ -77,10 +77,4 @@ def test_estimation_error_under_03_m_and_1_deg_rms(nominal):
     print(f"\nestimation error RMS: position {pos_rms:.3f} m, attitude {att_rms:.3f}°")
     assert pos_rms < 0.3 and att_rms < 1.0
 
-
-@pytest.mark.parametrize("mass_kg", [1.76])
-def test_arrives_with_a_ten_percent_mass_error(tmp_path, mass_kg):
-    rec = fly(tmp_path, params={"MDL_MASS": mass_kg})
-    t_arrive = rec.arrival(TARGET_NED)
-    print(f"\nwith MDL_MASS {mass_kg} kg (true 1.6): arrival {t_arrive} s after arming")
-    assert t_arrive is not None and t_arrive <= 60.0
+# A wrong model (MDL_MASS 10 % off) flies in process through the same pipeline: test_batch_envelope.py.
