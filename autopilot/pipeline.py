@@ -38,7 +38,7 @@ from typing import Protocol
 import numpy as np
 
 from autopilot.commander import Commander, TickDecision
-from autopilot.control import Setpoint
+from autopilot.control import AxisOverrides, Setpoint
 from autopilot.core import CoreOutput, FlightCore
 from autopilot.estimation import Estimator, EstimatorConfig
 from autopilot.gcs.interface import BatteryState, GpsRaw
@@ -164,8 +164,6 @@ def stack_decisions(decisions: Sequence[TickDecision], n_rotors: int) -> TickDec
                   np.concatenate([s.yaw_rad for s in sps]))
     overrides = None
     if any(d.overrides is not None for d in decisions):
-        from autopilot.control import AxisOverrides
-
         none = AxisOverrides(np.zeros((1, 2)), np.zeros((1, 2), bool), np.zeros(1), np.zeros(1, bool),
                              np.zeros(1), np.zeros(1, bool))
         ov = [d.overrides or none for d in decisions]

@@ -173,7 +173,7 @@ def make_commanders(config: BatchConfig, n_rotors: int, params, target: np.ndarr
     return Commanders(each)
 
 
-def _check_scenario(config: BatchConfig, n_rotors: int) -> None:
+def check_scenario(config: BatchConfig, n_rotors: int) -> None:
     """A campaign that cannot be flown is refused before it starts, with the reason."""
     from autopilot.mission import check_mission
 
@@ -246,7 +246,7 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
         target[:, 0] = r_t * np.cos(a_t)
         target[:, 1] = r_t * np.sin(a_t)
 
-    _check_scenario(config, vehicle.n_rotors)
+    check_scenario(config, vehicle.n_rotors)
     fail_left = np.full(n, float(d.motor_fail_thrust_left))
     for flight, motor, t_fail, left in config.motor_failures:
         fail_motor[flight], fail_t[flight], fail_left[flight] = motor, t_fail, left
@@ -376,9 +376,10 @@ def chunk_configs(config: BatchConfig, chunk: int = CHUNK_FLIGHTS) -> list[Batch
     return out
 
 
-def hash_seed(seed: int, chunk_index: int) -> int:
-    """One chunk's seed from the campaign's: numpy's SeedSequence of (seed, k), so chunks are independent."""
-    return int(np.random.SeedSequence([seed, chunk_index]).generate_state(1, np.uint32)[0])
+def hash_seed(seed: int, index: int) -> int:
+    """A chunk's (or a sweep point's) seed from its parent's: numpy's SeedSequence of (seed, index), so
+    siblings draw independent streams."""
+    return int(np.random.SeedSequence([seed, index]).generate_state(1, np.uint32)[0])
 
 
 def merge_results(config: BatchConfig, parts: list[BatchResult]) -> BatchResult:

@@ -47,7 +47,16 @@ from pathlib import Path
 
 import numpy as np
 
-from gcs_tools.batch import BatchConfig, BatchResult, Dispersion, arrival_histogram, chunk_configs, run_batch
+from gcs_tools.batch import (
+    BatchConfig,
+    BatchResult,
+    Dispersion,
+    arrival_histogram,
+    check_scenario,
+    chunk_configs,
+    hash_seed,
+    run_batch,
+)
 
 CAMPAIGN_KEYS = {"count", "duration_s", "seed", "chunk", "scenario", "mission", "target_ned_m", "yaw_deg",
                  "commander", "arrival_radius_m", "arrival_tilt_deg", "arrival_speed_m_s"}
@@ -207,9 +216,9 @@ def parse_campaign(doc: dict, path: Path | None = None) -> Campaign:
                        dispersion=Dispersion(**disp), params=params, record_every=10 ** 9,
                        commander=commander, scenario=scenario, **extra, **arrival)
     try:  # a mission that cannot be flown, etc.: before any worker starts
-        from gcs_tools.batch import _check_scenario
+        from mav6.vehicle import load_vehicle
 
-        _check_scenario(base, 6)
+        check_scenario(base, load_vehicle().n_rotors)
     except ValueError as e:
         raise CampaignError(f"[campaign] {e}") from None
     return Campaign(base, tuple(points), chunk, path, tuple(sweep))
@@ -233,7 +242,7 @@ def tasks(c: Campaign) -> list[Task]:
     out = []
     for p, values in enumerate(c.points):
         point_config = dataclasses.replace(c.base, params={**c.base.params, **values},
-                                           seed=int(np.random.SeedSequence([c.base.seed, p]).generate_state(1)[0]))
+                                           seed=hash_seed(c.base.seed, p))
         for k, cfg in enumerate(chunk_configs(point_config, c.chunk)):
             out.append(Task(p, k, k * c.chunk, cfg))
     return out
