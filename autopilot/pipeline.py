@@ -21,7 +21,7 @@ link timeouts count wall time).
 Which commanders fly a batch: :class:`Commanders` holds one real
 :class:`autopilot.commander.Commander` per vehicle, so a batch flies exactly
 what the flight process flies (missions, RTL, failsafes, the motor-failure
-action); it costs about 60 µs per vehicle and tick (the commander is Python).
+action); it costs about 80 µs per vehicle and tick (the commander is Python; bench/pipeline.py).
 :class:`ScriptedGotos` is the commander's scripted goto (``--goto``)
 vectorised over N, about 0.1 µs per vehicle and tick, for the goto
 campaigns; ``tests/integration/test_batch_agreement.py`` holds the two to

@@ -319,7 +319,7 @@ def add_batch_parser(sub) -> None:
                         "RTL or land; implies --commander real)")
     b.add_argument("--commander", choices=("vectorised", "real"), default=None,
                    help="vectorised: the scripted goto over N at once (fast, default for a goto); real: one real "
-                        "commander per vehicle, so modes, failsafes and the motor-failure action run (~60 µs a "
+                        "commander per vehicle, so modes, failsafes and the motor-failure action run (~80 µs a "
                         "vehicle-tick; default for --mission)")
     b.add_argument("--plot", default="batch_spread.png", help="PNG of the spread ('' for none)")
     b.add_argument("--save", default=None, help="write per-flight figures to this .npz")

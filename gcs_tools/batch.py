@@ -77,7 +77,7 @@ class BatchConfig:
     arrival_speed_m_s: float = math.inf  # ... and slower than this
     wind_ned_m_s: tuple | None = None  # (n, 3) steady wind of each flight, NED m/s, instead of the drawn one
     # who flies the goto: "vectorised" (autopilot.pipeline.ScriptedGotos, ~0.1 µs a vehicle-tick) or "real"
-    # (one autopilot.commander.Commander per vehicle, ~60 µs: modes, failsafes and the motor-failure action run)
+    # (one autopilot.commander.Commander per vehicle, ~80 µs: modes, failsafes and the motor-failure action run)
     commander: str = "vectorised"
     # what each vehicle flies: "goto" (target_ned_m) or "mission" (these items, a .plan's or .waypoints' as
     # gcs_tools.mission reads them: started in AUTO_MISSION and armed once the pre-arm checks pass, as a pilot
