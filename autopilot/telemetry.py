@@ -34,7 +34,8 @@ def build_telemetry(*, time_boot_ms: int, est: EstimatedState | None, origin: Ge
                     battery: BatteryState, fence_ok: bool, axmode: int, mission_seq: int,
                     mission_finished: bool, thrust_n: float, rc_channels_us, setpoint=None) -> Telemetry:
     """One snapshot. ``motor_cmd`` (n,) or None before the first output; ``setpoint`` the manual step's
-    output (its ``pos_ned_m``, ``yaw_rad``: the setpoint the law flies) or None before the first tick."""
+    output (its ``pos_ned_m``, ``vel_ned_m_s``, ``yaw_rad``: the setpoint the law flies) or None before the
+    first tick."""
     e = est
     if e is None:
         pos = vel = eul = om = (0.0, 0.0, 0.0)
@@ -55,6 +56,7 @@ def build_telemetry(*, time_boot_ms: int, est: EstimatedState | None, origin: Ge
                           gps_healthy=gps.fix_type >= 3, mag_healthy=bool(e is not None and e.heading_ok[0]),
                           fence_enabled=bool(fence), fence_ok=fence_ok)
     sp = {} if setpoint is None else {"setpoint_pos_ned_m": tuple(float(v) for v in setpoint.pos_ned_m),
+                                      "setpoint_vel_ned_m_s": tuple(float(v) for v in setpoint.vel_ned_m_s),
                                       "setpoint_yaw_rad": float(setpoint.yaw_rad)}
     return Telemetry(
         time_boot_ms=time_boot_ms, armed=armed, mode=mode,

@@ -166,6 +166,7 @@ class Telemetry:
     origin: HomePosition | None = None  # the local NED frame's origin (GPS_GLOBAL_ORIGIN); None until set
     # what the law is flying to this tick (after the pilot's semi axes moved it); NaN until known
     setpoint_pos_ned_m: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    setpoint_vel_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)  # its feed-forward velocity
     setpoint_yaw_rad: float = math.nan
 
 

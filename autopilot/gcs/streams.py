@@ -270,13 +270,16 @@ class MessageBuilder:
         return self.mav.local_position_ned_encode(t.time_boot_ms, x, y, z, vx, vy, vz)
 
     def position_target_local_ned(self, t: Telemetry) -> list[mavlink.MAVLink_message]:
-        """The position and yaw the law is flying to (nothing until the first tick made one)."""
+        """The position, feed-forward velocity and yaw the law is flying to (nothing until the first tick
+        made one). PX4 streams its velocity setpoint here too: an acceleration-only offboard script sees the
+        velocity its setpoints integrated to."""
         if not all(math.isfinite(v) for v in (*t.setpoint_pos_ned_m, t.setpoint_yaw_rad)):
             return []
         x, y, z = t.setpoint_pos_ned_m
-        mask = 0b0000_1001_1111_1000  # position and yaw used; velocity, acceleration, yaw rate (bit 11) ignored
+        vx, vy, vz = (v if math.isfinite(v) else 0.0 for v in t.setpoint_vel_ned_m_s)
+        mask = 0b0000_1001_1100_0000  # position, velocity and yaw used; acceleration, yaw rate (bit 11) ignored
         return [self.mav.position_target_local_ned_encode(t.time_boot_ms, M.MAV_FRAME_LOCAL_NED, mask, x, y, z,
-                                                          0, 0, 0, 0, 0, 0, t.setpoint_yaw_rad, 0)]
+                                                          vx, vy, vz, 0, 0, 0, t.setpoint_yaw_rad, 0)]
 
     def global_position_int(self, t: Telemetry) -> list[mavlink.MAVLink_message]:
         """Only while the global position is valid, as PX4 (else QGroundControl puts the vehicle at 0°N 0°E)."""

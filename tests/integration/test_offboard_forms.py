@@ -257,15 +257,18 @@ def test_senseless_setpoints_refused_with_reason_flight_untouched_and_body_rates
         acc = {"a": 0.0}
         state["send"] = lambda: stack.master.mav.set_position_target_local_ned_send(
             0, 1, 1, M.MAV_FRAME_LOCAL_NED, ACC_YAW, 0, 0, 0, 0, 0, 0, acc["a"], 0, 0, 0, 0)
-        legs = []
+        legs, targets = [], []
         for a, seconds in ((ACC_M_S2, ACC_S), (0.0, CRUISE_S), (-ACC_M_S2, ACC_S), (0.0, CRUISE_S)):
             acc["a"] = a
-            state["next"] = 0.0  # sent at once: the stream's period is 0.2 simulated seconds at this speed
+            state["next"] = 0.0  # sent at once
             t = stack.wait("LOCAL_POSITION_NED", each=stream)
             legs.append(t)
             t_end = t.time_boot_ms + 1000 * seconds
             legs.append(stack.wait("LOCAL_POSITION_NED", lambda m, t_end=t_end: m.time_boot_ms >= t_end, 30.0,
                                    each=stream))
+            # the vehicle's own setpoint (POSITION_TARGET_LOCAL_NED) at the leg's end
+            targets.append(stack.wait("POSITION_TARGET_LOCAL_NED", lambda m, t_end=t_end: m.time_boot_ms >= t_end,
+                                      10.0, each=stream))
         t_acc, cruise, stopped = legs[0], legs[3], legs[7]
         state["send"] = lambda: stack.send_position_target(stopped.x, stopped.y, stopped.z)
         # body rates: roll right at 0.1 rad/s for two simulated seconds (ATTITUDE's clock), with hover thrust
@@ -285,25 +288,23 @@ def test_senseless_setpoints_refused_with_reason_flight_untouched_and_body_rates
     assert "Traceback" not in err, err[-3000:]
     assert len(answers) == 8, answers
     assert at_global.time_boot_ms > here.time_boot_ms  # reached (the wait's condition: within 0.5 m)
-    # the velocity setpoint integrates the acceleration: ACC_M_S2 x (how long it acted) kept, then 0 again.
-    # A leg ends at the first LOCAL_POSITION_NED past its time (10 Hz of wall clock, 0.4 simulated s at this
-    # speed; later when this test's process is descheduled), so how long the acceleration acted is read from
-    # the vehicle's own clock: from the leg's first sample to its last, give or take one stream period
-    acted_s = (legs[1].time_boot_ms - legs[0].time_boot_ms) * 1e-3
-    assert ACC_S <= acted_s < ACC_S + 1.5, acted_s
-    assert abs(cruise.vx - ACC_M_S2 * acted_s) < 0.25, (cruise, acted_s)
-    assert abs(stopped.vx) < 0.3, stopped  # (the same uncertainty, both ways: within ±0.2 m/s of 0, and the law's lag)
-    # the setpoint's velocity integral, from the legs' own times (about 8 m when nothing is late): the vehicle
-    # stops where its own velocity comes to zero, past it by the law's lag and, on a loaded machine, by the
-    # setpoints that arrive late (13 m against a 9.5 m integral seen with two flights on two cores): bounded,
-    # so it did stop, and not by a tight figure that measures the machine
-    cruise_s = (legs[3].time_boot_ms - legs[2].time_boot_ms) * 1e-3
-    decel_s = (legs[5].time_boot_ms - legs[4].time_boot_ms) * 1e-3
-    integral_m = ACC_M_S2 * acted_s * (acted_s / 2 + cruise_s + decel_s / 2)
-    assert 5.0 < stopped.x - t_acc.x < 2.0 * integral_m, (t_acc, stopped, integral_m)
-    # az = ay = 0: height held within 0.5 m; east within 1 m (0.51 m was seen in CI with two flights on two
-    # cores, the setpoints streamed on wall time arriving late: this flight should judge on the vehicle's clock)
-    assert abs(stopped.z - t_acc.z) < 0.5 and abs(stopped.y - t_acc.y) < 1.0, (t_acc, stopped)
+    # the velocity setpoint integrates the acceleration: ACC_M_S2 x (how long it acted) kept, then less again.
+    # How long each acceleration acted is the test's wall-clock streaming (a leg changes when this process
+    # sees a LOCAL_POSITION_NED past its time, the vehicle runs SPEED x faster): so the vehicle is judged
+    # against its own setpoint (POSITION_TARGET_LOCAL_NED, position and velocity), and the streaming only
+    # within wide bounds
+    kept, residual = targets[1], targets[3]
+    assert 0.8 * ACC_M_S2 * ACC_S < kept.vx < ACC_M_S2 * (ACC_S + 2.0), kept
+    assert abs(residual.vx) < 0.5 * kept.vx, residual  # the south acceleration took most of it back
+    assert abs(cruise.vx - kept.vx) < 0.15, (cruise, kept)  # the law follows the integrated velocity
+    assert abs(stopped.vx - residual.vx) < 0.15, (stopped, residual)
+    assert stopped.x - t_acc.x > 5.0, (t_acc, stopped)  # about 8 m north when nothing is late
+    # ay = az = 0: the east and down velocity setpoints stay 0 and the vehicle holds them. With PX4's default
+    # (OFB_LEASH_* = 0: the position setpoint rides on the estimate) velocity control has no position memory,
+    # so what the north manoeuvre's transients pushed it east stays: bounded loosely (0.5-1 m seen under load)
+    assert all(abs(t.vy) < 1e-6 and abs(t.vz) < 1e-6 for t in targets), targets
+    assert abs(stopped.vy) < 0.1 and abs(stopped.vz) < 0.1, stopped
+    assert abs(stopped.z - t_acc.z) < 0.5 and abs(stopped.y - t_acc.y) < 1.5, (t_acc, stopped)
     assert math.dist((here.x, here.y, here.z), hold) < 0.5, here
     assert mode is not None
     assert 0.07 < roll_rate < 0.13, roll_rate  # the commanded body rate
