@@ -157,6 +157,7 @@ class FlightCore:
         _recovery_kernel(_bool(health.newly_failed), int(est.time_us), self._rec_us, flying_b,
                          self._recover_until_us, self._rec_damp, _f64(self.law.gains.inertia_diag_kg_m2),
                          _f64(est.omega_frd_rad_s), _f64(out.torque_frd_n_m), torque)
+        self.law.applied_torque_frd_n_m = torque  # what the angular disturbance estimate compares next tick
         alloc = self.allocator.allocate(out.thrust_n, torque, available, health.effectiveness)
         self._thrust_limited = alloc.thrust_limited
         if not flying_b.all():

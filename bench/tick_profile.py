@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     ekf = process.ekf
     for name in ("predict", "fuse_mag", "fuse_baro", "fuse_gps", "state"):
         timed(ekf, name, f"ap/step/ekf.{name}")
-    timed(process.truth, "update", "ap/step/truth.update")
+    timed(process.pipeline.truth, "update", "ap/step/truth.update")
     timed(process.commander, "on_estimate", "ap/step/commander.on_estimate")
     timed(process.core, "step", "ap/step/core.step")
     timed(process.core.phases, "update", "ap/step/core.step/phases.update")

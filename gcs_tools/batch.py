@@ -60,6 +60,13 @@ class Dispersion:
     motor_fail_prob: float = 0.0  # probability that one random motor stops ...
     motor_fail_window_s: tuple[float, float] = (10.0, 40.0)  # ... at a uniform time in this window
     motor_fail_thrust_left: float = 0.0  # ... keeping this fraction of its thrust (0: stopped)
+    cg_offset_m: float = 0.0  # 1-sigma of the centre of gravity's offset, forward and right each, m (2-sigma clip)
+    motor_tau_rel: float = 0.0  # relative 1-sigma of the motors' time constant (2-sigma clip)
+    sensor_noise_scale: tuple[float, float] = (1.0, 1.0)  # every sensor's noise times a factor uniform in this
+    gust_prob: float = 0.0  # probability of one gust per flight ...
+    gust_max_m_s: float = 0.0  # ... of a speed uniform up to this, from a uniform direction, horizontal ...
+    gust_window_s: tuple[float, float] = (10.0, 40.0)  # ... starting at a uniform time in this window ...
+    gust_duration_s: float = 2.0  # ... and lasting this long
 
 
 @dataclass(frozen=True)
@@ -109,6 +116,14 @@ class BatchResult:
     items_reached: np.ndarray | None = None  # (N,) mission items reached (MISSION_ITEM_REACHED)
     failsafes: list[tuple[str, ...]] | None = None  # per flight, the failsafes that fired, in order
     armed_at_s: np.ndarray | None = None  # (N,) simulated time of arming, NaN = never
+    energy_wh: np.ndarray | None = None  # (N,) drawn from the battery over the flight (∫ V·I dt), Wh
+    # the newer drawn inputs: CG offset (N, 2) forward/right m, motor time constant (N,) s, sensor-noise
+    # factor (N,), gust start (N,) s (NaN = none) and its wind (N, 3) NED m/s
+    cg_offset_m: np.ndarray | None = None
+    motor_tau_s: np.ndarray | None = None
+    noise_scale: np.ndarray | None = None
+    gust_s: np.ndarray | None = None
+    gust_ned_m_s: np.ndarray | None = None
     wind_ned_m_s: np.ndarray | None = None  # (N, 3) each flight's steady wind (air velocity, NED)
 
     @property
@@ -246,6 +261,17 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
         target[:, 0] = r_t * np.cos(a_t)
         target[:, 1] = r_t * np.sin(a_t)
 
+    # the newest dispersions, drawn after all the others (whatever is enabled: a flight's draws for a seed
+    # never depend on which dispersions are on)
+    cg = np.clip(d.cg_offset_m * rng.standard_normal((n, 2)), -2 * d.cg_offset_m, 2 * d.cg_offset_m)
+    tau_scale = 1.0 + np.clip(d.motor_tau_rel * rng.standard_normal(n), -2 * d.motor_tau_rel, 2 * d.motor_tau_rel)
+    noise_scale = rng.uniform(*d.sensor_noise_scale, n)
+    gusts = rng.random(n) < d.gust_prob
+    gust_t = np.where(gusts, rng.uniform(*d.gust_window_s, n), np.nan)
+    gust_speed, gust_dir = d.gust_max_m_s * rng.random(n), 2 * np.pi * rng.random(n)
+    gust = np.stack([gust_speed * np.cos(gust_dir), gust_speed * np.sin(gust_dir), np.zeros(n)], axis=1)
+    gust[~gusts] = 0.0
+
     check_scenario(config, vehicle.n_rotors)
     fail_left = np.full(n, float(d.motor_fail_thrust_left))
     for flight, motor, t_fail, left in config.motor_failures:
@@ -255,12 +281,16 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
 
     wind = WindConfig(turbulence_m_s=d.turbulence_m_s)
     sim = Simulation(vehicle, SimConfig(seed=config.seed, wind=wind), n=n)
-    sim.body = BodyArrays.of(sim.model, n, mass_scale, inertia_scale)
+    sim.body = BodyArrays.of(sim.model, n, mass_scale, inertia_scale, tau_scale,
+                             np.concatenate([cg, np.zeros((n, 1))], axis=1))
+    sim.sensors.scale_noise(noise_scale)
     sim.wind.gust_ned_m_s = np.stack([wind_speed * np.cos(wind_dir), wind_speed * np.sin(wind_dir),
                                       np.zeros(n)], axis=1)
     if config.wind_ned_m_s is not None:
         sim.wind.gust_ned_m_s = np.array(config.wind_ned_m_s, dtype=float).reshape(n, 3)
     wind_ned = sim.wind.gust_ned_m_s.copy()
+    gust_on = np.zeros(n, dtype=bool)
+    energy_wh = np.zeros(n)
     params = build_registry()
     for k, v in config.params.items():
         params.set(k, v)
@@ -285,6 +315,11 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
         t_s = t_us * 1e-6
         for v in np.flatnonzero(np.isfinite(fail_t) & (np.abs(fail_t - t_s) < 0.5 * sim.period_us * 1e-6)):
             sim.thrust_scale[v, fail_motor[v]] = fail_left[v]
+        if gusts.any():  # the steady wind plus each gust while it blows
+            on = (t_s >= gust_t) & (t_s < gust_t + d.gust_duration_s)
+            if (on != gust_on).any():
+                gust_on = on
+                sim.wind.gust_ned_m_s = wind_ned + gust * on[:, None]
         if real is not None and config.scenario == "mission":
             _start_missions(real, np.isnan(arm_time_s))
         r = pipeline.step(wire_samples(sim.sense(), t_us), now_wall_s=t_s)  # (no link: wall time is sim time)
@@ -322,6 +357,7 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
             rec_p.append(pos.copy())
             rec_e.append(eul)
         sim.advance(motor)
+        energy_wh += sim.battery.voltage_v * sim.battery.current_a * (sim.period_us * 1e-6 / 3600.0)
         if progress is not None and k % 250 == 0:
             progress(k / ticks)
     if progress is not None:
@@ -331,7 +367,9 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
                        final_error_m=np.linalg.norm(sim.pos_ned_m - target, axis=1), crashed=crashed,
                        motor_fail_s=fail_t, mass_kg=sim.body.mass_kg.copy(), targets_ned_m=target,
                        disarmed_s=disarmed_s - arm_time_s, armed_at_s=arm_time_s, wind_ned_m_s=wind_ned,
-                       motor_detected_s=detected_s, items_reached=reached,
+                       motor_detected_s=detected_s, items_reached=reached, energy_wh=energy_wh,
+                       cg_offset_m=cg, motor_tau_s=sim.body.motor_tau_s.copy(), noise_scale=noise_scale,
+                       gust_s=gust_t, gust_ned_m_s=gust,
                        failsafes=[tuple(c.failsafes.fired) for c in real.each] if real is not None else [()] * n)
 
 
@@ -391,7 +429,8 @@ def merge_results(config: BatchConfig, parts: list[BatchResult]) -> BatchResult:
         failsafes=[f for p in parts for f in p.failsafes],
         **{f: np.concatenate([getattr(p, f) for p in parts]) for f in
            ("arrival_s", "overshoot_m", "worst_tilt_deg", "final_error_m", "crashed", "motor_fail_s", "mass_kg",
-            "targets_ned_m", "disarmed_s", "motor_detected_s", "items_reached", "armed_at_s", "wind_ned_m_s")})
+            "targets_ned_m", "disarmed_s", "motor_detected_s", "items_reached", "armed_at_s", "wind_ned_m_s",
+            "energy_wh", "cg_offset_m", "motor_tau_s", "noise_scale", "gust_s", "gust_ned_m_s")})
 
 
 def run_campaign(config: BatchConfig, workers: int = 2, show_progress: bool = True,

@@ -61,6 +61,9 @@ from gcs_tools.batch import (
 CAMPAIGN_KEYS = {"count", "duration_s", "seed", "chunk", "scenario", "mission", "target_ned_m", "yaw_deg",
                  "commander", "arrival_radius_m", "arrival_tilt_deg", "arrival_speed_m_s"}
 DISPERSION_KEYS = {f.name for f in dataclasses.fields(Dispersion)}
+# the dispersions given as a range [low, high], and how the error names it
+PAIRS = {"motor_fail_window_s": "[from_s, to_s]", "gust_window_s": "[from_s, to_s]",
+         "sensor_noise_scale": "[low, high]"}
 SECTIONS = {"campaign", "dispersion", "params", "sweep"}
 
 
@@ -156,16 +159,19 @@ def parse_campaign(doc: dict, path: Path | None = None) -> Campaign:
             if not isinstance(value, bool):
                 raise CampaignError(f"[dispersion] heading_random must be true or false, not {value!r}")
             disp[key] = value
-        elif key == "motor_fail_window_s":
+        elif key in PAIRS:
+            what = PAIRS[key]
             if not isinstance(value, list) or len(value) != 2:
-                raise CampaignError("[dispersion] motor_fail_window_s must be [from_s, to_s]")
+                raise CampaignError(f"[dispersion] {key} must be {what}")
             lo, hi = (_number("dispersion", key, v) for v in value)
             if not 0 <= lo <= hi:
-                raise CampaignError("[dispersion] motor_fail_window_s must be [from_s, to_s] with 0 <= from <= to")
+                raise CampaignError(f"[dispersion] {key} must be {what}, the first no larger than the second, "
+                                    "neither negative")
             disp[key] = (lo, hi)
         else:
             v = _number("dispersion", key, value)
-            bounded = {"motor_fail_prob": 1.0, "motor_fail_thrust_left": 1.0}
+            bounded = {"motor_fail_prob": 1.0, "motor_fail_thrust_left": 1.0, "gust_prob": 1.0,
+                       "cg_offset_m": 0.1, "motor_tau_rel": 0.4}
             if v < 0 or v > bounded.get(key, math.inf):
                 raise CampaignError(f"[dispersion] {key} = {v:g} is out of range (0..{bounded.get(key, 'inf')})")
             disp[key] = v
@@ -263,10 +269,13 @@ def rows(task: Task, r: BatchResult, swept: tuple[str, ...]) -> dict[str, np.nda
         "wind_n_m_s": r.wind_ned_m_s[:, 0], "wind_e_m_s": r.wind_ned_m_s[:, 1],
         "target_n_m": r.targets_ned_m[:, 0], "target_e_m": r.targets_ned_m[:, 1], "target_d_m": r.targets_ned_m[:, 2],
         "motor_fail_s": r.motor_fail_s,
+        "cg_fwd_m": r.cg_offset_m[:, 0], "cg_right_m": r.cg_offset_m[:, 1], "motor_tau_s": r.motor_tau_s,
+        "noise_scale": r.noise_scale, "gust_s": r.gust_s,
+        "gust_n_m_s": r.gust_ned_m_s[:, 0], "gust_e_m_s": r.gust_ned_m_s[:, 1],
         "arrival_s": r.arrival_s, "final_error_m": r.final_error_m, "overshoot_m": r.overshoot_m,
         "worst_tilt_deg": r.worst_tilt_deg, "crashed": r.crashed, "success": r.success,
         "disarmed_s": r.disarmed_s, "motor_detected_s": r.motor_detected_s, "items_reached": r.items_reached,
-        "failsafes": np.array([",".join(f) for f in r.failsafes], dtype=object),
+        "failsafes": np.array([",".join(f) for f in r.failsafes], dtype=object), "energy_wh": r.energy_wh,
     }
     return cols
 

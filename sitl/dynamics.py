@@ -113,18 +113,30 @@ class RigidBodyModel:
 
 @dataclass(frozen=True)
 class BodyArrays:
-    """Per-vehicle mass and inertia (N,), (N, 3, 3): the airframe's, or dispersed in a batch."""
+    """What a batch may disperse per vehicle: mass (N,), inertia (N, 3, 3), the motors' time constant (N,)
+    and the centre of gravity's offset from the airframe's reference point (N, 3), FRD metres.
+
+    A CG offset c moves every rotor's arm to r − c: a thrust f at r then gives the torque
+    (c_y·f − r_y·f, r_x·f − c_x·f, 0), i.e. the nominal torque plus (c_y, −c_x, 0)·u for the total
+    thrust u (c_z adds nothing: the thrust is along z). The inertia stays the airframe's about the
+    CG (a parallel-axis term of m·|c|² is ~1 % for a centimetre offset)."""
 
     mass_kg: np.ndarray
     inertia_kg_m2: np.ndarray
     inertia_inv: np.ndarray
+    motor_tau_s: np.ndarray
+    cg_offset_frd_m: np.ndarray
 
     @classmethod
-    def of(cls, model: RigidBodyModel, n: int, mass_scale=None, inertia_scale=None) -> BodyArrays:
+    def of(cls, model: RigidBodyModel, n: int, mass_scale=None, inertia_scale=None, motor_tau_scale=None,
+           cg_offset_frd_m=None) -> BodyArrays:
         ms = np.ones(n) if mass_scale is None else np.asarray(mass_scale, dtype=float)
         js = np.ones(n) if inertia_scale is None else np.asarray(inertia_scale, dtype=float)
+        ts = np.ones(n) if motor_tau_scale is None else np.asarray(motor_tau_scale, dtype=float)
+        cg = np.zeros((n, 3)) if cg_offset_frd_m is None else np.asarray(cg_offset_frd_m, dtype=float)
         inertia = model.inertia_kg_m2[None, :, :] * js[:, None, None]
-        return cls(model.mass_kg * ms, np.ascontiguousarray(inertia), np.ascontiguousarray(np.linalg.inv(inertia)))
+        return cls(model.mass_kg * ms, np.ascontiguousarray(inertia), np.ascontiguousarray(np.linalg.inv(inertia)),
+                   np.ascontiguousarray(model.motor_time_constant_s * ts), np.ascontiguousarray(cg.reshape(n, 3)))
 
 
 def initial_state(model: RigidBodyModel, n: int = 1) -> np.ndarray:
@@ -151,8 +163,8 @@ def rotor_wrench(model: RigidBodyModel, rotor_omega_rad_s: np.ndarray,
 
 @numba.njit(cache=True, fastmath=False)
 def _derivative_one(x, cmd, wind, tscale, mass, inertia, inertia_inv, wrench, omega_max, tau_m,
-                    drag_lin, drag_ang, g, out):
-    """dx/dt of one vehicle's packed state ``x`` into ``out``."""
+                    drag_lin, drag_ang, g, cg_x, cg_y, out):
+    """dx/dt of one vehicle's packed state ``x`` into ``out`` (``cg_x``, ``cg_y``: the CG's offset, FRD m)."""
     n_rot = wrench.shape[1]
     u = 0.0
     tx = 0.0
@@ -169,6 +181,9 @@ def _derivative_one(x, cmd, wind, tscale, mass, inertia, inertia_inv, wrench, om
             out[ROTORS + i] = (omega_max * cmd[i] - w) / tau_m
         else:
             out[ROTORS + i] = 0.0
+    if cg_x != 0.0 or cg_y != 0.0:  # the arms are measured from the CG (BodyArrays)
+        tx += cg_y * u
+        ty -= cg_x * u
     qw, qx, qy, qz = x[QUAT], x[QUAT + 1], x[QUAT + 2], x[QUAT + 3]
     # R (body → NED) of the unit quaternion
     r00 = qw * qw + qx * qx - qy * qy - qz * qz
@@ -236,7 +251,7 @@ def _ground_one(x, thrust, weight):
 
 @numba.njit(cache=True)
 def _step_period(x, cmd, wind, tscale, dt, substeps, ground, on_ground, accel_out,
-                 masses, inertias, inertia_invs, wrench, omega_max, tau_m, drag_lin, drag_ang, g):
+                 masses, inertias, inertia_invs, wrench, omega_max, taus, cgs, drag_lin, drag_ang, g):
     n, s = x.shape
     k1 = np.empty(s)
     k2 = np.empty(s)
@@ -249,6 +264,8 @@ def _step_period(x, cmd, wind, tscale, dt, substeps, ground, on_ground, accel_ou
         mass = masses[v]  # per-vehicle body: a batch disperses mass and inertia
         inertia = inertias[v]
         inertia_inv = inertia_invs[v]
+        tau_m = taus[v]
+        cg_x, cg_y = cgs[v, 0], cgs[v, 1]
         weight = mass * g
         if tau_m <= 0.0:
             for i in range(n_rot):
@@ -260,19 +277,19 @@ def _step_period(x, cmd, wind, tscale, dt, substeps, ground, on_ground, accel_ou
             x_before = xv[POS]
             y_before = xv[POS + 1]
             _derivative_one(xv, cmd[v], wind[v], tscale[v], mass, inertia, inertia_inv, wrench, omega_max,
-                            tau_m, drag_lin, drag_ang, g, k1)
+                            tau_m, drag_lin, drag_ang, g, cg_x, cg_y, k1)
             for j in range(s):
                 tmp[j] = xv[j] + 0.5 * dt * k1[j]
             _derivative_one(tmp, cmd[v], wind[v], tscale[v], mass, inertia, inertia_inv, wrench, omega_max,
-                            tau_m, drag_lin, drag_ang, g, k2)
+                            tau_m, drag_lin, drag_ang, g, cg_x, cg_y, k2)
             for j in range(s):
                 tmp[j] = xv[j] + 0.5 * dt * k2[j]
             _derivative_one(tmp, cmd[v], wind[v], tscale[v], mass, inertia, inertia_inv, wrench, omega_max,
-                            tau_m, drag_lin, drag_ang, g, k3)
+                            tau_m, drag_lin, drag_ang, g, cg_x, cg_y, k3)
             for j in range(s):
                 tmp[j] = xv[j] + dt * k3[j]
             _derivative_one(tmp, cmd[v], wind[v], tscale[v], mass, inertia, inertia_inv, wrench, omega_max,
-                            tau_m, drag_lin, drag_ang, g, k4)
+                            tau_m, drag_lin, drag_ang, g, cg_x, cg_y, k4)
             for j in range(s):
                 xv[j] += (dt / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
             qn = np.sqrt(xv[QUAT] ** 2 + xv[QUAT + 1] ** 2 + xv[QUAT + 2] ** 2 + xv[QUAT + 3] ** 2)
@@ -305,7 +322,7 @@ def derivative(model: RigidBodyModel, x: np.ndarray, motor_cmd: np.ndarray, wind
     out = np.empty_like(x)
     for v in range(n):
         _derivative_one(x[v], np.asarray(motor_cmd[v], dtype=float), np.ascontiguousarray(wind[v]), ts[v],
-                        *model.kernel_args(), out[v])
+                        *model.kernel_args(), 0.0, 0.0, out[v])
     return out
 
 
@@ -326,10 +343,10 @@ def step_period(model: RigidBodyModel, x: np.ndarray, motor_cmd: np.ndarray, win
     resting) are written in place.
     """
     b = body if body is not None else BodyArrays.of(model, x.shape[0])
-    (_m, _i, _ii, wrench, omega_max, tau_m, drag_lin, drag_ang, g) = model.kernel_args()
+    (_m, _i, _ii, wrench, omega_max, _tau, drag_lin, drag_ang, g) = model.kernel_args()
     _step_period(x, motor_cmd, wind_ned_m_s, thrust_scale, dt_s, substeps, ground, on_ground,
-                 accel_ned_m_s2, b.mass_kg, b.inertia_kg_m2, b.inertia_inv, wrench, omega_max, tau_m,
-                 drag_lin, drag_ang, g)
+                 accel_ned_m_s2, b.mass_kg, b.inertia_kg_m2, b.inertia_inv, wrench, omega_max, b.motor_tau_s,
+                 b.cg_offset_frd_m, drag_lin, drag_ang, g)
 
 
 def rk4_step(model: RigidBodyModel, x: np.ndarray, motor_cmd: np.ndarray, dt_s: float,

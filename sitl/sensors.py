@@ -110,16 +110,21 @@ def _divider(rate_hz: float, sensor_rate_hz: float, what: str) -> int:
 
 @numba.njit(cache=True)
 def _imu_mag_kernel(q_ned_frd, accel_ned_m_s2, gravity_m_s2, omega_frd_rad_s, pos_ned_m, vel_ned_m_s, noise,
-                    gyro_bias, accel_bias, rw_gyro, rw_accel, sig_accel, sig_gyro, field_ned_gauss,
-                    mag_noise_gauss, mag_updated, accel_out, gyro_out, mag_out, hist_row):
+                    gyro_bias, accel_bias, rw_gyro_1, rw_accel_1, sig_accel_1, sig_gyro_1, field_ned_gauss,
+                    mag_noise_1, noise_scale, mag_updated, accel_out, gyro_out, mag_out, hist_row):
     """IMU (+ magnetometer when ``mag_updated``) of N vehicles into the ``*_out`` arrays.
 
     Walks the biases in place and stores (pos, vel) in the GPS delay line
     row ``hist_row``. Same expressions, same evaluation order as
-    ``quat_to_dcm`` and ``einsum`` (sums over j in order 0, 1, 2).
+    ``quat_to_dcm`` and ``einsum`` (sums over j in order 0, 1, 2). Each
+    vehicle's noise figures are the nominal ones (``*_1``) times its
+    ``noise_scale`` (1 exactly: the nominal numbers, bit for bit).
     """
     n = q_ned_frd.shape[0]
     for v in range(n):
+        k = noise_scale[v]
+        rw_gyro, rw_accel, sig_accel, sig_gyro = rw_gyro_1 * k, rw_accel_1 * k, sig_accel_1 * k, sig_gyro_1 * k
+        mag_noise_gauss = mag_noise_1 * k
         w, x, y, z = q_ned_frd[v, 0], q_ned_frd[v, 1], q_ned_frd[v, 2], q_ned_frd[v, 3]
         ww, xx, yy, zz = w * w, x * x, y * y, z * z
         wx, wy, wz, xy, xz, yz = w * x, w * y, w * z, x * y, x * z, y * z
@@ -173,12 +178,23 @@ class SensorSuite:
         self.gyro_bias = spec.gyro_bias_initial_rad_s * rng.standard_normal((n, 3))
         self.accel_bias = spec.accel_bias_initial_m_s2 * rng.standard_normal((n, 3))
         self.faults = SensorFaults()
+        self.noise_scale = np.ones(n)  # per vehicle: every noise figure times this (scale_noise)
         # Truth history for the GPS delay: a ring of (pos, vel) at the sensor rate.
         self._hist = np.zeros((self.gps_delay_ticks + 1, n, HIST_COLUMNS))
         self._tick = 0
         self._mag = np.zeros((n, 3))
         self._baro = (np.zeros(n), np.zeros(n), np.zeros(n))
         self._last_imu: ImuReading | None = None
+
+    def scale_noise(self, scale) -> None:
+        """Each vehicle's sensor noise (white noise, bias walk and turn-on bias, of every sensor) times
+        ``scale`` (N,), before the first sample (a batch disperses it; 0 gives perfect sensors)."""
+        k = np.broadcast_to(np.asarray(scale, dtype=float), (self.n,))
+        if self._tick or np.any(k < 0) or not np.all(np.isfinite(k)):
+            raise ValueError("a sensor noise scale is a finite number >= 0, set before the first sample")
+        self.gyro_bias = self.gyro_bias * k[:, None]
+        self.accel_bias = self.accel_bias * k[:, None]
+        self.noise_scale = k.copy()
 
     def sample(self, time_us: int, pos_ned_m: np.ndarray, vel_ned_m_s: np.ndarray, q_ned_frd: np.ndarray,
                omega_frd_rad_s: np.ndarray, accel_ned_m_s2: np.ndarray, gravity_m_s2: float,
@@ -195,7 +211,8 @@ class SensorSuite:
         mag = np.empty((n, 3)) if mag_updated else self._mag
         _imu_mag_kernel(q_ned_frd, accel_ned_m_s2, gravity_m_s2, omega_frd_rad_s, pos_ned_m, vel_ned_m_s, noise,
                         self.gyro_bias, self.accel_bias, self._rw_gyro, self._rw_accel, self._sig_accel,
-                        self._sig_gyro, self.field_ned_gauss, s.mag_noise_gauss, mag_updated, accel, gyro, mag,
+                        self._sig_gyro, self.field_ned_gauss, s.mag_noise_gauss, self.noise_scale, mag_updated,
+                        accel, gyro, mag,
                         self._hist[k % len(self._hist)])
         imu = ImuReading(accel_frd_m_s2=accel, gyro_frd_rad_s=gyro)
         if self.faults.freeze_imu and self._last_imu is not None:
@@ -210,16 +227,18 @@ class SensorSuite:
         baro_updated = k % self.baro_every == 0
         if baro_updated:
             alt = self.origin.alt_m - pos_ned_m[:, 2]
-            p = atmosphere.pressure_hpa(alt) + s.baro_noise_hpa * noise[:, NOISE_BARO] + self.faults.baro_offset_hpa
+            p = atmosphere.pressure_hpa(alt) + (s.baro_noise_hpa * self.noise_scale) * noise[:, NOISE_BARO] \
+                + self.faults.baro_offset_hpa
             self._baro = (p, atmosphere.altitude_m(p), atmosphere.temperature_k(alt) - 273.15)
 
         gps = None
         if k % self.gps_every == 0 and not self.faults.gps_silent:
             old = self._hist[max(k - self.gps_delay_ticks, 0) % len(self._hist)]
             gnoise = rng.standard_normal((n, HIST_COLUMNS))
+            k = self.noise_scale[:, None]
             pos = old[:, HIST_POS:HIST_POS + 3] + gnoise[:, HIST_POS:HIST_POS + 3] * (
-                s.gps_noise_horizontal_m, s.gps_noise_horizontal_m, s.gps_noise_vertical_m)
-            vel = old[:, HIST_VEL:HIST_VEL + 3] + s.gps_noise_velocity_m_s * gnoise[:, HIST_VEL:HIST_VEL + 3]
+                s.gps_noise_horizontal_m, s.gps_noise_horizontal_m, s.gps_noise_vertical_m) * k
+            vel = old[:, HIST_VEL:HIST_VEL + 3] + (s.gps_noise_velocity_m_s * k) * gnoise[:, HIST_VEL:HIST_VEL + 3]
             lat, lon, alt = ned_to_lla(self.origin, pos)
             gps = GpsReading(lat_deg=lat, lon_deg=lon, alt_amsl_m=alt, vel_ned_m_s=vel,
                              eph_m=max(s.gps_noise_horizontal_m, 0.01), epv_m=max(s.gps_noise_vertical_m, 0.01),

@@ -118,6 +118,11 @@ LAW_PARAMS: tuple[ParamDef, ...] = (
              "Time constant of the horizontal disturbance-force estimate; 0 = none (the paper's law)"),
     ParamDef("CTL_DOB_TILT", 7.0, 0.0, 30.0, "deg",
              "Largest tilt the disturbance estimate may add (beyond it the wind is too strong to hold)"),
+    ParamDef("CTL_DOB_ARM_T", 0.015, 0.0, 10.0, "s",
+             "Time constant of the body torque-disturbance estimate, per newton of thrust (a CG offset, a "
+             "weak motor); 0 = none (the paper's law)"),
+    ParamDef("CTL_DOB_ARM_MAX", 0.05, 0.0, 0.5, "m",
+             "Largest torque disturbance per newton of thrust (a CG offset's lever arm) the estimate cancels"),
     ParamDef("CTL_XY_I", 0.0, 0.0, 0.5, "1/s",
              "Integral gain of the x/y position error inside the nested saturation (bounded by σ4); 0 = none"),
     ParamDef("CTL_PAPER", 0, 0, 1, "",
@@ -223,6 +228,7 @@ class LawOutput:
     dist_ned_m_s2: np.ndarray  # (N, 2) estimated horizontal disturbance acceleration (north, east)
     xy_int_ned_m_s: np.ndarray  # (N, 2) the x/y integral state ∫e dt (north, east), m·s
     dist_limited: np.ndarray  # (N,) bool: the disturbance needs more tilt than CTL_DOB_TILT gives
+    dist_arm_frd_m: np.ndarray  # (N, 3) estimated body torque disturbance per newton of thrust (cancelled)
 
 
 @dataclass(frozen=True)
@@ -247,6 +253,8 @@ class LawGains:
     dob_time_s: float = 0.0  # CTL_DOB_T: disturbance-estimate low-pass time constant, 0 = off
     dob_tilt_max_rad: float = 0.0  # CTL_DOB_TILT: bound on the tilt the estimate adds
     xy_i_1_s: float = 0.0  # CTL_XY_I: x/y integral gain inside σ4
+    dob_arm_time_s: float = 0.0  # CTL_DOB_ARM_T: torque-disturbance estimate's time constant, 0 = off
+    dob_arm_max_m: float = 0.0  # CTL_DOB_ARM_MAX: its bound per body axis, N·m per N
 
     @staticmethod
     def from_params(params: Mapping[str, float], rotors: tuple[RotorSpec, ...]) -> LawGains:
@@ -279,6 +287,8 @@ class LawGains:
             dob_time_s=0.0 if paper else float(params["CTL_DOB_T"]),
             dob_tilt_max_rad=math.radians(params["CTL_DOB_TILT"]),
             xy_i_1_s=0.0 if paper else float(params["CTL_XY_I"]),
+            dob_arm_time_s=0.0 if paper else float(params["CTL_DOB_ARM_T"]),
+            dob_arm_max_m=float(params["CTL_DOB_ARM_MAX"]),
         )
 
 
@@ -354,6 +364,12 @@ class ControlLaw:
         self.alt_int_n = np.zeros(n)  # (N,) integral part of d1, N
         self.dist_ned_m_s2 = np.zeros((n, 2))  # (N, 2) horizontal disturbance estimate, NED
         self.xy_int_ned_m_s = np.zeros((n, 2))  # (N, 2) ∫(x - x_d, y - y_d) dt, NED
+        # the torque-disturbance estimate and what it compares: the last tick's body rate, and the thrust
+        # and torque applied after it (the core sets applied_torque_frd_n_m when it adds its own damping)
+        self.dist_arm_frd_m = np.zeros((n, 3))
+        self.prev_omega_frd_rad_s = np.full((n, 3), np.nan)  # NaN: no previous tick (estimate not started)
+        self.applied_torque_frd_n_m = np.zeros((n, 3))
+        self.prev_thrust_n = np.zeros(n)
         self.set_gains(gains)
 
     def set_gains(self, gains: LawGains) -> None:
@@ -383,6 +399,7 @@ class ControlLaw:
         k[K_INT_GAIN], k[K_AZ_I_VZ], k[K_AZ_I_MAX] = gains.az_i_n_m_s, gains.az_i_vz_m_s, gains.az_i_max_n
         k[K_HOLD_VEL] = 1.0 if gains.hold_velocity else 0.0
         k[K_DOB_T], k[K_DOB_TILT], k[K_XY_I] = gains.dob_time_s, gains.dob_tilt_max_rad, gains.xy_i_1_s
+        k[K_DOB_ARM_T], k[K_DOB_ARM_MAX] = gains.dob_arm_time_s, gains.dob_arm_max_m
         self._k = k
         n = self.n
         self._no_vehicle = np.zeros(n, bool)
@@ -393,13 +410,11 @@ class ControlLaw:
         """Zero the integrals and the disturbance estimate where ``mask`` (N,) is True (all if None)."""
         # new arrays: outputs already handed out keep their values
         if mask is None:
-            self.alt_int_n = np.zeros(self.n)
-            self.dist_ned_m_s2 = np.zeros((self.n, 2))
-            self.xy_int_ned_m_s = np.zeros((self.n, 2))
-            return
+            mask = np.ones(self.n, dtype=bool)
         self.alt_int_n = np.where(mask, 0.0, self.alt_int_n)
         self.dist_ned_m_s2 = np.where(mask[:, None], 0.0, self.dist_ned_m_s2)
         self.xy_int_ned_m_s = np.where(mask[:, None], 0.0, self.xy_int_ned_m_s)
+        self.dist_arm_frd_m = np.where(mask[:, None], 0.0, self.dist_arm_frd_m)
 
     def update(self, est: EstimatedState, sp: Setpoint, masks: LoopMasks, dt_s: float,
                thrust_limited: np.ndarray | None = None,
@@ -427,7 +442,7 @@ class ControlLaw:
                         d1_n=np.empty(n), alt_int_n=np.empty(n), d1_limited=np.empty(n, bool),
                         thrust_clamped=np.empty(n, bool), chain_saturated=np.empty((n, N_CHAINS), bool),
                         dist_ned_m_s2=np.empty((n, 2)), xy_int_ned_m_s=np.empty((n, 2)),
-                        dist_limited=np.empty(n, bool))
+                        dist_limited=np.empty(n, bool), dist_arm_frd_m=np.empty((n, 3)))
         _law_kernel(_f64(est.euler_rad), _f64(est.omega_frd_rad_s), _f64(est.pos_ned_m), _f64(est.vel_ned_m_s),
                     _f64(est.accel_ned_m_s2), _f64(self.dist_ned_m_s2), _f64(self.xy_int_ned_m_s),
                     _f64(sp.pos_ned_m), _f64(sp.vel_ned_m_s), _f64(sp.yaw_rad), _bool(masks.alt), _bool(masks.yaw),
@@ -437,11 +452,17 @@ class ControlLaw:
                     _f64(ov.thrust_n), _bool(ov.thrust_on), overrides is not None, self._k, self._levels,
                     self._inertia, dt_s, out.thrust_n, out.torque_frd_n_m, out.tau_tilde, out.d1_n,
                     out.alt_int_n, out.d1_limited, out.thrust_clamped, out.chain_saturated, out.dist_ned_m_s2,
-                    out.xy_int_ned_m_s, out.dist_limited)
+                    out.xy_int_ned_m_s, out.dist_limited, _f64(self.dist_arm_frd_m),
+                    _f64(self.prev_omega_frd_rad_s), _f64(self.applied_torque_frd_n_m), _f64(self.prev_thrust_n),
+                    out.dist_arm_frd_m)
         if self._int_gain > 0.0:
             self.alt_int_n = out.alt_int_n
         self.dist_ned_m_s2 = out.dist_ned_m_s2
         self.xy_int_ned_m_s = out.xy_int_ned_m_s
+        self.dist_arm_frd_m = out.dist_arm_frd_m
+        self.prev_omega_frd_rad_s = _f64(est.omega_frd_rad_s).copy()
+        self.applied_torque_frd_n_m = out.torque_frd_n_m  # the core replaces it when it adds damping
+        self.prev_thrust_n = out.thrust_n
         return out
 
 
@@ -457,7 +478,7 @@ def _bool(a) -> np.ndarray:
 # Columns of ControlLaw._k, the law's scalars packed for the kernel.
 (K_MG, K_D1_MAX, K_TILT_CMIN, K_U_MAX, K_AZ1, K_AZ2, K_APSI1, K_APSI2, K_ANG_SCALE, K_RATE_SCALE, K_OUT_SCALE,
  K_POS_PROJ, K_VEL_PROJ, K_INT_GAIN, K_AZ_I_VZ, K_AZ_I_MAX, K_HOLD_VEL, K_DOB_T, K_DOB_TILT, K_XY_I,
- K_COLUMNS) = range(21)
+ K_DOB_ARM_T, K_DOB_ARM_MAX, K_COLUMNS) = range(23)
 
 
 @numba.njit(cache=True)
@@ -469,7 +490,7 @@ def _sat(s, level):
 def _law_kernel(eul, omega, pos, vel, accel, dist_in, xyi_in, sp_pos, sp_vel, sp_yaw, m_alt, m_yaw, m_lat, alt_int,
                 thrust_limited, tilt_sp, tilt_on, yaw_rate_sp, yaw_rate_on, thrust_sp, thrust_on, use_overrides, k,
                 levels, inertia, dt_s, u_out, torque_out, tau_out, d1_out, alt_int_out, d1_lim_out, clamped_out,
-                sat_out, dist_out, xyi_out, dist_lim_out):
+                sat_out, dist_out, xyi_out, dist_lim_out, arm_in, prev_omega, applied_torque, prev_u, arm_out):
     """The law of :meth:`ControlLaw.update` for each of the N vehicles."""
     i_x, i_y, i_z = inertia[0], inertia[1], inertia[2]
     for v in range(eul.shape[0]):
@@ -582,8 +603,34 @@ def _law_kernel(eul, omega, pos, vel, accel, dist_in, xyi_in, sp_pos, sp_vel, sp
             ai = _sat(alt_int[v] + (k[K_INT_GAIN] * dt_s) * ez * run, k[K_AZ_I_MAX])
         alt_int_out[v] = ai
 
+        # torque disturbance (robust law): the body's angular acceleration the gyro shows, less the one
+        # the last applied torque explains (I·ω̇ = τ − ω × I·ω), as a torque per newton of the thrust
+        # that acted (a lever arm: a CG offset's torque grows with the thrust, so the estimate holds
+        # through a climb), low-passed and cancelled. Without it a constant torque (a CG offset, a weak
+        # motor) is balanced by the nested chains alone, which can do so only with a standing angle
+        # error; a few millimetres of CG offset then need more than σ3 and the vehicle runs away.
+        for j in range(3):
+            arm_out[v, j] = arm_in[v, j]
+        if k[K_DOB_ARM_T] > 0.0 and m_alt[v] and prev_omega[v, 0] == prev_omega[v, 0] \
+                and prev_u[v] > 0.2 * k[K_MG]:
+            a = dt_s / (k[K_DOB_ARM_T] + dt_s)
+            wp, wq, wr = prev_omega[v, 0], prev_omega[v, 1], prev_omega[v, 2]
+            res0 = i_x * ((p - wp) / dt_s) - (applied_torque[v, 0] - (i_z - i_y) * (wq * wr))
+            res1 = i_y * ((q - wq) / dt_s) - (applied_torque[v, 1] - (i_x - i_z) * (wr * wp))
+            res2 = i_z * ((r - wr) / dt_s) - (applied_torque[v, 2] - (i_y - i_x) * (wp * wq))
+            lim = k[K_DOB_ARM_MAX]
+            arm_out[v, 0] = _sat(arm_in[v, 0] + a * (res0 / prev_u[v] - arm_in[v, 0]), lim)
+            arm_out[v, 1] = _sat(arm_in[v, 1] + a * (res1 / prev_u[v] - arm_in[v, 1]), lim)
+            arm_out[v, 2] = _sat(arm_in[v, 2] + a * (res2 / prev_u[v] - arm_in[v, 2]), lim)
+        if k[K_DOB_ARM_T] > 0.0:
+            tq0 -= arm_out[v, 0] * u
+            tq1 -= arm_out[v, 1] * u
+            tq2 -= arm_out[v, 2] * u
+
         if not m_alt[v]:
             u, tq0, tq1, tq2 = u * 0.0, tq0 * 0.0, tq1 * 0.0, tq2 * 0.0
+            for j in range(3):
+                arm_out[v, j] = 0.0
         u_out[v] = u
         torque_out[v, 0], torque_out[v, 1], torque_out[v, 2] = tq0, tq1, tq2
         d1_out[v] = d1

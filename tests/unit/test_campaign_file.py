@@ -49,6 +49,10 @@ def test_a_mission_campaign_reads_its_plan_relative_to_the_file(tmp_path):
     ({"campaign": {}, "dispersion": {"motor_fail_prob": 2.0}}, "motor_fail_prob"),
     ({"campaign": {}, "dispersion": {"heading_random": 1}}, "heading_random"),
     ({"campaign": {}, "dispersion": {"motor_fail_window_s": [30, 10]}}, "motor_fail_window_s"),
+    ({"campaign": {}, "dispersion": {"gust_window_s": [5]}}, "gust_window_s"),
+    ({"campaign": {}, "dispersion": {"sensor_noise_scale": [2, 1]}}, "sensor_noise_scale"),
+    ({"campaign": {}, "dispersion": {"cg_offset_m": 0.5}}, "cg_offset_m"),
+    ({"campaign": {}, "dispersion": {"gust_prob": -0.1}}, "gust_prob"),
     ({"campaign": {}, "params": {"NO_SUCH_PARAM": 1}}, "NO_SUCH_PARAM"),
     ({"campaign": {}, "params": {"MPC_XY_CRUISE": 1e9}}, "MPC_XY_CRUISE"),
     ({"campaign": {}, "sweep": {"MPC_XY_CRUISE": 3}}, "MPC_XY_CRUISE"),
@@ -69,3 +73,12 @@ def test_a_file_that_is_not_toml_is_said_so(tmp_path):
         load_campaign(f)
     with pytest.raises(CampaignError, match="No such file"):
         load_campaign(tmp_path / "missing.toml")
+
+
+def test_every_dispersion_of_the_issue_reads_from_the_file():
+    doc = {"campaign": {"count": 3}, "dispersion": {
+        "cg_offset_m": 0.01, "motor_tau_rel": 0.1, "sensor_noise_scale": [0.5, 2.0], "gust_prob": 0.5,
+        "gust_max_m_s": 6.0, "gust_window_s": [5.0, 15.0], "gust_duration_s": 3.0, "turbulence_m_s": 1.0}}
+    d = parse_campaign(doc).base.dispersion
+    assert (d.cg_offset_m, d.motor_tau_rel, d.sensor_noise_scale) == (0.01, 0.1, (0.5, 2.0))
+    assert (d.gust_prob, d.gust_max_m_s, d.gust_window_s, d.gust_duration_s) == (0.5, 6.0, (5.0, 15.0), 3.0)

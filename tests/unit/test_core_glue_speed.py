@@ -72,6 +72,7 @@ class ReferenceCore(FlightCore):
         if recovering.any() and self._rec_damp > 0:
             damp = self.law.gains.inertia_diag_kg_m2 * self._rec_damp * est.omega_frd_rad_s
             torque = torque - np.where(recovering[:, None], damp, 0.0)
+        self.law.applied_torque_frd_n_m = torque  # (added with the law's torque-disturbance estimate)
         alloc = self.allocator.allocate(out.thrust_n, torque, available, health.effectiveness)
         self._thrust_limited = alloc.thrust_limited
         grounded = ~flying

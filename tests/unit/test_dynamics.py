@@ -138,3 +138,48 @@ def test_ground_sit_takeoff_land_rest(vehicle, model):
     np.testing.assert_array_equal(sim.pos_ned_m[0], resting)  # no sinking, bouncing or drifting
     assert resting[2] == 0.0
     np.testing.assert_array_equal(sim.vel_ned_m_s[0], 0.0)
+
+
+def test_a_cg_offset_pitches_and_rolls_as_its_moment_arm_says(vehicle, model):
+    """Hover thrust with the CG 2 cm forward and 1 cm right: the thrust's moment about the CG is
+    (c_y·u, −c_x·u, 0), so the nose drops and the vehicle rolls right at c·m·g / I."""
+    from sitl.dynamics import BodyArrays, step_period
+
+    cmd = hover_cmd(vehicle, model)
+    x, layout = state_with_rotors(model, cmd)
+    cg = np.array([[0.02, 0.01, 0.0]])
+    body = BodyArrays.of(model, 1, cg_offset_frd_m=cg)
+    dt = 1e-4
+    step_period(model, x, cmd, np.zeros((1, 3)), np.ones((1, model.n_rotors)), dt, 1, False,
+                np.zeros(1, bool), np.zeros((1, 3)), body)
+    u = model.mass_kg * G
+    inertia = np.diag(model.inertia_kg_m2)
+    expect = np.array([0.01 * u / inertia[0], -0.02 * u / inertia[1], 0.0])
+    np.testing.assert_allclose(x[0, layout.omega] / dt, expect, rtol=1e-3, atol=1e-9)
+    # and no offset: no rotation at all
+    x0, _ = state_with_rotors(model, cmd)
+    step_period(model, x0, cmd, np.zeros((1, 3)), np.ones((1, model.n_rotors)), dt, 1, False,
+                np.zeros(1, bool), np.zeros((1, 3)), BodyArrays.of(model, 1))
+    np.testing.assert_allclose(x0[0, layout.omega], 0.0, atol=1e-12)
+
+
+def test_each_vehicles_motor_time_constant_is_its_own(vehicle, model):
+    """Two vehicles from stopped rotors under full command, one with a motor lag 1.5 times the other's:
+    each rotor reaches 1 − 1/e of ω_max after its own time constant (first-order lag)."""
+    from sitl.dynamics import BodyArrays, step_period
+
+    x = np.vstack([initial_state(model)] * 2)
+    x[:, 2] = -100.0
+    layout = StateLayout(model.n_rotors)
+    body = BodyArrays.of(model, 2, motor_tau_scale=np.array([1.0, 1.5]))
+    tau = body.motor_tau_s
+    assert tau[1] == pytest.approx(1.5 * model.motor_time_constant_s)
+    dt, steps = 1e-4, int(round(tau[1] / 1e-4))
+    cmd = np.ones((2, model.n_rotors))
+    step_period(model, x, cmd, np.zeros((2, 3)), np.ones((2, model.n_rotors)), dt, steps, False,
+                np.zeros(2, bool), np.zeros((2, 3)), body)
+    t = steps * dt
+    for v in range(2):
+        expect = model.omega_max_rad_s * (1 - np.exp(-t / tau[v]))
+        np.testing.assert_allclose(x[v, layout.rotors], expect, rtol=1e-6)
+    assert x[1, layout.rotors][0] == pytest.approx(model.omega_max_rad_s * (1 - np.exp(-1)), rel=1e-6)

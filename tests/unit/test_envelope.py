@@ -147,6 +147,40 @@ def test_disturbance_estimate_is_a_first_order_lag_of_the_body_lateral_force():
     assert np.all(np.abs(out.dist_ned_m_s2[0] - d) < 0.01 * np.abs(d))
 
 
+def _pitch_with_cg_offset(cg_fwd_m: float, seconds: float, **params):
+    """The law holding attitude (x/y loops open) over a pitch axis with a CG offset: I·q̇ = τ_y − c·u,
+    integrated per tick from the torque and thrust the law commands. Returns (pitch (rad), the law's
+    last output)."""
+    law = law_of(**params)
+    i_y = VEHICLE.body.inertia_kg_m2[1][1]
+    theta = q = 0.0
+    masks = LoopMasks(np.ones(1, bool), np.ones(1, bool), np.zeros((1, 2), bool))
+    out = None
+    for _ in range(int(round(seconds / DT))):
+        out = law.update(state([0, 0, -10], [0, 0, 0], [0, theta, 0], [0, q, 0]), setpoint((0, 0, -10)), masks, DT)
+        q += DT * (out.torque_frd_n_m[0, 1] - cg_fwd_m * out.thrust_n[0]) / i_y
+        theta += DT * q
+        if abs(theta) > 1.0:
+            break
+    return theta, out
+
+
+def test_torque_disturbance_estimate_finds_a_cg_offset_and_the_attitude_holds():
+    """A 2 cm forward CG offset at hover thrust is 10 rad/s² of pitch disturbance, five times what the
+    nested chain's σ1 may command: without the estimate (CTL_DOB_ARM_T = 0) the attitude runs away;
+    with it the estimate converges to the lever arm (τ_d / u = -c) and the pitch settles back within 0.5°."""
+    c = 0.02
+    # (the horizontal-force estimate off: this synthetic vehicle never accelerates, so a tilt would read
+    # to it as a lateral force)
+    lost, _ = _pitch_with_cg_offset(c, 3.0, CTL_DOB_ARM_T=0.0, CTL_DOB_T=0.0)
+    assert abs(lost) > 1.0  # gone past 57°
+    theta, out = _pitch_with_cg_offset(c, 8.0, CTL_DOB_T=0.0)  # (the angle chain's poles settle in ~3 s)
+    np.testing.assert_allclose(out.dist_arm_frd_m[0], [0.0, -c, 0.0], rtol=0, atol=2e-4)
+    assert abs(math.degrees(theta)) < 0.5, math.degrees(theta)
+    # the paper's law has no such estimate
+    assert law_of(CTL_PAPER=1).gains.dob_arm_time_s == 0.0
+
+
 def test_tilted_hover_without_acceleration_is_a_disturbance():
     """Tilted by φ with zero acceleration, the thrust's horizontal part g·tan φ must be balanced
     by an outside force. The estimate sees the force's body-lateral part only (its part along the
