@@ -373,10 +373,10 @@ def finish(c: Campaign, out_dir: Path, names: set[str]) -> Path:
 
 
 def summarise(table, c: Campaign) -> list[list]:
-    """One row per sweep point: its values, flights, success rate, arrival and error percentiles."""
+    """One row per sweep point: its values, flights, success rate, arrival and error percentiles, energy."""
     cols = {k: table.column(k).to_numpy(zero_copy_only=False) for k in table.column_names}
     head = ["point", *c.swept, "flights", "success_rate", "crashed", "arrival_median_s", "arrival_p95_s",
-            "final_error_median_m", "final_error_p95_m", "worst_tilt_max_deg"]
+            "final_error_median_m", "final_error_p95_m", "worst_tilt_max_deg", "energy_median_wh"]
     out: list[list] = [head]
     for p, values in enumerate(c.points):
         m = cols["point"] == p
@@ -386,7 +386,8 @@ def summarise(table, c: Campaign) -> list[list]:
         out.append([p, *(float(values[s]) for s in c.swept), int(m.sum()), float(cols["success"][m].mean()),
                     int(cols["crashed"][m].sum()), float(np.median(a)) if a.size else math.nan,
                     float(np.percentile(a, 95)) if a.size else math.nan, float(np.median(e)),
-                    float(np.percentile(e, 95)), float(cols["worst_tilt_deg"][m].max())])
+                    float(np.percentile(e, 95)), float(cols["worst_tilt_deg"][m].max()),
+                    float(np.median(cols["energy_wh"][m]))])
     return out
 
 

@@ -31,6 +31,13 @@ mass_rel = 0.05
 wind_max_m_s = 2.0
 motor_fail_prob = 0.5
 motor_fail_window_s = [3, 5]
+cg_offset_m = 0.005
+motor_tau_rel = 0.1
+sensor_noise_scale = [0.5, 1.5]
+gust_prob = 0.5
+gust_max_m_s = 4.0
+gust_window_s = [1, 4]
+gust_duration_s = 1.0
 [sweep]
 CTL_DOB_T = [0.25, 1.0]
 """
@@ -68,6 +75,11 @@ def test_rows_are_one_per_flight_with_inputs_and_outcomes(one_worker):
     assert len(set(rows["mass_kg"])) == 8  # every flight its own draw
     assert sum(1 for t in rows["motor_fail_s"] if t == t) >= 1  # (NaN: no failure) some drew a failure
     assert all(e == e for e in rows["final_error_m"])
+    # the physical dispersions, one draw a flight, and the energy each used
+    for name in ("cg_fwd_m", "cg_right_m", "motor_tau_s", "noise_scale"):
+        assert len(set(rows[name])) == 8, name
+    assert 1 <= sum(1 for t in rows["gust_s"] if t == t) <= 7  # about half drew a gust
+    assert all(e > 0 for e in rows["energy_wh"])
 
 
 def test_two_local_workers_give_the_same_rows(tmp_path, one_worker):
