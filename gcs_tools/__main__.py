@@ -291,9 +291,9 @@ def add_batch_parser(sub) -> None:
     b.add_argument("--duration", type=float, default=60.0, help="simulated seconds per flight (default 60)")
     b.add_argument("--seed", type=int, default=0, help="campaign seed (default 0)")
     b.add_argument("--workers", type=int, default=2, help="worker processes, one per core (default 2)")
-    b.add_argument("--chunk", type=int, default=250,
-                   help="flights per chunk (default 250); chunk k flies with seed (SEED, k), so the results do "
-                        "not depend on --workers")
+    b.add_argument("--chunk", type=int, default=None,
+                   help="flights per chunk (default gcs_tools.batch.CHUNK_FLIGHTS, 500); chunk k flies with seed "
+                        "(SEED, k), so the results do not depend on --workers")
     b.add_argument("--target", nargs=3, type=float, default=(15.0, 20.0, 30.0), metavar=("X", "Y", "H"),
                    help="goto target: x north, y east, H above home, m (default 15 20 30)")
     b.add_argument("--mass-sigma", type=float, default=0.05, help="relative 1-sigma of the true mass (0.05)")
@@ -401,7 +401,7 @@ def dispatch(args) -> int:
     if args.command == "batch":
         from gcs_tools.batch import main_batch
 
-        if args.count < 1 or args.duration <= 0 or args.workers < 1 or args.chunk < 1:
+        if args.count < 1 or args.duration <= 0 or args.workers < 1 or (args.chunk is not None and args.chunk < 1):
             print("gcs_tools: error: --count, --workers and --chunk must be at least 1 and --duration positive",
                   file=sys.stderr)
             return 2

@@ -27,6 +27,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from autopilot.commander import Commander
@@ -37,13 +38,14 @@ from autopilot.pipeline import Commanders, ScriptedGotos, TickPipeline
 from autopilot.registry import build_registry
 from mav6 import hil_wire
 from mav6.vehicle import VehicleConfig, load_vehicle
-from sitl.dynamics import BodyArrays
+from sitl.dynamics import POS, QUAT, VEL, BodyArrays
 from sitl.environment import WindConfig
 from sitl.sensors import SensorFrame
 from sitl.simulation import SimConfig, Simulation
 
 ARRIVAL_RADIUS_M = 0.5
 ARRIVAL_TILT_RAD = math.radians(2.0)
+CRASH_TILT_RAD = math.radians(60.0)  # tilted past this: a crash
 TOUCHDOWN_MAX_M_S = 2.0  # a landing touching down faster than this is a crash (PX4 lands at MPC_LAND_SPEED 0.7)
 
 
@@ -309,7 +311,7 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
     approach = (target - start) / np.maximum(np.linalg.norm(target - start, axis=1, keepdims=True), 1e-9)
     overshoot = np.zeros(n)
     arm_time_s = np.full(n, np.nan)
-    was_on_ground, descent_m_s = sim.on_ground.copy(), np.zeros(n)
+    was_on_ground, descent_m_s = sim.on_ground.copy(), np.zeros(n)  # (the kernel updates them each tick)
     for k in range(ticks):
         t_us = sim.time_us
         t_s = t_us * 1e-6
@@ -334,28 +336,14 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
                         reached[i] += 1
         motor = hil_wire.f32(r.motor_cmd) * armed[:, None]
 
-        # metrics on the truth
-        pos = sim.pos_ned_m
-        eul = _euler(sim.q_ned_frd)
-        tilt = np.max(np.abs(eul[:, :2]), axis=1)
-        flying_now = np.isfinite(arm_time_s) & (t_s - arm_time_s > 3.0)
-        worst_tilt = np.maximum(worst_tilt, np.where(flying_now, tilt, 0.0))
-        dist = np.linalg.norm(pos - target, axis=1)
-        slow = np.linalg.norm(sim.vel_ned_m_s, axis=1) < config.arrival_speed_m_s
-        new_arrival = np.isnan(arrival) & flying_now & (dist < config.arrival_radius_m) \
-            & (tilt < config.arrival_tilt_rad) & slow
-        arrival[new_arrival] = t_s - arm_time_s[new_arrival]
-        overshoot = np.maximum(overshoot, np.einsum("ij,ij->i", pos - target, approach))
-        if config.scenario == "goto":  # a goto never comes down: any ground contact after take-off is a crash
-            down = sim.on_ground & (t_s - arm_time_s > 5.0)
-        else:  # a mission lands: a crash is a touchdown faster than TOUCHDOWN_MAX_M_S
-            down = sim.on_ground & ~was_on_ground & (descent_m_s > TOUCHDOWN_MAX_M_S)
-        crashed |= flying_now & (down | (tilt > math.radians(60)))
-        was_on_ground, descent_m_s = sim.on_ground.copy(), sim.vel_ned_m_s[:, 2].copy()
+        # metrics on the truth (one compiled pass over the N vehicles: in numpy they cost a fifth of a tick)
+        _metrics_kernel(sim.x, target, approach, arm_time_s, t_s, sim.on_ground, was_on_ground, descent_m_s,
+                        config.scenario == "goto", config.arrival_radius_m, config.arrival_tilt_rad,
+                        config.arrival_speed_m_s, worst_tilt, arrival, overshoot, crashed)
         if k % config.record_every == 0:
             rec_t.append(t_s)
-            rec_p.append(pos.copy())
-            rec_e.append(eul)
+            rec_p.append(sim.pos_ned_m.copy())
+            rec_e.append(_euler(sim.q_ned_frd))
         sim.advance(motor)
         energy_wh += sim.battery.voltage_v * sim.battery.current_a * (sim.period_us * 1e-6 / 3600.0)
         if progress is not None and k % 250 == 0:
@@ -371,6 +359,43 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
                        cg_offset_m=cg, motor_tau_s=sim.body.motor_tau_s.copy(), noise_scale=noise_scale,
                        gust_s=gust_t, gust_ned_m_s=gust,
                        failsafes=[tuple(c.failsafes.fired) for c in real.each] if real is not None else [()] * n)
+
+
+@numba.njit(cache=True)
+def _metrics_kernel(x, target, approach, arm_time_s, t_s, on_ground, was_on_ground, descent_m_s, goto,
+                    arrival_radius_m, arrival_tilt_rad, arrival_speed_m_s, worst_tilt, arrival, overshoot,
+                    crashed):
+    """One tick's outcomes, in place, on the truth ``x`` (N, S packed as ``sitl.dynamics``): worst tilt
+    (roll or pitch, ZYX as ``mav6.quat.quat_to_euler``) once 3 s after arming; the first arrival (within
+    the radius, under the tilt, slower than the speed); the overshoot past the target along the
+    approach; a crash: tilted past 60°, or on the ground (a goto: at all 5 s after arming; a mission: a
+    touchdown faster than TOUCHDOWN_MAX_M_S). ``was_on_ground``, ``descent_m_s`` carry to the next tick."""
+    for v in range(x.shape[0]):
+        w, qx, qy, qz = x[v, QUAT], x[v, QUAT + 1], x[v, QUAT + 2], x[v, QUAT + 3]
+        roll = math.atan2(2 * (w * qx + qy * qz), 1 - 2 * (qx * qx + qy * qy))
+        pitch = math.asin(min(max(2 * (w * qy - qz * qx), -1.0), 1.0))
+        tilt = max(abs(roll), abs(pitch))
+        since_arm = t_s - arm_time_s[v]  # NaN before arming: every comparison below is then False
+        flying_now = since_arm > 3.0
+        if flying_now and tilt > worst_tilt[v]:
+            worst_tilt[v] = tilt
+        e0, e1, e2 = x[v, POS] - target[v, 0], x[v, POS + 1] - target[v, 1], x[v, POS + 2] - target[v, 2]
+        dist = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+        vn, ve, vd = x[v, VEL], x[v, VEL + 1], x[v, VEL + 2]
+        slow = math.sqrt(vn * vn + ve * ve + vd * vd) < arrival_speed_m_s
+        if arrival[v] != arrival[v] and flying_now and dist < arrival_radius_m and tilt < arrival_tilt_rad and slow:
+            arrival[v] = since_arm
+        along = e0 * approach[v, 0] + e1 * approach[v, 1] + e2 * approach[v, 2]
+        if along > overshoot[v]:
+            overshoot[v] = along
+        if goto:  # a goto never comes down: any ground contact after take-off is a crash
+            down = on_ground[v] and since_arm > 5.0
+        else:  # a mission lands: a crash is a touchdown faster than TOUCHDOWN_MAX_M_S
+            down = on_ground[v] and not was_on_ground[v] and descent_m_s[v] > TOUCHDOWN_MAX_M_S
+        if flying_now and (down or tilt > CRASH_TILT_RAD):
+            crashed[v] = True
+        was_on_ground[v] = on_ground[v]
+        descent_m_s[v] = vd
 
 
 def _euler(q: np.ndarray) -> np.ndarray:
@@ -393,7 +418,10 @@ def _worker(args) -> BatchResult:
     return run_batch(config, progress=report)
 
 
-CHUNK_FLIGHTS = 250  # flights per chunk: large enough to keep the vectorised kernels busy (~2.5 µs a vehicle-tick)
+# flights per chunk: large enough to keep the vectorised kernels busy. Measured on a 2-vCPU AMD EPYC, one core,
+# 6 s goto flights: 3.7 µs a vehicle-tick at 250, 2.7 at 500, 2.6 at 1000 (the per-tick Python is shared by
+# fewer vehicles below that); 500 keeps 20 chunks in a 10,000-flight campaign to balance two workers and resume
+CHUNK_FLIGHTS = 500
 
 
 def chunk_configs(config: BatchConfig, chunk: int = CHUNK_FLIGHTS) -> list[BatchConfig]:
@@ -633,7 +661,8 @@ def main_batch(args) -> int:
         for name, c in laws.items():
             if compare and not args.quiet:
                 console.print(f"[bold]{name}[/bold]")
-            results[name] = run_campaign(c, workers=args.workers, show_progress=not args.quiet, chunk=args.chunk)
+            results[name] = run_campaign(c, workers=args.workers, show_progress=not args.quiet,
+                                         chunk=args.chunk or CHUNK_FLIGHTS)
     except KeyboardInterrupt:
         print("gcs_tools: batch interrupted", file=sys.stderr)
         return 130

@@ -8,7 +8,7 @@ The file (README "Campaigns"; ``examples/campaign_sweep.toml``)::
     count = 200              # flights per sweep point
     duration_s = 60.0
     seed = 1
-    chunk = 100              # flights per chunk: what one Dask task flies, vectorised
+    chunk = 500              # flights per chunk: what one Dask task flies, vectorised (default 500)
     scenario = "goto"        # or "mission", with mission = "FILE.plan" (relative to this file)
     target_ned_m = [15.0, 20.0, -30.0]
     commander = "vectorised" # or "real": one real commander per vehicle
@@ -48,6 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from gcs_tools.batch import (
+    CHUNK_FLIGHTS,
     BatchConfig,
     BatchResult,
     Dispersion,
@@ -120,7 +121,7 @@ def parse_campaign(doc: dict, path: Path | None = None) -> Campaign:
     count = _number("campaign", "count", c.get("count", 100), integer=True)
     duration = _number("campaign", "duration_s", c.get("duration_s", 60.0))
     seed = _number("campaign", "seed", c.get("seed", 0), integer=True)
-    chunk = _number("campaign", "chunk", c.get("chunk", 100), integer=True)
+    chunk = _number("campaign", "chunk", c.get("chunk", CHUNK_FLIGHTS), integer=True)
     if count < 1 or chunk < 1 or duration <= 0:
         raise CampaignError("[campaign] count and chunk must be at least 1, duration_s positive")
     scenario = c.get("scenario", "goto")
