@@ -155,6 +155,8 @@ class Commander:
         self._rc_unused_said_wall_s = -math.inf
         self.manual = ManualControl()
         self._manual_out: ManualOutput | None = None
+        self._telemetry_key: tuple | None = None  # telemetry(): the snapshot of the last key
+        self._telemetry: Telemetry | None = None
         self._last_phase = 0
         self._wind_limited_since_us: int | None = None
         self._wind_ok_since_us = 0
@@ -527,6 +529,19 @@ class Commander:
 
     # --- VehicleInterface ------------------------------------------------------
     def telemetry(self) -> Telemetry:
+        """The vehicle's snapshot for the ground-station links. Built at most once per flight tick: the
+        links ask every time they are serviced (each link, several times between two ticks at
+        ``--speed max``), and what can change between ticks (a command's mode, arming, home, a
+        mission, the sticks, a parameter) is in the key, so it is never stale."""
+        mission = self.navigator.mission
+        key = (self.time_us, self.armed, self.mode, self.landed, self.navigator.landing, mission.seq,
+               mission.finished, len(mission.items), id(self.home), id(self.origin), tuple(self.rc.channels_us),
+               self.params.version, self.failsafes.active("geofence"), self.manual.modes)
+        if key != self._telemetry_key:
+            self._telemetry_key, self._telemetry = key, self._build_telemetry()
+        return self._telemetry
+
+    def _build_telemetry(self) -> Telemetry:
         out = self.last_output
         ok = self._estimator_ready()
         mission = self.navigator.mission

@@ -153,6 +153,11 @@ def prepare_kernels(process: FlightProcess, links: Links | None, rotors: tuple[R
 
 
 SIM_SILENCE_S = 1.0  # wall-clock silence after which the simulator link counts as lost
+# The ground-station links' streams and paced lists are serviced at most this often (wall clock): at
+# --speed max the loop turns every ~0.5 ms, and servicing them at each turn cost ~35 % of the autopilot's
+# time with a ground station connected (bench/loop.py --gcs). A 1 ms jitter on a 50 Hz stream is nothing;
+# what arrives on a link socket is still handled as soon as the socket is readable.
+LINK_SERVICE_S = 0.001
 
 
 def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
@@ -171,7 +176,9 @@ def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
     is never waited for by spinning.
     """
     sim_fd = sim.fileno()
-    fds = [sim_fd] + (links.filenos() if links is not None else [])
+    link_fds = set(links.filenos()) if links is not None else set()
+    fds = [sim_fd] + sorted(link_fds)
+    next_service = -float("inf")
     waiter = SpinWait(spin_budget_s)
     last_tick_wall = None
     answered_at = None  # perf_counter of the last answer sent
@@ -196,8 +203,11 @@ def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
             sim_lost = True
             process.commander.say("Simulator link lost: no sensor data", Severity.CRITICAL)
         if links is not None:
-            links.poll(now)
-            links.tick(now)
+            if link_fds.intersection(ready):
+                links.poll(now)
+            if now >= next_service or sim_lost or sim_fd not in ready:
+                links.tick(now)
+                next_service = now + LINK_SERVICE_S
 
 
 __all__ = ["FlightProcess", "Links", "prepare_kernels", "run", "warm_up"]

@@ -15,6 +15,11 @@
   then block), printed for reference, so that the gain the spin-wait gives
   is not mistaken for the rest of the work.
 
+With ``--gcs``, the closed loop runs a second time with a ground station in a
+third process (``gcs_client``: pymavlink on the QGroundControl port, a
+HEARTBEAT a second, offboard setpoints at 20 Hz, every stream parsed), on the
+same two cores, as a user runs it.
+
 Prints steps/s of each, the real-time factor (steps/s ÷ 250 Hz), the
 ratio, medians of ``--repeats`` repeats interleaved so both share the
 machine's noise. Instance numbers start at 300 (free ports only).
@@ -68,13 +73,22 @@ def _env() -> dict[str, str]:
 
 # --- closed loop ----------------------------------------------------------------
 
-def closed_loop(instance: int, duration_s: float, timeout_s: float = 600.0) -> tuple[int, float, int]:
-    """Run autopilot + SITL in lockstep; return (steps, wall seconds, resends) from the SITL's summary."""
+def closed_loop(instance: int, duration_s: float, timeout_s: float = 600.0,
+                gcs: bool = False) -> tuple[int, float, int, int]:
+    """Run autopilot + SITL in lockstep; return (steps, wall seconds, resends) from the SITL's summary, and
+    the messages the ground station parsed (``gcs``: one in a third process, see :func:`gcs_client`)."""
+    client = None
     with tempfile.TemporaryFile("w+") as ap_err:
         autopilot = subprocess.Popen(
-            [sys.executable, "-m", "autopilot", "-i", str(instance), "--no-gcs", "--goto", GOTO],
+            [sys.executable, "-m", "autopilot", "-i", str(instance), "--goto", GOTO] + ([] if gcs else ["--no-gcs"]),
             cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=ap_err, text=True)
         try:
+            if gcs:
+                client = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--gcs-client",
+                                           str(Ports(instance).gcs_remote)], cwd=ROOT, env=_env(),
+                                          stdout=subprocess.PIPE, text=True)
+                if client.stdout.readline().strip() != "listening":
+                    raise RuntimeError("the ground-station process did not start")
             deadline = time.monotonic() + 60.0
             while True:  # wait until the autopilot listens
                 ap_err.seek(0)
@@ -89,13 +103,50 @@ def closed_loop(instance: int, duration_s: float, timeout_s: float = 600.0) -> t
                 cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                 timeout=timeout_s)
         finally:
+            parsed = 0
+            if client is not None:
+                client.terminate()
+                out, _ = client.communicate(timeout=10.0)
+                counts = re.findall(r"parsed (\d+)", out)
+                parsed = int(counts[-1]) if counts else 0
             if autopilot.poll() is None:
                 autopilot.terminate()  # SIGTERM: SIGINT may be ignored in a background job
                 autopilot.wait()
     m = SITL_SUMMARY.search(sitl.stderr)
     if m is None:
         raise RuntimeError(f"no summary line from the SITL: {sitl.stderr}")
-    return int(m.group(1)), float(m.group(2)), int(m.group(3))
+    return int(m.group(1)), float(m.group(2)), int(m.group(3)), parsed
+
+
+def gcs_client(port: int) -> int:
+    """A pymavlink ground station as a user's script is one: on ``port`` (the autopilot's QGroundControl
+    link), a HEARTBEAT a second, an offboard position setpoint 20 times a second (wall clock), and every
+    message the autopilot streams parsed. Prints how many it parsed when terminated."""
+    import signal
+
+    from pymavlink import mavutil
+
+    master = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+    parsed = [0]
+
+    def stop(*_):
+        print(f"parsed {parsed[0]}", flush=True)
+        raise SystemExit(0)
+
+    signal.signal(signal.SIGTERM, stop)
+    print("listening", flush=True)
+    next_hb = next_sp = 0.0
+    while True:
+        now = time.monotonic()
+        if master.address is not None and now >= next_hb:  # (udpin: the peer is known once it sent)
+            master.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            next_hb = now + 1.0
+        if master.address is not None and now >= next_sp:
+            master.mav.set_position_target_local_ned_send(0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0b1101_1111_1000,
+                                                          15.0, 20.0, -30.0, 0, 0, 0, 0, 0, 0, 0, 0)
+            next_sp = now + 0.05
+        if master.recv_match(blocking=True, timeout=0.01) is not None:
+            parsed[0] += 1
 
 
 # --- ping-pong -------------------------------------------------------------------
@@ -173,17 +224,29 @@ def main(argv: list[str] | None = None) -> int:
                    help="simulated seconds per closed-loop run (default 40; the SITL prints wall time to 0.1 s)")
     p.add_argument("--exchanges", type=int, default=5000, help="ping-pong exchanges per repeat (default 5000)")
     p.add_argument("--repeats", type=int, default=5, help="repeats; medians are printed (default 5)")
+    p.add_argument("--gcs", action="store_true",
+                   help="also run the closed loop with a pymavlink ground station in a third process")
     p.add_argument("--echo", type=int, default=None, metavar="PORT", help=argparse.SUPPRESS)
+    p.add_argument("--gcs-client", type=int, default=None, metavar="PORT", help=argparse.SUPPRESS)
     p.add_argument("--spin", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.echo is not None:
         return echo(args.echo, args.spin)
-    loop_rates, ping_rates, spin_rates, resends = [], [], [], 0
+    if args.gcs_client is not None:
+        return gcs_client(args.gcs_client)
+    loop_rates, gcs_rates, ping_rates, spin_rates, resends, parsed = [], [], [], [], 0, []
     for _ in range(args.repeats):
         loop_instance, ping_instance, spin_instance = free_instances(3)
-        steps, wall, n_resends = closed_loop(loop_instance, args.duration)
+        steps, wall, n_resends, _ = closed_loop(loop_instance, args.duration)
         loop_rates.append(steps / wall)
         resends += n_resends
+        if args.gcs:
+            g_steps, g_wall, g_resends, n_parsed = closed_loop(free_instances(1)[0], args.duration, gcs=True)
+            gcs_rates.append(g_steps / g_wall)
+            resends += g_resends
+            parsed.append(n_parsed)
+            print(f"  repeat: with a ground station {gcs_rates[-1]:8.0f} steps/s ({n_parsed} messages parsed by it)",
+                  file=sys.stderr)
         ping_rates.append(ping_pong(Ports(ping_instance).sim, args.exchanges))
         spin_rates.append(ping_pong(Ports(spin_instance).sim, args.exchanges, spin=True))
         print(f"  repeat: closed loop {steps / wall:8.0f} steps/s ({steps} steps, {wall:.2f} s wall, "
@@ -196,6 +259,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  bare pymavlink ping-pong       {ping_med:8.0f}   real-time factor {ping_med / LOCKSTEP_RATE_HZ:6.1f}x"
           f"   {1e6 / ping_med:7.0f} us per step")
     print(f"  ratio closed loop / ping-pong  {loop_med / ping_med:8.2f}   (the target: >= 0.5)")
+    if gcs_rates:
+        g_med = statistics.median(gcs_rates)
+        print(f"  closed loop, a ground station connected {g_med:8.0f}   real-time factor "
+              f"{g_med / LOCKSTEP_RATE_HZ:6.1f}x   {1e6 / g_med:7.0f} us per step   (it parsed a median of "
+              f"{statistics.median(parsed):.0f} messages)")
+        print(f"  ratio with a ground station / ping-pong {g_med / ping_med:5.2f}   (the target: >= 0.4)")
     print(f"  for reference, the ping-pong waiting as the lockstep processes do (spin, then block):\n"
           f"  spinning pymavlink ping-pong   {spin_med:8.0f}   real-time factor {spin_med / LOCKSTEP_RATE_HZ:6.1f}x"
           f"   {1e6 / spin_med:7.0f} us per step   ratio closed loop / it {loop_med / spin_med:5.2f}")
