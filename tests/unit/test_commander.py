@@ -294,3 +294,24 @@ def test_motor_failure_takes_com_act_fail_act():
 def _lla(north: float, east: float, down: float):
     from mav6.geo import ned_to_lla
     return ned_to_lla(ORIGIN, np.array([north, east, down]))
+
+
+# --- the links' telemetry snapshot --------------------------------------------------------------
+
+def test_the_telemetry_snapshot_is_built_once_a_tick_and_never_stale():
+    """The links ask for telemetry at every service; between two ticks it is the same snapshot, and
+    whatever a command changes between ticks (arming, mode, the sticks, a parameter) is in it at once."""
+    v = _ready()
+    c = v.commander
+    first = c.telemetry()
+    assert c.telemetry() is first  # no tick, no change: not built again
+    assert c.arm(True, False).accepted
+    armed = c.telemetry()
+    assert armed is not first and armed.armed and not first.armed
+    c.set_mode(FlightMode.AUTO_RTL)
+    assert c.telemetry().mode == FlightMode.AUTO_RTL
+    c.params.set("GF_ACTION", 1)
+    assert c.telemetry() is not armed
+    before_tick = c.telemetry()
+    v.tick()  # one tick: the estimate moved on
+    assert c.telemetry() is not before_tick and c.telemetry().time_boot_ms > before_tick.time_boot_ms
