@@ -56,6 +56,7 @@ UINT16_MAX = 0xFFFF
 STATUSTEXT_LEN = 50
 _OFFBOARD_WARN_INTERVAL_S = 5.0
 _REFUSED_WARN_INTERVAL_S = 5.0
+CHANGE_CHECK_S = 0.01  # wall: how often a link compares the snapshot for changes when nothing else is due
 # "MANUAL_CONTROL ignored: <counts>": once a burst of bad input has had this long to arrive (so one
 # line sums it up), and then at most every _MANUAL_REJECT_WARN_INTERVAL_S while it goes on
 _MANUAL_REJECT_GATHER_S = 1.0
@@ -152,6 +153,7 @@ class GcsLink:
         self.commands = CommandHandler(vehicle, self.schedule, self.builder, self._send_list, lambda: self._now_wall_s)
         self._statustext_id = 0
         self._last_identity: tuple[object, ...] | None = None  # (mode, armed)
+        self._next_change_check_wall_s = -math.inf
         self._last_phase: int | None = None
         self._last_axmode: int | None = None
         self._last_mission: tuple[int, int, bool] | None = None
@@ -407,9 +409,21 @@ class GcsLink:
         self._now_wall_s = now_wall_s
         if events is None:
             events = self.vehicle.drain_events()
-        self.handle_events(events)
-        tel = self.vehicle.telemetry()
+        events = list(events)
+        due = self.schedule.due(now_wall_s)
+        # the snapshot is built and compared only when a stream is due, an event came, or every
+        # CHANGE_CHECK_S: between, a service costs a few µs (a mode or arming change by command comes
+        # with its STATUSTEXT event, so its HEARTBEAT confirmation still goes at once)
+        if due or events or now_wall_s >= self._next_change_check_wall_s:
+            self._next_change_check_wall_s = now_wall_s + CHANGE_CHECK_S
+            self.handle_events(events)
+            self._send_changes_and_streams(self.vehicle.telemetry(), due, now_wall_s)
+        self.params.tick(now_wall_s)
+        self.missions.tick(now_wall_s)
+        self._send_manual_rejected()
+        self.logs.tick()
 
+    def _send_changes_and_streams(self, tel: Telemetry, due: list[int], now_wall_s: float) -> None:
         identity = (tel.mode, tel.armed)
         if identity != self._last_identity:
             first = self._last_identity is None
@@ -429,13 +443,9 @@ class GcsLink:
             self._last_mission = mission_key
             self._send_mission_current(tel)
 
-        for mid in self.schedule.due(now_wall_s):
+        for mid in due:
             for m in self.builder.build(mid, tel):
                 self._send(m)
-        self.params.tick(now_wall_s)
-        self.missions.tick(now_wall_s)
-        self._send_manual_rejected()
-        self.logs.tick()
 
 
 class GcsLinkSet:
