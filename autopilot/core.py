@@ -24,7 +24,6 @@ of body rate first; the law alone would take ~0.5 s and ~15° to stop it.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
@@ -46,6 +45,7 @@ from autopilot.control import (
 from autopilot.fault_detection import FD_PARAMS, DetectorConfig, MotorFailureDetector, MotorHealth
 from autopilot.messages import EstimatedState
 from autopilot.params import ParamDef
+from mav6.kernel_math import wrap_pi
 from mav6.vehicle import RotorSpec
 
 CORE_PARAMS: tuple[ParamDef, ...] = (
@@ -183,11 +183,9 @@ def _bool(a) -> np.ndarray:
 @numba.njit(cache=True)
 def _jump_kernel(sp_pos, prev_pos, sp_yaw, prev_yaw, alt_tol, y_tol, yaw_tol, out):
     """:meth:`FlightCore._jumped` per vehicle: a setpoint step beyond the phase tolerances
-    (heading difference wrapped to (-π, π] as ``mav6.quat.wrap_pi``)."""
+    (heading difference wrapped to (-π, π])."""
     for v in range(out.shape[0]):
-        d_yaw = (sp_yaw[v] - prev_yaw[v] + math.pi) % (2.0 * math.pi) - math.pi
-        if d_yaw <= -math.pi:
-            d_yaw += 2.0 * math.pi
+        d_yaw = wrap_pi(sp_yaw[v] - prev_yaw[v])
         out[v] = (abs(sp_pos[v, 2] - prev_pos[v, 2]) > alt_tol or abs(sp_pos[v, 0] - prev_pos[v, 0]) > y_tol
                   or abs(sp_pos[v, 1] - prev_pos[v, 1]) > y_tol or abs(d_yaw) > yaw_tol)
 

@@ -56,6 +56,7 @@ import numpy as np
 
 from autopilot.allocation import MIN_EFFECTIVENESS, N_WRENCH, WRENCH_TX, Allocator
 from autopilot.params import ParamDef
+from mav6.kernel_math import quat_to_dcm
 
 G_M_S2 = 9.80665
 
@@ -235,9 +236,8 @@ def _detector_kernel(time_us, q, accel, omega, last_cmd, active, k, b, weights, 
             prev_w2[v, i] = w2
             f_sum += f_mid[i]
         # measured wrench: specific force along body z (third column of R(q)), I·ω̇ + ω × I·ω
-        qw, qx, qy, qz = q[v, 0], q[v, 1], q[v, 2], q[v, 3]
-        fz = (2.0 * (qx * qz + qw * qy)) * accel[v, 0] + (2.0 * (qy * qz - qw * qx)) * accel[v, 1] \
-            + (qw * qw - qx * qx - qy * qy + qz * qz) * (accel[v, 2] - G_M_S2)
+        _, _, r02, _, _, r12, _, _, r22 = quat_to_dcm(q[v, 0], q[v, 1], q[v, 2], q[v, 3])
+        fz = r02 * accel[v, 0] + r12 * accel[v, 1] + r22 * (accel[v, 2] - G_M_S2)
         p, qq, rr = omega[v, 0], omega[v, 1], omega[v, 2]
         pm, qm, rm = 0.5 * (p + prev_omega[v, 0]), 0.5 * (qq + prev_omega[v, 1]), 0.5 * (rr + prev_omega[v, 2])
         jx, jy, jz = i_x * pm, i_y * qm, i_z * rm

@@ -41,6 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from autopilot.params import ParamDef
+from mav6.quat import wrap_pi
 
 # PX4's names, defaults, ranges and units (flight_mode_manager/tasks/AutoFollowTarget), the ones
 # MAVSDK's follow_me plugin reads on connection and sets in set_config
@@ -92,7 +93,8 @@ class FollowSetpoint:
 
 
 def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
+    """``a`` (rad) wrapped to (-π, π], as a plain float."""
+    return float(wrap_pi(a))
 
 
 class FollowTarget:

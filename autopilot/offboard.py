@@ -44,6 +44,7 @@ import numpy as np
 from autopilot.params import ParamDef
 from autopilot.vehicle_status import OffboardSetpoint
 from mav6.atmosphere import GRAVITY_M_S2
+from mav6.quat import quat_to_euler, wrap_pi
 
 OFFBOARD_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("OFB_LEASH_XY", 0.0, 0.0, 20.0, "m",
@@ -66,19 +67,6 @@ class OffboardOutput:
     tilt_rad: tuple[float, float] | None = None  # (roll, pitch) angle setpoints: the inner loop alone
     yaw_rate_rad_s: float | None = None  # yaw-rate setpoint (body-rate form)
     thrust_n: float | None = None  # collective thrust (attitude / rate forms with a thrust)
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
-def euler_from_quat(q) -> tuple[float, float, float]:
-    """(roll, pitch, yaw) ZYX of a [w, x, y, z] quaternion (body FRD → NED)."""
-    w, x, y, z = q
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return roll, pitch, yaw
 
 
 class OffboardTracker:
@@ -128,7 +116,7 @@ class OffboardTracker:
         if math.isfinite(sp.yaw_rad):
             self.yaw = float(sp.yaw_rad)
         elif math.isfinite(sp.yaw_rate_rad_s):
-            self.yaw = _wrap(self.yaw + sp.yaw_rate_rad_s * dt_s)
+            self.yaw = float(wrap_pi(self.yaw + sp.yaw_rate_rad_s * dt_s))
         return OffboardOutput(self.pos.copy(), ff, self.yaw)
 
     def _attitude(self, sp: OffboardSetpoint, est_pos, roll: float, pitch: float, dt_s: float,
@@ -136,7 +124,7 @@ class OffboardTracker:
         tilt_max = math.radians(params["MAN_TILT_MAX"])
         yaw_rate = None
         if sp.q_ned_frd is not None:
-            r, p, y = euler_from_quat(sp.q_ned_frd)
+            r, p, y = quat_to_euler(np.asarray(sp.q_ned_frd, dtype=float)).tolist()
             self.tilt = [r, p]
             self.yaw = y
         else:
@@ -160,4 +148,4 @@ class OffboardTracker:
         return OffboardOutput(self.pos.copy(), np.zeros(3), self.yaw, (self.tilt[0], self.tilt[1]), yaw_rate, thrust)
 
 
-__all__ = ["OFFBOARD_PARAMS", "OffboardOutput", "OffboardTracker", "euler_from_quat"]
+__all__ = ["OFFBOARD_PARAMS", "OffboardOutput", "OffboardTracker"]

@@ -39,6 +39,7 @@ import numba
 import numpy as np
 
 from mav6.atmosphere import GRAVITY_M_S2
+from mav6.kernel_math import quat_to_dcm, quat_yaw
 from mav6.vehicle import VehicleConfig
 
 POS, VEL, QUAT, OMEGA, ROTORS = 0, 3, 6, 10, 13  # start offsets of the packed state's fields
@@ -186,15 +187,7 @@ def _derivative_one(x, cmd, wind, tscale, mass, inertia, inertia_inv, wrench, om
         ty -= cg_x * u
     qw, qx, qy, qz = x[QUAT], x[QUAT + 1], x[QUAT + 2], x[QUAT + 3]
     # R (body → NED) of the unit quaternion
-    r00 = qw * qw + qx * qx - qy * qy - qz * qz
-    r01 = 2.0 * (qx * qy - qw * qz)
-    r02 = 2.0 * (qx * qz + qw * qy)
-    r10 = 2.0 * (qx * qy + qw * qz)
-    r11 = qw * qw - qx * qx + qy * qy - qz * qz
-    r12 = 2.0 * (qy * qz - qw * qx)
-    r20 = 2.0 * (qx * qz - qw * qy)
-    r21 = 2.0 * (qy * qz + qw * qx)
-    r22 = qw * qw - qx * qx - qy * qy + qz * qz
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_dcm(qw, qx, qy, qz)
     vax = x[VEL] - wind[0]
     vay = x[VEL + 1] - wind[1]
     vaz = x[VEL + 2] - wind[2]
@@ -241,7 +234,7 @@ def _ground_one(x, thrust, weight):
         x[OMEGA + j] = 0.0
     # level the attitude, keep the heading
     qw, qx, qy, qz = x[QUAT], x[QUAT + 1], x[QUAT + 2], x[QUAT + 3]
-    yaw = np.arctan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    yaw = quat_yaw(qw, qx, qy, qz)
     x[QUAT] = np.cos(0.5 * yaw)
     x[QUAT + 1] = 0.0
     x[QUAT + 2] = 0.0

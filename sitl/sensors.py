@@ -37,6 +37,7 @@ import numpy as np
 
 from mav6 import atmosphere
 from mav6.geo import GeoOrigin, ned_to_lla
+from mav6.kernel_math import quat_to_dcm
 from mav6.vehicle import HomeSpec, SensorSpec
 
 # Columns of the per-tick noise draw (N, NOISE_COLUMNS) of standard normals:
@@ -116,7 +117,7 @@ def _imu_mag_kernel(q_ned_frd, accel_ned_m_s2, gravity_m_s2, omega_frd_rad_s, po
 
     Walks the biases in place and stores (pos, vel) in the GPS delay line
     row ``hist_row``. Same expressions, same evaluation order as
-    ``quat_to_dcm`` and ``einsum`` (sums over j in order 0, 1, 2). Each
+    ``mav6.quat.quat_to_dcm`` and ``einsum`` (sums over j in order 0, 1, 2). Each
     vehicle's noise figures are the nominal ones (``*_1``) times its
     ``noise_scale`` (1 exactly: the nominal numbers, bit for bit).
     """
@@ -125,13 +126,9 @@ def _imu_mag_kernel(q_ned_frd, accel_ned_m_s2, gravity_m_s2, omega_frd_rad_s, po
         k = noise_scale[v]
         rw_gyro, rw_accel, sig_accel, sig_gyro = rw_gyro_1 * k, rw_accel_1 * k, sig_accel_1 * k, sig_gyro_1 * k
         mag_noise_gauss = mag_noise_1 * k
-        w, x, y, z = q_ned_frd[v, 0], q_ned_frd[v, 1], q_ned_frd[v, 2], q_ned_frd[v, 3]
-        ww, xx, yy, zz = w * w, x * x, y * y, z * z
-        wx, wy, wz, xy, xz, yz = w * x, w * y, w * z, x * y, x * z, y * z
-        # R (body FRD → NED), row-major, as mav6.quat.quat_to_dcm
-        r00, r01, r02 = ww + xx - yy - zz, 2 * (xy - wz), 2 * (xz + wy)
-        r10, r11, r12 = 2 * (xy + wz), ww - xx + yy - zz, 2 * (yz - wx)
-        r20, r21, r22 = 2 * (xz - wy), 2 * (yz + wx), ww - xx - yy + zz
+        # R (body FRD → NED), row-major
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = quat_to_dcm(
+            q_ned_frd[v, 0], q_ned_frd[v, 1], q_ned_frd[v, 2], q_ned_frd[v, 3])
         # specific force in NED, then Rᵀ· into FRD
         s0 = accel_ned_m_s2[v, 0]
         s1 = accel_ned_m_s2[v, 1]

@@ -51,6 +51,8 @@ import numpy as np
 
 from autopilot.messages import EstimatedState
 from autopilot.params import ParamDef
+from mav6.kernel_math import euler_rates, to_heading
+from mav6.kernel_math import sat as _sat  # the numpy sat below is the tests' (issue 15: to go)
 from mav6.vehicle import RotorSpec, thrust_coeffs
 
 __all__ = [
@@ -482,11 +484,6 @@ def _bool(a) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _sat(s, level):
-    return min(max(s, -level), level)
-
-
-@numba.njit(cache=True)
 def _law_kernel(eul, omega, pos, vel, accel, dist_in, xyi_in, sp_pos, sp_vel, sp_yaw, m_alt, m_yaw, m_lat, alt_int,
                 thrust_limited, tilt_sp, tilt_on, yaw_rate_sp, yaw_rate_on, thrust_sp, thrust_on, use_overrides, k,
                 levels, inertia, dt_s, u_out, torque_out, tau_out, d1_out, alt_int_out, d1_lim_out, clamped_out,
@@ -498,15 +495,12 @@ def _law_kernel(eul, omega, pos, vel, accel, dist_in, xyi_in, sp_pos, sp_vel, sp
         cph, cth = math.cos(eul[v, 0]), math.cos(eul[v, 1])
         sps, cps = math.sin(eul[v, 2]), math.cos(eul[v, 2])
         p, q, r = omega[v, 0], omega[v, 1], omega[v, 2]
-        t = q * sph + r * cph
-        psid = t / cth  # η̇ = W⁻¹·ω
-        phid = p + sth * psid
-        thetad = q * cph - r * sph
+        phid, thetad, psid = euler_rates(p, q, r, sph, cph, sth, cth)  # η̇ = W⁻¹·ω
         e_x, e_y, ez = pos[v, 0] - sp_pos[v, 0], pos[v, 1] - sp_pos[v, 1], pos[v, 2] - sp_pos[v, 2]
         ev_x, ev_y, evz = vel[v, 0] - sp_vel[v, 0], vel[v, 1] - sp_vel[v, 1], vel[v, 2] - sp_vel[v, 2]
         # heading frame (MODEL.md): [e_f, e_r] = Rz(ψ)ᵀ·[e_x, e_y]; at ψ = 0 exactly e_x, e_y
-        e_f, e_r = _to_heading(e_x, e_y, cps, sps)
-        ev_f, ev_r = _to_heading(ev_x, ev_y, cps, sps)
+        e_f, e_r = to_heading(e_x, e_y, cps, sps)
+        ev_f, ev_r = to_heading(ev_x, ev_y, cps, sps)
 
         # altitude (h = -z): d1 = -a_z1·ė_h - a_z2·e_h + I, with e_h = -e_z
         d1_raw = k[K_AZ1] * evz + k[K_AZ2] * ez + alt_int[v]
@@ -533,7 +527,7 @@ def _law_kernel(eul, omega, pos, vel, accel, dist_in, xyi_in, sp_pos, sp_vel, sp
             de += a * ((r10 * fx + r11 * fy) - de)
         dist_out[v, 0], dist_out[v, 1] = dn, de
         # the tilt that cancels it: ẍ_f = -g·θ + d_f, ÿ_r = g·φ + d_r (heading frame)
-        d_f, d_r = _to_heading(dn, de, cps, sps)
+        d_f, d_r = to_heading(dn, de, cps, sps)
         eq_p, eq_r = d_f / G_M_S2, -d_r / G_M_S2
         eq_norm = math.sqrt(eq_p * eq_p + eq_r * eq_r)
         dist_lim_out[v] = eq_norm > k[K_DOB_TILT]
@@ -553,7 +547,7 @@ def _law_kernel(eul, omega, pos, vel, accel, dist_in, xyi_in, sp_pos, sp_vel, sp
         ang_p = eul[v, 1] - (tilt_sp[v, CHAIN_PITCH_X] if man_p else eq_p)
         lat_r, lat_p = lat_r and not man_r, lat_p and not man_p
         # x/y integral inside σ4, in NED so that it keeps its direction while the heading turns
-        i_f, i_r = _to_heading(xyi_in[v, 0], xyi_in[v, 1], cps, sps)
+        i_f, i_r = to_heading(xyi_in[v, 0], xyi_in[v, 1], cps, sps)
         ki = k[K_XY_I]
         # roll/y and pitch/x nested chains: p = (e_r, -e_f)/g, v = (ė_r, -ė_f)/(λ·g)
         hold = k[K_HOLD_VEL] != 0.0
@@ -636,9 +630,3 @@ def _law_kernel(eul, omega, pos, vel, accel, dist_in, xyi_in, sp_pos, sp_vel, sp
         d1_out[v] = d1
         d1_lim_out[v] = d1_limited
         clamped_out[v] = clamped
-
-
-@numba.njit(cache=True, inline="always")
-def _to_heading(north, east, cos_psi, sin_psi):
-    """(forward, right) = Rz(ψ)ᵀ·(north, east): a horizontal NED vector in the heading frame."""
-    return cos_psi * north + sin_psi * east, cos_psi * east - sin_psi * north

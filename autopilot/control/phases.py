@@ -24,6 +24,7 @@ import numpy as np
 from autopilot.control.law import CHAIN_PITCH_X, CHAIN_ROLL_Y, N_CHAINS, LoopMasks, Setpoint
 from autopilot.messages import EstimatedState
 from autopilot.params import ParamDef
+from mav6.kernel_math import to_heading, wrap_pi
 
 __all__ = [
     "PHASE_OFF", "PHASE_ALT", "PHASE_YAW", "PHASE_ROLL_Y", "PHASE_PITCH_X",
@@ -132,15 +133,12 @@ def _phases_kernel(pos, vel, eul, omega, sp_pos, sp_vel, sp_yaw, flying, phase_i
     """The phased branch of :meth:`Phases.update` for each of the N vehicles."""
     for v in range(pos.shape[0]):
         alt_ok = abs(pos[v, 2] - sp_pos[v, 2]) < alt_tol and abs(vel[v, 2] - sp_vel[v, 2]) < vz_tol
-        # wrap to (-π, π] as mav6.quat.wrap_pi
-        yaw_err = (eul[v, 2] - sp_yaw[v] + math.pi) % (2 * math.pi) - math.pi
-        if yaw_err <= -math.pi:
-            yaw_err += 2 * math.pi
+        yaw_err = wrap_pi(eul[v, 2] - sp_yaw[v])
         yaw_ok = alt_ok and abs(yaw_err) < yaw_tol and abs(omega[v, 2]) < yaw_rate_tol
         # phase 3's goal is the roll chain's: the heading frame's right (y at ψ = 0), as the law sees it
         cps, sps = math.cos(eul[v, 2]), math.sin(eul[v, 2])
-        e_r = cps * (pos[v, 1] - sp_pos[v, 1]) - sps * (pos[v, 0] - sp_pos[v, 0])
-        ev_r = cps * (vel[v, 1] - sp_vel[v, 1]) - sps * (vel[v, 0] - sp_vel[v, 0])
+        _, e_r = to_heading(pos[v, 0] - sp_pos[v, 0], pos[v, 1] - sp_pos[v, 1], cps, sps)
+        _, ev_r = to_heading(vel[v, 0] - sp_vel[v, 0], vel[v, 1] - sp_vel[v, 1], cps, sps)
         y_ok = yaw_ok and abs(e_r) < y_tol and abs(ev_r) < vy_tol
         reached = PHASE_ALT + int(alt_ok) + int(yaw_ok) + int(y_ok)
         ph = max(max(phase_in[v], PHASE_ALT), reached) if flying[v] else PHASE_OFF

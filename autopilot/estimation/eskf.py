@@ -111,7 +111,7 @@ from autopilot.estimation.config import EstimatorConfig, chi2_gate
 from autopilot.messages import BaroSample, EstimatedState, GpsSample, ImuSample, MagSample
 from mav6 import atmosphere
 from mav6.geo import GeoOrigin
-from mav6.quat import dcm_from_euler, quat_from_euler
+from mav6.quat import dcm_from_euler, quat_from_euler, quat_to_dcm
 
 __all__ = [
     "Estimator",
@@ -388,7 +388,7 @@ class Estimator:
         q = quat_from_euler(roll, pitch, yaw)
         self._start(mask, q, np.full(self.n, c.init_tilt_rad), None)
         # yaw from the field: its variance is the heading-measurement variance
-        m_ned = np.einsum("nij,nj->ni", kernels.dcm(self._q), m_frd)
+        m_ned = np.einsum("nij,nj->ni", quat_to_dcm(self._q), m_frd)
         h2 = np.maximum(m_ned[:, NED_N] ** 2 + m_ned[:, NED_E] ** 2, 1e-12)
         yaw_var = self._heading_variance(m_ned, h2)
         self._P[:, ATT_D, ATT_D] = np.where(mask, yaw_var, self._P[:, ATT_D, ATT_D])

@@ -33,6 +33,8 @@ import math
 import numba
 import numpy as np
 
+from mav6.kernel_math import quat_to_dcm, quat_to_euler, wrap_pi
+
 # error-state columns (as eskf.POS, VEL, ATT, GYRO_BIAS, ACCEL_BIAS)
 ERR_DIM = 15
 _P0 = 0  # dp, NED
@@ -42,7 +44,6 @@ _BG0 = 9  # dbg, FRD
 _BA0 = 12  # dba, FRD
 _ATT_N, _ATT_E, _ATT_D = 6, 7, 8
 _NED_D = 2
-_TWO_PI = 2.0 * math.pi
 _DEG = math.pi / 180.0  # np.radians' factor
 
 
@@ -50,16 +51,8 @@ _DEG = math.pi / 180.0  # np.radians' factor
 @numba.njit(cache=True)
 def _dcm(q, v, rot):
     """``rot`` (3, 3) = R(q[v]), FRD → NED."""
-    w, x, y, z = q[v, 0], q[v, 1], q[v, 2], q[v, 3]
-    rot[0, 0] = w * w + x * x - y * y - z * z
-    rot[0, 1] = 2.0 * (x * y) - 2.0 * (w * z)
-    rot[0, 2] = 2.0 * (x * z) + 2.0 * (w * y)
-    rot[1, 0] = 2.0 * (x * y) + 2.0 * (w * z)
-    rot[1, 1] = w * w - x * x + y * y - z * z
-    rot[1, 2] = 2.0 * (y * z) - 2.0 * (w * x)
-    rot[2, 0] = 2.0 * (x * z) - 2.0 * (w * y)
-    rot[2, 1] = 2.0 * (y * z) + 2.0 * (w * x)
-    rot[2, 2] = w * w - x * x - y * y + z * z
+    (rot[0, 0], rot[0, 1], rot[0, 2], rot[1, 0], rot[1, 1], rot[1, 2], rot[2, 0], rot[2, 1],
+     rot[2, 2]) = quat_to_dcm(q[v, 0], q[v, 1], q[v, 2], q[v, 3])
 
 
 @numba.njit(cache=True)
@@ -88,15 +81,6 @@ def _quat_mul_normalize(p, r, out):
     out[1] = b / norm
     out[2] = c / norm
     out[3] = d / norm
-
-
-@numba.njit(cache=True)
-def _wrap_pi(a):
-    """Wrap to (-π, π] (as mav6.quat.wrap_pi)."""
-    r = (a + math.pi) % _TWO_PI - math.pi
-    if r <= -math.pi:
-        r += _TWO_PI
-    return r
 
 
 @numba.njit(cache=True)
@@ -290,7 +274,7 @@ def fuse_mag(m_frd_in, t_us, P, pos, vel, corr_pos, corr_vel, q, bg, ba, aligned
         usable = finite and aligned[v] and h2 > min_h2
         if not usable:
             h2 = 1.0
-        innov = _wrap_pi(decl - math.atan2(me, mn)) if usable else 0.0
+        innov = wrap_pi(decl - math.atan2(me, mn)) if usable else 0.0
         Pv = P[v]
         k = -md / h2
         hn, he = k * mn, k * me
@@ -481,9 +465,7 @@ def state(pos, vel, q, gyro, bg, acc_ned, P, aligned, yaw_aligned, origin_set, t
             bg_out[v, j] = bg[v, j]
         w, x, y, z = q[v, 0], q[v, 1], q[v, 2], q[v, 3]
         q_out[v, 0], q_out[v, 1], q_out[v, 2], q_out[v, 3] = w, x, y, z
-        euler_out[v, 0] = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-        euler_out[v, 1] = math.asin(min(max(2 * (w * y - z * x), -1.0), 1.0))
-        euler_out[v, 2] = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        euler_out[v, 0], euler_out[v, 1], euler_out[v, 2] = quat_to_euler(w, x, y, z)
         Pv = P[v]
         tilt_sd = math.sqrt(Pv[_ATT_N, _ATT_N] + Pv[_ATT_E, _ATT_E])
         yaw_sd = math.sqrt(Pv[_ATT_D, _ATT_D])

@@ -17,7 +17,6 @@ from mav6.geo import WGS84_A_M, WGS84_E2
 __all__ = [
     "quat_mul",
     "quat_exp",
-    "dcm",
     "skew_scaled",
     "geo_radii_m",
     "lla_to_ned",
@@ -26,25 +25,6 @@ __all__ = [
 # q ⊗ r = L(q) @ r with L(q)[i, j] = SIGN[i, j] * q[IDX[i, j]]
 _QL_IDX = np.array([[0, 1, 2, 3], [1, 0, 3, 2], [2, 3, 0, 1], [3, 2, 1, 0]])
 _QL_SIGN = np.array([[1, -1, -1, -1], [1, 1, -1, 1], [1, 1, 1, -1], [1, -1, 1, 1]], dtype=float)
-
-# R(q)[i, j] = sum_ab q_a q_b M[a, b, i, j]  (q unit); from mav6.quat.quat_to_dcm
-_W, _X, _Y, _Z = range(4)
-_DCM_TERMS = {
-    (0, 0): [(1, _W, _W), (1, _X, _X), (-1, _Y, _Y), (-1, _Z, _Z)],
-    (0, 1): [(2, _X, _Y), (-2, _W, _Z)],
-    (0, 2): [(2, _X, _Z), (2, _W, _Y)],
-    (1, 0): [(2, _X, _Y), (2, _W, _Z)],
-    (1, 1): [(1, _W, _W), (-1, _X, _X), (1, _Y, _Y), (-1, _Z, _Z)],
-    (1, 2): [(2, _Y, _Z), (-2, _W, _X)],
-    (2, 0): [(2, _X, _Z), (-2, _W, _Y)],
-    (2, 1): [(2, _Y, _Z), (2, _W, _X)],
-    (2, 2): [(1, _W, _W), (-1, _X, _X), (-1, _Y, _Y), (1, _Z, _Z)],
-}
-_DCM_M = np.zeros((4, 4, 3, 3))
-for (_i, _j), _terms in _DCM_TERMS.items():
-    for _c, _a, _b in _terms:
-        _DCM_M[_a, _b, _i, _j] += _c
-_DCM_M = _DCM_M.reshape(16, 9)
 
 # skew(v)[i, j] = SIGN[i, j] * v[IDX[i, j]]
 _SK_IDX = np.array([[0, 2, 1], [2, 0, 0], [1, 0, 0]])
@@ -66,12 +46,6 @@ def quat_exp(rotvec: np.ndarray) -> np.ndarray:
     out[:, 0] = np.cos(angle)
     np.multiply(half, np.sinc(angle / np.pi)[:, None], out=out[:, 1:])
     return out
-
-
-def dcm(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices ``(N, 3, 3)`` (FRD → NED) of unit quaternions ``(N, 4)``."""
-    qq = q[:, :, None] * q[:, None, :]
-    return (qq.reshape(-1, 16) @ _DCM_M).reshape(-1, 3, 3)
 
 
 def skew_scaled(v: np.ndarray, scale: float, out: np.ndarray) -> None:

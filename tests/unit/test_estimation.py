@@ -243,7 +243,6 @@ def test_kernels_match_mav6_quat():
     r = quat_from_euler(*rng.uniform(-3, 3, (3, 50)))
     v = rng.normal(size=(50, 3))
     np.testing.assert_allclose(kernels.quat_mul(q, r), quat_multiply(q, r), atol=1e-15)
-    np.testing.assert_allclose(kernels.dcm(q), quat_to_dcm(q), atol=1e-15)
     np.testing.assert_allclose(kernels.quat_exp(v), quat_from_rotvec(v), atol=1e-15)
     np.testing.assert_allclose(kernels.quat_exp(np.zeros((2, 3))), [[1, 0, 0, 0]] * 2)
     out = np.empty((50, 3, 3))

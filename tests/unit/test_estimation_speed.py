@@ -25,7 +25,7 @@ from autopilot.estimation.config import chi2_gate
 from autopilot.messages import BaroSample, EstimatedState, GpsSample, ImuSample, MagSample
 from mav6 import atmosphere
 from mav6.geo import GeoOrigin, ned_to_lla
-from mav6.quat import dcm_from_euler, quat_from_euler, quat_to_euler, wrap_pi
+from mav6.quat import dcm_from_euler, quat_from_euler, quat_to_dcm, quat_to_euler, wrap_pi
 from tests.unit.test_estimation import (
     ACCEL_BIAS_MAX,
     ACCEL_DENSITY,
@@ -241,7 +241,7 @@ class ReferenceEstimator:
         dt = min(dt, _DT_MAX_S)
         self._t_us = t
 
-        rot = kernels.dcm(self._q)
+        rot = quat_to_dcm(self._q)
         accel_b = self._accel_frd - self._ba
         f_ned = np.matmul(rot, accel_b[:, :, None])[:, :, 0]
         acc = np.add(f_ned, _GRAVITY_NED_M_S2, out=self._acc_ned)
@@ -291,7 +291,7 @@ class ReferenceEstimator:
         if new.any() and self._have_imu:
             self._align(new, m_frd)
 
-        m_ned = np.matmul(kernels.dcm(self._q), m_frd[:, :, None])[:, :, 0]
+        m_ned = np.matmul(quat_to_dcm(self._q), m_frd[:, :, None])[:, :, 0]
         h2 = m_ned[:, NED_N] ** 2 + m_ned[:, NED_E] ** 2
         usable = finite & self._aligned & (h2 > (10.0 * c.mag_noise_gauss) ** 2)
         h2 = np.where(usable, h2, 1.0)
@@ -336,7 +336,7 @@ class ReferenceEstimator:
         q = quat_from_euler(roll, pitch, yaw)
         self._start(mask, q, np.full(self.n, c.init_tilt_rad), None)
         # yaw from the field: its variance is the heading-measurement variance
-        m_ned = np.einsum("nij,nj->ni", kernels.dcm(self._q), m_frd)
+        m_ned = np.einsum("nij,nj->ni", quat_to_dcm(self._q), m_frd)
         h2 = np.maximum(m_ned[:, NED_N] ** 2 + m_ned[:, NED_E] ** 2, 1e-12)
         yaw_var = self._heading_variance(m_ned, h2)
         self._P[:, ATT_D, ATT_D] = np.where(mask, yaw_var, self._P[:, ATT_D, ATT_D])

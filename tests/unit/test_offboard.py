@@ -9,7 +9,7 @@ import pytest
 from pymavlink.dialects.v20 import common as M
 
 from autopilot.gcs.offboard_decode import decode_attitude, decode_local
-from autopilot.offboard import OffboardTracker, euler_from_quat
+from autopilot.offboard import OffboardTracker
 from autopilot.registry import build_registry
 
 MAV = M.MAVLink(None, 255, 190)
@@ -70,7 +70,3 @@ def test_yaw_rate_moves_the_heading_and_rates_move_the_tilt():
         out = t.step(rates, (0, 0, -5), (0, 0, 0), 0.1, p)
     assert out.tilt_rad[0] == pytest.approx(0.2) and out.thrust_n == pytest.approx(p["MDL_MASS"] * 9.80665)
 
-
-def test_euler_from_quat_roll():
-    r = 0.3
-    assert euler_from_quat((math.cos(r / 2), math.sin(r / 2), 0, 0))[0] == pytest.approx(r)

@@ -1,0 +1,92 @@
+"""The formulas the compiled kernels share, each written once (numba, inlined into its callers).
+
+Conventions as :mod:`mav6.quat`: quaternions ``[w, x, y, z]`` (Hamilton, scalar first) rotate
+body FRD into NED; Euler angles are ZYX (roll φ, pitch θ, yaw ψ); angles in rad, rates in rad/s.
+:mod:`mav6.quat` holds the numpy versions the pure-Python code uses (``quat_to_dcm``, ``wrap_pi``).
+
+Every helper is ``@numba.njit(inline="always")``: numba pastes its body into each kernel that
+calls it, before optimisation, so a kernel runs exactly the operations it ran when it wrote the
+formula out itself (same IEEE operations in the same order: the same bits), with no call. An
+inlined helper is never compiled or cached on its own (``mav6.kernels.dispatchers`` skips it);
+each kernel that calls it is recompiled when this file changes.
+
+The helpers take and return scalars (tuples for several values), so a kernel keeps its own
+loops and arrays.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+
+TWO_PI = 2.0 * math.pi
+
+
+@numba.njit(cache=True, inline="always")
+def quat_to_dcm(w, x, y, z):
+    """Rotation matrix R (body FRD → NED, ``v_ned = R·v_frd``) of the unit quaternion (w, x, y, z).
+
+    Returns its nine entries row by row: ``(r00, r01, r02, r10, r11, r12, r20, r21, r22)``
+    (dimensionless). ``Rᵀ`` takes NED into FRD. Same expressions as :func:`mav6.quat.quat_to_dcm`.
+    """
+    ww, xx, yy, zz = w * w, x * x, y * y, z * z
+    wx, wy, wz, xy, xz, yz = w * x, w * y, w * z, x * y, x * z, y * z
+    return (ww + xx - yy - zz, 2.0 * (xy - wz), 2.0 * (xz + wy),
+            2.0 * (xy + wz), ww - xx + yy - zz, 2.0 * (yz - wx),
+            2.0 * (xz - wy), 2.0 * (yz + wx), ww - xx - yy + zz)
+
+
+@numba.njit(cache=True, inline="always")
+def quat_yaw(w, x, y, z):
+    """Heading ψ (ZYX yaw, rad, in (-π, π]) of the unit quaternion (w, x, y, z), body FRD → NED."""
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+@numba.njit(cache=True, inline="always")
+def quat_to_euler(w, x, y, z):
+    """ZYX Euler angles (roll φ, pitch θ, yaw ψ), rad, of the unit quaternion (w, x, y, z).
+
+    Same expressions as :func:`mav6.quat.quat_to_euler`; the pitch's sine is clamped to [-1, 1].
+    """
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(min(max(2.0 * (w * y - z * x), -1.0), 1.0))
+    return roll, pitch, quat_yaw(w, x, y, z)
+
+
+@numba.njit(cache=True, inline="always")
+def euler_rates(p, q, r, sin_phi, cos_phi, sin_theta, cos_theta):
+    """ZYX Euler-angle rates η̇ = W⁻¹(η)·ω of the body rates ω = (p, q, r) (FRD, rad/s).
+
+    Takes sin/cos of roll φ and pitch θ (the caller has them already). Returns (φ̇, θ̇, ψ̇) in rad/s;
+    singular at θ = ±90° (cos θ = 0).
+    """
+    t = q * sin_phi + r * cos_phi
+    psi_dot = t / cos_theta
+    phi_dot = p + sin_theta * psi_dot
+    theta_dot = q * cos_phi - r * sin_phi
+    return phi_dot, theta_dot, psi_dot
+
+
+@numba.njit(cache=True, inline="always")
+def wrap_pi(angle_rad):
+    """An angle (rad) wrapped to (-π, π], as :func:`mav6.quat.wrap_pi` (π itself stays π)."""
+    a = (angle_rad + math.pi) % TWO_PI - math.pi
+    if a <= -math.pi:
+        a += TWO_PI
+    return a
+
+
+@numba.njit(cache=True, inline="always")
+def sat(s, level):
+    """The saturation σ_a(s) = min(max(s, −a), a) (paper eq. 44), for a level a ≥ 0 in s's unit."""
+    return min(max(s, -level), level)
+
+
+@numba.njit(cache=True, inline="always")
+def to_heading(north, east, cos_psi, sin_psi):
+    """(forward, right) = Rz(ψ)ᵀ·(north, east): a horizontal NED vector in the heading frame.
+
+    Takes cos/sin of the heading ψ; the units are the vector's (m, m/s, m/s², …).
+    """
+    return cos_psi * north + sin_psi * east, cos_psi * east - sin_psi * north
