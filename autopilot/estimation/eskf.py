@@ -108,10 +108,22 @@ import numpy as np
 
 from autopilot.estimation import eskf_kernels, kernels
 from autopilot.estimation.config import EstimatorConfig, chi2_gate
+from autopilot.estimation.eskf_kernels import (  # the error-state layout (declared there, for the kernels)
+    ACCEL_BIAS,
+    ATT,
+    ATT_D,
+    ATT_E,
+    ATT_N,
+    ERROR_STATE_DIM,
+    GYRO_BIAS,
+    NED_D,
+    POS,
+    VEL,
+)
 from autopilot.messages import BaroSample, EstimatedState, GpsSample, ImuSample, MagSample
 from mav6 import atmosphere
 from mav6.geo import GeoOrigin
-from mav6.quat import dcm_from_euler, quat_from_euler, quat_to_dcm
+from mav6.quat import dcm_from_euler, quat_from_euler
 
 __all__ = [
     "Estimator",
@@ -122,19 +134,6 @@ __all__ = [
     "GYRO_BIAS",
     "ACCEL_BIAS",
 ]
-
-# --- error-state layout -------------------------------------------------------------
-ERROR_STATE_DIM = 15
-POS = slice(0, 3)  # dp, NED, m
-VEL = slice(3, 6)  # dv, NED, m/s
-ATT = slice(6, 9)  # dθ, global (NED) rotation vector, rad
-GYRO_BIAS = slice(9, 12)  # dbg, FRD, rad/s
-ACCEL_BIAS = slice(12, 15)  # dba, FRD, m/s²
-POS_N, POS_E, POS_D = range(POS.start, POS.stop)
-VEL_N, VEL_E, VEL_D = range(VEL.start, VEL.stop)
-ATT_N, ATT_E, ATT_D = range(ATT.start, ATT.stop)  # ATT_D: rotation about down = yaw error
-
-NED_N, NED_E, NED_D = range(3)  # components of an NED vector
 
 _US = 1_000_000  # µs per s
 _NEVER_US = -(2**62)  # "not yet" time stamp
@@ -368,15 +367,6 @@ class Estimator:
             self._aligned, self._yaw_aligned, self._t_hdg_fused, self._mag_var, self._min_h2, c.mag_decl_rad,
             self._tilt_align_var, self._gate_hdg, self._reset_tout_us, self.hdg_innov_rad)
 
-    def _heading_variance(self, m_ned: np.ndarray, h2: np.ndarray) -> np.ndarray:
-        """Variance (rad²) of the measured azimuth: field noise across the horizontal field,
-        plus what the tilt uncertainty puts into it (d azimuth / d dθ_N,E = −m_N,E·m_D / h²)."""
-        P = self._P
-        k = -m_ned[:, NED_D] / h2
-        hn, he = k * m_ned[:, NED_N], k * m_ned[:, NED_E]
-        tilt_part = hn * hn * P[:, ATT_N, ATT_N] + 2 * hn * he * P[:, ATT_N, ATT_E] + he * he * P[:, ATT_E, ATT_E]
-        return self.config.mag_noise_gauss**2 / h2 + tilt_part
-
     def _align(self, mask: np.ndarray, m_frd: np.ndarray) -> None:
         """Level from the last accel sample and take yaw from the field, for vehicles in ``mask``."""
         c = self.config
@@ -388,10 +378,8 @@ class Estimator:
         q = quat_from_euler(roll, pitch, yaw)
         self._start(mask, q, np.full(self.n, c.init_tilt_rad), None)
         # yaw from the field: its variance is the heading-measurement variance
-        m_ned = np.einsum("nij,nj->ni", quat_to_dcm(self._q), m_frd)
-        h2 = np.maximum(m_ned[:, NED_N] ** 2 + m_ned[:, NED_E] ** 2, 1e-12)
-        yaw_var = self._heading_variance(m_ned, h2)
-        self._P[:, ATT_D, ATT_D] = np.where(mask, yaw_var, self._P[:, ATT_D, ATT_D])
+        eskf_kernels.align_yaw_variance(self._P, self._q, np.ascontiguousarray(m_frd, dtype=np.float64),
+                                        np.ascontiguousarray(mask, dtype=np.bool_), self._mag_var)
         self._yaw_aligned |= mask & (c.init_tilt_rad <= c.tilt_align_rad)
 
     def reset_attitude(self, q_ned_frd, tilt_sigma_rad: float = 0.5, yaw_sigma_rad: float = math.pi) -> None:

@@ -6,8 +6,7 @@ per public method for the rest, so one definition serves N = 1 (where the
 per-call overhead of numpy dominated) and N = 1000 (where the dense batched
 15×15 products did). Conventions as :mod:`autopilot.estimation.kernels`
 (Hamilton, scalar first, ``q_ned_frd`` FRD → NED) and the error-state layout
-of :mod:`autopilot.estimation.eskf` (the ``_P*``/``_V*``/``_A*``/``_BG``/``_BA``
-column constants below mirror its slices).
+declared below (``POS`` … ``ACCEL_BIAS``, which :mod:`autopilot.estimation.eskf` imports).
 
 Structure that the kernels exploit:
 
@@ -35,15 +34,19 @@ import numpy as np
 
 from mav6.kernel_math import quat_to_dcm, quat_to_euler, wrap_pi
 
-# error-state columns (as eskf.POS, VEL, ATT, GYRO_BIAS, ACCEL_BIAS)
-ERR_DIM = 15
-_P0 = 0  # dp, NED
-_V0 = 3  # dv, NED
-_A0 = 6  # dθ, NED
-_BG0 = 9  # dbg, FRD
-_BA0 = 12  # dba, FRD
-_ATT_N, _ATT_E, _ATT_D = 6, 7, 8
-_NED_D = 2
+# --- the error-state layout: its one definition (autopilot.estimation.eskf imports it) ---
+ERROR_STATE_DIM = 15
+POS = slice(0, 3)  # dp, NED, m
+VEL = slice(3, 6)  # dv, NED, m/s
+ATT = slice(6, 9)  # dθ, global (NED) rotation vector, rad
+GYRO_BIAS = slice(9, 12)  # dbg, FRD, rad/s
+ACCEL_BIAS = slice(12, 15)  # dba, FRD, m/s²
+POS_N, POS_E, POS_D = range(POS.start, POS.stop)
+VEL_N, VEL_E, VEL_D = range(VEL.start, VEL.stop)
+ATT_N, ATT_E, ATT_D = range(ATT.start, ATT.stop)  # ATT_D: rotation about down = yaw error
+NED_N, NED_E, NED_D = range(3)  # components of an NED vector
+# the kernels index with plain integers (numba freezes module-level ints): each block's first column
+_P0, _V0, _A0, _BG0, _BA0 = POS.start, VEL.start, ATT.start, GYRO_BIAS.start, ACCEL_BIAS.start
 _DEG = math.pi / 180.0  # np.radians' factor
 
 
@@ -53,6 +56,25 @@ def _dcm(q, v, rot):
     """``rot`` (3, 3) = R(q[v]), FRD → NED."""
     (rot[0, 0], rot[0, 1], rot[0, 2], rot[1, 0], rot[1, 1], rot[1, 2], rot[2, 0], rot[2, 1],
      rot[2, 2]) = quat_to_dcm(q[v, 0], q[v, 1], q[v, 2], q[v, 3])
+
+
+@numba.njit(cache=True, inline="always")
+def _rotate(rot, a0, a1, a2):
+    """``rot · (a0, a1, a2)`` (FRD → NED for ``rot`` = R(q)), summed in the order 0, 1, 2."""
+    return (rot[0, 0] * a0 + rot[0, 1] * a1 + rot[0, 2] * a2,
+            rot[1, 0] * a0 + rot[1, 1] * a1 + rot[1, 2] * a2,
+            rot[2, 0] * a0 + rot[2, 1] * a1 + rot[2, 2] * a2)
+
+
+@numba.njit(cache=True, inline="always")
+def _heading_variance(Pv, mn, me, md, h2, mag_var):
+    """Variance (rad²) of the azimuth measured from the field (mn, me, md) (NED, gauss; ``h2`` its
+    horizontal part squared): the field noise ``mag_var`` (gauss²) across the horizontal field, plus
+    what the tilt uncertainty in ``Pv`` puts into it (d azimuth / d dθ_N,E = −m_N,E·m_D / h²)."""
+    k = -md / h2
+    hn, he = k * mn, k * me
+    tilt_part = hn * hn * Pv[ATT_N, ATT_N] + 2 * hn * he * Pv[ATT_N, ATT_E] + he * he * Pv[ATT_E, ATT_E]
+    return mag_var / h2 + tilt_part
 
 
 @numba.njit(cache=True)
@@ -87,15 +109,15 @@ def _quat_mul_normalize(p, r, out):
 def _scalar_update(Pv, dx, col, idx, innov, r_var):
     """Sequential scalar update with ``H = e_idx`` of one vehicle (``Pv`` (15, 15), ``dx`` (15,))."""
     resid = innov - dx[idx]
-    for i in range(ERR_DIM):
+    for i in range(ERROR_STATE_DIM):
         col[i] = Pv[i, idx]
     w = 1.0 / (col[idx] + r_var)
     g = w * resid
-    for i in range(ERR_DIM):
+    for i in range(ERROR_STATE_DIM):
         dx[i] += col[i] * g
-    for i in range(ERR_DIM):
+    for i in range(ERROR_STATE_DIM):
         ci = col[i] * w
-        for j in range(ERR_DIM):
+        for j in range(ERROR_STATE_DIM):
             Pv[i, j] -= ci * col[j]
 
 
@@ -103,7 +125,7 @@ def _scalar_update(Pv, dx, col, idx, innov, r_var):
 def _decorrelate(Pv, start, stop):
     """Zero the covariances of states ``start:stop`` with all others (their own block kept)."""
     for i in range(start, stop):
-        for j in range(ERR_DIM):
+        for j in range(ERROR_STATE_DIM):
             if j < start or j >= stop:
                 Pv[i, j] *= 0.0
                 Pv[j, i] *= 0.0
@@ -112,9 +134,9 @@ def _decorrelate(Pv, start, stop):
 @numba.njit(cache=True)
 def _reset_state(Pv, i, var):
     """Decorrelate error state ``i`` from all and set its variance ``var``."""
-    for j in range(ERR_DIM):
+    for j in range(ERROR_STATE_DIM):
         Pv[i, j] *= 0.0
-    for j in range(ERR_DIM):
+    for j in range(ERROR_STATE_DIM):
         Pv[j, i] *= 0.0
     Pv[i, i] += var
 
@@ -122,11 +144,11 @@ def _reset_state(Pv, i, var):
 @numba.njit(cache=True)
 def _inhibit_unaligned(Pv, aligned, yaw_aligned, tilt_align_var):
     """Decorrelate the accel bias until the tilt is aligned, yaw until it is aligned (eskf docstring)."""
-    tilt_var = Pv[_ATT_N, _ATT_N] + Pv[_ATT_E, _ATT_E]
+    tilt_var = Pv[ATT_N, ATT_N] + Pv[ATT_E, ATT_E]
     if aligned and tilt_var > tilt_align_var:
         _decorrelate(Pv, np.int64(_BA0), _BA0 + 3)  # np.int64: one compile, not one per literal
     if aligned and not yaw_aligned:
-        _decorrelate(Pv, np.int64(_ATT_D), _ATT_D + 1)
+        _decorrelate(Pv, np.int64(ATT_D), ATT_D + 1)
 
 
 @numba.njit(cache=True)
@@ -161,9 +183,7 @@ def predict(pos, vel, q, bg, ba, accel, gyro, gravity_d, P, q_rate, dt, acc_ned,
     for v in range(n):
         _dcm(q, v, rot)
         ab0, ab1, ab2 = accel[v, 0] - ba[v, 0], accel[v, 1] - ba[v, 1], accel[v, 2] - ba[v, 2]
-        f0 = rot[0, 0] * ab0 + rot[0, 1] * ab1 + rot[0, 2] * ab2
-        f1 = rot[1, 0] * ab0 + rot[1, 1] * ab1 + rot[1, 2] * ab2
-        f2 = rot[2, 0] * ab0 + rot[2, 1] * ab1 + rot[2, 2] * ab2
+        f0, f1, f2 = _rotate(rot, ab0, ab1, ab2)
         acc_ned[v, 0] = f0
         acc_ned[v, 1] = f1
         acc_ned[v, 2] = f2 + gravity_d
@@ -190,7 +210,7 @@ def predict(pos, vel, q, bg, ba, accel, gyro, gravity_d, P, q_rate, dt, acc_ned,
                 b_blk[i, k] = rot[i, k] * -dt
         Pv = P[v]
         # T = F P, block rows in the order that reads only not-yet-updated rows
-        for j in range(ERR_DIM):
+        for j in range(ERROR_STATE_DIM):
             for i in range(3):
                 Pv[_P0 + i, j] += dt * Pv[_V0 + i, j]
             for i in range(3):
@@ -206,7 +226,7 @@ def predict(pos, vel, q, bg, ba, accel, gyro, gravity_d, P, q_rate, dt, acc_ned,
                     s += b_blk[i, k] * Pv[_BG0 + k, j]
                 Pv[_A0 + i, j] = s
         # P = T Fᵀ, block columns likewise
-        for i in range(ERR_DIM):
+        for i in range(ERROR_STATE_DIM):
             for j in range(3):
                 Pv[i, _P0 + j] += dt * Pv[i, _V0 + j]
             for j in range(3):
@@ -221,7 +241,7 @@ def predict(pos, vel, q, bg, ba, accel, gyro, gravity_d, P, q_rate, dt, acc_ned,
                 for k in range(3):
                     s += Pv[i, _BG0 + k] * b_blk[j, k]
                 Pv[i, _A0 + j] = s
-        for i in range(ERR_DIM):
+        for i in range(ERROR_STATE_DIM):
             Pv[i, i] += q_rate[i] * dt
         for j in range(3):
             buf_pos_row[v, j] = pos[v, j] - corr_pos[v, j]
@@ -236,8 +256,8 @@ def predict(pos, vel, q, bg, ba, accel, gyro, gravity_d, P, q_rate, dt, acc_ned,
             any_no_h = True
     if not any_no_h:
         return
-    dx = np.empty(ERR_DIM)
-    col = np.empty(ERR_DIM)
+    dx = np.empty(ERROR_STATE_DIM)
+    col = np.empty(ERROR_STATE_DIM)
     for v in range(n):
         no_h = aligned[v] and (t_us - t_pos_fused[v]) > aid_tout_us
         no_v = no_h and (t_us - t_baro_fused[v]) > aid_tout_us
@@ -245,7 +265,7 @@ def predict(pos, vel, q, bg, ba, accel, gyro, gravity_d, P, q_rate, dt, acc_ned,
         _inhibit_unaligned(Pv, aligned[v], yaw_aligned[v], tilt_align_var)
         dx[:] = 0.0
         for axis in range(3):
-            if (no_v if axis == _NED_D else no_h):
+            if (no_v if axis == NED_D else no_h):
                 _scalar_update(Pv, dx, col, _P0 + axis, pos_last_aided[v, axis] - pos[v, axis], noaid_var)
         _inject(v, dx, pos, vel, corr_pos, corr_vel, q, bg, ba, qa, qb)
 
@@ -257,8 +277,8 @@ def fuse_mag(m_frd_in, t_us, P, pos, vel, corr_pos, corr_vel, q, bg, ba, aligned
     """Heading fusion (and yaw reset) of every vehicle; see Estimator.fuse_mag."""
     n = pos.shape[0]
     rot = np.empty((3, 3))
-    dx = np.empty(ERR_DIM)
-    col = np.empty(ERR_DIM)
+    dx = np.empty(ERROR_STATE_DIM)
+    col = np.empty(ERROR_STATE_DIM)
     qa = np.empty(4)
     qb = np.empty(4)
     for v in range(n):
@@ -267,35 +287,43 @@ def fuse_mag(m_frd_in, t_us, P, pos, vel, corr_pos, corr_vel, q, bg, ba, aligned
         if not finite:
             m0 = m1 = m2 = 0.0
         _dcm(q, v, rot)
-        mn = rot[0, 0] * m0 + rot[0, 1] * m1 + rot[0, 2] * m2
-        me = rot[1, 0] * m0 + rot[1, 1] * m1 + rot[1, 2] * m2
-        md = rot[2, 0] * m0 + rot[2, 1] * m1 + rot[2, 2] * m2
+        mn, me, md = _rotate(rot, m0, m1, m2)
         h2 = mn * mn + me * me
         usable = finite and aligned[v] and h2 > min_h2
         if not usable:
             h2 = 1.0
         innov = wrap_pi(decl - math.atan2(me, mn)) if usable else 0.0
         Pv = P[v]
-        k = -md / h2
-        hn, he = k * mn, k * me
-        tilt_part = hn * hn * Pv[_ATT_N, _ATT_N] + 2 * hn * he * Pv[_ATT_N, _ATT_E] + he * he * Pv[_ATT_E, _ATT_E]
-        r_var = mag_var / h2 + tilt_part
-        tilt_ok = Pv[_ATT_N, _ATT_N] + Pv[_ATT_E, _ATT_E] <= tilt_align_var
-        nis = innov * innov / (Pv[_ATT_D, _ATT_D] + r_var)
+        r_var = _heading_variance(Pv, mn, me, md, h2, mag_var)
+        tilt_ok = Pv[ATT_N, ATT_N] + Pv[ATT_E, ATT_E] <= tilt_align_var
+        nis = innov * innov / (Pv[ATT_D, ATT_D] + r_var)
         accept = usable and yaw_aligned[v] and nis <= gate_hdg
         stale = (t_us - t_hdg_fused[v]) > reset_tout_us
         reset = usable and tilt_ok and (not yaw_aligned[v] or (stale and not accept))
         dx[:] = 0.0
         if accept:
-            _scalar_update(Pv, dx, col, np.int64(_ATT_D), innov, r_var)
+            _scalar_update(Pv, dx, col, np.int64(ATT_D), innov, r_var)
         if reset:
-            dx[_ATT_D] = innov
-            _reset_state(Pv, np.int64(_ATT_D), r_var)
+            dx[ATT_D] = innov
+            _reset_state(Pv, np.int64(ATT_D), r_var)
             yaw_aligned[v] = True
         _inject(v, dx, pos, vel, corr_pos, corr_vel, q, bg, ba, qa, qb)
         if accept or reset:
             t_hdg_fused[v] = t_us
         hdg_innov_out[v] = innov if usable else np.nan
+
+
+@numba.njit(cache=True)
+def align_yaw_variance(P, q, m_frd, mask, mag_var):
+    """Where ``mask``: the yaw variance of a heading just taken from the field ``m_frd`` (N, 3), FRD,
+    gauss, is the heading measurement's (:func:`_heading_variance`; ``P[v, ATT_D, ATT_D]`` set)."""
+    rot = np.empty((3, 3))
+    for v in range(P.shape[0]):
+        if mask[v]:
+            _dcm(q, v, rot)
+            mn, me, md = _rotate(rot, m_frd[v, 0], m_frd[v, 1], m_frd[v, 2])
+            h2 = max(mn * mn + me * me, 1e-12)
+            P[v, ATT_D, ATT_D] = _heading_variance(P[v], mn, me, md, h2, mag_var)
 
 
 # ------------------------------------------------------------------ barometer
@@ -304,8 +332,8 @@ def fuse_baro(alt_in, t_us, P, pos, vel, corr_pos, corr_vel, q, bg, ba, aligned,
               sum_baro, n_baro, baro_ref, t_baro_fused, baro_var, gate_baro, baro_innov_out):
     """Baro height fusion (and reference bookkeeping) of every vehicle; see Estimator.fuse_baro."""
     n = pos.shape[0]
-    dx = np.empty(ERR_DIM)
-    col = np.empty(ERR_DIM)
+    dx = np.empty(ERROR_STATE_DIM)
+    col = np.empty(ERROR_STATE_DIM)
     qa = np.empty(4)
     qb = np.empty(4)
     for v in range(n):
@@ -317,14 +345,14 @@ def fuse_baro(alt_in, t_us, P, pos, vel, corr_pos, corr_vel, q, bg, ba, aligned,
             sum_baro[v] += alt
             n_baro[v] += 1
         if origin_set[v] and np.isnan(baro_ref[v]) and finite:
-            baro_ref[v] = alt + pos[v, _NED_D]
+            baro_ref[v] = alt + pos[v, NED_D]
         usable = finite and aligned[v] and origin_set[v] and np.isfinite(baro_ref[v])
         z_down = -(alt - (baro_ref[v] if usable else 0.0))
-        innov = z_down - pos[v, _NED_D] if usable else 0.0
-        accept = usable and innov * innov <= gate_baro * (P[v, _NED_D, _NED_D] + baro_var)
+        innov = z_down - pos[v, NED_D] if usable else 0.0
+        accept = usable and innov * innov <= gate_baro * (P[v, NED_D, NED_D] + baro_var)
         dx[:] = 0.0
         if accept:
-            _scalar_update(P[v], dx, col, _P0 + _NED_D, innov, baro_var)
+            _scalar_update(P[v], dx, col, _P0 + NED_D, innov, baro_var)
             t_baro_fused[v] = t_us
         _inject(v, dx, pos, vel, corr_pos, corr_vel, q, bg, ba, qa, qb)
         baro_innov_out[v] = innov if usable else np.nan
@@ -353,8 +381,8 @@ def fuse_gps(lat, lon, alt, vel_meas, eph, epv, fix_type, satellites, new_origin
         if d < best:
             best, slot = d, i
     slot_t = buf_t[slot]
-    dx = np.empty(ERR_DIM)
-    col = np.empty(ERR_DIM)
+    dx = np.empty(ERROR_STATE_DIM)
+    col = np.empty(ERROR_STATE_DIM)
     qa = np.empty(4)
     qb = np.empty(4)
     y_vel = np.empty(3)
@@ -412,7 +440,7 @@ def fuse_gps(lat, lon, alt, vel_meas, eph, epv, fix_type, satellites, new_origin
             for j in range(3):
                 _scalar_update(Pv, dx, col, _V0 + j, y_vel[j], vel_var)
         for j in range(3):
-            if acc_pos_v if j == _NED_D else acc_pos_h:
+            if acc_pos_v if j == NED_D else acc_pos_h:
                 _scalar_update(Pv, dx, col, _P0 + j, y_pos[j], r_pos[j])
         if reset_vel:
             for j in range(3):
@@ -423,8 +451,8 @@ def fuse_gps(lat, lon, alt, vel_meas, eph, epv, fix_type, satellites, new_origin
                 dx[_P0 + j] = y_pos[j]
                 _reset_state(Pv, _P0 + j, r_pos[j])
         _inject(v, dx, pos, vel, corr_pos, corr_vel, q, bg, ba, qa, qb)
-        for i in range(ERR_DIM):  # symmetrise (rounding of the propagation)
-            for j in range(i, ERR_DIM):
+        for i in range(ERROR_STATE_DIM):  # symmetrise (rounding of the propagation)
+            for j in range(i, ERROR_STATE_DIM):
                 s = (Pv[i, j] + Pv[j, i]) * 0.5
                 Pv[i, j] = s
                 Pv[j, i] = s
@@ -467,8 +495,8 @@ def state(pos, vel, q, gyro, bg, acc_ned, P, aligned, yaw_aligned, origin_set, t
         q_out[v, 0], q_out[v, 1], q_out[v, 2], q_out[v, 3] = w, x, y, z
         euler_out[v, 0], euler_out[v, 1], euler_out[v, 2] = quat_to_euler(w, x, y, z)
         Pv = P[v]
-        tilt_sd = math.sqrt(Pv[_ATT_N, _ATT_N] + Pv[_ATT_E, _ATT_E])
-        yaw_sd = math.sqrt(Pv[_ATT_D, _ATT_D])
+        tilt_sd = math.sqrt(Pv[ATT_N, ATT_N] + Pv[ATT_E, ATT_E])
+        yaw_sd = math.sqrt(Pv[ATT_D, ATT_D])
         vel_sd = math.sqrt(Pv[_V0, _V0] + Pv[_V0 + 1, _V0 + 1])
         pos_sd = math.sqrt(Pv[_P0, _P0] + Pv[_P0 + 1, _P0 + 1])
         al = aligned[v]
