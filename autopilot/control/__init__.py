@@ -17,8 +17,6 @@ from autopilot.control.law import (
     LawOutput,
     LoopMasks,
     Setpoint,
-    nested_saturation,
-    sat,
 )
 from autopilot.control.phases import PHASE_PARAMS, PhaseConfig, Phases
 
@@ -27,5 +25,5 @@ CONTROL_PARAMS = MODEL_PARAMS + LAW_PARAMS + PHASE_PARAMS
 __all__ = [
     "CONTROL_PARAMS", "G_M_S2", "LAW_PARAMS", "MODEL_PARAMS", "PHASE_PARAMS",
     "AxisOverrides", "ControlLaw", "LawGains", "LawOutput", "LoopMasks", "PhaseConfig", "Phases",
-    "Setpoint", "nested_saturation", "sat",
+    "Setpoint",
 ]

@@ -16,8 +16,9 @@ Structure
   ``CTL_AZ_I_VZ`` (so it does not wind up during a climb, yet always runs
   at a steady offset).
 * Yaw (eqs. 36–37): ``τ̃ψ = -a_ψ1·ψ̇ - a_ψ2·wrap(ψ - ψ_d)``.
-* Roll/y (eq. 43) and pitch/x (eq. 47): the nested saturations of
-  :func:`nested_saturation`. Pitch is roll's law fed with ``-e_x``
+* Roll/y (eq. 43) and pitch/x (eq. 47): the nested saturations
+  ``τ̃ = -σ1(r + σ2(a + r + σ3(2a + r + v + σ4(r + 3a + 3v + p))))`` with a = angle, r = its
+  rate, p = position error / g, v = velocity error / g. Pitch is roll's law fed with ``-e_x``
   (``ẍ = -g·θ`` while ``ÿ = +g·φ``).
 * Feedback linearisation (eq. 24): τ̃ is the desired η̈; the body torque is
   ``τ_body = I·(W·τ̃ + Ẇ·η̇) + ω × I·ω`` with ``ω = W(η)·η̇``. This equals
@@ -51,8 +52,7 @@ import numpy as np
 
 from autopilot.messages import EstimatedState
 from autopilot.params import ParamDef
-from mav6.kernel_math import euler_rates, to_heading
-from mav6.kernel_math import sat as _sat  # the numpy sat below is the tests' (issue 15: to go)
+from mav6.kernel_math import euler_rates, sat, to_heading
 from mav6.vehicle import RotorSpec, thrust_coeffs
 
 __all__ = [
@@ -66,10 +66,6 @@ __all__ = [
     "LawGains",
     "LawOutput",
     "ControlLaw",
-    "sat",
-    "nested_saturation",
-    "euler_rates_from_body_rates",
-    "body_torque_from_euler_accel",
 ]
 
 G_M_S2 = 9.80665  # standard gravity (MODEL.md), m/s²
@@ -294,65 +290,6 @@ class LawGains:
         )
 
 
-# --- pure functions -----------------------------------------------------------
-def sat(s: np.ndarray, level) -> np.ndarray:
-    """σ_a(s) = clip(s, -a, a) (paper eq. 44); ``level`` broadcasts against ``s``."""
-    return np.minimum(np.maximum(s, -level), level)
-
-
-def nested_saturation(angle_rad, rate_rad_s, pos_over_g, vel_over_g, levels) -> np.ndarray:
-    """The nested-saturation law of one chain (MODEL.md eq. 43).
-
-    ``τ̃ = -σ1(r + σ2(a + r + σ3(2a + r + v + σ4(r + 3a + 3v + p))))`` with
-    a = angle, r = its rate, p = position error / g, v = velocity error / g.
-    Roll/y: ``p = e_y/g``; pitch/x: ``p = -e_x/g`` (eq. 47). Inputs broadcast
-    together, shape (..., k); ``levels`` is (..., 4) or (k, 4) with columns
-    σ1..σ4. Returns τ̃ (desired angular acceleration, rad/s²), shape (..., k).
-    """
-    lv = np.asarray(levels)
-    s4 = sat(rate_rad_s + 3.0 * angle_rad + 3.0 * vel_over_g + pos_over_g, lv[..., 3])
-    s3 = sat(2.0 * angle_rad + rate_rad_s + vel_over_g + s4, lv[..., 2])
-    s2 = sat(angle_rad + rate_rad_s + s3, lv[..., 1])
-    return -sat(rate_rad_s + s2, lv[..., 0])
-
-
-def euler_rates_from_body_rates(euler_rad: np.ndarray, omega_frd_rad_s: np.ndarray) -> np.ndarray:
-    """η̇ = W⁻¹(η)·ω for ZYX angles: (N, 3) (φ̇, θ̇, ψ̇), rad/s. Valid for |θ| < 90°."""
-    phi, theta = euler_rad[..., 0], euler_rad[..., 1]
-    p, q, r = omega_frd_rad_s[..., 0], omega_frd_rad_s[..., 1], omega_frd_rad_s[..., 2]
-    sphi, cphi, ctheta = np.sin(phi), np.cos(phi), np.cos(theta)
-    t = q * sphi + r * cphi
-    return np.stack((p + t * np.tan(theta), q * cphi - r * sphi, t / ctheta), axis=-1)
-
-
-def body_torque_from_euler_accel(euler_rad, omega_frd_rad_s, tau_tilde, inertia_diag_kg_m2) -> np.ndarray:
-    """Body torque (N, 3) FRD, N·m, that gives η̈ = τ̃ on the rigid body.
-
-    ``τ_body = I·(W·τ̃ + Ẇ·η̇) + ω × I·ω`` (eq. 24 mapped to the body), with a
-    diagonal inertia ``inertia_diag_kg_m2`` (3,).
-    """
-    eta_dot = euler_rates_from_body_rates(euler_rad, omega_frd_rad_s)
-    return _body_torque(np.sin(euler_rad[..., 0]), np.cos(euler_rad[..., 0]),
-                        np.sin(euler_rad[..., 1]), np.cos(euler_rad[..., 1]),
-                        omega_frd_rad_s, eta_dot[..., 0], eta_dot[..., 1], eta_dot[..., 2],
-                        tau_tilde, np.asarray(inertia_diag_kg_m2, dtype=float))
-
-
-def _body_torque(sphi, cphi, stheta, ctheta, omega, phid, thetad, psid, tau_tilde, inertia):
-    p, q, r = omega[..., 0], omega[..., 1], omega[..., 2]
-    t_phi, t_theta, t_psi = tau_tilde[..., 0], tau_tilde[..., 1], tau_tilde[..., 2]
-    i_x, i_y, i_z = inertia[0], inertia[1], inertia[2]
-    # ω̇ = W·τ̃ + Ẇ·η̇, written with ω = W·η̇ to share terms; then I·ω̇ + ω × I·ω
-    thpsi = thetad * psid
-    out = np.empty(omega.shape)
-    out[..., 0] = i_x * (t_phi - stheta * t_psi - ctheta * thpsi) + (i_z - i_y) * (q * r)
-    out[..., 1] = i_y * (cphi * t_theta + sphi * (ctheta * t_psi - stheta * thpsi) + phid * r) \
-        + (i_x - i_z) * (r * p)
-    out[..., 2] = i_z * (cphi * (ctheta * t_psi - stheta * thpsi) - sphi * t_theta - phid * q) \
-        + (i_y - i_x) * (p * q)
-    return out
-
-
 # --- the law ------------------------------------------------------------------
 class ControlLaw:
     """The control law with its one piece of state: the altitude integral.
@@ -504,7 +441,7 @@ def _law_kernel(eul, omega, pos, vel, accel, dist_in, xyi_in, sp_pos, sp_vel, sp
 
         # altitude (h = -z): d1 = -a_z1·ė_h - a_z2·e_h + I, with e_h = -e_z
         d1_raw = k[K_AZ1] * evz + k[K_AZ2] * ez + alt_int[v]
-        d1 = _sat(d1_raw, k[K_D1_MAX])
+        d1 = sat(d1_raw, k[K_D1_MAX])
         u_raw = (k[K_MG] + d1) / max(cph * cth, k[K_TILT_CMIN])
         u = min(max(u_raw, 0.0), k[K_U_MAX])
         d1_limited = d1 != d1_raw
@@ -559,15 +496,15 @@ def _law_kernel(eul, omega, pos, vel, accel, dist_in, xyi_in, sp_pos, sp_vel, sp
             else:
                 a, rs, on, manual = ang_p * k[K_ANG_SCALE], thetad * k[K_RATE_SCALE], lat_p, man_p
                 pg, vg, ig = e_f * -k[K_POS_PROJ], ev_f * -k[K_VEL_PROJ], i_f * (ki * -k[K_POS_PROJ])
-            ig = _sat(ig, levels[3, c])  # anti-windup: the integral never asks more than σ4
+            ig = sat(ig, levels[3, c])  # anti-windup: the integral never asks more than σ4
             # before its phase an axis drops its translational terms; with CTL_HOLD_VEL it keeps
             # the velocity term (it damps drift, e.g. in wind) and drops only the position error
             vg = vg * (on or (hold and not manual))
             inner4 = rs + 3.0 * (a + vg) + (pg + ig) * on
-            s4 = _sat(inner4, levels[3, c])
-            s3 = _sat(2.0 * a + rs + vg + s4, levels[2, c])
-            inner = rs + _sat(a + rs + s3, levels[1, c])
-            chain = _sat(inner, levels[0, c])
+            s4 = sat(inner4, levels[3, c])
+            s3 = sat(2.0 * a + rs + vg + s4, levels[2, c])
+            inner = rs + sat(a + rs + s3, levels[1, c])
+            chain = sat(inner, levels[0, c])
             tau_out[v, c] = chain * -k[K_OUT_SCALE]
             sat_out[v, c] = chain != inner
             # conditional integration: only in the axis's phase, near the target (the position
@@ -581,7 +518,7 @@ def _law_kernel(eul, omega, pos, vel, accel, dist_in, xyi_in, sp_pos, sp_vel, sp
         xyi_out[v, 0] = xyi_in[v, 0] + (cps * di_f - sps * di_r)
         xyi_out[v, 1] = xyi_in[v, 1] + (sps * di_f + cps * di_r)
 
-        # body torque (as _body_torque)
+        # body torque: ω̇ = W·τ̃ + Ẇ·η̇, written with ω = W·η̇ to share terms; then I·ω̇ + ω × I·ω
         t_phi, t_theta = tau_out[v, 0], tau_out[v, 1]
         thpsi = thetad * psid
         tq0 = i_x * (t_phi - sth * t_psi - cth * thpsi) + (i_z - i_y) * (q * r)
@@ -594,7 +531,7 @@ def _law_kernel(eul, omega, pos, vel, accel, dist_in, xyi_in, sp_pos, sp_vel, sp
             run = m_alt[v] and not (d1_limited or clamped) and abs(evz) < k[K_AZ_I_VZ] and not thrust_limited[v]
             if use_overrides:
                 run = run and not thrust_on[v]
-            ai = _sat(alt_int[v] + (k[K_INT_GAIN] * dt_s) * ez * run, k[K_AZ_I_MAX])
+            ai = sat(alt_int[v] + (k[K_INT_GAIN] * dt_s) * ez * run, k[K_AZ_I_MAX])
         alt_int_out[v] = ai
 
         # torque disturbance (robust law): the body's angular acceleration the gyro shows, less the one
@@ -613,9 +550,9 @@ def _law_kernel(eul, omega, pos, vel, accel, dist_in, xyi_in, sp_pos, sp_vel, sp
             res1 = i_y * ((q - wq) / dt_s) - (applied_torque[v, 1] - (i_x - i_z) * (wr * wp))
             res2 = i_z * ((r - wr) / dt_s) - (applied_torque[v, 2] - (i_y - i_x) * (wp * wq))
             lim = k[K_DOB_ARM_MAX]
-            arm_out[v, 0] = _sat(arm_in[v, 0] + a * (res0 / prev_u[v] - arm_in[v, 0]), lim)
-            arm_out[v, 1] = _sat(arm_in[v, 1] + a * (res1 / prev_u[v] - arm_in[v, 1]), lim)
-            arm_out[v, 2] = _sat(arm_in[v, 2] + a * (res2 / prev_u[v] - arm_in[v, 2]), lim)
+            arm_out[v, 0] = sat(arm_in[v, 0] + a * (res0 / prev_u[v] - arm_in[v, 0]), lim)
+            arm_out[v, 1] = sat(arm_in[v, 1] + a * (res1 / prev_u[v] - arm_in[v, 1]), lim)
+            arm_out[v, 2] = sat(arm_in[v, 2] + a * (res2 / prev_u[v] - arm_in[v, 2]), lim)
         if k[K_DOB_ARM_T] > 0.0:
             tq0 -= arm_out[v, 0] * u
             tq1 -= arm_out[v, 1] * u

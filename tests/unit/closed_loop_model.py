@@ -22,7 +22,7 @@ from autopilot.control import (
     Phases,
     Setpoint,
 )
-from autopilot.control.law import G_M_S2, euler_rates_from_body_rates
+from autopilot.control.law import G_M_S2
 from autopilot.messages import EstimatedState
 from mav6.quat import dcm_from_euler, quat_from_euler
 from mav6.vehicle import VehicleConfig, load_vehicle
@@ -32,6 +32,14 @@ def default_params(**changes: float) -> dict[str, float]:
     p = {d.name: float(d.default) for d in CONTROL_PARAMS}
     p.update(changes)
     return p
+
+
+def euler_rates(euler_rad: np.ndarray, omega_frd_rad_s: np.ndarray) -> np.ndarray:
+    """The plant's ZYX kinematics η̇ = W⁻¹(η)·ω, (N, 3) rad/s (written here, apart from the law's)."""
+    phi, theta = euler_rad[:, 0], euler_rad[:, 1]
+    p, q, r = omega_frd_rad_s[:, 0], omega_frd_rad_s[:, 1], omega_frd_rad_s[:, 2]
+    t = q * np.sin(phi) + r * np.cos(phi)
+    return np.stack((p + t * np.tan(theta), q * np.cos(phi) - r * np.sin(phi), t / np.cos(theta)), axis=-1)
 
 
 class RigidBodyPlant:
@@ -69,7 +77,7 @@ class RigidBodyPlant:
         self.pos = self.pos + self.vel * dt_s
         i_om = self.omega * self.inertia
         self.omega = self.omega + (tau - np.cross(self.omega, i_om)) / self.inertia * dt_s
-        self.euler = self.euler + euler_rates_from_body_rates(self.euler, self.omega) * dt_s
+        self.euler = self.euler + euler_rates(self.euler, self.omega) * dt_s
 
     def estimate(self, time_us: int) -> EstimatedState:
         n = self.n

@@ -19,14 +19,8 @@ from autopilot.control import (
     PhaseConfig,
     Phases,
     Setpoint,
-    nested_saturation,
-    sat,
 )
-from autopilot.control.law import (
-    G_M_S2,
-    body_torque_from_euler_accel,
-    euler_rates_from_body_rates,
-)
+from autopilot.control.law import G_M_S2
 from autopilot.control.phases import PHASE_ALT, PHASE_OFF, PHASE_PITCH_X, PHASE_ROLL_Y, PHASE_YAW
 from autopilot.messages import EstimatedState
 from autopilot.params import ParamRegistry
@@ -82,27 +76,33 @@ def test_params_register_and_model_defaults_match_vehicle_file():
 
 # --- σ and the nested laws, by hand ------------------------------------------------------
 
-def test_sat():
-    np.testing.assert_array_equal(sat(np.array([-3.0, -0.5, 0.0, 0.7, 9.0]), 1.0), [-1, -0.5, 0, 0.7, 1])
+def roll_chain(law, angle, rate, pos_over_g, vel_over_g):
+    """τ̃φ of the law (level pitch, heading 0, so φ̇ = p exactly) for a roll angle, its rate and the
+    east position and velocity errors over g: the roll chain of MODEL.md eq. 43 alone."""
+    est = make_state(pos=(0, pos_over_g * G_M_S2, 0), vel=(0, vel_over_g * G_M_S2, 0), euler=(angle, 0, 0),
+                     omega=(rate, 0, 0))
+    return tau_tilde(law, est, make_sp())[0, 0]
 
 
 def test_nested_saturation_hand_values():
+    law = make_law()  # the paper's levels σ1..σ4 = (2, 1, 0.5, 0.25), λ = 1
     # Linear region: a=0.01, r=0.02, p=0.005, v=0.001.
     #   σ4 arg = r + 3a + 3v + p = 0.02 + 0.03 + 0.003 + 0.005 = 0.058
     #   σ3 arg = 2a + r + v + σ4 = 0.02 + 0.02 + 0.001 + 0.058 = 0.099
     #   σ2 arg = a + r + σ3 = 0.01 + 0.02 + 0.099 = 0.129
     #   σ1 arg = r + σ2 = 0.149  →  τ = -0.149  (= -(4r + 6a + 4v + p))
-    assert nested_saturation(0.01, 0.02, 0.005, 0.001, LEVELS) == pytest.approx(-0.149)
+    assert roll_chain(law, 0.01, 0.02, 0.005, 0.001) == pytest.approx(-0.149)
     # Level, at rest, 20 m west of the target: p = e_y/g = -20/9.80665 = -2.039
     #   σ4 = -0.25, σ3 = σ(-0.25) = -0.25, σ2 = -0.25, τ = +0.25 (roll right → east)
-    assert nested_saturation(0.0, 0.0, -20.0 / G_M_S2, 0.0, LEVELS) == pytest.approx(0.25)
+    assert roll_chain(law, 0.0, 0.0, -20.0 / G_M_S2, 0.0) == pytest.approx(0.25)
     # Deep saturation: a=0.3, r=1.5: σ4 = σ(2.4)=0.25, σ3 = σ(0.6+1.5+0.25)=0.5,
-    #   σ2 = σ(0.3+1.5+0.5)=1, σ1 = σ(1.5+1)=2  →  τ = -2
-    assert nested_saturation(0.3, 1.5, 0.0, 0.0, LEVELS) == pytest.approx(-2.0)
-    # Vectorised over chains with per-chain levels.
-    out = nested_saturation(np.array([[0.01, 0.3]]), np.array([[0.02, 1.5]]),
-                            np.array([[0.005, 0.0]]), np.array([[0.001, 0.0]]), np.stack([LEVELS, LEVELS]))
-    np.testing.assert_allclose(out, [[-0.149, -2.0]])
+    #   σ2 = σ(0.3+1.5+0.5)=1, σ1 = σ(1.5+1)=2  →  τ = -2, the outer σ1 reported saturated
+    assert roll_chain(law, 0.3, 1.5, 0.0, 0.0) == pytest.approx(-2.0)
+    out = law.update(make_state(euler=(0.3, 0, 0), omega=(1.5, 0, 0)), make_sp(), LoopMasks.all_on(1), 0.004)
+    assert out.chain_saturated[0, 0] and not out.chain_saturated[0, 1]
+    # Each level is the row's own: halving CTL_ROLL_SAT1 halves the deep-saturation answer.
+    half = make_law(CTL_ROLL_SAT1=1.0, CTL_ROLL_SAT2=0.5, CTL_ROLL_SAT3=0.25, CTL_ROLL_SAT4=0.125)
+    assert roll_chain(half, 0.3, 1.5, 0.0, 0.0) == pytest.approx(-1.0)
 
 
 def test_law_chains_signs_and_masks():
@@ -116,7 +116,7 @@ def test_law_chains_signs_and_masks():
     est = make_state(pos=(0.01, -0.02, 0), vel=(0.003, 0.001, 0), euler=(0.01, -0.02, 0),
                      omega=(0.02, 0.01, 0))
     tt = tau_tilde(law, est, make_sp())[0]
-    phid, thetad = euler_rates_from_body_rates(est.euler_rad, est.omega_frd_rad_s)[0, :2]
+    phid, thetad = euler_rates(est.euler_rad[0], est.omega_frd_rad_s[0])[:2]
     g = G_M_S2
     assert tt[0] == pytest.approx(-(4 * phid + 6 * 0.01 + 4 * 0.001 / g - 0.02 / g), rel=1e-9)
     assert tt[1] == pytest.approx(-(4 * thetad + 6 * -0.02 - 4 * 0.003 / g - 0.01 / g), rel=1e-9)
@@ -222,7 +222,7 @@ def test_overrides_angle_rate_thrust():
                        thrust_n=np.array([12.0]), thrust_on=np.array([True]))
     est = make_state(pos=(5, 5, -3), euler=(0.04, -0.01, 1.0), omega=(0.0, 0.0, 0.1))
     out = law.update(est, make_sp(yaw=0.0), LoopMasks.all_on(n), 0.004, overrides=ov)
-    phid, thetad, psid = euler_rates_from_body_rates(est.euler_rad, est.omega_frd_rad_s)[0]
+    phid, thetad, psid = euler_rates(est.euler_rad[0], est.omega_frd_rad_s[0])
     # angle mode: linearised PD φ̈ = -4φ̇ - 6(φ - φ_d); position ignored
     assert out.tau_tilde[0, 0] == pytest.approx(-(4 * phid + 6 * (0.04 - 0.05)), rel=1e-9)
     assert out.tau_tilde[0, 1] == pytest.approx(-(4 * thetad + 6 * (-0.01 + 0.03)), rel=1e-9)
@@ -268,6 +268,8 @@ def test_chain_poles(axis, lam):
 
 
 # --- feedback linearisation -------------------------------------------------------------
+# The law's body torque is checked against expressions written here, apart from the kernel:
+# ω = W(η)·η̇ (ZYX), so ω̇ = W·η̈ + Ẇ·η̇, and the rigid body I·ω̇ + ω × I·ω = τ then has η̈ = τ̃.
 
 def w_matrix(euler):
     phi, theta = euler[0], euler[1]
@@ -276,55 +278,86 @@ def w_matrix(euler):
                      [0, -math.sin(phi), math.cos(phi) * math.cos(theta)]])
 
 
-def random_states(seed, n=20):
+def euler_rates(euler, omega):
+    """η̇ = W(η)⁻¹·ω of one state (the test's oracle: a linear solve, not the law's closed form)."""
+    return np.linalg.solve(w_matrix(euler), omega)
+
+
+def random_law_states(seed, n=20, **changes):
+    """A law over n random attitudes and rates (nothing else: position, velocity at the setpoint), one
+    update, and its states: (law, est, out)."""
     rng = np.random.default_rng(seed)
     euler = rng.uniform([-0.8, -0.8, -math.pi], [0.8, 0.8, math.pi], (n, 3))
     omega = rng.normal(0, 1.0, (n, 3))
-    tau = rng.normal(0, 2.0, (n, 3))
-    return euler, omega, tau
+    pos = np.c_[rng.normal(0, 2.0, (n, 2)), rng.normal(-5.0, 1.0, n)]
+    law = make_law(n, CTL_DOB_ARM_T=0.0, **changes)
+    est = make_state(pos=pos, euler=euler, omega=omega)
+    out = law.update(est, make_sp(n=n), LoopMasks.all_on(n), 0.004)
+    return law, est, out
+
+
+@pytest.mark.parametrize("inertia", [(0.03, 0.03, 0.055), (0.02, 0.045, 0.07)])
+def test_body_torque_is_the_feedback_linearisation(inertia):
+    """τ = I·(W·τ̃ + Ẇ·η̇) + ω × I·ω, with the model's inertia (MDL_I*), on random states."""
+    law, est, out = random_law_states(1, MDL_IXX=inertia[0], MDL_IYY=inertia[1], MDL_IZZ=inertia[2])
+    i_diag = np.array(inertia)
+    h = 1e-6
+    for e, om, tt, tq in zip(est.euler_rad, est.omega_frd_rad_s, out.tau_tilde, out.torque_frd_n_m, strict=True):
+        etad = euler_rates(e, om)
+        w_dot = (w_matrix(e + h * etad) - w_matrix(e - h * etad)) / (2 * h)
+        omega_dot = w_matrix(e) @ tt + w_dot @ etad
+        np.testing.assert_allclose(tq, i_diag * omega_dot + np.cross(om, i_diag * om), rtol=1e-6, atol=1e-8)
 
 
 def test_body_torque_equals_lagrangian_form():
-    inertia = np.array([0.03, 0.035, 0.055])
-    eye = np.diag(inertia)
-    euler, omega, tau = random_states(1)
-    torque = body_torque_from_euler_accel(euler, omega, tau, inertia)
+    """Wᵀ·τ = J·τ̃ + C(η, η̇)·η̇ with J = Wᵀ·I·W (paper eq. 24), on random states."""
+    law, est, out = random_law_states(2)
+    eye = np.diag(law.gains.inertia_diag_kg_m2)
     h = 1e-6
 
     def jmat(e):
         w = w_matrix(e)
         return w.T @ eye @ w
 
-    for e, om, tt, tq in zip(euler, omega, tau, torque, strict=True):
-        etad = np.linalg.solve(w_matrix(e), om)
+    for e, om, tt, tq in zip(est.euler_rad, est.omega_frd_rad_s, out.tau_tilde, out.torque_frd_n_m, strict=True):
+        etad = euler_rates(e, om)
         j = jmat(e)
         dj = [(jmat(e + h * d) - jmat(e - h * d)) / (2 * h) for d in np.eye(3)]
         jdot = sum(dj[k] * etad[k] for k in range(3))
         grad = np.array([etad @ dj[k] @ etad for k in range(3)])
         c_etad = jdot @ etad - 0.5 * grad  # C(η, η̇)·η̇ (paper eq. 24)
-        generalized = j @ tt + c_etad
-        np.testing.assert_allclose(w_matrix(e).T @ tq, generalized, rtol=1e-6, atol=1e-8)
+        np.testing.assert_allclose(w_matrix(e).T @ tq, j @ tt + c_etad, rtol=1e-6, atol=1e-8)
 
 
 def test_body_torque_gives_commanded_euler_acceleration():
-    inertia = np.array([0.03, 0.035, 0.055])
-    euler, omega, tau = random_states(2)
-    torque = body_torque_from_euler_accel(euler, omega, tau, inertia)
-    omega_dot = (torque - np.cross(omega, omega * inertia)) / inertia  # true rigid body
-    etad = euler_rates_from_body_rates(euler, omega)
+    """The true rigid body under the law's torque has η̈ = τ̃ (η̈ by central differences of η̇)."""
+    law, est, out = random_law_states(3)
+    inertia = law.gains.inertia_diag_kg_m2
     h = 1e-6
-    plus = euler_rates_from_body_rates(euler + h * etad, omega + h * omega_dot)
-    minus = euler_rates_from_body_rates(euler - h * etad, omega - h * omega_dot)
-    np.testing.assert_allclose((plus - minus) / (2 * h), tau, rtol=1e-6, atol=1e-7)
+    for e, om, tt, tq in zip(est.euler_rad, est.omega_frd_rad_s, out.tau_tilde, out.torque_frd_n_m, strict=True):
+        omega_dot = (tq - np.cross(om, om * inertia)) / inertia
+        etad = euler_rates(e, om)
+        plus = euler_rates(e + h * etad, om + h * omega_dot)
+        minus = euler_rates(e - h * etad, om - h * omega_dot)
+        np.testing.assert_allclose((plus - minus) / (2 * h), tt, rtol=1e-6, atol=1e-7)
 
 
-def test_law_torque_uses_model_inertia():
+def test_hover_needs_no_torque():
+    """Level, still, at the setpoint: τ̃ = 0, τ = 0 and u = m·g (the closed-form hover)."""
     law = make_law()
-    est = make_state(euler=(0.1, -0.2, 0.3), omega=(0.3, -0.2, 0.1), pos=(1, 2, -3))
-    out = law.update(est, make_sp(), LoopMasks.all_on(1), 0.004)
-    ref = body_torque_from_euler_accel(est.euler_rad, est.omega_frd_rad_s, out.tau_tilde,
-                                       np.array([0.03, 0.03, 0.055]))
-    np.testing.assert_allclose(out.torque_frd_n_m, ref, rtol=1e-12)
+    out = law.update(make_state(pos=(1, 2, -3)), make_sp((1, 2, -3)), LoopMasks.all_on(1), 0.004)
+    np.testing.assert_array_equal(out.tau_tilde, 0.0)
+    np.testing.assert_array_equal(out.torque_frd_n_m, 0.0)
+    assert out.thrust_n[0] == pytest.approx(law.gains.mass_kg * G_M_S2, rel=1e-12)
+
+
+def test_spinning_level_body_needs_only_the_gyroscopic_torque():
+    """Level, heading 0, spinning about z only: η̇ = ω, Ẇ·η̇ = 0 (φ̇ = θ̇ = 0) and ω × I·ω = 0 (ω ∥ z), so
+    τ = I·τ̃ = (0, 0, I_z·τ̃ψ) with τ̃ψ = −a_ψ1·r."""
+    law = make_law()
+    out = law.update(make_state(omega=(0, 0, 0.5)), make_sp(), LoopMasks.all_on(1), 0.004)
+    assert out.tau_tilde[0, 2] == pytest.approx(-4.0 * 0.5)
+    np.testing.assert_allclose(out.torque_frd_n_m[0], [0.0, 0.0, 0.055 * -2.0], rtol=1e-12, atol=1e-15)
 
 
 # --- phases -----------------------------------------------------------------------------

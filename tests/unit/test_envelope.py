@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from autopilot.commander import Commander
-from autopilot.control import ControlLaw, LawGains, LoopMasks, Setpoint, nested_saturation
+from autopilot.control import ControlLaw, LawGains, LoopMasks, Setpoint
 from autopilot.control.law import G_M_S2
 from autopilot.gcs.interface import PhaseBeganEvent, StatusTextEvent
 from autopilot.messages import EstimatedState
@@ -52,6 +52,16 @@ def rz(psi: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
+def paper_chain(a, r, p, v, levels):
+    """MODEL.md eq. 43 as written (the test's oracle): τ̃ = -σ1(r + σ2(a + r + σ3(2a + r + v + σ4(r + 3a + 3v
+    + p)))) for angle a, its rate r, position error p and velocity error v over g; levels (σ1..σ4)."""
+    s1, s2, s3, s4 = levels
+    inner = np.clip(r + 3 * a + 3 * v + p, -s4, s4)
+    inner = np.clip(2 * a + r + v + inner, -s3, s3)
+    inner = np.clip(a + r + inner, -s2, s2)
+    return -np.clip(r + inner, -s1, s1)
+
+
 # --- heading frame ------------------------------------------------------------------------
 
 def test_heading_frame_is_the_papers_law_at_heading_zero():
@@ -70,8 +80,8 @@ def test_heading_frame_is_the_papers_law_at_heading_zero():
     thetad = om[:, 1] * cph
     g = G_M_S2
     levels = np.array([2.0, 1.0, 0.5, 0.25])
-    roll = nested_saturation(eul[:, 0], phid, pos[:, 1] / g, vel[:, 1] / g, levels)
-    pitch = nested_saturation(eul[:, 1], thetad, -pos[:, 0] / g, -vel[:, 0] / g, levels)
+    roll = paper_chain(eul[:, 0], phid, pos[:, 1] / g, vel[:, 1] / g, levels)
+    pitch = paper_chain(eul[:, 1], thetad, -pos[:, 0] / g, -vel[:, 0] / g, levels)
     np.testing.assert_allclose(tt[:, 0], roll, rtol=0, atol=1e-12)
     np.testing.assert_allclose(tt[:, 1], pitch, rtol=0, atol=1e-12)
 
