@@ -56,9 +56,8 @@ import numpy as np
 
 from autopilot.allocation import MIN_EFFECTIVENESS, N_WRENCH, WRENCH_TX, Allocator
 from autopilot.params import ParamDef
+from mav6.atmosphere import GRAVITY_M_S2 as G_M_S2  # standard gravity, m/s²
 from mav6.kernel_math import quat_to_dcm
-
-G_M_S2 = 9.80665
 
 FD_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("FD_ACT_EN", 1, 0, 1, "", "Detect motor failures from the wrench residual (1) or not (0)", "int"),

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from mav6.atmosphere import GRAVITY_M_S2
 from mav6.geo import GeoOrigin
 from mav6.link.fast_mavlink import frame as frame_of
 from mav6.link.fast_mavlink import parse as parse_tick
@@ -55,8 +56,8 @@ ARMED_MODE_FLAG = mavlink.MAV_MODE_FLAG_SAFETY_ARMED  # 128
 UNIX_EPOCH_START_US = 1_767_225_600_000_000
 
 # HIL_STATE_QUATERNION's acceleration is in mG of specific force
-STANDARD_GRAVITY_M_S2 = 9.80665
-MILLI_G_M_S2 = 9.80665e-3
+STANDARD_GRAVITY_M_S2 = GRAVITY_M_S2
+MILLI_G_M_S2 = GRAVITY_M_S2 * 1e-3  # == 9.80665e-3 exactly
 
 
 @dataclass(frozen=True)

@@ -52,6 +52,7 @@ import numpy as np
 
 from autopilot.messages import EstimatedState
 from autopilot.params import ParamDef
+from mav6.atmosphere import GRAVITY_M_S2
 from mav6.kernel_math import euler_rates, sat, to_heading
 from mav6.vehicle import RotorSpec, thrust_coeffs
 
@@ -68,7 +69,7 @@ __all__ = [
     "ControlLaw",
 ]
 
-G_M_S2 = 9.80665  # standard gravity (MODEL.md), m/s²
+G_M_S2 = GRAVITY_M_S2  # standard gravity (MODEL.md), m/s²
 
 # Column order of the stacked horizontal chains: (roll ↔ y, pitch ↔ x).
 CHAIN_ROLL_Y = 0
