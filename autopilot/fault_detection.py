@@ -37,8 +37,8 @@ single-fault hypothesis); the latch clears on disarm.
 
 The per-tick math is one compiled (numba) kernel, ``_detector_kernel``, with
 a loop over the N vehicles (at N = 1 the numpy version spent ~220 µs a tick
-in call overhead); the numpy code it replaced is kept in
-tests/unit/test_fault_detection_speed.py, which checks that both agree.
+in call overhead); tests/unit/test_fault_detection_speed.py checks it on seeded synthetic flights
+(the right motor declared FD_ACT_TIME after a loss, never in a healthy flight).
 
 The detector runs only while flying with at least ``ACTIVE_THRUST_FRAC`` of
 the hover thrust asked: on the ground the contact forces would be read as
