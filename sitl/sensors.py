@@ -22,9 +22,11 @@ bias walk, noise) and the GPS delay line run in one numba kernel that loops
 over the N vehicles, as :mod:`sitl.dynamics` does. The random numbers are
 still drawn here in Python from the one generator, in the same order, and
 the kernel evaluates the same IEEE expressions in the same order as the
-numpy code it replaced, so the outputs are bit-identical
-(tests/unit/test_sensors_speed.py). Powers (the barometer's ISA formula)
-stay in numpy: numpy's vectorised ``pow`` does not round like libm's.
+numpy code it replaced (R from :func:`mav6.kernel_math.quat_to_dcm`), so the
+outputs were bit-identical when it replaced it; tests/unit/test_sensors_speed.py
+checks it by its properties (Rᵀ, the GPS delay, the noise's σ, the faults).
+Powers (the barometer's ISA formula) stay in numpy: numpy's vectorised ``pow``
+does not round like libm's.
 """
 
 from __future__ import annotations

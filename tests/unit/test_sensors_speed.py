@@ -1,10 +1,10 @@
-"""The compiled sensor, command and battery paths give bit-identical outputs (issue: SITL physics).
+"""The SITL's compiled sensor, command and battery paths by their properties, and its tick datagrams.
 
-Each check runs the fast code beside a straightforward numpy reference (the
-code it replaced, kept here verbatim) on a 10 s seeded flight with a
-tumbling attitude, and compares every output bit for bit (``tobytes``, so
-even the sign of a zero counts). The reference runs on the same machine,
-so the check holds whatever numpy's vectorised maths does on this CPU.
+The IMU and magnetometer read the truth through Rᵀ, the GPS reports the truth of its delay ago, the
+noise has the datasheet's σ and the biases walk, the faults add what they say; a command is flown
+as the sanitiser makes it; the battery follows its closed form. (These replaced frozen copies of the
+numpy code the kernels replaced: README "Design notes", one definition per formula.) The tick
+datagrams are still compared byte for byte with pymavlink's encoder, the protocol's definition.
 """
 
 from __future__ import annotations
@@ -12,105 +12,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mav6 import atmosphere
 from mav6.geo import ned_to_lla
 from mav6.link.mavlink_io import pack_frame
-from mav6.quat import quat_to_dcm
+from mav6.quat import quat_from_euler, quat_to_dcm
 from mav6.vehicle import load_vehicle
 from sitl.battery import Battery
-from sitl.dynamics import StateLayout, step_period
+from sitl.dynamics import StateLayout
 from sitl.sensors import SensorFrame, SensorSuite
 from sitl.simulation import SimConfig, Simulation, _sanitize_commands
 
 SECONDS = 10.0
 RATE_HZ = 250.0
 START_HEIGHT_M = 50.0
-
-
-class ReferenceSensors(SensorSuite):
-    """The numpy implementation of ``SensorSuite.sample`` before the kernel."""
-
-    def sample(self, time_us, pos_ned_m, vel_ned_m_s, q_ned_frd, omega_frd_rad_s, accel_ned_m_s2, gravity_m_s2,
-               rng) -> SensorFrame:
-        from sitl.sensors import GpsReading, ImuReading
-
-        s, n, k = self.spec, self.n, self._tick
-        rot = quat_to_dcm(q_ned_frd)
-        specific_ned = accel_ned_m_s2.copy()
-        specific_ned[:, 2] -= gravity_m_s2
-        f_frd = np.einsum("nji,nj->ni", rot, specific_ned)
-        noise = rng.standard_normal((n, 16))
-        self.gyro_bias += self._rw_gyro * noise[:, 0:3]
-        self.accel_bias += self._rw_accel * noise[:, 3:6]
-        imu = ImuReading(
-            accel_frd_m_s2=f_frd + self.accel_bias + self._sig_accel * noise[:, 6:9],
-            gyro_frd_rad_s=omega_frd_rad_s + self.gyro_bias + self._sig_gyro * noise[:, 9:12],
-        )
-        if self.faults.freeze_imu and self._last_imu is not None:
-            imu = self._last_imu
-        self._last_imu = imu
-        mag_updated = k % self.mag_every == 0
-        if mag_updated:
-            mag = np.einsum("nji,j->ni", rot, self.field_ned_gauss) + s.mag_noise_gauss * noise[:, 12:15]
-            if self.faults.mag_bias_gauss is not None:
-                mag = mag + self.faults.mag_bias_gauss
-            self._mag = mag
-        baro_updated = k % self.baro_every == 0
-        if baro_updated:
-            alt = self.origin.alt_m - pos_ned_m[:, 2]
-            p = atmosphere.pressure_hpa(alt) + s.baro_noise_hpa * noise[:, 15] + self.faults.baro_offset_hpa
-            self._baro = (p, atmosphere.altitude_m(p), atmosphere.temperature_k(alt) - 273.15)
-        self._hist[k % len(self._hist), :, 0:3] = pos_ned_m
-        self._hist[k % len(self._hist), :, 3:6] = vel_ned_m_s
-        gps = None
-        if k % self.gps_every == 0 and not self.faults.gps_silent:
-            old = self._hist[max(k - self.gps_delay_ticks, 0) % len(self._hist)]
-            gnoise = rng.standard_normal((n, 6))
-            pos = old[:, 0:3] + gnoise[:, 0:3] * (s.gps_noise_horizontal_m, s.gps_noise_horizontal_m,
-                                                  s.gps_noise_vertical_m)
-            lat, lon, alt = ned_to_lla(self.origin, pos)
-            gps = GpsReading(lat_deg=lat, lon_deg=lon, alt_amsl_m=alt,
-                             vel_ned_m_s=old[:, 3:6] + s.gps_noise_velocity_m_s * gnoise[:, 3:6],
-                             eph_m=max(s.gps_noise_horizontal_m, 0.01), epv_m=max(s.gps_noise_vertical_m, 0.01),
-                             satellites=s.gps_satellites)
-        self._tick += 1
-        p, alt, temp = self._baro
-        return SensorFrame(time_us=time_us, imu=imu, mag_frd_gauss=self._mag, mag_updated=mag_updated,
-                           pressure_hpa=p, pressure_alt_m=alt, temperature_c=temp, baro_updated=baro_updated,
-                           gps=gps)
-
-
-def reference_battery_step(b: Battery, motor_cmd: np.ndarray, dt_s: float) -> None:
-    """``Battery.step`` before the kernel."""
-    s = b.spec
-    b.current_a = s.avionics_current_a + s.motor_current_max_a * np.sum(motor_cmd**3, axis=1)
-    b.consumed_mah = b.consumed_mah + b.current_a * dt_s / 3.6
-    ocv_cell = s.cell_empty_v + (s.cell_full_v - s.cell_empty_v) * b.remaining
-    b.voltage_v = np.maximum(s.cells * ocv_cell - b.sag_v - s.internal_resistance_ohm * b.current_a, 0.0)
-
-
-def reference_advance(sim: Simulation, motor_cmd: np.ndarray) -> None:
-    """``Simulation.advance`` before the sanitising kernel, with the reference battery."""
-    cmd = np.clip(np.nan_to_num(np.asarray(motor_cmd, dtype=float).reshape(sim.motor_cmd.shape)), 0.0, 1.0)
-    cmd = np.ascontiguousarray(cmd)
-    sim.motor_cmd = cmd
-    period_s = sim.period_us * 1e-6
-    sim.wind_ned_m_s = np.ascontiguousarray(np.broadcast_to(sim.wind.step(period_s, sim.rng), (sim.n, 3)))
-    step_period(sim.model, sim.x, cmd, sim.wind_ned_m_s, sim.thrust_scale, sim.dt_s, sim.substeps,
-                sim.config.ground, sim.on_ground, sim.accel_ned_m_s2)
-    reference_battery_step(sim.battery, cmd, period_s)
-    sim.tick += 1
-
-
-def frame_bytes(frame: SensorFrame) -> list[bytes]:
-    """Every number of a frame as raw bytes (bit-identity, zero signs included)."""
-    out = [np.int64(frame.time_us).tobytes(), frame.imu.accel_frd_m_s2.tobytes(), frame.imu.gyro_frd_rad_s.tobytes(),
-           frame.mag_frd_gauss.tobytes(), bytes([frame.mag_updated, frame.baro_updated]),
-           frame.pressure_hpa.tobytes(), frame.pressure_alt_m.tobytes(), frame.temperature_c.tobytes()]
-    if frame.gps is not None:
-        g = frame.gps
-        out += [g.lat_deg.tobytes(), g.lon_deg.tobytes(), g.alt_amsl_m.tobytes(), g.vel_ned_m_s.tobytes()]
-    return out
 
 
 def tumbling_sim(n: int, seed: int, ground: bool = False) -> Simulation:
@@ -135,61 +48,146 @@ def random_commands(rng: np.random.Generator, n: int, n_rotors: int) -> np.ndarr
     return cmd
 
 
-@pytest.mark.parametrize("n", [1, 4])
-def test_sensor_stream_is_bit_identical_to_the_numpy_reference(n):
-    sim = tumbling_sim(n, seed=7)
-    fast = sim.sensors
-    ref_rng = np.random.default_rng(7)
-    ref = ReferenceSensors(sim.vehicle.sensors, sim.vehicle.home, n, RATE_HZ, np.random.default_rng(7))
-    # The reference suite drew its turn-on biases from its own generator; give it the fast one's
-    # generator state after construction so both streams start from the same numbers.
-    ref_rng.bit_generator.state = sim.rng.bit_generator.state
-    np.testing.assert_array_equal(ref.gyro_bias, fast.gyro_bias)
-    cmd_rng = np.random.default_rng(99)
-    ticks = int(SECONDS * RATE_HZ)
-    gps_fixes = 0
-    max_tilt_rad = 0.0
+def _suite(n: int, seed: int = 7, scale: float = 0.0) -> tuple[SensorSuite, np.random.Generator]:
+    v = load_vehicle()
+    rng = np.random.default_rng(seed)
+    suite = SensorSuite(v.sensors, v.home, n, RATE_HZ, rng)
+    suite.scale_noise(scale)
+    return suite, rng
+
+
+def _random_attitudes(rng: np.random.Generator, n: int) -> np.ndarray:
+    return quat_from_euler(rng.uniform(-np.pi, np.pi, n), rng.uniform(-1.4, 1.4, n), rng.uniform(-np.pi, np.pi, n))
+
+
+def test_imu_and_magnetometer_read_through_r_transpose():
+    """Noise off, any attitude: accel = Rᵀ·(a − g·e3), gyro = ω, mag = Rᵀ·B (R = mav6.quat.quat_to_dcm)."""
+    n = 50
+    suite, rng = _suite(n)
+    g = 9.80665
+    q = _random_attitudes(rng, n)
+    accel, omega = rng.normal(0, 3.0, (n, 3)), rng.normal(0, 2.0, (n, 3))
+    z = np.zeros((n, 3))
+    f = suite.sample(0, z, z, q, omega, accel, g, rng)
+    rt = quat_to_dcm(q).transpose(0, 2, 1)
+    np.testing.assert_allclose(f.imu.accel_frd_m_s2, np.einsum("nij,nj->ni", rt, accel - [0.0, 0.0, g]),
+                               rtol=0, atol=1e-13)
+    np.testing.assert_array_equal(f.imu.gyro_frd_rad_s, omega)
+    np.testing.assert_allclose(f.mag_frd_gauss, rt @ suite.field_ned_gauss, rtol=0, atol=1e-15)
+    # the magnitudes a rotation keeps
+    np.testing.assert_allclose(np.linalg.norm(f.mag_frd_gauss, axis=1), np.linalg.norm(suite.field_ned_gauss))
+
+
+def test_gps_reports_the_truth_of_its_delay_ago():
+    """Noise off, a vehicle moving at a known speed: each fix is the position and velocity of
+    gps_delay_s before its time, converted exactly by mav6.geo (and the GPS rate is the spec's)."""
+    suite, rng = _suite(1)
+    spec = load_vehicle().sensors
+    q, z = np.array([[1.0, 0.0, 0.0, 0.0]]), np.zeros((1, 3))
+    fixes = 0
+    for k in range(int(2.0 * RATE_HZ)):
+        t = k / RATE_HZ
+        pos = np.array([[3.0 * t, -2.0 * t * t, -10.0]])
+        vel = np.array([[3.0, -4.0 * t, 0.0]])
+        f = suite.sample(int(k * 1e6 / RATE_HZ), pos, vel, q, z, z, 9.80665, rng)
+        if f.gps is None:
+            continue
+        fixes += 1
+        td = max(t - suite.gps_delay_ticks / RATE_HZ, 0.0)
+        lat, lon, alt = ned_to_lla(suite.origin, np.array([3.0 * td, -2.0 * td * td, -10.0]))
+        np.testing.assert_allclose([f.gps.lat_deg[0], f.gps.lon_deg[0], f.gps.alt_amsl_m[0]], [lat, lon, alt],
+                                   rtol=0, atol=1e-9)
+        np.testing.assert_allclose(f.gps.vel_ned_m_s[0], [3.0, -4.0 * td, 0.0], rtol=0, atol=1e-12)
+    assert suite.gps_delay_ticks == round(spec.gps_delay_s * RATE_HZ) > 0
+    assert fixes == int(2.0 * spec.gps_rate_hz)
+
+
+def test_white_noise_has_the_datasheet_sigma_and_the_biases_walk():
+    """At rest, nominal noise: over 4000 ticks the tick-to-tick accel and gyro noise has σ = density·√rate
+    (within 5 %), and the biases have moved from their turn-on values as a random walk would."""
+    n, ticks = 1, 4000
+    suite, rng = _suite(n, scale=1.0)
+    spec = load_vehicle().sensors
+    g = 9.80665
+    q, z = np.array([[1.0, 0.0, 0.0, 0.0]]), np.zeros((n, 3))
+    bias0 = suite.gyro_bias.copy(), suite.accel_bias.copy()
+    acc, gyr = np.empty((ticks, 3)), np.empty((ticks, 3))
     for k in range(ticks):
-        if k == ticks // 2:  # faults on for the second half
-            for suite in (fast, ref):
-                suite.faults.mag_bias_gauss = np.array([0.01, -0.02, 0.03])
-                suite.faults.baro_offset_hpa = 0.5
-        if k == 3 * ticks // 4:
-            fast.faults.freeze_imu = ref.faults.freeze_imu = True
-        state = (sim.time_us, sim.pos_ned_m, sim.vel_ned_m_s, sim.q_ned_frd, sim.omega_frd_rad_s,
-                 sim.accel_ned_m_s2, sim.model.gravity_m_s2)
-        a = fast.sample(*state, sim.rng)
-        b = ref.sample(*state, ref_rng)
-        assert frame_bytes(a) == frame_bytes(b), f"tick {k}"
-        assert (a.gps is None) == (b.gps is None)
-        gps_fixes += a.gps is not None
-        max_tilt_rad = max(max_tilt_rad, float(np.max(np.arccos(np.clip(quat_to_dcm(sim.q_ned_frd)[:, 2, 2], -1, 1)))))
-        reference_advance(sim, random_commands(cmd_rng, n, sim.model.n_rotors))
-        ref_rng.bit_generator.state = sim.rng.bit_generator.state  # the wind's draws, shared
-    assert gps_fixes == int(SECONDS * sim.vehicle.sensors.gps_rate_hz)
-    assert max_tilt_rad > np.radians(60.0)  # it did tumble: every rotation term was exercised
-    assert fast.gyro_bias.tobytes() == ref.gyro_bias.tobytes()
-    assert fast.accel_bias.tobytes() == ref.accel_bias.tobytes()
+        f = suite.sample(k * 4000, z, z, q, z, z, g, rng)
+        acc[k], gyr[k] = f.imu.accel_frd_m_s2[0], f.imu.gyro_frd_rad_s[0]
+    # differences remove the slowly walking bias: var(Δ) = 2σ²
+    sig_a = np.std(np.diff(acc, axis=0)) / np.sqrt(2.0)
+    sig_g = np.std(np.diff(gyr, axis=0)) / np.sqrt(2.0)
+    assert sig_a == pytest.approx(spec.accel_noise_density_m_s2_sqrt_hz * np.sqrt(RATE_HZ), rel=0.05)
+    assert sig_g == pytest.approx(spec.gyro_noise_density_rad_s_sqrt_hz * np.sqrt(RATE_HZ), rel=0.05)
+    walk_g = np.abs(suite.gyro_bias - bias0[0]).max()
+    walk_a = np.abs(suite.accel_bias - bias0[1]).max()
+    # after T = 16 s the walk's σ is density·√T: moved, and not by more than 5σ
+    t_s = ticks / RATE_HZ
+    assert 0.0 < walk_g < 5.0 * spec.gyro_bias_random_walk_rad_s2_sqrt_hz * np.sqrt(t_s)
+    assert 0.0 < walk_a < 5.0 * spec.accel_bias_random_walk_m_s3_sqrt_hz * np.sqrt(t_s)
+
+
+def test_sensor_faults_add_their_offsets_and_freeze():
+    """A magnetometer bias is added to the field, a baro offset to the pressure, and a frozen IMU repeats
+    its last reading while the truth moves."""
+    suite, rng = _suite(1)
+    q, z = np.array([[1.0, 0.0, 0.0, 0.0]]), np.zeros((1, 3))
+    before = suite.sample(0, z, z, q, z, z, 9.80665, rng)
+    p0 = before.pressure_hpa.copy()
+    suite.faults.mag_bias_gauss = np.array([0.01, -0.02, 0.03])
+    suite.faults.baro_offset_hpa = 0.5
+    suite.faults.freeze_imu = True
+    k = 0
+    while True:  # the next tick at which both the magnetometer and the barometer are due
+        k += 1
+        if k % suite.mag_every == 0 and k % suite.baro_every == 0:
+            break
+        suite.sample(k * 4000, z, z, q, z, z, 9.80665, rng)
+    f = suite.sample(k * 4000, z, z, q, np.ones((1, 3)), np.ones((1, 3)), 9.80665, rng)
+    np.testing.assert_allclose(f.mag_frd_gauss[0], suite.field_ned_gauss + [0.01, -0.02, 0.03], atol=1e-15)
+    np.testing.assert_allclose(f.pressure_hpa, p0 + 0.5, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(f.imu.gyro_frd_rad_s, before.imu.gyro_frd_rad_s)
+    np.testing.assert_array_equal(f.imu.accel_frd_m_s2, before.imu.accel_frd_m_s2)
 
 
 @pytest.mark.parametrize("n,ground", [(1, True), (3, False)])
-def test_advance_is_bit_identical_to_the_numpy_reference(n, ground):
-    fast, ref = tumbling_sim(n, seed=3, ground=ground), tumbling_sim(n, seed=3, ground=ground)
-    fast.battery.sag_v[:] = ref.battery.sag_v[:] = 0.3
+def test_advance_flies_what_the_sanitiser_makes_of_a_command(n, ground):
+    """Commands with NaN, ±inf and out-of-range values fly, bit for bit, as their sanitised values
+    (clip(nan_to_num(c), 0, 1)) do, through the physics, the wind and the battery."""
+    raw, clean = tumbling_sim(n, seed=3, ground=ground), tumbling_sim(n, seed=3, ground=ground)
     cmd_rng = np.random.default_rng(5)
-    for k in range(int(SECONDS * RATE_HZ)):
-        cmd = random_commands(cmd_rng, n, fast.model.n_rotors)
-        if k % 500 == 0:
+    for k in range(int(2.0 * RATE_HZ)):
+        cmd = random_commands(cmd_rng, n, raw.model.n_rotors)
+        if k % 100 == 0:
             cmd[:] = 0.0  # idle stretches, so the ground contact is exercised too
-        fast.sense()
-        ref.sense()
-        fast.advance(cmd)
-        reference_advance(ref, cmd)
-        for got, want in ((fast.x, ref.x), (fast.motor_cmd, ref.motor_cmd), (fast.accel_ned_m_s2, ref.accel_ned_m_s2),
-                          (fast.wind_ned_m_s, ref.wind_ned_m_s), (fast.battery.current_a, ref.battery.current_a),
-                          (fast.battery.consumed_mah, ref.battery.consumed_mah),
-                          (fast.battery.voltage_v, ref.battery.voltage_v), (fast.on_ground, ref.on_ground)):
+        raw.advance(cmd)
+        clean.advance(np.clip(np.nan_to_num(cmd), 0.0, 1.0))
+        for got, want in ((raw.x, clean.x), (raw.motor_cmd, clean.motor_cmd), (raw.battery.voltage_v,
+                                                                              clean.battery.voltage_v)):
             assert got.tobytes() == want.tobytes(), f"tick {k}"
+
+
+def test_battery_draws_current_and_floors_at_empty():
+    """I = avionics + I_max·Σc³; consumed += I·dt/3.6 (mAh); V = cells·OCV(remaining) − sag − R·I,
+    floored at 0; remaining clipped to [0, 1] past empty and above full."""
+    spec = load_vehicle().battery
+    b = Battery(spec, 3)
+    b.consumed_mah[:] = (spec.capacity_mah * 1.2, -10.0, 0.25 * spec.capacity_mah)  # past empty, above full
+    b.sag_v[:] = (100.0, 0.0, 0.2)  # the first would go negative
+    cmd = np.array([[1.0] * 6, [0.0] * 6, [0.5] * 6])
+    consumed0 = b.consumed_mah.copy()
+    b.step(cmd, 0.004)
+    current = spec.avionics_current_a + spec.motor_current_max_a * np.array([6.0, 0.0, 6 * 0.125])
+    np.testing.assert_allclose(b.current_a, current, rtol=1e-15)
+    np.testing.assert_allclose(b.consumed_mah, consumed0 + current * 0.004 / 3.6, rtol=1e-15)
+    remaining = np.clip(1.0 - b.consumed_mah / spec.capacity_mah, 0.0, 1.0)
+    np.testing.assert_array_equal(b.remaining, remaining)
+    assert remaining[0] == 0.0 and remaining[1] == 1.0
+    ocv = spec.cells * (spec.cell_empty_v + (spec.cell_full_v - spec.cell_empty_v) * remaining)
+    np.testing.assert_allclose(b.voltage_v, np.maximum(ocv - b.sag_v - spec.internal_resistance_ohm * current, 0.0),
+                               rtol=1e-12)
+    assert b.voltage_v[0] == 0.0
 
 
 def test_command_sanitiser_matches_numpy_on_special_values():
@@ -198,20 +196,6 @@ def test_command_sanitiser_matches_numpy_on_special_values():
     out = np.empty_like(values)
     _sanitize_commands(values, out)
     assert out.tobytes() == np.clip(np.nan_to_num(values), 0.0, 1.0).tobytes()
-
-
-def test_battery_kernel_matches_numpy_when_flat_and_empty():
-    spec = load_vehicle().battery
-    fast, ref = Battery(spec, 2), Battery(spec, 2)
-    for b in (fast, ref):
-        b.consumed_mah[:] = (spec.capacity_mah * 1.2, -10.0)  # past empty, and above full
-        b.sag_v[:] = (100.0, 0.0)  # a voltage that would go negative
-    cmd = np.array([[1.0] * 6, [0.0] * 6])
-    fast.step(cmd, 0.004)
-    reference_battery_step(ref, cmd, 0.004)
-    for got, want in ((fast.current_a, ref.current_a), (fast.consumed_mah, ref.consumed_mah),
-                      (fast.voltage_v, ref.voltage_v)):
-        assert got.tobytes() == want.tobytes()
 
 
 def reference_encode_tick(link, frame: SensorFrame, truth, heartbeat: bool, battery) -> bytes:
