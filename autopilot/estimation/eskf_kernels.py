@@ -17,12 +17,10 @@ Structure that the kernels exploit:
 - Every measurement has a unit ``H``: a scalar update is a column of ``P``
   and a rank-1 downdate.
 
-Equivalence with the numpy code they replaced (tests/unit/test_estimation_speed.py):
-the scalar updates, injections, resets and the symmetrisation evaluate the
-same IEEE expressions in the same order; the covariance propagation, the
-rotation matrix, the quaternion products and the 2×2/3×3 innovation
-solves sum in a different order (a few ulp per step), and ``atan2``/``asin``
-come from libm instead of numpy, so results agree to rounding, not bit for bit.
+When they replaced the numpy filter they agreed with it to rounding (the covariance propagation
+and the small solves sum in another order); the frozen numpy copy that checked it is retired
+(issue 15): tests/unit/test_estimation_kernels.py checks the kernels by their properties and
+tests/unit/test_estimation.py the filter in flight.
 """
 
 from __future__ import annotations

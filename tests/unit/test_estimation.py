@@ -29,11 +29,9 @@ from mav6.geo import GeoOrigin, lla_to_ned, ned_to_lla
 from mav6.quat import (
     quat_conjugate,
     quat_from_euler,
-    quat_from_rotvec,
     quat_multiply,
     quat_to_dcm,
     quat_to_euler,
-    skew,
 )
 
 HOME = GeoOrigin(47.3977, 8.5456, 488.0)
@@ -237,25 +235,9 @@ def fly(
 
 
 # --------------------------------------------------------------------------- kernels
-def test_kernels_match_mav6_quat():
-    rng = np.random.default_rng(1)
-    q = quat_from_euler(*rng.uniform(-3, 3, (3, 50)))
-    r = quat_from_euler(*rng.uniform(-3, 3, (3, 50)))
-    v = rng.normal(size=(50, 3))
-    np.testing.assert_allclose(kernels.quat_mul(q, r), quat_multiply(q, r), atol=1e-15)
-    np.testing.assert_allclose(kernels.quat_exp(v), quat_from_rotvec(v), atol=1e-15)
-    np.testing.assert_allclose(kernels.quat_exp(np.zeros((2, 3))), [[1, 0, 0, 0]] * 2)
-    out = np.empty((50, 3, 3))
-    kernels.skew_scaled(v, -2.0, out)
-    np.testing.assert_allclose(out, -2.0 * skew(v))
-
-
 def test_kernels_geo_match_mav6_geo():
-    lat, lon, alt = ned_to_lla(HOME, np.array([[120.0, -340.0, -25.0]]))
-    r_n, r_e = kernels.geo_radii_m(np.array([HOME.lat_deg]))
-    ned = kernels.lla_to_ned(np.array([HOME.lat_deg]), np.array([HOME.lon_deg]), np.array([HOME.alt_m]),
-                             r_n, r_e, lat, lon, alt)
-    np.testing.assert_allclose(ned, lla_to_ned(HOME, lat, lon, alt), atol=1e-9)
+    r_n, r_e = kernels.geo_radii_m(np.array([HOME.lat_deg, HOME.lat_deg]))
+    np.testing.assert_allclose(np.stack((r_n, r_e), axis=1), [HOME.radii_m] * 2, rtol=1e-15)
 
 
 def test_params_registry_and_config():
