@@ -27,11 +27,18 @@ class GeoOrigin:
     @property
     def radii_m(self) -> tuple[float, float]:
         """(meridian radius, prime-vertical radius × cos(lat)) at home, in m per rad."""
-        lat = np.radians(self.lat_deg)
-        s2 = np.sin(lat) ** 2
-        r_n = WGS84_A_M / np.sqrt(1.0 - WGS84_E2 * s2)
-        r_m = r_n * (1.0 - WGS84_E2) / (1.0 - WGS84_E2 * s2)
-        return float(r_m), float(r_n * np.cos(lat))
+        r_m, r_e = wgs84_radii_m(self.lat_deg)
+        return float(r_m), float(r_e)
+
+
+def wgs84_radii_m(lat_deg):
+    """(meridian radius, prime-vertical radius × cos(lat)) in m per rad at ``lat_deg`` (a number, or an
+    array for a batch of origins: the estimator's), as numpy values."""
+    lat = np.radians(lat_deg)
+    s2 = np.sin(lat) ** 2
+    r_n = WGS84_A_M / np.sqrt(1.0 - WGS84_E2 * s2)
+    r_m = r_n * (1.0 - WGS84_E2) / (1.0 - WGS84_E2 * s2)
+    return r_m, r_n * np.cos(lat)
 
 
 def ned_to_lla(origin: GeoOrigin, pos_ned_m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -106,7 +106,7 @@ import math
 
 import numpy as np
 
-from autopilot.estimation import eskf_kernels, kernels
+from autopilot.estimation import eskf_kernels
 from autopilot.estimation.config import EstimatorConfig, chi2_gate
 from autopilot.estimation.eskf_kernels import (  # the error-state layout (declared there, for the kernels)
     ACCEL_BIAS,
@@ -122,7 +122,7 @@ from autopilot.estimation.eskf_kernels import (  # the error-state layout (decla
 )
 from autopilot.messages import BaroSample, EstimatedState, GpsSample, ImuSample, MagSample
 from mav6 import atmosphere
-from mav6.geo import GeoOrigin
+from mav6.geo import GeoOrigin, wgs84_radii_m
 from mav6.quat import dcm_from_euler, quat_from_euler
 
 __all__ = [
@@ -494,7 +494,7 @@ class Estimator:
             self._origin_lat = np.where(done, self._sum_lat / k, self._origin_lat)
             self._origin_lon = np.where(done, self._sum_lon / k, self._origin_lon)
             self._origin_alt = np.where(done, self._sum_alt / k, self._origin_alt)
-            r_n, r_e = kernels.geo_radii_m(np.where(done, self._origin_lat, 0.0))
+            r_n, r_e = wgs84_radii_m(np.where(done, self._origin_lat, 0.0))
             self._r_north = np.where(done, r_n, self._r_north)
             self._r_east = np.where(done, r_e, self._r_east)
             have_baro = done & (self._n_baro > 0)

@@ -4,7 +4,7 @@
 (alignment, origin averaging, configuration) in numpy and calls one kernel
 per public method for the rest, so one definition serves N = 1 (where the
 per-call overhead of numpy dominated) and N = 1000 (where the dense batched
-15×15 products did). Conventions as :mod:`autopilot.estimation.kernels`
+15×15 products did). Conventions as :mod:`mav6.quat` and :mod:`mav6.kernel_math`
 (Hamilton, scalar first, ``q_ned_frd`` FRD → NED) and the error-state layout
 declared below (``POS`` … ``ACCEL_BIAS``, which :mod:`autopilot.estimation.eskf` imports).
 

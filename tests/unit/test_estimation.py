@@ -21,11 +21,11 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from autopilot.estimation import ESTIMATOR_PARAMS, Estimator, EstimatorConfig, kernels
+from autopilot.estimation import ESTIMATOR_PARAMS, Estimator, EstimatorConfig
 from autopilot.messages import BaroSample, GpsSample, ImuSample, MagSample
 from autopilot.params import ParamRegistry
 from mav6 import atmosphere
-from mav6.geo import GeoOrigin, lla_to_ned, ned_to_lla
+from mav6.geo import GeoOrigin, lla_to_ned, ned_to_lla, wgs84_radii_m
 from mav6.quat import (
     quat_conjugate,
     quat_from_euler,
@@ -234,10 +234,13 @@ def fly(
                arr["gl"])
 
 
-# --------------------------------------------------------------------------- kernels
-def test_kernels_geo_match_mav6_geo():
-    r_n, r_e = kernels.geo_radii_m(np.array([HOME.lat_deg, HOME.lat_deg]))
-    np.testing.assert_allclose(np.stack((r_n, r_e), axis=1), [HOME.radii_m] * 2, rtol=1e-15)
+# --------------------------------------------------------------------------- geodesy
+def test_a_batch_of_origins_has_the_radii_of_each():
+    """The estimator's radii (one call for N origins) are GeoOrigin's, which the SITL uses, bit for bit."""
+    lat = np.array([HOME.lat_deg, -33.9, 0.0, 71.2])
+    r_n, r_e = wgs84_radii_m(lat)
+    for i, la in enumerate(lat):
+        assert (r_n[i], r_e[i]) == GeoOrigin(float(la), 0.0, 0.0).radii_m
 
 
 def test_params_registry_and_config():
