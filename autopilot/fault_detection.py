@@ -37,8 +37,8 @@ single-fault hypothesis); the latch clears on disarm.
 
 The per-tick math is one compiled (numba) kernel, ``_detector_kernel``, with
 a loop over the N vehicles (at N = 1 the numpy version spent ~220 µs a tick
-in call overhead); the numpy code it replaced is kept in
-tests/unit/test_fault_detection_speed.py, which checks that both agree.
+in call overhead); tests/unit/test_fault_detection_speed.py checks it on seeded synthetic flights
+(the right motor declared FD_ACT_TIME after a loss, never in a healthy flight).
 
 The detector runs only while flying with at least ``ACTIVE_THRUST_FRAC`` of
 the hover thrust asked: on the ground the contact forces would be read as
@@ -56,8 +56,8 @@ import numpy as np
 
 from autopilot.allocation import MIN_EFFECTIVENESS, N_WRENCH, WRENCH_TX, Allocator
 from autopilot.params import ParamDef
-
-G_M_S2 = 9.80665
+from mav6.atmosphere import GRAVITY_M_S2 as G_M_S2  # standard gravity, m/s²
+from mav6.kernel_math import quat_to_dcm
 
 FD_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("FD_ACT_EN", 1, 0, 1, "", "Detect motor failures from the wrench residual (1) or not (0)", "int"),
@@ -235,9 +235,8 @@ def _detector_kernel(time_us, q, accel, omega, last_cmd, active, k, b, weights, 
             prev_w2[v, i] = w2
             f_sum += f_mid[i]
         # measured wrench: specific force along body z (third column of R(q)), I·ω̇ + ω × I·ω
-        qw, qx, qy, qz = q[v, 0], q[v, 1], q[v, 2], q[v, 3]
-        fz = (2.0 * (qx * qz + qw * qy)) * accel[v, 0] + (2.0 * (qy * qz - qw * qx)) * accel[v, 1] \
-            + (qw * qw - qx * qx - qy * qy + qz * qz) * (accel[v, 2] - G_M_S2)
+        _, _, r02, _, _, r12, _, _, r22 = quat_to_dcm(q[v, 0], q[v, 1], q[v, 2], q[v, 3])
+        fz = r02 * accel[v, 0] + r12 * accel[v, 1] + r22 * (accel[v, 2] - G_M_S2)
         p, qq, rr = omega[v, 0], omega[v, 1], omega[v, 2]
         pm, qm, rm = 0.5 * (p + prev_omega[v, 0]), 0.5 * (qq + prev_omega[v, 1]), 0.5 * (rr + prev_omega[v, 2])
         jx, jy, jz = i_x * pm, i_y * qm, i_z * rm

@@ -16,8 +16,9 @@ Structure
   ``CTL_AZ_I_VZ`` (so it does not wind up during a climb, yet always runs
   at a steady offset).
 * Yaw (eqs. 36–37): ``τ̃ψ = -a_ψ1·ψ̇ - a_ψ2·wrap(ψ - ψ_d)``.
-* Roll/y (eq. 43) and pitch/x (eq. 47): the nested saturations of
-  :func:`nested_saturation`. Pitch is roll's law fed with ``-e_x``
+* Roll/y (eq. 43) and pitch/x (eq. 47): the nested saturations
+  ``τ̃ = -σ1(r + σ2(a + r + σ3(2a + r + v + σ4(r + 3a + 3v + p))))`` with a = angle, r = its
+  rate, p = position error / g, v = velocity error / g. Pitch is roll's law fed with ``-e_x``
   (``ẍ = -g·θ`` while ``ÿ = +g·φ``).
 * Feedback linearisation (eq. 24): τ̃ is the desired η̈; the body torque is
   ``τ_body = I·(W·τ̃ + Ẇ·η̇) + ω × I·ω`` with ``ω = W(η)·η̇``. This equals
@@ -51,6 +52,8 @@ import numpy as np
 
 from autopilot.messages import EstimatedState
 from autopilot.params import ParamDef
+from mav6.atmosphere import GRAVITY_M_S2
+from mav6.kernel_math import euler_rates, sat, to_heading
 from mav6.vehicle import RotorSpec, thrust_coeffs
 
 __all__ = [
@@ -64,13 +67,9 @@ __all__ = [
     "LawGains",
     "LawOutput",
     "ControlLaw",
-    "sat",
-    "nested_saturation",
-    "euler_rates_from_body_rates",
-    "body_torque_from_euler_accel",
 ]
 
-G_M_S2 = 9.80665  # standard gravity (MODEL.md), m/s²
+G_M_S2 = GRAVITY_M_S2  # standard gravity (MODEL.md), m/s²
 
 # Column order of the stacked horizontal chains: (roll ↔ y, pitch ↔ x).
 CHAIN_ROLL_Y = 0
@@ -292,65 +291,6 @@ class LawGains:
         )
 
 
-# --- pure functions -----------------------------------------------------------
-def sat(s: np.ndarray, level) -> np.ndarray:
-    """σ_a(s) = clip(s, -a, a) (paper eq. 44); ``level`` broadcasts against ``s``."""
-    return np.minimum(np.maximum(s, -level), level)
-
-
-def nested_saturation(angle_rad, rate_rad_s, pos_over_g, vel_over_g, levels) -> np.ndarray:
-    """The nested-saturation law of one chain (MODEL.md eq. 43).
-
-    ``τ̃ = -σ1(r + σ2(a + r + σ3(2a + r + v + σ4(r + 3a + 3v + p))))`` with
-    a = angle, r = its rate, p = position error / g, v = velocity error / g.
-    Roll/y: ``p = e_y/g``; pitch/x: ``p = -e_x/g`` (eq. 47). Inputs broadcast
-    together, shape (..., k); ``levels`` is (..., 4) or (k, 4) with columns
-    σ1..σ4. Returns τ̃ (desired angular acceleration, rad/s²), shape (..., k).
-    """
-    lv = np.asarray(levels)
-    s4 = sat(rate_rad_s + 3.0 * angle_rad + 3.0 * vel_over_g + pos_over_g, lv[..., 3])
-    s3 = sat(2.0 * angle_rad + rate_rad_s + vel_over_g + s4, lv[..., 2])
-    s2 = sat(angle_rad + rate_rad_s + s3, lv[..., 1])
-    return -sat(rate_rad_s + s2, lv[..., 0])
-
-
-def euler_rates_from_body_rates(euler_rad: np.ndarray, omega_frd_rad_s: np.ndarray) -> np.ndarray:
-    """η̇ = W⁻¹(η)·ω for ZYX angles: (N, 3) (φ̇, θ̇, ψ̇), rad/s. Valid for |θ| < 90°."""
-    phi, theta = euler_rad[..., 0], euler_rad[..., 1]
-    p, q, r = omega_frd_rad_s[..., 0], omega_frd_rad_s[..., 1], omega_frd_rad_s[..., 2]
-    sphi, cphi, ctheta = np.sin(phi), np.cos(phi), np.cos(theta)
-    t = q * sphi + r * cphi
-    return np.stack((p + t * np.tan(theta), q * cphi - r * sphi, t / ctheta), axis=-1)
-
-
-def body_torque_from_euler_accel(euler_rad, omega_frd_rad_s, tau_tilde, inertia_diag_kg_m2) -> np.ndarray:
-    """Body torque (N, 3) FRD, N·m, that gives η̈ = τ̃ on the rigid body.
-
-    ``τ_body = I·(W·τ̃ + Ẇ·η̇) + ω × I·ω`` (eq. 24 mapped to the body), with a
-    diagonal inertia ``inertia_diag_kg_m2`` (3,).
-    """
-    eta_dot = euler_rates_from_body_rates(euler_rad, omega_frd_rad_s)
-    return _body_torque(np.sin(euler_rad[..., 0]), np.cos(euler_rad[..., 0]),
-                        np.sin(euler_rad[..., 1]), np.cos(euler_rad[..., 1]),
-                        omega_frd_rad_s, eta_dot[..., 0], eta_dot[..., 1], eta_dot[..., 2],
-                        tau_tilde, np.asarray(inertia_diag_kg_m2, dtype=float))
-
-
-def _body_torque(sphi, cphi, stheta, ctheta, omega, phid, thetad, psid, tau_tilde, inertia):
-    p, q, r = omega[..., 0], omega[..., 1], omega[..., 2]
-    t_phi, t_theta, t_psi = tau_tilde[..., 0], tau_tilde[..., 1], tau_tilde[..., 2]
-    i_x, i_y, i_z = inertia[0], inertia[1], inertia[2]
-    # ω̇ = W·τ̃ + Ẇ·η̇, written with ω = W·η̇ to share terms; then I·ω̇ + ω × I·ω
-    thpsi = thetad * psid
-    out = np.empty(omega.shape)
-    out[..., 0] = i_x * (t_phi - stheta * t_psi - ctheta * thpsi) + (i_z - i_y) * (q * r)
-    out[..., 1] = i_y * (cphi * t_theta + sphi * (ctheta * t_psi - stheta * thpsi) + phid * r) \
-        + (i_x - i_z) * (r * p)
-    out[..., 2] = i_z * (cphi * (ctheta * t_psi - stheta * thpsi) - sphi * t_theta - phid * q) \
-        + (i_y - i_x) * (p * q)
-    return out
-
-
 # --- the law ------------------------------------------------------------------
 class ControlLaw:
     """The control law with its one piece of state: the altitude integral.
@@ -482,11 +422,6 @@ def _bool(a) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _sat(s, level):
-    return min(max(s, -level), level)
-
-
-@numba.njit(cache=True)
 def _law_kernel(eul, omega, pos, vel, accel, dist_in, xyi_in, sp_pos, sp_vel, sp_yaw, m_alt, m_yaw, m_lat, alt_int,
                 thrust_limited, tilt_sp, tilt_on, yaw_rate_sp, yaw_rate_on, thrust_sp, thrust_on, use_overrides, k,
                 levels, inertia, dt_s, u_out, torque_out, tau_out, d1_out, alt_int_out, d1_lim_out, clamped_out,
@@ -498,19 +433,16 @@ def _law_kernel(eul, omega, pos, vel, accel, dist_in, xyi_in, sp_pos, sp_vel, sp
         cph, cth = math.cos(eul[v, 0]), math.cos(eul[v, 1])
         sps, cps = math.sin(eul[v, 2]), math.cos(eul[v, 2])
         p, q, r = omega[v, 0], omega[v, 1], omega[v, 2]
-        t = q * sph + r * cph
-        psid = t / cth  # η̇ = W⁻¹·ω
-        phid = p + sth * psid
-        thetad = q * cph - r * sph
+        phid, thetad, psid = euler_rates(p, q, r, sph, cph, sth, cth)  # η̇ = W⁻¹·ω
         e_x, e_y, ez = pos[v, 0] - sp_pos[v, 0], pos[v, 1] - sp_pos[v, 1], pos[v, 2] - sp_pos[v, 2]
         ev_x, ev_y, evz = vel[v, 0] - sp_vel[v, 0], vel[v, 1] - sp_vel[v, 1], vel[v, 2] - sp_vel[v, 2]
         # heading frame (MODEL.md): [e_f, e_r] = Rz(ψ)ᵀ·[e_x, e_y]; at ψ = 0 exactly e_x, e_y
-        e_f, e_r = _to_heading(e_x, e_y, cps, sps)
-        ev_f, ev_r = _to_heading(ev_x, ev_y, cps, sps)
+        e_f, e_r = to_heading(e_x, e_y, cps, sps)
+        ev_f, ev_r = to_heading(ev_x, ev_y, cps, sps)
 
         # altitude (h = -z): d1 = -a_z1·ė_h - a_z2·e_h + I, with e_h = -e_z
         d1_raw = k[K_AZ1] * evz + k[K_AZ2] * ez + alt_int[v]
-        d1 = _sat(d1_raw, k[K_D1_MAX])
+        d1 = sat(d1_raw, k[K_D1_MAX])
         u_raw = (k[K_MG] + d1) / max(cph * cth, k[K_TILT_CMIN])
         u = min(max(u_raw, 0.0), k[K_U_MAX])
         d1_limited = d1 != d1_raw
@@ -533,7 +465,7 @@ def _law_kernel(eul, omega, pos, vel, accel, dist_in, xyi_in, sp_pos, sp_vel, sp
             de += a * ((r10 * fx + r11 * fy) - de)
         dist_out[v, 0], dist_out[v, 1] = dn, de
         # the tilt that cancels it: ẍ_f = -g·θ + d_f, ÿ_r = g·φ + d_r (heading frame)
-        d_f, d_r = _to_heading(dn, de, cps, sps)
+        d_f, d_r = to_heading(dn, de, cps, sps)
         eq_p, eq_r = d_f / G_M_S2, -d_r / G_M_S2
         eq_norm = math.sqrt(eq_p * eq_p + eq_r * eq_r)
         dist_lim_out[v] = eq_norm > k[K_DOB_TILT]
@@ -553,7 +485,7 @@ def _law_kernel(eul, omega, pos, vel, accel, dist_in, xyi_in, sp_pos, sp_vel, sp
         ang_p = eul[v, 1] - (tilt_sp[v, CHAIN_PITCH_X] if man_p else eq_p)
         lat_r, lat_p = lat_r and not man_r, lat_p and not man_p
         # x/y integral inside σ4, in NED so that it keeps its direction while the heading turns
-        i_f, i_r = _to_heading(xyi_in[v, 0], xyi_in[v, 1], cps, sps)
+        i_f, i_r = to_heading(xyi_in[v, 0], xyi_in[v, 1], cps, sps)
         ki = k[K_XY_I]
         # roll/y and pitch/x nested chains: p = (e_r, -e_f)/g, v = (ė_r, -ė_f)/(λ·g)
         hold = k[K_HOLD_VEL] != 0.0
@@ -565,15 +497,15 @@ def _law_kernel(eul, omega, pos, vel, accel, dist_in, xyi_in, sp_pos, sp_vel, sp
             else:
                 a, rs, on, manual = ang_p * k[K_ANG_SCALE], thetad * k[K_RATE_SCALE], lat_p, man_p
                 pg, vg, ig = e_f * -k[K_POS_PROJ], ev_f * -k[K_VEL_PROJ], i_f * (ki * -k[K_POS_PROJ])
-            ig = _sat(ig, levels[3, c])  # anti-windup: the integral never asks more than σ4
+            ig = sat(ig, levels[3, c])  # anti-windup: the integral never asks more than σ4
             # before its phase an axis drops its translational terms; with CTL_HOLD_VEL it keeps
             # the velocity term (it damps drift, e.g. in wind) and drops only the position error
             vg = vg * (on or (hold and not manual))
             inner4 = rs + 3.0 * (a + vg) + (pg + ig) * on
-            s4 = _sat(inner4, levels[3, c])
-            s3 = _sat(2.0 * a + rs + vg + s4, levels[2, c])
-            inner = rs + _sat(a + rs + s3, levels[1, c])
-            chain = _sat(inner, levels[0, c])
+            s4 = sat(inner4, levels[3, c])
+            s3 = sat(2.0 * a + rs + vg + s4, levels[2, c])
+            inner = rs + sat(a + rs + s3, levels[1, c])
+            chain = sat(inner, levels[0, c])
             tau_out[v, c] = chain * -k[K_OUT_SCALE]
             sat_out[v, c] = chain != inner
             # conditional integration: only in the axis's phase, near the target (the position
@@ -587,7 +519,7 @@ def _law_kernel(eul, omega, pos, vel, accel, dist_in, xyi_in, sp_pos, sp_vel, sp
         xyi_out[v, 0] = xyi_in[v, 0] + (cps * di_f - sps * di_r)
         xyi_out[v, 1] = xyi_in[v, 1] + (sps * di_f + cps * di_r)
 
-        # body torque (as _body_torque)
+        # body torque: ω̇ = W·τ̃ + Ẇ·η̇, written with ω = W·η̇ to share terms; then I·ω̇ + ω × I·ω
         t_phi, t_theta = tau_out[v, 0], tau_out[v, 1]
         thpsi = thetad * psid
         tq0 = i_x * (t_phi - sth * t_psi - cth * thpsi) + (i_z - i_y) * (q * r)
@@ -600,7 +532,7 @@ def _law_kernel(eul, omega, pos, vel, accel, dist_in, xyi_in, sp_pos, sp_vel, sp
             run = m_alt[v] and not (d1_limited or clamped) and abs(evz) < k[K_AZ_I_VZ] and not thrust_limited[v]
             if use_overrides:
                 run = run and not thrust_on[v]
-            ai = _sat(alt_int[v] + (k[K_INT_GAIN] * dt_s) * ez * run, k[K_AZ_I_MAX])
+            ai = sat(alt_int[v] + (k[K_INT_GAIN] * dt_s) * ez * run, k[K_AZ_I_MAX])
         alt_int_out[v] = ai
 
         # torque disturbance (robust law): the body's angular acceleration the gyro shows, less the one
@@ -619,9 +551,9 @@ def _law_kernel(eul, omega, pos, vel, accel, dist_in, xyi_in, sp_pos, sp_vel, sp
             res1 = i_y * ((q - wq) / dt_s) - (applied_torque[v, 1] - (i_x - i_z) * (wr * wp))
             res2 = i_z * ((r - wr) / dt_s) - (applied_torque[v, 2] - (i_y - i_x) * (wp * wq))
             lim = k[K_DOB_ARM_MAX]
-            arm_out[v, 0] = _sat(arm_in[v, 0] + a * (res0 / prev_u[v] - arm_in[v, 0]), lim)
-            arm_out[v, 1] = _sat(arm_in[v, 1] + a * (res1 / prev_u[v] - arm_in[v, 1]), lim)
-            arm_out[v, 2] = _sat(arm_in[v, 2] + a * (res2 / prev_u[v] - arm_in[v, 2]), lim)
+            arm_out[v, 0] = sat(arm_in[v, 0] + a * (res0 / prev_u[v] - arm_in[v, 0]), lim)
+            arm_out[v, 1] = sat(arm_in[v, 1] + a * (res1 / prev_u[v] - arm_in[v, 1]), lim)
+            arm_out[v, 2] = sat(arm_in[v, 2] + a * (res2 / prev_u[v] - arm_in[v, 2]), lim)
         if k[K_DOB_ARM_T] > 0.0:
             tq0 -= arm_out[v, 0] * u
             tq1 -= arm_out[v, 1] * u
@@ -636,9 +568,3 @@ def _law_kernel(eul, omega, pos, vel, accel, dist_in, xyi_in, sp_pos, sp_vel, sp
         d1_out[v] = d1
         d1_lim_out[v] = d1_limited
         clamped_out[v] = clamped
-
-
-@numba.njit(cache=True, inline="always")
-def _to_heading(north, east, cos_psi, sin_psi):
-    """(forward, right) = Rz(ψ)ᵀ·(north, east): a horizontal NED vector in the heading frame."""
-    return cos_psi * north + sin_psi * east, cos_psi * east - sin_psi * north

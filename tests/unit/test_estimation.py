@@ -21,19 +21,17 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from autopilot.estimation import ESTIMATOR_PARAMS, Estimator, EstimatorConfig, kernels
+from autopilot.estimation import ESTIMATOR_PARAMS, Estimator, EstimatorConfig
 from autopilot.messages import BaroSample, GpsSample, ImuSample, MagSample
 from autopilot.params import ParamRegistry
 from mav6 import atmosphere
-from mav6.geo import GeoOrigin, lla_to_ned, ned_to_lla
+from mav6.geo import GeoOrigin, lla_to_ned, ned_to_lla, wgs84_radii_m
 from mav6.quat import (
     quat_conjugate,
     quat_from_euler,
-    quat_from_rotvec,
     quat_multiply,
     quat_to_dcm,
     quat_to_euler,
-    skew,
 )
 
 HOME = GeoOrigin(47.3977, 8.5456, 488.0)
@@ -236,27 +234,13 @@ def fly(
                arr["gl"])
 
 
-# --------------------------------------------------------------------------- kernels
-def test_kernels_match_mav6_quat():
-    rng = np.random.default_rng(1)
-    q = quat_from_euler(*rng.uniform(-3, 3, (3, 50)))
-    r = quat_from_euler(*rng.uniform(-3, 3, (3, 50)))
-    v = rng.normal(size=(50, 3))
-    np.testing.assert_allclose(kernels.quat_mul(q, r), quat_multiply(q, r), atol=1e-15)
-    np.testing.assert_allclose(kernels.dcm(q), quat_to_dcm(q), atol=1e-15)
-    np.testing.assert_allclose(kernels.quat_exp(v), quat_from_rotvec(v), atol=1e-15)
-    np.testing.assert_allclose(kernels.quat_exp(np.zeros((2, 3))), [[1, 0, 0, 0]] * 2)
-    out = np.empty((50, 3, 3))
-    kernels.skew_scaled(v, -2.0, out)
-    np.testing.assert_allclose(out, -2.0 * skew(v))
-
-
-def test_kernels_geo_match_mav6_geo():
-    lat, lon, alt = ned_to_lla(HOME, np.array([[120.0, -340.0, -25.0]]))
-    r_n, r_e = kernels.geo_radii_m(np.array([HOME.lat_deg]))
-    ned = kernels.lla_to_ned(np.array([HOME.lat_deg]), np.array([HOME.lon_deg]), np.array([HOME.alt_m]),
-                             r_n, r_e, lat, lon, alt)
-    np.testing.assert_allclose(ned, lla_to_ned(HOME, lat, lon, alt), atol=1e-9)
+# --------------------------------------------------------------------------- geodesy
+def test_a_batch_of_origins_has_the_radii_of_each():
+    """The estimator's radii (one call for N origins) are GeoOrigin's, which the SITL uses, bit for bit."""
+    lat = np.array([HOME.lat_deg, -33.9, 0.0, 71.2])
+    r_n, r_e = wgs84_radii_m(lat)
+    for i, la in enumerate(lat):
+        assert (r_n[i], r_e[i]) == GeoOrigin(float(la), 0.0, 0.0).radii_m
 
 
 def test_params_registry_and_config():
