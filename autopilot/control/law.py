@@ -53,7 +53,7 @@ import numpy as np
 from autopilot.messages import EstimatedState
 from autopilot.params import ParamDef
 from mav6.atmosphere import GRAVITY_M_S2
-from mav6.kernel_math import euler_rates, sat, to_heading
+from mav6.kernel_math import euler_rates, sat, to_heading, wrap_pi
 from mav6.vehicle import RotorSpec, thrust_coeffs
 
 __all__ = [
@@ -449,7 +449,7 @@ def _law_kernel(eul, omega, pos, vel, accel, dist_in, xyi_in, sp_pos, sp_vel, sp
         clamped = u != u_raw
 
         # yaw PD, heading error wrapped to (-π, π]
-        yaw_err = math.pi - (math.pi - (eul[v, 2] - sp_yaw[v])) % (2.0 * math.pi)
+        yaw_err = wrap_pi(eul[v, 2] - sp_yaw[v])
         t_psi = -k[K_APSI1] * psid - k[K_APSI2] * (yaw_err * m_yaw[v])
 
         # horizontal disturbance (MODEL.md "robust defaults"): the accelerometer's body x/y specific
