@@ -44,6 +44,7 @@ import numpy as np
 from autopilot.params import ParamDef
 from autopilot.vehicle_status import OffboardSetpoint
 from mav6.atmosphere import GRAVITY_M_S2
+from mav6.kernel_math import euler_rates
 from mav6.quat import quat_to_euler, wrap_pi
 
 OFFBOARD_PARAMS: tuple[ParamDef, ...] = (
@@ -132,11 +133,11 @@ class OffboardTracker:
             if not self._rates:  # the rate form starts from the attitude the vehicle has now
                 self.tilt = [roll, pitch]
             phi, theta = self.tilt
-            # ZYX Euler kinematics: body rates → (φ̇, θ̇); ψ̇ goes to the law's yaw-rate setpoint
-            phi_dot = wx + (wy * math.sin(phi) + wz * math.cos(phi)) * math.tan(theta)
-            theta_dot = wy * math.cos(phi) - wz * math.sin(phi)
+            # ZYX Euler kinematics: body rates → (φ̇, θ̇); ψ̇ goes to the law's yaw-rate setpoint (θ stays
+            # within MAN_TILT_MAX, far from the singular 90°)
+            phi_dot, theta_dot, yaw_rate = euler_rates(wx, wy, wz, math.sin(phi), math.cos(phi), math.sin(theta),
+                                                       math.cos(theta))
             self.tilt = [phi + phi_dot * dt_s, theta + theta_dot * dt_s]
-            yaw_rate = (wy * math.sin(phi) + wz * math.cos(phi)) / max(math.cos(theta), 1e-3)
         self._rates = sp.q_ned_frd is None
         self.tilt = [min(max(a, -tilt_max), tilt_max) for a in self.tilt]
         thrust = None

@@ -7,8 +7,11 @@ body FRD into NED; Euler angles are ZYX (roll φ, pitch θ, yaw ψ); angles in r
 Every helper is ``@numba.njit(inline="always")``: numba pastes its body into each kernel that
 calls it, before optimisation, so a kernel runs exactly the operations it ran when it wrote the
 formula out itself (same IEEE operations in the same order: the same bits), with no call. An
-inlined helper is never compiled or cached on its own (``mav6.kernels.dispatchers`` skips it);
-each kernel that calls it is recompiled when this file changes.
+inlined helper is never compiled or cached on its own (``mav6.kernels.dispatchers`` skips it).
+Numba's cache checks only the stamp of a kernel's *own* file, so a kernel that inlines a helper
+from here would keep its old machine code after an edit of this file: on import, this module
+compares its source with the digest it last saw and, when it changed, drops every cached kernel
+of the project (:func:`drop_stale_kernel_caches`); they compile again on first use.
 
 The helpers take and return scalars (tuples for several values), so a kernel keeps its own
 loops and arrays.
@@ -16,11 +19,43 @@ loops and arrays.
 
 from __future__ import annotations
 
+import hashlib
 import math
+from pathlib import Path
 
 import numba
+from numba.extending import register_jitable
 
 TWO_PI = 2.0 * math.pi
+PACKAGES = ("autopilot", "sitl", "mav6", "gcs_tools")  # whose kernels may inline these helpers
+
+
+def drop_stale_kernel_caches(source: Path = Path(__file__)) -> bool:
+    """Delete numba's cache of every kernel of the project when this file's source changed since the
+    last call (its digest is kept beside the cache). Returns True when it did. Never raises: a cache
+    it cannot touch is left as it is (a read-only install has none of ours to go stale)."""
+    try:
+        digest = hashlib.sha256(source.read_bytes()).hexdigest()
+        cache_dir = numba.config.CACHE_DIR  # NUMBA_CACHE_DIR: one cache for all, the digest kept in it
+        stamp = Path(cache_dir) / f"{source.stem}.digest" if cache_dir else \
+            source.parent / "__pycache__" / f"{source.stem}.digest"
+        if stamp.exists() and stamp.read_text() == digest:
+            return False
+        root = source.resolve().parents[1]
+        dirs = [Path(cache_dir)] if cache_dir else [root / p for p in PACKAGES]
+        for d in dirs:
+            for f in [*d.rglob("*.nbi"), *d.rglob("*.nbc")]:
+                f.unlink(missing_ok=True)
+        stamp.parent.mkdir(exist_ok=True)
+        tmp = stamp.with_suffix(f".{digest[:8]}.tmp")
+        tmp.write_text(digest)
+        tmp.replace(stamp)  # (two processes starting at once both drop, then agree)
+        return True
+    except OSError:
+        return False
+
+
+drop_stale_kernel_caches()
 
 
 @numba.njit(cache=True, inline="always")
@@ -54,12 +89,13 @@ def quat_to_euler(w, x, y, z):
     return roll, pitch, quat_yaw(w, x, y, z)
 
 
-@numba.njit(cache=True, inline="always")
+@register_jitable(inline="always")
 def euler_rates(p, q, r, sin_phi, cos_phi, sin_theta, cos_theta):
     """ZYX Euler-angle rates η̇ = W⁻¹(η)·ω of the body rates ω = (p, q, r) (FRD, rad/s).
 
     Takes sin/cos of roll φ and pitch θ (the caller has them already). Returns (φ̇, θ̇, ψ̇) in rad/s;
-    singular at θ = ±90° (cos θ = 0).
+    singular at θ = ±90° (cos θ = 0). ``register_jitable``: the one definition is inlined into the
+    kernels (the law) and called as plain Python by the offboard body-rate form (one vehicle a tick).
     """
     t = q * sin_phi + r * cos_phi
     psi_dot = t / cos_theta

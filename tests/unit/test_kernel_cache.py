@@ -56,3 +56,33 @@ def test_cold_cache_is_detected_and_filled(tmp_path):
     again = subprocess.run([sys.executable, "-m", "mav6.kernels", "--side", "sitl"], cwd=ROOT, env=env,
                            capture_output=True, text=True)
     assert "all cached" in again.stderr
+
+
+def test_an_edit_of_the_shared_helpers_recompiles_the_kernels_that_inline_them(tmp_path):
+    """numba checks only a kernel's own file: mav6.kernel_math drops the project's cached kernels
+    when its source changes, so an edit there is flown, not the old machine code."""
+    tree = tmp_path / "tree"
+    files = subprocess.run(["git", "ls-files", "mav6", "autopilot", "sitl"], cwd=ROOT, capture_output=True,
+                           text=True, check=True).stdout.split()
+    for f in files:
+        (tree / f).parent.mkdir(parents=True, exist_ok=True)
+        (tree / f).write_bytes((ROOT / f).read_bytes())
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"} | {"PYTHONPATH": str(tree)}
+    # core._jump_kernel inlines kernel_math.wrap_pi: a heading step of 6 rad wraps to -0.28 (no jump)
+    probe = ("import numpy as np; import autopilot.core as c; out = np.empty(1, np.bool_); "
+             "c._jump_kernel(np.zeros((1, 3)), np.zeros((1, 3)), np.array([3.0]), np.array([-3.0]), "
+             "1.0, 1.0, 0.5, out); print(bool(out[0]))")
+
+    def jumped() -> str:
+        return subprocess.run([sys.executable, "-c", probe], cwd=tree, env=env, capture_output=True, text=True,
+                              check=True).stdout.strip()
+
+    assert jumped() == "False"
+    helpers = tree / "mav6" / "kernel_math.py"
+    text = helpers.read_text()
+    edited = text.replace("a = (angle_rad + math.pi) % TWO_PI - math.pi\n",
+                          "a = (angle_rad + math.pi) % TWO_PI - math.pi + 1.0\n")
+    assert edited != text
+    helpers.write_text(edited)
+    assert jumped() == "True"  # the cached kernel was dropped and compiled again from the edit
+    assert jumped() == "True"  # (and cached again)
