@@ -73,6 +73,18 @@ def quat_to_dcm(w, x, y, z):
 
 
 @numba.njit(cache=True, inline="always")
+def quat_mul(pw, px, py, pz, qw, qx, qy, qz):
+    """Hamilton product p ⊗ q (apply q first, then p) of two quaternions; returns (w, x, y, z).
+
+    Same terms, same order as :func:`mav6.quat.quat_multiply`. The attitude kinematics
+    q̇ = ½·q ⊗ (0, ω) is this product with a pure quaternion (its zero terms add exact zeros)."""
+    return (pw * qw - px * qx - py * qy - pz * qz,
+            pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw)
+
+
+@numba.njit(cache=True, inline="always")
 def quat_yaw(w, x, y, z):
     """Heading ψ (ZYX yaw, rad, in (-π, π]) of the unit quaternion (w, x, y, z), body FRD → NED."""
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))

@@ -39,7 +39,7 @@ import numba
 import numpy as np
 
 from mav6.atmosphere import GRAVITY_M_S2
-from mav6.kernel_math import quat_to_dcm, quat_yaw
+from mav6.kernel_math import quat_mul, quat_to_dcm, quat_yaw
 from mav6.vehicle import VehicleConfig
 
 POS, VEL, QUAT, OMEGA, ROTORS = 0, 3, 6, 10, 13  # start offsets of the packed state's fields
@@ -202,10 +202,11 @@ def _derivative_one(x, cmd, wind, tscale, mass, inertia, inertia_inv, wrench, om
     out[VEL + 1] = (r10 * fb0 + r11 * fb1 + r12 * fb2) / mass
     out[VEL + 2] = (r20 * fb0 + r21 * fb1 + r22 * fb2) / mass + g
     p, q, r = x[OMEGA], x[OMEGA + 1], x[OMEGA + 2]
-    out[QUAT] = 0.5 * (-qx * p - qy * q - qz * r)
-    out[QUAT + 1] = 0.5 * (qw * p + qy * r - qz * q)
-    out[QUAT + 2] = 0.5 * (qw * q - qx * r + qz * p)
-    out[QUAT + 3] = 0.5 * (qw * r + qx * q - qy * p)
+    dw, dx, dy, dz = quat_mul(qw, qx, qy, qz, 0.0, p, q, r)  # q̇ = ½·q ⊗ (0, ω)
+    out[QUAT] = 0.5 * dw
+    out[QUAT + 1] = 0.5 * dx
+    out[QUAT + 2] = 0.5 * dy
+    out[QUAT + 3] = 0.5 * dz
     # I·ω̇ = τ − ω × (I·ω) − D_ang·ω
     ip = inertia[0, 0] * p + inertia[0, 1] * q + inertia[0, 2] * r
     iq = inertia[1, 0] * p + inertia[1, 1] * q + inertia[1, 2] * r

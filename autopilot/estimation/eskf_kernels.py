@@ -30,7 +30,7 @@ import math
 import numba
 import numpy as np
 
-from mav6.kernel_math import quat_to_dcm, quat_to_euler, wrap_pi
+from mav6.kernel_math import quat_mul, quat_to_dcm, quat_to_euler, wrap_pi
 
 # --- the error-state layout: its one definition (autopilot.estimation.eskf imports it) ---
 ERROR_STATE_DIM = 15
@@ -92,10 +92,7 @@ def _quat_exp(r0, r1, r2, out):
 @numba.njit(cache=True)
 def _quat_mul_normalize(p, r, out):
     """``out`` (4,) = normalised ``p ⊗ r`` (p, r (4,))."""
-    a = p[0] * r[0] - p[1] * r[1] - p[2] * r[2] - p[3] * r[3]
-    b = p[1] * r[0] + p[0] * r[1] - p[3] * r[2] + p[2] * r[3]
-    c = p[2] * r[0] + p[3] * r[1] + p[0] * r[2] - p[1] * r[3]
-    d = p[3] * r[0] - p[2] * r[1] + p[1] * r[2] + p[0] * r[3]
+    a, b, c, d = quat_mul(p[0], p[1], p[2], p[3], r[0], r[1], r[2], r[3])
     norm = math.sqrt(a * a + b * b + c * c + d * d)
     out[0] = a / norm
     out[1] = b / norm
