@@ -37,6 +37,7 @@ from autopilot.messages import BaroSample, GpsSample, ImuSample, MagSample
 from autopilot.pipeline import Commanders, ScriptedGotos, TickPipeline
 from autopilot.registry import build_registry
 from mav6 import hil_wire
+from mav6.kernel_math import quat_to_euler
 from mav6.vehicle import VehicleConfig, load_vehicle
 from sitl.dynamics import POS, QUAT, VEL, BodyArrays
 from sitl.environment import WindConfig
@@ -366,14 +367,12 @@ def _metrics_kernel(x, target, approach, arm_time_s, t_s, on_ground, was_on_grou
                     arrival_radius_m, arrival_tilt_rad, arrival_speed_m_s, worst_tilt, arrival, overshoot,
                     crashed):
     """One tick's outcomes, in place, on the truth ``x`` (N, S packed as ``sitl.dynamics``): worst tilt
-    (roll or pitch, ZYX as ``mav6.quat.quat_to_euler``) once 3 s after arming; the first arrival (within
+    (roll or pitch, ZYX: ``mav6.kernel_math.quat_to_euler``) once 3 s after arming; the first arrival (within
     the radius, under the tilt, slower than the speed); the overshoot past the target along the
     approach; a crash: tilted past 60°, or on the ground (a goto: at all 5 s after arming; a mission: a
     touchdown faster than TOUCHDOWN_MAX_M_S). ``was_on_ground``, ``descent_m_s`` carry to the next tick."""
     for v in range(x.shape[0]):
-        w, qx, qy, qz = x[v, QUAT], x[v, QUAT + 1], x[v, QUAT + 2], x[v, QUAT + 3]
-        roll = math.atan2(2 * (w * qx + qy * qz), 1 - 2 * (qx * qx + qy * qy))
-        pitch = math.asin(min(max(2 * (w * qy - qz * qx), -1.0), 1.0))
+        roll, pitch, _ = quat_to_euler(x[v, QUAT], x[v, QUAT + 1], x[v, QUAT + 2], x[v, QUAT + 3])
         tilt = max(abs(roll), abs(pitch))
         since_arm = t_s - arm_time_s[v]  # NaN before arming: every comparison below is then False
         flying_now = since_arm > 3.0

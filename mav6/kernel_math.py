@@ -14,7 +14,10 @@ compares its source with the digest it last saw and, when it changed, drops ever
 of the project (:func:`drop_stale_kernel_caches`); they compile again on first use.
 
 The helpers take and return scalars (tuples for several values), so a kernel keeps its own
-loops and arrays.
+loops and arrays. Those written with arithmetic and numpy ufuncs only are ``register_jitable``:
+the same definition also runs as plain Python on numpy arrays, which is what :mod:`mav6.quat`'s
+vectorised versions (``quat_to_dcm``, ``quat_multiply``, ``quat_to_euler``, ``wrap_pi``) call, so
+each formula is written once for the kernels and the Python code alike.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import math
 from pathlib import Path
 
 import numba
+import numpy as np
 from numba.extending import register_jitable
 
 TWO_PI = 2.0 * math.pi
@@ -58,12 +62,12 @@ def drop_stale_kernel_caches(source: Path = Path(__file__)) -> bool:
 drop_stale_kernel_caches()
 
 
-@numba.njit(cache=True, inline="always")
+@register_jitable(inline="always")
 def quat_to_dcm(w, x, y, z):
     """Rotation matrix R (body FRD → NED, ``v_ned = R·v_frd``) of the unit quaternion (w, x, y, z).
 
     Returns its nine entries row by row: ``(r00, r01, r02, r10, r11, r12, r20, r21, r22)``
-    (dimensionless). ``Rᵀ`` takes NED into FRD. Same expressions as :func:`mav6.quat.quat_to_dcm`.
+    (dimensionless). ``Rᵀ`` takes NED into FRD.
     """
     ww, xx, yy, zz = w * w, x * x, y * y, z * z
     wx, wy, wz, xy, xz, yz = w * x, w * y, w * z, x * y, x * z, y * z
@@ -72,11 +76,11 @@ def quat_to_dcm(w, x, y, z):
             2.0 * (xz - wy), 2.0 * (yz + wx), ww - xx - yy + zz)
 
 
-@numba.njit(cache=True, inline="always")
+@register_jitable(inline="always")
 def quat_mul(pw, px, py, pz, qw, qx, qy, qz):
     """Hamilton product p ⊗ q (apply q first, then p) of two quaternions; returns (w, x, y, z).
 
-    Same terms, same order as :func:`mav6.quat.quat_multiply`. The attitude kinematics
+    The attitude kinematics
     q̇ = ½·q ⊗ (0, ω) is this product with a pure quaternion (its zero terms add exact zeros)."""
     return (pw * qw - px * qx - py * qy - pz * qz,
             pw * qx + px * qw + py * qz - pz * qy,
@@ -84,20 +88,18 @@ def quat_mul(pw, px, py, pz, qw, qx, qy, qz):
             pw * qz + px * qy - py * qx + pz * qw)
 
 
-@numba.njit(cache=True, inline="always")
+@register_jitable(inline="always")
 def quat_yaw(w, x, y, z):
     """Heading ψ (ZYX yaw, rad, in (-π, π]) of the unit quaternion (w, x, y, z), body FRD → NED."""
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
-@numba.njit(cache=True, inline="always")
+@register_jitable(inline="always")
 def quat_to_euler(w, x, y, z):
-    """ZYX Euler angles (roll φ, pitch θ, yaw ψ), rad, of the unit quaternion (w, x, y, z).
-
-    Same expressions as :func:`mav6.quat.quat_to_euler`; the pitch's sine is clamped to [-1, 1].
-    """
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(min(max(2.0 * (w * y - z * x), -1.0), 1.0))
+    """ZYX Euler angles (roll φ, pitch θ, yaw ψ), rad, of the unit quaternion (w, x, y, z); the
+    pitch's sine is clamped to [-1, 1]."""
+    roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = np.arcsin(np.minimum(np.maximum(2.0 * (w * y - z * x), -1.0), 1.0))
     return roll, pitch, quat_yaw(w, x, y, z)
 
 
@@ -116,13 +118,11 @@ def euler_rates(p, q, r, sin_phi, cos_phi, sin_theta, cos_theta):
     return phi_dot, theta_dot, psi_dot
 
 
-@numba.njit(cache=True, inline="always")
+@register_jitable(inline="always")
 def wrap_pi(angle_rad):
-    """An angle (rad) wrapped to (-π, π], as :func:`mav6.quat.wrap_pi` (π itself stays π)."""
+    """An angle (rad) wrapped to (-π, π] (π itself stays π)."""
     a = (angle_rad + math.pi) % TWO_PI - math.pi
-    if a <= -math.pi:
-        a += TWO_PI
-    return a
+    return a + TWO_PI * (a <= -math.pi)
 
 
 @numba.njit(cache=True, inline="always")

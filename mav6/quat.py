@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from mav6 import kernel_math
+
 __all__ = [
     "quat_multiply",
     "quat_conjugate",
@@ -33,18 +35,10 @@ __all__ = [
 
 
 def quat_multiply(p: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """Hamilton product ``p ⊗ q`` (apply ``q`` first, then ``p``)."""
+    """Hamilton product ``p ⊗ q`` (apply ``q`` first, then ``p``): ``kernel_math.quat_mul`` on arrays."""
     pw, px, py, pz = np.moveaxis(np.asarray(p, dtype=float), -1, 0)
     qw, qx, qy, qz = np.moveaxis(np.asarray(q, dtype=float), -1, 0)
-    return np.stack(
-        (
-            pw * qw - px * qx - py * qy - pz * qz,
-            pw * qx + px * qw + py * qz - pz * qy,
-            pw * qy - px * qz + py * qw + pz * qx,
-            pw * qz + px * qy - py * qx + pz * qw,
-        ),
-        axis=-1,
-    )
+    return np.stack(kernel_math.quat_mul(pw, px, py, pz, qw, qx, qy, qz), axis=-1)
 
 
 def quat_conjugate(q: np.ndarray) -> np.ndarray:
@@ -60,18 +54,9 @@ def quat_normalize(q: np.ndarray) -> np.ndarray:
 
 
 def quat_to_dcm(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix ``R`` (body FRD → NED) of a unit quaternion."""
+    """Rotation matrix ``R`` (body FRD → NED) of a unit quaternion: ``kernel_math.quat_to_dcm`` on arrays."""
     w, x, y, z = np.moveaxis(np.asarray(q, dtype=float), -1, 0)
-    ww, xx, yy, zz = w * w, x * x, y * y, z * z
-    wx, wy, wz, xy, xz, yz = w * x, w * y, w * z, x * y, x * z, y * z
-    r = np.stack(
-        (
-            ww + xx - yy - zz, 2 * (xy - wz), 2 * (xz + wy),
-            2 * (xy + wz), ww - xx + yy - zz, 2 * (yz - wx),
-            2 * (xz - wy), 2 * (yz + wx), ww - xx - yy + zz,
-        ),
-        axis=-1,
-    )
+    r = np.stack(np.broadcast_arrays(*kernel_math.quat_to_dcm(w, x, y, z)), axis=-1)
     return r.reshape(r.shape[:-1] + (3, 3))
 
 
@@ -108,12 +93,10 @@ def quat_from_euler(roll_rad, pitch_rad, yaw_rad) -> np.ndarray:
 
 
 def quat_to_euler(q: np.ndarray) -> np.ndarray:
-    """ZYX Euler angles ``(..., 3)`` = (roll, pitch, yaw) in rad; yaw in (-π, π]."""
+    """ZYX Euler angles ``(..., 3)`` = (roll, pitch, yaw) in rad; yaw in (-π, π]
+    (``kernel_math.quat_to_euler`` on arrays)."""
     w, x, y, z = np.moveaxis(np.asarray(q, dtype=float), -1, 0)
-    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return np.stack((roll, pitch, yaw), axis=-1)
+    return np.stack(kernel_math.quat_to_euler(w, x, y, z), axis=-1)
 
 
 def quat_from_rotvec(rotvec: np.ndarray) -> np.ndarray:
@@ -144,6 +127,5 @@ def skew(v: np.ndarray) -> np.ndarray:
 
 
 def wrap_pi(angle_rad):
-    """Wrap an angle to (-π, π]."""
-    a = np.mod(np.asarray(angle_rad, dtype=float) + np.pi, 2 * np.pi) - np.pi
-    return np.where(a <= -np.pi, a + 2 * np.pi, a)
+    """Wrap an angle to (-π, π] (``kernel_math.wrap_pi`` on arrays)."""
+    return kernel_math.wrap_pi(np.asarray(angle_rad, dtype=float))
