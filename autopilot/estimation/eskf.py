@@ -123,7 +123,7 @@ from autopilot.estimation.eskf_kernels import (  # the error-state layout (decla
 from autopilot.messages import BaroSample, EstimatedState, GpsSample, ImuSample, MagSample
 from mav6 import atmosphere
 from mav6.geo import GeoOrigin, wgs84_radii_m
-from mav6.quat import dcm_from_euler, quat_from_euler
+from mav6.quat import dcm_from_euler, quat_from_euler, quat_to_dcm
 
 __all__ = [
     "Estimator",
@@ -378,8 +378,11 @@ class Estimator:
         q = quat_from_euler(roll, pitch, yaw)
         self._start(mask, q, np.full(self.n, c.init_tilt_rad), None)
         # yaw from the field: its variance is the heading-measurement variance
-        eskf_kernels.align_yaw_variance(self._P, self._q, np.ascontiguousarray(m_frd, dtype=np.float64),
-                                        np.ascontiguousarray(mask, dtype=np.bool_), self._mag_var)
+        # (once a flight: plain Python on the kernels' own definitions, register_jitable, not a kernel to compile)
+        for v in np.flatnonzero(mask):
+            mn, me, md = eskf_kernels.rotate(quat_to_dcm(self._q[v]), *(float(a) for a in m_frd[v]))
+            h2 = max(mn * mn + me * me, 1e-12)
+            self._P[v, ATT_D, ATT_D] = eskf_kernels.heading_variance(self._P[v], mn, me, md, h2, self._mag_var)
         self._yaw_aligned |= mask & (c.init_tilt_rad <= c.tilt_align_rad)
 
     def reset_attitude(self, q_ned_frd, tilt_sigma_rad: float = 0.5, yaw_sigma_rad: float = math.pi) -> None:

@@ -29,6 +29,7 @@ import math
 
 import numba
 import numpy as np
+from numba.extending import register_jitable
 
 from mav6.kernel_math import quat_mul, quat_to_dcm, quat_to_euler, wrap_pi
 
@@ -56,16 +57,16 @@ def _dcm(q, v, rot):
      rot[2, 2]) = quat_to_dcm(q[v, 0], q[v, 1], q[v, 2], q[v, 3])
 
 
-@numba.njit(cache=True, inline="always")
-def _rotate(rot, a0, a1, a2):
+@register_jitable(inline="always")
+def rotate(rot, a0, a1, a2):
     """``rot · (a0, a1, a2)`` (FRD → NED for ``rot`` = R(q)), summed in the order 0, 1, 2."""
     return (rot[0, 0] * a0 + rot[0, 1] * a1 + rot[0, 2] * a2,
             rot[1, 0] * a0 + rot[1, 1] * a1 + rot[1, 2] * a2,
             rot[2, 0] * a0 + rot[2, 1] * a1 + rot[2, 2] * a2)
 
 
-@numba.njit(cache=True, inline="always")
-def _heading_variance(Pv, mn, me, md, h2, mag_var):
+@register_jitable(inline="always")
+def heading_variance(Pv, mn, me, md, h2, mag_var):
     """Variance (rad²) of the azimuth measured from the field (mn, me, md) (NED, gauss; ``h2`` its
     horizontal part squared): the field noise ``mag_var`` (gauss²) across the horizontal field, plus
     what the tilt uncertainty in ``Pv`` puts into it (d azimuth / d dθ_N,E = −m_N,E·m_D / h²)."""
@@ -178,7 +179,7 @@ def predict(pos, vel, q, bg, ba, accel, gyro, gravity_d, P, q_rate, dt, acc_ned,
     for v in range(n):
         _dcm(q, v, rot)
         ab0, ab1, ab2 = accel[v, 0] - ba[v, 0], accel[v, 1] - ba[v, 1], accel[v, 2] - ba[v, 2]
-        f0, f1, f2 = _rotate(rot, ab0, ab1, ab2)
+        f0, f1, f2 = rotate(rot, ab0, ab1, ab2)
         acc_ned[v, 0] = f0
         acc_ned[v, 1] = f1
         acc_ned[v, 2] = f2 + gravity_d
@@ -282,14 +283,14 @@ def fuse_mag(m_frd_in, t_us, P, pos, vel, corr_pos, corr_vel, q, bg, ba, aligned
         if not finite:
             m0 = m1 = m2 = 0.0
         _dcm(q, v, rot)
-        mn, me, md = _rotate(rot, m0, m1, m2)
+        mn, me, md = rotate(rot, m0, m1, m2)
         h2 = mn * mn + me * me
         usable = finite and aligned[v] and h2 > min_h2
         if not usable:
             h2 = 1.0
         innov = wrap_pi(decl - math.atan2(me, mn)) if usable else 0.0
         Pv = P[v]
-        r_var = _heading_variance(Pv, mn, me, md, h2, mag_var)
+        r_var = heading_variance(Pv, mn, me, md, h2, mag_var)
         tilt_ok = Pv[ATT_N, ATT_N] + Pv[ATT_E, ATT_E] <= tilt_align_var
         nis = innov * innov / (Pv[ATT_D, ATT_D] + r_var)
         accept = usable and yaw_aligned[v] and nis <= gate_hdg
@@ -306,19 +307,6 @@ def fuse_mag(m_frd_in, t_us, P, pos, vel, corr_pos, corr_vel, q, bg, ba, aligned
         if accept or reset:
             t_hdg_fused[v] = t_us
         hdg_innov_out[v] = innov if usable else np.nan
-
-
-@numba.njit(cache=True)
-def align_yaw_variance(P, q, m_frd, mask, mag_var):
-    """Where ``mask``: the yaw variance of a heading just taken from the field ``m_frd`` (N, 3), FRD,
-    gauss, is the heading measurement's (:func:`_heading_variance`; ``P[v, ATT_D, ATT_D]`` set)."""
-    rot = np.empty((3, 3))
-    for v in range(P.shape[0]):
-        if mask[v]:
-            _dcm(q, v, rot)
-            mn, me, md = _rotate(rot, m_frd[v, 0], m_frd[v, 1], m_frd[v, 2])
-            h2 = max(mn * mn + me * me, 1e-12)
-            P[v, ATT_D, ATT_D] = _heading_variance(P[v], mn, me, md, h2, mag_var)
 
 
 # ------------------------------------------------------------------ barometer
