@@ -14,7 +14,9 @@ from the start command:
 Cold runs copy the source tree (no ``__pycache__``, so numba's cache is
 empty) and run the programs from the copy; warm runs repeat the start in
 the same copy. "both" starts the two together, as ``gcs_tools stack`` does,
-on the same two cores. "autopilot-serial" is the autopilot compiling in its own
+on the same two cores. "install" is the README's install command's last step on a
+cold tree (``python -m mav6.kernels``: every kernel, ahead of the first start), and "both
+after install" the first start that follows it. "autopilot-serial" is the autopilot compiling in its own
 process (``MAV6_COMPILE_JOBS=0``) instead of in parallel child processes: the
 choice the default makes, measured. Medians over ``--repeats`` are printed, with the
 machine.
@@ -113,6 +115,16 @@ def run_case(tree: Path, case: str, instance: int) -> dict[str, float]:
     return res
 
 
+def install_compile_s(tree: Path) -> float:
+    """The README's install command's last step on a cold tree: ``python -m mav6.kernels`` (every
+    group, two at a time), wall seconds."""
+    env = {k: v for k, v in os.environ.items() if k not in ("NUMBA_CACHE_DIR", "MAV6_COMPILE_JOBS")}
+    t0 = time.monotonic()
+    subprocess.run([sys.executable, "-m", "mav6.kernels"], cwd=tree, env=env, check=True,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.monotonic() - t0
+
+
 def free_instance(start: int) -> int:
     for n in range(start, start + 500):
         if Ports(n).free():
@@ -143,11 +155,20 @@ def main() -> int:
                     print(f"  repeat {r + 1} {case:16s} {kind}: heartbeat {res.get('heartbeat', float('nan')):5.2f} s, "
                           f"ready {res['ready']:5.2f} s", flush=True)
                 shutil.rmtree(tree)
-    print("\nmedians (s)             first HEARTBEAT   ready to fly")
+            # what the README's install command does last, then the first start of both (warm by then)
+            tree = fresh_tree(Path(tmp))
+            compile_s = install_compile_s(tree)
+            res = run_case(tree, "both", free_instance(400 + 7 * r))
+            results.setdefault(("install", "cold"), []).append({"ready": compile_s})
+            results.setdefault(("both", "after install"), []).append(res)
+            print(f"  repeat {r + 1} install: python -m mav6.kernels {compile_s:5.2f} s; then both start: ready "
+                  f"{res['ready']:5.2f} s", flush=True)
+            shutil.rmtree(tree)
+    print("\nmedians (s)                     first HEARTBEAT   ready to fly (install: its compile step)")
     for (case, kind), rs in results.items():
         hb = statistics.median(r.get("heartbeat", float("nan")) for r in rs)
         ready = statistics.median(r["ready"] for r in rs)
-        print(f"  {case:16s} {kind:5s} {hb:8.2f}        {ready:8.2f}")
+        print(f"  {case:16s} {kind:13s} {hb:8.2f}        {ready:8.2f}")
     return 0
 
 
