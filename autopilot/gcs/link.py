@@ -16,6 +16,7 @@ Nothing that arrives on the wire can raise out of ``poll``.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from collections.abc import Iterable, Mapping, Sequence
@@ -391,7 +392,12 @@ class GcsLink:
             elif isinstance(ev, MissionItemReachedEvent):
                 self._send(self.mav.mission_item_reached_encode(ev.seq))
             elif isinstance(ev, MissionCurrentChangedEvent):
-                self._last_mission = None  # force MISSION_CURRENT in this tick
+                # each item the vehicle made current, in order, even one it left within the same service
+                # (a DO item is done in a tick); then the current state again in this service
+                tel = self.vehicle.telemetry()
+                self._send(self.builder.mission_current(dataclasses.replace(
+                    tel, mission_seq=ev.seq, mission_finished=tel.mission_finished and ev.seq == tel.mission_seq)))
+                self._last_mission = None
             elif isinstance(ev, PhaseBeganEvent):  # PHASE at once, each phase in order (none skipped)
                 self._send(self.builder.phase_value(self.vehicle.telemetry().time_boot_ms, ev.phase))
                 self._last_phase = ev.phase

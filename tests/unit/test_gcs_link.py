@@ -461,3 +461,17 @@ def test_bytewise_helpers_roundtrip():
         assert t == M.MAV_PARAM_TYPE_INT32
         assert struct.pack("<f", wire) == struct.pack("<i", v)
         assert decode_param_value(wire, t) == v
+
+
+def test_every_item_made_current_is_reported_in_order_even_within_one_service(h):
+    """A DO item is done within a tick: the link may be serviced only after the vehicle moved past it.
+    Each MissionCurrentChangedEvent still gives its own MISSION_CURRENT, in order, then the state now."""
+    from autopilot.gcs.interface import MissionCurrentChangedEvent
+
+    h.collect(0.05)
+    h.vehicle._mission_seq = 2
+    h.vehicle._events.extend([MissionCurrentChangedEvent(1), MissionCurrentChangedEvent(2)])
+    h.pump()
+    h.pump()
+    seqs = [m.seq for m in h.inbox if m.get_type() == "MISSION_CURRENT"]
+    assert seqs[:2] == [1, 2] and set(seqs) == {1, 2}, seqs
