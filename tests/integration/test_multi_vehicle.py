@@ -30,7 +30,8 @@ COUNT = 3
 PX4_MAIN_AUTO, PX4_SUB_MISSION = 4, 4
 LEG_M = 6.0  # each vehicle flies LEG_M its own way: north, east, south
 DIRECTIONS = [(1.0, 0.0), (0.0, 1.0), (-1.0, 0.0)]
-TIMEOUT_S = 150.0
+MISSION_SIM_S = 120.0  # simulated seconds from the last arm for all three missions (each takes ~30)
+STALL_WALL_S = 60.0  # wall seconds a vehicle's clock may stand still before the test calls it wedged
 
 
 def free_base(count: int) -> int:
@@ -50,6 +51,8 @@ class Qgc:
         self.texts: dict[int, list[str]] = {}
         self.max_along: dict[int, float] = {}
         self.dirs: dict[int, tuple[float, float]] = {}
+        self.t_sim_s: dict[int, float] = {}  # each vehicle's simulated clock (its time_boot_ms)
+        self.t_moved: dict[int, float] = {}  # the wall time it last advanced
         self._next_hb = 0.0
 
     def pump(self, timeout_s: float = 0.05):
@@ -61,6 +64,9 @@ class Qgc:
         if m is None or m.get_srcComponent() != 1:
             return None
         s, t = m.get_srcSystem(), m.get_type()
+        if hasattr(m, "time_boot_ms") and m.time_boot_ms * 1e-3 > self.t_sim_s.get(s, -1.0):
+            self.t_sim_s[s] = m.time_boot_ms * 1e-3
+            self.t_moved[s] = now
         if t == "HEARTBEAT":
             self.senders.setdefault(s, None)
         elif t == "MISSION_ITEM_REACHED":
@@ -130,10 +136,15 @@ def test_three_vehicles_on_one_qgc_port_each_fly_their_own_mission():
             while qgc.command(s, M.MAV_CMD_COMPONENT_ARM_DISARM, 1) != M.MAV_RESULT_ACCEPTED:
                 assert time.monotonic() < deadline, f"system {s} never became ready to arm"
                 qgc.wait(s, "SYS_STATUS")
-        deadline = time.monotonic() + TIMEOUT_S
+        # Judged on the vehicles' simulated clocks, not the wall's: three lockstep pairs share two cores
+        # with the other test worker, and how fast their time runs is the machine's business. Only a
+        # clock that stands still (a wedged pair) fails on wall time.
+        t_armed_s = {s: qgc.t_sim_s[s] for s in sysids}
         while not all({0, 1, 2} <= qgc.reached.get(s, set()) and "Mission finished" in qgc.texts.get(s, [])
                       for s in sysids):
-            assert time.monotonic() < deadline, f"items reached: {qgc.reached}"
+            for s in sysids:
+                assert qgc.t_sim_s[s] - t_armed_s[s] < MISSION_SIM_S, f"system {s}: items reached: {qgc.reached}"
+                assert time.monotonic() - qgc.t_moved[s] < STALL_WALL_S, f"system {s}'s clock stopped"
             qgc.pump()
         qgc.master.close()
         # gcs_tools addresses one of them by system id on the shared port
