@@ -1,11 +1,15 @@
 """Motor failures end to end: the real SITL and autopilot over real UDP in lockstep at --speed max.
 
-The paper's reference flight (``--goto 15,20,30``) with one motor stopped, or its propeller
-at half thrust, at 15 s of simulated time (``--fault``); the autopilot detects it from the
-wrench residual, re-allocates and does what COM_ACT_FAIL_ACT says. Judged on the SITL's
-truth log. The flights run two at a time (this is a 2-core machine), started together by
-a module fixture. And MAV_CMD_INJECT_FAILURE from a ground station, through the
-autopilot, to the SITL.
+The paper's reference flight (``--goto 15,20,30``) with motor 1 stopped at 15 s of simulated
+time (``--fault``); the autopilot detects it from the wrench residual, re-allocates and does
+what COM_ACT_FAIL_ACT says: land, or go on to the target. Judged on the SITL's truth log;
+the two flights run at once (this is a 2-core machine), started by a module fixture. And
+MAV_CMD_INJECT_FAILURE from a ground station, through the autopilot, to the SITL.
+
+The other five motors stopped, and motor 1 at half thrust, are the same flight through the
+same tick pipeline flown in process by ``gcs_tools.batch`` with the real commander (held to
+the lockstep flight bit for bit by test_batch_agreement.py): one batch of six flights costs
+what one flight over UDP does, and is judged on the same criteria.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from gcs_tools.batch import TOUCHDOWN_MAX_M_S, BatchConfig, run_batch
 from sitl.log import read_log
 from tests.integration.harness import M, Stack
 
@@ -25,9 +30,9 @@ LAND_SPEED = 1.5  # MPC_LAND_SPEED for these flights, m/s (default 0.7: a 43 s d
 ACT_CONTINUE, ACT_LAND = 0, 2
 
 # name: (motor, thrust left, COM_ACT_FAIL_ACT, simulated seconds)
-FLIGHTS = {f"M{m}-stop-land": (m, 0.0, ACT_LAND, 40.0) for m in range(1, 7)}
-FLIGHTS["M1-half-land"] = (1, 0.5, ACT_LAND, 40.0)
-FLIGHTS["M1-stop-continue"] = (1, 0.0, ACT_CONTINUE, 40.0)
+FLIGHTS = {"M1-stop-land": (1, 0.0, ACT_LAND, 40.0), "M1-stop-continue": (1, 0.0, ACT_CONTINUE, 40.0)}
+# flown in process: (motor, thrust left), all landing
+BATCH_FLIGHTS = [(m, 0.0) for m in range(2, 7)] + [(1, 0.5)]
 
 
 @dataclass
@@ -80,14 +85,12 @@ def _report(name: str, f: Flight) -> tuple[int, float, float]:
     return i, float(below.max()), float(f.tilt_deg[i:].max())
 
 
-@pytest.mark.parametrize("name", [n for n in FLIGHTS if n.endswith("-land")])
-def test_motor_failure_then_land_upright_near_the_failure_point(flights, name):
+def test_motor_failure_then_land_upright_near_the_failure_point(flights):
+    name = "M1-stop-land"
     f = flights[name]
     i, lost, tilt = _report(name, f)
-    motor = FLIGHTS[name][0]
-    if FLIGHTS[name][1] == 0.0:  # the motor really stopped in the SITL while commanded
-        j = int(np.searchsorted(f.t, T_FAIL_S + 0.5))
-        assert f.omega[j, motor - 1] < 5.0 and f.cmd[i - 1, motor - 1] > 0.3
+    j = int(np.searchsorted(f.t, T_FAIL_S + 0.5))  # the motor really stopped in the SITL while commanded
+    assert f.omega[j, 0] < 5.0 and f.cmd[i - 1, 0] > 0.3
     assert lost < 2.0, f"lost {lost:.2f} m of altitude beyond the landing descent"
     assert tilt < 15.0
     assert f.on_ground[-125:].all(), "resting on the ground at the end"  # (disarm follows 3 s later)
@@ -96,6 +99,35 @@ def test_motor_failure_then_land_upright_near_the_failure_point(flights, name):
     print(f"{name}: touchdown at t = {f.t[touchdown]:.1f} s, {dist:.2f} m from the failure point, "
           f"tilt {f.tilt_deg[touchdown]:.2f}°")
     assert dist < 5.0 and f.tilt_deg[touchdown] < 10.0
+
+
+@pytest.fixture(scope="module")
+def batch():
+    fails = tuple((k, m - 1, T_FAIL_S, left) for k, (m, left) in enumerate(BATCH_FLIGHTS))
+    return run_batch(BatchConfig(n=len(BATCH_FLIGHTS), duration_s=40.0, seed=0, commander="real",
+                                 motor_failures=fails, record_every=5,
+                                 params={"COM_ACT_FAIL_ACT": ACT_LAND, "MPC_LAND_SPEED": LAND_SPEED}))
+
+
+@pytest.mark.parametrize("k", range(len(BATCH_FLIGHTS)), ids=[f"M{m}-{'stop' if left == 0 else 'half'}-land"
+                                                            for m, left in BATCH_FLIGHTS])
+def test_every_motor_failure_lands_upright_near_the_failure_point(batch, k):
+    """The criteria of the flight over UDP above, on the batch's truth (recorded at 50 Hz)."""
+    r = batch
+    t, pos = r.t_s, r.pos_ned_m[:, k]
+    tilt = np.degrees(np.max(np.abs(r.euler_rad[:, k, :2]), axis=1))
+    i = int(np.searchsorted(t, T_FAIL_S))
+    assert T_FAIL_S < r.motor_detected_s[k] < T_FAIL_S + 0.5, r.motor_detected_s[k]
+    h = -pos[:, 2]
+    lost = float((h[i] - LAND_SPEED * (t[i:] - t[i]) - h[i:]).max())
+    print(f"\n{BATCH_FLIGHTS[k]}: at the failure h = {h[i]:.2f} m; worst altitude loss {max(lost, 0):.2f} m "
+          f"beyond the descent; max tilt {tilt[i:].max():.2f}°; disarmed {r.disarmed_s[k]:.1f} s after arming")
+    assert lost < 2.0 and tilt[i:].max() < 15.0
+    assert np.isfinite(r.disarmed_s[k]) and h[-1] < 0.05, "landed and disarmed"
+    touchdown = int(np.argmax(h[i:] < 0.05)) + i
+    sink_m_s = (h[touchdown - 5] - h[touchdown]) / (t[touchdown] - t[touchdown - 5])  # over the last 0.1 s
+    assert sink_m_s < TOUCHDOWN_MAX_M_S, f"touched down at {sink_m_s:.2f} m/s"  # (a goto's `crashed` is any touch)
+    assert np.hypot(*(pos[touchdown, :2] - pos[i, :2])) < 5.0 and tilt[touchdown] < 10.0
 
 
 def test_motor_failure_then_continue_to_the_target(flights):
