@@ -23,6 +23,7 @@ class FlightLog:
         self._fh = open(self.path, "w")  # noqa: SIM115 - open for the whole run
         self._fh.write(",".join(self.columns) + "\n")
         self._rows: list[str] = []
+        self._row_fmt = ",".join(["%.17g"] * len(self.columns))
 
     def record(self, time_us: int, est, sp, phase: int, armed: bool, flying: bool, thrust_n: float,
                motor_cmd: np.ndarray, axmode: int = 0) -> None:
@@ -30,7 +31,7 @@ class FlightLog:
             (time_us * 1e-6,), est.pos_ned_m[0], est.vel_ned_m_s[0], est.euler_rad[0], sp.pos_ned_m[0],
             sp.yaw_rad[:1], (phase, axmode, float(armed), float(flying), thrust_n, float(est.attitude_ok[0]),
                              float(est.position_ok[0])), motor_cmd))
-        self._rows.append(",".join(f"{v:.17g}" for v in vals))
+        self._rows.append(self._row_fmt % tuple(vals.tolist()))  # as .17g each, in one format
         if len(self._rows) >= 500:
             self.flush()
 
