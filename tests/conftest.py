@@ -12,13 +12,14 @@ first), the session:
 - installs Debian's Chromium when it is missing (apt-get), the browser the
   ``gcs_tools view`` tests drive with Playwright.
 
-Both are idempotent and quick when already done (under a second).
+All three run at once, and are idempotent and quick when already done (under a second).
 """
 
 from __future__ import annotations
 
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 
 from hypothesis import settings
 
@@ -30,11 +31,17 @@ settings.register_profile("deterministic", derandomize=True, deadline=None)
 settings.load_profile("deterministic")
 
 
-def pytest_configure(config) -> None:
-    if hasattr(config, "workerinput"):  # an xdist worker: the controller has prepared everything
-        return
+def _compile_kernels() -> None:
     r = subprocess.run([sys.executable, "-m", "mav6.kernels"], cwd=ROOT, capture_output=True, text=True)
     if r.returncode != 0:
         raise RuntimeError(f"compiling the flight kernels failed:\n{r.stderr}")
-    ensure_mavsdk3()
-    ensure_chromium()
+
+
+def pytest_configure(config) -> None:
+    if hasattr(config, "workerinput"):  # an xdist worker: the controller has prepared everything
+        return
+    # All three at once: the compile keeps both cores busy while pip and apt-get mostly wait on the
+    # network, so a fresh machine pays for the longest of them rather than their sum.
+    with ThreadPoolExecutor(max_workers=3) as pool:
+        for job in [pool.submit(f) for f in (_compile_kernels, ensure_mavsdk3, ensure_chromium)]:
+            job.result()

@@ -1,8 +1,9 @@
 """The real stack (``python -m sitl`` + ``python -m autopilot``) driven over real UDP.
 
 A :class:`Stack` starts both processes on a free instance (their own port
-set), with both logs on, and gives a pymavlink client on the
-ground-station port. Flights run in lockstep at ``--speed max``; tests
+set), with both CSV logs on unless the test says it never reads them
+(``logs=False``: formatting the two per-tick logs costs a flight ~10 % of its time),
+and gives a pymavlink client on the ground-station port. Flights run in lockstep at ``--speed max``; tests
 judge them on the logs, which share the simulated clock, so nothing
 depends on wall-clock timing.
 """
@@ -35,7 +36,7 @@ POSITION_AND_YAW_MASK = 0b0000_1001_1111_1000  # use x, y, z and yaw of SET_POSI
 class Stack:
     def __init__(self, tmp_path: Path, sitl_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = (),
                  params: dict[str, float] | None = None, duration_s: float = 80.0, connect: bool = True,
-                 params_file: Path | None = None, speed: str = "max") -> None:
+                 params_file: Path | None = None, speed: str = "max", logs: bool = True) -> None:
         self.tmp = tmp_path
         self.instance = free_instance()
         self.ports = Ports(self.instance)
@@ -49,14 +50,16 @@ class Stack:
         if params:
             self.params_file.write_text("".join(f"{k} {v}\n" for k, v in params.items()))
         self.ulog_dir = tmp_path / f"ulog{self.instance}"  # per-flight ULogs stay in the test's folder
-        self.autopilot = start("autopilot", "-i", str(self.instance), "--log", str(self.ap_log),
+        ap_log = ("--log", str(self.ap_log)) if logs else ()
+        self.autopilot = start("autopilot", "-i", str(self.instance), *ap_log,
                                "--params", str(self.params_file), "--log-dir", str(self.ulog_dir), *autopilot_args)
         self.master = None
         if connect:
             self.master = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.ports.gcs_remote}",
                                                      source_system=255, source_component=190)
+        truth_log = ("--log", str(self.truth_log)) if logs else ()
         self.sitl = start("sitl", "-i", str(self.instance), "--speed", speed, "--duration", str(duration_s),
-                          "--log", str(self.truth_log), *sitl_args)
+                          *truth_log, *sitl_args)
         self.last = {}
         self.t_sim_s = 0.0  # latest simulated time seen on the ground-station link
         self.record: set[str] = set()  # message types pump() keeps in self.records, in arrival order

@@ -150,7 +150,7 @@ def _judge(out: dict, cfg: dict) -> None:
 
 def test_follow_me_mavsdk4_and_a_nan_target_from_pymavlink(tmp_path):
     cfg = {"ht": 10.0, "dst": 5.0, "fa": 90.0}  # 90: on the target's right (south, walking east)
-    stack = Stack(tmp_path, duration_s=300.0)
+    stack = Stack(tmp_path, logs=False, duration_s=300.0)
     out = fly_mavsdk4(stack, lambda system: fly(system, stack, cfg), isolate=False)  # it uses the stack's link too
     _judge(out, cfg)
     said = [t for t in out["texts"] if t.startswith("Follow me")]
@@ -164,7 +164,7 @@ def test_follow_me_mavsdk4_and_a_nan_target_from_pymavlink(tmp_path):
 
 def test_follow_me_mavsdk3(tmp_path):
     cfg = {"ht": 9.0, "dst": 6.0, "fa": 180.0}  # PX4's default angle: behind the target (west)
-    stack = Stack(tmp_path, duration_s=300.0, connect=False)
+    stack = Stack(tmp_path, logs=False, duration_s=300.0, connect=False)
     try:
         out = run_mavsdk3("follow_me.py", "--udp-port", str(stack.ports.api_remote), "--alt", str(ALT_M),
                           "--ht", str(cfg["ht"]), "--dst", str(cfg["dst"]), "--fa", str(cfg["fa"]),

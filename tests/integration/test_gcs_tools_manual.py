@@ -21,7 +21,7 @@ def test_scripted_stick_session_moves_y_and_records_it(tmp_path):
     script = tmp_path / "sticks.txt"
     script.write_text(SCRIPT)
     out = tmp_path / "session.csv"
-    stack = Stack(tmp_path, autopilot_args=("--goto", "0,0,10"), duration_s=60, connect=False)
+    stack = Stack(tmp_path, logs=False, autopilot_args=("--goto", "0,0,10"), duration_s=60, connect=False)
     try:
         r = subprocess.run([sys.executable, "-m", "gcs_tools", "manual", str(script), "-i", str(stack.instance),
                             "--csv", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=180)

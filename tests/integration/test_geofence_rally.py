@@ -89,12 +89,12 @@ def _judge(out: dict) -> None:
 
 
 def test_geofence_breach_and_rtl_to_rally_mavsdk4(tmp_path):
-    stack = Stack(tmp_path, duration_s=300.0, connect=False)
+    stack = Stack(tmp_path, logs=False, duration_s=300.0, connect=False)
     _judge(fly_mavsdk4(stack, fly))
 
 
 def test_geofence_breach_and_rtl_to_rally_mavsdk3(tmp_path):
-    stack = Stack(tmp_path, duration_s=300.0, connect=False)
+    stack = Stack(tmp_path, logs=False, duration_s=300.0, connect=False)
     try:
         out = run_mavsdk3("geofence_rally.py", "--udp-port", str(stack.ports.api_remote), "--fence", str(FENCE_M),
                           "--rally", f"{RALLY_NE[0]},{RALLY_NE[1]}", "--goto", f"{GOTO_NE[0]},{GOTO_NE[1]}",

@@ -19,7 +19,7 @@ PX4_MAIN_AUTO, PX4_SUB_LOITER = 4, 3
 
 
 def test_hold_after_land_is_in_air_and_no_position_before_valid(tmp_path):
-    stack = Stack(tmp_path, duration_s=120.0, speed="2", params={"MIS_TAKEOFF_ALT": 8.0})
+    stack = Stack(tmp_path, logs=False, duration_s=120.0, speed="2", params={"MIS_TAKEOFF_ALT": 8.0})
     stack.record = {"GLOBAL_POSITION_INT", "GPS_RAW_INT"}
     states: list[int] = []
     try:

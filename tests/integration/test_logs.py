@@ -38,7 +38,7 @@ def _check_ulog(path) -> None:
 
 
 def test_log_list_download_parse_bad_id_erase(tmp_path):
-    stack = Stack(tmp_path, duration_s=300.0)
+    stack = Stack(tmp_path, logs=False, duration_s=300.0)
     out: dict = {}
     mavsdk4_file = tmp_path / "mavsdk4.ulg"
     mavsdk3_file = tmp_path / "mavsdk3.ulg"

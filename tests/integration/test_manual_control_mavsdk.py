@@ -96,7 +96,7 @@ def check_segments(out: dict) -> None:
 
 
 def test_mavsdk4_manual_control_position_mode_flies_each_axis(tmp_path):
-    stack = Stack(tmp_path, duration_s=DURATION_S, connect=False, speed="4", params=PARAMS)
+    stack = Stack(tmp_path, logs=False, duration_s=DURATION_S, connect=False, speed="4", params=PARAMS)
     holder: dict = {}
 
     async def main():
@@ -128,7 +128,7 @@ def _free_tcp_port() -> int:
 
 def test_mavsdk3_manual_control_position_mode_flies_each_axis(tmp_path):
     py = mavsdk3_python()  # the test session made it (tests/conftest.py); a missing one fails below
-    stack = Stack(tmp_path, duration_s=DURATION_S, connect=False, speed="4", params=PARAMS)
+    stack = Stack(tmp_path, logs=False, duration_s=DURATION_S, connect=False, speed="4", params=PARAMS)
     try:
         proc = subprocess.run([str(py), str(ROOT / "tests" / "integration" / "mavsdk_manual_flight.py"),
                                "--udp-port", str(stack.ports.api_remote), "--grpc-port", str(_free_tcp_port()),

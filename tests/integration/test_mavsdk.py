@@ -44,7 +44,7 @@ async def connect(m: Mavsdk, stack: Stack):
 
 def run_client(tmp_path, script, duration_s: float) -> dict:
     """Start the stack, run ``script(system, out)`` in MAVSDK, return ``out``."""
-    stack = Stack(tmp_path, duration_s=duration_s, connect=False)
+    stack = Stack(tmp_path, logs=False, duration_s=duration_s, connect=False)
     out: dict = {}
 
     async def main():

@@ -156,12 +156,12 @@ def _judge(out: dict) -> None:
 
 
 def test_offboard_forms_mavsdk4(tmp_path):
-    stack = Stack(tmp_path, duration_s=200.0, connect=False, speed=SPEED)
+    stack = Stack(tmp_path, logs=False, duration_s=200.0, connect=False, speed=SPEED)
     _judge(fly_mavsdk4(stack, fly_forms))
 
 
 def test_offboard_forms_mavsdk3(tmp_path):
-    stack = Stack(tmp_path, duration_s=200.0, connect=False, speed=SPEED)
+    stack = Stack(tmp_path, logs=False, duration_s=200.0, connect=False, speed=SPEED)
     try:
         result = run_mavsdk3("offboard_forms.py", "--udp-port", str(stack.ports.api_remote), "--speed", SPEED,
                              "--window", str(WINDOW_S), "--v", str(V), "--roll", str(ROLL_DEG),
@@ -218,7 +218,7 @@ def _bad_inputs(stack: Stack, each) -> list[tuple[str, str]]:
 
 def test_senseless_setpoints_refused_with_reason_flight_untouched_and_body_rates(tmp_path):
     hold = (3.0, -2.0, -6.0)
-    stack = Stack(tmp_path, duration_s=200.0, speed=SPEED)
+    stack = Stack(tmp_path, logs=False, duration_s=200.0, speed=SPEED)
     try:
         stack.wait("HEARTBEAT", timeout_s=30.0)
         state = {"next": 0.0, "send": lambda: stack.send_position_target(*hold)}

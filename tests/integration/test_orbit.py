@@ -91,12 +91,12 @@ def _judge(out: dict, face_centre: bool = False) -> None:
 
 
 def test_orbit_mavsdk4(tmp_path):
-    stack = Stack(tmp_path, duration_s=300.0, connect=False)
+    stack = Stack(tmp_path, logs=False, duration_s=300.0, connect=False)
     _judge(fly_mavsdk4(stack, fly))
 
 
 def test_orbit_mavsdk3(tmp_path):
-    stack = Stack(tmp_path, duration_s=300.0, connect=False)
+    stack = Stack(tmp_path, logs=False, duration_s=300.0, connect=False)
     try:
         out = run_mavsdk3("orbit.py", "--udp-port", str(stack.ports.api_remote), "--radius", str(RADIUS_M),
                           "--speed", str(SPEED_M_S), "--alt", str(ALT_M), "--fence", str(FENCE_M), "--face", "centre")

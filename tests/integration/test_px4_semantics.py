@@ -86,7 +86,7 @@ def _reposition(stack: Stack, home, north_m: float, east_m: float, alt_rel_m: fl
 @pytest.fixture(scope="module")
 def hover_flight(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("hover")
-    stack = Stack(tmp, duration_s=200.0)
+    stack = Stack(tmp, logs=False, duration_s=200.0)
     out: dict = {"params_file": stack.params_file}
     try:
         stack.wait("HEARTBEAT", timeout_s=30.0)
@@ -209,7 +209,7 @@ def test_changed_params_are_saved_and_loaded_at_the_next_start(hover_flight, tmp
     text = hover_flight["file_at_end"]
     assert _file_value(text, "MIS_TAKEOFF_ALT") == pytest.approx(TAKEOFF_ALT_M)
     assert _file_value(text, "CTL_PITCH_SAT4") == pytest.approx(0.1)
-    stack = Stack(tmp_path, duration_s=20.0, params_file=hover_flight["params_file"])
+    stack = Stack(tmp_path, logs=False, duration_s=20.0, params_file=hover_flight["params_file"])
     try:
         stack.wait("HEARTBEAT", timeout_s=30.0)
         stack.master.mav.param_request_read_send(1, 1, b"MIS_TAKEOFF_ALT", -1)
@@ -243,7 +243,7 @@ def test_battery_status_and_sys_status_report_the_simulated_pack(hover_flight):
 @pytest.fixture(scope="module")
 def mission_flight(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("mission")
-    stack = Stack(tmp, duration_s=200.0, speed="4")  # see the module docstring
+    stack = Stack(tmp, logs=False, duration_s=200.0, speed="4")  # see the module docstring
     out: dict = {}
     try:
         stack.wait("HEARTBEAT", timeout_s=30.0)

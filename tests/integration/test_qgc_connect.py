@@ -33,7 +33,7 @@ def _request_message(stack: Stack, msg_id: int) -> int:
 
 @pytest.fixture(scope="module")
 def session(tmp_path_factory):
-    stack = Stack(tmp_path_factory.mktemp("qgc"), duration_s=300.0)
+    stack = Stack(tmp_path_factory.mktemp("qgc"), logs=False, duration_s=300.0)
     out: dict = {}
     try:
         stack.wait("HEARTBEAT", timeout_s=30.0)

@@ -33,7 +33,7 @@ def _judge(rate_hz: float, acc_z: float, temp_c: float, texts: list[str], done: 
 
 
 def test_imu_rate_and_gyro_calibration_mavsdk4(tmp_path):
-    stack = Stack(tmp_path, duration_s=60.0, connect=False, speed="1")
+    stack = Stack(tmp_path, logs=False, duration_s=60.0, connect=False, speed="1")
     out: dict = {}
 
     async def main():
@@ -69,7 +69,7 @@ def test_imu_rate_and_gyro_calibration_mavsdk4(tmp_path):
 
 
 def test_imu_rate_and_gyro_calibration_mavsdk3(tmp_path):
-    stack = Stack(tmp_path, duration_s=60.0, connect=False, speed="1")
+    stack = Stack(tmp_path, logs=False, duration_s=60.0, connect=False, speed="1")
     try:
         out = run_mavsdk3("imu_and_calibration.py", "--udp-port", str(stack.ports.api_remote),
                           "--rate", str(RATE_HZ), "--seconds", str(SECONDS))
@@ -80,7 +80,7 @@ def test_imu_rate_and_gyro_calibration_mavsdk3(tmp_path):
 
 
 def test_calibrations_and_sensor_streams_pymavlink(tmp_path):
-    stack = Stack(tmp_path, duration_s=60.0, speed="1")
+    stack = Stack(tmp_path, logs=False, duration_s=60.0, speed="1")
     try:
         stack.wait("HEARTBEAT", timeout_s=30.0)
         stack.wait("SYS_STATUS")
