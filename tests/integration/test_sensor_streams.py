@@ -79,6 +79,15 @@ def test_imu_rate_and_gyro_calibration_mavsdk3(tmp_path):
            bool(out["calibration"]) and out["calibration"][-1][1] == 1.0)  # 3.x: a fraction; the loop ends on SUCCESS
 
 
+def _text(stack: Stack, pred) -> str:
+    """The first STATUSTEXT since ``stack.records`` was emptied that ``pred`` accepts: already received
+    (it may come before the COMMAND_ACK, which ``command`` waits for) or the next to come."""
+    for m in stack.recorded("STATUSTEXT"):
+        if pred(m.text):
+            return m.text
+    return stack.wait("STATUSTEXT", lambda m: pred(m.text)).text
+
+
 def test_calibrations_and_sensor_streams_pymavlink(tmp_path):
     stack = Stack(tmp_path, logs=False, duration_s=60.0, speed="1")
     try:
@@ -90,11 +99,11 @@ def test_calibrations_and_sensor_streams_pymavlink(tmp_path):
             stack.record = {"STATUSTEXT"}
             stack.records = []
             assert stack.command(M.MAV_CMD_PREFLIGHT_CALIBRATION, *params) == M.MAV_RESULT_ACCEPTED, name
-            stack.wait("STATUSTEXT", lambda m: m.text.startswith("[cal] calibration done"))
+            _text(stack, lambda t: t.startswith("[cal] calibration done"))
             got[name] = [m.text for m in stack.recorded("STATUSTEXT")]
         stack.records = []
         assert stack.command(M.MAV_CMD_PREFLIGHT_CALIBRATION, 0, 0, 0, 1) == M.MAV_RESULT_UNSUPPORTED  # RC
-        rc_text = stack.wait("STATUSTEXT", lambda m: "RC calibration" in m.text).text
+        rc_text = _text(stack, lambda t: "RC calibration" in t)
         for mid in (M.MAVLINK_MSG_ID_SCALED_PRESSURE, M.MAVLINK_MSG_ID_ODOMETRY, M.MAVLINK_MSG_ID_SCALED_IMU):
             assert stack.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 100_000) == M.MAV_RESULT_ACCEPTED
         pressure = stack.wait("SCALED_PRESSURE")
@@ -103,8 +112,9 @@ def test_calibrations_and_sensor_streams_pymavlink(tmp_path):
         stack.wait("SYSTEM_TIME")
         stack.wait("ALTITUDE")
         stack.arm_when_ready()
+        stack.records = []
         assert stack.command(M.MAV_CMD_PREFLIGHT_CALIBRATION, 1) == M.MAV_RESULT_TEMPORARILY_REJECTED
-        armed_text = stack.wait("STATUSTEXT", lambda m: m.text.startswith("[cal] calibration denied")).text
+        armed_text = _text(stack, lambda t: t.startswith("[cal] calibration denied"))
     finally:
         stack.close()
     for name, texts in got.items():
