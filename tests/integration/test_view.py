@@ -15,6 +15,7 @@ from __future__ import annotations
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -108,8 +109,10 @@ def test_view_during_the_reference_flight(tmp_path):
     """One test, so that -n 2 never flies this pair twice (xdist may split a module's tests between
     workers, and a module fixture then runs on each): the checks below run in order on one pair."""
     wall0 = time.monotonic()
-    viewed = fly(tmp_path, "viewed", with_view=True)
-    plain = fly(tmp_path, "plain", with_view=False)
+    with ThreadPoolExecutor(max_workers=1) as pool:  # the unwatched flight flat out while the watched one is paced
+        plain_job = pool.submit(fly, tmp_path, "plain", False)
+        viewed = fly(tmp_path, "viewed", with_view=True)
+        plain = plain_job.result()
     print(f"\ntwo reference flights, one watched: {time.monotonic() - wall0:.1f} s wall")
     flights = (viewed, plain)
     check_page_shows_the_phases_in_table_one_order(flights)
