@@ -351,10 +351,15 @@ def test_item_acceptance_radius_is_used(mission_flight):
     recs = mission_flight["first"]
     reached0 = _of(recs, "MISSION_ITEM_REACHED")[0]
     p = _pos_before(recs, reached0)
+    i = next(i for i, m in enumerate(recs) if m is reached0)
+    q = next(m for m in recs[i:] if m.get_type() == "LOCAL_POSITION_NED")  # the first position after it
     d = math.hypot(p.x - LEG_M, p.y)
-    print(f"\nitem 0 reached {d:.2f} m from it (its radius 4 m, NAV_ACC_RAD 2 m)")
-    # Positions arrive at 10 Hz of wall time, 0.4 s of simulated time apart at --speed 4.
-    assert 2.2 < d <= 4.8
+    # Positions arrive at 10 Hz of wall time (0.4 s of simulated time apart at --speed 4, less on a loaded
+    # machine): the item was reached between p and q, so p is at most the way flown in between past 4 m.
+    flown_m = math.hypot(p.vx, p.vy) * (q.time_boot_ms - p.time_boot_ms) * 1e-3
+    print(f"\nitem 0 reached {d:.2f} m from it, {flown_m:.2f} m flown to the next position "
+          f"(its radius 4 m, NAV_ACC_RAD 2 m)")
+    assert 3.8 < d <= 4.0 + flown_m + 0.1  # (with NAV_ACC_RAD's 2 m, p would be within 2 m + flown_m)
 
 
 def test_do_change_speed_and_nav_delay(mission_flight):

@@ -1,0 +1,171 @@
+"""CPU the two processes use at ``--speed 1``, as a user runs the stack beside QGroundControl.
+
+Starts the real ``python -m autopilot -i N --goto 15,20,30`` (its ground-station links on) and
+``python -m sitl -i N --speed 1``, lets them fly ``--warmup`` wall seconds (start-up, kernel
+loads, take-off), then reads both processes' CPU time (utime + stime, /proc/PID/stat) over a
+``--window`` of wall seconds, and prints each as a percentage of one core and their sum.
+With ``--gcs`` a pymavlink ground station (``bench/loop.py``'s: a HEARTBEAT a second, offboard
+setpoints at 20 Hz, every stream parsed) is attached in a third process; its own CPU is
+printed apart, as it is the user's, not ours.
+
+The baseline, measured in the same run over the same window, is the floor of any 250 Hz
+lockstep pair written in Python: two processes that exchange one small UDP datagram a tick,
+paced by the sender's clock (a sleep to each tick's deadline), and do nothing else.
+
+Target (issue "Lockstep on any machine"): autopilot and SITL together under 10 % of one core::
+
+    .venv/bin/python bench/realtime_cpu.py --window 20
+    .venv/bin/python bench/realtime_cpu.py --window 20 --gcs
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # run as a script from any directory
+
+from mav6.link.ports import Ports  # noqa: E402
+
+TICK_S = 0.004  # the lockstep's 250 Hz
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+
+def cpu_s(pid: int) -> float:
+    """utime + stime of a process, seconds."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+def free_instance(start: int = 320) -> int:
+    n = start
+    while not Ports(n).free():
+        n += 1
+    return n
+
+
+def _child(*args: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, *args], cwd=ROOT, env=dict(os.environ, PYTHONUNBUFFERED="1"),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def pacer(port: int, seconds: float) -> None:
+    """Baseline, sender side: a datagram each tick at the tick's deadline, its echo awaited."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.settimeout(1.0)
+        peer = ("127.0.0.1", port)
+        t_next = time.monotonic()
+        end = t_next + seconds
+        while t_next < end:
+            s.sendto(b"x" * 64, peer)
+            s.recv(64)
+            t_next += TICK_S
+            delay = t_next - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+
+
+def echo(port: int) -> None:
+    """Baseline, answering side: every datagram sent back."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", port))
+        print("listening", flush=True)
+        s.settimeout(5.0)
+        try:
+            while True:
+                data, addr = s.recvfrom(64)
+                s.sendto(data, addr)
+        except TimeoutError:
+            pass
+
+
+def measure(pids: dict[str, int], window_s: float) -> dict[str, float]:
+    """Each process's CPU over ``window_s`` wall seconds, in % of one core."""
+    c0 = {k: cpu_s(p) for k, p in pids.items()}
+    t0 = time.monotonic()
+    time.sleep(window_s)  # a measuring window of wall time: what is measured is the processes' pace
+    dt = time.monotonic() - t0
+    return {k: 100.0 * (cpu_s(p) - c0[k]) / dt for k, p in pids.items()}
+
+
+def run_stack(warmup_s: float, window_s: float, gcs: bool) -> dict[str, float]:
+    n = free_instance()
+    autopilot = _child("-m", "autopilot", "-i", str(n), "--goto", "15,20,30")
+    procs = [autopilot]
+    try:
+        client = None
+        if gcs:
+            client = _child(str(ROOT / "bench" / "loop.py"), "--gcs-client", str(Ports(n).gcs_remote))
+            procs.append(client)
+            if client.stdout.readline().strip() != "listening":
+                raise RuntimeError("the ground-station process did not start")
+        sitl = _child("-m", "sitl", "-i", str(n), "--speed", "1", "--duration", str(warmup_s + window_s + 30.0))
+        procs.append(sitl)
+        time.sleep(warmup_s)  # start-up and take-off are not what is measured
+        for p in procs:
+            if p.poll() is not None:
+                raise RuntimeError(f"a process ended early: {p.args}\n{p.stderr.read()}")
+        pids = {"autopilot": autopilot.pid, "sitl": sitl.pid}
+        if client is not None:
+            pids["gcs"] = client.pid
+        return measure(pids, window_s)
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+            p.wait(timeout=10)
+
+
+def run_baseline(window_s: float) -> dict[str, float]:
+    with socket.socket() as s:  # a free UDP port number (TCP's free set is a good guess on loopback)
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    answer = _child(__file__, "--echo", str(port))
+    if answer.stdout.readline().strip() != "listening":
+        raise RuntimeError("the baseline's echo did not start")
+    send = _child(__file__, "--pacer", str(port), "--window", str(window_s + 2.0))
+    try:
+        time.sleep(1.0)
+        return measure({"sender": send.pid, "echo": answer.pid}, window_s)
+    finally:
+        send.wait(timeout=window_s + 30)
+        answer.terminate()
+        answer.wait(timeout=10)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--warmup", type=float, default=8.0, help="wall seconds flown before measuring (default 8)")
+    p.add_argument("--window", type=float, default=20.0, help="wall seconds measured (default 20)")
+    p.add_argument("--gcs", action="store_true", help="a pymavlink ground station in a third process")
+    p.add_argument("--echo", type=int, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--pacer", type=int, default=None, help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.echo is not None:
+        echo(args.echo)
+        return 0
+    if args.pacer is not None:
+        pacer(args.pacer, args.window)
+        return 0
+    stack = run_stack(args.warmup, args.window, args.gcs)
+    base = run_baseline(args.window)
+    ours = stack["autopilot"] + stack["sitl"]
+    floor = base["sender"] + base["echo"]
+    print(f"--speed 1, {args.window:g} s window{' with a pymavlink ground station' if args.gcs else ''}:")
+    print(f"  autopilot {stack['autopilot']:5.1f} % of a core")
+    print(f"  sitl      {stack['sitl']:5.1f} %")
+    print(f"  together  {ours:5.1f} %   (target < 10 %)")
+    if "gcs" in stack:
+        print(f"  the ground station itself {stack['gcs']:.1f} %")
+    print(f"  baseline, a bare 250 Hz UDP exchange between two Python processes: {floor:.1f} % "
+          f"(ours / baseline = {ours / floor:.1f})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
