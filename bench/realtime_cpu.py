@@ -55,8 +55,8 @@ def _child(*args: str) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
-def pacer(port: int, seconds: float) -> None:
-    """Baseline, sender side: a datagram each tick at the tick's deadline, its echo awaited."""
+def pacer(port: int, seconds: float, speed: float) -> None:
+    """Baseline, sender side: a datagram each tick at the tick's deadline (at ``speed``), its echo awaited."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.settimeout(1.0)
         peer = ("127.0.0.1", port)
@@ -65,7 +65,7 @@ def pacer(port: int, seconds: float) -> None:
         while t_next < end:
             s.sendto(b"x" * 64, peer)
             s.recv(64)
-            t_next += TICK_S
+            t_next += TICK_S / speed
             delay = t_next - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
@@ -94,7 +94,7 @@ def measure(pids: dict[str, int], window_s: float) -> dict[str, float]:
     return {k: 100.0 * (cpu_s(p) - c0[k]) / dt for k, p in pids.items()}
 
 
-def run_stack(warmup_s: float, window_s: float, gcs: bool) -> dict[str, float]:
+def run_stack(warmup_s: float, window_s: float, gcs: bool, speed: float = 1.0) -> dict[str, float]:
     n = free_instance()
     autopilot = _child("-m", "autopilot", "-i", str(n), "--goto", "15,20,30")
     procs = [autopilot]
@@ -105,7 +105,8 @@ def run_stack(warmup_s: float, window_s: float, gcs: bool) -> dict[str, float]:
             procs.append(client)
             if client.stdout.readline().strip() != "listening":
                 raise RuntimeError("the ground-station process did not start")
-        sitl = _child("-m", "sitl", "-i", str(n), "--speed", "1", "--duration", str(warmup_s + window_s + 30.0))
+        sitl = _child("-m", "sitl", "-i", str(n), "--speed", f"{speed:g}",
+                      "--duration", str((warmup_s + window_s + 30.0) * speed))
         procs.append(sitl)
         time.sleep(warmup_s)  # start-up and take-off are not what is measured
         for p in procs:
@@ -121,14 +122,14 @@ def run_stack(warmup_s: float, window_s: float, gcs: bool) -> dict[str, float]:
             p.wait(timeout=10)
 
 
-def run_baseline(window_s: float) -> dict[str, float]:
+def run_baseline(window_s: float, speed: float) -> dict[str, float]:
     with socket.socket() as s:  # a free UDP port number (TCP's free set is a good guess on loopback)
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     answer = _child(__file__, "--echo", str(port))
     if answer.stdout.readline().strip() != "listening":
         raise RuntimeError("the baseline's echo did not start")
-    send = _child(__file__, "--pacer", str(port), "--window", str(window_s + 2.0))
+    send = _child(__file__, "--pacer", str(port), "--window", str(window_s + 2.0), "--speed", f"{speed:g}")
     try:
         time.sleep(1.0)
         return measure({"sender": send.pid, "echo": answer.pid}, window_s)
@@ -143,6 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--warmup", type=float, default=8.0, help="wall seconds flown before measuring (default 8)")
     p.add_argument("--window", type=float, default=20.0, help="wall seconds measured (default 20)")
     p.add_argument("--gcs", action="store_true", help="a pymavlink ground station in a third process")
+    p.add_argument("--speed", type=float, default=1.0, help="the SITL's pace (default 1: real time)")
     p.add_argument("--echo", type=int, default=None, help=argparse.SUPPRESS)
     p.add_argument("--pacer", type=int, default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -150,19 +152,20 @@ def main(argv: list[str] | None = None) -> int:
         echo(args.echo)
         return 0
     if args.pacer is not None:
-        pacer(args.pacer, args.window)
+        pacer(args.pacer, args.window, args.speed)
         return 0
-    stack = run_stack(args.warmup, args.window, args.gcs)
-    base = run_baseline(args.window)
+    stack = run_stack(args.warmup, args.window, args.gcs, args.speed)
+    base = run_baseline(args.window, args.speed)
     ours = stack["autopilot"] + stack["sitl"]
     floor = base["sender"] + base["echo"]
-    print(f"--speed 1, {args.window:g} s window{' with a pymavlink ground station' if args.gcs else ''}:")
-    print(f"  autopilot {stack['autopilot']:5.1f} % of a core")
-    print(f"  sitl      {stack['sitl']:5.1f} %")
-    print(f"  together  {ours:5.1f} %   (target < 10 %)")
+    per_tick = 1e6 / (250.0 * args.speed) / 100.0  # µs of CPU a tick per % of a core
+    print(f"--speed {args.speed:g}, {args.window:g} s window{' with a pymavlink ground station' if args.gcs else ''}:")
+    print(f"  autopilot {stack['autopilot']:5.1f} % of a core ({stack['autopilot'] * per_tick:.0f} µs a tick)")
+    print(f"  sitl      {stack['sitl']:5.1f} %            ({stack['sitl'] * per_tick:.0f} µs a tick)")
+    print(f"  together  {ours:5.1f} %   (target at --speed 1: < 10 %)")
     if "gcs" in stack:
         print(f"  the ground station itself {stack['gcs']:.1f} %")
-    print(f"  baseline, a bare 250 Hz UDP exchange between two Python processes: {floor:.1f} % "
+    print(f"  baseline, a bare {250 * args.speed:g} Hz UDP exchange between two Python processes: {floor:.1f} % "
           f"(ours / baseline = {ours / floor:.1f})")
     return 0
 
