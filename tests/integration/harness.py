@@ -33,6 +33,18 @@ PX4_MAIN_OFFBOARD = 6
 POSITION_AND_YAW_MASK = 0b0000_1001_1111_1000  # use x, y, z and yaw of SET_POSITION_TARGET_LOCAL_NED
 
 
+RECEIVE_BUFFER_BYTES = 4 << 20
+
+
+def widen_receive_buffer(master) -> None:
+    """Ask for a 4 MiB receive buffer on a pymavlink UDP link (Linux caps it at net.core.rmem_max):
+    with the default ~200 kB a test process starved of CPU for half a second under load loses
+    datagrams, and with them one-off messages such as MISSION_ITEM_REACHED."""
+    import socket
+
+    master.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
+
+
 class Stack:
     def __init__(self, tmp_path: Path, sitl_args: tuple[str, ...] = (), autopilot_args: tuple[str, ...] = (),
                  params: dict[str, float] | None = None, duration_s: float = 80.0, connect: bool = True,
@@ -57,6 +69,7 @@ class Stack:
         if connect:
             self.master = mavutil.mavlink_connection(f"udpin:127.0.0.1:{self.ports.gcs_remote}",
                                                      source_system=255, source_component=190)
+            widen_receive_buffer(self.master)
         truth_log = ("--log", str(self.truth_log)) if logs else ()
         self.sitl = start("sitl", "-i", str(self.instance), "--speed", speed, "--duration", str(duration_s),
                           *truth_log, *sitl_args)
@@ -283,4 +296,4 @@ class FlightRecord:
         return None if ok.size == 0 else float(self.t_s[i0 + ok[0]] - self.t_s[i0])
 
 
-__all__ = ["Stack", "FlightRecord", "waypoint", "do_item"]
+__all__ = ["Stack", "FlightRecord", "waypoint", "do_item", "widen_receive_buffer"]

@@ -9,6 +9,7 @@ autopilot's stderr. ``first`` waits for the first item of a MAVSDK stream that p
 from __future__ import annotations
 
 import asyncio
+import os
 from collections.abc import Awaitable, Callable
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
@@ -47,9 +48,16 @@ def fly_mavsdk4(stack: Stack, fly: Callable[[object], Awaitable[dict]], timeout_
     ctx = mp.get_context("fork")
     recv, send = ctx.Pipe(duplex=False)
 
+    def handed_over(result: dict) -> None:
+        # The result is the parent's now; the child leaves without MAVSDK's teardown, where its C++
+        # core has aborted now and then (a "Fatal Python error: Aborted" in the output, the test passing).
+        send.send(("ok", result))
+        send.close()
+        os._exit(0)
+
     def child() -> None:
         try:
-            asyncio.run(asyncio.wait_for(_session(stack, fly, lambda r: send.send(("ok", r))), timeout_s))
+            asyncio.run(asyncio.wait_for(_session(stack, fly, handed_over), timeout_s))
         except BaseException:  # noqa: BLE001 - reported to the parent, which fails the test with it
             send.send(("error", traceback.format_exc()))
         finally:

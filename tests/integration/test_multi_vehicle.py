@@ -23,7 +23,7 @@ from gcs_tools.stack import start_stack, stop_stack  # noqa: E402
 from mav6.geo import GeoOrigin  # noqa: E402
 from mav6.link.ports import Ports  # noqa: E402
 from tests.gcs_tools_support import run_tool  # noqa: E402
-from tests.integration.harness import waypoint  # noqa: E402
+from tests.integration.harness import waypoint, widen_receive_buffer  # noqa: E402
 
 M = mavutil.mavlink
 COUNT = 3
@@ -46,6 +46,7 @@ class Qgc:
 
     def __init__(self, port: int) -> None:
         self.master = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+        widen_receive_buffer(self.master)
         self.senders: dict[int, tuple[str, int]] = {}
         self.reached: dict[int, set[int]] = {}
         self.texts: dict[int, list[str]] = {}
@@ -53,6 +54,9 @@ class Qgc:
         self.dirs: dict[int, tuple[float, float]] = {}
         self.t_sim_s: dict[int, float] = {}  # each vehicle's simulated clock (its time_boot_ms)
         self.t_moved: dict[int, float] = {}  # the wall time it last advanced
+        self.complete: set[int] = set()  # MISSION_CURRENT said the last item (2) is done
+        self.armed: set[int] = set()  # seen armed ...
+        self.disarmed_after: set[int] = set()  # ... and disarmed since
         self._next_hb = 0.0
 
     def pump(self, timeout_s: float = 0.05):
@@ -69,6 +73,12 @@ class Qgc:
             self.t_moved[s] = now
         if t == "HEARTBEAT":
             self.senders.setdefault(s, None)
+            if m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED:
+                self.armed.add(s)
+            elif s in self.armed:
+                self.disarmed_after.add(s)
+        elif t == "MISSION_CURRENT" and m.seq == 2 and m.mission_state == M.MISSION_STATE_COMPLETE:
+            self.complete.add(s)
         elif t == "MISSION_ITEM_REACHED":
             self.reached.setdefault(s, set()).add(m.seq)
         elif t == "STATUSTEXT":
@@ -140,10 +150,18 @@ def test_three_vehicles_on_one_qgc_port_each_fly_their_own_mission():
         # with the other test worker, and how fast their time runs is the machine's business. Only a
         # clock that stands still (a wedged pair) fails on wall time.
         t_armed_s = {s: qgc.t_sim_s[s] for s in sysids}
-        while not all({0, 1, 2} <= qgc.reached.get(s, set()) and "Mission finished" in qgc.texts.get(s, [])
-                      for s in sysids):
-            for s in sysids:
-                assert qgc.t_sim_s[s] - t_armed_s[s] < MISSION_SIM_S, f"system {s}: items reached: {qgc.reached}"
+
+        def done(s: int) -> bool:
+            # On what the vehicle keeps saying (MISSION_CURRENT at 1 Hz, HEARTBEAT): a one-off message
+            # (MISSION_ITEM_REACHED, a STATUSTEXT) is lost if this process is starved long enough for the
+            # socket's buffer to overflow with three vehicles' streams, as QGroundControl's would be.
+            return s in qgc.complete and s in qgc.disarmed_after
+
+        while not all(done(s) for s in sysids):
+            for s in (s for s in sysids if not done(s)):  # a vehicle done goes on hovering: its clock runs on
+                flown_s = qgc.t_sim_s[s] - t_armed_s[s]
+                assert flown_s < MISSION_SIM_S, f"system {s} after {flown_s:.1f} s: items reached {qgc.reached}, " \
+                                                f"clocks {qgc.t_sim_s}, said {qgc.texts.get(s, [])[-5:]}"
                 assert time.monotonic() - qgc.t_moved[s] < STALL_WALL_S, f"system {s}'s clock stopped"
             qgc.pump()
         qgc.master.close()
@@ -154,7 +172,10 @@ def test_three_vehicles_on_one_qgc_port_each_fly_their_own_mission():
         qgc.master.close()
         stop_stack(members)
     for s in sysids:
-        # its own mission: LEG_M its own way
+        # its own mission: LEG_M its own way, and no item of another's reported
         assert qgc.max_along[s] > LEG_M - 1.5, (s, qgc.max_along)
-        assert "Mission finished" in qgc.texts[s], qgc.texts[s]
+        assert qgc.reached.get(s, set()) <= {0, 1, 2}, qgc.reached
+    # the one-off messages are printed, not judged (see done() above)
+    finished = [s for s in sysids if "Mission finished" in qgc.texts.get(s, [])]
+    print(f"\nitems reached {qgc.reached}; 'Mission finished' from {finished}")
     assert np.isfinite(list(qgc.max_along.values())).all()

@@ -34,7 +34,10 @@ def standin_autopilot(port: int, sitl: object, policy) -> dict:
     sock.bind(("127.0.0.1", port))
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     mav.robust_parsing = True
-    seen = {"HIL_SENSOR": {}, "HIL_GPS": {}, "HIL_STATE_QUATERNION": 0, "HEARTBEAT": 0, "BATTERY_STATUS": 0}
+    # The other messages are kept by the tick (its HIL_SENSOR's time) they came with: a tick the SITL
+    # resent because this stand-in answered late (a loaded machine) counts once.
+    seen = {"HIL_SENSOR": {}, "HIL_GPS": {}, "HIL_STATE_QUATERNION": set(), "HEARTBEAT": set(),
+            "BATTERY_STATUS": set()}
     try:
         while sitl.poll() is None:
             r, _, _ = select.select([sock], [], [], 0.2)
@@ -42,7 +45,9 @@ def standin_autopilot(port: int, sitl: object, policy) -> dict:
                 continue
             data, addr = sock.recvfrom(65536)
             mav.buf, mav.buf_index = bytearray(), 0
-            for msg in mav.parse_buffer(data) or []:
+            msgs = mav.parse_buffer(data) or []
+            tick_us = next((m.time_usec for m in msgs if m.get_type() == "HIL_SENSOR"), None)
+            for msg in msgs:
                 t = msg.get_type()
                 if t == "HIL_SENSOR":
                     seen["HIL_SENSOR"][msg.time_usec] = msg
@@ -50,10 +55,10 @@ def standin_autopilot(port: int, sitl: object, policy) -> dict:
                 elif t == "HIL_GPS":
                     seen["HIL_GPS"][msg.time_usec] = msg
                 elif t in seen:
-                    seen[t] += 1
+                    seen[t].add(tick_us)
     finally:
         sock.close()
-    return seen
+    return {k: len(v) if isinstance(v, set) else v for k, v in seen.items()}
 
 
 def test_sensor_stream_rates_units_signs_and_gps_at_home():
