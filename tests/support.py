@@ -11,7 +11,12 @@ from pathlib import Path
 from mav6.link.ports import Ports
 
 ROOT = Path(__file__).resolve().parent.parent
-_instances = itertools.count(100 + (os.getpid() % 50) * 17)
+# Instance N adds N to every port (mav6.link.ports), so instances 10, 30, 40 and 1030 apart share a port:
+# instance N's API port (14540+N) is instance N-10's QGroundControl port (14550+N-10), where that
+# instance's autopilot sends. Ports(N).free() sees only bound ports, not a peer sending there. The tests
+# take instances from multiples of 7, which none of those distances is.
+_INSTANCE_STEP = 7
+_instances = itertools.count(_INSTANCE_STEP * ((100 + (os.getpid() % 50) * 17) // _INSTANCE_STEP), _INSTANCE_STEP)
 
 
 def free_instance() -> int:
