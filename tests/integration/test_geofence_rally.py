@@ -14,6 +14,7 @@ One flight per MAVSDK API (4.x in process, 3.x as a subprocess), lockstep at
 
 from __future__ import annotations
 
+import asyncio
 import math
 
 import numpy as np
@@ -70,11 +71,20 @@ async def fly(system) -> dict:
     await act.takeoff()
     await first(tel.subscribe_flight_mode(), lambda m: m.name == "HOLD", 60.0, "hold after takeoff")
     lat, lon = latlon(home, *GOTO_NE)
+    peak = [-math.inf, 0.0]  # the farthest north it got, and east there (see _judge)
+
+    async def track():
+        async for p in tel.subscribe_position():
+            n, e = lla_to_ned(home, p.latitude_deg, p.longitude_deg, p.absolute_altitude_m)[:2]
+            if n > peak[0]:
+                peak[:] = [float(n), float(e)]
+
+    tracker = asyncio.ensure_future(track())
     await act.goto_location(lat, lon, home.alt_m + ALT_M, 0.0)
     await first(tel.subscribe_flight_mode(), lambda m: m.name == "RETURN_TO_LAUNCH", 60.0, "RTL on breach")
-    p = await tel.position()
-    out["breach_ne"] = lla_to_ned(home, p.latitude_deg, p.longitude_deg, p.absolute_altitude_m)[:2].tolist()
     await first(tel.subscribe_landed_state(), lambda s: s == LandedState.ON_GROUND, 90.0, "landing")
+    tracker.cancel()
+    out["breach_ne"] = peak
     p = await tel.position()
     out["landed_ne"] = lla_to_ned(home, p.latitude_deg, p.longitude_deg, p.absolute_altitude_m)[:2].tolist()
     return out
@@ -83,8 +93,11 @@ async def fly(system) -> dict:
 def _judge(out: dict) -> None:
     names = [n for n, _ in out["refused"]]
     assert names == ["2 vertices", "crossing"], out["refused"]
+    # Caught at the fence line: the farthest north it got is just past it. (Positions come at wall-clock
+    # rates, up to ~1 s of flight apart flat out on a loaded machine: one taken when RTL is seen may be
+    # from before the breach, but the turn-back is where the vehicle is slowest and best sampled.)
     n, e = out["breach_ne"]
-    assert FENCE_M - 1.0 < n < FENCE_M + 6.0 and abs(e) < 2.0, out["breach_ne"]  # caught at the fence line
+    assert FENCE_M - 1.0 < n < FENCE_M + 6.0 and abs(e) < 2.0, out["breach_ne"]
     assert math.dist(out["landed_ne"], RALLY_NE) < 1.5, out["landed_ne"]  # the rally point, not home
 
 

@@ -51,10 +51,20 @@ async def main(a):
     await first(tel.flight_mode(), lambda m: m.name == "HOLD")
     gn, ge = (float(v) for v in a.goto.split(","))
     lat, lon = latlon(home, gn, ge)
+    peak = [-math.inf, 0.0]  # the farthest north it got, and east there (see the test's _judge)
+
+    async def track():
+        async for p in tel.position():
+            n, e = ne(home, p)
+            if n > peak[0]:
+                peak[:] = [n, e]
+
+    tracker = asyncio.ensure_future(track())
     await act.goto_location(lat, lon, home.absolute_altitude_m + a.alt, 0.0)
     await first(tel.flight_mode(), lambda m: m.name == "RETURN_TO_LAUNCH")
-    out["breach_ne"] = ne(home, await first(tel.position(), lambda p: True))
     await first(tel.landed_state(), lambda s: s.name == "ON_GROUND")
+    tracker.cancel()
+    out["breach_ne"] = peak
     out["landed_ne"] = ne(home, await first(tel.position(), lambda p: True))
     print(json.dumps(out))
 
