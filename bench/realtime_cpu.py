@@ -31,23 +31,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # run as a script from any directory
 
+from procs import cpu_s, free_instance  # noqa: E402 - bench/procs.py
+
 from mav6.link.ports import Ports  # noqa: E402
 
 TICK_S = 0.004  # the lockstep's 250 Hz
-CLK_TCK = os.sysconf("SC_CLK_TCK")
-
-
-def cpu_s(pid: int) -> float:
-    """utime + stime of a process, seconds."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / CLK_TCK
-
-
-def free_instance(start: int = 320) -> int:
-    n = start
-    while not Ports(n).free():
-        n += 1
-    return n
 
 
 def _child(*args: str) -> subprocess.Popen:
@@ -95,7 +83,7 @@ def measure(pids: dict[str, int], window_s: float) -> dict[str, float]:
 
 
 def run_stack(warmup_s: float, window_s: float, gcs: bool, speed: float = 1.0) -> dict[str, float]:
-    n = free_instance()
+    n = free_instance(320)
     autopilot = _child("-m", "autopilot", "-i", str(n), "--goto", "15,20,30")
     procs = [autopilot]
     try:

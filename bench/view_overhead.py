@@ -28,16 +28,14 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # run as a script from any directory
 
+from procs import cpu_s, free_instance  # noqa: E402 - bench/procs.py
+
 from mav6.link.ports import Ports  # noqa: E402
 
 SITL_SUMMARY = re.compile(r"ran (\d+) steps .* in ([\d.]+) s wall")
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-
-
-def free_instance(start: int = 400) -> int:
-    return next(n for n in range(start, start + 500) if Ports(n).free())
 
 
 def _start(*args: str) -> subprocess.Popen:
@@ -53,14 +51,6 @@ def _stop(p: subprocess.Popen) -> str:
     except subprocess.TimeoutExpired:
         p.kill()
         return p.communicate()[1]
-
-
-def cpu_s(pid: int) -> float:
-    """User + system CPU seconds a process has used (Linux /proc)."""
-    import os
-
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 VIEWER_CPU: list[float] = []
@@ -94,7 +84,7 @@ def flight(duration_s: float, mode: str, browser_pw=None) -> float:
     import resource
 
     view = mode == "view"
-    n = free_instance()
+    n = free_instance(400)
     ru0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     ap = _start("autopilot", "-i", str(n), "--goto", "15,20,30")
     viewer = page = browser = sink = None
