@@ -31,6 +31,8 @@ class TruthLog:
         if self.path.suffix not in (".csv", ".npz"):
             raise ValueError(f"--log {path}: the file must end in .csv or .npz")
         self.columns = log_columns(n_rotors)
+        # one %-format per row: the same bytes as formatting each value with .17g, twice as fast
+        self._row_fmt = ",".join(["%.17g"] * len(self.columns)) + "\n"
         self._rows: list[np.ndarray] = []
         self._fh = None
         if self.path.suffix == ".csv":
@@ -47,9 +49,7 @@ class TruthLog:
 
     def _flush_csv(self) -> None:
         assert self._fh is not None
-        # one %-format per row: the same bytes as formatting each value with .17g, twice as fast
-        row_fmt = ",".join(["%.17g"] * len(self.columns)) + "\n"
-        self._fh.write("".join(row_fmt % tuple(r.tolist()) for r in self._rows))
+        self._fh.write("".join(self._row_fmt % tuple(r.tolist()) for r in self._rows))
         self._rows.clear()
 
     def close(self) -> None:
