@@ -76,19 +76,20 @@ def flights(tmp_path_factory):
         return {n: f.result() for n, f in futures.items()}
 
 
-def _report(name: str, f: Flight) -> tuple[int, float, float]:
-    i = int(np.searchsorted(f.t, T_FAIL_S))
-    h = -f.pos[:, 2]
-    below = h[i] - LAND_SPEED * (f.t[i:] - f.t[i]) - h[i:]  # altitude lost beyond the landing descent
+def _report(name: str, t: np.ndarray, pos: np.ndarray, tilt_deg: np.ndarray) -> tuple[int, float, float]:
+    """Index of the failure, worst altitude lost beyond the landing descent after it, max tilt after it."""
+    i = int(np.searchsorted(t, T_FAIL_S))
+    h = -pos[:, 2]
+    below = h[i] - LAND_SPEED * (t[i:] - t[i]) - h[i:]  # altitude lost beyond the landing descent
     print(f"\n{name}: at the failure h = {h[i]:.2f} m; worst altitude loss {max(below.max(), 0):.2f} m "
-          f"beyond the descent; max tilt {f.tilt_deg[i:].max():.2f}°")
-    return i, float(below.max()), float(f.tilt_deg[i:].max())
+          f"beyond the descent; max tilt {tilt_deg[i:].max():.2f}°")
+    return i, float(below.max()), float(tilt_deg[i:].max())
 
 
 def test_motor_failure_then_land_upright_near_the_failure_point(flights):
     name = "M1-stop-land"
     f = flights[name]
-    i, lost, tilt = _report(name, f)
+    i, lost, tilt = _report(name, f.t, f.pos, f.tilt_deg)
     j = int(np.searchsorted(f.t, T_FAIL_S + 0.5))  # the motor really stopped in the SITL while commanded
     assert f.omega[j, 0] < 5.0 and f.cmd[i - 1, 0] > 0.3
     assert lost < 2.0, f"lost {lost:.2f} m of altitude beyond the landing descent"
@@ -116,13 +117,11 @@ def test_every_motor_failure_lands_upright_near_the_failure_point(batch, k):
     r = batch
     t, pos = r.t_s, r.pos_ned_m[:, k]
     tilt = np.degrees(np.max(np.abs(r.euler_rad[:, k, :2]), axis=1))
-    i = int(np.searchsorted(t, T_FAIL_S))
     assert T_FAIL_S < r.motor_detected_s[k] < T_FAIL_S + 0.5, r.motor_detected_s[k]
+    i, lost, tilt_max = _report(str(BATCH_FLIGHTS[k]), t, pos, tilt)
+    print(f"disarmed {r.disarmed_s[k]:.1f} s after arming")
+    assert lost < 2.0 and tilt_max < 15.0
     h = -pos[:, 2]
-    lost = float((h[i] - LAND_SPEED * (t[i:] - t[i]) - h[i:]).max())
-    print(f"\n{BATCH_FLIGHTS[k]}: at the failure h = {h[i]:.2f} m; worst altitude loss {max(lost, 0):.2f} m "
-          f"beyond the descent; max tilt {tilt[i:].max():.2f}°; disarmed {r.disarmed_s[k]:.1f} s after arming")
-    assert lost < 2.0 and tilt[i:].max() < 15.0
     assert np.isfinite(r.disarmed_s[k]) and h[-1] < 0.05, "landed and disarmed"
     touchdown = int(np.argmax(h[i:] < 0.05)) + i
     sink_m_s = (h[touchdown - 5] - h[touchdown]) / (t[touchdown] - t[touchdown - 5])  # over the last 0.1 s
@@ -132,7 +131,7 @@ def test_every_motor_failure_lands_upright_near_the_failure_point(batch, k):
 
 def test_motor_failure_then_continue_to_the_target(flights):
     f = flights["M1-stop-continue"]
-    i, _, tilt = _report("M1-stop-continue", f)
+    i, _, tilt = _report("M1-stop-continue", f.t, f.pos, f.tilt_deg)
     h = -f.pos[:, 2]
     print(f"altitude after the failure within [{h[i:].min():.2f}, {h[i:].max():.2f}] m; final error "
           f"{np.linalg.norm(f.pos[-1] - TARGET):.2f} m")
