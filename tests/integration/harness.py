@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import os
+import socket
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,8 +41,6 @@ def widen_receive_buffer(master) -> None:
     """Ask for a 4 MiB receive buffer on a pymavlink UDP link (Linux caps it at net.core.rmem_max):
     with the default ~200 kB a test process starved of CPU for half a second under load loses
     datagrams, and with them one-off messages such as MISSION_ITEM_REACHED."""
-    import socket
-
     master.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
 
 

@@ -339,6 +339,12 @@ def _pos_before(records, msg):
     return next(m for m in reversed(records[:i]) if m.get_type() == "LOCAL_POSITION_NED")
 
 
+def _pos_after(records, msg):
+    """The first LOCAL_POSITION_NED received after ``msg``."""
+    i = next(i for i, m in enumerate(records) if m is msg)
+    return next(m for m in records[i + 1:] if m.get_type() == "LOCAL_POSITION_NED")
+
+
 def test_mission_reports_every_item_in_order(mission_flight):
     recs = mission_flight["first"]
     n = len(mission_flight["mission"])
@@ -350,9 +356,7 @@ def test_mission_reports_every_item_in_order(mission_flight):
 def test_item_acceptance_radius_is_used(mission_flight):
     recs = mission_flight["first"]
     reached0 = _of(recs, "MISSION_ITEM_REACHED")[0]
-    p = _pos_before(recs, reached0)
-    i = next(i for i, m in enumerate(recs) if m is reached0)
-    q = next(m for m in recs[i:] if m.get_type() == "LOCAL_POSITION_NED")  # the first position after it
+    p, q = _pos_before(recs, reached0), _pos_after(recs, reached0)
     d = math.hypot(p.x - LEG_M, p.y)
     # Positions arrive at 10 Hz of wall time (0.4 s of simulated time apart at --speed 4, less on a loaded
     # machine): the item was reached between p and q, so p is at most the way flown in between past 4 m.
