@@ -15,15 +15,20 @@ from mav6.vehicle import BatterySpec
 
 
 @numba.njit(cache=True)
-def _battery_kernel(cube_sum, dt_s, consumed_in, sag_v, avionics_a, motor_max_a, capacity_mah, cells,
+def _battery_kernel(motor_cmd, dt_s, consumed_in, sag_v, avionics_a, motor_max_a, capacity_mah, cells,
                     cell_empty_v, cell_span_v, resistance_ohm, current_out, consumed_out, voltage_out):
-    """The arithmetic of :meth:`Battery.step` per vehicle, in numpy's evaluation order.
+    """The arithmetic of :meth:`Battery.step` per vehicle.
 
-    ``cube_sum`` is Σ cmd³ per vehicle, computed by numpy (its vectorised
-    power does not round like the compiled one).
+    Each command's cube is ``c * c * c`` here, compiled (it was numpy's ``cmd ** 3``, a libm or SIMD
+    ``pow`` that rounds once, and costs a fifth of this step's time at N = 500 in numpy): the current may
+    differ from that older code in its last bit, never from one run or machine to another.
     """
-    for v in range(cube_sum.shape[0]):
-        current = avionics_a + motor_max_a * cube_sum[v]
+    for v in range(motor_cmd.shape[0]):
+        cube_sum = 0.0
+        for i in range(motor_cmd.shape[1]):
+            c = motor_cmd[v, i]
+            cube_sum += c * c * c
+        current = avionics_a + motor_max_a * cube_sum
         consumed = consumed_in[v] + current * dt_s / 3.6
         remaining = 1.0 - consumed / capacity_mah
         if remaining < 0.0:  # np.clip(…, 0, 1)
@@ -54,9 +59,10 @@ class Battery:
     def step(self, motor_cmd: np.ndarray, dt_s: float) -> None:
         """Draw ``motor_cmd`` (N, n) for ``dt_s``: new current, charge and voltage arrays."""
         s = self.spec
-        cube_sum = np.add.reduce(motor_cmd**3, axis=1)  # what np.sum(…, axis=1) computes
-        current, consumed, voltage = np.empty_like(cube_sum), np.empty_like(cube_sum), np.empty_like(cube_sum)
-        _battery_kernel(cube_sum, dt_s, self.consumed_mah, self.sag_v, s.avionics_current_a, s.motor_current_max_a,
+        cmd = np.ascontiguousarray(motor_cmd, dtype=np.float64)
+        n = cmd.shape[0]
+        current, consumed, voltage = np.empty(n), np.empty(n), np.empty(n)
+        _battery_kernel(cmd, dt_s, self.consumed_mah, self.sag_v, s.avionics_current_a, s.motor_current_max_a,
                         s.capacity_mah, s.cells, s.cell_empty_v, s.cell_full_v - s.cell_empty_v,
                         s.internal_resistance_ohm, current, consumed, voltage)
         self.current_a, self.consumed_mah, self.voltage_v = current, consumed, voltage

@@ -162,7 +162,7 @@ def rotor_wrench(model: RigidBodyModel, rotor_omega_rad_s: np.ndarray,
 
 # --- compiled kernels ----------------------------------------------------------
 
-@numba.njit(cache=True, fastmath=False)
+@numba.njit(cache=True, fastmath=False, inline="always")
 def _derivative_one(x, cmd, wind, tscale, mass, inertia, inertia_inv, wrench, omega_max, tau_m,
                     drag_lin, drag_ang, g, cg_x, cg_y, out):
     """dx/dt of one vehicle's packed state ``x`` into ``out`` (``cg_x``, ``cg_y``: the CG's offset, FRD m)."""
@@ -220,7 +220,7 @@ def _derivative_one(x, cmd, wind, tscale, mass, inertia, inertia_inv, wrench, om
     return u
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _ground_one(x, thrust, weight):
     """Contact constraint at z_NED = 0 (see :func:`step_period`). Returns True if resting."""
     if x[POS + 2] < 0.0:
@@ -265,24 +265,25 @@ def _step_period(x, cmd, wind, tscale, dt, substeps, ground, on_ground, accel_ou
             for i in range(n_rot):
                 xv[ROTORS + i] = omega_max * cmd[v, i]
         v0n, v0e, v0d = xv[VEL], xv[VEL + 1], xv[VEL + 2]
+        cmd_v, wind_v, tscale_v = cmd[v], wind[v], tscale[v]
         if not ground:
             on_ground[v] = False
         for _ in range(substeps):
             x_before = xv[POS]
             y_before = xv[POS + 1]
-            _derivative_one(xv, cmd[v], wind[v], tscale[v], mass, inertia, inertia_inv, wrench, omega_max,
+            _derivative_one(xv, cmd_v, wind_v, tscale_v, mass, inertia, inertia_inv, wrench, omega_max,
                             tau_m, drag_lin, drag_ang, g, cg_x, cg_y, k1)
             for j in range(s):
                 tmp[j] = xv[j] + 0.5 * dt * k1[j]
-            _derivative_one(tmp, cmd[v], wind[v], tscale[v], mass, inertia, inertia_inv, wrench, omega_max,
+            _derivative_one(tmp, cmd_v, wind_v, tscale_v, mass, inertia, inertia_inv, wrench, omega_max,
                             tau_m, drag_lin, drag_ang, g, cg_x, cg_y, k2)
             for j in range(s):
                 tmp[j] = xv[j] + 0.5 * dt * k2[j]
-            _derivative_one(tmp, cmd[v], wind[v], tscale[v], mass, inertia, inertia_inv, wrench, omega_max,
+            _derivative_one(tmp, cmd_v, wind_v, tscale_v, mass, inertia, inertia_inv, wrench, omega_max,
                             tau_m, drag_lin, drag_ang, g, cg_x, cg_y, k3)
             for j in range(s):
                 tmp[j] = xv[j] + dt * k3[j]
-            _derivative_one(tmp, cmd[v], wind[v], tscale[v], mass, inertia, inertia_inv, wrench, omega_max,
+            _derivative_one(tmp, cmd_v, wind_v, tscale_v, mass, inertia, inertia_inv, wrench, omega_max,
                             tau_m, drag_lin, drag_ang, g, cg_x, cg_y, k4)
             for j in range(s):
                 xv[j] += (dt / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
