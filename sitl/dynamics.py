@@ -247,10 +247,7 @@ def _ground_one(x, thrust, weight):
 def _step_period(x, cmd, wind, tscale, dt, substeps, ground, on_ground, accel_out,
                  masses, inertias, inertia_invs, wrench, omega_max, taus, cgs, drag_lin, drag_ang, g):
     n, s = x.shape
-    k1 = np.empty(s)
-    k2 = np.empty(s)
-    k3 = np.empty(s)
-    k4 = np.empty(s)
+    ks = np.empty((4, s))  # the RK4 stages' derivatives k1..k4
     tmp = np.empty(s)
     n_rot = wrench.shape[1]
     for v in range(n):
@@ -271,22 +268,17 @@ def _step_period(x, cmd, wind, tscale, dt, substeps, ground, on_ground, accel_ou
         for _ in range(substeps):
             x_before = xv[POS]
             y_before = xv[POS + 1]
-            _derivative_one(xv, cmd_v, wind_v, tscale_v, mass, inertia, inertia_inv, wrench, omega_max,
-                            tau_m, drag_lin, drag_ang, g, cg_x, cg_y, k1)
+            # The four stages as a loop round ONE inlined copy of the derivative (four copies compiled
+            # 2 s slower from a cold cache, for no speed): stage i reads x + h_i·k_i-1.
+            for stage in range(4):
+                _derivative_one(xv if stage == 0 else tmp, cmd_v, wind_v, tscale_v, mass, inertia, inertia_inv,
+                                wrench, omega_max, tau_m, drag_lin, drag_ang, g, cg_x, cg_y, ks[stage])
+                if stage < 3:
+                    h = dt if stage == 2 else 0.5 * dt
+                    for j in range(s):
+                        tmp[j] = xv[j] + h * ks[stage, j]
             for j in range(s):
-                tmp[j] = xv[j] + 0.5 * dt * k1[j]
-            _derivative_one(tmp, cmd_v, wind_v, tscale_v, mass, inertia, inertia_inv, wrench, omega_max,
-                            tau_m, drag_lin, drag_ang, g, cg_x, cg_y, k2)
-            for j in range(s):
-                tmp[j] = xv[j] + 0.5 * dt * k2[j]
-            _derivative_one(tmp, cmd_v, wind_v, tscale_v, mass, inertia, inertia_inv, wrench, omega_max,
-                            tau_m, drag_lin, drag_ang, g, cg_x, cg_y, k3)
-            for j in range(s):
-                tmp[j] = xv[j] + dt * k3[j]
-            _derivative_one(tmp, cmd_v, wind_v, tscale_v, mass, inertia, inertia_inv, wrench, omega_max,
-                            tau_m, drag_lin, drag_ang, g, cg_x, cg_y, k4)
-            for j in range(s):
-                xv[j] += (dt / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+                xv[j] += (dt / 6.0) * (ks[0, j] + 2.0 * ks[1, j] + 2.0 * ks[2, j] + ks[3, j])
             qn = np.sqrt(xv[QUAT] ** 2 + xv[QUAT + 1] ** 2 + xv[QUAT + 2] ** 2 + xv[QUAT + 3] ** 2)
             for j in range(4):
                 xv[QUAT + j] /= qn

@@ -50,7 +50,7 @@ _DEG = math.pi / 180.0  # np.radians' factor
 
 
 # ------------------------------------------------------------------ helpers (inlined)
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _dcm(q, v, rot):
     """``rot`` (3, 3) = R(q[v]), FRD → NED."""
     (rot[0, 0], rot[0, 1], rot[0, 2], rot[1, 0], rot[1, 1], rot[1, 2], rot[2, 0], rot[2, 1],
@@ -76,7 +76,7 @@ def heading_variance(Pv, mn, me, md, h2, mag_var):
     return mag_var / h2 + tilt_part
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _quat_exp(r0, r1, r2, out):
     """``out`` (4,) = Exp of the rotation vector (r0, r1, r2) (as kernels.quat_exp, np.sinc's formula)."""
     h0, h1, h2 = 0.5 * r0, 0.5 * r1, 0.5 * r2
@@ -90,7 +90,7 @@ def _quat_exp(r0, r1, r2, out):
     out[3] = h2 * s
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _quat_mul_normalize(p, r, out):
     """``out`` (4,) = normalised ``p ⊗ r`` (p, r (4,))."""
     a, b, c, d = quat_mul(p[0], p[1], p[2], p[3], r[0], r[1], r[2], r[3])
@@ -101,7 +101,7 @@ def _quat_mul_normalize(p, r, out):
     out[3] = d / norm
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _scalar_update(Pv, dx, col, idx, innov, r_var):
     """Sequential scalar update with ``H = e_idx`` of one vehicle (``Pv`` (15, 15), ``dx`` (15,))."""
     resid = innov - dx[idx]
@@ -117,7 +117,7 @@ def _scalar_update(Pv, dx, col, idx, innov, r_var):
             Pv[i, j] -= ci * col[j]
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _decorrelate(Pv, start, stop):
     """Zero the covariances of states ``start:stop`` with all others (their own block kept)."""
     for i in range(start, stop):
@@ -127,7 +127,7 @@ def _decorrelate(Pv, start, stop):
                 Pv[j, i] *= 0.0
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _reset_state(Pv, i, var):
     """Decorrelate error state ``i`` from all and set its variance ``var``."""
     for j in range(ERROR_STATE_DIM):
@@ -137,7 +137,7 @@ def _reset_state(Pv, i, var):
     Pv[i, i] += var
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _inhibit_unaligned(Pv, aligned, yaw_aligned, tilt_align_var):
     """Decorrelate the accel bias until the tilt is aligned, yaw until it is aligned (eskf docstring)."""
     tilt_var = Pv[ATT_N, ATT_N] + Pv[ATT_E, ATT_E]
@@ -147,7 +147,7 @@ def _inhibit_unaligned(Pv, aligned, yaw_aligned, tilt_align_var):
         _decorrelate(Pv, np.int64(ATT_D), ATT_D + 1)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _inject(v, dx, pos, vel, corr_pos, corr_vel, q, bg, ba, qa, qb):
     """Add the error estimate ``dx`` (15,) to vehicle ``v``'s nominal state (``qa``, ``qb`` scratch (4,))."""
     for j in range(3):
