@@ -24,25 +24,26 @@ of body rate first; the law alone would take ~0.5 s and ~15° to stop it.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numba
 import numpy as np
 
-from autopilot.allocation import AllocationResult, Allocator
+from autopilot.allocation import AllocationResult, Allocator, _fast_kernel
 from autopilot.control import (
-    G_M_S2,
     AxisOverrides,
     ControlLaw,
     LawGains,
     LawOutput,
-    LoopMasks,
     PhaseConfig,
     Phases,
     Setpoint,
 )
-from autopilot.fault_detection import FD_PARAMS, DetectorConfig, MotorFailureDetector, MotorHealth
+from autopilot.control.law import K_AZ1, K_AZ2, K_AZ_I_MAX, K_MG, K_TILT_CMIN, N_CHAINS, _law_kernel
+from autopilot.control.phases import PHASE_ALT, PHASE_OFF, PHASE_PITCH_X, _phases_kernel
+from autopilot.fault_detection import FD_PARAMS, DetectorConfig, MotorFailureDetector, MotorHealth, _detector_kernel
 from autopilot.messages import EstimatedState
 from autopilot.params import ParamDef
 from mav6.kernel_math import wrap_pi
@@ -75,7 +76,7 @@ class FlightCore:
         self._prev_sp: Setpoint | None = None
         self._thrust_limited = np.zeros(n, dtype=bool)
         self._thrust_n = np.zeros(n)
-        self._thrust_manual = np.zeros(n, dtype=bool)
+        self._thrust_manual = np.zeros(n, dtype=np.bool_)
         self.detector = MotorFailureDetector(self.allocator, float(params["MDL_OMEGA_MAX"]),
                                              DetectorConfig.from_params(params), n)
         self._last_cmd = np.zeros((n, self.allocator.n_rotors))
@@ -83,6 +84,9 @@ class FlightCore:
         self._rec_damp = float(params["FD_REC_DAMP"])
         self._rec_us = int(round(params["FD_REC_TIME"] * 1e6))
         self._all_avail = np.ones((1, self.allocator.n_rotors), dtype=np.bool_)
+        self._no_vehicle = np.zeros(n, dtype=np.bool_)  # (never written: a stand-in for "none")
+        self._no_force = np.zeros((n, 4), dtype=np.bool_)
+        self._tol = np.empty(6)  # the phase tolerances, packed for the kernel
 
     def configure(self, params: Mapping[str, float]) -> None:
         """Rebuild gains, tolerances and the allocator after a parameter change (in flight too)."""
@@ -94,23 +98,8 @@ class FlightCore:
         self._rec_damp = float(params["FD_REC_DAMP"])
         self._rec_us = int(round(params["FD_REC_TIME"] * 1e6))
 
-    def _bumpless_thrust(self, est: EstimatedState, sp: Setpoint, overrides: AxisOverrides | None) -> None:
-        """Where the altitude leaves manual thrust for the law, preset the law's integral so
-        that its first thrust equals the pilot's last one (within the integral's bound)."""
-        now_manual = overrides.thrust_on if overrides is not None else np.zeros(self.n, bool)
-        leaving = self._thrust_manual & ~now_manual
-        if not leaving.any():
-            return
-        g = self.law.gains
-        eul = est.euler_rad
-        tilt_cos = np.maximum(np.cos(eul[:, 0]) * np.cos(eul[:, 1]), g.tilt_cos_min)
-        d1_wanted = self._thrust_n * tilt_cos - g.mass_kg * G_M_S2
-        ez = est.pos_ned_m[:, 2] - sp.pos_ned_m[:, 2]
-        evz = est.vel_ned_m_s[:, 2] - sp.vel_ned_m_s[:, 2]
-        preset = np.clip(d1_wanted - g.az1_n_s_m * evz - g.az2_n_m * ez, -g.az_i_max_n, g.az_i_max_n)
-        self.law.alt_int_n = np.where(leaving, preset, self.law.alt_int_n)
-
     def _jumped(self, sp: Setpoint) -> np.ndarray:
+        """Which vehicles' setpoint jumped since the last step (the core kernel's own test, for tests)."""
         prev = self._prev_sp
         if prev is None:
             return np.ones(self.n, dtype=bool)
@@ -123,7 +112,10 @@ class FlightCore:
     def step(self, est: EstimatedState, sp: Setpoint, flying: np.ndarray, armed: np.ndarray, dt_s: float,
              overrides: AxisOverrides | None = None, available: np.ndarray | None = None,
              force_loops: np.ndarray | None = None, no_position: np.ndarray | None = None) -> CoreOutput:
-        """One control step.
+        """One control step: ONE compiled call (``_core_kernel``) for the phases, the law, the failure
+        detector, the recovery damping, the allocation and the motor commands, in that order; the
+        general allocator (numpy) only where the fast one cannot serve (a saturated wrench, a weak or
+        unavailable rotor).
 
         Parameters
         ----------
@@ -135,40 +127,70 @@ class FlightCore:
         no_position : (N,) bool, vehicles without a horizontal position estimate: their x/y
             loops stay open (attitude held level), whatever the phase.
         """
-        jumped = self._jumped(sp)
-        if jumped.any():
-            self.phases.restart(jumped)
-        self._prev_sp = sp
-        phase, masks = self.phases.update(est, sp, flying)
-        if force_loops is not None:
-            f = force_loops & flying[:, None]
-            masks = LoopMasks(masks.alt, masks.yaw | f[:, 1], masks.lateral | f[:, 2:4])
-        if no_position is not None and no_position.any():
-            masks = LoopMasks(masks.alt, masks.yaw, masks.lateral & ~no_position[:, None])
-        self._bumpless_thrust(est, sp, overrides)
-        out = self.law.update(est, sp, masks, dt_s, thrust_limited=self._thrust_limited, overrides=overrides)
-        if not armed.all():
-            self.detector.reset(~armed)  # a failure stays latched until disarmed
-        health = self.detector.update(est.time_us, est.q_ned_frd, est.accel_ned_m_s2, est.omega_frd_rad_s,
-                                      self._last_cmd, dt_s, flying)
-        # recovery damping after a newly declared failure (into a new array: the law output is kept)
+        n, n_rot = self.n, self.allocator.n_rotors
+        law, det, alloc, ph = self.law, self.detector, self.allocator, self.phases
         flying_b, armed_b = _bool(flying), _bool(armed)
-        torque = np.empty((self.n, 3))
-        _recovery_kernel(_bool(health.newly_failed), int(est.time_us), self._rec_us, flying_b,
-                         self._recover_until_us, self._rec_damp, _f64(self.law.gains.inertia_diag_kg_m2),
-                         _f64(est.omega_frd_rad_s), _f64(out.torque_frd_n_m), torque)
-        self.law.applied_torque_frd_n_m = torque  # what the angular disturbance estimate compares next tick
-        alloc = self.allocator.allocate(out.thrust_n, torque, available, health.effectiveness)
-        self._thrust_limited = alloc.thrust_limited
+        if not armed_b.all():
+            det.reset(~armed_b)  # a failure stays latched until disarmed
+        ov = overrides if overrides is not None else law._no_overrides
+        prev = self._prev_sp if self._prev_sp is not None else sp
+        c = ph.config
+        tol = self._tol
+        tol[:] = (c.alt_tol_m, c.vz_tol_m_s, c.yaw_tol_rad, c.yaw_rate_tol_rad_s, c.y_tol_m, c.vy_tol_m_s)
+        out = law.new_output()
+        phase = np.empty(n, np.int64)  # new arrays: outputs handed out earlier keep their values
+        newly = np.zeros((n, n_rot), dtype=np.bool_)
+        d_hat = np.empty((n, n_rot))
+        torque = np.empty((n, 3))
+        f = np.empty((n, n_rot))
+        alloc_cmd = np.empty((n, n_rot))
+        cmd = np.empty((n, n_rot))
+        alt_int_start = np.empty(n)
+        use_avail = available is not None
+        avail = _bool(available) if use_avail else self._all_avail
+        est_omega = _f64(est.omega_frd_rad_s)
+        fast = _core_kernel(
+            int(est.time_us), dt_s, _f64(est.pos_ned_m), _f64(est.vel_ned_m_s), _f64(est.q_ned_frd),
+            _f64(est.euler_rad), est_omega, _f64(est.accel_ned_m_s2),
+            _f64(sp.pos_ned_m), _f64(sp.vel_ned_m_s), _f64(sp.yaw_rad), flying_b, armed_b,
+            self._prev_sp is not None, _f64(prev.pos_ned_m), _f64(prev.yaw_rad),
+            bool(c.phased), tol, _i64(ph.phase),
+            force_loops is not None, self._no_force if force_loops is None else _bool(force_loops),
+            no_position is not None, self._no_vehicle if no_position is None else _bool(no_position),
+            overrides is not None, _f64(ov.tilt_sp_rad), _bool(ov.tilt_on), _f64(ov.yaw_rate_sp_rad_s),
+            _bool(ov.yaw_rate_on), _f64(ov.thrust_n), _bool(ov.thrust_on),
+            self._thrust_manual, self._thrust_n, _bool(self._thrust_limited),
+            law._k, law._levels, law._inertia, _f64(law.alt_int_n), _f64(law.dist_ned_m_s2),
+            _f64(law.xy_int_ned_m_s), _f64(law.dist_arm_frd_m), _f64(law.prev_omega_frd_rad_s),
+            _f64(law.applied_torque_frd_n_m), _f64(law.prev_thrust_n),
+            det.prepare(dt_s), det._b, det.weights, det._informed_n, det.group, det._rotor_w, det._prev_w2,
+            det._prev_omega, det._prev_fz, det._primed, det._r, det._g, det._f, det._w_gr, det._w_gg,
+            det._since_us, det._cand, det.failed, det.h, self._last_cmd,
+            self._rec_us, self._recover_until_us, self._rec_damp,
+            use_avail, avail, alloc._pu, alloc._pt, alloc._f_half, alloc.f_max_n, alloc._inv_f_max, self.idle_cmd,
+            alt_int_start, phase, out.thrust_n, out.torque_frd_n_m, out.tau_tilde, out.d1_n, out.alt_int_n,
+            out.d1_limited, out.thrust_clamped, out.chain_saturated, out.dist_ned_m_s2, out.xy_int_ned_m_s,
+            out.dist_limited, out.dist_arm_frd_m, newly, d_hat, torque, f, alloc_cmd, cmd)
+        self._prev_sp = sp
+        ph.phase = phase
+        law.alt_int_n = alt_int_start  # (the bumpless preset stays the integral where CTL_AZ_I = 0 freezes it)
+        law.commit(out, est_omega)
+        law.applied_torque_frd_n_m = torque  # what the angular disturbance estimate compares next tick
+        health = det.health(newly, d_hat)
+        if fast:  # what Allocator.allocate's own fast path returns
+            ones, no = np.ones(n), np.zeros(n, dtype=bool)
+            result = AllocationResult(alloc_cmd, f, out.thrust_n, torque, out.thrust_n, torque, no, no, no, ones,
+                                      ones)
+        else:
+            result = alloc.allocate(out.thrust_n, torque, available, health.effectiveness)
+            _command_kernel(flying_b, armed_b, _f64(result.command), self.idle_cmd, use_avail, avail, cmd)
+        self._thrust_limited = result.thrust_limited
         if not flying_b.all():
-            self.law.reset(~flying_b)  # no integral wind-up on the ground
+            law.reset(~flying_b)  # no integral wind-up on the ground
         self._thrust_n = out.thrust_n
-        self._thrust_manual = overrides.thrust_on.copy() if overrides is not None else np.zeros(self.n, bool)
-        cmd = np.empty(alloc.command.shape)
-        _command_kernel(flying_b, armed_b, _f64(alloc.command), self.idle_cmd,
-                        available is not None, self._all_avail if available is None else _bool(available), cmd)
+        self._thrust_manual = _bool(overrides.thrust_on).copy() if overrides is not None else self._no_vehicle
         self._last_cmd = cmd
-        return CoreOutput(cmd, phase, out, alloc, health)
+        return CoreOutput(cmd, phase, out, result, health)
 
 
 def _f64(a) -> np.ndarray:
@@ -178,6 +200,10 @@ def _f64(a) -> np.ndarray:
 
 def _bool(a) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.bool_)
+
+
+def _i64(a) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=np.int64)
 
 
 @numba.njit(cache=True)
@@ -212,3 +238,83 @@ def _command_kernel(flying, armed, alloc_cmd, idle_cmd, use_avail, available, cm
         for i in range(cmd_out.shape[1]):
             c = alloc_cmd[v, i] if flying[v] else (idle_cmd if armed[v] else 0.0)
             cmd_out[v, i] = c * available[v, i] if use_avail else c
+
+
+@numba.njit(cache=True)
+def _core_kernel(time_us, dt_s, pos, vel, q, eul, omega, accel, sp_pos, sp_vel, sp_yaw, flying, armed,
+                 has_prev, prev_pos, prev_yaw, phased, tol, phase_in, use_force, force_loops, use_nopos, no_position,
+                 use_ov, tilt_sp, tilt_on, yaw_rate_sp, yaw_rate_on, thrust_sp, thrust_on,
+                 thrust_manual_prev, thrust_prev, thrust_limited, law_k, levels, inertia, alt_int, dist, xyi,
+                 dist_arm, prev_omega, applied_torque, prev_u,
+                 det_k, det_b, det_weights, informed_n, group, rotor_w, prev_w2, det_prev_omega, prev_fz, primed,
+                 r_f, g_f, f_f, w_gr, w_gg, since_us, cand_grp, failed, h, last_cmd,
+                 rec_us, recover_until_us, rec_damp,
+                 use_avail, available, pu, pt, f_half, f_max, inv_f_max, idle_cmd, ai,
+                 phase_out, u_out, torque_law_out, tau_out, d1_out, alt_int_out, d1_lim_out, clamped_out, sat_out,
+                 dist_out, xyi_out, dist_lim_out, arm_out, newly, d_hat, torque_out, f_out, alloc_cmd_out, cmd_out):
+    """:meth:`FlightCore.step` for the N vehicles, in its order: a setpoint jump restarts Table I, the
+    phases give the loops (plus the semi-automatic axes' and minus the x/y loops without a position), the
+    altitude integral is preset where the pilot hands the thrust back (bumpless), the law, the failure
+    detector on the last commands, the recovery damping, the fast allocation and the motor commands.
+    Returns False when a vehicle needs the general allocator: ``alloc_cmd_out`` and ``cmd_out`` are then
+    not written (the caller allocates and calls ``_command_kernel``). State arrays the caller owns
+    (the detector's, ``recover_until_us``) change in place; the law's and the phases' come out in the
+    ``*_out`` arrays (their inputs are left as they were)."""
+    n = flying.shape[0]
+    alt_tol, vz_tol, yaw_tol, yaw_rate_tol, y_tol, vy_tol = tol[0], tol[1], tol[2], tol[3], tol[4], tol[5]
+    # Table I: back to phase 1 on a setpoint jump, then the phases
+    phase = phase_in.copy()
+    if has_prev:
+        jumped = np.empty(n, dtype=np.bool_)
+        _jump_kernel(sp_pos, prev_pos, sp_yaw, prev_yaw, alt_tol, y_tol, yaw_tol, jumped)
+    else:
+        jumped = np.ones(n, dtype=np.bool_)
+    for v in range(n):
+        if jumped[v]:
+            phase[v] = min(phase[v], PHASE_ALT)
+    m_alt = np.empty(n, dtype=np.bool_)
+    m_yaw = np.empty(n, dtype=np.bool_)
+    m_lat = np.empty((n, N_CHAINS), dtype=np.bool_)
+    if phased:
+        _phases_kernel(pos, vel, eul, omega, sp_pos, sp_vel, sp_yaw, flying, phase, alt_tol, vz_tol, yaw_tol,
+                       yaw_rate_tol, y_tol, vy_tol, phase_out, m_alt, m_yaw, m_lat)
+    else:
+        for v in range(n):
+            phase_out[v] = PHASE_PITCH_X if flying[v] else PHASE_OFF
+            m_alt[v] = m_yaw[v] = flying[v]
+            for j in range(N_CHAINS):
+                m_lat[v, j] = flying[v]
+    for v in range(n):
+        if use_force and flying[v]:
+            m_yaw[v] = m_yaw[v] or force_loops[v, 1]
+            for j in range(N_CHAINS):
+                m_lat[v, j] = m_lat[v, j] or force_loops[v, 2 + j]
+        if use_nopos and no_position[v]:
+            for j in range(N_CHAINS):
+                m_lat[v, j] = False
+    # bumpless thrust: where the altitude leaves manual thrust for the law, the integral is preset so that
+    # the law's first thrust is the pilot's last one (within the integral's bound); into ``ai``, the
+    # integral the law starts from
+    for v in range(n):
+        ai[v] = alt_int[v]
+        if thrust_manual_prev[v] and not (use_ov and thrust_on[v]):
+            tilt_cos = max(math.cos(eul[v, 0]) * math.cos(eul[v, 1]), law_k[K_TILT_CMIN])
+            d1_wanted = thrust_prev[v] * tilt_cos - law_k[K_MG]
+            ez = pos[v, 2] - sp_pos[v, 2]
+            evz = vel[v, 2] - sp_vel[v, 2]
+            preset = d1_wanted - law_k[K_AZ1] * evz - law_k[K_AZ2] * ez
+            ai[v] = min(max(preset, -law_k[K_AZ_I_MAX]), law_k[K_AZ_I_MAX])
+    _law_kernel(eul, omega, pos, vel, accel, dist, xyi, sp_pos, sp_vel, sp_yaw, m_alt, m_yaw, m_lat, ai,
+                thrust_limited, tilt_sp, tilt_on, yaw_rate_sp, yaw_rate_on, thrust_sp, thrust_on, use_ov, law_k,
+                levels, inertia, dt_s, u_out, torque_law_out, tau_out, d1_out, alt_int_out, d1_lim_out, clamped_out,
+                sat_out, dist_out, xyi_out, dist_lim_out, dist_arm, prev_omega, applied_torque, prev_u, arm_out)
+    _detector_kernel(time_us, q, accel, omega, last_cmd, flying, det_k, det_b, det_weights, informed_n, group,
+                     rotor_w, prev_w2, det_prev_omega, prev_fz, primed, r_f, g_f, f_f, w_gr, w_gg, since_us,
+                     cand_grp, failed, h, newly, d_hat)
+    _recovery_kernel(newly, time_us, rec_us, flying, recover_until_us, rec_damp, inertia, omega, torque_law_out,
+                     torque_out)
+    if not _fast_kernel(u_out, torque_out, h, available, True, use_avail, pu, pt, f_half, f_max, inv_f_max,
+                        f_out, alloc_cmd_out):
+        return False
+    _command_kernel(flying, armed, alloc_cmd_out, idle_cmd, use_avail, available, cmd_out)
+    return True

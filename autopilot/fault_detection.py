@@ -181,12 +181,7 @@ class MotorFailureDetector:
         last_cmd : (N, n) motor commands in [0, 1] sent at the previous tick (they acted until now).
         active : (N,) bool, vehicles that are flying (the detector holds its filters elsewhere).
         """
-        c = self.config
-        k = self._k
-        # Motor lag model: exact discretisation of ω̇ = (ω_max·c − ω)/τ over the tick.
-        k[K_A_MOTOR] = 1.0 if c.motor_tau_s <= 0 else 1.0 - math.exp(-dt_s / c.motor_tau_s)
-        k[K_A_FILTER] = 1.0 - math.exp(-dt_s / c.tau_s)
-        k[K_DT] = max(dt_s, 1e-6)
+        k = self.prepare(dt_s)
         newly = np.zeros((self.n, self.n_rotors), dtype=np.bool_)
         d_hat = np.empty((self.n, self.n_rotors))
         _detector_kernel(
@@ -194,6 +189,20 @@ class MotorFailureDetector:
             np.ascontiguousarray(active, dtype=np.bool_), k, self._b, self.weights, self._informed_n, self.group,
             self._rotor_w, self._prev_w2, self._prev_omega, self._prev_fz, self._primed, self._r, self._g,
             self._f, self._w_gr, self._w_gg, self._since_us, self._cand, self.failed, self.h, newly, d_hat)
+        return self.health(newly, d_hat)
+
+    def prepare(self, dt_s: float) -> np.ndarray:
+        """The kernel's scalars for a step of ``dt_s`` (``FlightCore`` calls the kernel itself)."""
+        c = self.config
+        k = self._k
+        # Motor lag model: exact discretisation of ω̇ = (ω_max·c − ω)/τ over the tick.
+        k[K_A_MOTOR] = 1.0 if c.motor_tau_s <= 0 else 1.0 - math.exp(-dt_s / c.motor_tau_s)
+        k[K_A_FILTER] = 1.0 - math.exp(-dt_s / c.tau_s)
+        k[K_DT] = max(dt_s, 1e-6)
+        return k
+
+    def health(self, newly: np.ndarray, d_hat: np.ndarray) -> MotorHealth:
+        """What a step that declared ``newly`` and estimated ``d_hat`` tells (copies of the latched state)."""
         return MotorHealth(self.h.copy(), self.failed.copy(), newly, d_hat)
 
 

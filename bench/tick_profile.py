@@ -83,10 +83,9 @@ def main(argv: list[str] | None = None) -> int:
     timed(process.pipeline.truth, "update", "ap/step/truth.update")
     timed(process.commander, "on_estimate", "ap/step/commander.on_estimate")
     timed(process.core, "step", "ap/step/core.step")
-    timed(process.core.phases, "update", "ap/step/core.step/phases.update")
-    timed(process.core.law, "update", "ap/step/core.step/law.update")
-    timed(process.core.allocator, "allocate", "ap/step/core.step/allocator.allocate")
-    timed(process.core.detector, "update", "ap/step/core.step/detector.update")
+    # (phases, law, detector and the fast allocation are one compiled call inside core.step; the general
+    # allocator, numpy, runs only for a saturated wrench or a failed rotor)
+    timed(process.core.allocator, "allocate", "ap/step/core.step/allocator.allocate (general path)")
     timed(process.commander, "on_output", "ap/step/commander.on_output")
     timed(ap_link, "answer", "ap/answer (encode+send)")
     timed(ap_link, "_send", "ap/answer/sendto")

@@ -376,13 +376,8 @@ class ControlLaw:
         overrides : AxisOverrides, optional
             Manual/semi-automatic axes.
         """
-        n = self.n
         ov = overrides if overrides is not None else self._no_overrides
-        out = LawOutput(thrust_n=np.empty(n), torque_frd_n_m=np.empty((n, 3)), tau_tilde=np.empty((n, 3)),
-                        d1_n=np.empty(n), alt_int_n=np.empty(n), d1_limited=np.empty(n, bool),
-                        thrust_clamped=np.empty(n, bool), chain_saturated=np.empty((n, N_CHAINS), bool),
-                        dist_ned_m_s2=np.empty((n, 2)), xy_int_ned_m_s=np.empty((n, 2)),
-                        dist_limited=np.empty(n, bool), dist_arm_frd_m=np.empty((n, 3)))
+        out = self.new_output()
         _law_kernel(_f64(est.euler_rad), _f64(est.omega_frd_rad_s), _f64(est.pos_ned_m), _f64(est.vel_ned_m_s),
                     _f64(est.accel_ned_m_s2), _f64(self.dist_ned_m_s2), _f64(self.xy_int_ned_m_s),
                     _f64(sp.pos_ned_m), _f64(sp.vel_ned_m_s), _f64(sp.yaw_rad), _bool(masks.alt), _bool(masks.yaw),
@@ -395,15 +390,29 @@ class ControlLaw:
                     out.xy_int_ned_m_s, out.dist_limited, _f64(self.dist_arm_frd_m),
                     _f64(self.prev_omega_frd_rad_s), _f64(self.applied_torque_frd_n_m), _f64(self.prev_thrust_n),
                     out.dist_arm_frd_m)
+        self.commit(out, est.omega_frd_rad_s)
+        return out
+
+    def new_output(self) -> LawOutput:
+        """A LawOutput of new (unfilled) arrays, for the kernel to write (``FlightCore`` calls it too)."""
+        n = self.n
+        return LawOutput(thrust_n=np.empty(n), torque_frd_n_m=np.empty((n, 3)), tau_tilde=np.empty((n, 3)),
+                         d1_n=np.empty(n), alt_int_n=np.empty(n), d1_limited=np.empty(n, bool),
+                         thrust_clamped=np.empty(n, bool), chain_saturated=np.empty((n, N_CHAINS), bool),
+                         dist_ned_m_s2=np.empty((n, 2)), xy_int_ned_m_s=np.empty((n, 2)),
+                         dist_limited=np.empty(n, bool), dist_arm_frd_m=np.empty((n, 3)))
+
+    def commit(self, out: LawOutput, omega_frd_rad_s: np.ndarray) -> None:
+        """The law's state after a step that wrote ``out``: its integrals and estimates, and what the
+        next step's torque-disturbance estimate compares (this tick's body rate, thrust and torque)."""
         if self._int_gain > 0.0:
             self.alt_int_n = out.alt_int_n
         self.dist_ned_m_s2 = out.dist_ned_m_s2
         self.xy_int_ned_m_s = out.xy_int_ned_m_s
         self.dist_arm_frd_m = out.dist_arm_frd_m
-        self.prev_omega_frd_rad_s = _f64(est.omega_frd_rad_s).copy()
+        self.prev_omega_frd_rad_s = _f64(omega_frd_rad_s).copy()
         self.applied_torque_frd_n_m = out.torque_frd_n_m  # the core replaces it when it adds damping
         self.prev_thrust_n = out.thrust_n
-        return out
 
 
 def _f64(a) -> np.ndarray:

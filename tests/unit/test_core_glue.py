@@ -11,11 +11,12 @@ import math
 import numpy as np
 
 from autopilot.core import FlightCore
-from autopilot.fault_detection import MotorHealth
 from autopilot.messages import EstimatedState
 from autopilot.registry import build_registry
 from mav6.quat import quat_from_euler
 from mav6.vehicle import load_vehicle
+from sitl.faults import FaultSchedule, parse_spec
+from tests.inprocess import fly
 
 VEHICLE = load_vehicle()
 DT_S, TICK_US = 0.004, 4000
@@ -85,39 +86,37 @@ def test_motor_commands_follow_flying_armed_and_available():
     assert cmd[3, 2] == 0.0
 
 
-def _force_failure(core: FlightCore, at_us: int, motor: int) -> None:
-    """Make the detector report ``motor`` of vehicle 0 newly failed at ``at_us`` (once)."""
-    update = core.detector.update
-
-    def forced(time_us, *args):
-        h = update(time_us, *args)
-        if time_us != at_us:
-            return h
-        newly = h.newly_failed.copy()
-        newly[0, motor] = True
-        return MotorHealth(h.effectiveness, h.failed | newly, newly, h.loss_estimate)
-
-    core.detector.update = forced
-
-
 def test_recovery_damping_follows_a_declared_failure_for_its_time():
-    """From the tick a failure is declared, for FD_REC_TIME, a flying vehicle's torque request is the
-    law's minus I·FD_REC_DAMP·ω (I the model's inertia); before and after, and in the vehicle without
-    a failure, it is the law's."""
-    rec_time_s, damp = 0.1, 10.0
-    core = _core(2, FD_REC_TIME=rec_time_s, FD_REC_DAMP=damp, FD_ACT_EN=0)  # only the forced declaration
-    fail_tick = 10
-    _force_failure(core, fail_tick * TICK_US, 2)
-    inertia = core.law.gains.inertia_diag_kg_m2
-    omega = np.array([0.3, -0.2, 0.1])
-    flying = armed = np.ones(2, dtype=bool)
-    sp = _sp(np.tile([0.0, 0.0, -10.0], (2, 1)), np.zeros(2))
-    rec_ticks = int(round(rec_time_s / DT_S))
-    for k in range(1, fail_tick + rec_ticks + 5):
-        out = core.step(_est(2, k * TICK_US, euler=(0.05, -0.02, 0.0), omega=omega), sp, flying, armed, DT_S)
-        asked, law = out.alloc.torque_asked_frd_n_m, out.law.torque_frd_n_m
-        np.testing.assert_array_equal(asked[1], law[1])
-        if fail_tick <= k < fail_tick + rec_ticks:
-            np.testing.assert_allclose(asked[0], law[0] - inertia * damp * omega, rtol=1e-12, atol=1e-15)
+    """A motor stopped in flight (in process: the real physics, estimator and detector): from the tick the
+    detector declares it, for FD_REC_TIME, the torque asked of the allocator is the law's minus
+    I·FD_REC_DAMP·ω (I the model's inertia, ω the estimated body rate); before and after, it is the law's."""
+    rec_time_s, damp, t_fail_s = 0.3, 10.0, 6.0
+    steps = []  # per tick: time, law torque, torque asked, estimated body rate, a failure newly declared
+
+    def record(sim, fp):
+        if steps or "step" in vars(fp.core):
+            return
+        real = fp.core.step
+
+        def step(est, *args, **kwargs):
+            out = real(est, *args, **kwargs)
+            steps.append((int(est.time_us), out.law.torque_frd_n_m[0].copy(), out.alloc.torque_asked_frd_n_m[0].copy(),
+                          np.array(est.omega_frd_rad_s[0]), bool(out.motor_health.newly_failed.any())))
+            return out
+
+        fp.core.step = step  # the pipeline calls the instance's step
+
+    fly(t_fail_s + 1.5, (0.0, 0.0, -10.0), FaultSchedule(parse_spec(f"t={t_fail_s} motor=2 thrust=0", N_ROTORS)),
+        {"FD_REC_TIME": rec_time_s, "FD_REC_DAMP": damp, "COM_ACT_FAIL_ACT": 0}, each=record)
+    declared = [i for i, s in enumerate(steps) if s[4]]
+    assert len(declared) == 1 and steps[declared[0]][0] > t_fail_s * 1e6  # once, after the stop
+    t_declared = steps[declared[0]][0]
+    inertia = _core(1).law.gains.inertia_diag_kg_m2
+    damped = 0
+    for t_us, law, asked, omega, _ in steps:
+        if t_declared <= t_us < t_declared + rec_time_s * 1e6:
+            np.testing.assert_allclose(asked, law - inertia * damp * omega, rtol=1e-12, atol=1e-15)
+            damped += 1
         else:
-            np.testing.assert_array_equal(asked[0], law[0], err_msg=f"tick {k}")
+            np.testing.assert_array_equal(asked, law, err_msg=f"t = {t_us} us")
+    assert damped == int(round(rec_time_s / DT_S))
