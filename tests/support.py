@@ -16,12 +16,31 @@ ROOT = Path(__file__).resolve().parent.parent
 # instance's autopilot sends. Ports(N).free() sees only bound ports, not a peer sending there. The tests
 # take instances from multiples of 7, which none of those distances is.
 _INSTANCE_STEP = 7
-_instances = itertools.count(_INSTANCE_STEP * ((100 + (os.getpid() % 50) * 17) // _INSTANCE_STEP), _INSTANCE_STEP)
+_INSTANCE_MAX = 990  # -i goes to 1000 (PROTOCOL.md); a few above N are left for `stack --count K` at N
+
+
+def _instance_cycle():
+    """This test process's instances: the multiples of 7 up to _INSTANCE_MAX, dealt to the xdist workers
+    in turn (worker w of W takes every W-th), so two workers never pick the same one between one's
+    free-port check and its processes binding; from a pid-derived start, and round again at the end
+    (a worker flies more stacks than there are numbers: counting upwards, a late test was given an
+    instance past 1000, which the autopilot refuses)."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
+    w = int(worker[2:]) if worker[2:].isdigit() else 0
+    workers = max(int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") or 1), 1)
+    numbers = range(_INSTANCE_STEP, _INSTANCE_MAX + 1, _INSTANCE_STEP)
+    mine = [n for k, n in enumerate(numbers) if k % workers == w % workers]
+    start = (os.getpid() % 50) * 17 % len(mine)
+    return itertools.cycle(mine[start:] + mine[:start]), len(mine)
+
+
+_instances, _instance_count = _instance_cycle()
 
 
 def free_instance() -> int:
     """An instance number N whose whole port set (``-i N``) is free on loopback."""
-    for n in _instances:
+    for _ in range(_instance_count):
+        n = next(_instances)
         if Ports(n).free():
             return n
     raise RuntimeError("no free instance")
