@@ -231,6 +231,14 @@ class Allocator:
                 effectiveness is not None, available is not None,
                 self._pu, self._pt, self._f_half, self.f_max_n, self._inv_f_max, f, cmd):
             return None
+        return self.fast_result(cmd, f, thrust_n, torque_frd_n_m)
+
+    @staticmethod
+    def fast_result(cmd: np.ndarray, f: np.ndarray, thrust_n: np.ndarray,
+                    torque_frd_n_m: np.ndarray) -> AllocationResult:
+        """The result of a fast-path allocation (``_fast_kernel`` wrote ``cmd`` and ``f``): the wrench asked
+        is delivered whole, nothing limited (``FlightCore`` runs the kernel itself and calls this too)."""
+        n_veh = thrust_n.shape[0]
         ones = np.ones(n_veh)
         no = np.zeros(n_veh, dtype=bool)
         return AllocationResult(cmd, f, thrust_n, torque_frd_n_m, thrust_n, torque_frd_n_m, no, no, no, ones, ones)

@@ -177,10 +177,8 @@ class FlightCore:
         law.commit(out, est_omega)
         law.applied_torque_frd_n_m = torque  # what the angular disturbance estimate compares next tick
         health = det.health(newly, d_hat)
-        if fast:  # what Allocator.allocate's own fast path returns
-            ones, no = np.ones(n), np.zeros(n, dtype=bool)
-            result = AllocationResult(alloc_cmd, f, out.thrust_n, torque, out.thrust_n, torque, no, no, no, ones,
-                                      ones)
+        if fast:
+            result = alloc.fast_result(alloc_cmd, f, out.thrust_n, torque)
         else:
             result = alloc.allocate(out.thrust_n, torque, available, health.effectiveness)
             _command_kernel(flying_b, armed_b, _f64(result.command), self.idle_cmd, use_avail, avail, cmd)
