@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parent.parent
 # instance's autopilot sends. Ports(N).free() sees only bound ports, not a peer sending there. The tests
 # take instances from multiples of 7, which none of those distances is.
 _INSTANCE_STEP = 7
-_INSTANCE_MAX = 990  # -i goes to 1000 (PROTOCOL.md); a few above N are left for `stack --count K` at N
+_INSTANCE_MAX = 990  # the programs take -i 0..1000; a few above N are left for `stack --count K` at N
 
 
 def _instance_cycle():

@@ -93,8 +93,8 @@ def test_recovery_damping_follows_a_declared_failure_for_its_time():
     rec_time_s, damp, t_fail_s = 0.3, 10.0, 6.0
     steps = []  # per tick: time, law torque, torque asked, estimated body rate, a failure newly declared
 
-    def record(sim, fp):
-        if steps or "step" in vars(fp.core):
+    def record(sim, fp):  # wraps the core's step once, at the first tick
+        if "step" in vars(fp.core):
             return
         real = fp.core.step
 
