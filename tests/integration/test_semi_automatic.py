@@ -31,19 +31,33 @@ def channels(roll=CENTRE, pitch=CENTRE, throttle=CENTRE, yaw=CENTRE, sw=(AUTO, A
 def fly_script(tmp_path, script, settle_s=14.0, duration_s=None, rate_hz=25.0, garbage=None, px4_main_mode=None):
     """Take off to HOLD, then send ``script``: a list of (duration_s, channels or None). None
     sends nothing (overrides stopped). ``px4_main_mode``: switch to that flight mode (DO_SET_MODE)
-    as the script starts. Returns (record, statustexts)."""
+    as the script starts. Returns (record, statustexts, starts): ``starts[k]`` is the simulated
+    time at which the vehicle's own RC_CHANNELS (asked for at 50 Hz) first showed step k's
+    channels, None for a step that sends nothing or garbage.
+
+    Judge a step from ``starts``, not from ``settle_s`` plus the script's durations: the script
+    advances on the simulated clock as this process reads it, and on a loaded machine this
+    process reads the vehicle's messages late, so a step can reach the vehicle tenths of a
+    second after its nominal time. The vehicle's timestamp of what it follows has no such lag."""
     total = sum(d for d, _ in script)
     # The overrides go out at a wall-clock rate while the script runs on the simulated clock, so
     # the speed bounds how much simulated time one send interval spans: at 4x, 40 ms of wall is
     # 0.16 s of flight, as a pilot's stick would be sampled. Flat out (~16x) one interval would be
     # 0.6 s, and a 1.5 s stick phase would start and end anywhere within it.
     stack = Stack(tmp_path, autopilot_args=("--goto", f"{HOLD[0]},{HOLD[1]},{-HOLD[2]}"),
-                  duration_s=duration_s or settle_s + total + 1.0, speed="4")
+                  duration_s=duration_s or settle_s + total + 2.0, speed="4")
     texts: list[tuple[float, str]] = []
+    starts: list[float | None] = [None] * len(script)
+    # the channels to look for in RC_CHANNELS: only those the step sets to a stick value (0 and
+    # 65535 release a channel, and the vehicle then shows its own value)
+    expected = [None if ch is None or garbage else {i: v for i, v in enumerate(ch) if 800 <= v <= 2200}
+                for _, ch in script]
+    matched = 0  # the steps whose start has been seen
     t_sim = 0.0
     origin = None
     try:
         stack.wait("HEARTBEAT", timeout_s=30)
+        stack.master.mav.command_long_send(1, 1, 511, 0, 65, 20_000, 0, 0, 0, 0, 0)  # RC_CHANNELS at 50 Hz
         origin = None
         step, t_step0, next_send = 0, None, 0.0
         packets = 0
@@ -55,6 +69,13 @@ def fly_script(tmp_path, script, settle_s=14.0, duration_s=None, rate_hz=25.0, g
                 t_sim = max(t_sim, m.time_boot_ms * 1e-3)
             if m.get_type() == "STATUSTEXT":
                 texts.append((t_sim, m.text))
+            if m.get_type() == "RC_CHANNELS" and t_step0 is not None and matched <= min(step, len(script) - 1):
+                want = expected[matched]
+                if want is None:
+                    matched += 1
+                elif all(getattr(m, f"chan{i + 1}_raw") == v for i, v in want.items()):
+                    starts[matched] = m.time_boot_ms * 1e-3
+                    matched += 1
             if t_sim < settle_s or step >= len(script):
                 continue
             if t_step0 is None:
@@ -76,7 +97,7 @@ def fly_script(tmp_path, script, settle_s=14.0, duration_s=None, rate_hz=25.0, g
     finally:
         sitl_err, _ = stack.close()
     assert stack.sitl.returncode == 0, sitl_err
-    return FlightRecord.load(stack.truth_log, stack.ap_log, origin), texts
+    return FlightRecord.load(stack.truth_log, stack.ap_log, origin), texts, starts
 
 
 def window(rec: FlightRecord, t0: float, t1: float) -> slice:
@@ -88,11 +109,12 @@ def test_semi_roll_axis_moves_y_by_the_semi_speed_and_holds(tmp_path):
     script = [(1.0, channels(sw=(AUTO, AUTO, SEMI, AUTO))),  # switch roll/y to semi, stick centred
               (2.0, channels(roll=2000, sw=(AUTO, AUTO, SEMI, AUTO))),  # full right for 2 s
               (6.0, channels(sw=(AUTO, AUTO, SEMI, AUTO)))]  # centred: hold
-    rec, texts = fly_script(tmp_path, script, settle_s=settle)
+    rec, texts, starts = fly_script(tmp_path, script, settle_s=settle)
+    assert None not in starts, starts
     before = window(rec, settle - 0.5, settle)
     y0 = rec.truth_pos[before, 1].mean()
-    during = window(rec, settle + 1.0, settle + 9.0)
-    y_end = rec.truth_pos[window(rec, settle + 8.0, settle + 9.0), 1]
+    during = window(rec, starts[1], starts[2] + 6.0)
+    y_end = rec.truth_pos[window(rec, starts[2] + 5.0, starts[2] + 6.0), 1]
     moved = float(y_end.mean() - y0)
     print(f"\nsemi roll/y: moved {moved:.2f} m east for a 2 s full stick (semi speed 2 m/s)")
     assert 3.0 < moved < 5.0  # about MAN_SEMI_VXY × 2 s = 4 m
@@ -113,10 +135,11 @@ def test_posctl_yaw_stick_full_turn_keeps_the_position(tmp_path):
     settle = 14.0
     released = (0, 0, 0, 0)  # channels 5-8 released: the flight mode's presets apply
     script = [(1.0, channels(sw=released)), (8.4, channels(yaw=2000, sw=released)), (2.0, channels(sw=released))]
-    rec, texts = fly_script(tmp_path, script, settle_s=settle, px4_main_mode=PX4_POSCTL)
+    rec, texts, starts = fly_script(tmp_path, script, settle_s=settle, px4_main_mode=PX4_POSCTL)
     assert any("Position" in t for _, t in texts), texts
     p0 = rec.truth_pos[window(rec, settle - 0.5, settle), :].mean(axis=0)
-    turn = window(rec, settle + 1.0, settle + 11.4)
+    assert None not in starts, starts
+    turn = window(rec, starts[1], starts[2] + 2.0)
     yaw = np.unwrap(rec.truth_euler[turn, 2])
     drift = np.linalg.norm(rec.truth_pos[turn] - p0, axis=1)
     print(f"\nPOSCTL yaw stick: turned {np.degrees(yaw.max() - yaw[0]):.0f}°, worst drift {drift.max():.2f} m")
@@ -129,7 +152,7 @@ def test_altitude_manual_climbs_and_auto_holds_where_switched(tmp_path):
     script = [(2.0, channels(sw=(MANUAL, AUTO, AUTO, AUTO))),  # manual thrust, throttle at hover
               (2.0, channels(throttle=1560, sw=(MANUAL, AUTO, AUTO, AUTO))),  # higher: climbs
               (12.0, channels(throttle=1560, sw=(AUTO, AUTO, AUTO, AUTO)))]  # back to auto
-    rec, texts = fly_script(tmp_path, script, settle_s=settle)
+    rec, texts, starts = fly_script(tmp_path, script, settle_s=settle)
     ap = read_log(rec.ap_log)
     h = -rec.truth_pos[:, 2]
     alt_mode = ap["axmode"].astype(int) & 3
@@ -157,13 +180,14 @@ def test_all_axes_manual_stay_upright_and_go_where_the_sticks_say(tmp_path):
               (1.5, channels(pitch=1600, sw=m4)),  # gentle forward
               (1.5, channels(pitch=1400, sw=m4)),
               (2.0, channels(yaw=1600, sw=m4))]  # turn right
-    rec, _ = fly_script(tmp_path, script, settle_s=settle)
-    w = window(rec, settle, settle + 10.0)
+    rec, _, starts = fly_script(tmp_path, script, settle_s=settle)
+    assert None not in starts, starts
+    w = window(rec, starts[0], starts[5] + 2.0)
     tilt = np.degrees(np.abs(rec.truth_euler[w, :2]))
     assert tilt.max() < 20.0  # under MAN_TILT_MAX
-    roll_phase = window(rec, settle + 2.0, settle + 3.5)
+    roll_phase = window(rec, starts[1], starts[2])
     assert np.mean(rec.truth_euler[roll_phase, 0]) > 0.01  # rolled right
-    pitch_phase = window(rec, settle + 5.0, settle + 6.5)
+    pitch_phase = window(rec, starts[3], starts[4])
     assert np.mean(rec.truth_euler[pitch_phase, 1]) < -0.01  # nose down
     # rolled right, it accelerates east (ÿ = g·φ): judged on the velocity change over the roll, so a
     # drift the manual vehicle had before the stick moved cannot hide it
@@ -173,10 +197,13 @@ def test_all_axes_manual_stay_upright_and_go_where_the_sticks_say(tmp_path):
         w = window(rec, t0, t0 + 0.1)
         return (y[w.stop] - y[w.start]) / (rec.t_s[w.stop] - rec.t_s[w.start])
 
-    assert vy(settle + 3.4) > vy(settle + 1.9)
+    assert vy(starts[2] - 0.1) > vy(starts[1] - 0.1)
     yaw = rec.truth_euler[:, 2]
-    assert yaw[window(rec, settle + 9.9, settle + 10.0)].mean() > yaw[window(rec, settle + 7.9, settle + 8.0)].mean()
-    print(f"\nall manual: worst tilt {tilt.max():.1f}°")
+    turned = yaw[window(rec, starts[5] + 1.9, starts[5] + 2.0)].mean()
+    assert turned > yaw[window(rec, starts[5] - 0.1, starts[5])].mean()
+    nominal = settle + np.cumsum([0.0] + [d for d, _ in script[:-1]])
+    late = ", ".join(f"{t - t0:+.2f}" for t, t0 in zip(starts, nominal, strict=True))
+    print(f"\nall manual: worst tilt {tilt.max():.1f}°; the steps reached the vehicle at {late} s")
 
 
 def test_overrides_stop_every_axis_auto_and_holds(tmp_path):
@@ -185,7 +212,7 @@ def test_overrides_stop_every_axis_auto_and_holds(tmp_path):
               (1.5, channels(roll=1700, sw=(SEMI, SEMI, SEMI, MANUAL))),
               (0.5, channels(sw=(SEMI, SEMI, SEMI, MANUAL))),
               (8.0, None)]  # overrides stop
-    rec, texts = fly_script(tmp_path, script, settle_s=settle)
+    rec, texts, starts = fly_script(tmp_path, script, settle_s=settle)
     lost = [t for t, s in texts if "RC lost" in s]
     assert lost, texts
     assert any("alt auto, yaw auto, roll/y auto, pitch/x auto" in s for t, s in texts if t >= lost[0])
@@ -206,7 +233,7 @@ def test_garbage_on_the_rc_channels_never_tilts_beyond_the_limits(tmp_path, kind
                 sw, sw, sw, sw]
 
     settle = 14.0
-    rec, _ = fly_script(tmp_path, [(8.0, channels())], settle_s=settle, garbage=garbage)
+    rec, _, starts = fly_script(tmp_path, [(8.0, channels())], settle_s=settle, garbage=garbage)
     w = window(rec, settle, settle + 8.0)
     tilt = np.degrees(np.abs(rec.truth_euler[w, :2]))
     h = -rec.truth_pos[w, 2]
