@@ -1,15 +1,25 @@
 """The tick pipeline: one tick's sensor samples to motor commands, for N vehicles.
 
-The one place where the flight software's per-tick order is written:
+The one place where the flight software's per-tick order is written. On the
+tick's critical path (:meth:`TickPipeline.fly`, the answer waits for it):
 
 1. parameters changed since the last tick take effect (gains, estimator);
 2. the estimator predicts with the IMU, then fuses the magnetometer, the
    barometer and the GPS samples that came with the tick;
-3. the commanders (one per vehicle, or a vectorised stand-in that behaves as
-   they do) turn the estimate into a setpoint and a decision of who flies;
-4. the flight core flies it: Table I phases, the law, the allocation, the
-   motor-failure detector;
-5. the commanders hear what the core did (phase changes, a failed motor).
+3. the flight core flies the commanders' last decision: Table I phases, the
+   law, the allocation, the motor-failure detector (one compiled call).
+
+Once the answer is out (:meth:`TickPipeline.decide`, while the simulator integrates):
+
+4. the commanders hear what the core did (phase changes, a failed motor);
+5. the commanders (one per vehicle, or a vectorised stand-in that behaves as
+   they do) turn this tick's estimate into the next tick's setpoint and the
+   decision of who flies.
+
+So a decision acts one tick (4 ms) after the estimate it was made from, as in
+PX4, whose rate and attitude controllers fly the last setpoint the commander and
+navigator published. The commanders are Python (~55 µs a tick); the lockstep
+answer does not wait for them (README "Performance").
 
 It is called by the flight process (``autopilot.runner``, N = 1, samples
 decoded from the wire), by the batch (``gcs_tools.batch``, N vehicles, the
@@ -215,10 +225,12 @@ class ScriptedGotos:
 @dataclass(frozen=True)
 class TickResult:
     motor_cmd: np.ndarray  # (N, n) in [0, 1], as the core commanded (the caller zeroes a disarmed one)
-    armed: np.ndarray  # (N,) bool, after the commanders heard the core's output
+    armed: np.ndarray  # (N,) bool: the decision the core flew (a disarm the tick decides counts from the next)
     est: EstimatedState
-    decision: TickDecision
+    decision: TickDecision  # what the core flew: the commanders' decision after the previous tick
     out: CoreOutput
+    tick: SimTick
+    t_us: int
 
 
 class TickPipeline:
@@ -239,6 +251,7 @@ class TickPipeline:
         self.core = FlightCore(rotors, params, self.n)
         self._param_version = params.version
         self._last_t_us: int | None = None
+        self._decision: TickDecision | None = None  # the commanders' decision after the last tick
 
     def origins(self) -> list[GeoOrigin | None]:
         """Each vehicle's estimator origin (home), None until it is set."""
@@ -269,21 +282,50 @@ class TickPipeline:
             return self.truth.state()
         return self.ekf.state()
 
-    def step(self, tick: SimTick, now_wall_s: float) -> TickResult | None:
-        """One tick, steps 1-5. None when there is no estimate to fly on (the motors stay off)."""
+    @property
+    def decision(self) -> TickDecision:
+        """The commanders' latest decision (from the last tick's estimate), which the next tick flies."""
+        return self._decision if self._decision is not None else self.idle_decision()
+
+    def idle_decision(self) -> TickDecision:
+        """What the core flies before the commanders' first decision: nothing (disarmed, not flying)."""
+        n = self.n
+        no = np.zeros(n, dtype=bool)
+        return TickDecision(Setpoint(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n)), no, no, None, None)
+
+    def fly(self, tick: SimTick) -> TickResult | None:
+        """Steps 1, 2 and 4: the tick's critical path, from its samples to its motor commands. The core
+        flies the commanders' decision made after the previous tick (:meth:`decide`), as PX4's
+        controllers fly the last setpoint the commander and navigator published; so the answer goes
+        back without waiting for the commanders (Python) to run. None when there is no estimate to fly
+        on (the motors stay off)."""
         t_us = int(tick.imu.time_us)
         dt_s = tick_dt_s(t_us, self._last_t_us)
         self._last_t_us = t_us
         est = self.estimate(tick)
         if est is None:
             return None
+        d = self.decision
+        out = self.core.step(est, d.setpoint, d.flying, d.armed, dt_s, d.overrides, d.available, d.force_loops,
+                             d.no_position)
+        return TickResult(out.motor_cmd, d.armed.copy(), est, d, out, tick, t_us)
+
+    def decide(self, r: TickResult, now_wall_s: float) -> None:
+        """Steps 5 and 3, once the tick's answer is out: the commanders hear what the core did (phase
+        changes, a failed motor; a motor-failure action may disarm), then decide the next tick's
+        setpoint from this tick's estimate."""
+        self.commanders.on_output(r.out)
         # the origin is looked up only until each commander has its own (it keeps the first)
         origins = self.origins() if self.commanders.needs_origin().any() else None
-        decision = self.commanders.decide(tick, est, origins, t_us, now_wall_s)
-        out = self.core.step(est, decision.setpoint, decision.flying, decision.armed, dt_s,
-                             decision.overrides, decision.available, decision.force_loops, decision.no_position)
-        self.commanders.on_output(out)  # (a motor-failure action may disarm: armed is read after it)
-        return TickResult(out.motor_cmd, self.commanders.armed.copy(), est, decision, out)
+        self._decision = self.commanders.decide(r.tick, r.est, origins, r.t_us, now_wall_s)
+
+    def step(self, tick: SimTick, now_wall_s: float) -> TickResult | None:
+        """One tick where nothing waits for its answer (a batch, the in-process tests): :meth:`fly`,
+        then :meth:`decide`."""
+        r = self.fly(tick)
+        if r is not None:
+            self.decide(r, now_wall_s)
+        return r
 
 
 __all__ = ["CommanderSet", "Commanders", "ScriptedGotos", "TickPipeline", "TickResult", "row", "stack_decisions",

@@ -1,8 +1,9 @@
 """The flight process's loop: simulator ticks in, motor commands out, links serviced.
 
-Single-threaded. Each HIL_SENSOR tick runs through the tick pipeline
-(:mod:`autopilot.pipeline`: estimator, commander, flight core), and the
-answer goes back at once. Between ticks, and whenever the
+Single-threaded. Each HIL_SENSOR tick runs through the tick pipeline's
+critical path (:mod:`autopilot.pipeline`: estimator, flight core), the answer
+goes back at once, and then the commander decides the next tick's setpoint
+(and the flight log writes its row) while the simulator integrates. Between ticks, and whenever the
 simulator is quiet, the ground-station links are polled and their streams
 sent. Nothing on a socket can raise out of here: the links drop what they
 cannot parse.
@@ -52,22 +53,36 @@ class FlightProcess:
         self.ekf, self.core = self.pipeline.ekf, self.pipeline.core
         self.ticks = 0
         self.log = log
+        self._flown = None  # the tick flown and answered, until after() has run its commander
 
     def _origin(self) -> GeoOrigin | None:
         return self.pipeline.origins()[0]
 
-    def step(self, tick: SimTick, now_wall_s: float) -> tuple[np.ndarray, bool]:
-        """One simulator tick → (motor commands (n,), armed)."""
-        r = self.pipeline.step(tick, now_wall_s)
+    def fly(self, tick: SimTick) -> tuple[np.ndarray, bool]:
+        """One simulator tick's answer → (motor commands (n,), armed): the pipeline's critical path
+        (``TickPipeline.fly``). Call :meth:`after` once the answer is sent."""
+        r = self._flown = self.pipeline.fly(tick)
         if r is None:  # truth requested but the SITL sent none
             return np.zeros(self.core.allocator.n_rotors), False
+        return r.motor_cmd[0], bool(r.armed[0])
+
+    def after(self, now_wall_s: float) -> None:
+        """What the tick's answer does not wait for: the commander (it decides the next tick), the log."""
+        r, self._flown = self._flown, None
+        if r is None:
+            return
+        self.pipeline.decide(r, now_wall_s)
         self.ticks += 1
-        if self.log is not None:
-            d, out = r.decision, r.out
-            self.log.record(int(tick.imu.time_us), r.est, d.setpoint, int(out.phase[0]), bool(d.armed[0]),
-                            bool(d.flying[0]), float(out.law.thrust_n[0]), out.motor_cmd[0],
-                            pack_axmode(self.commander.manual.modes))
-        return r.motor_cmd[0], self.commander.armed
+        if self.log is not None:  # the row: the tick's estimate, the decision made from it, what the core did
+            d, out = self.pipeline.decision, r.out
+            self.log.record(r.t_us, r.est, d.setpoint, int(out.phase[0]), bool(d.armed[0]), bool(d.flying[0]),
+                            float(out.law.thrust_n[0]), out.motor_cmd[0], pack_axmode(self.commander.manual.modes))
+
+    def step(self, tick: SimTick, now_wall_s: float) -> tuple[np.ndarray, bool]:
+        """:meth:`fly` then :meth:`after`, for callers with nobody waiting on the answer."""
+        answer = self.fly(tick)
+        self.after(now_wall_s)
+        return answer
 
 
 def warm_up(rotors: tuple[RotorSpec, ...], params: ParamRegistry) -> None:
@@ -192,9 +207,10 @@ def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
                 sitl_turnaround_s = time.perf_counter() - answered_at
                 answered_at = None
             for tick in sim.receive():
-                cmd, armed = process.step(tick, now)
+                cmd, armed = process.fly(tick)
                 sim.answer(tick.imu.time_us, cmd, armed, process.commander.take_sim_injections())
                 answered_at = time.perf_counter()
+                process.after(now)  # the commander and the log, while the SITL integrates
                 last_tick_wall = now
                 if sim_lost:
                     sim_lost = False

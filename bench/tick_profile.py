@@ -76,28 +76,35 @@ def main(argv: list[str] | None = None) -> int:
     timed(ap_link, "receive", "ap/receive (recvfrom+parse+decode)")
     timed(ap_hil, "parse_tick", "ap/receive/parse (mav6.link.fast_mavlink, pymavlink fallback)")
     timed(ap_link, "_decode", "ap/receive/_decode (typed samples)")
-    timed(process, "step", "ap/step")
+    timed(process.pipeline, "fly", "ap/fly")
     ekf = process.ekf
     for name in ("predict", "fuse_mag", "fuse_baro", "fuse_gps", "state"):
-        timed(ekf, name, f"ap/step/ekf.{name}")
-    timed(process.pipeline.truth, "update", "ap/step/truth.update")
-    timed(process.commander, "on_estimate", "ap/step/commander.on_estimate")
-    timed(process.core, "step", "ap/step/core.step")
+        timed(ekf, name, f"ap/fly/ekf.{name}")
+    timed(process.pipeline.truth, "update", "ap/fly/truth.update")
+    timed(process.commander, "on_estimate", "ap/after the answer (commander, log)/commander.on_estimate")
+    timed(process.core, "step", "ap/fly/core.step")
     # (phases, law, detector and the fast allocation are one compiled call inside core.step; the general
     # allocator, numpy, runs only for a saturated wrench or a failed rotor)
-    timed(process.core.allocator, "allocate", "ap/step/core.step/allocator.allocate (general path)")
-    timed(process.commander, "on_output", "ap/step/commander.on_output")
+    timed(process.core.allocator, "allocate", "ap/fly/core.step/allocator.allocate (general path)")
+    timed(process.commander, "on_output", "ap/after the answer (commander, log)/commander.on_output")
     timed(ap_link, "answer", "ap/answer (encode+send)")
     timed(ap_link, "_send", "ap/answer/sendto")
 
     def serve_autopilot() -> None:
         """The body of autopilot.runner.run for the simulator socket."""
-        t0 = time.perf_counter()
+        t_start = t0 = time.perf_counter()
         now = time.monotonic()
         for tick in ap_link.receive():
-            cmd, armed = process.step(tick, now)
+            cmd, armed = process.fly(tick)
             ap_link.answer(tick.imu.time_us, cmd, armed)
-        totals["ap"] += time.perf_counter() - t0
+            t1 = time.perf_counter()
+            totals["ap/critical path (receive + fly + answer)"] += t1 - t0
+            calls["ap/critical path (receive + fly + answer)"] += 1
+            process.after(now)
+            t0 = time.perf_counter()
+            totals["ap/after the answer (commander, log)"] += t0 - t1
+            calls["ap/after the answer (commander, log)"] += 1
+        totals["ap"] += time.perf_counter() - t_start
 
     # SITL side, nested labels "sitl/..."
     timed(sim, "sense", "sitl/sim.sense")

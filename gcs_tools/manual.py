@@ -18,8 +18,14 @@ session means the same thing at any ``--speed``; overrides are sent at a
 steady wall-clock rate, as a ground station's joystick does. The same steps
 can come from the command line (``--step "2.0 roll=2000"``, repeatable).
 
-What the vehicle did is recorded to CSV: its clock, the channels sent, the
-per-axis modes (AXMODE), the Table I phase, position and attitude.
+What the vehicle did is recorded to CSV: its clock, the channels sent
+(``ch1``-``ch8``), the channels the vehicle follows (``rc1``-``rc8``, from its
+RC_CHANNELS, asked for at 20 Hz for the session), the per-axis modes (AXMODE),
+the Table I phase, position and attitude. The two sets differ for as long as an
+override takes to arrive, and a step's true length on the vehicle is best read
+from ``rc*``: when the simulator runs much faster than real time and this
+process falls behind the vehicle's messages, a step ends late by however far
+behind it is (run such sessions at ``--speed`` 1 to 4).
 """
 
 from __future__ import annotations
@@ -36,6 +42,8 @@ STICKS = {"roll": 0, "pitch": 1, "throttle": 2, "yaw": 3}
 SWITCHES = {"alt_sw": 4, "yaw_sw": 5, "roll_sw": 6, "pitch_sw": 7}
 SWITCH_US = {"auto": 1000, "semi": 1500, "manual": 2000}
 UINT16_MAX = 65535  # RC_CHANNELS_OVERRIDE: "leave this channel unchanged"
+MAV_CMD_SET_MESSAGE_INTERVAL, MSG_ID_RC_CHANNELS = 511, 65
+RC_CHANNELS_INTERVAL_US = 50_000  # 20 Hz of vehicle time during a session (5 Hz by default)
 AXES = ("alt", "yaw", "roll/y", "pitch/x")
 MODES = ("auto", "semi", "manual", "?")
 
@@ -104,7 +112,7 @@ def parse_steps(lines: list[str], source: str) -> Script:
 def run_session(vehicle, script: Script, rate_hz: float, csv_path: Path | None) -> list[dict]:
     """Send the script; return the recorded rows (one per received position or attitude)."""
     rows: list[dict] = []
-    state = {"axmode": 0, "phase": 0, "sent": [0] * 8}
+    state = {"axmode": 0, "phase": 0, "sent": [0] * 8, "rc": [0] * 8}
     last = {}
 
     def record(m) -> None:
@@ -115,16 +123,20 @@ def run_session(vehicle, script: Script, rate_hz: float, csv_path: Path | None) 
                 state["axmode"] = m.value
             elif name == "PHASE":
                 state["phase"] = m.value
+        elif t == "RC_CHANNELS":
+            state["rc"] = [getattr(m, f"chan{i + 1}_raw") for i in range(8)]
         elif t in ("LOCAL_POSITION_NED", "ATTITUDE"):
             last[t] = m
             p, a = last.get("LOCAL_POSITION_NED"), last.get("ATTITUDE")
             if p is not None and a is not None:
                 sent = {f"ch{i + 1}": v for i, v in enumerate(state["sent"])}
-                rows.append({"time_s": m.time_boot_ms / 1000.0, **sent,
+                seen = {f"rc{i + 1}": v for i, v in enumerate(state["rc"])}
+                rows.append({"time_s": m.time_boot_ms / 1000.0, **sent, **seen,
                              "axmode": state["axmode"], "phase": state["phase"], "x_m": p.x, "y_m": p.y,
                              "z_m": p.z, "roll_rad": a.roll, "pitch_rad": a.pitch, "yaw_rad": a.yaw})
 
     vehicle.add_handler(record)
+    vehicle.command(MAV_CMD_SET_MESSAGE_INTERVAL, MSG_ID_RC_CHANNELS, RC_CHANNELS_INTERVAL_US, check=False)
     t0 = vehicle.wait_clock()
     period = 1.0 / rate_hz
     next_send = 0.0

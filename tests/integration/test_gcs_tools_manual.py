@@ -21,7 +21,10 @@ def test_scripted_stick_session_moves_y_and_records_it(tmp_path):
     script = tmp_path / "sticks.txt"
     script.write_text(SCRIPT)
     out = tmp_path / "session.csv"
-    stack = Stack(tmp_path, logs=False, autopilot_args=("--goto", "0,0,10"), duration_s=60, connect=False)
+    # at 4x real time, as the tool's docstring asks of a stick session (at max speed a step ends as late as
+    # this loaded machine lets the tool fall behind the vehicle's messages)
+    stack = Stack(tmp_path, logs=False, autopilot_args=("--goto", "0,0,10"), duration_s=60, connect=False,
+                  speed="4")
     try:
         r = subprocess.run([sys.executable, "-m", "gcs_tools", "manual", str(script), "-i", str(stack.instance),
                             "--csv", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=180)
@@ -37,8 +40,15 @@ def test_scripted_stick_session_moves_y_and_records_it(tmp_path):
     semi = [x for x in rows if int(x["axmode"]) == 1 << 4]  # roll/y semi, the rest auto
     assert semi, "AXMODE never showed roll/y semi"
     start = next(i for i, x in enumerate(rows) if x["ch1"] == "2000")
+    # what the vehicle followed, and for how long (its RC_CHANNELS): the full stick lasted about the step's 2 s
+    held = [i for i, x in enumerate(rows) if x["rc1"] == "2000"]
+    assert held and held[0] >= start, "the vehicle never showed roll=2000"
+    applied_s = t[held[-1]] - t[held[0]]
+    assert 1.5 < applied_s < 2.5, applied_s
     moved = y[-1] - y[start - 1]
-    assert 3.0 < moved < 5.5, f"moved {moved:.2f} m in y"  # ≈ MAN_SEMI_VXY (2 m/s) × 2 s
+    print(f"\nstick session: the vehicle held roll=2000 for {applied_s:.2f} s and moved {moved:.2f} m in y")
+    # ≈ MAN_SEMI_VXY (2 m/s) × the time the vehicle held the stick
+    assert 0.75 * 2.0 * applied_s < moved < 1.25 * 2.0 * applied_s + 1.0, f"moved {moved:.2f} m in {applied_s:.2f} s"
     assert t[-1] - t[0] > 18.0
 
 

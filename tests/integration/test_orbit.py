@@ -85,6 +85,7 @@ def _judge(out: dict, face_centre: bool = False) -> None:
         return
     # the heading setpoint turns at v/r; the law's yaw chain follows that ramp a little behind
     errors = [abs((h - c + 180.0) % 360.0 - 180.0) for h, c in out["facing"]]
+    print(f"\norbit facing the centre: worst error {max(errors, default=0.0):.1f}° over {len(errors)} samples")
     assert len(errors) > 10 and max(errors) < FACE_TOL_DEG, errors
     assert abs((out["heading_deg"] - out["to_centre_deg"] + 180.0) % 360.0 - 180.0) < FACE_TOL_DEG, out
     assert abs((out["heading_deg"] + 180) % 360 - 180) > 150.0, out  # south: not the initial heading

@@ -28,10 +28,12 @@ def channels(roll=CENTRE, pitch=CENTRE, throttle=CENTRE, yaw=CENTRE, sw=(AUTO, A
     return [roll, pitch, throttle, yaw, *sw]
 
 
-def fly_script(tmp_path, script, settle_s=14.0, duration_s=None, rate_hz=25.0, garbage=None, px4_main_mode=None):
+def fly_script(tmp_path, script, settle_s=14.0, duration_s=None, rate_hz=25.0, garbage=None, px4_main_mode=None,
+               main_modes=None):
     """Take off to HOLD, then send ``script``: a list of (duration_s, channels or None). None
     sends nothing (overrides stopped). ``px4_main_mode``: switch to that flight mode (DO_SET_MODE)
-    as the script starts. Returns (record, statustexts, starts): ``starts[k]`` is the simulated
+    as the script starts, and record PX4's main mode of each vehicle HEARTBEAT into ``main_modes``
+    (a list) when given. Returns (record, statustexts, starts): ``starts[k]`` is the simulated
     time at which the vehicle's own RC_CHANNELS (asked for at 50 Hz) first showed step k's
     channels, None for a step that sends nothing or garbage.
 
@@ -60,6 +62,7 @@ def fly_script(tmp_path, script, settle_s=14.0, duration_s=None, rate_hz=25.0, g
         stack.master.mav.command_long_send(1, 1, 511, 0, 65, 20_000, 0, 0, 0, 0, 0)  # RC_CHANNELS at 50 Hz
         origin = None
         step, t_step0, next_send = 0, None, 0.0
+        mode_acked, next_mode = False, 0.0
         packets = 0
         while stack.sitl.poll() is None:
             m = stack.pump(0.01)
@@ -76,12 +79,20 @@ def fly_script(tmp_path, script, settle_s=14.0, duration_s=None, rate_hz=25.0, g
                 elif all(getattr(m, f"chan{i + 1}_raw") == v for i, v in want.items()):
                     starts[matched] = m.time_boot_ms * 1e-3
                     matched += 1
+            if main_modes is not None and m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1 \
+                    and m.get_srcComponent() == 1:
+                main_modes.append((t_sim, (m.custom_mode >> 16) & 0xFF))  # PX4's main mode
+            if m.get_type() == "COMMAND_ACK" and m.command == 176:
+                mode_acked = True
             if t_sim < settle_s or step >= len(script):
                 continue
             if t_step0 is None:
                 t_step0 = t_sim
-                if px4_main_mode is not None:
-                    stack.master.mav.command_long_send(1, 1, 176, 0, 1, px4_main_mode, 0, 0, 0, 0, 0)  # DO_SET_MODE
+            # the flight mode as the script starts: DO_SET_MODE, sent again (as a ground station does) until
+            # it is acknowledged, so one lost datagram cannot leave the vehicle in its old mode
+            if px4_main_mode is not None and not mode_acked and time.monotonic() >= next_mode:
+                stack.master.mav.command_long_send(1, 1, 176, 0, 1, px4_main_mode, 0, 0, 0, 0, 0)
+                next_mode = time.monotonic() + 0.5
             dur, ch = script[step]
             if t_sim - t_step0 >= dur:
                 step, t_step0 = step + 1, t_sim
@@ -135,10 +146,14 @@ def test_posctl_yaw_stick_full_turn_keeps_the_position(tmp_path):
     settle = 14.0
     released = (0, 0, 0, 0)  # channels 5-8 released: the flight mode's presets apply
     script = [(1.0, channels(sw=released)), (8.4, channels(yaw=2000, sw=released)), (2.0, channels(sw=released))]
-    rec, texts, starts = fly_script(tmp_path, script, settle_s=settle, px4_main_mode=PX4_POSCTL)
-    assert any("Position" in t for _, t in texts), texts
-    p0 = rec.truth_pos[window(rec, settle - 0.5, settle), :].mean(axis=0)
+    modes: list[tuple[float, int]] = []
+    rec, texts, starts = fly_script(tmp_path, script, settle_s=settle, px4_main_mode=PX4_POSCTL, main_modes=modes)
     assert None not in starts, starts
+    # in Position mode for the whole turn, as the vehicle's HEARTBEAT says (its persistent state; the
+    # "Mode Position" STATUSTEXT is a one-off datagram)
+    turn_modes = {mode for t, mode in modes if starts[1] <= t <= starts[2] + 2.0}
+    assert turn_modes == {PX4_POSCTL}, (turn_modes, [t for t in texts if "phase" not in t[1]])
+    p0 = rec.truth_pos[window(rec, settle - 0.5, settle), :].mean(axis=0)
     turn = window(rec, starts[1], starts[2] + 2.0)
     yaw = np.unwrap(rec.truth_euler[turn, 2])
     drift = np.linalg.norm(rec.truth_pos[turn] - p0, axis=1)

@@ -28,13 +28,22 @@ async def main(a):
     await first(tel.flight_mode(), lambda m: m.name == "HOLD")
     lat = home.latitude_deg + math.degrees(a.radius / R)
     face = OrbitYawBehavior.HOLD_FRONT_TO_CIRCLE_CENTER if a.face == "centre" else OrbitYawBehavior.HOLD_INITIAL_HEADING
-    heading = {"deg": None}
+    facing, orbiting = [], {"on": False}
 
-    async def track_heading():  # the latest heading, beside the position stream (both from GLOBAL_POSITION_INT)
-        async for h in tel.heading():
-            heading["deg"] = h.heading_deg
+    async def track_facing():
+        # (heading, bearing from the vehicle to the centre), degrees, both from ONE message (ODOMETRY: local
+        # NED position and attitude): a heading taken from one stream beside a position from another is
+        # as stale as the slower stream's delivery, and at max speed that is several degrees of the turn
+        async for o in tel.odometry():
+            if not orbiting["on"]:
+                continue
+            q = o.q
+            yaw = math.degrees(math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))) % 360.0
+            n, e = o.position_body.x_m - a.radius, o.position_body.y_m  # local NED: origin = home (it armed there)
+            facing.append((yaw, math.degrees(math.atan2(-e, -n)) % 360.0))
 
-    tracker = asyncio.ensure_future(track_heading())
+    await tel.set_rate_odometry(10.0)
+    tracker = asyncio.ensure_future(track_facing())
     out = {"refused": []}
     for name, radius in (("radius 0", 0.0), ("beyond the fence", a.fence)):
         try:
@@ -43,7 +52,8 @@ async def main(a):
             out["refused"].append((name, str(e)))
     out["mode_after_refusals"] = (await first(tel.flight_mode(), lambda m: True)).name
     await act.do_orbit(a.radius, a.speed, face, lat, home.longitude_deg, home.absolute_altitude_m + a.alt)
-    swept, last, radii, facing = 0.0, None, [], []
+    swept, last, radii = 0.0, None, []
+    orbiting["on"] = True
     async for p in tel.position():
         n, e = ne(p)
         n -= a.radius
@@ -52,8 +62,6 @@ async def main(a):
             swept += (ang - last + math.pi) % (2 * math.pi) - math.pi
         last = ang
         radii.append(math.hypot(n, e))
-        if heading["deg"] is not None:  # (heading, bearing from the vehicle to the centre), degrees
-            facing.append((heading["deg"], math.degrees(math.atan2(-e, -n)) % 360.0))
         if abs(swept) > math.pi:
             break
     tracker.cancel()
