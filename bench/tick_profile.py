@@ -68,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
     sim = Simulation(vehicle, SimConfig())
     link = HilLink(UdpAddress("out", "127.0.0.1", port),
                    GeoOrigin(vehicle.home.lat_deg, vehicle.home.lon_deg, vehicle.home.alt_amsl_m))
-    ap_link = SimLink(UdpAddress("in", "127.0.0.1", port))
+    ap_link = SimLink(UdpAddress("in", "127.0.0.1", port), want_truth=False)  # as the EKF autopilot (__main__)
     process = FlightProcess(vehicle.rotors, build_registry(), "ekf")
     process.commander.script_goto(GOTO_NED_M, math.radians(0.0))
 
