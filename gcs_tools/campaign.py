@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import logging
 import math
 import sys
 import tomllib
@@ -326,6 +327,8 @@ def run(c: Campaign, out_dir: Path, workers: int = 2, scheduler: str | None = No
                 cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                                        dashboard_address=None, silence_logs=40)
         client = Client(cluster if cluster is not None else scheduler)
+        quiet = _DaskSyncInterruptFilter()
+        logging.getLogger("tornado.application").addFilter(quiet)
         try:
             say(f"{len(todo)} chunks of up to {c.chunk} flights on "
                 + (f"{workers} local workers" if cluster is not None else scheduler))
@@ -345,7 +348,21 @@ def run(c: Campaign, out_dir: Path, workers: int = 2, scheduler: str | None = No
             client.close()
             if cluster is not None:
                 cluster.close()
+            logging.getLogger("tornado.application").removeFilter(quiet)
     return finish(c, out_dir, {t.name for t in todo_all})
+
+
+class _DaskSyncInterruptFilter(logging.Filter):
+    """Drops tornado's "Exception in callback ... sync.<locals> ..." records.
+
+    A Ctrl-C that lands while ``distributed.utils.sync`` is handing a call to the client's event loop
+    makes its ``cancel`` callback fail there (its future is not set yet). Tornado then logs that
+    failure with a traceback, after our own one-line message. It is not an error of the campaign: the
+    call was being given up anyway, and any real failure of a ``sync`` call is raised in the main
+    thread, not logged here. Seen once in a full test run on a loaded 2-vCPU machine."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "sync.<locals>" not in record.getMessage()
 
 
 def _bar(total: int):

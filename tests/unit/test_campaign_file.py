@@ -82,3 +82,50 @@ def test_every_dispersion_of_the_issue_reads_from_the_file():
     d = parse_campaign(doc).base.dispersion
     assert (d.cg_offset_m, d.motor_tau_rel, d.sensor_noise_scale) == (0.01, 0.1, (0.5, 2.0))
     assert (d.gust_prob, d.gust_max_m_s, d.gust_window_s, d.gust_duration_s) == (0.5, 6.0, (5.0, 15.0), 3.0)
+
+
+def test_the_interrupt_filter_drops_only_tornados_report_of_a_failed_dask_sync_callback(caplog):
+    """A Ctrl-C during ``distributed.utils.sync`` makes its ``cancel`` callback fail on the client's loop
+    and tornado log it with a traceback (seen once under load); the campaign filters exactly those."""
+    import logging
+    import threading
+
+    from tornado.ioloop import IOLoop
+
+    from gcs_tools.campaign import _DaskSyncInterruptFilter
+
+    def sync():  # named as distributed's helper, whose closures tornado names "sync.<locals>.…"
+        def cancel():
+            raise NameError("free variable 'future' referenced before assignment")
+        return cancel
+
+    def other():
+        raise RuntimeError("a real failure")
+
+    loop_ready, done = threading.Event(), threading.Event()
+    box = {}
+
+    def serve():
+        box["loop"] = IOLoop()
+        loop_ready.set()
+        box["loop"].start()
+
+    thread = threading.Thread(target=serve, daemon=True)
+    thread.start()
+    loop_ready.wait()
+    logger = logging.getLogger("tornado.application")
+    quiet = _DaskSyncInterruptFilter()
+    logger.addFilter(quiet)
+    try:
+        with caplog.at_level(logging.ERROR, logger="tornado.application"):
+            loop = box["loop"]
+            loop.add_callback(sync())
+            loop.add_callback(other)
+            loop.add_callback(done.set)
+            done.wait(5.0)
+            loop.add_callback(loop.stop)
+            thread.join(5.0)
+    finally:
+        logger.removeFilter(quiet)
+    messages = [r.getMessage() for r in caplog.records if r.name == "tornado.application"]
+    assert len(messages) == 1 and "other" in messages[0], messages
