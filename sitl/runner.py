@@ -78,6 +78,17 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
     ticks_per_s = int(round(1e6 / sim.period_us))
     wall0 = time.monotonic()
     connected = False
+    # The log row of the tick just answered is written once the next tick's datagram is out, while the
+    # autopilot computes: the row (and every 500 rows a CSV write of ~15 ms) is then off the lockstep's
+    # critical path. Same rows, same order; the last one is written when the loop ends.
+    pending_row: tuple | None = None
+
+    def write_pending() -> None:
+        nonlocal pending_row
+        if pending_row is not None and log is not None:
+            log.record(*pending_row)
+        pending_row = None
+
     say(f"sitl: sending sensors to {link.autopilot}, waiting for the autopilot")
     while (end_us is None or sim.time_us < end_us) and not should_stop():
         if on_tick is not None:
@@ -98,6 +109,7 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
                 time.sleep(ahead)
                 flat_out = False
         link.send(datagram)
+        write_pending()
         t_us = sim.time_us
         sent_at = time.monotonic()
         last_answer_wall = sent_at
@@ -105,6 +117,7 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
         reply = None
         while reply is None:
             if should_stop():
+                write_pending()
                 return stats
             if link.wait(config.resend_s - (time.monotonic() - sent_at), spin=flat_out):
                 for cmd in link.receive():
@@ -134,9 +147,10 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
         cmd[: min(n_rot, len(reply.motor_cmd))] = reply.motor_cmd[:n_rot]
         if not reply.armed:
             cmd[:] = 0.0  # PROTOCOL.md: all zero when disarmed; never spin a disarmed vehicle
-        if log is not None:
-            log.record(t_us, sim.x[0], np.clip(cmd, 0.0, 1.0), reply.armed, bool(sim.on_ground[0]))
+        if log is not None:  # the state at t_k (advance changes sim.x in place), written after the next send
+            pending_row = (t_us, sim.x[0].copy(), np.clip(cmd, 0.0, 1.0), reply.armed, bool(sim.on_ground[0]))
         sim.advance(cmd[None, :])
         stats.ticks += 1
+    write_pending()
     stats.wall_s = time.monotonic() - wall0
     return stats
