@@ -130,7 +130,7 @@ class FlightCore:
         n, n_rot = self.n, self.allocator.n_rotors
         law, det, alloc, ph = self.law, self.detector, self.allocator, self.phases
         flying_b, armed_b = _bool(flying), _bool(armed)
-        if not armed_b.all():
+        if not _all(armed_b):
             det.reset(~armed_b)  # a failure stays latched until disarmed
         ov = overrides if overrides is not None else law._no_overrides
         prev = self._prev_sp if self._prev_sp is not None else sp
@@ -183,7 +183,7 @@ class FlightCore:
             result = alloc.allocate(out.thrust_n, torque, available, health.effectiveness)
             _command_kernel(flying_b, armed_b, _f64(result.command), self.idle_cmd, use_avail, avail, cmd)
         self._thrust_limited = result.thrust_limited
-        if not flying_b.all():
+        if not _all(flying_b):
             law.reset(~flying_b)  # no integral wind-up on the ground
         self._thrust_n = out.thrust_n
         self._thrust_manual = _bool(overrides.thrust_on).copy() if overrides is not None else self._no_vehicle
@@ -198,6 +198,12 @@ def _f64(a) -> np.ndarray:
 
 def _bool(a) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.bool_)
+
+
+def _all(a: np.ndarray) -> bool:
+    """``a.all()`` of an (N,) bool array; one element read for the flight process's N = 1 (numpy's
+    ``all`` costs ~2 µs a call there)."""
+    return bool(a[0]) if a.shape[0] == 1 else bool(a.all())
 
 
 def _i64(a) -> np.ndarray:

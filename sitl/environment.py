@@ -53,6 +53,8 @@ class Wind:
         self.config = config
         self.gust_ned_m_s = np.zeros((n, 3))  # extra wind from gust faults
         self._turb = np.zeros((n, 3))
+        self._steady_of: WindConfig | None = None  # the config _steady was computed from (once, not every tick)
+        self._steady = np.zeros(3)
 
     def step(self, dt_s: float, rng: np.random.Generator) -> np.ndarray:
         """Advance turbulence by ``dt_s``; return wind (N, 3) NED in m/s."""
@@ -61,4 +63,6 @@ class Wind:
             a = math.exp(-dt_s / c.correlation_s)
             self._turb = a * self._turb + c.turbulence_m_s * math.sqrt(1 - a * a) * rng.standard_normal(
                 self._turb.shape)
-        return c.steady_ned_m_s + self._turb + self.gust_ned_m_s
+        if c is not self._steady_of:
+            self._steady_of, self._steady = c, c.steady_ned_m_s
+        return self._steady + self._turb + self.gust_ned_m_s

@@ -1,7 +1,7 @@
 """The SITL's side of the simulator link (PROTOCOL.md "Simulator link").
 
 Encodes one lockstep tick (HIL_SENSOR, HIL_GPS when due, HIL_STATE_QUATERNION,
-HEARTBEAT once a simulated second, BATTERY_STATUS of the simulated pack) as
+HEARTBEAT once a simulated second, BATTERY_STATUS of the simulated pack at 10 Hz) as
 MAVLink 2 frames from system 1, component 200, all in ONE UDP datagram:
 a lost datagram then loses the whole tick, and resending it restores the
 tick exactly, so losses can never make the autopilot see a tick without its
@@ -221,7 +221,7 @@ class HilLink:
             msgs = parse_tick(self.mav, data)  # mav6.link.fast_mavlink, pymavlink for anything else
             if not msgs:
                 self.bad_datagrams += 1
-            injections = tuple(
+            injections = () if len(msgs) < 2 else tuple(  # a forwarded INJECT_FAILURE comes beside the answer
                 (int(m.param1), int(m.param2), int(m.param3)) for m in msgs
                 if m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_INJECT_FAILURE
                 and m.target_component == SITL_COMPONENT_ID

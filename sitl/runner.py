@@ -51,6 +51,13 @@ def warm_up_default() -> None:
     warm_up(load_vehicle(DEFAULT_VEHICLE), SimConfig())
 
 
+# BATTERY_STATUS goes with every 25th tick at 250 Hz, not every tick: a pack's state changes on a scale of
+# seconds, the autopilot's failsafes act on it with seconds of hysteresis, and its own BATTERY_STATUS
+# stream is 1 Hz (PX4's battery status runs at ~10 Hz too). 24 ticks in 25 then encode and parse one
+# frame less.
+BATTERY_RATE_HZ = 10
+
+
 @dataclass(frozen=True)
 class RunConfig:
     speed: float = 1.0  # wall-clock pacing: 1 real time, N times faster, inf = as fast as lockstep allows
@@ -76,6 +83,7 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
     stats = RunStats()
     end_us = int(round(config.duration_s * 1e6)) if config.duration_s > 0 else None
     ticks_per_s = int(round(1e6 / sim.period_us))
+    battery_every = max(1, ticks_per_s // BATTERY_RATE_HZ)
     wall0 = time.monotonic()
     connected = False
     # The log row of the tick just answered is written once the next tick's datagram is out, while the
@@ -96,11 +104,15 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
         for event in faults.apply_due(sim):
             say(f"sitl: fault at {event.describe()}")
         frame = sim.sense()
-        truth = Truth(sim.pos_ned_m[0], sim.vel_ned_m_s[0], sim.q_ned_frd[0], sim.omega_frd_rad_s[0],
-                      sim.accel_ned_m_s2[0])
-        b = sim.battery
-        battery = BatteryReading(float(b.voltage_v[0]), float(b.current_a[0]), float(b.consumed_mah[0]),
-                                 float(b.remaining[0]), sim.vehicle.battery.cells)
+        x0, lay = sim.x[0], sim.layout  # vehicle 0's packed state: the named views of Simulation, row 0
+        truth = Truth(x0[lay.pos], x0[lay.vel], x0[lay.quat], x0[lay.omega], sim.accel_ned_m_s2[0])
+        battery = None
+        if sim.tick % battery_every == 0:
+            b = sim.battery
+            consumed_mah = float(b.consumed_mah[0])
+            remaining = min(max(1.0 - consumed_mah / b.spec.capacity_mah, 0.0), 1.0)  # Battery.remaining, vehicle 0
+            battery = BatteryReading(float(b.voltage_v[0]), float(b.current_a[0]), consumed_mah, remaining,
+                                     sim.vehicle.battery.cells)
         datagram = link.encode_tick(frame, truth, heartbeat=sim.tick % ticks_per_s == 0, battery=battery)
         flat_out = True  # not pacing: spin for the answer (mav6.link.waiting) rather than block
         if config.speed != float("inf"):

@@ -91,7 +91,8 @@ def test_sensor_stream_rates_units_signs_and_gps_at_home():
         ned = lla_to_ned(home, g.lat * 1e-7, g.lon * 1e-7, g.alt * 1e-3)
         assert np.hypot(ned[0], ned[1]) < 3.0 and abs(ned[2]) < 4.0
         assert g.fix_type == 3 and g.satellites_visible >= 6
-    assert seen["HEARTBEAT"] == 3 and seen["HIL_STATE_QUATERNION"] == 750 and seen["BATTERY_STATUS"] == 750
+    # HEARTBEAT at 1 Hz, truth every tick, the pack at 10 Hz (sitl/runner.py BATTERY_RATE_HZ)
+    assert seen["HEARTBEAT"] == 3 and seen["HIL_STATE_QUATERNION"] == 750 and seen["BATTERY_STATUS"] == 30
 
 
 class LossyRelay:
