@@ -74,13 +74,16 @@ def _env() -> dict[str, str]:
 # --- closed loop ----------------------------------------------------------------
 
 def closed_loop(instance: int, duration_s: float, timeout_s: float = 600.0,
-                gcs: bool = False) -> tuple[int, float, int, int]:
+                gcs: bool = False, block: bool = False) -> tuple[int, float, int, int]:
     """Run autopilot + SITL in lockstep; return (steps, wall seconds, resends) from the SITL's summary, and
-    the messages the ground station parsed (``gcs``: one in a third process, see :func:`gcs_client`)."""
+    the messages the ground station parsed (``gcs``: one in a third process, see :func:`gcs_client`).
+    ``block``: both processes block in ``select`` for every datagram (``--spin-us 0``), never spin."""
+    spin = ["--spin-us", "0"] if block else []
     client = None
     with tempfile.TemporaryFile("w+") as ap_err:
         autopilot = subprocess.Popen(
-            [sys.executable, "-m", "autopilot", "-i", str(instance), "--goto", GOTO] + ([] if gcs else ["--no-gcs"]),
+            [sys.executable, "-m", "autopilot", "-i", str(instance), "--goto", GOTO] + ([] if gcs else ["--no-gcs"])
+            + spin,
             cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=ap_err, text=True)
         try:
             if gcs:
@@ -99,7 +102,8 @@ def closed_loop(instance: int, duration_s: float, timeout_s: float = 600.0,
                     raise RuntimeError(f"autopilot did not start: {ap_err.read()}")
                 time.sleep(0.05)
             sitl = subprocess.run(
-                [sys.executable, "-m", "sitl", "-i", str(instance), "--speed", "max", "--duration", str(duration_s)],
+                [sys.executable, "-m", "sitl", "-i", str(instance), "--speed", "max", "--duration", str(duration_s)]
+                + spin,
                 cwd=ROOT, env=_env(), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                 timeout=timeout_s)
         finally:
@@ -226,6 +230,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=5, help="repeats; medians are printed (default 5)")
     p.add_argument("--gcs", action="store_true",
                    help="also run the closed loop with a pymavlink ground station in a third process")
+    p.add_argument("--block", action="store_true",
+                   help="also fly the closed loop (and with --gcs, the GCS run) with both processes blocking in "
+                        "select instead of spinning (--spin-us 0): spin against block on this machine")
     p.add_argument("--echo", type=int, default=None, metavar="PORT", help=argparse.SUPPRESS)
     p.add_argument("--gcs-client", type=int, default=None, metavar="PORT", help=argparse.SUPPRESS)
     p.add_argument("--spin", action="store_true", help=argparse.SUPPRESS)
@@ -235,6 +242,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.gcs_client is not None:
         return gcs_client(args.gcs_client)
     loop_rates, gcs_rates, ping_rates, spin_rates, resends, parsed = [], [], [], [], 0, []
+    block_rates, block_gcs_rates = [], []
     for _ in range(args.repeats):
         loop_instance, ping_instance, spin_instance = free_instances(3)
         steps, wall, n_resends, _ = closed_loop(loop_instance, args.duration)
@@ -247,6 +255,16 @@ def main(argv: list[str] | None = None) -> int:
             parsed.append(n_parsed)
             print(f"  repeat: with a ground station {gcs_rates[-1]:8.0f} steps/s ({n_parsed} messages parsed by it)",
                   file=sys.stderr)
+        if args.block:
+            b_steps, b_wall, b_resends, _ = closed_loop(free_instances(1)[0], args.duration, block=True)
+            block_rates.append(b_steps / b_wall)
+            resends += b_resends
+            if args.gcs:
+                b_steps, b_wall, b_resends, _ = closed_loop(free_instances(1)[0], args.duration, gcs=True, block=True)
+                block_gcs_rates.append(b_steps / b_wall)
+                resends += b_resends
+            with_gcs = f", blocking with a ground station {block_gcs_rates[-1]:8.0f}" if args.gcs else ""
+            print(f"  repeat: blocking {block_rates[-1]:8.0f} steps/s{with_gcs}", file=sys.stderr)
         ping_rates.append(ping_pong(Ports(ping_instance).sim, args.exchanges))
         spin_rates.append(ping_pong(Ports(spin_instance).sim, args.exchanges, spin=True))
         print(f"  repeat: closed loop {steps / wall:8.0f} steps/s ({steps} steps, {wall:.2f} s wall, "
@@ -265,6 +283,13 @@ def main(argv: list[str] | None = None) -> int:
               f"{g_med / LOCKSTEP_RATE_HZ:6.1f}x   {1e6 / g_med:7.0f} us per step   (it parsed a median of "
               f"{statistics.median(parsed):.0f} messages)")
         print(f"  ratio with a ground station / ping-pong {g_med / ping_med:5.2f}   (the target: >= 0.4)")
+    for label, rates, spun in (("closed loop, blocking (--spin-us 0)", block_rates, loop_med),
+                               ("with a ground station, blocking", block_gcs_rates,
+                                statistics.median(gcs_rates) if gcs_rates else None)):
+        if rates and spun is not None:
+            b_med = statistics.median(rates)
+            print(f"  {label} {b_med:8.0f}   {1e6 / b_med:7.0f} us per step   "
+                  f"ratio to ping-pong {b_med / ping_med:5.2f}   spinning / blocking {spun / b_med:5.2f}")
     print(f"  for reference, the ping-pong waiting as the lockstep processes do (spin, then block):\n"
           f"  spinning pymavlink ping-pong   {spin_med:8.0f}   real-time factor {spin_med / LOCKSTEP_RATE_HZ:6.1f}x"
           f"   {1e6 / spin_med:7.0f} us per step   ratio closed loop / it {loop_med / spin_med:5.2f}")
