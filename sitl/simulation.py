@@ -48,17 +48,19 @@ class SimConfig:
 
 
 @numba.njit(cache=True)
-def _sanitize_commands(cmd_in, cmd_out):
-    """``cmd_out = clip(nan_to_num(cmd_in), 0, 1)`` element by element, bit for bit.
+def _sanitize_commands(cmd_in, stopped, cmd_out):
+    """``cmd_out = where(stopped, 0, clip(nan_to_num(cmd_in), 0, 1))`` element by element, bit for bit.
 
     As numpy's pair does: NaN → +0, +inf → 1, −inf → 0, anything in
-    [0, 1] (−0.0 included) unchanged.
+    [0, 1] (−0.0 included) unchanged; a stopped motor's command is +0
+    whatever it was told (``stopped`` has the shape of the commands).
     """
     flat_in = cmd_in.ravel()
+    flat_stop = stopped.ravel()
     flat_out = cmd_out.ravel()
     for i in range(flat_in.size):
         c = flat_in[i]
-        if c != c:
+        if flat_stop[i] or c != c:
             c = 0.0
         elif c < 0.0:
             c = 0.0
@@ -121,9 +123,9 @@ class Simulation:
     def advance(self, motor_cmd: np.ndarray) -> None:
         """Integrate one sensor period under ``motor_cmd`` (N, n) in [0, 1]."""
         cmd = np.empty(self.motor_cmd.shape)  # a new array each tick: callers may keep the last one
-        _sanitize_commands(np.ascontiguousarray(np.asarray(motor_cmd, dtype=float).reshape(cmd.shape)), cmd)
-        if self.motor_stopped.any():  # a stopped motor spins down with its lag whatever it is told
-            cmd = np.where(self.motor_stopped, 0.0, cmd)
+        # a stopped motor spins down with its lag whatever it is told: its command is 0
+        _sanitize_commands(np.ascontiguousarray(np.asarray(motor_cmd, dtype=float).reshape(cmd.shape)),
+                           self.motor_stopped, cmd)
         self.motor_cmd = cmd
         period_s = self.period_us * 1e-6
         wind = self.wind.step(period_s, self.rng)

@@ -194,8 +194,11 @@ def test_command_sanitiser_matches_numpy_on_special_values():
     values = np.array([-0.0, 0.0, np.nan, -np.nan, np.inf, -np.inf, 1.0, np.nextafter(1.0, 2.0), -1e-300, 1e-300,
                        0.5, 2.0, -2.0])
     out = np.empty_like(values)
-    _sanitize_commands(values, out)
+    _sanitize_commands(values, np.zeros(values.shape, dtype=bool), out)
     assert out.tobytes() == np.clip(np.nan_to_num(values), 0.0, 1.0).tobytes()
+    stopped = np.arange(values.size) % 3 == 0  # stopped motors: +0 whatever they were told
+    _sanitize_commands(values, stopped, out)
+    assert out.tobytes() == np.where(stopped, 0.0, np.clip(np.nan_to_num(values), 0.0, 1.0)).tobytes()
 
 
 def reference_encode_tick(link, frame: SensorFrame, truth, heartbeat: bool, battery) -> bytes:
