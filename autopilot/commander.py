@@ -423,7 +423,7 @@ class Commander:
 
     def on_output(self, out: CoreOutput) -> None:
         self.last_output = out
-        if out.motor_health.newly_failed.any():
+        if np.count_nonzero(out.motor_health.newly_failed):  # (numpy's any() costs 3x as much)
             self._motor_failure(out)
         self._thrust_n = float(out.law.thrust_n[0])
         self._watch_wind(bool(out.law.dist_limited[0]))

@@ -212,7 +212,7 @@ class ScriptedGotos:
     def decide(self, tick: SimTick, est: EstimatedState, origins, t_us: int, now_wall_s: float) -> TickDecision:
         ready = est.attitude_ok & est.heading_ok & est.position_ok & est.velocity_ok
         newly = ready & ~self._armed
-        if newly.any():
+        if np.count_nonzero(newly):  # (numpy's any() costs 3x as much a tick)
             self._armed |= newly
             self.arm_time_us[newly] = t_us
         # flying once armed: the target is above the vehicle, as the commander decides it
@@ -316,7 +316,7 @@ class TickPipeline:
         setpoint from this tick's estimate."""
         self.commanders.on_output(r.out)
         # the origin is looked up only until each commander has its own (it keeps the first)
-        origins = self.origins() if self.commanders.needs_origin().any() else None
+        origins = self.origins() if np.count_nonzero(self.commanders.needs_origin()) else None
         self._decision = self.commanders.decide(r.tick, r.est, origins, r.t_us, now_wall_s)
 
     def step(self, tick: SimTick, now_wall_s: float) -> TickResult | None:
