@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -27,10 +28,13 @@ class WindConfig:
     turbulence_m_s: float = 0.0
     correlation_s: float = 2.0
 
-    @property
+    @cached_property
     def steady_ned_m_s(self) -> np.ndarray:
+        """The steady wind vector (read-only; computed once: the wind adds it every tick)."""
         a = math.radians(self.from_deg)
-        return np.array([-self.speed_m_s * math.cos(a), -self.speed_m_s * math.sin(a), 0.0])
+        v = np.array([-self.speed_m_s * math.cos(a), -self.speed_m_s * math.sin(a), 0.0])
+        v.setflags(write=False)
+        return v
 
     @classmethod
     def parse(cls, text: str) -> WindConfig:
@@ -53,8 +57,6 @@ class Wind:
         self.config = config
         self.gust_ned_m_s = np.zeros((n, 3))  # extra wind from gust faults
         self._turb = np.zeros((n, 3))
-        self._steady_of: WindConfig | None = None  # the config _steady was computed from (once, not every tick)
-        self._steady = np.zeros(3)
 
     def step(self, dt_s: float, rng: np.random.Generator) -> np.ndarray:
         """Advance turbulence by ``dt_s``; return wind (N, 3) NED in m/s."""
@@ -63,6 +65,4 @@ class Wind:
             a = math.exp(-dt_s / c.correlation_s)
             self._turb = a * self._turb + c.turbulence_m_s * math.sqrt(1 - a * a) * rng.standard_normal(
                 self._turb.shape)
-        if c is not self._steady_of:
-            self._steady_of, self._steady = c, c.steady_ned_m_s
-        return self._steady + self._turb + self.gust_ned_m_s
+        return c.steady_ned_m_s + self._turb + self.gust_ned_m_s

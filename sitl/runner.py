@@ -109,10 +109,8 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
         battery = None
         if sim.tick % battery_every == 0:
             b = sim.battery
-            consumed_mah = float(b.consumed_mah[0])
-            remaining = min(max(1.0 - consumed_mah / b.spec.capacity_mah, 0.0), 1.0)  # Battery.remaining, vehicle 0
-            battery = BatteryReading(float(b.voltage_v[0]), float(b.current_a[0]), consumed_mah, remaining,
-                                     sim.vehicle.battery.cells)
+            battery = BatteryReading(float(b.voltage_v[0]), float(b.current_a[0]), float(b.consumed_mah[0]),
+                                     float(b.remaining[0]), sim.vehicle.battery.cells)
         datagram = link.encode_tick(frame, truth, heartbeat=sim.tick % ticks_per_s == 0, battery=battery)
         flat_out = True  # not pacing: spin for the answer (mav6.link.waiting) rather than block
         if config.speed != float("inf"):
