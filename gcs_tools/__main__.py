@@ -227,7 +227,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="a script line on the command line (repeatable; after the file's steps)")
     ma.add_argument("--rate", type=float, default=25.0, metavar="HZ",
                     help="override rate, wall clock (default 25)")
-    ma.add_argument("--csv", metavar="FILE", default=None, help="record what the vehicle did to FILE")
+    ma.add_argument("--csv", metavar="FILE", default=None,
+                    help="record what the vehicle did to FILE (ch1-ch8 the channels sent, rc1-rc8 those the "
+                         "vehicle follows; a step's length on the vehicle is read from rc*)")
     _connection(ma)
     add_batch_parser(sub)
     add_campaign_parser(sub)
