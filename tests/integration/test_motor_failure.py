@@ -150,6 +150,10 @@ def test_inject_failure_from_a_ground_station(tmp_path):
         stack.master.mav.param_set_send(1, 1, b"SYS_FAILURE_EN", *_int32_as_float(1))
         stack.wait("PARAM_VALUE", lambda m: m.param_id == "SYS_FAILURE_EN")
         stack.wait("EXTENDED_SYS_STATE", lambda m: m.landed_state == M.MAV_LANDED_STATE_IN_AIR, timeout_s=30.0)
+        # the failure is injected in the hover at 5 m, the flight these checks describe: the vehicle's own
+        # position says when it is there, not how long the commands took (wall time, which at max speed
+        # put the injection anywhere in the climb; once at 2.7 m, with the partners' dip of the climb)
+        stack.wait("LOCAL_POSITION_NED", lambda m: m.z < -4.5, timeout_s=30.0)
         assert stack.command(M.MAV_CMD_INJECT_FAILURE, M.FAILURE_UNIT_SYSTEM_RC_SIGNAL, M.FAILURE_TYPE_OFF, 0) \
             == M.MAV_RESULT_UNSUPPORTED
         assert stack.command(*inject) == M.MAV_RESULT_ACCEPTED
