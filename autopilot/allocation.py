@@ -48,11 +48,11 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
 
 import numba
 import numpy as np
 
+from mav6.records import record
 from mav6.vehicle import RotorSpec, thrust_coeffs
 
 __all__ = [
@@ -90,7 +90,7 @@ def effectiveness_matrix(rotors: tuple[RotorSpec, ...], arm_length_m: float, k_n
     return b
 
 
-@dataclass(frozen=True)
+@record
 class AllocationResult:
     """What the allocator commanded and what that delivers (the ``unmet`` record)."""
 

@@ -41,7 +41,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -77,6 +76,7 @@ from autopilot.vehicle_status import (
 from mav6.atmosphere import GRAVITY_M_S2
 from mav6.failures import InjectedFault, map_inject_failure
 from mav6.geo import GeoOrigin, lla_to_ned, ned_to_lla
+from mav6.records import record
 
 # The registry's order is kept (PARAM_REQUEST_LIST indices): the land detector's and the navigator's
 # own parameters sit in their modules and are listed here where they always were.
@@ -105,7 +105,7 @@ def _semi_mask(modes) -> np.ndarray | None:
     return np.array([[m == AxisMode.SEMI for m in modes]])
 
 
-@dataclass(frozen=True)
+@record
 class TickDecision:
     """What the commander decided for one tick (N = 1 arrays, for the core)."""
 
@@ -540,6 +540,13 @@ class Commander:
         if key != self._telemetry_key:
             self._telemetry_key, self._telemetry = key, self._build_telemetry()
         return self._telemetry
+
+    def change_key(self) -> tuple[object, ...]:
+        """The link's change key (``VehicleInterface.change_key``): the snapshot's mode, armed, phase,
+        axis modes and mission position, read without building the snapshot."""
+        out, mission = self.last_output, self.navigator.mission
+        return (self.mode, self.armed, int(out.phase[0]) if out is not None else 0, self.manual.modes,
+                mission.seq, mission.finished, len(mission.items))
 
     def _build_telemetry(self) -> Telemetry:
         out = self.last_output

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
 
 import numba
 import numpy as np
@@ -47,6 +46,7 @@ from autopilot.fault_detection import FD_PARAMS, DetectorConfig, MotorFailureDet
 from autopilot.messages import EstimatedState
 from autopilot.params import ParamDef
 from mav6.kernel_math import wrap_pi
+from mav6.records import record
 from mav6.vehicle import RotorSpec
 
 CORE_PARAMS: tuple[ParamDef, ...] = (
@@ -57,7 +57,7 @@ CORE_PARAMS: tuple[ParamDef, ...] = (
 ) + FD_PARAMS
 
 
-@dataclass(frozen=True)
+@record
 class CoreOutput:
     motor_cmd: np.ndarray  # (N, n) in [0, 1]
     phase: np.ndarray  # (N,) Table I phase, 0 when not flying

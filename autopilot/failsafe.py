@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 from autopilot.params import ParamDef
 from autopilot.vehicle_status import FlightMode, Severity
+from mav6.records import record
 
 # PX4's failsafe action enum (NAV_RCL_ACT, NAV_DLL_ACT): 4 is not one of its values.
 PX4_FAILSAFE_ACTIONS = (0, 1, 2, 3, 5, 6)
@@ -79,7 +80,7 @@ class Action(enum.Enum):
     TERMINATE = "terminate"
 
 
-@dataclass(frozen=True)
+@record
 class FailsafeInputs:
     armed: bool
     flying: bool

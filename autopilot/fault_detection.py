@@ -58,6 +58,7 @@ from autopilot.allocation import MIN_EFFECTIVENESS, N_WRENCH, WRENCH_TX, Allocat
 from autopilot.params import ParamDef
 from mav6.atmosphere import GRAVITY_M_S2 as G_M_S2  # standard gravity, m/s²
 from mav6.kernel_math import quat_to_dcm
+from mav6.records import record
 
 FD_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("FD_ACT_EN", 1, 0, 1, "", "Detect motor failures from the wrench residual (1) or not (0)", "int"),
@@ -95,7 +96,7 @@ class DetectorConfig:
                               np.array([p["MDL_IXX"], p["MDL_IYY"], p["MDL_IZZ"]], dtype=float))
 
 
-@dataclass(frozen=True)
+@record
 class MotorHealth:
     """What the detector believes about each rotor after one step."""
 

@@ -36,6 +36,7 @@ from mav6.link.fast_mavlink import parse as parse_tick
 from mav6.link.mavlink_io import new_codec, pack_frame
 from mav6.link.ports import AUTOPILOT_COMPONENT_ID, SITL_COMPONENT_ID, SYSTEM_ID
 from mav6.link.urls import UdpAddress
+from mav6.records import record
 
 MAG_BITS = 0b111 << 6
 ABS_PRESSURE_BIT = 1 << 9
@@ -60,7 +61,7 @@ class TruthSample:
     vel_ned_m_s: np.ndarray  # (3,)
 
 
-@dataclass(frozen=True)
+@record
 class SimBattery:
     voltage_v: float
     current_a: float
@@ -69,7 +70,7 @@ class SimBattery:
     cells: int
 
 
-@dataclass(frozen=True)
+@record
 class SimTick:
     """Everything one datagram from the SITL brought (the sensors of one tick)."""
 

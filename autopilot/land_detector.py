@@ -11,11 +11,10 @@ up): it calls :meth:`LandDetector.took_off`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
 from autopilot.params import ParamDef
+from mav6.records import record
 
 LAND_DETECTOR_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("LNDMC_Z_VEL_MAX", 0.25, 0.05, 2.0, "m/s", "Land detector: vertical speed below this"),
@@ -26,7 +25,7 @@ LAND_DETECTOR_PARAMS: tuple[ParamDef, ...] = (
 LOW_THRUST_FRACTION = 0.85  # of the hover thrust: below it the vehicle is not holding itself up
 
 
-@dataclass(frozen=True)
+@record
 class LandDetectorInputs:
     vel_ned_m_s: np.ndarray  # (3,) estimated velocity
     thrust_n: float  # the collective thrust the law asked in the previous tick

@@ -10,12 +10,12 @@ NED inertial, FRD body, quaternions ``[w, x, y, z]`` as ``q_ned_frd``
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
+from mav6.records import record
 
-@dataclass(frozen=True)
+
+@record
 class ImuSample:
     """One IMU sample (HIL_SENSOR): specific force and angular rate, body FRD."""
 
@@ -24,20 +24,20 @@ class ImuSample:
     gyro_frd_rad_s: np.ndarray  # (N, 3)
 
 
-@dataclass(frozen=True)
+@record
 class MagSample:
     time_us: int
     field_frd_gauss: np.ndarray  # (N, 3)
 
 
-@dataclass(frozen=True)
+@record
 class BaroSample:
     time_us: int
     pressure_hpa: np.ndarray  # (N,) static pressure
     temperature_c: np.ndarray  # (N,)
 
 
-@dataclass(frozen=True)
+@record
 class GpsSample:
     """One GPS fix (HIL_GPS). ``time_us`` is when it arrived; the receiver's
     delay (a parameter of the estimator) says when it was measured."""
@@ -53,7 +53,7 @@ class GpsSample:
     epv_m: np.ndarray  # (N,) vertical accuracy, m
 
 
-@dataclass(frozen=True)
+@record
 class EstimatedState:
     """What the autopilot believes. The controller sees only this (STYLE.md §6)."""
 

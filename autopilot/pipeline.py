@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
@@ -57,6 +56,7 @@ from autopilot.messages import EstimatedState
 from autopilot.params import ParamRegistry
 from autopilot.truth_estimator import TruthEstimator
 from mav6.geo import GeoOrigin
+from mav6.records import record
 from mav6.vehicle import RotorSpec
 
 DT_DEFAULT_S = 0.004  # the first tick's dt (one 250 Hz period)
@@ -222,7 +222,7 @@ class ScriptedGotos:
         pass
 
 
-@dataclass(frozen=True)
+@record
 class TickResult:
     motor_cmd: np.ndarray  # (N, n) in [0, 1], as the core commanded (the caller zeroes a disarmed one)
     armed: np.ndarray  # (N,) bool: the decision the core flew (a disarm the tick decides counts from the next)

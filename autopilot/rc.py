@@ -61,6 +61,7 @@ import numpy as np
 from autopilot.params import ParamDef
 from autopilot.vehicle_status import FlightMode, StickSource
 from mav6.quat import wrap_pi
+from mav6.records import record
 
 
 class AxisMode(enum.IntEnum):
@@ -373,7 +374,7 @@ def manual_thrust_n(throttle: float, hover_n: float, max_n: float) -> float:
 _ALL_AUTO = (AxisMode.AUTO,) * N_AXES
 
 
-@dataclass(frozen=True)
+@record
 class ManualOutput:
     """The setpoint after the pilot's axes are applied, and the law's overrides."""
 

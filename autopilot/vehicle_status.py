@@ -15,6 +15,8 @@ import enum
 import math
 from dataclasses import dataclass
 
+from mav6.records import record
+
 
 class StickSource(enum.IntEnum):
     """Where pilot input comes from (PX4's manual_control_input data_source, for COM_RC_IN_MODE).
@@ -91,7 +93,7 @@ class HomePosition:
     pos_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
-@dataclass(frozen=True)
+@record
 class GpsRaw:
     """The last raw GPS fix, as the receiver gave it (not the estimate)."""
 
@@ -105,7 +107,7 @@ class GpsRaw:
     vel_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
-@dataclass(frozen=True)
+@record
 class BatteryState:
     """Battery as measured / estimated. NaN means unknown."""
 

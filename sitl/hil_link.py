@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import math
 import socket
-from dataclasses import dataclass
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -37,6 +36,7 @@ from mav6.link.mavlink_io import new_codec
 from mav6.link.ports import SITL_COMPONENT_ID, SYSTEM_ID
 from mav6.link.urls import UdpAddress
 from mav6.link.waiting import DEFAULT_BUDGET_S, SpinWait
+from mav6.records import record
 from sitl.sensors import SensorFrame
 
 # fields_updated bits of HIL_SENSOR (common.xml HIL_SENSOR_UPDATED_FLAGS)
@@ -60,7 +60,7 @@ STANDARD_GRAVITY_M_S2 = GRAVITY_M_S2
 MILLI_G_M_S2 = GRAVITY_M_S2 * 1e-3  # == 9.80665e-3 exactly
 
 
-@dataclass(frozen=True)
+@record
 class ActuatorCommand:
     """One decoded HIL_ACTUATOR_CONTROLS."""
 
@@ -71,7 +71,7 @@ class ActuatorCommand:
     injections: tuple[tuple[int, int, int], ...] = ()  # INJECT_FAILURE (unit, type, instance) in the datagram
 
 
-@dataclass(frozen=True)
+@record
 class Truth:
     """Ground truth of one vehicle at a tick (for HIL_STATE_QUATERNION)."""
 
@@ -82,7 +82,7 @@ class Truth:
     accel_ned_m_s2: np.ndarray
 
 
-@dataclass(frozen=True)
+@record
 class BatteryReading:
     voltage_v: float
     current_a: float

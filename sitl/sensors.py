@@ -40,6 +40,7 @@ import numpy as np
 from mav6 import atmosphere
 from mav6.geo import GeoOrigin, ned_to_lla
 from mav6.kernel_math import quat_to_dcm
+from mav6.records import record
 from mav6.vehicle import HomeSpec, SensorSpec
 
 # Columns of the per-tick noise draw (N, NOISE_COLUMNS) of standard normals:
@@ -59,13 +60,13 @@ class SensorRateError(ValueError):
     pass
 
 
-@dataclass(frozen=True)
+@record
 class ImuReading:
     accel_frd_m_s2: np.ndarray  # (N, 3)
     gyro_frd_rad_s: np.ndarray  # (N, 3)
 
 
-@dataclass(frozen=True)
+@record
 class GpsReading:
     lat_deg: np.ndarray  # (N,)
     lon_deg: np.ndarray
@@ -77,7 +78,7 @@ class GpsReading:
     fix_type: int = 3
 
 
-@dataclass(frozen=True)
+@record
 class SensorFrame:
     """What the sensors report at one lockstep tick (``None`` = no new sample)."""
 

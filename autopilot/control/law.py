@@ -54,6 +54,7 @@ from autopilot.messages import EstimatedState
 from autopilot.params import ParamDef
 from mav6.atmosphere import GRAVITY_M_S2
 from mav6.kernel_math import euler_rates, sat, to_heading, wrap_pi
+from mav6.records import record
 from mav6.vehicle import RotorSpec, thrust_coeffs
 
 __all__ = [
@@ -165,7 +166,7 @@ def law_stability_reason(p: Mapping[str, float]) -> str | None:
 
 
 # --- messages -----------------------------------------------------------------
-@dataclass(frozen=True)
+@record
 class Setpoint:
     """Position/yaw setpoint of the law, NED.
 
@@ -212,7 +213,7 @@ class AxisOverrides:
     thrust_on: np.ndarray  # (N,) bool
 
 
-@dataclass(frozen=True)
+@record
 class LawOutput:
     """One step of the law."""
 

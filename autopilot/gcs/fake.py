@@ -84,6 +84,9 @@ class FakeVehicle:
             rc_channels_us=tuple(0 if c is None else c for c in (self.rc.channels_us if self.rc else (0,) * 18)),
         )
 
+    def change_key(self) -> tuple[object, ...]:
+        return (self.mode, self.armed, self.phase, self.axmode, self._mission_seq, len(self._mission))
+
     def drain_events(self) -> list[VehicleEvent]:
         out, self._events = self._events, []
         return out

@@ -251,6 +251,12 @@ class VehicleInterface(Protocol):
         """A snapshot of the current state."""
         ...
 
+    def change_key(self) -> tuple[object, ...]:
+        """A cheap key that changes whenever the snapshot's mode, armed, phase, axmode, mission_seq,
+        mission_finished or the mission's length does: what a link sends at once when it changes.
+        The links compare it between streams rather than building the snapshot."""
+        ...
+
     def arm(self, arm: bool, force: bool) -> CommandOutcome:
         """Arm (``arm`` True) or disarm. ``force`` skips the pre-arm checks
         (arming) or the in-air check (disarming), as PX4's 21196."""

@@ -155,6 +155,7 @@ class GcsLink:
         self._statustext_id = 0
         self._last_identity: tuple[object, ...] | None = None  # (mode, armed)
         self._next_change_check_wall_s = -math.inf
+        self._last_change_key: tuple[object, ...] | None = None  # the vehicle's change_key() when last compared
         self._last_phase: int | None = None
         self._last_axmode: int | None = None
         self._last_mission: tuple[int, int, bool] | None = None
@@ -417,13 +418,18 @@ class GcsLink:
             events = self.vehicle.drain_events()
         events = list(events)
         due = self.schedule.due(now_wall_s)
-        # the snapshot is built and compared only when a stream is due, an event came, or every
-        # CHANGE_CHECK_S: between, a service costs a few µs (a mode or arming change by command comes
-        # with its STATUSTEXT event, so its HEARTBEAT confirmation still goes at once)
+        # Between streams, a service costs a few µs: every CHANGE_CHECK_S the vehicle's change_key (mode,
+        # arming, phase, axis modes, mission) is compared, and the snapshot is built only when a stream is
+        # due, an event came or that key changed (a mode or arming change by command comes with its
+        # STATUSTEXT event, so its HEARTBEAT confirmation still goes at once). At --speed 1 building the
+        # snapshot at every check was a third of the links' cost.
         if due or events or now_wall_s >= self._next_change_check_wall_s:
             self._next_change_check_wall_s = now_wall_s + CHANGE_CHECK_S
             self.handle_events(events)
-            self._send_changes_and_streams(self.vehicle.telemetry(), due, now_wall_s)
+            key = self.vehicle.change_key()
+            if due or events or key != self._last_change_key:
+                self._last_change_key = key
+                self._send_changes_and_streams(self.vehicle.telemetry(), due, now_wall_s)
         self.params.tick(now_wall_s)
         self.missions.tick(now_wall_s)
         self._send_manual_rejected()
@@ -492,11 +498,13 @@ class GcsLinkSet:
 
     def tick(self, now_wall_s: float) -> None:
         events = self.vehicle.drain_events()
-        changed = {id(link): link.params.take_changed() for link in self.links}
+        changed = [link.params.take_changed() for link in self.links]
+        if any(changed):  # a parameter set on one link is echoed on the others
+            for k, link in enumerate(self.links):
+                others = [n for j, names in enumerate(changed) if j != k for n in names]
+                if others:
+                    link.echo_params(others)
         for link in self.links:
-            others = [n for other in self.links if other is not link for n in changed[id(other)]]
-            if others:
-                link.echo_params(others)
             link.tick(now_wall_s, events)
 
     def close(self) -> None:

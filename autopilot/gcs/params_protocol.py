@@ -137,6 +137,8 @@ class ParamServer:
 
     # --- paced list -----------------------------------------------------------
     def tick(self, now_wall_s: float) -> None:
+        if not self._pending:  # nothing to pace: the bucket is refilled (and capped) when a list starts
+            return
         if self._last_wall_s is not None:
             self._tokens = min(float(LIST_BURST),
                                self._tokens + max(0.0, now_wall_s - self._last_wall_s) * LIST_RATE_PER_S)

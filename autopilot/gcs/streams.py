@@ -91,6 +91,7 @@ class StreamSchedule:
                 raise ValueError(f"stream rate of {key} must be a finite number >= 0 Hz, not {hz}")
             self._defaults[mid] = 1.0 / hz if hz > 0 else None
         self._streams = {mid: _Stream(iv) for mid, iv in self._defaults.items()}
+        self._earliest_due_wall_s = -math.inf  # no stream is due before this (a lower bound)
 
     def streamable(self, msg_id: int) -> bool:
         return msg_id in self._streams
@@ -108,17 +109,24 @@ class StreamSchedule:
         else:
             s.interval_s = interval_us * 1e-6
         s.next_due_wall_s = now_wall_s
+        self._earliest_due_wall_s = min(self._earliest_due_wall_s, now_wall_s)
 
     def due(self, now_wall_s: float) -> list[int]:
         """Ids due now; each is rescheduled one interval later (no catch-up bursts)."""
+        if now_wall_s < self._earliest_due_wall_s:  # the links ask every millisecond: most often, nothing
+            return []
         out = []
+        earliest = math.inf
         for mid, s in self._streams.items():
-            if s.interval_s is None or now_wall_s < s.next_due_wall_s:
+            if s.interval_s is None:
                 continue
-            out.append(mid)
-            s.next_due_wall_s += s.interval_s
-            if s.next_due_wall_s <= now_wall_s:
-                s.next_due_wall_s = now_wall_s + s.interval_s
+            if now_wall_s >= s.next_due_wall_s:
+                out.append(mid)
+                s.next_due_wall_s += s.interval_s
+                if s.next_due_wall_s <= now_wall_s:
+                    s.next_due_wall_s = now_wall_s + s.interval_s
+            earliest = min(earliest, s.next_due_wall_s)
+        self._earliest_due_wall_s = earliest
         return out
 
     def postpone(self, msg_id: int, now_wall_s: float) -> None:

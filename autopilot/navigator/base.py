@@ -17,6 +17,7 @@ from autopilot.mission import MissionItem
 from autopilot.params import ParamDef
 from autopilot.vehicle_status import FlightMode, HomePosition
 from mav6.geo import GeoOrigin
+from mav6.records import record
 
 NAVIGATOR_PARAMS: tuple[ParamDef, ...] = (
     ParamDef("NAV_ALT_TOL", 0.5, 0.05, 10.0, "m", "Altitude error at which a climb or descent target is reached"),
@@ -49,7 +50,7 @@ class NavSetpoint:
     vel_ned_m_s: np.ndarray  # (3,)
 
 
-@dataclass(frozen=True)
+@record
 class NavContext:
     """The vehicle as the navigator sees it at one instant (built by the commander).
 

@@ -475,3 +475,50 @@ def test_every_item_made_current_is_reported_in_order_even_within_one_service(h)
     h.pump()
     seqs = [m.seq for m in h.inbox if m.get_type() == "MISSION_CURRENT"]
     assert seqs[:2] == [1, 2] and set(seqs) == {1, 2}, seqs
+
+
+def test_between_streams_a_link_compares_the_change_key_not_the_snapshot():
+    """With every stream off, a service builds no snapshot until the vehicle's change key moves; a phase
+    change is then sent at the next check (CHANGE_CHECK_S), with no stream due."""
+    from autopilot.gcs.link import CHANGE_CHECK_S
+    from autopilot.gcs.streams import DEFAULT_RATES_HZ
+
+    v = FakeVehicle()
+    snapshots = []
+    real = v.telemetry
+    v.telemetry = lambda: snapshots.append(1) or real()
+    c = udp_client()
+    link = GcsLink(v, ("127.0.0.1", 0), ("127.0.0.1", client_port(c)),
+                   stream_rates_hz=dict.fromkeys(DEFAULT_RATES_HZ, 0))
+    try:
+        t = 100.0
+        link.tick(t)  # the first service compares against nothing: one snapshot
+        built = len(snapshots)
+        assert built >= 1
+        for k in range(1, 6):
+            link.tick(t + k * CHANGE_CHECK_S)
+        assert len(snapshots) == built  # nothing due, no event, the key unchanged
+        v.phase = 3
+        link.tick(t + 6 * CHANGE_CHECK_S)
+        assert len(snapshots) > built
+        m = c.recv_match(type="NAMED_VALUE_INT", blocking=True, timeout=2.0)  # loopback: already queued
+        assert m is not None and m.name == "PHASE" and m.value == 3
+    finally:
+        link.close()
+        c.close()
+
+
+def test_stream_schedule_answers_nothing_due_at_once_and_still_sees_a_new_interval():
+    from autopilot.gcs.streams import StreamSchedule
+
+    s = StreamSchedule()
+    first = s.due(0.0)
+    assert M.MAVLINK_MSG_ID_ATTITUDE in first and M.MAVLINK_MSG_ID_HIGHRES_IMU not in first
+    assert s.due(0.001) == []  # the earliest next one is ATTITUDE's, 50 ms on
+    s.set_interval_us(M.MAVLINK_MSG_ID_HIGHRES_IMU, 2000, 0.002)  # asked for between two dues
+    assert s.due(0.002) == [M.MAVLINK_MSG_ID_HIGHRES_IMU]
+    assert s.due(0.003) == []
+    assert s.due(0.004) == [M.MAVLINK_MSG_ID_HIGHRES_IMU]
+    s.postpone(M.MAVLINK_MSG_ID_ATTITUDE, 0.03)  # sent out of schedule: the next is an interval later
+    assert M.MAVLINK_MSG_ID_ATTITUDE not in s.due(0.05)
+    assert M.MAVLINK_MSG_ID_ATTITUDE in s.due(0.08)
