@@ -87,6 +87,9 @@ class FlightCore:
         self._no_vehicle = np.zeros(n, dtype=np.bool_)  # (never written: a stand-in for "none")
         self._no_force = np.zeros((n, 4), dtype=np.bool_)
         self._tol = np.empty(6)  # the phase tolerances, packed for the kernel
+        self._prep: _Prepared | None = None  # the next run's arguments (prepare)
+        self._ran: tuple | None = None  # what finish() completes (run)
+        self._generation = 0  # counts configure() calls: a preparation made before one is stale
 
     def configure(self, params: Mapping[str, float]) -> None:
         """Rebuild gains, tolerances and the allocator after a parameter change (in flight too)."""
@@ -97,6 +100,7 @@ class FlightCore:
         self.detector.configure(self.allocator, float(params["MDL_OMEGA_MAX"]), DetectorConfig.from_params(params))
         self._rec_damp = float(params["FD_REC_DAMP"])
         self._rec_us = int(round(params["FD_REC_TIME"] * 1e6))
+        self._generation += 1
 
     def _jumped(self, sp: Setpoint) -> np.ndarray:
         """Which vehicles' setpoint jumped since the last step (the core kernel's own test, for tests)."""
@@ -115,7 +119,7 @@ class FlightCore:
         """One control step: ONE compiled call (``_core_kernel``) for the phases, the law, the failure
         detector, the recovery damping, the allocation and the motor commands, in that order; the
         general allocator (numpy) only where the fast one cannot serve (a saturated wrench, a weak or
-        unavailable rotor).
+        unavailable rotor). :meth:`run` then :meth:`finish`.
 
         Parameters
         ----------
@@ -127,11 +131,27 @@ class FlightCore:
         no_position : (N,) bool, vehicles without a horizontal position estimate: their x/y
             loops stay open (attitude held level), whatever the phase.
         """
+        self.run(est, sp, flying, armed, dt_s, overrides, available, force_loops, no_position)
+        return self.finish()
+
+    # A step in three parts, so that a tick's critical path is the kernel call alone (the flight process:
+    # autopilot.pipeline). prepare() does what needs the decision but not the estimate (conversions, the
+    # step's new output arrays, the kernel's arguments), once the commanders have decided; run() calls the
+    # kernel with the estimate and returns the motor commands; finish() does what only the next step and
+    # the commanders need (the law's and the phases' new state, the records of CoreOutput), once the
+    # answer is out. step() is run() then finish(): the same operations in the same order, so the same
+    # numbers, whichever way a caller steps.
+
+    def prepare(self, sp: Setpoint, flying: np.ndarray, armed: np.ndarray, overrides: AxisOverrides | None = None,
+                available: np.ndarray | None = None, force_loops: np.ndarray | None = None,
+                no_position: np.ndarray | None = None) -> None:
+        """Get the next :meth:`run` with this decision ready (see above). A run with another decision,
+        or after :meth:`configure`, prepares itself again."""
+        if self._ran is not None:  # the last step's state is not final before its finish()
+            self.finish()
         n, n_rot = self.n, self.allocator.n_rotors
         law, det, alloc, ph = self.law, self.detector, self.allocator, self.phases
         flying_b, armed_b = _bool(flying), _bool(armed)
-        if not _all(armed_b):
-            det.reset(~armed_b)  # a failure stays latched until disarmed
         ov = overrides if overrides is not None else law._no_overrides
         prev = self._prev_sp if self._prev_sp is not None else sp
         c = ph.config
@@ -148,47 +168,97 @@ class FlightCore:
         alt_int_start = np.empty(n)
         use_avail = available is not None
         avail = _bool(available) if use_avail else self._all_avail
+        # the kernel's arguments between the estimate's and the detector's step scalars, and after those
+        mid = (_f64(sp.pos_ned_m), _f64(sp.vel_ned_m_s), _f64(sp.yaw_rad), flying_b, armed_b,
+               self._prev_sp is not None, _f64(prev.pos_ned_m), _f64(prev.yaw_rad),
+               bool(c.phased), tol, _i64(ph.phase),
+               force_loops is not None, self._no_force if force_loops is None else _bool(force_loops),
+               no_position is not None, self._no_vehicle if no_position is None else _bool(no_position),
+               overrides is not None, _f64(ov.tilt_sp_rad), _bool(ov.tilt_on), _f64(ov.yaw_rate_sp_rad_s),
+               _bool(ov.yaw_rate_on), _f64(ov.thrust_n), _bool(ov.thrust_on),
+               self._thrust_manual, self._thrust_n, _bool(self._thrust_limited),
+               law._k, law._levels, law._inertia, _f64(law.alt_int_n), _f64(law.dist_ned_m_s2),
+               _f64(law.xy_int_ned_m_s), _f64(law.dist_arm_frd_m), _f64(law.prev_omega_frd_rad_s),
+               _f64(law.applied_torque_frd_n_m), _f64(law.prev_thrust_n))
+        tail = (det._b, det.weights, det._informed_n, det.group, det._rotor_w, det._prev_w2,
+                det._prev_omega, det._prev_fz, det._primed, det._r, det._g, det._f, det._w_gr, det._w_gg,
+                det._since_us, det._cand, det.failed, det.h, self._last_cmd,
+                self._rec_us, self._recover_until_us, self._rec_damp,
+                use_avail, avail, alloc._pu, alloc._pt, alloc._f_half, alloc.f_max_n, alloc._inv_f_max, self.idle_cmd,
+                alt_int_start, phase, out.thrust_n, out.torque_frd_n_m, out.tau_tilde, out.d1_n, out.alt_int_n,
+                out.d1_limited, out.thrust_clamped, out.chain_saturated, out.dist_ned_m_s2, out.xy_int_ned_m_s,
+                out.dist_limited, out.dist_arm_frd_m, newly, d_hat, torque, f, alloc_cmd, cmd)
+        self._prep = _Prepared((sp, flying, armed, overrides, available, force_loops, no_position), self._generation,
+                               flying_b, armed_b, _all(armed_b), out, phase, newly, d_hat, torque, f, alloc_cmd, cmd,
+                               alt_int_start, use_avail, avail, available, mid, tail)
+
+    def run(self, est: EstimatedState, sp: Setpoint, flying: np.ndarray, armed: np.ndarray, dt_s: float,
+            overrides: AxisOverrides | None = None, available: np.ndarray | None = None,
+            force_loops: np.ndarray | None = None, no_position: np.ndarray | None = None) -> np.ndarray:
+        """The step's motor commands (N, n) (arguments as :meth:`step`); :meth:`finish` gives the rest."""
+        p = self._prep
+        if p is None or p.generation != self._generation or not p.made_for(
+                sp, flying, armed, overrides, available, force_loops, no_position):
+            self.prepare(sp, flying, armed, overrides, available, force_loops, no_position)
+            p = self._prep
+        self._prep = None
+        det = self.detector
+        if not p.all_armed:
+            det.reset(~p.armed_b)  # a failure stays latched until disarmed
         est_omega = _f64(est.omega_frd_rad_s)
         fast = _core_kernel(
             int(est.time_us), dt_s, _f64(est.pos_ned_m), _f64(est.vel_ned_m_s), _f64(est.q_ned_frd),
-            _f64(est.euler_rad), est_omega, _f64(est.accel_ned_m_s2),
-            _f64(sp.pos_ned_m), _f64(sp.vel_ned_m_s), _f64(sp.yaw_rad), flying_b, armed_b,
-            self._prev_sp is not None, _f64(prev.pos_ned_m), _f64(prev.yaw_rad),
-            bool(c.phased), tol, _i64(ph.phase),
-            force_loops is not None, self._no_force if force_loops is None else _bool(force_loops),
-            no_position is not None, self._no_vehicle if no_position is None else _bool(no_position),
-            overrides is not None, _f64(ov.tilt_sp_rad), _bool(ov.tilt_on), _f64(ov.yaw_rate_sp_rad_s),
-            _bool(ov.yaw_rate_on), _f64(ov.thrust_n), _bool(ov.thrust_on),
-            self._thrust_manual, self._thrust_n, _bool(self._thrust_limited),
-            law._k, law._levels, law._inertia, _f64(law.alt_int_n), _f64(law.dist_ned_m_s2),
-            _f64(law.xy_int_ned_m_s), _f64(law.dist_arm_frd_m), _f64(law.prev_omega_frd_rad_s),
-            _f64(law.applied_torque_frd_n_m), _f64(law.prev_thrust_n),
-            det.prepare(dt_s), det._b, det.weights, det._informed_n, det.group, det._rotor_w, det._prev_w2,
-            det._prev_omega, det._prev_fz, det._primed, det._r, det._g, det._f, det._w_gr, det._w_gg,
-            det._since_us, det._cand, det.failed, det.h, self._last_cmd,
-            self._rec_us, self._recover_until_us, self._rec_damp,
-            use_avail, avail, alloc._pu, alloc._pt, alloc._f_half, alloc.f_max_n, alloc._inv_f_max, self.idle_cmd,
-            alt_int_start, phase, out.thrust_n, out.torque_frd_n_m, out.tau_tilde, out.d1_n, out.alt_int_n,
-            out.d1_limited, out.thrust_clamped, out.chain_saturated, out.dist_ned_m_s2, out.xy_int_ned_m_s,
-            out.dist_limited, out.dist_arm_frd_m, newly, d_hat, torque, f, alloc_cmd, cmd)
+            _f64(est.euler_rad), est_omega, _f64(est.accel_ned_m_s2), *p.mid, det.prepare(dt_s), *p.tail)
+        health = result = None
+        if not fast:
+            health = det.health(p.newly, p.d_hat)
+            result = self.allocator.allocate(p.out.thrust_n, p.torque, p.available, health.effectiveness)
+            _command_kernel(p.flying_b, p.armed_b, _f64(result.command), self.idle_cmd, p.use_avail, p.avail, p.cmd)
+        self._ran = (p, sp, overrides, est_omega, health, result)
+        return p.cmd
+
+    def finish(self) -> CoreOutput:
+        """The last :meth:`run`'s output, and the state the next step starts from."""
+        if self._ran is None:
+            raise RuntimeError("FlightCore.finish() without a run()")
+        (p, sp, overrides, est_omega, health, result), self._ran = self._ran, None
+        self._prep = None  # prepared from the state before this finish: stale
+        law, det, ph = self.law, self.detector, self.phases
         self._prev_sp = sp
-        ph.phase = phase
-        law.alt_int_n = alt_int_start  # (the bumpless preset stays the integral where CTL_AZ_I = 0 freezes it)
-        law.commit(out, est_omega)
-        law.applied_torque_frd_n_m = torque  # what the angular disturbance estimate compares next tick
-        health = det.health(newly, d_hat)
-        if fast:
-            result = alloc.fast_result(alloc_cmd, f, out.thrust_n, torque)
-        else:
-            result = alloc.allocate(out.thrust_n, torque, available, health.effectiveness)
-            _command_kernel(flying_b, armed_b, _f64(result.command), self.idle_cmd, use_avail, avail, cmd)
+        ph.phase = p.phase
+        law.alt_int_n = p.alt_int_start  # (the bumpless preset stays the integral where CTL_AZ_I = 0 freezes it)
+        law.commit(p.out, est_omega)
+        law.applied_torque_frd_n_m = p.torque  # what the angular disturbance estimate compares next tick
+        if health is None:
+            health = det.health(p.newly, p.d_hat)
+        if result is None:
+            result = self.allocator.fast_result(p.alloc_cmd, p.f, p.out.thrust_n, p.torque)
         self._thrust_limited = result.thrust_limited
-        if not _all(flying_b):
-            law.reset(~flying_b)  # no integral wind-up on the ground
-        self._thrust_n = out.thrust_n
+        if not _all(p.flying_b):
+            law.reset(~p.flying_b)  # no integral wind-up on the ground
+        self._thrust_n = p.out.thrust_n
         self._thrust_manual = _bool(overrides.thrust_on).copy() if overrides is not None else self._no_vehicle
-        self._last_cmd = cmd
-        return CoreOutput(cmd, phase, out, result, health)
+        self._last_cmd = p.cmd
+        return CoreOutput(p.cmd, p.phase, p.out, result, health)
+
+
+class _Prepared:
+    """What :meth:`FlightCore.prepare` made ready for one decision (see there)."""
+
+    __slots__ = ("decision", "generation", "flying_b", "armed_b", "all_armed", "out", "phase", "newly", "d_hat",
+                 "torque", "f", "alloc_cmd", "cmd", "alt_int_start", "use_avail", "avail", "available", "mid", "tail")
+
+    def __init__(self, decision, generation, flying_b, armed_b, all_armed, out, phase, newly, d_hat, torque, f,
+                 alloc_cmd, cmd, alt_int_start, use_avail, avail, available, mid, tail) -> None:
+        self.decision, self.generation = decision, generation
+        self.flying_b, self.armed_b, self.all_armed = flying_b, armed_b, all_armed
+        self.out, self.phase, self.newly, self.d_hat, self.torque = out, phase, newly, d_hat, torque
+        self.f, self.alloc_cmd, self.cmd, self.alt_int_start = f, alloc_cmd, cmd, alt_int_start
+        self.use_avail, self.avail, self.available, self.mid, self.tail = use_avail, avail, available, mid, tail
+
+    def made_for(self, *decision) -> bool:
+        """Prepared for exactly these objects (a decision is a value: the pipeline makes a new one a tick)."""
+        return all(a is b for a, b in zip(decision, self.decision, strict=True))
 
 
 def _f64(a) -> np.ndarray:

@@ -122,9 +122,11 @@ class SimLink:
         r, _, _ = select.select([self.sock], [], [], max(timeout_s, 0.0))
         return bool(r)
 
-    def receive(self) -> list[SimTick]:
-        """New ticks waiting in the socket, in order. A tick already answered is
-        answered again from the store here and not returned."""
+    def receive(self, limit: int | None = None) -> list[SimTick]:
+        """New ticks waiting in the socket, in order, at most ``limit`` of them (the rest wait in the
+        socket: the runner takes one a turn, so a lockstep turn does not pay a last ``recvfrom`` that
+        finds nothing, ~4 µs). A tick already answered is answered again from the store here and not
+        returned."""
         ticks: list[SimTick] = []
         for _ in range(MAX_DATAGRAMS_PER_RECEIVE):  # a flood must not starve the ground-station links
             try:
@@ -143,6 +145,8 @@ class SimLink:
             tick = self._decode(msgs, addr)
             if tick is not None:
                 ticks.append(tick)
+                if len(ticks) == limit:
+                    return ticks
         return ticks
 
     def _decode(self, msgs: list, addr: tuple[str, int]) -> SimTick | None:

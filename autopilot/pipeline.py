@@ -7,14 +7,16 @@ tick's critical path (:meth:`TickPipeline.fly`, the answer waits for it):
 2. the estimator predicts with the IMU, then fuses the magnetometer, the
    barometer and the GPS samples that came with the tick;
 3. the flight core flies the commanders' last decision: Table I phases, the
-   law, the allocation, the motor-failure detector (one compiled call).
+   law, the allocation, the motor-failure detector (one compiled call,
+   ``FlightCore.run``, its arguments made ready after the last tick).
 
 Once the answer is out (:meth:`TickPipeline.decide`, while the simulator integrates):
 
-4. the commanders hear what the core did (phase changes, a failed motor);
+4. the core completes its output (``FlightCore.finish``) and the commanders
+   hear what it did (phase changes, a failed motor);
 5. the commanders (one per vehicle, or a vectorised stand-in that behaves as
    they do) turn this tick's estimate into the next tick's setpoint and the
-   decision of who flies.
+   decision of who flies; the core prepares the next tick's call for it.
 
 So a decision acts one tick (4 ms) after the estimate it was made from, as in
 PX4, whose rate and attitude controllers fly the last setpoint the commander and
@@ -56,7 +58,6 @@ from autopilot.messages import EstimatedState
 from autopilot.params import ParamRegistry
 from autopilot.truth_estimator import TruthEstimator
 from mav6.geo import GeoOrigin
-from mav6.records import record
 from mav6.vehicle import RotorSpec
 
 DT_DEFAULT_S = 0.004  # the first tick's dt (one 250 Hz period)
@@ -222,15 +223,15 @@ class ScriptedGotos:
         pass
 
 
-@record
+@dataclasses.dataclass(slots=True)
 class TickResult:
     motor_cmd: np.ndarray  # (N, n) in [0, 1], as the core commanded (the caller zeroes a disarmed one)
     armed: np.ndarray  # (N,) bool: the decision the core flew (a disarm the tick decides counts from the next)
     est: EstimatedState
     decision: TickDecision  # what the core flew: the commanders' decision after the previous tick
-    out: CoreOutput
     tick: SimTick
     t_us: int
+    out: CoreOutput | None = None  # the core's whole output: set by TickPipeline.decide (FlightCore.finish)
 
 
 class TickPipeline:
@@ -306,18 +307,23 @@ class TickPipeline:
         if est is None:
             return None
         d = self.decision
-        out = self.core.step(est, d.setpoint, d.flying, d.armed, dt_s, d.overrides, d.available, d.force_loops,
-                             d.no_position)
-        return TickResult(out.motor_cmd, d.armed.copy(), est, d, out, tick, t_us)
+        cmd = self.core.run(est, d.setpoint, d.flying, d.armed, dt_s, d.overrides, d.available, d.force_loops,
+                            d.no_position)
+        return TickResult(cmd, d.armed.copy(), est, d, tick, t_us)
 
     def decide(self, r: TickResult, now_wall_s: float) -> None:
         """Steps 5 and 3, once the tick's answer is out: the commanders hear what the core did (phase
         changes, a failed motor; a motor-failure action may disarm), then decide the next tick's
-        setpoint from this tick's estimate."""
+        setpoint from this tick's estimate; the core gets the next tick ready for that decision
+        (``FlightCore.prepare``), so the next tick's critical path is its kernel call."""
+        if r.out is None:
+            r.out = self.core.finish()
         self.commanders.on_output(r.out)
         # the origin is looked up only until each commander has its own (it keeps the first)
         origins = self.origins() if np.count_nonzero(self.commanders.needs_origin()) else None
-        self._decision = self.commanders.decide(r.tick, r.est, origins, r.t_us, now_wall_s)
+        d = self._decision = self.commanders.decide(r.tick, r.est, origins, r.t_us, now_wall_s)
+        self.core.prepare(d.setpoint, d.flying, d.armed, d.overrides, d.available, d.force_loops, d.no_position)
+        self.ekf.prepare_state()
 
     def step(self, tick: SimTick, now_wall_s: float) -> TickResult | None:
         """One tick where nothing waits for its answer (a batch, the in-process tests): :meth:`fly`,

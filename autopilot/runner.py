@@ -206,7 +206,7 @@ def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
             if answered_at is not None:
                 sitl_turnaround_s = time.perf_counter() - answered_at
                 answered_at = None
-            for tick in sim.receive():
+            for tick in sim.receive(limit=1):  # one a turn: more waiting make the next wait return at once
                 cmd, armed = process.fly(tick)
                 sim.answer(tick.imu.time_us, cmd, armed, process.commander.take_sim_injections())
                 answered_at = time.perf_counter()

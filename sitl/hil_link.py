@@ -205,8 +205,10 @@ class HilLink:
         """True when an answer is waiting; spins first (``mav6.link.waiting``) when ``spin``."""
         return bool(self.waiter.wait(self._fds, timeout_s, spin))
 
-    def receive(self) -> list[ActuatorCommand]:
-        """Every HIL_ACTUATOR_CONTROLS waiting in the socket (others dropped)."""
+    def receive(self, until_time_us: int | None = None) -> list[ActuatorCommand]:
+        """Every HIL_ACTUATOR_CONTROLS waiting in the socket (others dropped); with ``until_time_us``, the
+        ones read up to and including the first answer for that time (the rest stay in the socket for the
+        next call: the lockstep loop then does not pay a last ``recvfrom`` that finds nothing, ~4 µs)."""
         out: list[ActuatorCommand] = []
         for _ in range(MAX_DATAGRAMS_PER_RECEIVE):  # a flood cannot keep us here; the rest waits
             try:
@@ -238,4 +240,6 @@ class HilLink:
                     armed=bool(msg.mode & ARMED_MODE_FLAG), lockstep=bool(msg.flags & HIL_ACTUATOR_LOCKSTEP_FLAG),
                     injections=injections,
                 ))
+                if out[-1].time_us == until_time_us:
+                    return out
         return out

@@ -130,7 +130,7 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
                 write_pending()
                 return stats
             if link.wait(config.resend_s - (time.monotonic() - sent_at), spin=flat_out):
-                for cmd in link.receive():
+                for cmd in link.receive(until_time_us=t_us):
                     if cmd.time_us == t_us:
                         reply = cmd
             if reply is None and time.monotonic() - sent_at >= config.resend_s:

@@ -160,6 +160,7 @@ class Estimator:
         if n < 1:
             raise ValueError(f"Estimator needs n >= 1 vehicles, not {n}")
         self.n = n
+        self._next_state: tuple[np.ndarray, ...] | None = None  # the next state()'s arrays (prepare_state)
         # nominal state
         self._pos = np.zeros((n, 3))
         self._vel = np.zeros((n, 3))
@@ -506,24 +507,21 @@ class Estimator:
         return done
 
     # ------------------------------------------------------------------ output
+    def prepare_state(self) -> None:
+        """Allocate the next :meth:`state`'s arrays now (the flight process: once a tick's answer is out),
+        so that the tick's critical path does not. Each state() still gets arrays of its own."""
+        n = self.n
+        self._next_state = (np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 4)), np.empty((n, 3)),
+                            np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)), np.empty(n, bool),
+                            np.empty(n, bool), np.empty(n, bool), np.empty(n, bool))
+
     def state(self) -> EstimatedState:
         """Current estimate (copies) with health flags; see :class:`autopilot.messages.EstimatedState`."""
-        n = self.n
         t = self._t_us if self._t_us is not None else 0
-        out = EstimatedState(
-            time_us=t,
-            pos_ned_m=np.empty((n, 3)),
-            vel_ned_m_s=np.empty((n, 3)),
-            q_ned_frd=np.empty((n, 4)),
-            euler_rad=np.empty((n, 3)),
-            omega_frd_rad_s=np.empty((n, 3)),
-            accel_ned_m_s2=np.empty((n, 3)),
-            gyro_bias_frd_rad_s=np.empty((n, 3)),
-            attitude_ok=np.empty(n, bool),
-            velocity_ok=np.empty(n, bool),
-            position_ok=np.empty(n, bool),
-            heading_ok=np.empty(n, bool),
-        )
+        if self._next_state is None:
+            self.prepare_state()
+        arrays, self._next_state = self._next_state, None
+        out = EstimatedState(t, *arrays)  # the field order of EstimatedState
         eskf_kernels.state(
             self._pos, self._vel, self._q, self._gyro_frd, self._bg, self._acc_ned, self._P, self._aligned,
             self._yaw_aligned, self._origin_set, self._t_vel_fused, self._t_pos_fused, self._t_hdg_fused, t,

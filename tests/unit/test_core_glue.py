@@ -93,18 +93,23 @@ def test_recovery_damping_follows_a_declared_failure_for_its_time():
     rec_time_s, damp, t_fail_s = 0.3, 10.0, 6.0
     steps = []  # per tick: time, law torque, torque asked, estimated body rate, a failure newly declared
 
-    def record(sim, fp):  # wraps the core's step once, at the first tick
-        if "step" in vars(fp.core):
+    def record(sim, fp):  # wraps the core's run and finish once, at the first tick
+        if "finish" in vars(fp.core):
             return
-        real = fp.core.step
+        real_run, real_finish = fp.core.run, fp.core.finish
+        flown = []
 
-        def step(est, *args, **kwargs):
-            out = real(est, *args, **kwargs)
+        def run(est, *args, **kwargs):
+            flown.append(est)
+            return real_run(est, *args, **kwargs)
+
+        def finish():
+            out, est = real_finish(), flown.pop()
             steps.append((int(est.time_us), out.law.torque_frd_n_m[0].copy(), out.alloc.torque_asked_frd_n_m[0].copy(),
                           np.array(est.omega_frd_rad_s[0]), bool(out.motor_health.newly_failed.any())))
             return out
 
-        fp.core.step = step  # the pipeline calls the instance's step
+        fp.core.run, fp.core.finish = run, finish  # the pipeline calls the instance's run and finish
 
     fly(t_fail_s + 1.5, (0.0, 0.0, -10.0), FaultSchedule(parse_spec(f"t={t_fail_s} motor=2 thrust=0", N_ROTORS)),
         {"FD_REC_TIME": rec_time_s, "FD_REC_DAMP": damp, "COM_ACT_FAIL_ACT": 0}, each=record)
