@@ -55,14 +55,32 @@ class Wind:
 
     def __init__(self, config: WindConfig, n: int) -> None:
         self.config = config
-        self.gust_ned_m_s = np.zeros((n, 3))  # extra wind from gust faults
+        self._gust = np.zeros((n, 3))  # extra wind from gust faults
         self._turb = np.zeros((n, 3))
+        self._calm: np.ndarray | None = None  # without turbulence: the wind, until the gust changes
+
+    @property
+    def gust_ned_m_s(self) -> np.ndarray:
+        """(N, 3) extra wind (gust faults, a batch's dispersed wind), NED m/s; read-only: assign a new
+        value (the steady wind is computed again only then)."""
+        view = self._gust.view()
+        view.flags.writeable = False
+        return view
+
+    @gust_ned_m_s.setter
+    def gust_ned_m_s(self, value) -> None:
+        self._gust = np.broadcast_to(np.asarray(value, dtype=float), self._gust.shape).copy()
+        self._calm = None
 
     def step(self, dt_s: float, rng: np.random.Generator) -> np.ndarray:
-        """Advance turbulence by ``dt_s``; return wind (N, 3) NED in m/s."""
+        """Advance turbulence by ``dt_s``; return wind (N, 3) NED in m/s (do not write into it: without
+        turbulence it is the same array every tick until the gust changes, ~8 µs a tick less)."""
         c = self.config
         if c.turbulence_m_s > 0:
             a = math.exp(-dt_s / c.correlation_s)
             self._turb = a * self._turb + c.turbulence_m_s * math.sqrt(1 - a * a) * rng.standard_normal(
                 self._turb.shape)
-        return c.steady_ned_m_s + self._turb + self.gust_ned_m_s
+            return c.steady_ned_m_s + self._turb + self._gust
+        if self._calm is None:
+            self._calm = c.steady_ned_m_s + self._turb + self._gust  # the expression above, once
+        return self._calm

@@ -259,7 +259,7 @@ def apply_event(sim, e: FaultEvent) -> None:
         bias = np.array(e.value, dtype=float)
         sim.sensors.faults.mag_bias_gauss = bias if np.any(bias) else None
     elif e.kind == "gust":
-        sim.wind.gust_ned_m_s[:] = np.array(e.value, dtype=float)
+        sim.wind.gust_ned_m_s = np.array(e.value, dtype=float)
     elif e.kind == "battery_sag_v":
         sim.battery.sag_v[:] = e.value[0]
     else:  # pragma: no cover - build_events only makes the kinds above
