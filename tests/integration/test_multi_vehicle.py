@@ -161,7 +161,7 @@ def test_three_vehicles_on_one_qgc_port_each_fly_their_own_mission():
             for s in (s for s in sysids if not done(s)):  # a vehicle done goes on hovering: its clock runs on
                 flown_s = qgc.t_sim_s[s] - t_armed_s[s]
                 assert flown_s < MISSION_SIM_S, f"system {s} after {flown_s:.1f} s: items reached {qgc.reached}, " \
-                                                f"clocks {qgc.t_sim_s}, said {qgc.texts.get(s, [])[-5:]}"
+                                                f"clocks {qgc.t_sim_s}, said {qgc.texts.get(s, [])}"
                 assert time.monotonic() - qgc.t_moved[s] < STALL_WALL_S, f"system {s}'s clock stopped"
             qgc.pump()
         qgc.master.close()
