@@ -24,6 +24,7 @@ from autopilot.hil_link import SimLink, SimTick
 from autopilot.params import ParamRegistry
 from autopilot.pipeline import Commanders, TickPipeline
 from autopilot.rc import pack_axmode
+from autopilot.ulog import log_wants
 from autopilot.vehicle_status import Severity
 from mav6.geo import GeoOrigin
 from mav6.link.waiting import DEFAULT_BUDGET_S, SpinWait
@@ -73,9 +74,13 @@ class FlightProcess:
             return
         self.pipeline.decide(r, now_wall_s)
         self.ticks += 1
-        if self.log is not None:  # the row: the tick's estimate, the decision made from it, what the core did
-            d, out = self.pipeline.decision, r.out
-            self.log.record(r.t_us, r.est, d.setpoint, int(out.phase[0]), bool(d.armed[0]), bool(d.flying[0]),
+        if self.log is None:
+            return
+        d, out = self.pipeline.decision, r.out
+        armed = bool(d.armed[0])
+        if log_wants(self.log, r.t_us, armed):  # the row (the ULog takes one tick in five): the tick's estimate,
+            # the decision made from it, what the core did
+            self.log.record(r.t_us, r.est, d.setpoint, int(out.phase[0]), armed, bool(d.flying[0]),
                             float(out.law.thrust_n[0]), out.motor_cmd[0], pack_axmode(self.commander.manual.modes))
 
     def step(self, tick: SimTick, now_wall_s: float) -> tuple[np.ndarray, bool]:

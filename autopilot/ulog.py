@@ -124,6 +124,13 @@ class FlightUlog:
         self._w = w
         self._next_us = t_us
 
+    def wants(self, time_us: int, armed: bool) -> bool:
+        """Would :meth:`record` do anything with this tick? (It writes at ULOG_RATE_HZ while armed: the
+        caller then builds a row one tick in five, not every tick.)"""
+        if self._w is None:
+            return armed
+        return not armed or time_us >= self._next_us
+
     def record(self, time_us: int, est, sp, phase: int, armed: bool, flying: bool, thrust_n: float,
                motor_cmd: np.ndarray, axmode: int = 0) -> None:
         if armed and self._w is None:
@@ -160,6 +167,9 @@ class TeeLog:
     def __init__(self, *logs) -> None:
         self.logs = [g for g in logs if g is not None]
 
+    def wants(self, time_us: int, armed: bool) -> bool:
+        return any(log_wants(g, time_us, armed) for g in self.logs)
+
     def record(self, *args, **kw) -> None:
         for g in self.logs:
             g.record(*args, **kw)
@@ -169,4 +179,10 @@ class TeeLog:
             g.close()
 
 
-__all__ = ["FlightUlog", "LogStore", "TeeLog", "ULOG_RATE_HZ"]
+def log_wants(log, time_us: int, armed: bool) -> bool:
+    """``log.wants(...)`` for a log that can tell; a log that cannot (the CSV ``--log``) wants every tick."""
+    wants = getattr(log, "wants", None)
+    return True if wants is None else wants(time_us, armed)
+
+
+__all__ = ["FlightUlog", "LogStore", "TeeLog", "ULOG_RATE_HZ", "log_wants"]
