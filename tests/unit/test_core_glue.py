@@ -125,3 +125,50 @@ def test_recovery_damping_follows_a_declared_failure_for_its_time():
         else:
             np.testing.assert_array_equal(asked, law, err_msg=f"t = {t_us} us")
     assert damped == int(round(rec_time_s / DT_S))
+
+
+def test_prepare_run_finish_flies_as_step_and_a_stale_preparation_is_not_used():
+    """Four ways to fly the same ten ticks give the same numbers bit for bit: step(); prepare() then
+    run() then finish(); run() then finish() with no prepare(); and a prepare() made for a decision that
+    is then not flown (the next tick's setpoint) or made before configure() (new gains and allocator):
+    run() prepares again in those cases instead of flying stale arguments."""
+    n = 3
+    flying = armed = np.ones(n, dtype=bool)
+    base = build_registry().values()
+    params = {**base, "CTL_AZ1": 2.5, "MDL_K": base["MDL_K"] * 1.1}  # new gains and a new allocator
+
+    def decision(k):
+        return _sp(np.tile([0.5 * k, -0.2 * k, -10.0 + 0.1 * k], (n, 1)), np.full(n, 0.01 * k))
+
+    def est(k):
+        return _est(n, TICK_US * (k + 1), euler=(0.01 * k, -0.02, 0.1), omega=(0.0, 0.03 * k, 0.0), z=-10.0 + 0.05 * k)
+
+    def fly_ticks(way):
+        core = _core(n)
+        outs = []
+        for k in range(10):
+            sp = decision(k)
+            if k == 6 and way != "stale":
+                core.configure(params)
+            if way == "step":
+                out = core.step(est(k), sp, flying, armed, DT_S)
+            else:
+                if way == "prepared":
+                    core.prepare(sp, flying, armed)
+                elif way == "stale" and k != 6:
+                    core.prepare(decision(k + 1), flying, armed)  # another decision than the one flown
+                elif way == "stale":
+                    core.prepare(sp, flying, armed)  # the right decision, then new gains before the run
+                    core.configure(params)
+                core.run(est(k), sp, flying, armed, DT_S)
+                out = core.finish()
+            outs.append((out.motor_cmd.copy(), out.phase.copy(), out.law.thrust_n.copy(),
+                         out.law.torque_frd_n_m.copy(), out.motor_health.effectiveness.copy()))
+        return outs
+
+    reference = fly_ticks("step")
+    assert not np.array_equal(reference[5][0], reference[7][0])  # the setpoints and gains do move the motors
+    for way in ("prepared", "unprepared", "stale"):
+        for k, (got, want) in enumerate(zip(fly_ticks(way), reference, strict=True)):
+            for g, w in zip(got, want, strict=True):
+                np.testing.assert_array_equal(g, w, err_msg=f"{way}, tick {k}")

@@ -192,6 +192,35 @@ def test_the_sitl_takes_answers_only_from_the_autopilot_and_only_finite_ones():
     intruder.close()
 
 
+def test_the_sitl_reads_up_to_the_answer_it_waits_for_and_leaves_the_rest_queued():
+    autopilot = udp_socket()
+    link = HilLink(parse_udp_url(f"udpout:127.0.0.1:{autopilot.getsockname()[1]}"), GeoOrigin(47.4, 8.5, 488.0))
+    here = ("127.0.0.1", link.sock.getsockname()[1])
+    mav = new_codec(1, 1)
+    for t_us in (4000, 8000, 12000):  # a late duplicate of the last answer, the one awaited, the next one
+        autopilot.sendto(mav.hil_actuator_controls_encode(t_us, [0.5] * 16, 129, 1).pack(mav), here)
+    settle(link.sock.fileno())  # (loopback queues each datagram within its sendto)
+    assert [c.time_us for c in link.receive(until_time_us=8000)] == [4000, 8000]
+    assert [c.time_us for c in link.receive()] == [12000]
+    assert link.receive() == []
+    link.close()
+    autopilot.close()
+
+
+def test_the_autopilot_takes_one_tick_a_turn_and_the_rest_waits_in_the_socket(sim_link):
+    mav = new_codec(1, 200)
+    sitl = udp_socket()
+    for t_us in (4000, 8000, 12000):
+        sitl.sendto(hil_sensor(mav, t_us), sim_link.sock.getsockname())
+    settle(sim_link.fileno())
+    assert [t.imu.time_us for t in sim_link.receive(limit=1)] == [4000]
+    assert select.select([sim_link.fileno()], [], [], 0)[0]  # the next one is still there
+    assert [t.imu.time_us for t in sim_link.receive(limit=1)] == [8000]
+    assert [t.imu.time_us for t in sim_link.receive()] == [12000]
+    assert sim_link.receive() == []
+    sitl.close()
+
+
 # --- ground-station link -------------------------------------------------------------------
 
 
