@@ -41,6 +41,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # run as a script from any directory
 
+from procs import wait_listening  # noqa: E402 - bench/procs.py
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from mav6.link.ports import Ports  # noqa: E402
@@ -92,15 +93,7 @@ def closed_loop(instance: int, duration_s: float, timeout_s: float = 600.0,
                                           stdout=subprocess.PIPE, text=True)
                 if client.stdout.readline().strip() != "listening":
                     raise RuntimeError("the ground-station process did not start")
-            deadline = time.monotonic() + 60.0
-            while True:  # wait until the autopilot listens
-                ap_err.seek(0)
-                if "listening" in ap_err.read():
-                    break
-                if autopilot.poll() is not None or time.monotonic() > deadline:
-                    ap_err.seek(0)
-                    raise RuntimeError(f"autopilot did not start: {ap_err.read()}")
-                time.sleep(0.05)
+            wait_listening(autopilot, ap_err)
             sitl = subprocess.run(
                 [sys.executable, "-m", "sitl", "-i", str(instance), "--speed", "max", "--duration", str(duration_s)]
                 + spin,

@@ -6,7 +6,10 @@ Imported by the bench scripts (run as ``python bench/NAME.py``, so this folder i
 from __future__ import annotations
 
 import os
+import subprocess
+import time
 from pathlib import Path
+from typing import TextIO
 
 from mav6.link.ports import Ports
 
@@ -20,3 +23,17 @@ def cpu_s(pid: int) -> float:
     """User + system CPU seconds a process has used (Linux /proc)."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def wait_listening(autopilot: subprocess.Popen, stderr: TextIO, timeout_s: float = 60.0) -> None:
+    """Until the autopilot says it listens for the SITL (``stderr``: the file its stderr goes to), so
+    that a SITL started next does not resend its first tick; raises if it ends or never says so."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        stderr.seek(0)
+        if "listening" in stderr.read():
+            return
+        if autopilot.poll() is not None or time.monotonic() > deadline:
+            stderr.seek(0)
+            raise RuntimeError(f"autopilot did not start: {stderr.read()}")
+        time.sleep(0.05)

@@ -138,7 +138,7 @@ def _child(*args: str) -> subprocess.Popen:
 
 def run(duration_s: float, speed: str, gcs: bool) -> tuple[dict, dict, str]:
     sys.path.insert(0, str(ROOT / "bench"))
-    from procs import free_instance  # bench/procs.py
+    from procs import free_instance, wait_listening  # bench/procs.py
 
     from mav6.link.ports import Ports
 
@@ -152,15 +152,7 @@ def run(duration_s: float, speed: str, gcs: bool) -> tuple[dict, dict, str]:
                                      stdout=subprocess.DEVNULL, stderr=ap_err, text=True)
         procs = [autopilot]
         try:
-            deadline = time.monotonic() + 120.0
-            while True:  # the SITL starts once the autopilot listens (as bench/loop.py does)
-                ap_err.seek(0)
-                if "listening" in ap_err.read():
-                    break
-                if autopilot.poll() is not None or time.monotonic() > deadline:
-                    ap_err.seek(0)
-                    raise RuntimeError(f"autopilot did not start: {ap_err.read()}")
-                time.sleep(0.05)
+            wait_listening(autopilot, ap_err, timeout_s=120.0)
             if gcs:
                 client = _child(str(ROOT / "bench" / "loop.py"), "--gcs-client", str(Ports(n).gcs_remote))
                 procs.append(client)

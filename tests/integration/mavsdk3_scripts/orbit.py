@@ -37,10 +37,13 @@ async def main(a):
         async for o in tel.odometry():
             if not orbiting["on"]:
                 continue
-            q = o.q
-            yaw = math.degrees(math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))) % 360.0
-            n, e = o.position_body.x_m - a.radius, o.position_body.y_m  # local NED: origin = home (it armed there)
-            facing.append((yaw, math.degrees(math.atan2(-e, -n)) % 360.0))
+            facing.append(heading_and_bearing(o))
+
+    def heading_and_bearing(o):
+        q = o.q
+        yaw = math.degrees(math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))) % 360.0
+        n, e = o.position_body.x_m - a.radius, o.position_body.y_m  # local NED: origin = home (it armed there)
+        return yaw, math.degrees(math.atan2(-e, -n)) % 360.0
 
     await tel.set_rate_odometry(10.0)
     tracker = asyncio.ensure_future(track_facing())
@@ -65,11 +68,11 @@ async def main(a):
         if abs(swept) > math.pi:
             break
     tracker.cancel()
-    heading = (await first(tel.heading(), lambda h: True)).heading_deg
-    n, e = ne(await first(tel.position(), lambda p: True))
-    n -= a.radius
+    # the final heading and bearing from one ODOMETRY too (a heading stream beside a position stream put
+    # them up to 16° of the turn apart in a CI-like run)
+    heading, to_centre = heading_and_bearing(await first(tel.odometry(), lambda o: True))
     out.update(swept=swept, radii=radii[len(radii) // 2:], heading_deg=heading, facing=facing[len(facing) // 4:],
-               to_centre_deg=math.degrees(math.atan2(-e, -n)) % 360.0)
+               to_centre_deg=to_centre)
     print(json.dumps(out))
 
 
