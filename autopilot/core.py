@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from dataclasses import dataclass
 
 import numba
 import numpy as np
@@ -168,7 +169,6 @@ class FlightCore:
         alt_int_start = np.empty(n)
         use_avail = available is not None
         avail = _bool(available) if use_avail else self._all_avail
-        # the kernel's arguments between the estimate's and the detector's step scalars, and after those
         mid = (_f64(sp.pos_ned_m), _f64(sp.vel_ned_m_s), _f64(sp.yaw_rad), flying_b, armed_b,
                self._prev_sp is not None, _f64(prev.pos_ned_m), _f64(prev.yaw_rad),
                bool(c.phased), tol, _i64(ph.phase),
@@ -242,19 +242,29 @@ class FlightCore:
         return CoreOutput(p.cmd, p.phase, p.out, result, health)
 
 
+@dataclass(slots=True, eq=False)  # compared by identity, as any object
 class _Prepared:
     """What :meth:`FlightCore.prepare` made ready for one decision (see there)."""
 
-    __slots__ = ("decision", "generation", "flying_b", "armed_b", "all_armed", "out", "phase", "newly", "d_hat",
-                 "torque", "f", "alloc_cmd", "cmd", "alt_int_start", "use_avail", "avail", "available", "mid", "tail")
-
-    def __init__(self, decision, generation, flying_b, armed_b, all_armed, out, phase, newly, d_hat, torque, f,
-                 alloc_cmd, cmd, alt_int_start, use_avail, avail, available, mid, tail) -> None:
-        self.decision, self.generation = decision, generation
-        self.flying_b, self.armed_b, self.all_armed = flying_b, armed_b, all_armed
-        self.out, self.phase, self.newly, self.d_hat, self.torque = out, phase, newly, d_hat, torque
-        self.f, self.alloc_cmd, self.cmd, self.alt_int_start = f, alloc_cmd, cmd, alt_int_start
-        self.use_avail, self.avail, self.available, self.mid, self.tail = use_avail, avail, available, mid, tail
+    decision: tuple  # the objects it was made for (made_for)
+    generation: int  # FlightCore._generation then
+    flying_b: np.ndarray
+    armed_b: np.ndarray
+    all_armed: bool
+    out: LawOutput  # the step's new output arrays, which the kernel writes
+    phase: np.ndarray
+    newly: np.ndarray
+    d_hat: np.ndarray
+    torque: np.ndarray
+    f: np.ndarray
+    alloc_cmd: np.ndarray
+    cmd: np.ndarray
+    alt_int_start: np.ndarray
+    use_avail: bool
+    avail: np.ndarray
+    available: np.ndarray | None
+    mid: tuple  # the kernel's arguments between the estimate's and the detector's step scalars
+    tail: tuple  # ... and after those
 
     def made_for(self, *decision) -> bool:
         """Prepared for exactly these objects (a decision is a value: the pipeline makes a new one a tick)."""

@@ -133,14 +133,14 @@ class FlightUlog:
 
     def record(self, time_us: int, est, sp, phase: int, armed: bool, flying: bool, thrust_n: float,
                motor_cmd: np.ndarray, axmode: int = 0) -> None:
-        if armed and self._w is None:
-            self._open(time_us)
-        elif not armed and self._w is not None:
+        if not self.wants(time_us, armed):
+            return
+        if not armed:  # the armed period ended
             self.close()
             return
+        if self._w is None:
+            self._open(time_us)
         w = self._w
-        if w is None or time_us < self._next_us:
-            return
         self._next_us = time_us + int(1e6 / ULOG_RATE_HZ)
         p, v, q = est.pos_ned_m[0], est.vel_ned_m_s[0], est.q_ned_frd[0]
         w.data("vehicle_local_position", time_us, *(float(x) for x in p), *(float(x) for x in v))

@@ -7,11 +7,14 @@ from __future__ import annotations
 
 import os
 import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import TextIO
 
 from mav6.link.ports import Ports
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def free_instance(start: int) -> int:
@@ -23,6 +26,12 @@ def cpu_s(pid: int) -> float:
     """User + system CPU seconds a process has used (Linux /proc)."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def child(*args: str, stdout=subprocess.PIPE, stderr=subprocess.PIPE) -> subprocess.Popen:
+    """``python ARGS`` from the project's root, unbuffered, text pipes (by default)."""
+    return subprocess.Popen([sys.executable, *args], cwd=ROOT, env=dict(os.environ, PYTHONUNBUFFERED="1"),
+                            stdout=stdout, stderr=stderr, text=True)
 
 
 def wait_listening(autopilot: subprocess.Popen, stderr: TextIO, timeout_s: float = 60.0) -> None:

@@ -21,9 +21,7 @@ Target (issue "Lockstep on any machine"): autopilot and SITL together under 10 %
 from __future__ import annotations
 
 import argparse
-import os
 import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -31,16 +29,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # run as a script from any directory
 
-from procs import cpu_s, free_instance  # noqa: E402 - bench/procs.py
+from procs import child, cpu_s, free_instance  # noqa: E402 - bench/procs.py
 
 from mav6.link.ports import Ports  # noqa: E402
 
 TICK_S = 0.004  # the lockstep's 250 Hz
-
-
-def _child(*args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, *args], cwd=ROOT, env=dict(os.environ, PYTHONUNBUFFERED="1"),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def pacer(port: int, seconds: float, speed: float) -> None:
@@ -84,16 +77,16 @@ def measure(pids: dict[str, int], window_s: float) -> dict[str, float]:
 
 def run_stack(warmup_s: float, window_s: float, gcs: bool, speed: float = 1.0) -> dict[str, float]:
     n = free_instance(320)
-    autopilot = _child("-m", "autopilot", "-i", str(n), "--goto", "15,20,30")
+    autopilot = child("-m", "autopilot", "-i", str(n), "--goto", "15,20,30")
     procs = [autopilot]
     try:
         client = None
         if gcs:
-            client = _child(str(ROOT / "bench" / "loop.py"), "--gcs-client", str(Ports(n).gcs_remote))
+            client = child(str(ROOT / "bench" / "loop.py"), "--gcs-client", str(Ports(n).gcs_remote))
             procs.append(client)
             if client.stdout.readline().strip() != "listening":
                 raise RuntimeError("the ground-station process did not start")
-        sitl = _child("-m", "sitl", "-i", str(n), "--speed", f"{speed:g}",
+        sitl = child("-m", "sitl", "-i", str(n), "--speed", f"{speed:g}",
                       "--duration", str((warmup_s + window_s + 30.0) * speed))
         procs.append(sitl)
         time.sleep(warmup_s)  # start-up and take-off are not what is measured
@@ -114,10 +107,10 @@ def run_baseline(window_s: float, speed: float) -> dict[str, float]:
     with socket.socket() as s:  # a free UDP port number (TCP's free set is a good guess on loopback)
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    answer = _child(__file__, "--echo", str(port))
+    answer = child(__file__, "--echo", str(port))
     if answer.stdout.readline().strip() != "listening":
         raise RuntimeError("the baseline's echo did not start")
-    send = _child(__file__, "--pacer", str(port), "--window", str(window_s + 2.0), "--speed", f"{speed:g}")
+    send = child(__file__, "--pacer", str(port), "--window", str(window_s + 2.0), "--speed", f"{speed:g}")
     try:
         time.sleep(1.0)
         return measure({"sender": send.pid, "echo": answer.pid}, window_s)

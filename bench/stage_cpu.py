@@ -25,7 +25,6 @@ import atexit
 import collections
 import importlib
 import json
-import os
 import select
 import statistics
 import subprocess
@@ -36,6 +35,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # run as a script from any directory
+
+from procs import child, free_instance, wait_listening  # noqa: E402 - bench/procs.py
 
 SKIP_CALLS = 300
 
@@ -131,15 +132,7 @@ def probe(side: str, out_path: str, argv: list[str]) -> int:
 
 # --- the bench ------------------------------------------------------------------------------------
 
-def _child(*args: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, *args], cwd=ROOT, env=dict(os.environ, PYTHONUNBUFFERED="1"),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
 def run(duration_s: float, speed: str, gcs: bool) -> tuple[dict, dict, str]:
-    sys.path.insert(0, str(ROOT / "bench"))
-    from procs import free_instance, wait_listening  # bench/procs.py
-
     from mav6.link.ports import Ports
 
     n = free_instance(330)
@@ -147,18 +140,17 @@ def run(duration_s: float, speed: str, gcs: bool) -> tuple[dict, dict, str]:
         ap_json, sitl_json = str(Path(tmp) / "ap.json"), str(Path(tmp) / "sitl.json")
         ap_args = ["-i", str(n), "--goto", "15,20,30"] + ([] if gcs else ["--no-gcs"])
         ap_err = open(Path(tmp) / "ap.err", "w+")  # noqa: SIM115 - closed with the directory
-        autopilot = subprocess.Popen([sys.executable, __file__, "--probe", "autopilot", ap_json, "--", *ap_args],
-                                     cwd=ROOT, env=dict(os.environ, PYTHONUNBUFFERED="1"),
-                                     stdout=subprocess.DEVNULL, stderr=ap_err, text=True)
+        autopilot = child(__file__, "--probe", "autopilot", ap_json, "--", *ap_args, stdout=subprocess.DEVNULL,
+                          stderr=ap_err)
         procs = [autopilot]
         try:
             wait_listening(autopilot, ap_err, timeout_s=120.0)
             if gcs:
-                client = _child(str(ROOT / "bench" / "loop.py"), "--gcs-client", str(Ports(n).gcs_remote))
+                client = child(str(ROOT / "bench" / "loop.py"), "--gcs-client", str(Ports(n).gcs_remote))
                 procs.append(client)
                 if client.stdout.readline().strip() != "listening":
                     raise RuntimeError("the ground-station process did not start")
-            sitl = _child(__file__, "--probe", "sitl", sitl_json, "--", "-i", str(n), "--speed", speed,
+            sitl = child(__file__, "--probe", "sitl", sitl_json, "--", "-i", str(n), "--speed", speed,
                           "--duration", f"{duration_s:g}")
             _, err = sitl.communicate(timeout=600 + 2 * duration_s)
             summary = next((line for line in err.splitlines() if " steps " in line), err.strip()[-300:])
