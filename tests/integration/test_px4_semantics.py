@@ -115,8 +115,11 @@ def hover_flight(tmp_path_factory):
             held.append(stack.wait("LOCAL_POSITION_NED"))
         out["hold_drift_m"] = max(math.hypot(m.x - first.x, m.y - first.y) for m in held)
         out["hold_alt_error_m"] = max(abs(-m.z - TAKEOFF_ALT_M) for m in held)
+        # the pair from one service of the link: both stream at 1 Hz and go out together, SYS_STATUS first;
+        # the next SYS_STATUS after a BATTERY_STATUS is a wall second later, which flat out is over ten
+        # simulated seconds of discharge (a CI-like run saw 97 against 99 %)
         out["battery"] = stack.wait("BATTERY_STATUS")
-        out["sys_status"] = stack.wait("SYS_STATUS")
+        out["sys_status"] = stack.last["SYS_STATUS"]
         # Reposition north at the nominal saturation, then back with the inner saturation halved and more.
         out["repo1_ack"] = _reposition(stack, home, LEG_M, 0.0, TAKEOFF_ALT_M)
         out["speed_nominal"] = _fly_to_and_measure(stack, (LEG_M, 0.0, -TAKEOFF_ALT_M))
@@ -125,6 +128,11 @@ def hover_flight(tmp_path_factory):
             out[name] = stack.set_param(name, 0.1)
         out["repo2_ack"] = _reposition(stack, home, 0.0, 0.0, TAKEOFF_ALT_M)
         out["speed_reduced"] = _fly_to_and_measure(stack, (0.0, 0.0, -TAKEOFF_ALT_M), timeout_s=90.0)
+        # the RTL's top is judged on GLOBAL_POSITION_INT: asked for at 100 Hz of wall time, not its default 10
+        # Hz, which flat out samples the flight about once a simulated second (a CI run saw the top at 6.46 m
+        # of the 7 m climb: the samples straddled the top)
+        assert stack.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                             10_000) == M.MAV_RESULT_ACCEPTED
         out["rtl_ack"] = stack.command(M.MAV_CMD_NAV_RETURN_TO_LAUNCH)
         stack.wait_mode("RTL", armed=True)
         top = 0.0
