@@ -116,8 +116,10 @@ class TickDecision:
     available: np.ndarray | None  # (1, n) bool
     force_loops: np.ndarray | None = None  # (1, 4) bool: semi axes keep their loops closed (rc.ALT, ...)
     no_position: np.ndarray | None = None  # (1,) bool: no position estimate, x/y loops open
+    ground_contact: np.ndarray | None = None  # (1,) bool: touching down (the motor-failure detector holds)
 
 
+_YES = np.ones(1, dtype=bool)  # (shared: the core only reads a decision's arrays)
 PHASE_NAMES = ("altitude", "yaw", "roll/y", "pitch/x")  # Table I, phases 1-4
 
 
@@ -271,7 +273,8 @@ class Commander:
             force = np.ones((1, 4), dtype=bool)
         return TickDecision(sp, np.array([flying]), np.array([self.armed]),
                             self._offboard_overrides() or self._overrides(mo), None,
-                            force, np.array([True]) if self._blind else None)
+                            force, np.array([True]) if self._blind else None,
+                            _YES if self.land_detector.ground_contact and flying else None)
 
     def _update_mode(self) -> None:
         """The active mode's setpoint for this tick: offboard's own, or the navigator's."""
@@ -491,11 +494,17 @@ class Commander:
             return True
         return bool(self._z_sp() > self._est_pos()[2] + AIR_MARGIN_M)
 
+    def _descending(self) -> bool:
+        """Does the setpoint descend at about the landing speed (a landing, or a descent that the ground stops)?"""
+        mo = self._manual_out
+        vz = mo.vel_ned_m_s[2] if mo is not None else self.nav.vel_ned_m_s[2]
+        return bool(vz >= 0.9 * self.params["MPC_LAND_SPEED"])
+
     def _land_detector(self) -> None:
         if self.landed or self.est is None:
             return
         x = LandDetectorInputs(self.est.vel_ned_m_s[0], self._thrust_n, self._hover_thrust_n, self._wants_down(),
-                               self._blind)
+                               self._blind, self._direct_thrust() is not None, self._descending())
         if self.land_detector.update(x, self.time_us, self.params):
             self.say("Landing detected")
             if self.mode == FlightMode.AUTO_MISSION:

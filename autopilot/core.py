@@ -116,7 +116,8 @@ class FlightCore:
 
     def step(self, est: EstimatedState, sp: Setpoint, flying: np.ndarray, armed: np.ndarray, dt_s: float,
              overrides: AxisOverrides | None = None, available: np.ndarray | None = None,
-             force_loops: np.ndarray | None = None, no_position: np.ndarray | None = None) -> CoreOutput:
+             force_loops: np.ndarray | None = None, no_position: np.ndarray | None = None,
+             ground_contact: np.ndarray | None = None) -> CoreOutput:
         """One control step: ONE compiled call (``_core_kernel``) for the phases, the law, the failure
         detector, the recovery damping, the allocation and the motor commands, in that order; the
         general allocator (numpy) only where the fast one cannot serve (a saturated wrench, a weak or
@@ -131,8 +132,11 @@ class FlightCore:
             whatever the phase: the semi-automatic axes, whose coordinate the pilot flies.
         no_position : (N,) bool, vehicles without a horizontal position estimate: their x/y
             loops stay open (attitude held level), whatever the phase.
+        ground_contact : (N,) bool, vehicles the land detector sees touching down (asked down, not
+            moving): their motor-failure detector holds, as on the ground (the ground's push on one
+            leg reads as a lost rotor's torque), while the law keeps flying.
         """
-        self.run(est, sp, flying, armed, dt_s, overrides, available, force_loops, no_position)
+        self.run(est, sp, flying, armed, dt_s, overrides, available, force_loops, no_position, ground_contact)
         return self.finish()
 
     # A step in three parts, so that a tick's critical path is the kernel call alone (the flight process:
@@ -145,7 +149,7 @@ class FlightCore:
 
     def prepare(self, sp: Setpoint, flying: np.ndarray, armed: np.ndarray, overrides: AxisOverrides | None = None,
                 available: np.ndarray | None = None, force_loops: np.ndarray | None = None,
-                no_position: np.ndarray | None = None) -> None:
+                no_position: np.ndarray | None = None, ground_contact: np.ndarray | None = None) -> None:
         """Get the next :meth:`run` with this decision ready (see above). A run with another decision,
         or after :meth:`configure`, prepares itself again."""
         if self._ran is not None:  # the last step's state is not final before its finish()
@@ -153,6 +157,7 @@ class FlightCore:
         n, n_rot = self.n, self.allocator.n_rotors
         law, det, alloc, ph = self.law, self.detector, self.allocator, self.phases
         flying_b, armed_b = _bool(flying), _bool(armed)
+        detecting = flying_b if ground_contact is None else flying_b & ~_bool(ground_contact)
         ov = overrides if overrides is not None else law._no_overrides
         prev = self._prev_sp if self._prev_sp is not None else sp
         c = ph.config
@@ -180,7 +185,7 @@ class FlightCore:
                law._k, law._levels, law._inertia, _f64(law.alt_int_n), _f64(law.dist_ned_m_s2),
                _f64(law.xy_int_ned_m_s), _f64(law.dist_arm_frd_m), _f64(law.prev_omega_frd_rad_s),
                _f64(law.applied_torque_frd_n_m), _f64(law.prev_thrust_n))
-        tail = (det._b, det.weights, det._informed_n, det.group, det._rotor_w, det._prev_w2,
+        tail = (detecting, det._b, det.weights, det._informed_n, det.group, det._rotor_w, det._prev_w2,
                 det._prev_omega, det._prev_fz, det._primed, det._r, det._g, det._f, det._w_gr, det._w_gg,
                 det._since_us, det._cand, det.failed, det.h, self._last_cmd,
                 self._rec_us, self._recover_until_us, self._rec_damp,
@@ -188,18 +193,20 @@ class FlightCore:
                 alt_int_start, phase, out.thrust_n, out.torque_frd_n_m, out.tau_tilde, out.d1_n, out.alt_int_n,
                 out.d1_limited, out.thrust_clamped, out.chain_saturated, out.dist_ned_m_s2, out.xy_int_ned_m_s,
                 out.dist_limited, out.dist_arm_frd_m, newly, d_hat, torque, f, alloc_cmd, cmd)
-        self._prep = _Prepared((sp, flying, armed, overrides, available, force_loops, no_position), self._generation,
+        self._prep = _Prepared((sp, flying, armed, overrides, available, force_loops, no_position, ground_contact),
+                               self._generation,
                                flying_b, armed_b, _all(armed_b), out, phase, newly, d_hat, torque, f, alloc_cmd, cmd,
                                alt_int_start, use_avail, avail, available, mid, tail)
 
     def run(self, est: EstimatedState, sp: Setpoint, flying: np.ndarray, armed: np.ndarray, dt_s: float,
             overrides: AxisOverrides | None = None, available: np.ndarray | None = None,
-            force_loops: np.ndarray | None = None, no_position: np.ndarray | None = None) -> np.ndarray:
+            force_loops: np.ndarray | None = None, no_position: np.ndarray | None = None,
+            ground_contact: np.ndarray | None = None) -> np.ndarray:
         """The step's motor commands (N, n) (arguments as :meth:`step`); :meth:`finish` gives the rest."""
         p = self._prep
         if p is None or p.generation != self._generation or not p.made_for(
-                sp, flying, armed, overrides, available, force_loops, no_position):
-            self.prepare(sp, flying, armed, overrides, available, force_loops, no_position)
+                sp, flying, armed, overrides, available, force_loops, no_position, ground_contact):
+            self.prepare(sp, flying, armed, overrides, available, force_loops, no_position, ground_contact)
             p = self._prep
         self._prep = None
         det = self.detector
@@ -330,7 +337,8 @@ def _core_kernel(time_us, dt_s, pos, vel, q, eul, omega, accel, sp_pos, sp_vel, 
                  use_ov, tilt_sp, tilt_on, yaw_rate_sp, yaw_rate_on, thrust_sp, thrust_on,
                  thrust_manual_prev, thrust_prev, thrust_limited, law_k, levels, inertia, alt_int, dist, xyi,
                  dist_arm, prev_omega, applied_torque, prev_u,
-                 det_k, det_b, det_weights, informed_n, group, rotor_w, prev_w2, det_prev_omega, prev_fz, primed,
+                 det_k, detecting, det_b, det_weights, informed_n, group, rotor_w, prev_w2, det_prev_omega, prev_fz,
+                 primed,
                  r_f, g_f, f_f, w_gr, w_gg, since_us, cand_grp, failed, h, last_cmd,
                  rec_us, recover_until_us, rec_damp,
                  use_avail, available, pu, pt, f_half, f_max, inv_f_max, idle_cmd, ai,
@@ -392,7 +400,7 @@ def _core_kernel(time_us, dt_s, pos, vel, q, eul, omega, accel, sp_pos, sp_vel, 
                 thrust_limited, tilt_sp, tilt_on, yaw_rate_sp, yaw_rate_on, thrust_sp, thrust_on, use_ov, law_k,
                 levels, inertia, dt_s, u_out, torque_law_out, tau_out, d1_out, alt_int_out, d1_lim_out, clamped_out,
                 sat_out, dist_out, xyi_out, dist_lim_out, dist_arm, prev_omega, applied_torque, prev_u, arm_out)
-    _detector_kernel(time_us, q, accel, omega, last_cmd, flying, det_k, det_b, det_weights, informed_n, group,
+    _detector_kernel(time_us, q, accel, omega, last_cmd, detecting, det_k, det_b, det_weights, informed_n, group,
                      rotor_w, prev_w2, det_prev_omega, prev_fz, primed, r_f, g_f, f_f, w_gr, w_gg, since_us,
                      cand_grp, failed, h, newly, d_hat)
     _recovery_kernel(newly, time_us, rec_us, flying, recover_until_us, rec_damp, inertia, omega, torque_law_out,

@@ -7,6 +7,14 @@ below LNDMC_XY_VEL_MAX), the thrust is below 85 % of hover, and the setpoint
 asks to go down (or a manual or offboard thrust is flown). The take-off is the
 commander's decision (armed, and the setpoint above the vehicle or the throttle
 up): it calls :meth:`LandDetector.took_off`.
+
+Before it is landed, a vehicle may be touching down (``ground_contact``, PX4's
+stage of that name): still vertically while asked down (a setpoint below it, or one
+descending at about the landing speed), and, when the thrust is
+the pilot's (or offboard's) rather than an altitude setpoint's, below 85 % of
+hover. Until the landing is confirmed the law still flies, but the ground
+already carries part of the weight (and in wind one leg first): the
+motor-failure detector holds then, or the ground's push reads as a lost rotor.
 """
 
 from __future__ import annotations
@@ -32,6 +40,8 @@ class LandDetectorInputs:
     hover_thrust_n: float  # MDL_MASS · g
     wants_down: bool  # the setpoint is below the vehicle, or a manual/offboard thrust is flown
     blind: bool = False  # no position estimate: the horizontal speed drifts, so it is not judged
+    direct_thrust: bool = False  # a manual or offboard thrust is flown (wants_down is then always True)
+    descending: bool = False  # the setpoint descends at about the landing speed (>= 90 % of MPC_LAND_SPEED)
 
 
 class LandDetector:
@@ -40,10 +50,12 @@ class LandDetector:
     def __init__(self) -> None:
         self.landed = True
         self.landed_since_us = 0
+        self.ground_contact = False  # touching down, not yet landed (module docstring)
         self._candidate_since_us: int | None = None
 
     def took_off(self) -> None:
         self.landed = False
+        self.ground_contact = False
         self._candidate_since_us = None
 
     def update(self, x: LandDetectorInputs, time_us: int, params) -> bool:
@@ -54,6 +66,12 @@ class LandDetector:
         low_thrust = x.thrust_n < LOW_THRUST_FRACTION * x.hover_thrust_n
         calm = abs(v[2]) < params["LNDMC_Z_VEL_MAX"] and (
             x.blind or np.hypot(v[0], v[1]) < params["LNDMC_XY_VEL_MAX"])
+        # PX4's ground contact: asked down (a setpoint below, or one descending at the landing speed from the
+        # first tick of the touchdown) and not moving vertically (a failing rotor makes it fall, it never
+        # holds it up). Not the horizontal speed: an estimate still settling after the touchdown's jolt
+        # must not end the contact.
+        still = abs(v[2]) < params["LNDMC_Z_VEL_MAX"]
+        self.ground_contact = still and (x.wants_down or x.descending) and (low_thrust or not x.direct_thrust)
         if not (calm and low_thrust and x.wants_down):
             self._candidate_since_us = None
             return False
@@ -64,6 +82,7 @@ class LandDetector:
             return False
         self.landed = True
         self.landed_since_us = time_us
+        self.ground_contact = False  # landed: nothing flies, nothing to hold
         return True
 
 

@@ -184,7 +184,8 @@ def stack_decisions(decisions: Sequence[TickDecision], n_rotors: int) -> TickDec
                         np.concatenate([d.armed for d in decisions]), overrides,
                         cat(lambda d: d.available, lambda: np.ones((1, n_rotors), dtype=bool)),
                         cat(lambda d: d.force_loops, lambda: np.zeros((1, 4), dtype=bool)),
-                        cat(lambda d: d.no_position, lambda: np.zeros(1, dtype=bool)))
+                        cat(lambda d: d.no_position, lambda: np.zeros(1, dtype=bool)),
+                        cat(lambda d: d.ground_contact, lambda: np.zeros(1, dtype=bool)))
 
 
 class ScriptedGotos:
@@ -308,7 +309,7 @@ class TickPipeline:
             return None
         d = self.decision
         cmd = self.core.run(est, d.setpoint, d.flying, d.armed, dt_s, d.overrides, d.available, d.force_loops,
-                            d.no_position)
+                            d.no_position, d.ground_contact)
         return TickResult(cmd, d.armed.copy(), est, d, tick, t_us)
 
     def decide(self, r: TickResult, now_wall_s: float) -> None:
@@ -322,7 +323,8 @@ class TickPipeline:
         # the origin is looked up only until each commander has its own (it keeps the first)
         origins = self.origins() if np.count_nonzero(self.commanders.needs_origin()) else None
         d = self._decision = self.commanders.decide(r.tick, r.est, origins, r.t_us, now_wall_s)
-        self.core.prepare(d.setpoint, d.flying, d.armed, d.overrides, d.available, d.force_loops, d.no_position)
+        self.core.prepare(d.setpoint, d.flying, d.armed, d.overrides, d.available, d.force_loops, d.no_position,
+                          d.ground_contact)
         self.ekf.prepare_state()
 
     def step(self, tick: SimTick, now_wall_s: float) -> TickResult | None:

@@ -70,7 +70,7 @@ def core() -> None:
     decision = commander.on_estimate(est, None, 8000, 0.0)
     for _ in range(2):
         fc.step(est, decision.setpoint, ok, ok, 0.004, decision.overrides, decision.available,
-                decision.force_loops, decision.no_position)
+                decision.force_loops, decision.no_position, decision.ground_contact)
 
 
 def everything(rotors, params) -> None:
@@ -86,4 +86,4 @@ def everything(rotors, params) -> None:
     decision = scratch.commander.on_estimate(est, scratch._origin(), 4 * 4000, 0.0)
     yes = np.ones(1, dtype=bool)
     scratch.core.step(est, decision.setpoint, yes, yes, 0.004, decision.overrides, decision.available,
-                      decision.force_loops, decision.no_position)
+                      decision.force_loops, decision.no_position, decision.ground_contact)

@@ -244,9 +244,10 @@ def _ground_one(x, thrust, weight):
 
 
 @numba.njit(cache=True)
-def _step_period(x, cmd, wind, tscale, dt, substeps, ground, on_ground, accel_out,
+def _step_period(x, cmd, wind, tscale, dt, substeps, ground, on_ground, accel_out, level_out,
                  masses, inertias, inertia_invs, wrench, omega_max, taus, cgs, drag_lin, drag_ang, g):
     n, s = x.shape
+    levelled = False
     ks = np.empty((4, s))  # the RK4 stages' derivatives k1..k4
     tmp = np.empty(s)
     n_rot = wrench.shape[1]
@@ -265,6 +266,8 @@ def _step_period(x, cmd, wind, tscale, dt, substeps, ground, on_ground, accel_ou
         cmd_v, wind_v, tscale_v = cmd[v], wind[v], tscale[v]
         if not ground:
             on_ground[v] = False
+        level_out[v, 0] = level_out[v, 1] = level_out[v, 2] = 0.0
+        period = dt * substeps
         for _ in range(substeps):
             x_before = xv[POS]
             y_before = xv[POS + 1]
@@ -287,17 +290,30 @@ def _step_period(x, cmd, wind, tscale, dt, substeps, ground, on_ground, accel_ou
                 for i in range(n_rot):
                     thrust += wrench[0, i] * xv[ROTORS + i] * xv[ROTORS + i] * tscale[v, i]
                 was_resting = on_ground[v]
+                qw, qx, qy, qz = xv[QUAT], xv[QUAT + 1], xv[QUAT + 2], xv[QUAT + 3]
                 on_ground[v] = _ground_one(xv, thrust, weight)
                 if on_ground[v] and was_resting:  # static friction: a resting vehicle does not creep
                     xv[POS] = x_before
                     xv[POS + 1] = y_before
+                elif on_ground[v]:  # touchdown: the gear stood it level, a rotation its gyro feels
+                    # body-frame rotation q_before⁻¹ ⊗ q_level as a rotation vector, spread over the period
+                    dw, dx, dy, dz = quat_mul(qw, -qx, -qy, -qz, xv[QUAT], xv[QUAT + 1], xv[QUAT + 2], xv[QUAT + 3])
+                    if dw < 0.0:
+                        dw, dx, dy, dz = -dw, -dx, -dy, -dz
+                    sin_half = np.sqrt(dx * dx + dy * dy + dz * dz)
+                    if sin_half > 0.0:
+                        k_rot = 2.0 * np.arctan2(sin_half, dw) / sin_half / period
+                        level_out[v, 0] += k_rot * dx
+                        level_out[v, 1] += k_rot * dy
+                        level_out[v, 2] += k_rot * dz
+                        levelled = True
         # The period's mean kinematic acceleration, Δv/T, is what the IMU reports (an IMU
         # integrates delta-velocity): it holds the ground's impulse at touchdown too, so the
         # estimator sees the vehicle stop. (The end-of-period derivative would miss it.)
-        period = dt * substeps
         accel_out[v, 0] = (xv[VEL] - v0n) / period
         accel_out[v, 1] = (xv[VEL + 1] - v0e) / period
         accel_out[v, 2] = (xv[VEL + 2] - v0d) / period
+    return levelled
 
 
 def derivative(model: RigidBodyModel, x: np.ndarray, motor_cmd: np.ndarray, wind_ned_m_s: np.ndarray,
@@ -315,7 +331,8 @@ def derivative(model: RigidBodyModel, x: np.ndarray, motor_cmd: np.ndarray, wind
 
 def step_period(model: RigidBodyModel, x: np.ndarray, motor_cmd: np.ndarray, wind_ned_m_s: np.ndarray,
                 thrust_scale: np.ndarray, dt_s: float, substeps: int, ground: bool,
-                on_ground: np.ndarray, accel_ned_m_s2: np.ndarray, body: BodyArrays | None = None) -> None:
+                on_ground: np.ndarray, accel_ned_m_s2: np.ndarray, body: BodyArrays | None = None,
+                level_rate_frd_rad_s: np.ndarray | None = None) -> bool:
     """Advance ``x`` (N, S) in place by ``substeps`` RK4 steps of ``dt_s``.
 
     With ``ground``, the contact constraint at z_NED = 0 (home level) is
@@ -328,12 +345,20 @@ def step_period(model: RigidBodyModel, x: np.ndarray, motor_cmd: np.ndarray, win
     neither sinks, bounces nor drifts. ``on_ground`` (N,) and the period's
     mean kinematic acceleration ``accel_ned_m_s2`` (N, 3, Δv over the period; zero when
     resting) are written in place.
+
+    The levelling at touchdown is a rotation the vehicle really makes (on its gear, within the
+    period), though the state jumps: ``level_rate_frd_rad_s`` (N, 3), when given, receives it as the
+    body rate that turns the attitude before touchdown into the level one over the period, which the
+    gyro adds to ω (an IMU integrates delta-angles). Without it the estimator keeps the tilt it
+    landed with (~2° in a 6 m/s wind), and gravity seen through that tilt drifts its horizontal
+    velocity by ~0.3 m/s² while the vehicle stands still. Returns True when a vehicle was levelled.
     """
     b = body if body is not None else BodyArrays.of(model, x.shape[0])
     (_m, _i, _ii, wrench, omega_max, _tau, drag_lin, drag_ang, g) = model.kernel_args()
-    _step_period(x, motor_cmd, wind_ned_m_s, thrust_scale, dt_s, substeps, ground, on_ground,
-                 accel_ned_m_s2, b.mass_kg, b.inertia_kg_m2, b.inertia_inv, wrench, omega_max, b.motor_tau_s,
-                 b.cg_offset_frd_m, drag_lin, drag_ang, g)
+    level = level_rate_frd_rad_s if level_rate_frd_rad_s is not None else np.empty((x.shape[0], 3))
+    return _step_period(x, motor_cmd, wind_ned_m_s, thrust_scale, dt_s, substeps, ground, on_ground,
+                        accel_ned_m_s2, level, b.mass_kg, b.inertia_kg_m2, b.inertia_inv, wrench, omega_max,
+                        b.motor_tau_s, b.cg_offset_frd_m, drag_lin, drag_ang, g)
 
 
 def rk4_step(model: RigidBodyModel, x: np.ndarray, motor_cmd: np.ndarray, dt_s: float,

@@ -87,6 +87,8 @@ class Simulation:
         self.motor_stopped = np.zeros((n, self.model.n_rotors), dtype=bool)  # fault: the ESC drives it no more
         self.motor_cmd = np.zeros((n, self.model.n_rotors))
         self.accel_ned_m_s2 = np.zeros((n, 3))
+        self.level_rate_frd_rad_s = np.zeros((n, 3))  # the gear's levelling at touchdown, for the gyro
+        self._levelled = False  # in the last period (the gyro then adds level_rate_frd_rad_s)
         self.on_ground = np.ones(n, dtype=bool)
         self.wind_ned_m_s = np.ascontiguousarray(np.broadcast_to(self.wind.step(0.0, self.rng), (n, 3)))
         self.tick = 0
@@ -117,8 +119,11 @@ class Simulation:
         return self.x[:, self.layout.rotors]
 
     def sense(self) -> SensorFrame:
+        omega = self.omega_frd_rad_s
+        if self._levelled:  # the touchdown's levelling, which the state's jump does not show (step_period)
+            omega = omega + self.level_rate_frd_rad_s
         return self.sensors.sample(self.time_us, self.pos_ned_m, self.vel_ned_m_s, self.q_ned_frd,
-                                   self.omega_frd_rad_s, self.accel_ned_m_s2, self.model.gravity_m_s2, self.rng)
+                                   omega, self.accel_ned_m_s2, self.model.gravity_m_s2, self.rng)
 
     def advance(self, motor_cmd: np.ndarray) -> None:
         """Integrate one sensor period under ``motor_cmd`` (N, n) in [0, 1]."""
@@ -132,7 +137,8 @@ class Simulation:
         if wind.shape != (self.n, 3):  # steady wind alone is (3,): one value for every vehicle
             wind = np.broadcast_to(wind, (self.n, 3))
         self.wind_ned_m_s = np.ascontiguousarray(wind)
-        step_period(self.model, self.x, cmd, self.wind_ned_m_s, self.thrust_scale, self.dt_s, self.substeps,
-                    self.config.ground, self.on_ground, self.accel_ned_m_s2, self.body)
+        self._levelled = step_period(self.model, self.x, cmd, self.wind_ned_m_s, self.thrust_scale, self.dt_s,
+                                     self.substeps, self.config.ground, self.on_ground, self.accel_ned_m_s2,
+                                     self.body, self.level_rate_frd_rad_s)
         self.battery.step(cmd, period_s)
         self.tick += 1

@@ -12,7 +12,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from gcs_tools.batch import BatchConfig, run_batch
+from gcs_tools.batch import BatchConfig, Dispersion, run_batch
 from gcs_tools.mission import read_mission
 from tests.support import ROOT
 
@@ -79,3 +79,21 @@ def test_a_campaign_gives_the_same_flights_on_one_worker_and_on_two():
     np.testing.assert_array_equal(one.mass_kg, two.mass_kg)
     assert len(set(np.round(one.mass_kg, 9))) == 5  # the chunks' draws are not copies of each other
     assert one.pos_ned_m[-1, :, 2].max() < -2.0  # they flew
+
+
+def test_landings_in_wind_are_not_taken_for_motor_failures():
+    """Eight short missions (take-off, a waypoint, land here) in steady winds up to 6 m/s. At touchdown the
+    ground's push on the gear (one leg first in wind, then the levelling) once read as a lost rotor: the
+    motor-failure action landed a vehicle already on the ground, 2 flights in these 8 (9 in 24). The land
+    detector's ground contact now holds the detector, and the gyro feels the levelling, so the estimate
+    does not drift on the ground. (A real failure is still declared within ~15 ms: the test above.)"""
+    items = tuple(read_mission(ROOT / "examples" / "short.plan").items)
+    d = Dispersion(mass_rel=0.05, inertia_rel=0.05, wind_max_m_s=6.0)
+    config = BatchConfig(n=8, duration_s=40.0, seed=0, dispersion=d, scenario="mission", mission=items,
+                         commander="real", arrival_tilt_rad=np.inf, arrival_speed_m_s=0.5)
+    r = run_batch(config)
+    assert np.max(np.linalg.norm(r.wind_ned_m_s, axis=1)) > 4.0  # (the draws give real wind)
+    assert np.isnan(r.motor_detected_s).all(), r.motor_detected_s
+    assert (r.items_reached == 3).all()  # every landing is the mission's own
+    assert np.isfinite(r.disarmed_s).all() and not r.crashed.any()
+    assert all(f == () for f in r.failsafes)

@@ -183,3 +183,38 @@ def test_each_vehicles_motor_time_constant_is_its_own(vehicle, model):
         expect = model.omega_max_rad_s * (1 - np.exp(-t / tau[v]))
         np.testing.assert_allclose(x[v, layout.rotors], expect, rtol=1e-6)
     assert x[1, layout.rotors][0] == pytest.approx(model.omega_max_rad_s * (1 - np.exp(-1)), rel=1e-6)
+
+
+def test_a_tilted_touchdown_levels_the_vehicle_and_its_gyro_feels_the_rotation(vehicle, model):
+    """The gear stands a vehicle that lands tilted level within the period; the state jumps, so the period's
+    levelling rate (sense() adds it to the gyro) is what turns the attitude before touchdown into the level
+    one: integrated over the period it gives the jump, and with it an estimator's attitude follows."""
+    from mav6.quat import quat_multiply as quat_mul
+    from sitl.simulation import SimConfig, Simulation
+
+    sim = Simulation(vehicle, SimConfig(seed=1))
+    tilt = np.radians(3.0)  # rolled, heading 40°: q = yaw ⊗ roll
+    yaw = np.radians(40.0)
+    q_yaw = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+    q_roll = np.array([np.cos(tilt / 2), np.sin(tilt / 2), 0.0, 0.0])
+    lay = sim.layout
+    sim.x[0, lay.pos] = (0.0, 0.0, -0.001)  # just above the ground, sinking
+    sim.x[0, lay.vel] = (0.0, 0.0, 0.5)
+    sim.x[0, lay.quat] = quat_mul(q_yaw, q_roll)
+    sim.on_ground[:] = False
+    q_before = sim.q_ned_frd[0].copy()
+    sim.advance(np.zeros((1, model.n_rotors)))
+    assert sim.on_ground[0]
+    q_after = sim.q_ned_frd[0]
+    np.testing.assert_allclose(q_after, q_yaw, atol=1e-9)  # level, the heading kept
+    rate = sim.level_rate_frd_rad_s[0]
+    angle = np.linalg.norm(rate) * sim.period_us * 1e-6
+    assert angle == pytest.approx(tilt, rel=0.05)  # the roll the gear took out (the fall itself adds little)
+    axis = rate / np.linalg.norm(rate)
+    turned = quat_mul(q_before, np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * axis]))
+    np.testing.assert_allclose(turned, q_after, atol=1e-9)
+    frame = sim.sense()  # the gyro reads it (noise and bias are far smaller than 13 rad/s)
+    assert frame.imu.gyro_frd_rad_s[0] @ axis == pytest.approx(np.linalg.norm(rate), rel=0.01)
+    sim.advance(np.zeros((1, model.n_rotors)))  # resting: nothing levelled any more, the gyro back to ω
+    np.testing.assert_array_equal(sim.level_rate_frd_rad_s[0], 0.0)
+    assert np.linalg.norm(sim.sense().imu.gyro_frd_rad_s[0]) < 0.05

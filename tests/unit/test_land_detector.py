@@ -78,3 +78,30 @@ def test_trigger_time_is_the_parameter(params):
     d = _flying()
     assert _run(d, _inputs(), params, seconds=2.9) is None
     assert d.update(_inputs(), 3_000_000, params)
+
+
+def test_ground_contact_is_a_descent_the_ground_stops_and_never_a_hover(params):
+    """PX4's ground-contact stage (the motor-failure detector holds during it): still vertically while asked
+    down, from the first tick when the setpoint descends at the landing speed; not a pilot's hover, nor a
+    descent that is still moving, nor a landing that has been confirmed."""
+    land_speed = params["MPC_LAND_SPEED"]
+
+    def contact(**kw) -> bool:
+        d = _flying()
+        d.update(LandDetectorInputs(**{"vel_ned_m_s": np.zeros(3), "thrust_n": HOVER_N, "hover_thrust_n": HOVER_N,
+                                       "wants_down": False, **kw}), 0, params)
+        return d.ground_contact
+
+    assert contact(descending=True)  # touchdown: the setpoint still descends at land speed, the vehicle stopped
+    assert contact(wants_down=True)  # the setpoint below it by more than the margin
+    assert not contact()  # a hover: nothing asks it down
+    assert not contact(descending=True, vel_ned_m_s=np.array([0.0, 0.0, 0.9 * land_speed]))  # still descending
+    # a manual (or offboard) thrust always "wants down": at hover thrust it is flying, below 85 % it is not
+    assert not contact(wants_down=True, direct_thrust=True)
+    assert contact(wants_down=True, direct_thrust=True, thrust_n=0.5 * HOVER_N)
+    # the horizontal speed does not end it: after a jolt the estimate settles while the vehicle stands
+    assert contact(descending=True, vel_ned_m_s=np.array([0.8, 0.0, 0.0]))
+    d = _flying()
+    assert _run(d, _inputs(), params) is not None and not d.ground_contact  # landed: nothing flies to hold
+    d.took_off()
+    assert not d.ground_contact
