@@ -113,6 +113,7 @@ class BatchResult:
     motor_fail_s: np.ndarray  # (N,) failure time, NaN = none
     mass_kg: np.ndarray  # (N,) true mass
     targets_ned_m: np.ndarray | None = None  # (N, 3) each flight's target (a mission's: where it ends)
+    end_slack_m: float = 0.0  # a mission that lands "here": how far from its target it may end (_mission_end_ned_m)
     # what the real commanders did (NaN / 0 / empty with the vectorised goto, which has none of it)
     disarmed_s: np.ndarray | None = None  # (N,) s after arming when it disarmed again (landed), NaN = never
     motor_detected_s: np.ndarray | None = None  # (N,) when the detector declared a motor failed, NaN = never
@@ -133,7 +134,7 @@ class BatchResult:
     def success(self) -> np.ndarray:
         """A goto: arrived, still within the arrival radius at the end, and never crashed.
         A mission: landed and disarmed within the arrival radius of where it ends, and never crashed."""
-        near = (self.final_error_m < self.config.arrival_radius_m) & ~self.crashed
+        near = (self.final_error_m < self.config.arrival_radius_m + self.end_slack_m) & ~self.crashed
         if self.config.scenario == "mission":
             return np.isfinite(self.disarmed_s) & near
         return np.isfinite(self.arrival_s) & near
@@ -211,21 +212,27 @@ def check_scenario(config: BatchConfig, n_rotors: int) -> None:
                              f"motor 0..{n_rotors - 1}, time >= 0 s, thrust left 0..1)")
 
 
-def _mission_end_ned_m(items, vehicle: VehicleConfig) -> np.ndarray:
-    """Where a mission leaves the vehicle: home after an RTL, else its last item with a position."""
+def _mission_end_ned_m(items, vehicle: VehicleConfig, acceptance_m: float) -> tuple[np.ndarray, float]:
+    """Where a mission leaves the vehicle, and how far from there it may end for a reason of the
+    mission's own: home after an RTL, else its last item with a position. A LAND without one lands
+    where the vehicle is (PX4's): on the ground below the last waypoint, anywhere within that
+    waypoint's acceptance radius (its param2, else ``acceptance_m``, NAV_ACC_RAD) of it."""
     from autopilot.mission import MavCmd, item_pos_ned_m
     from mav6.geo import GeoOrigin
 
     home = GeoOrigin(vehicle.home.lat_deg, vehicle.home.lon_deg, vehicle.home.alt_amsl_m)
-    end = np.zeros(3)
+    end, slack, radius = np.zeros(3), 0.0, 0.0
     for item in items:
         if item.command == MavCmd.NAV_RETURN_TO_LAUNCH:
-            end = np.zeros(3)
+            end, slack = np.zeros(3), 0.0
         elif item.command in (MavCmd.NAV_WAYPOINT, MavCmd.NAV_LAND, MavCmd.NAV_TAKEOFF) and (item.x or item.y):
-            end = item_pos_ned_m(item, home)
+            end, slack = item_pos_ned_m(item, home), 0.0
+            radius = item.param2 if item.command == MavCmd.NAV_WAYPOINT and item.param2 > 0 else acceptance_m
             if item.command == MavCmd.NAV_LAND:
                 end[2] = 0.0
-    return end
+        elif item.command == MavCmd.NAV_LAND:  # land here
+            end, slack = np.array([end[0], end[1], 0.0]), radius
+    return end, slack
 
 
 def _start_missions(commanders: Commanders, waiting: np.ndarray) -> None:
@@ -279,8 +286,10 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
     fail_left = np.full(n, float(d.motor_fail_thrust_left))
     for flight, motor, t_fail, left in config.motor_failures:
         fail_motor[flight], fail_t[flight], fail_left[flight] = motor, t_fail, left
+    end_slack_m = 0.0
     if config.scenario == "mission":
-        target[:] = _mission_end_ned_m(config.mission, vehicle)
+        acceptance_m = config.params.get("NAV_ACC_RAD", build_registry()["NAV_ACC_RAD"])
+        target[:], end_slack_m = _mission_end_ned_m(config.mission, vehicle, acceptance_m)
 
     wind = WindConfig(turbulence_m_s=d.turbulence_m_s)
     sim = Simulation(vehicle, SimConfig(seed=config.seed, wind=wind), n=n)
@@ -355,6 +364,7 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
                        arrival_s=arrival, overshoot_m=overshoot, worst_tilt_deg=np.degrees(worst_tilt),
                        final_error_m=np.linalg.norm(sim.pos_ned_m - target, axis=1), crashed=crashed,
                        motor_fail_s=fail_t, mass_kg=sim.body.mass_kg.copy(), targets_ned_m=target,
+                       end_slack_m=end_slack_m,
                        disarmed_s=disarmed_s - arm_time_s, armed_at_s=arm_time_s, wind_ned_m_s=wind_ned,
                        motor_detected_s=detected_s, items_reached=reached, energy_wh=energy_wh,
                        cg_offset_m=cg, motor_tau_s=sim.body.motor_tau_s.copy(), noise_scale=noise_scale,
@@ -450,7 +460,7 @@ def hash_seed(seed: int, index: int) -> int:
 def merge_results(config: BatchConfig, parts: list[BatchResult]) -> BatchResult:
     """The chunks' results as one campaign's, flights in order."""
     return BatchResult(
-        config=config, t_s=parts[0].t_s,
+        config=config, t_s=parts[0].t_s, end_slack_m=parts[0].end_slack_m,
         pos_ned_m=np.concatenate([p.pos_ned_m for p in parts], axis=1),
         euler_rad=np.concatenate([p.euler_rad for p in parts], axis=1),
         failsafes=[f for p in parts for f in p.failsafes],
@@ -509,7 +519,9 @@ def summary_table(result: BatchResult):
     t.add_column("value", justify="right")
     tilt = "" if not math.isfinite(c.arrival_tilt_rad) else f", tilt < {math.degrees(c.arrival_tilt_rad):g}°"
     if c.scenario == "mission":
-        t.add_row(f"success rate (landed and disarmed within {c.arrival_radius_m:g} m of the mission's end, no crash)",
+        slack = f" (+ {result.end_slack_m:g} m: it lands where it is)" if result.end_slack_m else ""
+        t.add_row(f"success rate (landed and disarmed within {c.arrival_radius_m:g} m{slack} of the mission's end, "
+                  "no crash)",
                   f"{100 * s['success_rate']:.1f} %")
         t.add_row("failsafes fired (flights)", f"{sum(1 for f in result.failsafes if f)}")
         t.add_row("motor failures detected", f"{int(np.sum(np.isfinite(result.motor_detected_s)))}")

@@ -37,6 +37,7 @@ def test_the_mission_is_flown_out_and_back_and_lands_home(campaign):
     assert r.final_error_m[0] < 1.5  # at home
     assert not r.crashed[0] and r.failsafes[0] == ()
     assert np.isnan(r.motor_detected_s[0])
+    assert r.end_slack_m == 0.0  # the RTL ends at home itself
 
 
 def test_the_motor_failure_action_lands_where_it_failed(campaign):
@@ -97,3 +98,6 @@ def test_landings_in_wind_are_not_taken_for_motor_failures():
     assert (r.items_reached == 3).all()  # every landing is the mission's own
     assert np.isfinite(r.disarmed_s).all() and not r.crashed.any()
     assert all(f == () for f in r.failsafes)
+    # it lands where it is: on the ground within the waypoint's acceptance radius (NAV_ACC_RAD) of it
+    assert r.end_slack_m == 2.0 and r.targets_ned_m[0, 2] == 0.0
+    assert r.success.all() and (r.final_error_m > 0.5).any()  # (the slack is needed: they stop short)
