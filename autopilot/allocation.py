@@ -107,6 +107,18 @@ class AllocationResult:
     tilt_scale: np.ndarray  # (N,) fraction of (τx, τy) delivered
 
 
+_FAST_FLAGS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _fast_flags(n_veh: int) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) ones and (N,) False of a fast-path result, made once per N and shared by every result (a
+    result's arrays are read, never written: a tick made two new ones before)."""
+    flags = _FAST_FLAGS.get(n_veh)
+    if flags is None:
+        flags = _FAST_FLAGS[n_veh] = (np.ones(n_veh), np.zeros(n_veh, dtype=bool))
+    return flags
+
+
 class Allocator:
     """Wrench → rotor thrusts → motor commands for one airframe model.
 
@@ -238,9 +250,7 @@ class Allocator:
                     torque_frd_n_m: np.ndarray) -> AllocationResult:
         """The result of a fast-path allocation (``_fast_kernel`` wrote ``cmd`` and ``f``): the wrench asked
         is delivered whole, nothing limited (``FlightCore`` runs the kernel itself and calls this too)."""
-        n_veh = thrust_n.shape[0]
-        ones = np.ones(n_veh)
-        no = np.zeros(n_veh, dtype=bool)
+        ones, no = _fast_flags(thrust_n.shape[0])
         return AllocationResult(cmd, f, thrust_n, torque_frd_n_m, thrust_n, torque_frd_n_m, no, no, no, ones, ones)
 
     def _allocate_scaled(self, thrust_n: np.ndarray, torque_frd_n_m: np.ndarray, h: np.ndarray) -> AllocationResult:

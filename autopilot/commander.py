@@ -119,7 +119,9 @@ class TickDecision:
     ground_contact: np.ndarray | None = None  # (1,) bool: touching down (the motor-failure detector holds)
 
 
-_YES = np.ones(1, dtype=bool)  # (shared: the core only reads a decision's arrays)
+# (1,) flags shared by every decision: the core, the pipeline and the batch only read a decision's arrays
+# (not made read-only: numba types a read-only array apart, and would compile the core kernel again for it)
+_YES, _NO = np.ones(1, dtype=bool), np.zeros(1, dtype=bool)
 PHASE_NAMES = ("altitude", "yaw", "roll/y", "pitch/x")  # Table I, phases 1-4
 
 
@@ -147,6 +149,7 @@ class Commander:
         self._armed_since_us = 0
         self._thrust_n = 0.0
         self._hover_thrust_n = params["MDL_MASS"] * GRAVITY_M_S2
+        self._thrust_max_version, self._thrust_max_n = -1, 0.0  # all rotors at MDL_OMEGA_MAX (_manual_step)
         self.last_output: CoreOutput | None = None
         self.gps = GpsRaw()
         self.battery = BatteryState()
@@ -264,14 +267,15 @@ class Commander:
         self._land_detector()
         self._auto_disarm()
         flying = self.armed and not self.landed
-        sp = Setpoint(mo.pos_ned_m[None, :].copy(), mo.vel_ned_m_s[None, :].copy(), np.array([mo.yaw_rad]))
+        # (views: the manual output's arrays are its own, made this tick, and nothing writes them after)
+        sp = Setpoint(mo.pos_ned_m.reshape(1, 3), mo.vel_ned_m_s.reshape(1, 3), np.array([mo.yaw_rad]))
         force = _semi_mask(mo.modes)
         if (self.navigator.orbit.active and self.mode == FlightMode.AUTO_LOITER) \
                 or self.mode == FlightMode.AUTO_FOLLOW_TARGET:
             # a continuous trajectory whose heading turns with it: every loop stays closed, as for a pilot's
             # semi-automatic axis (the yaw phase would otherwise never settle on a turning heading)
             force = np.ones((1, 4), dtype=bool)
-        return TickDecision(sp, np.array([flying]), np.array([self.armed]),
+        return TickDecision(sp, _YES if flying else _NO, _YES if self.armed else _NO,
                             self._offboard_overrides() or self._overrides(mo), None,
                             force, np.array([True]) if self._blind else None,
                             _YES if self.land_detector.ground_contact and flying else None)
@@ -388,7 +392,10 @@ class Commander:
             else:  # the pilot flew nothing (e.g. a cockpit that switched to Hold and closed)
                 self.say(f"{lost.label} released" + (": holding" if self.mode == FlightMode.AUTO_LOITER else ""))
         before = self.manual.modes
-        thrust_max = self.params["MDL_K"] * self.params["MDL_OMEGA_MAX"] ** 2 * self.n_rotors
+        if self._thrust_max_version != self.params.version:  # (a parameter changed since: recompute)
+            self._thrust_max_version = self.params.version
+            self._thrust_max_n = self.params["MDL_K"] * self.params["MDL_OMEGA_MAX"] ** 2 * self.n_rotors
+        thrust_max = self._thrust_max_n
         nav = self.nav
         mo = self.manual.step(self.rc, self.mode, self.params, self._est_pos(), self._est_yaw(),
                               nav.pos_ned_m, nav.vel_ned_m_s, nav.yaw_rad, self._dt_s,
@@ -503,8 +510,10 @@ class Commander:
     def _land_detector(self) -> None:
         if self.landed or self.est is None:
             return
-        x = LandDetectorInputs(self.est.vel_ned_m_s[0], self._thrust_n, self._hover_thrust_n, self._wants_down(),
-                               self._blind, self._direct_thrust() is not None, self._descending())
+        direct = self._direct_thrust() is not None
+        wants_down = direct or bool(self._z_sp() > self.est.pos_ned_m[0, 2] + AIR_MARGIN_M)  # (_wants_down())
+        x = LandDetectorInputs(self.est.vel_ned_m_s[0], self._thrust_n, self._hover_thrust_n, wants_down,
+                               self._blind, direct, self._descending())
         if self.land_detector.update(x, self.time_us, self.params):
             self.say("Landing detected")
             if self.mode == FlightMode.AUTO_MISSION:

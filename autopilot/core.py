@@ -88,6 +88,7 @@ class FlightCore:
         self._no_vehicle = np.zeros(n, dtype=np.bool_)  # (never written: a stand-in for "none")
         self._no_force = np.zeros((n, 4), dtype=np.bool_)
         self._tol = np.empty(6)  # the phase tolerances, packed for the kernel
+        self._tol_of = None  # the PhaseConfig _tol was packed from
         self._prep: _Prepared | None = None  # the next run's arguments (prepare)
         self._ran: tuple | None = None  # what finish() completes (run)
         self._generation = 0  # counts configure() calls: a preparation made before one is stale
@@ -162,7 +163,9 @@ class FlightCore:
         prev = self._prev_sp if self._prev_sp is not None else sp
         c = ph.config
         tol = self._tol
-        tol[:] = (c.alt_tol_m, c.vz_tol_m_s, c.yaw_tol_rad, c.yaw_rate_tol_rad_s, c.y_tol_m, c.vy_tol_m_s)
+        if c is not self._tol_of:  # packed once per configuration (a test may set phases.config itself)
+            tol[:] = (c.alt_tol_m, c.vz_tol_m_s, c.yaw_tol_rad, c.yaw_rate_tol_rad_s, c.y_tol_m, c.vy_tol_m_s)
+            self._tol_of = c
         out = law.new_output()
         phase = np.empty(n, np.int64)  # new arrays: outputs handed out earlier keep their values
         newly = np.zeros((n, n_rot), dtype=np.bool_)
@@ -273,9 +276,11 @@ class _Prepared:
     mid: tuple  # the kernel's arguments between the estimate's and the detector's step scalars
     tail: tuple  # ... and after those
 
-    def made_for(self, *decision) -> bool:
+    def made_for(self, sp, flying, armed, overrides, available, force_loops, no_position, ground_contact) -> bool:
         """Prepared for exactly these objects (a decision is a value: the pipeline makes a new one a tick)."""
-        return all(a is b for a, b in zip(decision, self.decision, strict=True))
+        d = self.decision
+        return (sp is d[0] and flying is d[1] and armed is d[2] and overrides is d[3] and available is d[4]
+                and force_loops is d[5] and no_position is d[6] and ground_contact is d[7])
 
 
 def _f64(a) -> np.ndarray:

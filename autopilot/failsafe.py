@@ -175,5 +175,6 @@ class Failsafes:
                                            or (v_max > 0 and x.alt_above_home_m > v_max) or x.fence_breached)
         if self._edge("geofence", breach) and gf in _GF_ACTIONS:
             out.append(Trigger("geofence", _GF_ACTIONS[gf], "Geofence breached"))
-        self.fired.extend(t.name for t in out)
+        if out:
+            self.fired.extend(t.name for t in out)
         return out

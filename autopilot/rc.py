@@ -241,6 +241,8 @@ class RcInput:
         return None
 
     def settle(self, now_wall_s: float, debounce_s: float) -> None:
+        if self._pending.count(None) == N_AXES:  # (nothing pending: every tick without a pilot)
+            return
         for axis in range(N_AXES):
             p = self._pending[axis]
             if p is not None and now_wall_s - p[1] >= debounce_s:
@@ -278,6 +280,8 @@ class RcInput:
 
     def axis_modes(self, mode: FlightMode) -> tuple[AxisMode, ...]:
         base = preset(mode)
+        if self._switch.count(None) == N_AXES:  # no switch set: the mode's preset
+            return base
         return tuple(base[a] if self._switch[a] is None else self._switch[a] for a in range(N_AXES))
 
     def sticks(self, deadzone: float) -> Sticks:
