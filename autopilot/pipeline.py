@@ -254,6 +254,7 @@ class TickPipeline:
         self._param_version = params.version
         self._last_t_us: int | None = None
         self._decision: TickDecision | None = None  # the commanders' decision after the last tick
+        self._origins_done = False  # every commander has its origin (decide)
 
     def origins(self) -> list[GeoOrigin | None]:
         """Each vehicle's estimator origin (home), None until it is set."""
@@ -320,8 +321,14 @@ class TickPipeline:
         if r.out is None:
             r.out = self.core.finish()
         self.commanders.on_output(r.out)
-        # the origin is looked up only until each commander has its own (it keeps the first)
-        origins = self.origins() if np.count_nonzero(self.commanders.needs_origin()) else None
+        # the origin is looked up only until each commander has its own (it keeps the first, and never gives
+        # it back: once none needs one, the question is not asked again)
+        origins = None
+        if not self._origins_done:
+            if np.count_nonzero(self.commanders.needs_origin()):
+                origins = self.origins()
+            else:
+                self._origins_done = True
         d = self._decision = self.commanders.decide(r.tick, r.est, origins, r.t_us, now_wall_s)
         self.core.prepare(d.setpoint, d.flying, d.armed, d.overrides, d.available, d.force_loops, d.no_position,
                           d.ground_contact)
