@@ -142,12 +142,12 @@ class FlightUlog:
             self._open(time_us)
         w = self._w
         self._next_us = time_us + int(1e6 / ULOG_RATE_HZ)
-        p, v, q = est.pos_ned_m[0], est.vel_ned_m_s[0], est.q_ned_frd[0]
-        w.data("vehicle_local_position", time_us, *(float(x) for x in p), *(float(x) for x in v))
-        w.data("vehicle_attitude", time_us, *(float(x) for x in q))
-        s = sp.pos_ned_m[0]
-        w.data("vehicle_local_position_setpoint", time_us, float(s[0]), float(s[1]), float(s[2]), float(sp.yaw_rad[0]))
-        w.data("actuator_outputs", time_us, self.n_rotors, *(float(c) for c in motor_cmd[: self.n_rotors]))
+        # (tolist: each array's numbers as Python floats in one call)
+        w.data("vehicle_local_position", time_us, *est.pos_ned_m[0].tolist(), *est.vel_ned_m_s[0].tolist())
+        w.data("vehicle_attitude", time_us, *est.q_ned_frd[0].tolist())
+        w.data("vehicle_local_position_setpoint", time_us, *sp.pos_ned_m[0].tolist(), float(sp.yaw_rad[0]))
+        w.data("actuator_outputs", time_us, self.n_rotors,
+               *np.asarray(motor_cmd[: self.n_rotors], dtype=float).tolist())
         w.data("mav6_phase", time_us, int(phase), int(axmode) & 0xFF, int(flying))
 
     def flush(self) -> None:
@@ -168,7 +168,10 @@ class TeeLog:
         self.logs = [g for g in logs if g is not None]
 
     def wants(self, time_us: int, armed: bool) -> bool:
-        return any(log_wants(g, time_us, armed) for g in self.logs)
+        for g in self.logs:  # (a loop, not any() of a generator: this is asked every tick)
+            if log_wants(g, time_us, armed):
+                return True
+        return False
 
     def record(self, *args, **kw) -> None:
         for g in self.logs:
