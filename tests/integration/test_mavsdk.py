@@ -97,6 +97,10 @@ async def mission_script(system, out: dict) -> None:
     out["progress"] = (p.current, p.total)
     out["finished"] = await mis.is_mission_finished()
     top = 0.0
+    # the top is judged on the position stream (GLOBAL_POSITION_INT): at its default 10 Hz of wall time a
+    # flat-out flight is sampled about once a simulated second, which can miss the top by more than the
+    # margin below (as test_px4_semantics saw); at 100 Hz, several samples a simulated second
+    await tel.set_rate_position(100.0)
 
     async def watch_altitude():
         nonlocal top
@@ -149,9 +153,9 @@ def test_mission_finishes_then_rtl_lands_and_disarms(mission_flight):
     assert f["progress"][0] == f["progress"][1] == len(MISSION_NE)
     assert f["finished"]
     # RTL climbed to RTL_RETURN_ALT first: its climb ends within NAV_ALT_TOL (0.5 m) of it and, the mission
-    # ending over home, the descent follows at once; the top is judged on the position stream, which
-    # comes at wall-clock rates and may miss it by the last 0.2 m of climb (7.445-7.495 m seen). Still
-    # well above the mission's 5 m.
+    # ending over home, the descent follows at once; the top is judged on the position stream, asked for at
+    # 100 Hz of wall time, which may still miss it by the last 0.2 m of climb (7.445-7.495 m seen at 10 Hz).
+    # Still well above the mission's 5 m.
     assert f["rtl_top_alt"] >= RTL_ALT_M - 0.5 - 0.2 > MISSION_ALT_M + 2.0
     assert f["landed_state"] == LandedState.ON_GROUND and not f["armed"]
     assert math.hypot(*f["end_ned"][:2]) < 1.0

@@ -272,14 +272,19 @@ def test_senseless_setpoints_refused_with_reason_flight_untouched_and_body_rates
         t_acc, cruise, stopped = legs[0], legs[3], legs[7]
         state["send"] = lambda: stack.send_position_target(stopped.x, stopped.y, stopped.z)
         # body rates: roll right at 0.1 rad/s for two simulated seconds (ATTITUDE's clock), with hover thrust
+        # (t0 may be older than the first command's arrival by this client's lag: the ramp is judged by its
+        # slope over the second of the two seconds, which the lag does not shorten)
         t0 = stack.wait("ATTITUDE", each=stream).time_boot_ms
-        att = None
+        att = mid = None
         while att is None:
             stack.master.mav.set_attitude_target_send(0, 1, 1, 0b1000_0000, [1, 0, 0, 0], 0.1, 0, 0, HOVER_THRUST)
             m = stack.pump(0.02)
-            if m is not None and m.get_type() == "ATTITUDE" and m.time_boot_ms >= t0 + 2000:
+            if m is not None and m.get_type() == "ATTITUDE" and m.time_boot_ms >= t0 + 1000 and mid is None:
+                mid = m
+            elif m is not None and m.get_type() == "ATTITUDE" and m.time_boot_ms >= t0 + 2000:
                 att = m
         roll, roll_rate = att.roll, att.rollspeed
+        roll_slope = (att.roll - mid.roll) / max((att.time_boot_ms - mid.time_boot_ms) * 1e-3, 1e-3)
         for _ in range(10):  # level again, then back to the position form
             stack.master.mav.set_attitude_target_send(0, 1, 1, ATT_IGNORE_RATES, [1, 0, 0, 0], 0, 0, 0, HOVER_THRUST)
             stack.pump(0.02)
@@ -309,5 +314,8 @@ def test_senseless_setpoints_refused_with_reason_flight_untouched_and_body_rates
     assert mode is not None
     assert 0.07 < roll_rate < 0.13, roll_rate  # the commanded body rate
     # the angle setpoint ramps at 0.1 rad/s; the law's angle chain (φ̈ = -4φ̇ - 6(φ - φ_d)) follows a ramp
-    # 4/6 s behind: ≈ 0.2 - 0.067 rad after two seconds
-    assert 0.09 < roll < 0.2, roll
+    # 4/6 s behind (its transient decays with a 0.5 s time constant): the roll grows at the ramp's rate in
+    # the second second, and is ≈ 0.2 - 0.067 rad after two (less by what the client's lag took off)
+    print(f"\nbody-rate form: rate {roll_rate:.3f} rad/s, roll {roll:.3f} rad, growing {roll_slope:.3f} rad/s")
+    assert 0.07 < roll_slope < 0.13, (roll_slope, mid, att)
+    assert 0.05 < roll < 0.2, roll

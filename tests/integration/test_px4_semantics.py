@@ -121,6 +121,10 @@ def hover_flight(tmp_path_factory):
         out["battery"] = stack.wait("BATTERY_STATUS")
         out["sys_status"] = stack.last["SYS_STATUS"]
         # Reposition north at the nominal saturation, then back with the inner saturation halved and more.
+        # Each leg's top speed is judged on LOCAL_POSITION_NED: asked for at 100 Hz of wall time, not its
+        # default 10 Hz, which flat out samples a leg of a few seconds about once a simulated second.
+        assert stack.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                             10_000) == M.MAV_RESULT_ACCEPTED
         out["repo1_ack"] = _reposition(stack, home, LEG_M, 0.0, TAKEOFF_ALT_M)
         out["speed_nominal"] = _fly_to_and_measure(stack, (LEG_M, 0.0, -TAKEOFF_ALT_M))
         out["mode_after_reposition"] = stack.wait("HEARTBEAT", lambda m: m.get_srcComponent() == 1)

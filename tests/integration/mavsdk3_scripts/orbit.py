@@ -45,7 +45,9 @@ async def main(a):
         n, e = o.position_body.x_m - a.radius, o.position_body.y_m  # local NED: origin = home (it armed there)
         return yaw, math.degrees(math.atan2(-e, -n)) % 360.0
 
-    await tel.set_rate_odometry(10.0)
+    # 50 Hz of wall time: the test wants more than ten samples of the last three quarters of half a lap
+    # (~25 simulated seconds), at 10 Hz a flight faster than ~18x real time would not give them
+    await tel.set_rate_odometry(50.0)
     tracker = asyncio.ensure_future(track_facing())
     out = {"refused": []}
     for name, radius in (("radius 0", 0.0), ("beyond the fence", a.fence)):
