@@ -132,6 +132,11 @@ def test_simulator_link_loss_is_reported_on_both_sides(tmp_path):
 def test_gps_loss_holds_attitude_and_altitude_and_lands(tmp_path):
     stack = Stack(tmp_path, autopilot_args=HOLD, sitl_args=("--fault", "t=16 gps=off"), duration_s=60)
     try:
+        # drive() dates a STATUSTEXT by the newest time_boot_ms before it: with ATTITUDE at 200 Hz of wall time
+        # that is a few ticks, not the ~0.8 simulated seconds of its default 20 Hz flat out, which the margin of
+        # the "after 16 s" test below (the loss is declared at ~16.9 s) would not hold at a faster loop
+        stack.wait("HEARTBEAT", timeout_s=30)
+        assert stack.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 5_000) == M.MAV_RESULT_ACCEPTED
         texts = stack.drive()
     finally:
         stack.close()
@@ -144,5 +149,6 @@ def test_gps_loss_holds_attitude_and_altitude_and_lands(tmp_path):
     descent = (t > t_fs[0]) & (truth["on_ground"] == 0)
     tilt = np.degrees(np.max(np.abs(np.stack([truth["roll_rad"], truth["pitch_rad"]])[:, descent])))
     drift = float(np.hypot(truth["x_m"][-1], truth["y_m"][-1]))
-    print(f"\nGPS lost at 16 s: landed {drift:.2f} m from the hold point, worst tilt {tilt:.1f}° on the way down")
+    print(f"\nGPS lost at 16 s, declared by {t_fs[0]:.2f} s: landed {drift:.2f} m from the hold point, worst tilt "
+          f"{tilt:.1f}° on the way down")
     assert tilt < 5.0 and drift < 5.0  # level attitude held, no position: it drifts only a little
