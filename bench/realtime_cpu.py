@@ -12,16 +12,21 @@ The baseline, measured in the same run over the same window, is the floor of any
 lockstep pair written in Python: two processes that exchange one small UDP datagram a tick,
 paced by the sender's clock (a sleep to each tick's deadline), and do nothing else.
 
+With ``--repeats N`` the stack and the baseline run N times, interleaved, and the figures are
+medians (this VM's CPU per tick moves by ±20 % from one minute to the next; each repeat is printed).
+
 Target (issue "Lockstep on any machine"): autopilot and SITL together under 10 % of one core::
 
     .venv/bin/python bench/realtime_cpu.py --window 20
     .venv/bin/python bench/realtime_cpu.py --window 20 --gcs
+    .venv/bin/python bench/realtime_cpu.py --window 10 --repeats 3
 """
 
 from __future__ import annotations
 
 import argparse
 import socket
+import statistics
 import sys
 import time
 from pathlib import Path
@@ -126,6 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--window", type=float, default=20.0, help="wall seconds measured (default 20)")
     p.add_argument("--gcs", action="store_true", help="a pymavlink ground station in a third process")
     p.add_argument("--speed", type=float, default=1.0, help="the SITL's pace (default 1: real time)")
+    p.add_argument("--repeats", type=int, default=1, help="stack and baseline runs, interleaved; medians (default 1)")
     p.add_argument("--echo", type=int, default=None, help=argparse.SUPPRESS)
     p.add_argument("--pacer", type=int, default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -135,12 +141,22 @@ def main(argv: list[str] | None = None) -> int:
     if args.pacer is not None:
         pacer(args.pacer, args.window, args.speed)
         return 0
-    stack = run_stack(args.warmup, args.window, args.gcs, args.speed)
-    base = run_baseline(args.window, args.speed)
-    ours = stack["autopilot"] + stack["sitl"]
-    floor = base["sender"] + base["echo"]
+    runs = []
+    for k in range(max(args.repeats, 1)):
+        stack = run_stack(args.warmup, args.window, args.gcs, args.speed)
+        base = run_baseline(args.window, args.speed)
+        runs.append((stack, base))
+        if args.repeats > 1:
+            print(f"  repeat {k + 1}: autopilot {stack['autopilot']:.1f} % + sitl {stack['sitl']:.1f} % = "
+                  f"{stack['autopilot'] + stack['sitl']:.1f} %; baseline {base['sender'] + base['echo']:.1f} %",
+                  flush=True)
+    stack = {key: statistics.median(r[0][key] for r in runs) for key in runs[0][0]}
+    ours = statistics.median(r[0]["autopilot"] + r[0]["sitl"] for r in runs)
+    floor = statistics.median(r[1]["sender"] + r[1]["echo"] for r in runs)
     per_tick = 1e6 / (250.0 * args.speed) / 100.0  # µs of CPU a tick per % of a core
-    print(f"--speed {args.speed:g}, {args.window:g} s window{' with a pymavlink ground station' if args.gcs else ''}:")
+    medians = f", medians of {len(runs)}" if len(runs) > 1 else ""
+    print(f"--speed {args.speed:g}, {args.window:g} s window{' with a pymavlink ground station' if args.gcs else ''}"
+          f"{medians}:")
     print(f"  autopilot {stack['autopilot']:5.1f} % of a core ({stack['autopilot'] * per_tick:.0f} µs a tick)")
     print(f"  sitl      {stack['sitl']:5.1f} %            ({stack['sitl'] * per_tick:.0f} µs a tick)")
     print(f"  together  {ours:5.1f} %   (target at --speed 1: < 10 %)")
