@@ -418,6 +418,8 @@ class GcsLink:
             events = self.vehicle.drain_events()
         events = list(events)
         due = self.schedule.due(now_wall_s)
+        if due and not self.udp.listening():  # nobody has bound the port we send to: the HEARTBEAT alone
+            due = [mid for mid in due if mid == M.MAVLINK_MSG_ID_HEARTBEAT]
         # Between streams, a service costs a few µs: every CHANGE_CHECK_S the vehicle's change_key (mode,
         # arming, phase, axis modes, mission) is compared, and the snapshot is built only when a stream is
         # due, an event came or that key changed (a mode or arming change by command comes with its

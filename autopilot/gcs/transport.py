@@ -7,6 +7,13 @@ own by pymavlink in robust mode (``mav6.link.mavlink_io.parse_frames``): garbage
 truncated frames, wrong CRCs and unknown ids come out as bad data and are
 counted, never raised.
 
+Nobody listening: on Linux the socket asks for the ICMP errors its datagrams cause (``IP_RECVERR``).
+A destination whose port nobody has bound (QGroundControl not started yet, on this host) answers
+"port unreachable"; it is then *refused* (:meth:`UdpMavlink.listening`), and the link sends it only
+what is not a stream (HEARTBEAT, command answers, texts) until a datagram to it goes without that
+answer, or it sends us one. A passive listener (``udpin:0.0.0.0:14550`` that never sends) has bound
+the port, so it gets every stream; a remote host that sends no ICMP back gets them all, as before.
+
 MAVLink 2 signing (README "Signing"), when a key is given: every outgoing
 frame is signed, and pymavlink's ``MAVLink.signing`` checks every incoming
 one; a frame that is unsigned or wrongly signed is handed to the owner's
@@ -24,6 +31,7 @@ from __future__ import annotations
 import errno
 import socket
 import string
+import sys
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -40,6 +48,9 @@ MAX_DATAGRAMS_PER_POLL = 1000  # a bound so a flood cannot starve the runner (a 
 SIGNING_KEY_BYTES = 32
 SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01T00:00:00Z, the signing timestamp's origin
 _INVALID_SIGNATURE = "Invalid signature"  # pymavlink's reason on a refused frame
+# Linux's IP_RECVERR (not in Python's socket module): the socket's ICMP errors queued with the destination
+_IP_RECVERR = getattr(socket, "IP_RECVERR", 11 if sys.platform.startswith("linux") else None)
+_MSG_ERRQUEUE = getattr(socket, "MSG_ERRQUEUE", None)
 
 
 class LinkError(RuntimeError):
@@ -164,6 +175,14 @@ class UdpMavlink:
             raise LinkError(f"cannot bind UDP {local[0]}:{local[1]}: {e.strerror}") from None
         sock.setblocking(False)
         self.sock = sock
+        self._refused: dict[Address, float] = {}  # destination → when it last answered "port unreachable"
+        self._recverr = False
+        if _IP_RECVERR is not None and _MSG_ERRQUEUE is not None:
+            try:
+                sock.setsockopt(socket.IPPROTO_IP, _IP_RECVERR, 1)
+                self._recverr = True
+            except OSError:  # not this system's: every destination counts as listening
+                pass
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -174,14 +193,18 @@ class UdpMavlink:
     # --- receive ------------------------------------------------------------
     def receive(self) -> Iterator[tuple[mavlink.MAVLink_message, Address]]:
         """Every message of every pending datagram, without blocking."""
+        self._drain_errors()  # (a queued ICMP error makes the socket readable too)
         for _ in range(MAX_DATAGRAMS_PER_POLL):
             try:
                 data, addr = self.sock.recvfrom(MAX_DATAGRAM_BYTES)
             except (BlockingIOError, InterruptedError):
                 return
             except OSError:  # e.g. ICMP port unreachable reported on some systems
+                self._drain_errors()
                 continue
             self.stats.datagrams_in += 1
+            if self._refused:
+                self._refused.pop((addr[0], addr[1]), None)  # it sends: it listens
             if self.signing:  # a new stream must be at most a minute behind now, not behind our start
                 self._parser.signing.timestamp = max(self._parser.signing.timestamp, signing_timestamp_now())
             for msg in self._parse_datagram(data):
@@ -210,6 +233,30 @@ class UdpMavlink:
             return [self.remote]
         return [self.remote, self.last_sender]
 
+    def listening(self) -> bool:
+        """Is anybody listening at one of our destinations? False when every one has answered our datagrams
+        with "port unreachable" (module docstring): the link then sends no streams but the HEARTBEAT."""
+        if not self._refused:
+            return True
+        return any(a not in self._refused for a in self.destinations())
+
+    def _drain_errors(self) -> None:
+        """Read the socket's queued ICMP errors: a "port unreachable" marks its destination refused."""
+        if not self._recverr:
+            return
+        for _ in range(MAX_DATAGRAMS_PER_POLL):
+            try:
+                _, anc, _, addr = self.sock.recvmsg(1, 256, _MSG_ERRQUEUE)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            # struct sock_extended_err begins with ee_errno (u32)
+            code = next((int.from_bytes(data[:4], sys.byteorder) for level, kind, data in anc
+                         if level == socket.IPPROTO_IP and kind == _IP_RECVERR and len(data) >= 4), None)
+            if code == errno.ECONNREFUSED and addr:
+                self._refused[(addr[0], addr[1])] = time.monotonic()
+
     def encode(self, msg: mavlink.MAVLink_message) -> bytes:
         if self.signing:
             self.mav.signing.timestamp = max(self.mav.signing.timestamp, signing_timestamp_now())
@@ -219,8 +266,20 @@ class UdpMavlink:
         """Send to ``to``, or to every destination when None."""
         buf = self.encode(msg)
         for addr in [to] if to is not None else self.destinations():
-            try:
-                self.sock.sendto(buf, addr)
-                self.stats.datagrams_out += 1
-            except OSError:  # full buffer, unreachable, refused: UDP drops, so do we
-                self.stats.send_errors += 1
+            # a refused destination is tried again with every datagram it still gets (a HEARTBEAT a second):
+            # without a new refusal right after it (loopback answers at once), it counts as listening again
+            probing = bool(self._refused) and self._refused.pop(addr, None) is not None
+            for attempt in (0, 1):
+                try:
+                    self.sock.sendto(buf, addr)
+                    self.stats.datagrams_out += 1
+                    break
+                except ConnectionRefusedError:  # an earlier datagram's ICMP error, reported on this call
+                    self._drain_errors()
+                    if attempt:
+                        self.stats.send_errors += 1
+                except OSError:  # full buffer, unreachable: UDP drops, so do we
+                    self.stats.send_errors += 1
+                    break
+            if probing:
+                self._drain_errors()

@@ -522,3 +522,54 @@ def test_stream_schedule_answers_nothing_due_at_once_and_still_sees_a_new_interv
     s.postpone(M.MAVLINK_MSG_ID_ATTITUDE, 0.03)  # sent out of schedule: the next is an interval later
     assert M.MAVLINK_MSG_ID_ATTITUDE not in s.due(0.05)
     assert M.MAVLINK_MSG_ID_ATTITUDE in s.due(0.08)
+
+
+# --- nobody listening -------------------------------------------------------------
+
+def _free_udp_port() -> int:
+    import socket
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.skipif(not __import__("sys").platform.startswith("linux"), reason="IP_RECVERR is Linux's")
+def test_streams_cost_nothing_until_somebody_binds_the_port_and_then_flow():
+    """Nobody has bound the remote port: its "port unreachable" marks it refused, and a tick sends the
+    HEARTBEAT (1 Hz) alone, not the ~80 stream messages a second. A passive listener that binds it later
+    (one that never sends, as a pymavlink udpin script) hears the next HEARTBEAT and then every stream."""
+    import socket
+    import time as _time
+
+    remote = _free_udp_port()
+    link = GcsLink(FakeVehicle(), ("127.0.0.1", 0), ("127.0.0.1", remote))
+    try:
+        t = _time.monotonic()
+        link.poll(t)
+        link.tick(t)  # the first tick: every stream is due, and goes before the first refusal comes back
+        first = link.udp.stats.datagrams_out
+        for k in range(1, 400):  # two seconds of wall time, a tick every 5 ms (the clock passed in)
+            link.poll(t + 0.005 * k)
+            link.tick(t + 0.005 * k)
+        assert not link.udp.listening()
+        sent_quiet = link.udp.stats.datagrams_out - first
+        assert 1 <= sent_quiet <= 3, (first, sent_quiet)  # a HEARTBEAT a second, nothing else
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as listener:
+            listener.bind(("127.0.0.1", remote))
+            listener.setblocking(False)
+            got = []
+            for k in range(400, 800):  # two more seconds: the next HEARTBEAT goes unrefused, the streams follow
+                link.poll(t + 0.005 * k)
+                link.tick(t + 0.005 * k)
+                try:
+                    while True:
+                        got.append(listener.recv(65535))
+                except BlockingIOError:
+                    pass
+        assert link.udp.listening()
+        msgs = [m for d in got for m in mavlink.MAVLink(None).parse_buffer(d) or []]
+        kinds = {m.get_type() for m in msgs}
+        assert {"HEARTBEAT", "ATTITUDE", "GLOBAL_POSITION_INT"} <= kinds, kinds
+        assert sum(m.get_type() == "ATTITUDE" for m in msgs) >= 15  # 20 Hz from the second HEARTBEAT on
+    finally:
+        link.close()
