@@ -495,11 +495,10 @@ class Commander:
             return thrust > IDLE_THRUST_FRACTION * self._hover_thrust_n
         return bool(self._z_sp() < self._est_pos()[2] - AIR_MARGIN_M)
 
-    def _wants_down(self) -> bool:
-        """Does the setpoint ask to go down? A manual throttle below hover with the vehicle still: yes."""
-        if self._direct_thrust() is not None:
-            return True
-        return bool(self._z_sp() > self._est_pos()[2] + AIR_MARGIN_M)
+    def _wants_down(self, direct: bool) -> bool:
+        """Does the setpoint ask to go down? A manual or offboard thrust flown (``direct``, the land detector
+        then judges the thrust): yes."""
+        return direct or bool(self._z_sp() > self._est_pos()[2] + AIR_MARGIN_M)
 
     def _descending(self) -> bool:
         """Does the setpoint descend at about the landing speed (a landing, or a descent that the ground stops)?"""
@@ -510,10 +509,9 @@ class Commander:
     def _land_detector(self) -> None:
         if self.landed or self.est is None:
             return
-        direct = self._direct_thrust() is not None
-        wants_down = direct or bool(self._z_sp() > self.est.pos_ned_m[0, 2] + AIR_MARGIN_M)  # (_wants_down())
-        x = LandDetectorInputs(self.est.vel_ned_m_s[0], self._thrust_n, self._hover_thrust_n, wants_down,
-                               self._blind, direct, self._descending())
+        direct = self._direct_thrust() is not None  # (asked once: wants_down and the detector both need it)
+        x = LandDetectorInputs(self.est.vel_ned_m_s[0], self._thrust_n, self._hover_thrust_n,
+                               self._wants_down(direct), self._blind, direct, self._descending())
         if self.land_detector.update(x, self.time_us, self.params):
             self.say("Landing detected")
             if self.mode == FlightMode.AUTO_MISSION:

@@ -64,13 +64,12 @@ class LandDetector:
             return False
         v = x.vel_ned_m_s
         low_thrust = x.thrust_n < LOW_THRUST_FRACTION * x.hover_thrust_n
-        calm = abs(v[2]) < params["LNDMC_Z_VEL_MAX"] and (
-            x.blind or np.hypot(v[0], v[1]) < params["LNDMC_XY_VEL_MAX"])
+        still = abs(v[2]) < params["LNDMC_Z_VEL_MAX"]
+        calm = still and (x.blind or np.hypot(v[0], v[1]) < params["LNDMC_XY_VEL_MAX"])
         # PX4's ground contact: asked down (a setpoint below, or one descending at the landing speed from the
         # first tick of the touchdown) and not moving vertically (a failing rotor makes it fall, it never
         # holds it up). Not the horizontal speed: an estimate still settling after the touchdown's jolt
         # must not end the contact.
-        still = abs(v[2]) < params["LNDMC_Z_VEL_MAX"]
         self.ground_contact = still and (x.wants_down or x.descending) and (low_thrust or not x.direct_thrust)
         if not (calm and low_thrust and x.wants_down):
             self._candidate_since_us = None

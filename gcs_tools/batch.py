@@ -286,10 +286,6 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
     fail_left = np.full(n, float(d.motor_fail_thrust_left))
     for flight, motor, t_fail, left in config.motor_failures:
         fail_motor[flight], fail_t[flight], fail_left[flight] = motor, t_fail, left
-    end_slack_m = 0.0
-    if config.scenario == "mission":
-        acceptance_m = config.params.get("NAV_ACC_RAD", build_registry()["NAV_ACC_RAD"])
-        target[:], end_slack_m = _mission_end_ned_m(config.mission, vehicle, acceptance_m)
 
     wind = WindConfig(turbulence_m_s=d.turbulence_m_s)
     sim = Simulation(vehicle, SimConfig(seed=config.seed, wind=wind), n=n)
@@ -306,6 +302,9 @@ def run_batch(config: BatchConfig, vehicle: VehicleConfig | None = None,
     params = build_registry()
     for k, v in config.params.items():
         params.set(k, v)
+    end_slack_m = 0.0
+    if config.scenario == "mission":  # (the commanders fly to target: it is set before they are made)
+        target[:], end_slack_m = _mission_end_ned_m(config.mission, vehicle, params["NAV_ACC_RAD"])
     commanders = make_commanders(config, vehicle.n_rotors, params, target, yaw)
     pipeline = TickPipeline(vehicle.rotors, params, commanders)
     real = commanders if isinstance(commanders, Commanders) else None

@@ -175,7 +175,7 @@ class UdpMavlink:
             raise LinkError(f"cannot bind UDP {local[0]}:{local[1]}: {e.strerror}") from None
         sock.setblocking(False)
         self.sock = sock
-        self._refused: dict[Address, float] = {}  # destination → when it last answered "port unreachable"
+        self._refused: set[Address] = set()  # destinations that answered "port unreachable"
         self._recverr = False
         if _IP_RECVERR is not None and _MSG_ERRQUEUE is not None:
             try:
@@ -204,7 +204,7 @@ class UdpMavlink:
                 continue
             self.stats.datagrams_in += 1
             if self._refused:
-                self._refused.pop((addr[0], addr[1]), None)  # it sends: it listens
+                self._refused.discard((addr[0], addr[1]))  # it sends: it listens
             if self.signing:  # a new stream must be at most a minute behind now, not behind our start
                 self._parser.signing.timestamp = max(self._parser.signing.timestamp, signing_timestamp_now())
             for msg in self._parse_datagram(data):
@@ -247,15 +247,13 @@ class UdpMavlink:
         for _ in range(MAX_DATAGRAMS_PER_POLL):
             try:
                 _, anc, _, addr = self.sock.recvmsg(1, 256, _MSG_ERRQUEUE)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError:
+            except OSError:  # (BlockingIOError: the queue is empty)
                 return
             # struct sock_extended_err begins with ee_errno (u32)
             code = next((int.from_bytes(data[:4], sys.byteorder) for level, kind, data in anc
                          if level == socket.IPPROTO_IP and kind == _IP_RECVERR and len(data) >= 4), None)
             if code == errno.ECONNREFUSED and addr:
-                self._refused[(addr[0], addr[1])] = time.monotonic()
+                self._refused.add((addr[0], addr[1]))
 
     def encode(self, msg: mavlink.MAVLink_message) -> bytes:
         if self.signing:
@@ -268,7 +266,9 @@ class UdpMavlink:
         for addr in [to] if to is not None else self.destinations():
             # a refused destination is tried again with every datagram it still gets (a HEARTBEAT a second):
             # without a new refusal right after it (loopback answers at once), it counts as listening again
-            probing = bool(self._refused) and self._refused.pop(addr, None) is not None
+            probing = addr in self._refused
+            if probing:
+                self._refused.discard(addr)
             for attempt in (0, 1):
                 try:
                     self.sock.sendto(buf, addr)
