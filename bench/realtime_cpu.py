@@ -15,19 +15,30 @@ paced by the sender's clock (a sleep to each tick's deadline), and do nothing el
 With ``--repeats N`` the stack and the baseline run N times, interleaved, and the figures are
 medians (this VM's CPU per tick moves by ±20 % from one minute to the next; each repeat is printed).
 
+With ``--where`` (Linux ``perf``, from the Debian package linux-perf; not needed by the tests), the
+first run samples both processes for one more window after its measured one and prints where their CPU
+goes, by the shared object it runs in: the Python interpreter, numpy, the compiled flight kernels
+(numba's JIT code), numba's call boundary, the C library, the OS kernel. It tells what a tick's CPU is
+made of, which no per-stage timer in Python can: at ``--speed 1`` on 2026-12-18 (AMD EPYC) the compiled
+kernels were 1-3 % of it and the interpreter 61-64 %.
+
 Target (issue "Lockstep on any machine"): autopilot and SITL together under 10 % of one core::
 
     .venv/bin/python bench/realtime_cpu.py --window 20
     .venv/bin/python bench/realtime_cpu.py --window 20 --gcs
     .venv/bin/python bench/realtime_cpu.py --window 10 --repeats 3
+    .venv/bin/python bench/realtime_cpu.py --window 10 --where
 """
 
 from __future__ import annotations
 
 import argparse
+import shutil
 import socket
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -80,7 +91,44 @@ def measure(pids: dict[str, int], window_s: float) -> dict[str, float]:
     return {k: 100.0 * (cpu_s(p) - c0[k]) / dt for k, p in pids.items()}
 
 
-def run_stack(warmup_s: float, window_s: float, gcs: bool, speed: float = 1.0) -> dict[str, float]:
+# perf's shared objects, grouped by what they are (the first pattern a name contains wins)
+WHERE = (("compiled kernels (numba JIT)", ("[JIT]",)),
+         ("numba's call boundary", ("_dispatcher", "_nrt_python", "_helperlib", "libstdc++")),
+         ("Python interpreter", ("libpython", "python3")),
+         ("numpy", ("_multiarray", "numpy", "_umath")),
+         ("C library (malloc, memcpy, math)", ("libc.so", "libm.so")),
+         ("OS kernel (syscalls, scheduling)", ("[kernel", "[vdso]")))
+
+
+def where(pids: dict[str, int], window_s: float) -> dict[str, dict[str, float]] | str:
+    """Each process's CPU by kind of code (``WHERE``), in % of its samples, from ``perf record``
+    over ``window_s``; or why it could not be had."""
+    if shutil.which("perf") is None:
+        return "perf is not installed (Debian: apt install linux-perf)"
+    out: dict[str, dict[str, float]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        recs = {k: subprocess.Popen(["perf", "record", "-q", "-F", "999", "-p", str(pid), "-o", f"{tmp}/{k}.data",
+                                     "--", "sleep", f"{window_s:g}"], stdout=subprocess.DEVNULL,
+                                    stderr=subprocess.PIPE, text=True) for k, pid in pids.items()}
+        for k, rec in recs.items():
+            _, err = rec.communicate(timeout=window_s + 60)
+            if rec.returncode != 0:
+                return f"perf record failed: {err.strip().splitlines()[-1] if err.strip() else rec.returncode}"
+            report = subprocess.run(["perf", "report", "-i", f"{tmp}/{k}.data", "--sort", "dso", "-g", "none",
+                                     "--stdio"], capture_output=True, text=True, timeout=120).stdout
+            kinds = dict.fromkeys([name for name, _ in WHERE] + ["other"], 0.0)
+            for line in report.splitlines():
+                parts = line.split(None, 1)
+                if len(parts) != 2 or not parts[0].endswith("%"):
+                    continue
+                kind = next((name for name, pats in WHERE if any(p in parts[1] for p in pats)), "other")
+                kinds[kind] += float(parts[0].rstrip("%"))
+            out[k] = kinds
+    return out
+
+
+def run_stack(warmup_s: float, window_s: float, gcs: bool, speed: float = 1.0,
+              where_too: bool = False) -> tuple[dict[str, float], dict | str | None]:
     n = free_instance(320)
     autopilot = child("-m", "autopilot", "-i", str(n), "--goto", "15,20,30")
     procs = [autopilot]
@@ -92,7 +140,7 @@ def run_stack(warmup_s: float, window_s: float, gcs: bool, speed: float = 1.0) -
             if client.stdout.readline().strip() != "listening":
                 raise RuntimeError("the ground-station process did not start")
         sitl = child("-m", "sitl", "-i", str(n), "--speed", f"{speed:g}",
-                      "--duration", str((warmup_s + window_s + 30.0) * speed))
+                      "--duration", str((warmup_s + 2 * window_s + 30.0) * speed))
         procs.append(sitl)
         time.sleep(warmup_s)  # start-up and take-off are not what is measured
         for p in procs:
@@ -101,7 +149,9 @@ def run_stack(warmup_s: float, window_s: float, gcs: bool, speed: float = 1.0) -
         pids = {"autopilot": autopilot.pid, "sitl": sitl.pid}
         if client is not None:
             pids["gcs"] = client.pid
-        return measure(pids, window_s)
+        cpu = measure(pids, window_s)
+        kinds = where({k: v for k, v in pids.items() if k != "gcs"}, window_s) if where_too else None
+        return cpu, kinds
     finally:
         for p in reversed(procs):
             p.terminate()
@@ -132,6 +182,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--gcs", action="store_true", help="a pymavlink ground station in a third process")
     p.add_argument("--speed", type=float, default=1.0, help="the SITL's pace (default 1: real time)")
     p.add_argument("--repeats", type=int, default=1, help="stack and baseline runs, interleaved; medians (default 1)")
+    p.add_argument("--where", action="store_true",
+                   help="also sample the first run with Linux perf and print where its CPU goes (see above)")
     p.add_argument("--echo", type=int, default=None, help=argparse.SUPPRESS)
     p.add_argument("--pacer", type=int, default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -142,8 +194,10 @@ def main(argv: list[str] | None = None) -> int:
         pacer(args.pacer, args.window, args.speed)
         return 0
     runs = []
+    kinds = None
     for k in range(max(args.repeats, 1)):
-        stack = run_stack(args.warmup, args.window, args.gcs, args.speed)
+        stack, found = run_stack(args.warmup, args.window, args.gcs, args.speed, where_too=args.where and k == 0)
+        kinds = found if k == 0 else kinds
         base = run_baseline(args.window, args.speed)
         runs.append((stack, base))
         if args.repeats > 1:
@@ -164,6 +218,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"  the ground station itself {stack['gcs']:.1f} %")
     print(f"  baseline, a bare {250 * args.speed:g} Hz UDP exchange between two Python processes: {floor:.1f} % "
           f"(ours / baseline = {ours / floor:.1f})")
+    if isinstance(kinds, str):
+        print(f"  where the CPU goes: not measured: {kinds}")
+    elif kinds is not None:
+        print(f"  where the CPU goes (perf, {args.window:g} s after the first run's window; % of each process's "
+              "samples):")
+        print(f"    {'':34}{'autopilot':>10}{'sitl':>8}")
+        for name in kinds["autopilot"]:
+            print(f"    {name:34}{kinds['autopilot'][name]:9.1f}%{kinds['sitl'][name]:7.1f}%")
     return 0
 
 
