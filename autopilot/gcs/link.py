@@ -23,6 +23,7 @@ from collections.abc import Iterable, Mapping, Sequence
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot.gcs import ftp_protocol
 from autopilot.gcs.commands import CommandHandler, args_from_command_int, args_from_command_long
 from autopilot.gcs.follow_decode import decode_follow_target
 from autopilot.gcs.interface import (
@@ -67,8 +68,10 @@ _MANUAL_REJECT_WARN_INTERVAL_S = 5.0
 # the vehicle. Read-only PARAM_REQUEST_LIST/READ and HEARTBEAT are taken unsigned (a keyless client
 # may watch), but only a signed GCS HEARTBEAT counts for the ground-station-loss failsafe. A
 # handler added to the dispatch table is signed-only unless it is listed in _UNSIGNED_OK.
+# FILE_TRANSFER_PROTOCOL too, while its server only refuses (autopilot.gcs.ftp_protocol: nothing to read,
+# nothing can be written): a keyless MAVProxy then falls back to PARAM_REQUEST_LIST at once.
 _UNSIGNED_OK = frozenset({M.MAVLINK_MSG_ID_HEARTBEAT, M.MAVLINK_MSG_ID_PARAM_REQUEST_LIST,
-                          M.MAVLINK_MSG_ID_PARAM_REQUEST_READ})
+                          M.MAVLINK_MSG_ID_PARAM_REQUEST_READ, M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL})
 _SIGNED_ONLY_EXTRA = frozenset({  # not handled today; refused unsigned all the same
     M.MAVLINK_MSG_ID_SETUP_SIGNING, M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET,
     M.MAVLINK_MSG_ID_MISSION_REQUEST_PARTIAL_LIST, M.MAVLINK_MSG_ID_MISSION_WRITE_PARTIAL_LIST,
@@ -193,6 +196,7 @@ class GcsLink:
             M.MAVLINK_MSG_ID_LOG_REQUEST_DATA: self._targeted(self.logs.handle_request_data),
             M.MAVLINK_MSG_ID_LOG_REQUEST_END: self._targeted(self.logs.handle_request_end),
             M.MAVLINK_MSG_ID_LOG_ERASE: self._targeted(self.logs.handle_erase),
+            M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL: self._targeted(self._on_ftp),
         }
         self._signed_only = (frozenset(self._dispatch) - _UNSIGNED_OK) | _SIGNED_ONLY_EXTRA
 
@@ -316,6 +320,11 @@ class GcsLink:
         outcome = self.vehicle.set_mode(mode)
         if not outcome.accepted and outcome.reason:
             self.statustext(outcome.severity, outcome.reason)
+
+    def _on_ftp(self, msg: mavlink.MAVLink_message, sender: Address) -> None:
+        """MAVLink FTP: the reply of a server with an empty, read-only file system (ftp_protocol)."""
+        self._send(self.mav.file_transfer_protocol_encode(0, msg.get_srcSystem(), msg.get_srcComponent(),
+                                                          ftp_protocol.reply(msg.payload)), sender)
 
     def _on_mission_set_current(self, msg: mavlink.MAVLink_message, sender: Address) -> None:
         self.missions.handle_set_current(msg, sender)

@@ -47,10 +47,11 @@ class LinkHarness:
     """A FakeVehicle behind a GcsLink, and a pymavlink client that is its remote."""
 
     def __init__(self, vehicle: FakeVehicle | None = None,
-                 rates_hz: Mapping[int | str, float] | None = None) -> None:
+                 rates_hz: Mapping[int | str, float] | None = None, signing_key: bytes | None = None) -> None:
         self.vehicle = vehicle or FakeVehicle()
         self.client = udp_client()
-        self.link = GcsLink(self.vehicle, ("127.0.0.1", 0), ("127.0.0.1", client_port(self.client)), rates_hz)
+        self.link = GcsLink(self.vehicle, ("127.0.0.1", 0), ("127.0.0.1", client_port(self.client)), rates_hz,
+                            signing_key=signing_key)
         point_client_at(self.client, self.link.local_address)
         self.inbox: list = []
 

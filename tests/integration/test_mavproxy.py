@@ -1,5 +1,5 @@
 """MAVProxy (its PyPI package, headless) as a ground station against the real stack:
-connect, list parameters, load waypoints, change mode, arm and fly.
+connect, list parameters (its FTP request refused at once), load waypoints, change mode, arm and fly.
 
 MAVProxy reads commands on its standard input; the test writes one command at a
 time and waits for the line MAVProxy prints in answer (no fixed sleeps).
@@ -83,7 +83,14 @@ def test_mavproxy_lists_params_loads_waypoints_changes_mode_arms_and_flies(tmp_p
         mp.expect("online system 1")
         n_params = len(build_registry())
         mp.expect(f"Received {n_params} parameters", timeout_s=60)
-        mp.expect("Home set", timeout_s=60)
+        mp.expect("Home set", timeout_s=60)  # (before or after the parameters: both looked for from the start)
+        # MAVProxy asks for its parameters by MAVLink FTP first: refused at once, not left to its ~12 s
+        # FTP timeout (autopilot.gcs.ftp_protocol), and an empty, read-only file system otherwise
+        assert not [line for line in mp.seen if "FTP: request timed out" in line], mp.seen
+        mp.send("ftp list /")
+        mp.expect("Total size 0.00 kByte")
+        mp.send("ftp get /fs/microsd/log.ulg")
+        mp.expect("ftp open failed")
         mp.send("param show MIS_TAKEOFF_ALT")
         assert mp.expect("MIS_TAKEOFF_ALT").split()[-1] in ("2.5", "2.500000")
         mp.send(f"wp load {wp}")

@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.gcs.fake import FakeVehicle
 from autopilot.gcs.link import GcsLink
-from autopilot.gcs.testing import LinkHarness, client_port, point_client_at, udp_client
+from autopilot.gcs.testing import LinkHarness
 from autopilot.gcs.transport import LinkError, load_signing_key
 from autopilot.hil_link import SimLink
 from mav6.geo import GeoOrigin
@@ -257,12 +257,7 @@ def test_every_handled_message_with_absurd_fields_never_breaks_a_handler():
 
 class SignedHarness(LinkHarness):
     def __init__(self, key: bytes | None) -> None:
-        self.vehicle = FakeVehicle()
-        self.client = udp_client()
-        self.link = GcsLink(self.vehicle, ("127.0.0.1", 0), ("127.0.0.1", client_port(self.client)),
-                            signing_key=key)
-        point_client_at(self.client, self.link.local_address)
-        self.inbox = []
+        super().__init__(signing_key=key)
 
 
 @pytest.fixture
