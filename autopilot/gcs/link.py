@@ -197,6 +197,7 @@ class GcsLink:
             M.MAVLINK_MSG_ID_LOG_REQUEST_END: self._targeted(self.logs.handle_request_end),
             M.MAVLINK_MSG_ID_LOG_ERASE: self._targeted(self.logs.handle_erase),
             M.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL: self._targeted(self._on_ftp),
+            M.MAVLINK_MSG_ID_PING: self._on_ping,
         }
         self._signed_only = (frozenset(self._dispatch) - _UNSIGNED_OK) | _SIGNED_ONLY_EXTRA
 
@@ -320,6 +321,14 @@ class GcsLink:
         outcome = self.vehicle.set_mode(mode)
         if not outcome.accepted and outcome.reason:
             self.statustext(outcome.severity, outcome.reason)
+
+    def _on_ping(self, msg: mavlink.MAVLink_message, sender: Address) -> None:
+        """A ping request (both targets 0; MAVSDK sends one every few seconds) is answered to its sender
+        with its own time and sequence, as PX4 does (https://mavlink.io/en/services/ping.html); a ping
+        with targets is somebody's answer, not ours to answer."""
+        if msg.target_system == 0 and msg.target_component == 0:
+            self._send(self.mav.ping_encode(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()),
+                       sender)
 
     def _on_ftp(self, msg: mavlink.MAVLink_message, sender: Address) -> None:
         """MAVLink FTP: the reply of a server with an empty, read-only file system (ftp_protocol)."""

@@ -155,6 +155,17 @@ def test_unknown_command_unsupported(h):
     assert ack_for(h, M.MAV_CMD_DO_SET_ROI_LOCATION).result == M.MAV_RESULT_UNSUPPORTED
 
 
+def test_a_ping_request_is_answered_to_its_sender_and_an_answer_is_not(h):
+    h.mav.ping_send(123456789, 42, 0, 0)  # a request: both targets 0
+    pong = h.wait("PING")
+    assert pong is not None
+    assert (pong.time_usec, pong.seq) == (123456789, 42)
+    assert (pong.target_system, pong.target_component) == (h.mav.srcSystem, h.mav.srcComponent)
+    assert pong.get_srcSystem() == 1 and pong.get_srcComponent() == 1
+    h.mav.ping_send(5, 6, 1, 1)  # somebody's answer to our own ping (we send none): no reply
+    assert h.wait("PING", timeout_s=0.5) is None
+
+
 def test_command_for_other_system_ignored(h):
     command_long(h, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, target_system=2)
     command_long(h, M.MAV_CMD_COMPONENT_ARM_DISARM, 1, target_component=200)
