@@ -94,6 +94,8 @@ class CommandHandler:
         self._after_ack: list[mavlink.MAVLink_message] = []
         self._handlers: dict[int, Callable[[CommandArgs], CommandOutcome]] = {
             M.MAV_CMD_REQUEST_MESSAGE: self._request_message,
+            # deprecated for REQUEST_MESSAGE(HOME_POSITION), which it is here; MAVProxy still sends it at connect
+            M.MAV_CMD_GET_HOME_POSITION: lambda a: self._send_once(M.MAVLINK_MSG_ID_HOME_POSITION),
             M.MAV_CMD_SET_MESSAGE_INTERVAL: self._set_message_interval,
             M.MAV_CMD_COMPONENT_ARM_DISARM: self._arm_disarm,
             M.MAV_CMD_DO_SET_MODE: self._do_set_mode,
@@ -130,6 +132,10 @@ class CommandHandler:
         mid = int(a.p1)
         if mid in DEVELOPMENT_ONLY_MESSAGES:
             return CommandOutcome(MavResult.UNSUPPORTED)
+        return self._send_once(mid)
+
+    def _send_once(self, mid: int) -> CommandOutcome:
+        """Message ``mid`` sent once, after the ACK (UNSUPPORTED when it cannot be built)."""
         if not self._builder.can_build(mid):
             return CommandOutcome(MavResult.UNSUPPORTED)
         msgs = self._builder.build(mid, self._vehicle.telemetry())

@@ -138,9 +138,11 @@ def test_available_modes_unsupported(h, mid):
     assert ack_for(h, M.MAV_CMD_REQUEST_MESSAGE).result == M.MAV_RESULT_UNSUPPORTED
 
 
-def test_request_home_position(h):
-    command_long(h, M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION)
-    assert ack_for(h, M.MAV_CMD_REQUEST_MESSAGE).result == M.MAV_RESULT_ACCEPTED
+@pytest.mark.parametrize(("cmd", "params"), [(M.MAV_CMD_REQUEST_MESSAGE, (M.MAVLINK_MSG_ID_HOME_POSITION,)),
+                                             (M.MAV_CMD_GET_HOME_POSITION, ())])  # (the deprecated form MAVProxy sends)
+def test_request_home_position(h, cmd, params):
+    command_long(h, cmd, *params)
+    assert ack_for(h, cmd).result == M.MAV_RESULT_ACCEPTED
     hp = h.wait("HOME_POSITION")
     assert hp.latitude == round(h.vehicle.home.lat_deg * 1e7) and hp.altitude == 488000
 
