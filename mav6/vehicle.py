@@ -74,10 +74,6 @@ class BatterySpec:
     motor_current_max_a: float
 
 
-GYRO_RANGE_DEFAULT_RAD_S = math.radians(2000.0)
-ACCEL_RANGE_DEFAULT_M_S2 = 16.0 * 9.80665
-
-
 @dataclass(frozen=True)
 class SensorSpec:
     gyro_noise_density_rad_s_sqrt_hz: float
@@ -96,10 +92,6 @@ class SensorSpec:
     gps_noise_vertical_m: float
     gps_noise_velocity_m_s: float
     gps_satellites: int
-    # full-scale ranges: a reading beyond them is clipped, as a MEMS IMU's is (optional in a vehicle file;
-    # the defaults are the MPU-6000's widest settings, ±2000 °/s and ±16 g, which PX4 configures)
-    gyro_range_rad_s: float = GYRO_RANGE_DEFAULT_RAD_S
-    accel_range_m_s2: float = ACCEL_RANGE_DEFAULT_M_S2
 
 
 @dataclass(frozen=True)
@@ -157,10 +149,8 @@ class _Reader:
         raise VehicleFileError(f"vehicle file {self.path}: {name} {what}")
 
     def number(self, key: str, *, positive: bool = False, nonneg: bool = False,
-               lo: float | None = None, hi: float | None = None, default: float | None = None) -> float:
+               lo: float | None = None, hi: float | None = None) -> float:
         if key not in self.table:
-            if default is not None:  # an optional field
-                return default
             self.fail(key, "is missing")
         v = self.table[key]
         if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
@@ -272,8 +262,6 @@ def load_vehicle(path: str | Path | None = None) -> VehicleConfig:
         gps_noise_vertical_m=s.number("gps_noise_vertical_m", nonneg=True),
         gps_noise_velocity_m_s=s.number("gps_noise_velocity_m_s", nonneg=True),
         gps_satellites=int(s.number("gps_satellites", lo=0, hi=60)),
-        gyro_range_rad_s=s.number("gyro_range_rad_s", positive=True, default=GYRO_RANGE_DEFAULT_RAD_S),
-        accel_range_m_s2=s.number("accel_range_m_s2", positive=True, default=ACCEL_RANGE_DEFAULT_M_S2),
     )
 
     h = _Reader(p, data, "home")

@@ -112,26 +112,11 @@ def _divider(rate_hz: float, sensor_rate_hz: float, what: str) -> int:
     return int(round(ratio))
 
 
-@numba.njit(cache=True, inline="always")
-def _clip(x, limit):
-    """``x`` within [-limit, limit]; ``x`` itself (the same float) when it is."""
-    if x > limit:
-        return limit
-    if x < -limit:
-        return -limit
-    return x
-
-
 @numba.njit(cache=True)
 def _imu_mag_kernel(q_ned_frd, accel_ned_m_s2, gravity_m_s2, omega_frd_rad_s, pos_ned_m, vel_ned_m_s, noise,
                     gyro_bias, accel_bias, rw_gyro_1, rw_accel_1, sig_accel_1, sig_gyro_1, field_ned_gauss,
-                    mag_noise_1, noise_scale, mag_updated, accel_out, gyro_out, mag_out, hist_row,
-                    accel_range, gyro_range):
+                    mag_noise_1, noise_scale, mag_updated, accel_out, gyro_out, mag_out, hist_row):
     """IMU (+ magnetometer when ``mag_updated``) of N vehicles into the ``*_out`` arrays.
-
-    The IMU's readings are clipped to its full-scale ranges (``accel_range``, ``gyro_range``), as a
-    MEMS part's are: a tumble or a crash (the touchdown levelling of a vehicle landing on its side is
-    one period's rotation) reads as the range, not as hundreds of rad/s; within range nothing changes.
 
     Walks the biases in place and stores (pos, vel) in the GPS delay line
     row ``hist_row``. Same expressions, same evaluation order as
@@ -158,12 +143,11 @@ def _imu_mag_kernel(q_ned_frd, accel_ned_m_s2, gravity_m_s2, omega_frd_rad_s, po
             gyro_bias[v, j] += rw_gyro * noise[v, NOISE_GYRO_WALK + j]
         for j in range(3):
             accel_bias[v, j] += rw_accel * noise[v, NOISE_ACCEL_WALK + j]
-        accel_out[v, 0] = _clip(f0 + accel_bias[v, 0] + sig_accel * noise[v, NOISE_ACCEL], accel_range)
-        accel_out[v, 1] = _clip(f1 + accel_bias[v, 1] + sig_accel * noise[v, NOISE_ACCEL + 1], accel_range)
-        accel_out[v, 2] = _clip(f2 + accel_bias[v, 2] + sig_accel * noise[v, NOISE_ACCEL + 2], accel_range)
+        accel_out[v, 0] = f0 + accel_bias[v, 0] + sig_accel * noise[v, NOISE_ACCEL]
+        accel_out[v, 1] = f1 + accel_bias[v, 1] + sig_accel * noise[v, NOISE_ACCEL + 1]
+        accel_out[v, 2] = f2 + accel_bias[v, 2] + sig_accel * noise[v, NOISE_ACCEL + 2]
         for j in range(3):
-            gyro_out[v, j] = _clip(omega_frd_rad_s[v, j] + gyro_bias[v, j] + sig_gyro * noise[v, NOISE_GYRO + j],
-                                   gyro_range)
+            gyro_out[v, j] = omega_frd_rad_s[v, j] + gyro_bias[v, j] + sig_gyro * noise[v, NOISE_GYRO + j]
         if mag_updated:
             b0, b1, b2 = field_ned_gauss[0], field_ned_gauss[1], field_ned_gauss[2]
             mag_out[v, 0] = (r00 * b0 + r10 * b1 + r20 * b2) + mag_noise_gauss * noise[v, NOISE_MAG]
@@ -229,7 +213,7 @@ class SensorSuite:
                         self.gyro_bias, self.accel_bias, self._rw_gyro, self._rw_accel, self._sig_accel,
                         self._sig_gyro, self.field_ned_gauss, s.mag_noise_gauss, self.noise_scale, mag_updated,
                         accel, gyro, mag,
-                        self._hist[k % len(self._hist)], s.accel_range_m_s2, s.gyro_range_rad_s)
+                        self._hist[k % len(self._hist)])
         imu = ImuReading(accel_frd_m_s2=accel, gyro_frd_rad_s=gyro)
         if self.faults.freeze_imu and self._last_imu is not None:
             imu = self._last_imu

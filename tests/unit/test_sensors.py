@@ -60,20 +60,3 @@ def test_a_scale_is_refused_once_sampling_has_begun_or_when_negative():
     suite.sample(0, z, z, np.array([[1.0, 0, 0, 0]]), z, z, G, rng)
     with pytest.raises(ValueError):
         suite.scale_noise(1.0)
-
-
-def test_the_imu_reads_its_full_scale_beyond_it_and_the_truth_within():
-    """A tumble, or a crash's touchdown levelling (one period's rotation), reads as the range."""
-    v = load_vehicle()
-    rng = np.random.default_rng(0)
-    suite = SensorSuite(v.sensors, v.home, 2, 250.0, rng)
-    suite.scale_noise(0.0)  # perfect sensors: what is read is what is there, or the range
-    z = np.zeros((2, 3))
-    q = np.tile([1.0, 0.0, 0.0, 0.0], (2, 1))
-    omega = np.array([[100.0, -60.0, 2.0], [1.0, -0.5, 34.0]])
-    accel_ned = np.array([[0.0, 300.0, -400.0], [3.0, -2.0, 1.0]])
-    f = suite.sample(0, z, z, q, omega, accel_ned, G, rng)
-    g_max, a_max = v.sensors.gyro_range_rad_s, v.sensors.accel_range_m_s2
-    np.testing.assert_array_equal(f.imu.gyro_frd_rad_s, [[g_max, -g_max, 2.0], [1.0, -0.5, 34.0]])
-    np.testing.assert_array_equal(f.imu.accel_frd_m_s2[0], [0.0, a_max, -a_max])  # level: FRD = NED axes
-    np.testing.assert_array_equal(f.imu.accel_frd_m_s2[1], [3.0, -2.0, 1.0 - G])

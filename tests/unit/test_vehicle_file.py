@@ -50,7 +50,6 @@ def write_variant(tmp_path, old: str, new: str):
     ("spin = \"ccw\"", "spin = \"sideways\"", "rotors[1].spin must be"),
     ("lower_efficiency = 1.0", "lower_efficiency = 3.0", "rotor.lower_efficiency must be within"),
     ("[home]", "[hom]", "home is missing"),
-    ("gyro_range_rad_s = 34.906585", "gyro_range_rad_s = 0", "sensors.gyro_range_rad_s must be positive"),
 ])
 def test_bad_field_is_one_sentence_naming_it(tmp_path, old, new, field):
     p = write_variant(tmp_path, old, new)
@@ -58,14 +57,6 @@ def test_bad_field_is_one_sentence_naming_it(tmp_path, old, new, field):
         load_vehicle(p)
     msg = str(e.value)
     assert field in msg and str(p) in msg and "\n" not in msg
-
-
-def test_the_imu_ranges_are_optional_with_the_mpu6000s_widest_settings(tmp_path):
-    p = write_variant(tmp_path, "gyro_range_rad_s = 34.906585\naccel_range_m_s2 = 156.9064\n", "")
-    s = load_vehicle(p).sensors
-    assert s.gyro_range_rad_s == pytest.approx(np.radians(2000.0)) and s.accel_range_m_s2 == pytest.approx(16 * 9.80665)
-    assert load_vehicle(write_variant(tmp_path, "gyro_range_rad_s = 34.906585", "gyro_range_rad_s = 8.7")
-                        ).sensors.gyro_range_rad_s == 8.7
 
 
 def test_missing_file_and_bad_toml(tmp_path):
