@@ -47,7 +47,8 @@ GROUPS: dict[str, KernelGroup] = {g.name: g for g in (
     KernelGroup("core", ("autopilot.control.law", "autopilot.control.phases", "autopilot.allocation",
                          "autopilot.fault_detection", "autopilot.core", "autopilot.estimation.eskf_kernels"),
                 "autopilot.warmup:core"),
-    KernelGroup("sitl", ("sitl.dynamics", "sitl.sensors", "sitl.simulation", "sitl.battery"),
+    KernelGroup("sitl", ("sitl.dynamics", "sitl.sensors", "sitl.simulation", "sitl.battery", "sitl.lockstep_tick",
+                         "mav6.link.wire_arrays"),
                 "sitl.runner:warm_up_default"),
 )}
 AUTOPILOT = ("estimator", "core")  # two groups of about equal compile time, one per core

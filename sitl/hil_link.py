@@ -146,7 +146,7 @@ class HilLink:
         gps = frame.gps
         if gps is not None:
             vn, ve, vd = gps.vel_ned_m_s[0].tolist()
-            ground_speed = math.hypot(vn, ve)
+            ground_speed = math.sqrt(vn * vn + ve * ve)  # (not hypot: sitl.lockstep_tick computes the same)
             cog = (math.degrees(math.atan2(ve, vn)) % 360.0) * 100 if ground_speed > 0.2 else 65535
             out += frame_of(
                 mav, "HIL_GPS", UNIX_EPOCH_START_US + t, gps.fix_type,
@@ -220,26 +220,34 @@ class HilLink:
             if not self.from_autopilot(addr):
                 self.foreign_datagrams += 1
                 continue
-            msgs = parse_tick(self.mav, data)  # mav6.link.fast_mavlink, pymavlink for anything else
-            if not msgs:
-                self.bad_datagrams += 1
-            injections = () if len(msgs) < 2 else tuple(  # a forwarded INJECT_FAILURE comes beside the answer
-                (int(m.param1), int(m.param2), int(m.param3)) for m in msgs
-                if m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_INJECT_FAILURE
-                and m.target_component == SITL_COMPONENT_ID
-                and all(math.isfinite(v) for v in (m.param1, m.param2, m.param3)))
-            for msg in msgs:
-                if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
-                    continue
-                if not all(map(math.isfinite, msg.controls)):
-                    self.bad_datagrams += 1
-                    continue
-                controls = np.array(msg.controls, dtype=float)
-                out.append(ActuatorCommand(
-                    time_us=int(msg.time_usec), motor_cmd=controls,
-                    armed=bool(msg.mode & ARMED_MODE_FLAG), lockstep=bool(msg.flags & HIL_ACTUATOR_LOCKSTEP_FLAG),
-                    injections=injections,
-                ))
-                if out[-1].time_us == until_time_us:
+            for cmd in self.decode(data):
+                out.append(cmd)
+                if cmd.time_us == until_time_us:
                     return out
+        return out
+
+    def decode(self, data: bytes) -> list[ActuatorCommand]:
+        """The HIL_ACTUATOR_CONTROLS of one datagram from the autopilot (anything else, or a non-finite
+        control, is counted in ``bad_datagrams`` or dropped), each with the datagram's injections."""
+        out: list[ActuatorCommand] = []
+        msgs = parse_tick(self.mav, data)  # mav6.link.fast_mavlink, pymavlink for anything else
+        if not msgs:
+            self.bad_datagrams += 1
+        injections = () if len(msgs) < 2 else tuple(  # a forwarded INJECT_FAILURE comes beside the answer
+            (int(m.param1), int(m.param2), int(m.param3)) for m in msgs
+            if m.get_type() == "COMMAND_LONG" and m.command == mavlink.MAV_CMD_INJECT_FAILURE
+            and m.target_component == SITL_COMPONENT_ID
+            and all(math.isfinite(v) for v in (m.param1, m.param2, m.param3)))
+        for msg in msgs:
+            if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
+                continue
+            if not all(map(math.isfinite, msg.controls)):
+                self.bad_datagrams += 1
+                continue
+            controls = np.array(msg.controls, dtype=float)
+            out.append(ActuatorCommand(
+                time_us=int(msg.time_usec), motor_cmd=controls,
+                armed=bool(msg.mode & ARMED_MODE_FLAG), lockstep=bool(msg.flags & HIL_ACTUATOR_LOCKSTEP_FLAG),
+                injections=injections,
+            ))
         return out

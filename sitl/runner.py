@@ -24,38 +24,48 @@ from dataclasses import dataclass
 import numpy as np
 
 from mav6.failures import InjectedFault, map_inject_failure
+from mav6.link.fast_mavlink import frame
+from mav6.link.urls import parse_udp_url
 from mav6.vehicle import VehicleConfig
 from sitl.faults import FaultSchedule, parse_spec
-from sitl.hil_link import BatteryReading, HilLink, Truth
+from sitl.hil_link import HilLink
+from sitl.lockstep_tick import Answer, LockstepTick
 from sitl.log import TruthLog
 from sitl.simulation import SimConfig, Simulation
 
 
 def warm_up(vehicle: VehicleConfig, config: SimConfig) -> None:
-    """Sense and advance a scratch copy of the vehicle once, then throw it away.
+    """Fly the lockstep tick (:mod:`sitl.lockstep_tick`) of a scratch copy of the vehicle once, its answer
+    parser on a real answer's bytes included, then throw it away.
 
     Numba loads each compiled kernel from its cache on its first call; done
     here, before the clock starts, the first tick costs what every tick does.
     The real simulation keeps its own state and random generator untouched.
     """
     scratch = Simulation(vehicle, config)
-    scratch.sense()
-    scratch.advance(np.full((scratch.n, scratch.model.n_rotors), 0.5))
-    scratch.sense()
+    link = HilLink(parse_udp_url("udpout:127.0.0.1:9", default_mode="out"), scratch.sensors.origin)
+    try:
+        tick = LockstepTick(scratch, link)
+        tick.sense()
+        answer = frame(link.mav, "HIL_ACTUATOR_CONTROLS", 0, [0.5] * 16, 0, 1)
+        tick.rx[:len(answer)] = answer
+        tick.parse(len(answer))
+        tick.step(Answer(True))
+    finally:
+        link.close()
 
 
 def warm_up_default() -> None:
-    """``warm_up`` on the default vehicle and configuration (``mav6.kernels``' "sitl" group)."""
+    """``warm_up`` on the default vehicle and configuration, and the batch's path (:meth:`Simulation.sense`
+    and :meth:`Simulation.advance`, which the SITL process does not run): ``mav6.kernels``' "sitl" group."""
     from mav6.vehicle import DEFAULT_VEHICLE, load_vehicle
 
-    warm_up(load_vehicle(DEFAULT_VEHICLE), SimConfig())
-
-
-# BATTERY_STATUS goes with every 25th tick at 250 Hz, not every tick: a pack's state changes on a scale of
-# seconds, the autopilot's failsafes act on it with seconds of hysteresis, and its own BATTERY_STATUS
-# stream is 1 Hz (PX4's battery status runs at ~10 Hz too). 24 ticks in 25 then encode and parse one
-# frame less.
-BATTERY_RATE_HZ = 10
+    vehicle = load_vehicle(DEFAULT_VEHICLE)
+    warm_up(vehicle, SimConfig())
+    scratch = Simulation(vehicle, SimConfig())
+    scratch.sense()
+    scratch.advance(np.full((scratch.n, scratch.model.n_rotors), 0.5))
+    scratch.sense()
 
 
 @dataclass(frozen=True)
@@ -78,12 +88,17 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
                  should_stop: Callable[[], bool] = lambda: False,
                  on_tick: Callable[[Simulation], None] | None = None,
                  faults: FaultSchedule | None = None) -> RunStats:
-    """Run until ``duration_s`` of simulated time (or forever); returns counters."""
+    """Run until ``duration_s`` of simulated time (or forever); returns counters.
+
+    Each tick is one compiled call (:mod:`sitl.lockstep_tick`): the answer's commands, physics, the
+    next tick's sensors and its datagram. A tick with a fault due is two (advance; the faults;
+    sense), so that a fault acts on the tick it is due at, as ever.
+    """
     faults = faults if faults is not None else FaultSchedule()
     stats = RunStats()
     end_us = int(round(config.duration_s * 1e6)) if config.duration_s > 0 else None
-    ticks_per_s = int(round(1e6 / sim.period_us))
-    battery_every = max(1, ticks_per_s // BATTERY_RATE_HZ)
+    tick = LockstepTick(sim, link)
+    n_rot = sim.model.n_rotors
     wall0 = time.monotonic()
     connected = False
     # The log row of the tick just answered is written once the next tick's datagram is out, while the
@@ -97,21 +112,17 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
             log.record(*pending_row)
         pending_row = None
 
-    say(f"sitl: sending sensors to {link.autopilot}, waiting for the autopilot")
-    while (end_us is None or sim.time_us < end_us) and not should_stop():
+    def before_sensing() -> None:  # the hooks of a tick, before its sensors are read
         if on_tick is not None:
             on_tick(sim)
         for event in faults.apply_due(sim):
             say(f"sitl: fault at {event.describe()}")
-        frame = sim.sense()
-        x0, lay = sim.x[0], sim.layout  # vehicle 0's packed state: the named views of Simulation, row 0
-        truth = Truth(x0[lay.pos], x0[lay.vel], x0[lay.quat], x0[lay.omega], sim.accel_ned_m_s2[0])
-        battery = None
-        if sim.tick % battery_every == 0:
-            b = sim.battery
-            battery = BatteryReading(float(b.voltage_v[0]), float(b.current_a[0]), float(b.consumed_mah[0]),
-                                     float(b.remaining[0]), sim.vehicle.battery.cells)
-        datagram = link.encode_tick(frame, truth, heartbeat=sim.tick % ticks_per_s == 0, battery=battery)
+
+    say(f"sitl: sending sensors to {link.autopilot}, waiting for the autopilot")
+    before_sensing()
+    tick.sense()
+    while (end_us is None or sim.time_us < end_us) and not should_stop():
+        datagram = tick.datagram
         flat_out = True  # not pacing: spin for the answer (mav6.link.waiting) rather than block
         if config.speed != float("inf"):
             ahead = wall0 + sim.time_us * 1e-6 / config.speed - time.monotonic()
@@ -130,9 +141,7 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
                 write_pending()
                 return stats
             if link.wait(config.resend_s - (time.monotonic() - sent_at), spin=flat_out):
-                for cmd in link.receive(until_time_us=t_us):
-                    if cmd.time_us == t_us:
-                        reply = cmd
+                reply = tick.receive(t_us)
             if reply is None and time.monotonic() - sent_at >= config.resend_s:
                 link.send(datagram)
                 stats.resends += 1
@@ -146,20 +155,26 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
             say(f"sitl: autopilot connected at t = {t_us * 1e-6:.3f} s")
         elif warned:
             say("sitl: autopilot answering again")
-        n_rot = sim.model.n_rotors
         for unit, ftype, instance in reply.injections:
             fault = map_inject_failure(unit, ftype, instance, n_rot)
             if isinstance(fault, InjectedFault):
                 faults.add(parse_spec(fault.spec, n_rot, default_t_s=(t_us + sim.period_us) * 1e-6))
             else:
                 say(f"sitl: INJECT_FAILURE ignored: {fault}")
-        cmd = np.zeros(n_rot)
-        cmd[: min(n_rot, len(reply.motor_cmd))] = reply.motor_cmd[:n_rot]
-        if not reply.armed:
-            cmd[:] = 0.0  # PROTOCOL.md: all zero when disarmed; never spin a disarmed vehicle
-        if log is not None:  # the state at t_k (advance changes sim.x in place), written after the next send
-            pending_row = (t_us, sim.x[0].copy(), np.clip(cmd, 0.0, 1.0), reply.armed, bool(sim.on_ground[0]))
-        sim.advance(cmd[None, :])
+        if log is not None:  # the state at t_k (the tick changes sim.x in place), written after the next send
+            cmd = np.clip(tick.controls[:n_rot], 0.0, 1.0) if reply.armed else np.zeros(n_rot)
+            pending_row = (t_us, sim.x[0].copy(), cmd, reply.armed, bool(sim.on_ground[0]))
+        next_us = t_us + sim.period_us
+        if end_us is not None and next_us >= end_us:
+            tick.advance(reply)  # the last tick: nothing is sensed after it
+        elif faults.events and faults.events[0].t_us <= next_us:
+            tick.advance(reply)  # a fault due at the next tick acts before its sensors are read
+            before_sensing()
+            tick.sense()
+        else:
+            tick.step(reply)
+            if on_tick is not None:  # (it reads the truth, which sensing leaves alone)
+                on_tick(sim)
         stats.ticks += 1
     write_pending()
     stats.wall_s = time.monotonic() - wall0

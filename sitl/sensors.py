@@ -25,8 +25,11 @@ the kernel evaluates the same IEEE expressions in the same order as the
 numpy code it replaced (R from :func:`mav6.kernel_math.quat_to_dcm`), so the
 outputs were bit-identical when it replaced it; tests/unit/test_sensors_speed.py
 checks it by its properties (Rᵀ, the GPS delay, the noise's σ, the faults).
-Powers (the barometer's ISA formula) stay in numpy: numpy's vectorised ``pow``
-does not round like libm's.
+The barometer (the ISA formula's powers) and the GPS fix are compiled scalar code
+too (``_baro_kernel``, ``_gps_kernel``), shared with the lockstep's one compiled
+tick (:mod:`sitl.lockstep_tick`), so that a batch and a lockstep flight compute the
+same numbers: numpy's vectorised ``pow`` does not round like libm's, which the
+compiled code calls.
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ import numba
 import numpy as np
 
 from mav6 import atmosphere
-from mav6.geo import GeoOrigin, ned_to_lla
+from mav6.geo import GeoOrigin
 from mav6.kernel_math import quat_to_dcm
 from mav6.records import record
 from mav6.vehicle import HomeSpec, SensorSpec
@@ -54,6 +57,14 @@ NOISE_BARO = 15  # 1: barometer white noise
 NOISE_COLUMNS = 16
 # Columns of the GPS delay line's rows and of the GPS noise draw: position then velocity, NED.
 HIST_POS, HIST_VEL, HIST_COLUMNS = 0, 3, 6
+# mav6.atmosphere's constants, as globals numba freezes into the barometer's kernel
+_ISA_P0_HPA = atmosphere.SEA_LEVEL_PRESSURE_HPA
+_ISA_T0_K = atmosphere.SEA_LEVEL_TEMPERATURE_K
+_ISA_LAPSE_K_M = atmosphere.LAPSE_RATE_K_M
+_ISA_EXPONENT = atmosphere.GRAVITY_M_S2 / (atmosphere.GAS_CONSTANT_J_KG_K * atmosphere.LAPSE_RATE_K_M)
+_ISA_INV_EXPONENT = 1.0 / _ISA_EXPONENT
+_ISA_ALT_SCALE_M = atmosphere.SEA_LEVEL_TEMPERATURE_K / atmosphere.LAPSE_RATE_K_M
+_RAD_TO_DEG = 180.0 / math.pi
 
 
 class SensorRateError(ValueError):
@@ -158,6 +169,39 @@ def _imu_mag_kernel(q_ned_frd, accel_ned_m_s2, gravity_m_s2, omega_frd_rad_s, po
             hist_row[v, HIST_VEL + j] = vel_ned_m_s[v, j]
 
 
+@numba.njit(cache=True)
+def _baro_kernel(alt0_amsl_m, pos_ned_m, noise, baro_noise_hpa, noise_scale, offset_hpa, p_out, alt_out, temp_out):
+    """The barometer of N vehicles: ISA static pressure of the AMSL altitude plus noise and the fault's
+    offset, its pressure altitude and the air temperature (``mav6.atmosphere``'s formulas, as scalars:
+    the lockstep's one compiled tick and a batch then compute the very same numbers)."""
+    for v in range(pos_ned_m.shape[0]):
+        alt = alt0_amsl_m - pos_ned_m[v, 2]
+        temp_k = _ISA_T0_K - _ISA_LAPSE_K_M * alt
+        p = _ISA_P0_HPA * (temp_k / _ISA_T0_K) ** _ISA_EXPONENT \
+            + (baro_noise_hpa * noise_scale[v]) * noise[v, NOISE_BARO] + offset_hpa
+        p_out[v] = p
+        alt_out[v] = _ISA_ALT_SCALE_M * (1.0 - (p / _ISA_P0_HPA) ** _ISA_INV_EXPONENT)
+        temp_out[v] = temp_k - 273.15
+
+
+@numba.njit(cache=True)
+def _gps_kernel(old, gnoise, noise_h_m, noise_v_m, noise_vel_m_s, noise_scale, lat0_deg, lon0_deg, alt0_m,
+                r_north_m, r_east_m, lat_out, lon_out, alt_out, vel_out):
+    """The GPS fix of N vehicles from the delay line's row ``old`` (N, 6) and the draw ``gnoise`` (N, 6):
+    position (``mav6.geo.ned_to_lla``'s flat-Earth formula) and NED velocity, each plus noise."""
+    for v in range(old.shape[0]):
+        k = noise_scale[v]
+        north = old[v, HIST_POS] + (gnoise[v, HIST_POS] * noise_h_m) * k
+        east = old[v, HIST_POS + 1] + (gnoise[v, HIST_POS + 1] * noise_h_m) * k
+        down = old[v, HIST_POS + 2] + (gnoise[v, HIST_POS + 2] * noise_v_m) * k
+        sig_vel = noise_vel_m_s * k
+        for j in range(3):
+            vel_out[v, j] = old[v, HIST_VEL + j] + sig_vel * gnoise[v, HIST_VEL + j]
+        lat_out[v] = lat0_deg + (north / r_north_m) * _RAD_TO_DEG  # np.degrees(x) is x·(180/π)
+        lon_out[v] = lon0_deg + (east / r_east_m) * _RAD_TO_DEG
+        alt_out[v] = alt0_m - down
+
+
 class SensorSuite:
     """All sensors of N vehicles."""
 
@@ -165,6 +209,7 @@ class SensorSuite:
                  rng: np.random.Generator) -> None:
         self.spec, self.n, self.rate_hz = spec, n, sensor_rate_hz
         self.origin = GeoOrigin(home.lat_deg, home.lon_deg, home.alt_amsl_m)
+        self.radii_m = self.origin.radii_m
         self.field_ned_gauss = np.array(home.mag_field_ned_gauss, dtype=float)
         self.mag_every = _divider(spec.mag_rate_hz, sensor_rate_hz, "magnetometer")
         self.baro_every = _divider(spec.baro_rate_hz, sensor_rate_hz, "barometer")
@@ -226,20 +271,20 @@ class SensorSuite:
 
         baro_updated = k % self.baro_every == 0
         if baro_updated:
-            alt = self.origin.alt_m - pos_ned_m[:, 2]
-            p = atmosphere.pressure_hpa(alt) + (s.baro_noise_hpa * self.noise_scale) * noise[:, NOISE_BARO] \
-                + self.faults.baro_offset_hpa
-            self._baro = (p, atmosphere.altitude_m(p), atmosphere.temperature_k(alt) - 273.15)
+            p, alt, temp = np.empty(n), np.empty(n), np.empty(n)
+            _baro_kernel(self.origin.alt_m, pos_ned_m, noise, s.baro_noise_hpa, self.noise_scale,
+                         self.faults.baro_offset_hpa, p, alt, temp)
+            self._baro = (p, alt, temp)
 
         gps = None
         if k % self.gps_every == 0 and not self.faults.gps_silent:
             old = self._hist[max(k - self.gps_delay_ticks, 0) % len(self._hist)]
             gnoise = rng.standard_normal((n, HIST_COLUMNS))
-            k = self.noise_scale[:, None]
-            pos = old[:, HIST_POS:HIST_POS + 3] + gnoise[:, HIST_POS:HIST_POS + 3] * (
-                s.gps_noise_horizontal_m, s.gps_noise_horizontal_m, s.gps_noise_vertical_m) * k
-            vel = old[:, HIST_VEL:HIST_VEL + 3] + (s.gps_noise_velocity_m_s * k) * gnoise[:, HIST_VEL:HIST_VEL + 3]
-            lat, lon, alt = ned_to_lla(self.origin, pos)
+            lat, lon, alt, vel = np.empty(n), np.empty(n), np.empty(n), np.empty((n, 3))
+            r_north, r_east = self.radii_m
+            _gps_kernel(old, gnoise, s.gps_noise_horizontal_m, s.gps_noise_vertical_m, s.gps_noise_velocity_m_s,
+                        self.noise_scale, self.origin.lat_deg, self.origin.lon_deg, self.origin.alt_m, r_north,
+                        r_east, lat, lon, alt, vel)
             gps = GpsReading(lat_deg=lat, lon_deg=lon, alt_amsl_m=alt, vel_ned_m_s=vel,
                              eph_m=max(s.gps_noise_horizontal_m, 0.01), epv_m=max(s.gps_noise_vertical_m, 0.01),
                              satellites=s.gps_satellites)

@@ -1,0 +1,532 @@
+"""The SITL's lockstep tick as one compiled call (issue 14).
+
+The lockstep loop (:mod:`sitl.runner`) used to run a tick as some forty Python
+steps: the answer parsed into a typed command, the commands sanitised, physics
+advanced, the sensors sampled into a typed frame, the truth gathered into a
+record and five MAVLink frames packed field by field. At ``--speed 1``, where
+each tick starts on caches its 4 ms of sleep left cold, that Python took ~380 µs
+of CPU a tick, against ~20 µs for the compiled physics and sensors it drove.
+
+Here it is :func:`_tick_kernel`, called once a tick with the Simulation's own
+arrays: the answer's commands → sanitised → physics substeps → battery →
+sensors of the next tick → that tick's datagram (HEARTBEAT once a simulated
+second, HIL_SENSOR, HIL_GPS when due, HIL_STATE_QUATERNION, BATTERY_STATUS
+at 10 Hz) packed into a preallocated buffer by :mod:`mav6.link.wire_arrays`.
+What stays in Python is what must: the socket calls, the pacing, the draws from
+the one random generator (numpy's, in the same order as ever: the wind's
+turbulence, the tick's sensor noise, the GPS noise when a fix is due) and the
+rare events (a fault due, an injection, a datagram the fast parser refuses).
+
+It computes what :meth:`Simulation.advance`, :meth:`Simulation.sense` and
+:meth:`sitl.hil_link.HilLink.encode_tick` compute, with the same compiled
+functions in the same order, so the datagrams are byte for byte those of that
+path, which stays the reference (tests/unit/test_lockstep_tick.py flies both
+with faults, turbulence and a touchdown and compares every datagram), and the
+batch, which uses that path, stays bit for bit the lockstep flight.
+
+The Simulation stays whole: its state, battery and sensor arrays are written in
+place (``motor_cmd`` too, which :meth:`Simulation.advance` would replace), so
+fault injection, the truth side stream and the log read it as before.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from mav6.link.wire_arrays import MAX_PAYLOAD, frame_payload, layout, put_frame
+from sitl.battery import _battery_kernel
+from sitl.dynamics import OMEGA, POS, QUAT, VEL, _step_period
+from sitl.hil_link import (
+    ABS_PRESSURE_BIT,
+    ACCEL_BITS,
+    ARMED_MODE_FLAG,
+    GYRO_BITS,
+    MAG_BITS,
+    MILLI_G_M_S2,
+    PRESSURE_ALT_BIT,
+    STANDARD_GRAVITY_M_S2,
+    TEMPERATURE_BIT,
+    UNIX_EPOCH_START_US,
+    BatteryReading,
+    HilLink,
+    Truth,
+    mavlink,
+)
+from sitl.sensors import HIST_COLUMNS, NOISE_COLUMNS, _baro_kernel, _gps_kernel, _imu_mag_kernel
+from sitl.simulation import Simulation, _sanitize_commands
+
+# BATTERY_STATUS goes with every 25th tick at 250 Hz, not every tick: a pack's state changes on a scale of
+# seconds, the autopilot's failsafes act on it with seconds of hysteresis, and its own BATTERY_STATUS
+# stream is 1 Hz (PX4's battery status runs at ~10 Hz too). 24 ticks in 25 then encode and parse one
+# frame less.
+BATTERY_RATE_HZ = 10
+
+# --- the wire layout of each message, read from pymavlink (mav6.link.wire_arrays) ------------------
+_HB = layout("HEARTBEAT")
+HB_ID, HB_CRC, HB_SIZE = _HB.msgid, _HB.crc_extra, _HB.size
+HB_CUSTOM_MODE, HB_TYPE, HB_AUTOPILOT = _HB.at("custom_mode", "I"), _HB.at("type", "B"), _HB.at("autopilot", "B")
+HB_BASE_MODE, HB_STATUS, HB_VERSION = (_HB.at("base_mode", "B"), _HB.at("system_status", "B"),
+                                       _HB.at("mavlink_version", "B"))
+HB_TYPE_VALUE, HB_AUTOPILOT_VALUE = mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID
+HB_STATUS_VALUE, HB_VERSION_VALUE = mavlink.MAV_STATE_ACTIVE, 3  # heartbeat_encode's mavlink_version default
+
+_HS = layout("HIL_SENSOR")
+HS_ID, HS_CRC, HS_SIZE = _HS.msgid, _HS.crc_extra, _HS.size
+HS_TIME = _HS.at("time_usec", "Q")
+HS_ACC0, HS_ACC1, HS_ACC2 = _HS.at("xacc", "f"), _HS.at("yacc", "f"), _HS.at("zacc", "f")
+HS_GYR0, HS_GYR1, HS_GYR2 = _HS.at("xgyro", "f"), _HS.at("ygyro", "f"), _HS.at("zgyro", "f")
+HS_MAG0, HS_MAG1, HS_MAG2 = _HS.at("xmag", "f"), _HS.at("ymag", "f"), _HS.at("zmag", "f")
+HS_ABS, HS_DIFF, HS_PALT = _HS.at("abs_pressure", "f"), _HS.at("diff_pressure", "f"), _HS.at("pressure_alt", "f")
+HS_TEMP, HS_UPDATED = _HS.at("temperature", "f"), _HS.at("fields_updated", "I")
+
+_GP = layout("HIL_GPS")
+GP_ID, GP_CRC, GP_SIZE = _GP.msgid, _GP.crc_extra, _GP.size
+GP_TIME, GP_FIX = _GP.at("time_usec", "Q"), _GP.at("fix_type", "B")
+GP_LAT, GP_LON, GP_ALT = _GP.at("lat", "i"), _GP.at("lon", "i"), _GP.at("alt", "i")
+GP_EPH, GP_EPV, GP_VEL = _GP.at("eph", "H"), _GP.at("epv", "H"), _GP.at("vel", "H")
+GP_VN, GP_VE, GP_VD = _GP.at("vn", "h"), _GP.at("ve", "h"), _GP.at("vd", "h")
+GP_COG, GP_SATS = _GP.at("cog", "H"), _GP.at("satellites_visible", "B")
+
+_SQ = layout("HIL_STATE_QUATERNION")
+SQ_ID, SQ_CRC, SQ_SIZE = _SQ.msgid, _SQ.crc_extra, _SQ.size
+SQ_TIME, SQ_QUAT = _SQ.at("time_usec", "Q"), _SQ.at("attitude_quaternion", "f")
+SQ_P, SQ_Q, SQ_R = _SQ.at("rollspeed", "f"), _SQ.at("pitchspeed", "f"), _SQ.at("yawspeed", "f")
+SQ_LAT, SQ_LON, SQ_ALT = _SQ.at("lat", "i"), _SQ.at("lon", "i"), _SQ.at("alt", "i")
+SQ_VX, SQ_VY, SQ_VZ = _SQ.at("vx", "h"), _SQ.at("vy", "h"), _SQ.at("vz", "h")
+SQ_AX, SQ_AY, SQ_AZ = _SQ.at("xacc", "h"), _SQ.at("yacc", "h"), _SQ.at("zacc", "h")
+
+_BS = layout("BATTERY_STATUS")
+BS_ID, BS_CRC, BS_SIZE = _BS.msgid, _BS.crc_extra, _BS.size
+BS_CONSUMED, BS_ENERGY, BS_TEMP = (_BS.at("current_consumed", "i"), _BS.at("energy_consumed", "i"),
+                                   _BS.at("temperature", "h"))
+BS_VOLTAGES, BS_CURRENT = _BS.at("voltages", "H"), _BS.at("current_battery", "h")
+BS_FUNCTION, BS_TYPE, BS_REMAINING = (_BS.at("battery_function", "B"), _BS.at("type", "B"),
+                                      _BS.at("battery_remaining", "b"))
+BS_FUNCTION_VALUE, BS_TYPE_VALUE = mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO
+BS_CELLS_MAX = _BS.fields["voltages"][2]
+
+_AC = layout("HIL_ACTUATOR_CONTROLS")
+AC_ID, AC_CRC, AC_SIZE = _AC.msgid, _AC.crc_extra, _AC.size
+AC_TIME, AC_CONTROLS, AC_MODE = _AC.at("time_usec", "Q"), _AC.at("controls", "f"), _AC.at("mode", "B")
+AC_CONTROL_COUNT = _AC.fields["controls"][2]
+
+RAD_TO_DEG = 180.0 / math.pi  # math.degrees(x) and np.degrees(x) are x·(180/π)
+
+# what a call does (the ``stages`` argument)
+ADVANCE = 1  # the answer's commands, physics, battery
+SENSE = 2  # the sensors of the (new) current tick and its datagram
+
+# _tick_kernel's float parameters (``params``), fixed for a run
+(P_DT, P_PERIOD, P_OMEGA_MAX, P_G, P_BAT_AVIONICS, P_BAT_MOTOR_MAX, P_BAT_CAPACITY, P_BAT_EMPTY, P_BAT_SPAN,
+ P_BAT_R, P_RW_GYRO, P_RW_ACCEL, P_SIG_ACCEL, P_SIG_GYRO, P_MAG_NOISE, P_BARO_NOISE, P_GPS_H, P_GPS_V,
+ P_GPS_VEL, P_LAT0, P_LON0, P_ALT0, P_R_NORTH, P_R_EAST, P_EPH, P_EPV, P_COUNT) = range(27)
+# its integer inputs (``ints``): fixed ones, then what Python sets each tick
+(I_SUBSTEPS, I_GROUND, I_CELLS, I_SATS, I_FIX, I_SYSID, I_COMPID, I_N_ROTORS,
+ I_TICK, I_HIST_ROW, I_GPS_ROW, I_MAG_DUE, I_BARO_DUE, I_GPS_DUE, I_HEARTBEAT, I_BATTERY_DUE, I_FREEZE_IMU,
+ I_MAG_BIAS, I_ARMED, I_LEVELLED, I_SEQ, I_COUNT) = range(22)
+
+
+@numba.njit(cache=True, inline="always")
+def _i16(x):
+    """``hil_link._i16``: round half to even, then clamped to int16."""
+    r = np.rint(x)
+    if r > 32767.0:
+        r = 32767.0
+    elif r < -32768.0:
+        r = -32768.0
+    return np.int64(r)
+
+
+@numba.njit(cache=True, inline="always")
+def _rounded(x):
+    """Python's ``int(round(x))`` of a float: half to even."""
+    return np.int64(np.rint(x))
+
+
+@numba.njit(cache=True)
+def _parse_answer(data, n, payload, controls):
+    """(1, time_usec, mode) when ``data[:n]`` is one clean HIL_ACTUATOR_CONTROLS frame with finite controls
+    (then in ``controls``), else (0, 0, 0): the caller's slow path decides (pymavlink, injections, junk)."""
+    if frame_payload(data, n, AC_ID, AC_CRC, AC_SIZE, payload) < 0:
+        return 0, 0, 0
+    for i in range(AC_CONTROL_COUNT):
+        c = np.float64(payload[AC_CONTROLS + 4 * i:AC_CONTROLS + 4 * i + 4].view(np.float32)[0])
+        if not math.isfinite(c):
+            return 0, 0, 0
+        controls[i] = c
+    return 1, np.int64(payload[AC_TIME:AC_TIME + 8].view(np.uint64)[0]), np.int64(payload[AC_MODE])
+
+
+@numba.njit(cache=True)
+def _pack(tx, payload, ints, params, time_us, x, accel_ned, accel, gyro, mag, baro, gps_fix, gps_vel, voltage,
+          current, consumed):
+    """The datagram of the tick at ``time_us`` into ``tx``; returns its length (``ints[I_SEQ]`` advanced)."""
+    sysid, compid = ints[I_SYSID], ints[I_COMPID]
+    seq = ints[I_SEQ]
+    pos = 0
+    # typed views of the payload buffer: a MAVLink payload sorts its fields by size, so each sits at a
+    # multiple of its own size (Layout.at checks it) and is one store here
+    f32, u64, u32 = payload.view(np.float32), payload.view(np.uint64), payload.view(np.uint32)
+    i32, u16, i16, i8 = payload.view(np.int32), payload.view(np.uint16), payload.view(np.int16), payload.view(np.int8)
+    if ints[I_HEARTBEAT]:
+        payload[:HB_SIZE] = 0
+        u32[HB_CUSTOM_MODE // 4] = 0
+        payload[HB_TYPE] = HB_TYPE_VALUE
+        payload[HB_AUTOPILOT] = HB_AUTOPILOT_VALUE
+        payload[HB_BASE_MODE] = 0
+        payload[HB_STATUS] = HB_STATUS_VALUE
+        payload[HB_VERSION] = HB_VERSION_VALUE
+        pos = put_frame(tx, pos, payload, np.int64(HB_SIZE), seq, sysid, compid, np.int64(HB_ID), np.int64(HB_CRC))
+        seq = (seq + 1) % 256
+
+    payload[:HS_SIZE] = 0
+    u64[HS_TIME // 8] = time_us
+    f32[HS_ACC0 // 4] = accel[0, 0]
+    f32[HS_ACC1 // 4] = accel[0, 1]
+    f32[HS_ACC2 // 4] = accel[0, 2]
+    f32[HS_GYR0 // 4] = gyro[0, 0]
+    f32[HS_GYR1 // 4] = gyro[0, 1]
+    f32[HS_GYR2 // 4] = gyro[0, 2]
+    f32[HS_MAG0 // 4] = mag[0, 0]
+    f32[HS_MAG1 // 4] = mag[0, 1]
+    f32[HS_MAG2 // 4] = mag[0, 2]
+    f32[HS_ABS // 4] = baro[0, 0]
+    f32[HS_DIFF // 4] = 0.0
+    f32[HS_PALT // 4] = baro[1, 0]
+    f32[HS_TEMP // 4] = baro[2, 0]
+    updated = ACCEL_BITS | GYRO_BITS
+    if ints[I_MAG_DUE]:
+        updated |= MAG_BITS
+    if ints[I_BARO_DUE]:
+        updated |= ABS_PRESSURE_BIT | PRESSURE_ALT_BIT | TEMPERATURE_BIT
+    u32[HS_UPDATED // 4] = updated
+    pos = put_frame(tx, pos, payload, np.int64(HS_SIZE), seq, sysid, compid, np.int64(HS_ID), np.int64(HS_CRC))
+    seq = (seq + 1) % 256
+
+    if ints[I_GPS_DUE]:
+        vn, ve, vd = gps_vel[0, 0], gps_vel[0, 1], gps_vel[0, 2]
+        ground_speed = math.sqrt(vn * vn + ve * ve)
+        cog = 65535
+        if ground_speed > 0.2:
+            cog = np.int64((math.atan2(ve, vn) * RAD_TO_DEG % 360.0) * 100) % 65536
+        payload[:GP_SIZE] = 0
+        u64[GP_TIME // 8] = UNIX_EPOCH_START_US + time_us
+        payload[GP_FIX] = ints[I_FIX]
+        i32[GP_LAT // 4] = _rounded(gps_fix[0, 0] * 1e7)
+        i32[GP_LON // 4] = _rounded(gps_fix[1, 0] * 1e7)
+        i32[GP_ALT // 4] = _rounded(gps_fix[2, 0] * 1000)
+        u16[GP_EPH // 2] = _rounded(params[P_EPH] * 100)
+        u16[GP_EPV // 2] = _rounded(params[P_EPV] * 100)
+        u16[GP_VEL // 2] = _rounded(ground_speed * 100)
+        i16[GP_VN // 2] = _i16(vn * 100)
+        i16[GP_VE // 2] = _i16(ve * 100)
+        i16[GP_VD // 2] = _i16(vd * 100)
+        u16[GP_COG // 2] = cog
+        payload[GP_SATS] = ints[I_SATS]
+        pos = put_frame(tx, pos, payload, np.int64(GP_SIZE), seq, sysid, compid, np.int64(GP_ID), np.int64(GP_CRC))
+        seq = (seq + 1) % 256
+
+    payload[:SQ_SIZE] = 0
+    u64[SQ_TIME // 8] = time_us
+    for j in range(4):
+        f32[SQ_QUAT // 4 + j] = x[0, QUAT + j]
+    f32[SQ_P // 4] = x[0, OMEGA]
+    f32[SQ_Q // 4] = x[0, OMEGA + 1]
+    f32[SQ_R // 4] = x[0, OMEGA + 2]
+    lat = params[P_LAT0] + (x[0, POS] / params[P_R_NORTH]) * RAD_TO_DEG
+    lon = params[P_LON0] + (x[0, POS + 1] / params[P_R_EAST]) * RAD_TO_DEG
+    alt = params[P_ALT0] - x[0, POS + 2]
+    i32[SQ_LAT // 4] = _rounded(lat * 1e7)
+    i32[SQ_LON // 4] = _rounded(lon * 1e7)
+    i32[SQ_ALT // 4] = _rounded(alt * 1000)
+    i16[SQ_VX // 2] = _i16(x[0, VEL] * 100)
+    i16[SQ_VY // 2] = _i16(x[0, VEL + 1] * 100)
+    i16[SQ_VZ // 2] = _i16(x[0, VEL + 2] * 100)
+    i16[SQ_AX // 2] = _i16(accel_ned[0, 0] / MILLI_G_M_S2)
+    i16[SQ_AY // 2] = _i16(accel_ned[0, 1] / MILLI_G_M_S2)
+    i16[SQ_AZ // 2] = _i16((accel_ned[0, 2] - STANDARD_GRAVITY_M_S2) / MILLI_G_M_S2)
+    pos = put_frame(tx, pos, payload, np.int64(SQ_SIZE), seq, sysid, compid, np.int64(SQ_ID), np.int64(SQ_CRC))
+    seq = (seq + 1) % 256
+
+    if ints[I_BATTERY_DUE]:
+        cells = ints[I_CELLS]
+        payload[:BS_SIZE] = 0
+        cell_mv = np.int64(min(65534.0, voltage[0] * 1000 / max(cells, 1)))
+        for i in range(BS_CELLS_MAX):
+            u16[BS_VOLTAGES // 2 + i] = cell_mv if i < cells else 65535
+        i16[BS_TEMP // 2] = 32767
+        i16[BS_CURRENT // 2] = np.int64(min(32767.0, current[0] * 100))
+        i32[BS_CONSUMED // 4] = np.int64(consumed[0])
+        i32[BS_ENERGY // 4] = -1
+        remaining = 1.0 - consumed[0] / params[P_BAT_CAPACITY]  # Battery.remaining
+        remaining = min(max(remaining, 0.0), 1.0)
+        payload[BS_FUNCTION] = BS_FUNCTION_VALUE
+        payload[BS_TYPE] = BS_TYPE_VALUE
+        i8[BS_REMAINING] = _rounded(remaining * 100)
+        pos = put_frame(tx, pos, payload, np.int64(BS_SIZE), seq, sysid, compid, np.int64(BS_ID), np.int64(BS_CRC))
+        seq = (seq + 1) % 256
+    ints[I_SEQ] = seq
+    return pos
+
+
+@numba.njit(cache=True)
+def _tick_kernel(stages, ints, params, time_us, controls, x, cmd, stopped, wind, tscale, on_ground, accel_ned,
+                 level, masses, inertias, inertia_invs, wrench, taus, cgs, drag_lin, drag_ang, consumed, sag,
+                 current, voltage, noise, gyro_bias, accel_bias, field, noise_scale, accel, gyro, imu_scratch, mag,
+                 mag_bias, hist, baro, baro_offset_hpa, gnoise, gps_fix, gps_vel, tx, payload):
+    """One lockstep tick of vehicle 0: with ``ADVANCE``, the answer's ``controls`` over one sensor period
+    (:meth:`Simulation.advance`); with ``SENSE``, the sensors at ``time_us`` and that tick's datagram
+    (:meth:`Simulation.sense`, then ``HilLink.encode_tick``) into ``tx``. Returns the datagram's length (0
+    without ``SENSE``); ``ints[I_LEVELLED]`` carries the touchdown levelling from the one to the other."""
+    if stages & ADVANCE:
+        n_rot = ints[I_N_ROTORS]
+        armed = ints[I_ARMED] != 0
+        for i in range(n_rot):  # the runner's command: the answer's first n, all zero when disarmed
+            c = 0.0
+            if armed and i < controls.shape[0]:
+                c = controls[i]
+            cmd[0, i] = c
+        _sanitize_commands(cmd, stopped, cmd)
+        levelled = _step_period(x, cmd, wind, tscale, params[P_DT], ints[I_SUBSTEPS], ints[I_GROUND] != 0,
+                                on_ground, accel_ned, level, masses, inertias, inertia_invs, wrench,
+                                params[P_OMEGA_MAX], taus, cgs, drag_lin, drag_ang, params[P_G])
+        ints[I_LEVELLED] = 1 if levelled else 0
+        _battery_kernel(cmd, params[P_PERIOD], consumed, sag, params[P_BAT_AVIONICS], params[P_BAT_MOTOR_MAX],
+                        params[P_BAT_CAPACITY], ints[I_CELLS], params[P_BAT_EMPTY], params[P_BAT_SPAN],
+                        params[P_BAT_R], current, consumed, voltage)
+    if not stages & SENSE:
+        return 0
+    omega = imu_scratch[2]  # the gyro's truth: ω, plus the touchdown's levelling rate (Simulation.sense)
+    for j in range(3):
+        omega[0, j] = x[0, OMEGA + j] + level[0, j] if ints[I_LEVELLED] else x[0, OMEGA + j]
+    frozen = ints[I_FREEZE_IMU] != 0 and ints[I_TICK] > 0  # a frozen IMU repeats its last reading
+    mag_due = ints[I_MAG_DUE] != 0
+    _imu_mag_kernel(x[:, QUAT:QUAT + 4], accel_ned, params[P_G], omega, x[:, POS:POS + 3], x[:, VEL:VEL + 3],
+                    noise, gyro_bias, accel_bias, params[P_RW_GYRO], params[P_RW_ACCEL], params[P_SIG_ACCEL],
+                    params[P_SIG_GYRO], field, params[P_MAG_NOISE], noise_scale, mag_due,
+                    imu_scratch[0] if frozen else accel, imu_scratch[1] if frozen else gyro, mag,
+                    hist[ints[I_HIST_ROW]])
+    if mag_due and ints[I_MAG_BIAS]:
+        for j in range(3):
+            mag[0, j] = mag[0, j] + mag_bias[j]
+    if ints[I_BARO_DUE]:
+        _baro_kernel(params[P_ALT0], x[:, POS:POS + 3], noise, params[P_BARO_NOISE], noise_scale, baro_offset_hpa,
+                     baro[0], baro[1], baro[2])
+    if ints[I_GPS_DUE]:
+        _gps_kernel(hist[ints[I_GPS_ROW]], gnoise, params[P_GPS_H], params[P_GPS_V], params[P_GPS_VEL],
+                    noise_scale, params[P_LAT0], params[P_LON0], params[P_ALT0], params[P_R_NORTH],
+                    params[P_R_EAST], gps_fix[0], gps_fix[1], gps_fix[2], gps_vel)
+    return _pack(tx, payload, ints, params, time_us, x, accel_ned, accel, gyro, mag, baro, gps_fix, gps_vel,
+                 voltage, current, consumed)
+
+
+class Answer:
+    """An accepted HIL_ACTUATOR_CONTROLS for the tick waited for: its controls are in the tick's buffer
+    (:attr:`LockstepTick.controls`); ``injections`` are the INJECT_FAILUREs the datagram carried."""
+
+    __slots__ = ("armed", "injections")
+
+    def __init__(self, armed: bool, injections: tuple[tuple[int, int, int], ...] = ()) -> None:
+        self.armed, self.injections = armed, injections
+
+
+class LockstepTick:
+    """Vehicle 0 of ``sim`` (N = 1) driven through :func:`_tick_kernel` over ``link``'s socket.
+
+    Per tick the runner calls :meth:`receive` until it gives the answer for the tick sent, then
+    :meth:`step` (or :meth:`advance`, its hooks, :meth:`sense`), then sends :attr:`datagram`.
+    """
+
+    def __init__(self, sim: Simulation, link: HilLink) -> None:
+        if sim.n != 1:
+            raise ValueError("the lockstep tick flies one vehicle")
+        if link.mav.signing.sign_outgoing:
+            raise ValueError("the lockstep tick's frames are unsigned")
+        self.sim, self.link = sim, link
+        s, sensors, bat = sim.vehicle.sensors, sim.sensors, sim.battery
+        m, b = sim.model, sim.body
+        self._wrench, self._drag_lin, self._drag_ang = (m.wrench_per_omega2, m.drag_linear_n_s_m,
+                                                        m.drag_angular_n_m_s_rad)
+        self._body = (b.mass_kg, b.inertia_kg_m2, b.inertia_inv, b.motor_tau_s, b.cg_offset_frd_m)
+        r_north, r_east = sensors.radii_m
+        params = np.zeros(P_COUNT)
+        params[[P_DT, P_PERIOD, P_OMEGA_MAX, P_G]] = sim.dt_s, sim.period_us * 1e-6, m.omega_max_rad_s, m.gravity_m_s2
+        bs = bat.spec
+        params[[P_BAT_AVIONICS, P_BAT_MOTOR_MAX, P_BAT_CAPACITY, P_BAT_EMPTY, P_BAT_SPAN, P_BAT_R]] = (
+            bs.avionics_current_a, bs.motor_current_max_a, bs.capacity_mah, bs.cell_empty_v,
+            bs.cell_full_v - bs.cell_empty_v, bs.internal_resistance_ohm)
+        params[[P_RW_GYRO, P_RW_ACCEL, P_SIG_ACCEL, P_SIG_GYRO, P_MAG_NOISE]] = (
+            sensors._rw_gyro, sensors._rw_accel, sensors._sig_accel, sensors._sig_gyro, s.mag_noise_gauss)
+        params[[P_BARO_NOISE, P_GPS_H, P_GPS_V, P_GPS_VEL]] = (
+            s.baro_noise_hpa, s.gps_noise_horizontal_m, s.gps_noise_vertical_m, s.gps_noise_velocity_m_s)
+        o = sensors.origin
+        params[[P_LAT0, P_LON0, P_ALT0, P_R_NORTH, P_R_EAST]] = o.lat_deg, o.lon_deg, o.alt_m, r_north, r_east
+        params[[P_EPH, P_EPV]] = max(s.gps_noise_horizontal_m, 0.01), max(s.gps_noise_vertical_m, 0.01)
+        self.params = params
+        ints = np.zeros(I_COUNT, dtype=np.int64)
+        ints[[I_SUBSTEPS, I_GROUND, I_CELLS, I_SATS, I_FIX, I_SYSID, I_COMPID, I_N_ROTORS]] = (
+            sim.substeps, int(sim.config.ground), bs.cells, s.gps_satellites, 3, link.mav.srcSystem,
+            link.mav.srcComponent, m.n_rotors)
+        self.ints = ints
+        ticks_per_s = int(round(1e6 / sim.period_us))
+        self._ticks_per_s = ticks_per_s
+        self._battery_every = max(1, ticks_per_s // BATTERY_RATE_HZ)
+        # the arrays the Simulation's own objects hand on (sense() replaces some of them: here in place)
+        self.noise = np.empty((1, NOISE_COLUMNS))
+        self.gnoise = np.zeros((1, HIST_COLUMNS))
+        self.accel = np.zeros((1, 3))
+        self.gyro = np.zeros((1, 3))
+        self.imu_scratch = np.zeros((3, 1, 3))  # a frozen IMU's accel, gyro; the gyro's truth
+        self.mag = np.array(sensors._mag, dtype=float).reshape(1, 3)
+        sensors._mag = self.mag
+        p, alt, temp = sensors._baro
+        self.baro = np.zeros((3, 1))
+        self.baro[:, 0] = (float(np.asarray(p).ravel()[0]), float(np.asarray(alt).ravel()[0]),
+                           float(np.asarray(temp).ravel()[0]))
+        sensors._baro = (self.baro[0], self.baro[1], self.baro[2])
+        self.gps_fix = np.zeros((3, 1))
+        self.gps_vel = np.zeros((1, 3))
+        self.controls = np.zeros(16)
+        bat.current_a = np.array(bat.current_a, dtype=float)  # written in place from here on
+        bat.consumed_mah = np.array(bat.consumed_mah, dtype=float)
+        bat.voltage_v = np.array(bat.voltage_v, dtype=float)
+        self.tx = np.zeros(6 * (MAX_PAYLOAD + 12), dtype=np.uint8)
+        self._tx_view = memoryview(self.tx)
+        self.datagram: memoryview = self._tx_view[:0]
+        self.rx = bytearray(65536)
+        self._rx_array = np.frombuffer(self.rx, dtype=np.uint8)
+        self._payload = np.zeros(MAX_PAYLOAD + 1, dtype=np.uint8)
+        self._rx_payload = np.zeros(MAX_PAYLOAD + 1, dtype=np.uint8)
+        self._no_bias = np.zeros(3)
+
+    # --- the answer --------------------------------------------------------------------------
+    def receive(self, t_us: int) -> Answer | None:
+        """Read the socket up to the answer for ``t_us`` (None: not (yet) there; others are dropped)."""
+        link = self.link
+        sock, rx = link.sock, self.rx
+        for _ in range(1000):  # a flood cannot keep us here: the rest waits (as HilLink.receive)
+            try:
+                n, addr = sock.recvfrom_into(rx)
+            except (BlockingIOError, InterruptedError):
+                return None
+            except OSError:  # e.g. ICMP port unreachable reported on a later call
+                return None
+            if not link.from_autopilot(addr):
+                link.foreign_datagrams += 1
+                continue
+            ok, time_us, mode = self.parse(n)
+            if ok:
+                if time_us == t_us:
+                    return Answer(bool(mode & ARMED_MODE_FLAG))
+                continue
+            answer = self._slow(bytes(rx[:n]), t_us)  # pymavlink: injections beside it, v1, junk
+            if answer is not None:
+                return answer
+        return None
+
+    def parse(self, n: int) -> tuple[int, int, int]:
+        """``_parse_answer`` of the first ``n`` bytes of :attr:`rx` (controls into :attr:`controls`)."""
+        return _parse_answer(self._rx_array, n, self._rx_payload, self.controls)
+
+    def _slow(self, data: bytes, t_us: int) -> Answer | None:
+        for cmd in self.link.decode(data):
+            if cmd.time_us == t_us:
+                self.controls[:] = 0.0
+                k = min(len(cmd.motor_cmd), len(self.controls))
+                self.controls[:k] = cmd.motor_cmd[:k]
+                return Answer(cmd.armed, cmd.injections)
+        return None
+
+    # --- the tick ----------------------------------------------------------------------------
+    def step(self, answer: Answer) -> None:
+        """Advance under ``answer`` and sense the next tick: :attr:`datagram` is then its datagram."""
+        self._call(ADVANCE | SENSE, answer)
+
+    def advance(self, answer: Answer) -> None:
+        """Advance under ``answer`` only (then the runner's hooks, then :meth:`sense`)."""
+        self._call(ADVANCE, answer)
+
+    def sense(self) -> None:
+        """The sensors of the current tick: :attr:`datagram` is its datagram."""
+        self._call(SENSE, None)
+
+    def _call(self, stages: int, answer: Answer | None) -> None:
+        sim = self.sim
+        ints, sensors = self.ints, sim.sensors
+        rng = sim.rng
+        wind = sim.wind_ned_m_s
+        if stages & ADVANCE:
+            ints[I_ARMED] = answer.armed
+            # the wind over the period to come: its turbulence's draws come first, as in Simulation.advance
+            wind = sim.wind.step(sim.period_us * 1e-6, rng)
+            if wind.shape != (1, 3):
+                wind = np.broadcast_to(wind, (1, 3))
+            wind = sim.wind_ned_m_s = np.ascontiguousarray(wind)
+            tick = sim.tick + 1
+        else:
+            tick = sim.tick
+        k = sensors._tick
+        faults = sensors.faults
+        sensing = stages & SENSE
+        bias = self._no_bias
+        if sensing:  # (the sensors' own count k is the tick about to be sensed)
+            rng.standard_normal(out=self.noise)  # SensorSuite.sample's draws, in its order
+            gps_due = k % sensors.gps_every == 0 and not faults.gps_silent
+            if gps_due:
+                rng.standard_normal(out=self.gnoise)
+            ints[I_TICK] = k
+            ints[I_HIST_ROW] = k % len(sensors._hist)
+            ints[I_GPS_ROW] = max(k - sensors.gps_delay_ticks, 0) % len(sensors._hist)
+            ints[I_MAG_DUE] = k % sensors.mag_every == 0
+            ints[I_BARO_DUE] = k % sensors.baro_every == 0
+            ints[I_GPS_DUE] = gps_due
+            ints[I_HEARTBEAT] = tick % self._ticks_per_s == 0
+            ints[I_BATTERY_DUE] = tick % self._battery_every == 0
+            ints[I_FREEZE_IMU] = faults.freeze_imu
+            if faults.mag_bias_gauss is not None:
+                bias = faults.mag_bias_gauss
+            ints[I_MAG_BIAS] = faults.mag_bias_gauss is not None
+            ints[I_SEQ] = self.link.mav.seq
+        if stages & ADVANCE:
+            ints[I_LEVELLED] = 0
+        else:
+            ints[I_LEVELLED] = sim._levelled
+        mass, inertia, inertia_inv, taus, cgs = self._body
+        bat = sim.battery
+        n = _tick_kernel(stages, ints, self.params, tick * sim.period_us, self.controls, sim.x, sim.motor_cmd,
+                         sim.motor_stopped, wind, sim.thrust_scale, sim.on_ground, sim.accel_ned_m_s2,
+                         sim.level_rate_frd_rad_s, mass, inertia, inertia_inv, self._wrench, taus, cgs,
+                         self._drag_lin, self._drag_ang, bat.consumed_mah, bat.sag_v, bat.current_a, bat.voltage_v,
+                         self.noise, sensors.gyro_bias, sensors.accel_bias, sensors.field_ned_gauss,
+                         sensors.noise_scale, self.accel, self.gyro, self.imu_scratch, self.mag,
+                         bias, sensors._hist, self.baro,
+                         faults.baro_offset_hpa, self.gnoise, self.gps_fix, self.gps_vel, self.tx, self._payload)
+        if stages & ADVANCE:
+            sim._levelled = bool(ints[I_LEVELLED])
+            sim.tick = tick
+        if sensing:
+            sensors._tick = k + 1
+            self.link.mav.seq = int(ints[I_SEQ])
+            self.datagram = self._tx_view[:n]
+
+
+def reference_datagram(sim: Simulation, link: HilLink) -> bytes:
+    """The current tick's datagram by the reference path: :meth:`Simulation.sense`, the truth and battery
+    records, :meth:`HilLink.encode_tick` (Python, ``fast_mavlink``). :class:`LockstepTick` gives the same
+    bytes (tests/unit/test_lockstep_tick.py); a batch flies this path."""
+    frame = sim.sense()
+    x0, lay = sim.x[0], sim.layout
+    truth = Truth(x0[lay.pos], x0[lay.vel], x0[lay.quat], x0[lay.omega], sim.accel_ned_m_s2[0])
+    ticks_per_s = int(round(1e6 / sim.period_us))
+    battery = None
+    if sim.tick % max(1, ticks_per_s // BATTERY_RATE_HZ) == 0:
+        b = sim.battery
+        battery = BatteryReading(float(b.voltage_v[0]), float(b.current_a[0]), float(b.consumed_mah[0]),
+                                 float(b.remaining[0]), sim.vehicle.battery.cells)
+    return link.encode_tick(frame, truth, heartbeat=sim.tick % ticks_per_s == 0, battery=battery)
+
+
+__all__ = ["ADVANCE", "Answer", "BATTERY_RATE_HZ", "LockstepTick", "SENSE", "reference_datagram"]
