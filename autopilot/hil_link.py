@@ -30,10 +30,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from autopilot import hil_frames as F
 from autopilot.messages import BaroSample, GpsSample, ImuSample, MagSample
 from mav6.link.fast_mavlink import frame as frame_of
 from mav6.link.fast_mavlink import parse as parse_tick
-from mav6.link.mavlink_io import new_codec, pack_frame
+from mav6.link.mavlink_io import advance_seq, new_codec, pack_frame
 from mav6.link.ports import AUTOPILOT_COMPONENT_ID, SITL_COMPONENT_ID, SYSTEM_ID
 from mav6.link.urls import UdpAddress
 from mav6.records import record
@@ -111,6 +112,22 @@ class SimLink:
         self.bad_datagrams = 0
         self.foreign_datagrams = 0  # from an address other than the SITL's: dropped unread
         self.repeats = 0
+        # the fast path (autopilot.hil_frames): datagrams are read into one buffer and parsed in compiled
+        # code into two arrays, which the tick's samples are views of (written only when good, so a sample
+        # a stream still holds keeps the last good values, as a new array each tick did)
+        self._rx = bytearray(65536)
+        self._rx_array = np.frombuffer(self._rx, dtype=np.uint8)
+        self._payload = F.new_payload()
+        self._tx = np.zeros(F.MAX_PAYLOAD + 16, dtype=np.uint8)
+        self._controls = np.zeros(CONTROL_SLOTS, dtype=np.float32)
+        v = self._values = np.zeros(F.VALUES)
+        i = self._ints = np.zeros(F.INTS, dtype=np.int64)
+        self._accel, self._gyro = v[F.V_ACC:F.V_ACC + 3].reshape(1, 3), v[F.V_GYR:F.V_GYR + 3].reshape(1, 3)
+        self._mag = v[F.V_MAG:F.V_MAG + 3].reshape(1, 3)
+        self._pressure, self._temp = v[F.V_PRESSURE:F.V_PRESSURE + 1], v[F.V_TEMP:F.V_TEMP + 1]
+        self._gps = (v[F.V_LAT:F.V_LAT + 1], v[F.V_LON:F.V_LON + 1], v[F.V_ALT:F.V_ALT + 1],
+                     v[F.V_VEL:F.V_VEL + 3].reshape(1, 3), i[F.I_FIX:F.I_FIX + 1], i[F.I_SATS:F.I_SATS + 1],
+                     v[F.V_EPH:F.V_EPH + 1], v[F.V_EPV:F.V_EPV + 1])
 
     def fileno(self) -> int:
         return self.sock.fileno()
@@ -128,9 +145,10 @@ class SimLink:
         finds nothing, ~4 µs). A tick already answered is answered again from the store here and not
         returned."""
         ticks: list[SimTick] = []
+        rx = self._rx
         for _ in range(MAX_DATAGRAMS_PER_RECEIVE):  # a flood must not starve the ground-station links
             try:
-                data, addr = self.sock.recvfrom(65536)
+                n, addr = self.sock.recvfrom_into(rx)
             except (BlockingIOError, InterruptedError):
                 return ticks
             except OSError:
@@ -138,16 +156,64 @@ class SimLink:
             if self.peer is not None and (addr[0], addr[1]) != self.peer:
                 self.foreign_datagrams += 1
                 continue
-            msgs = parse_tick(self.mav, data)  # mav6.link.fast_mavlink, pymavlink for anything else
-            if not msgs:
-                self.bad_datagrams += 1
-                continue
-            tick = self._decode(msgs, addr)
+            flags = F.parse_tick(self._rx_array, n, self._payload, self._values, self._ints)
+            if flags != F.NOT_FAST:
+                tick = self._from_arrays(flags, addr)
+            else:  # anything the compiled parser refuses: pymavlink, field by field as it reads them
+                msgs = parse_tick(self.mav, bytes(rx[:n]))  # mav6.link.fast_mavlink, then pymavlink
+                if not msgs:
+                    self.bad_datagrams += 1
+                    continue
+                tick = self._decode(msgs, addr)
             if tick is not None:
                 ticks.append(tick)
                 if len(ticks) == limit:
                     return ticks
         return ticks
+
+    def _accept(self, t_us: int, addr: tuple[str, int]) -> bool:
+        """A HIL_SENSOR with a finite IMU for ``t_us`` came from ``addr``: is it a new tick? (A resend of
+        one answered gets its stored answer again here.) The first such sender is the peer."""
+        if self.peer is None:
+            self.peer = (addr[0], addr[1])
+        if t_us <= self.last_time_us:
+            stored = self._answers.get(t_us)
+            if stored is not None:  # a resend: same answer, no second step
+                self.repeats += 1
+                self._send(stored)
+            return False
+        self.last_time_us = t_us
+        return True
+
+    def _from_arrays(self, flags: int, addr: tuple[str, int]) -> SimTick | None:
+        """:meth:`_decode` of what ``F.parse_tick`` read (the same checks, the same numbers)."""
+        if not flags & F.SENSOR:
+            return None
+        if not flags & F.IMU_OK:
+            self.bad_datagrams += 1
+            return None
+        ints = self._ints
+        t_us = int(ints[F.T_SENSOR])
+        if not self._accept(t_us, addr):
+            return None
+        imu = ImuSample(t_us, self._accel, self._gyro)
+        mag = MagSample(t_us, self._mag) if flags & F.MAG_OK else None
+        baro = BaroSample(t_us, self._pressure, self._temp) if flags & F.BARO_OK else None
+        gps = None
+        if flags & F.GPS_OK and ints[F.T_GPS] != self._last_gps_time_us:
+            self._last_gps_time_us = int(ints[F.T_GPS])
+            gps = GpsSample(t_us, *self._gps)
+        truth = battery = None
+        v = self._values
+        if flags & F.TRUTH_OK and self.want_truth:
+            truth = TruthSample(time_us=int(ints[F.T_TRUTH]), q_ned_frd=v[F.V_Q:F.V_Q + 4].copy(),
+                                omega_frd_rad_s=v[F.V_OMEGA:F.V_OMEGA + 3].copy(), lat_deg=float(v[F.V_TRUTH_LAT]),
+                                lon_deg=float(v[F.V_TRUTH_LON]), alt_amsl_m=float(v[F.V_TRUTH_ALT]),
+                                vel_ned_m_s=v[F.V_TRUTH_VEL:F.V_TRUTH_VEL + 3].copy())
+        if flags & F.BATTERY:
+            battery = SimBattery(float(v[F.V_VOLTS]), float(v[F.V_CURRENT]), float(v[F.V_CONSUMED]),
+                                 float(v[F.V_REMAINING]), int(ints[F.I_CELLS]))
+        return SimTick(imu, mag, baro, gps, truth, battery)
 
     def _decode(self, msgs: list, addr: tuple[str, int]) -> SimTick | None:
         sensor = gps = truth = battery = None
@@ -167,16 +233,9 @@ class SimLink:
         if not all(map(math.isfinite, vals)):
             self.bad_datagrams += 1
             return None
-        if self.peer is None:
-            self.peer = (addr[0], addr[1])
         t_us = int(sensor.time_usec)
-        if t_us <= self.last_time_us:
-            stored = self._answers.get(t_us)
-            if stored is not None:  # a resend: same answer, no second step
-                self.repeats += 1
-                self._send(stored)
+        if not self._accept(t_us, addr):
             return None
-        self.last_time_us = t_us
         imu = ImuSample(t_us, np.array([[sensor.xacc, sensor.yacc, sensor.zacc]]),
                         np.array([[sensor.xgyro, sensor.ygyro, sensor.zgyro]]))
         mag = baro = None
@@ -222,13 +281,20 @@ class SimLink:
         ``injections``: MAV_CMD_INJECT_FAILURE (unit, type, instance) to forward to the SITL,
         packed as COMMAND_LONG to its component into the same datagram (and so into the
         stored answer: a resend carries them again, and the SITL applies them once)."""
-        controls = [0.0] * CONTROL_SLOTS
+        controls = self._controls
+        controls[:] = 0.0
         if armed:
-            values = np.asarray(motor_cmd[:CONTROL_SLOTS], dtype=float).tolist()
-            controls[:len(values)] = values
+            k = min(len(motor_cmd), CONTROL_SLOTS)
+            controls[:k] = motor_cmd[:k]
         mode = MODE_CUSTOM | (ARMED_FLAG if armed else 0)
         mav = self.mav
-        buf = frame_of(mav, "HIL_ACTUATOR_CONTROLS", time_us, controls, mode, LOCKSTEP_FLAG)
+        if mav.signing.sign_outgoing:  # (never on this link; pymavlink signs)
+            buf = frame_of(mav, "HIL_ACTUATOR_CONTROLS", time_us, controls.tolist(), mode, LOCKSTEP_FLAG)
+        else:  # packed in compiled code: pymavlink's bytes (tests/unit/test_F.py)
+            n = F.pack_answer(self._tx, self._payload, time_us, controls, mode, LOCKSTEP_FLAG, mav.seq,
+                                       mav.srcSystem, mav.srcComponent)
+            buf = self._tx[:n].tobytes()
+            advance_seq(mav)
         for unit, ftype, instance in injections:
             buf += pack_frame(mav, mav.command_long_encode(SYSTEM_ID, SITL_COMPONENT_ID, INJECT_FAILURE_CMD, 0,
                                                            float(unit), float(ftype), float(instance), 0, 0, 0, 0))

@@ -71,6 +71,7 @@ def core() -> None:
     for _ in range(2):
         fc.step(est, decision.setpoint, ok, ok, 0.004, decision.overrides, decision.available,
                 decision.force_loops, decision.no_position, decision.ground_contact)
+    link_codec()
 
 
 def everything(rotors, params) -> None:
@@ -87,3 +88,21 @@ def everything(rotors, params) -> None:
     yes = np.ones(1, dtype=bool)
     scratch.core.step(est, decision.setpoint, yes, yes, 0.004, decision.overrides, decision.available,
                       decision.force_loops, decision.no_position, decision.ground_contact)
+    link_codec()
+
+
+def link_codec() -> None:
+    """The simulator link's compiled codec (``autopilot.hil_frames``) on a datagram as the SITL sends it,
+    with the argument types ``SimLink`` passes (a bytearray's buffer, float32 controls)."""
+    from autopilot import hil_frames
+    from mav6.link.fast_mavlink import frame
+    from mav6.link.mavlink_io import new_codec
+
+    mav = new_codec(1, 200)
+    data = bytearray(frame(mav, "HIL_SENSOR", 4000, *([0.0] * 13), 0, 0)
+                     + frame(mav, "HIL_GPS", 4000, 3, 1, 1, 1, 1, 1, 1, 0, 0, 0, 0, 9))
+    payload = hil_frames.new_payload()
+    hil_frames.parse_tick(np.frombuffer(data, dtype=np.uint8), len(data), payload, np.zeros(hil_frames.VALUES),
+                          np.zeros(hil_frames.INTS, dtype=np.int64))
+    hil_frames.pack_answer(np.zeros(hil_frames.MAX_PAYLOAD + 16, dtype=np.uint8), payload, 4000,
+                           np.zeros(16, dtype=np.float32), 129, 1, 0, 1, 1)

@@ -55,11 +55,11 @@ AUTOPILOT_STAGES = (
     ("autopilot.gcs.link", "GcsLinkSet", "tick", "ground-station links: streams"),
     ("autopilot.gcs.link", "GcsLinkSet", "poll", "ground-station links: receive"),
 )
-SITL_STAGES = (
-    ("sitl.hil_link", "HilLink", "receive", "receive (recvfrom, parse)"),
-    ("sitl.simulation", "Simulation", "advance", "sim.advance (physics)"),
-    ("sitl.simulation", "Simulation", "sense", "sim.sense (sensors)"),
-    ("sitl.hil_link", "HilLink", "encode_tick", "encode_tick (the HIL datagram)"),
+SITL_STAGES = (  # (the second is called once a tick: the count of ticks)
+    ("sitl.lockstep_tick", "LockstepTick", "receive", "receive (recv_into, compiled parse)"),
+    ("sitl.lockstep_tick", "LockstepTick", "step", "tick.step (one compiled call: physics, sensors, datagram)"),
+    ("sitl.lockstep_tick", "LockstepTick", "advance", "tick.advance (a fault due: apart)"),
+    ("sitl.lockstep_tick", "LockstepTick", "sense", "tick.sense (a fault due: apart)"),
     ("sitl.hil_link", "HilLink", "send", "send (sendto)"),
 )
 
@@ -116,7 +116,7 @@ def probe(side: str, out_path: str, argv: list[str]) -> int:
         SimLink.answer, FlightProcess.after = answer, after
 
     def dump() -> None:
-        ticks = max(acc[order[1]][1] - SKIP_CALLS, 1)  # fly / sim.advance: one call a tick
+        ticks = max(acc[order[1]][1] - SKIP_CALLS, 1)  # fly / tick.step: one call a tick
         rows = [(label, acc[label][0] / 1e3 / ticks, (acc[label][1] - SKIP_CALLS) / ticks)
                 for label in order if acc[label][1] > SKIP_CALLS]
         result = {"ticks": ticks, "rows": rows}

@@ -22,6 +22,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run as a script from any directory
 
+import autopilot.hil_frames as ap_frames  # noqa: E402
 import autopilot.hil_link as ap_hil  # noqa: E402
 import sitl.hil_link as sitl_hil  # noqa: E402
 from autopilot.hil_link import SimLink  # noqa: E402
@@ -32,6 +33,7 @@ from mav6.link.ports import Ports  # noqa: E402
 from mav6.link.urls import UdpAddress  # noqa: E402
 from mav6.vehicle import load_vehicle  # noqa: E402
 from sitl.hil_link import HilLink  # noqa: E402
+from sitl.lockstep_tick import LockstepTick  # noqa: E402
 from sitl.runner import RunConfig, run_lockstep  # noqa: E402
 from sitl.simulation import SimConfig, Simulation  # noqa: E402
 
@@ -74,8 +76,10 @@ def main(argv: list[str] | None = None) -> int:
 
     # autopilot side, nested labels "ap/..."
     timed(ap_link, "receive", "ap/receive (recvfrom+parse+decode)")
-    timed(ap_hil, "parse_tick", "ap/receive/parse (mav6.link.fast_mavlink, pymavlink fallback)")
-    timed(ap_link, "_decode", "ap/receive/_decode (typed samples)")
+    timed(ap_frames, "parse_tick", "ap/receive/parse (autopilot.hil_frames, compiled)")
+    timed(ap_link, "_from_arrays", "ap/receive/_from_arrays (typed samples)")
+    timed(ap_hil, "parse_tick", "ap/receive/slow parse (mav6.link.fast_mavlink, pymavlink)")
+    timed(ap_link, "_decode", "ap/receive/slow _decode (typed samples)")
     timed(process.pipeline, "fly", "ap/fly")
     ekf = process.ekf
     for name in ("predict", "fuse_mag", "fuse_baro", "fuse_gps", "state"):
@@ -107,12 +111,12 @@ def main(argv: list[str] | None = None) -> int:
         totals["ap"] += time.perf_counter() - t_start
 
     # SITL side, nested labels "sitl/..."
-    timed(sim, "sense", "sitl/sim.sense")
-    timed(sim, "advance", "sitl/sim.advance")
-    timed(link, "encode_tick", "sitl/encode_tick")
+    timed(LockstepTick, "step", "sitl/tick.step (one compiled call: advance, sense, datagram)")
+    timed(LockstepTick, "advance", "sitl/tick.advance (a fault due: advance apart)")
+    timed(LockstepTick, "sense", "sitl/tick.sense (a fault due: sense apart)")
     timed(link, "send", "sitl/sendto")
-    timed(link, "receive", "sitl/receive (recvfrom+parse)")
-    timed(sitl_hil, "parse_tick", "sitl/receive/parse (mav6.link.fast_mavlink, pymavlink fallback)")
+    timed(LockstepTick, "receive", "sitl/tick.receive (recv_into + compiled parse)")
+    timed(sitl_hil, "parse_tick", "sitl/tick.receive/slow parse (mav6.link.fast_mavlink, pymavlink)")
     select_wait = link.wait
 
     def wait(timeout_s: float, spin: bool = False) -> bool:

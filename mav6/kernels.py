@@ -45,7 +45,8 @@ class KernelGroup:
 GROUPS: dict[str, KernelGroup] = {g.name: g for g in (
     KernelGroup("estimator", ("autopilot.estimation.eskf_kernels",), "autopilot.warmup:estimator"),
     KernelGroup("core", ("autopilot.control.law", "autopilot.control.phases", "autopilot.allocation",
-                         "autopilot.fault_detection", "autopilot.core", "autopilot.estimation.eskf_kernels"),
+                         "autopilot.fault_detection", "autopilot.core", "autopilot.estimation.eskf_kernels",
+                         "autopilot.hil_frames", "mav6.link.wire_arrays"),
                 "autopilot.warmup:core"),
     KernelGroup("sitl", ("sitl.dynamics", "sitl.sensors", "sitl.simulation", "sitl.battery", "sitl.lockstep_tick",
                          "mav6.link.wire_arrays"),
