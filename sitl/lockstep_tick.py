@@ -36,7 +36,7 @@ import math
 import numba
 import numpy as np
 
-from mav6.link.wire_arrays import MAX_PAYLOAD, frame_payload, layout, put_frame
+from mav6.link.wire_arrays import MAX_PAYLOAD, frame_payload, layout, put_fields, put_frame
 from sitl.battery import _battery_kernel
 from sitl.dynamics import OMEGA, POS, QUAT, VEL, _step_period
 from sitl.hil_link import (
@@ -65,48 +65,36 @@ from sitl.simulation import Simulation, _sanitize_commands
 BATTERY_RATE_HZ = 10
 
 # --- the wire layout of each message, read from pymavlink (mav6.link.wire_arrays) ------------------
+# Each message's fields in the order _pack fills its ``values``; the tables say where each goes.
 _HB = layout("HEARTBEAT")
 HB_ID, HB_CRC, HB_SIZE = _HB.msgid, _HB.crc_extra, _HB.size
-HB_CUSTOM_MODE, HB_TYPE, HB_AUTOPILOT = _HB.at("custom_mode", "I"), _HB.at("type", "B"), _HB.at("autopilot", "B")
-HB_BASE_MODE, HB_STATUS, HB_VERSION = (_HB.at("base_mode", "B"), _HB.at("system_status", "B"),
-                                       _HB.at("mavlink_version", "B"))
-HB_TYPE_VALUE, HB_AUTOPILOT_VALUE = mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID
-HB_STATUS_VALUE, HB_VERSION_VALUE = mavlink.MAV_STATE_ACTIVE, 3  # heartbeat_encode's mavlink_version default
+HB_OFF, HB_CODE = _HB.table(["custom_mode", "type", "autopilot", "base_mode", "system_status", "mavlink_version"])
+HB_VALUES = np.array([0, mavlink.MAV_TYPE_GENERIC, mavlink.MAV_AUTOPILOT_INVALID, 0, mavlink.MAV_STATE_ACTIVE,
+                      3], dtype=float)  # (3: heartbeat_encode's mavlink_version default)
 
 _HS = layout("HIL_SENSOR")
 HS_ID, HS_CRC, HS_SIZE = _HS.msgid, _HS.crc_extra, _HS.size
-HS_TIME = _HS.at("time_usec", "Q")
-HS_ACC0, HS_ACC1, HS_ACC2 = _HS.at("xacc", "f"), _HS.at("yacc", "f"), _HS.at("zacc", "f")
-HS_GYR0, HS_GYR1, HS_GYR2 = _HS.at("xgyro", "f"), _HS.at("ygyro", "f"), _HS.at("zgyro", "f")
-HS_MAG0, HS_MAG1, HS_MAG2 = _HS.at("xmag", "f"), _HS.at("ymag", "f"), _HS.at("zmag", "f")
-HS_ABS, HS_DIFF, HS_PALT = _HS.at("abs_pressure", "f"), _HS.at("diff_pressure", "f"), _HS.at("pressure_alt", "f")
-HS_TEMP, HS_UPDATED = _HS.at("temperature", "f"), _HS.at("fields_updated", "I")
+HS_OFF, HS_CODE = _HS.table(["time_usec", "xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro", "xmag", "ymag", "zmag",
+                             "abs_pressure", "diff_pressure", "pressure_alt", "temperature", "fields_updated"])
 
 _GP = layout("HIL_GPS")
 GP_ID, GP_CRC, GP_SIZE = _GP.msgid, _GP.crc_extra, _GP.size
-GP_TIME, GP_FIX = _GP.at("time_usec", "Q"), _GP.at("fix_type", "B")
-GP_LAT, GP_LON, GP_ALT = _GP.at("lat", "i"), _GP.at("lon", "i"), _GP.at("alt", "i")
-GP_EPH, GP_EPV, GP_VEL = _GP.at("eph", "H"), _GP.at("epv", "H"), _GP.at("vel", "H")
-GP_VN, GP_VE, GP_VD = _GP.at("vn", "h"), _GP.at("ve", "h"), _GP.at("vd", "h")
-GP_COG, GP_SATS = _GP.at("cog", "H"), _GP.at("satellites_visible", "B")
+GP_OFF, GP_CODE = _GP.table(["time_usec", "fix_type", "lat", "lon", "alt", "eph", "epv", "vel", "vn", "ve", "vd",
+                             "cog", "satellites_visible"])
 
 _SQ = layout("HIL_STATE_QUATERNION")
 SQ_ID, SQ_CRC, SQ_SIZE = _SQ.msgid, _SQ.crc_extra, _SQ.size
-SQ_TIME, SQ_QUAT = _SQ.at("time_usec", "Q"), _SQ.at("attitude_quaternion", "f")
-SQ_P, SQ_Q, SQ_R = _SQ.at("rollspeed", "f"), _SQ.at("pitchspeed", "f"), _SQ.at("yawspeed", "f")
-SQ_LAT, SQ_LON, SQ_ALT = _SQ.at("lat", "i"), _SQ.at("lon", "i"), _SQ.at("alt", "i")
-SQ_VX, SQ_VY, SQ_VZ = _SQ.at("vx", "h"), _SQ.at("vy", "h"), _SQ.at("vz", "h")
-SQ_AX, SQ_AY, SQ_AZ = _SQ.at("xacc", "h"), _SQ.at("yacc", "h"), _SQ.at("zacc", "h")
+SQ_OFF, SQ_CODE = _SQ.table(["time_usec", "attitude_quaternion[0]", "attitude_quaternion[1]",
+                             "attitude_quaternion[2]", "attitude_quaternion[3]", "rollspeed", "pitchspeed",
+                             "yawspeed", "lat", "lon", "alt", "vx", "vy", "vz", "xacc", "yacc", "zacc"])
 
 _BS = layout("BATTERY_STATUS")
 BS_ID, BS_CRC, BS_SIZE = _BS.msgid, _BS.crc_extra, _BS.size
-BS_CONSUMED, BS_ENERGY, BS_TEMP = (_BS.at("current_consumed", "i"), _BS.at("energy_consumed", "i"),
-                                   _BS.at("temperature", "h"))
-BS_VOLTAGES, BS_CURRENT = _BS.at("voltages", "H"), _BS.at("current_battery", "h")
-BS_FUNCTION, BS_TYPE, BS_REMAINING = (_BS.at("battery_function", "B"), _BS.at("type", "B"),
-                                      _BS.at("battery_remaining", "b"))
-BS_FUNCTION_VALUE, BS_TYPE_VALUE = mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO
 BS_CELLS_MAX = _BS.fields["voltages"][2]
+BS_OFF, BS_CODE = _BS.table([f"voltages[{i}]" for i in range(BS_CELLS_MAX)] + [
+    "temperature", "current_battery", "current_consumed", "energy_consumed", "battery_function", "type",
+    "battery_remaining"])
+BS_FUNCTION_VALUE, BS_TYPE_VALUE = mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO
 
 _AC = layout("HIL_ACTUATOR_CONTROLS")
 AC_ID, AC_CRC, AC_SIZE = _AC.msgid, _AC.crc_extra, _AC.size
@@ -129,7 +117,7 @@ SENSE = 2  # the sensors of the (new) current tick and its datagram
  I_MAG_BIAS, I_ARMED, I_LEVELLED, I_SEQ, I_COUNT) = range(22)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _i16(x):
     """``hil_link._i16``: round half to even, then clamped to int16."""
     r = np.rint(x)
@@ -140,7 +128,7 @@ def _i16(x):
     return np.int64(r)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def _rounded(x):
     """Python's ``int(round(x))`` of a float: half to even."""
     return np.int64(np.rint(x))
@@ -161,48 +149,32 @@ def _parse_answer(data, n, payload, controls):
 
 
 @numba.njit(cache=True)
-def _pack(tx, payload, ints, params, time_us, x, accel_ned, accel, gyro, mag, baro, gps_fix, gps_vel, voltage,
-          current, consumed):
-    """The datagram of the tick at ``time_us`` into ``tx``; returns its length (``ints[I_SEQ]`` advanced)."""
+def _pack(tx, payload, values, ints, params, time_us, x, accel_ned, accel, gyro, mag, baro, gps_fix, gps_vel,
+          voltage, current, consumed):
+    """The datagram of the tick at ``time_us`` into ``tx``; returns its length (``ints[I_SEQ]`` advanced).
+    Each message's field values go into ``values`` in its table's order (module top), then
+    ``put_fields`` writes them and ``put_frame`` frames them; the expressions are encode_tick's."""
     sysid, compid = ints[I_SYSID], ints[I_COMPID]
     seq = ints[I_SEQ]
     pos = 0
-    # typed views of the payload buffer: a MAVLink payload sorts its fields by size, so each sits at a
-    # multiple of its own size (Layout.at checks it) and is one store here
-    f32, u64, u32 = payload.view(np.float32), payload.view(np.uint64), payload.view(np.uint32)
-    i32, u16, i16, i8 = payload.view(np.int32), payload.view(np.uint16), payload.view(np.int16), payload.view(np.int8)
+    v = values
     if ints[I_HEARTBEAT]:
-        payload[:HB_SIZE] = 0
-        u32[HB_CUSTOM_MODE // 4] = 0
-        payload[HB_TYPE] = HB_TYPE_VALUE
-        payload[HB_AUTOPILOT] = HB_AUTOPILOT_VALUE
-        payload[HB_BASE_MODE] = 0
-        payload[HB_STATUS] = HB_STATUS_VALUE
-        payload[HB_VERSION] = HB_VERSION_VALUE
+        put_fields(payload, HB_SIZE, HB_OFF, HB_CODE, HB_VALUES)
         pos = put_frame(tx, pos, payload, np.int64(HB_SIZE), seq, sysid, compid, np.int64(HB_ID), np.int64(HB_CRC))
         seq = (seq + 1) % 256
 
-    payload[:HS_SIZE] = 0
-    u64[HS_TIME // 8] = time_us
-    f32[HS_ACC0 // 4] = accel[0, 0]
-    f32[HS_ACC1 // 4] = accel[0, 1]
-    f32[HS_ACC2 // 4] = accel[0, 2]
-    f32[HS_GYR0 // 4] = gyro[0, 0]
-    f32[HS_GYR1 // 4] = gyro[0, 1]
-    f32[HS_GYR2 // 4] = gyro[0, 2]
-    f32[HS_MAG0 // 4] = mag[0, 0]
-    f32[HS_MAG1 // 4] = mag[0, 1]
-    f32[HS_MAG2 // 4] = mag[0, 2]
-    f32[HS_ABS // 4] = baro[0, 0]
-    f32[HS_DIFF // 4] = 0.0
-    f32[HS_PALT // 4] = baro[1, 0]
-    f32[HS_TEMP // 4] = baro[2, 0]
     updated = ACCEL_BITS | GYRO_BITS
     if ints[I_MAG_DUE]:
         updated |= MAG_BITS
     if ints[I_BARO_DUE]:
         updated |= ABS_PRESSURE_BIT | PRESSURE_ALT_BIT | TEMPERATURE_BIT
-    u32[HS_UPDATED // 4] = updated
+    v[0] = time_us
+    for j in range(3):
+        v[1 + j] = accel[0, j]
+        v[4 + j] = gyro[0, j]
+        v[7 + j] = mag[0, j]
+    v[10], v[11], v[12], v[13], v[14] = baro[0, 0], 0.0, baro[1, 0], baro[2, 0], updated
+    put_fields(payload, HS_SIZE, HS_OFF, HS_CODE, v)
     pos = put_frame(tx, pos, payload, np.int64(HS_SIZE), seq, sysid, compid, np.int64(HS_ID), np.int64(HS_CRC))
     seq = (seq + 1) % 256
 
@@ -212,60 +184,44 @@ def _pack(tx, payload, ints, params, time_us, x, accel_ned, accel, gyro, mag, ba
         cog = 65535
         if ground_speed > 0.2:
             cog = np.int64((math.atan2(ve, vn) * RAD_TO_DEG % 360.0) * 100) % 65536
-        payload[:GP_SIZE] = 0
-        u64[GP_TIME // 8] = UNIX_EPOCH_START_US + time_us
-        payload[GP_FIX] = ints[I_FIX]
-        i32[GP_LAT // 4] = _rounded(gps_fix[0, 0] * 1e7)
-        i32[GP_LON // 4] = _rounded(gps_fix[1, 0] * 1e7)
-        i32[GP_ALT // 4] = _rounded(gps_fix[2, 0] * 1000)
-        u16[GP_EPH // 2] = _rounded(params[P_EPH] * 100)
-        u16[GP_EPV // 2] = _rounded(params[P_EPV] * 100)
-        u16[GP_VEL // 2] = _rounded(ground_speed * 100)
-        i16[GP_VN // 2] = _i16(vn * 100)
-        i16[GP_VE // 2] = _i16(ve * 100)
-        i16[GP_VD // 2] = _i16(vd * 100)
-        u16[GP_COG // 2] = cog
-        payload[GP_SATS] = ints[I_SATS]
+        v[0], v[1] = UNIX_EPOCH_START_US + time_us, ints[I_FIX]
+        v[2], v[3], v[4] = _rounded(gps_fix[0, 0] * 1e7), _rounded(gps_fix[1, 0] * 1e7), _rounded(gps_fix[2, 0] * 1000)
+        v[5], v[6] = _rounded(params[P_EPH] * 100), _rounded(params[P_EPV] * 100)  # cm, as PX4 reads them
+        v[7], v[8], v[9], v[10] = _rounded(ground_speed * 100), _i16(vn * 100), _i16(ve * 100), _i16(vd * 100)
+        v[11], v[12] = cog, ints[I_SATS]
+        put_fields(payload, GP_SIZE, GP_OFF, GP_CODE, v)
         pos = put_frame(tx, pos, payload, np.int64(GP_SIZE), seq, sysid, compid, np.int64(GP_ID), np.int64(GP_CRC))
         seq = (seq + 1) % 256
 
-    payload[:SQ_SIZE] = 0
-    u64[SQ_TIME // 8] = time_us
+    v[0] = time_us
     for j in range(4):
-        f32[SQ_QUAT // 4 + j] = x[0, QUAT + j]
-    f32[SQ_P // 4] = x[0, OMEGA]
-    f32[SQ_Q // 4] = x[0, OMEGA + 1]
-    f32[SQ_R // 4] = x[0, OMEGA + 2]
-    lat = params[P_LAT0] + (x[0, POS] / params[P_R_NORTH]) * RAD_TO_DEG
+        v[1 + j] = x[0, QUAT + j]
+    for j in range(3):
+        v[5 + j] = x[0, OMEGA + j]
+    lat = params[P_LAT0] + (x[0, POS] / params[P_R_NORTH]) * RAD_TO_DEG  # ned_to_lla of one position
     lon = params[P_LON0] + (x[0, POS + 1] / params[P_R_EAST]) * RAD_TO_DEG
     alt = params[P_ALT0] - x[0, POS + 2]
-    i32[SQ_LAT // 4] = _rounded(lat * 1e7)
-    i32[SQ_LON // 4] = _rounded(lon * 1e7)
-    i32[SQ_ALT // 4] = _rounded(alt * 1000)
-    i16[SQ_VX // 2] = _i16(x[0, VEL] * 100)
-    i16[SQ_VY // 2] = _i16(x[0, VEL + 1] * 100)
-    i16[SQ_VZ // 2] = _i16(x[0, VEL + 2] * 100)
-    i16[SQ_AX // 2] = _i16(accel_ned[0, 0] / MILLI_G_M_S2)
-    i16[SQ_AY // 2] = _i16(accel_ned[0, 1] / MILLI_G_M_S2)
-    i16[SQ_AZ // 2] = _i16((accel_ned[0, 2] - STANDARD_GRAVITY_M_S2) / MILLI_G_M_S2)
+    v[8], v[9], v[10] = _rounded(lat * 1e7), _rounded(lon * 1e7), _rounded(alt * 1000)
+    for j in range(3):
+        v[11 + j] = _i16(x[0, VEL + j] * 100)
+    v[14] = _i16(accel_ned[0, 0] / MILLI_G_M_S2)
+    v[15] = _i16(accel_ned[0, 1] / MILLI_G_M_S2)
+    v[16] = _i16((accel_ned[0, 2] - STANDARD_GRAVITY_M_S2) / MILLI_G_M_S2)
+    put_fields(payload, SQ_SIZE, SQ_OFF, SQ_CODE, v)
     pos = put_frame(tx, pos, payload, np.int64(SQ_SIZE), seq, sysid, compid, np.int64(SQ_ID), np.int64(SQ_CRC))
     seq = (seq + 1) % 256
 
     if ints[I_BATTERY_DUE]:
         cells = ints[I_CELLS]
-        payload[:BS_SIZE] = 0
         cell_mv = np.int64(min(65534.0, voltage[0] * 1000 / max(cells, 1)))
         for i in range(BS_CELLS_MAX):
-            u16[BS_VOLTAGES // 2 + i] = cell_mv if i < cells else 65535
-        i16[BS_TEMP // 2] = 32767
-        i16[BS_CURRENT // 2] = np.int64(min(32767.0, current[0] * 100))
-        i32[BS_CONSUMED // 4] = np.int64(consumed[0])
-        i32[BS_ENERGY // 4] = -1
+            v[i] = cell_mv if i < cells else 65535
         remaining = 1.0 - consumed[0] / params[P_BAT_CAPACITY]  # Battery.remaining
         remaining = min(max(remaining, 0.0), 1.0)
-        payload[BS_FUNCTION] = BS_FUNCTION_VALUE
-        payload[BS_TYPE] = BS_TYPE_VALUE
-        i8[BS_REMAINING] = _rounded(remaining * 100)
+        k = BS_CELLS_MAX
+        v[k], v[k + 1], v[k + 2] = 32767, np.int64(min(32767.0, current[0] * 100)), np.int64(consumed[0])
+        v[k + 3], v[k + 4], v[k + 5], v[k + 6] = -1, BS_FUNCTION_VALUE, BS_TYPE_VALUE, _rounded(remaining * 100)
+        put_fields(payload, BS_SIZE, BS_OFF, BS_CODE, v)
         pos = put_frame(tx, pos, payload, np.int64(BS_SIZE), seq, sysid, compid, np.int64(BS_ID), np.int64(BS_CRC))
         seq = (seq + 1) % 256
     ints[I_SEQ] = seq
@@ -276,7 +232,7 @@ def _pack(tx, payload, ints, params, time_us, x, accel_ned, accel, gyro, mag, ba
 def _tick_kernel(stages, ints, params, time_us, controls, x, cmd, stopped, wind, tscale, on_ground, accel_ned,
                  level, masses, inertias, inertia_invs, wrench, taus, cgs, drag_lin, drag_ang, consumed, sag,
                  current, voltage, noise, gyro_bias, accel_bias, field, noise_scale, accel, gyro, imu_scratch, mag,
-                 mag_bias, hist, baro, baro_offset_hpa, gnoise, gps_fix, gps_vel, tx, payload):
+                 mag_bias, hist, baro, baro_offset_hpa, gnoise, gps_fix, gps_vel, tx, payload, values):
     """One lockstep tick of vehicle 0: with ``ADVANCE``, the answer's ``controls`` over one sensor period
     (:meth:`Simulation.advance`); with ``SENSE``, the sensors at ``time_us`` and that tick's datagram
     (:meth:`Simulation.sense`, then ``HilLink.encode_tick``) into ``tx``. Returns the datagram's length (0
@@ -319,8 +275,8 @@ def _tick_kernel(stages, ints, params, time_us, controls, x, cmd, stopped, wind,
         _gps_kernel(hist[ints[I_GPS_ROW]], gnoise, params[P_GPS_H], params[P_GPS_V], params[P_GPS_VEL],
                     noise_scale, params[P_LAT0], params[P_LON0], params[P_ALT0], params[P_R_NORTH],
                     params[P_R_EAST], gps_fix[0], gps_fix[1], gps_fix[2], gps_vel)
-    return _pack(tx, payload, ints, params, time_us, x, accel_ned, accel, gyro, mag, baro, gps_fix, gps_vel,
-                 voltage, current, consumed)
+    return _pack(tx, payload, values, ints, params, time_us, x, accel_ned, accel, gyro, mag, baro, gps_fix,
+                 gps_vel, voltage, current, consumed)
 
 
 class Answer:
@@ -401,6 +357,8 @@ class LockstepTick:
         self._payload = np.zeros(MAX_PAYLOAD + 1, dtype=np.uint8)
         self._rx_payload = np.zeros(MAX_PAYLOAD + 1, dtype=np.uint8)
         self._no_bias = np.zeros(3)
+        self._values = np.zeros(32)  # one message's field values (_pack)
+        self._wind = np.array(np.broadcast_to(sim.wind_ned_m_s, (1, 3)), dtype=float)
 
     # --- the answer --------------------------------------------------------------------------
     def receive(self, t_us: int) -> Answer | None:
@@ -457,14 +415,12 @@ class LockstepTick:
         sim = self.sim
         ints, sensors = self.ints, sim.sensors
         rng = sim.rng
-        wind = sim.wind_ned_m_s
+        wind = self._wind  # (always this one array: a read-only or strided one would be another specialisation)
         if stages & ADVANCE:
             ints[I_ARMED] = answer.armed
             # the wind over the period to come: its turbulence's draws come first, as in Simulation.advance
-            wind = sim.wind.step(sim.period_us * 1e-6, rng)
-            if wind.shape != (1, 3):
-                wind = np.broadcast_to(wind, (1, 3))
-            wind = sim.wind_ned_m_s = np.ascontiguousarray(wind)
+            wind[:] = sim.wind.step(sim.period_us * 1e-6, rng)
+            sim.wind_ned_m_s = wind
             tick = sim.tick + 1
         else:
             tick = sim.tick
@@ -503,7 +459,8 @@ class LockstepTick:
                          self.noise, sensors.gyro_bias, sensors.accel_bias, sensors.field_ned_gauss,
                          sensors.noise_scale, self.accel, self.gyro, self.imu_scratch, self.mag,
                          bias, sensors._hist, self.baro,
-                         faults.baro_offset_hpa, self.gnoise, self.gps_fix, self.gps_vel, self.tx, self._payload)
+                         faults.baro_offset_hpa, self.gnoise, self.gps_fix, self.gps_vel, self.tx, self._payload,
+                         self._values)
         if stages & ADVANCE:
             sim._levelled = bool(ints[I_LEVELLED])
             sim.tick = tick

@@ -57,6 +57,41 @@ class Layout:
         return offset
 
 
+    def table(self, fields: list[str]) -> tuple[np.ndarray, np.ndarray]:
+        """(offsets, codes) of ``fields`` (``name`` or ``name[i]`` for an array's element), for
+        :func:`put_fields`: code 0 is a float32, else the integer's size in bytes."""
+        offsets, codes = [], []
+        for f in fields:
+            name, _, index = f.partition("[")
+            offset, code, count = self.fields[name]
+            i = int(index[:-1]) if index else 0
+            if not 0 <= i < count or code not in "fBbHhIiQq":
+                raise TypeError(f"{self.name}.{f}: not a field the kernels write")
+            size = struct.calcsize(code)
+            offsets.append(offset + i * size)
+            codes.append(0 if code == "f" else size)
+        return np.array(offsets, dtype=np.int64), np.array(codes, dtype=np.int64)
+
+
+@numba.njit(cache=True)
+def put_fields(payload, size, offsets, codes, values):
+    """A payload of ``size`` bytes: zeros, then ``values[k]`` at ``offsets[k]`` as ``codes[k]`` says
+    (:meth:`Layout.table`): a float32 (rounded to nearest, as ``struct`` does), or a little-endian
+    two's-complement integer of that many bytes (the value is a whole number, exact in a float64).
+    One loop over a table, not one store per field written out: numba then compiles a few lines
+    whatever the message."""
+    for i in range(size):
+        payload[i] = 0
+    for k in range(offsets.shape[0]):
+        o = offsets[k]
+        if codes[k] == 0:
+            payload[o:o + 4].view(np.float32)[0] = values[k]
+        else:
+            x = np.int64(values[k])
+            for i in range(codes[k]):
+                payload[o + i] = (x >> (8 * i)) & 0xFF
+
+
 def layout(name: str) -> Layout:
     return Layout(name)
 
@@ -132,4 +167,4 @@ def frame_payload(data, n, msgid, crc_extra, size, payload):
 
 
 __all__ = ["CRC_LEN", "HEADER_LEN", "Layout", "MAGIC_V2", "MAX_PAYLOAD", "frame_payload", "layout",
-           "mcrf4xx_update", "put_frame"]
+           "mcrf4xx_update", "put_fields", "put_frame"]
