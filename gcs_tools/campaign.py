@@ -323,9 +323,13 @@ def run(c: Campaign, out_dir: Path, workers: int = 2, scheduler: str | None = No
             # the workers are forked from this process once it has loaded the flight kernels, so each
             # starts in 0.1 s instead of ~3 s of imports and kernel loading (bench/campaign.py)
             run_batch(dataclasses.replace(c.base, n=1, duration_s=0.02, motor_failures=()))
+            # silence_logs=CRITICAL: a Ctrl-C closes the scheduler while a worker may be sending its
+            # heartbeat, which distributed logs as an ERROR with a traceback on the terminal (seen in
+            # full test runs on 2 vCPUs). Nothing of a campaign's is lost by it: a task's failure is
+            # raised here by fut.result() (after its retries), and a worker that dies is KilledWorker.
             with dask.config.set({"distributed.worker.multiprocessing-method": "fork"}):
                 cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                       dashboard_address=None, silence_logs=40)
+                                       dashboard_address=None, silence_logs=logging.CRITICAL)
         client = Client(cluster if cluster is not None else scheduler)
         quiet = _DaskSyncInterruptFilter()
         logging.getLogger("tornado.application").addFilter(quiet)

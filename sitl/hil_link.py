@@ -210,21 +210,28 @@ class HilLink:
         ones read up to and including the first answer for that time (the rest stay in the socket for the
         next call: the lockstep loop then does not pay a last ``recvfrom`` that finds nothing, ~4 µs)."""
         out: list[ActuatorCommand] = []
-        for _ in range(MAX_DATAGRAMS_PER_RECEIVE):  # a flood cannot keep us here; the rest waits
-            try:
-                data, addr = self.sock.recvfrom(65536)
-            except (BlockingIOError, InterruptedError):
-                return out
-            except OSError:  # e.g. ICMP port unreachable reported on a later call
-                return out
-            if not self.from_autopilot(addr):
-                self.foreign_datagrams += 1
-                continue
-            for cmd in self.decode(data):
+        buf = bytearray(65536)
+        for n in self.datagrams(buf):
+            for cmd in self.decode(bytes(buf[:n])):
                 out.append(cmd)
                 if cmd.time_us == until_time_us:
                     return out
         return out
+
+    def datagrams(self, buf: bytearray):
+        """The lengths of the autopilot's datagrams waiting in the socket, each read into ``buf`` in turn
+        (the caller reads it before asking for the next); others are counted and dropped unread."""
+        for _ in range(MAX_DATAGRAMS_PER_RECEIVE):  # a flood cannot keep us here; the rest waits
+            try:
+                n, addr = self.sock.recvfrom_into(buf)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # e.g. ICMP port unreachable reported on a later call
+                return
+            if not self.from_autopilot(addr):
+                self.foreign_datagrams += 1
+                continue
+            yield n
 
     def decode(self, data: bytes) -> list[ActuatorCommand]:
         """The HIL_ACTUATOR_CONTROLS of one datagram from the autopilot (anything else, or a non-finite

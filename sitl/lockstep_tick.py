@@ -363,18 +363,8 @@ class LockstepTick:
     # --- the answer --------------------------------------------------------------------------
     def receive(self, t_us: int) -> Answer | None:
         """Read the socket up to the answer for ``t_us`` (None: not (yet) there; others are dropped)."""
-        link = self.link
-        sock, rx = link.sock, self.rx
-        for _ in range(1000):  # a flood cannot keep us here: the rest waits (as HilLink.receive)
-            try:
-                n, addr = sock.recvfrom_into(rx)
-            except (BlockingIOError, InterruptedError):
-                return None
-            except OSError:  # e.g. ICMP port unreachable reported on a later call
-                return None
-            if not link.from_autopilot(addr):
-                link.foreign_datagrams += 1
-                continue
+        rx = self.rx
+        for n in self.link.datagrams(rx):
             ok, time_us, mode = self.parse(n)
             if ok:
                 if time_us == t_us:
