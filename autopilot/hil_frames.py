@@ -19,7 +19,7 @@ import math
 import numba
 import numpy as np
 
-from mav6.link.wire_arrays import CRC_LEN, HEADER_LEN, MAGIC_V2, MAX_PAYLOAD, layout, mcrf4xx_update, put_frame
+from mav6.link.wire_arrays import MAX_PAYLOAD, frame_at, frame_msgid, layout, put_frame
 
 _HB = layout("HEARTBEAT")
 _HS = layout("HIL_SENSOR")
@@ -97,10 +97,7 @@ def parse_tick(data, n, payload, values, ints):
     frames = 0
     while pos < n:
         frames += 1
-        if frames > MAX_FRAMES or n - pos < HEADER_LEN + CRC_LEN or data[pos] != MAGIC_V2 or data[pos + 2] != 0:
-            return NOT_FAST
-        mlen = np.int64(data[pos + 1])
-        msgid = np.int64(data[pos + 7]) | (np.int64(data[pos + 8]) << 8) | (np.int64(data[pos + 9]) << 16)
+        msgid = frame_msgid(data, pos, n)
         if msgid == HS_ID:
             size, crc_extra, bit = HS_SIZE, HS_CRC, 1
         elif msgid == GP_ID:
@@ -111,23 +108,14 @@ def parse_tick(data, n, payload, values, ints):
             size, crc_extra, bit = BS_SIZE, BS_CRC, 8
         elif msgid == HB_ID:
             size, crc_extra, bit = HB_SIZE, HB_CRC, 16
-        else:
+        else:  # not one of the tick's messages, or no clean MAVLink 2 header
             return NOT_FAST
-        end = pos + HEADER_LEN + mlen
-        if mlen > size or end + CRC_LEN > n or seen & bit:
+        if frames > MAX_FRAMES or seen & bit:
             return NOT_FAST
         seen |= bit
-        crc = 0xFFFF
-        for i in range(pos + 1, end):
-            crc = mcrf4xx_update(crc, data[i])
-        crc = mcrf4xx_update(crc, crc_extra)
-        if (np.int64(data[end]) | (np.int64(data[end + 1]) << 8)) != crc:
+        pos = frame_at(data, pos, n, msgid, np.int64(crc_extra), np.int64(size), payload)
+        if pos < 0:
             return NOT_FAST
-        for i in range(mlen):
-            payload[i] = data[pos + HEADER_LEN + i]
-        for i in range(mlen, size):
-            payload[i] = 0
-        pos = end + CRC_LEN
         if msgid == HS_ID:
             flags |= SENSOR
             ints[T_SENSOR] = np.int64(u64[HS_TIME // 8])

@@ -32,7 +32,6 @@ import numpy as np
 
 from autopilot import hil_frames as F
 from autopilot.messages import BaroSample, GpsSample, ImuSample, MagSample
-from mav6.link.fast_mavlink import frame as frame_of
 from mav6.link.fast_mavlink import parse as parse_tick
 from mav6.link.mavlink_io import advance_seq, new_codec, pack_frame
 from mav6.link.ports import AUTOPILOT_COMPONENT_ID, SITL_COMPONENT_ID, SYSTEM_ID
@@ -186,7 +185,7 @@ class SimLink:
         return True
 
     def _from_arrays(self, flags: int, addr: tuple[str, int]) -> SimTick | None:
-        """:meth:`_decode` of what ``F.parse_tick`` read (the same checks, the same numbers)."""
+        """:meth:`_decode` of what ``hil_frames.parse_tick`` read (the same checks, the same numbers)."""
         if not flags & F.SENSOR:
             return None
         if not flags & F.IMU_OK:
@@ -288,13 +287,12 @@ class SimLink:
             controls[:k] = motor_cmd[:k]
         mode = MODE_CUSTOM | (ARMED_FLAG if armed else 0)
         mav = self.mav
-        if mav.signing.sign_outgoing:  # (never on this link; pymavlink signs)
-            buf = frame_of(mav, "HIL_ACTUATOR_CONTROLS", time_us, controls.tolist(), mode, LOCKSTEP_FLAG)
-        else:  # packed in compiled code: pymavlink's bytes (tests/unit/test_F.py)
-            n = F.pack_answer(self._tx, self._payload, time_us, controls, mode, LOCKSTEP_FLAG, mav.seq,
-                                       mav.srcSystem, mav.srcComponent)
-            buf = self._tx[:n].tobytes()
-            advance_seq(mav)
+        # packed in compiled code: pymavlink's bytes (tests/unit/test_hil_frames.py; the simulator link is
+        # never signed, PROTOCOL.md)
+        n = F.pack_answer(self._tx, self._payload, time_us, controls, mode, LOCKSTEP_FLAG, mav.seq, mav.srcSystem,
+                          mav.srcComponent)
+        buf = self._tx[:n].tobytes()
+        advance_seq(mav)
         for unit, ftype, instance in injections:
             buf += pack_frame(mav, mav.command_long_encode(SYSTEM_ID, SITL_COMPONENT_ID, INJECT_FAILURE_CMD, 0,
                                                            float(unit), float(ftype), float(instance), 0, 0, 0, 0))

@@ -235,6 +235,10 @@ class FaultSchedule:
         self.applied.extend(now)
         return now
 
+    def pending_at(self, time_us: int) -> bool:
+        """Is an event due at or before ``time_us`` still to be applied?"""
+        return bool(self.events) and self.events[0].t_us <= time_us
+
     def apply_due(self, sim) -> list[FaultEvent]:
         """Apply to ``sim`` (a :class:`sitl.simulation.Simulation`) every event due at its time."""
         now = self.due(sim.time_us)

@@ -111,6 +111,7 @@ class HilLink:
         self.waiter = SpinWait(spin_budget_s)
         self.bad_datagrams = 0
         self.foreign_datagrams = 0  # from an address other than the autopilot's: dropped unread
+        self._rx = bytearray(65536)  # receive's buffer
         self._radii_origin: GeoOrigin | None = None
         self._radii = (0.0, 0.0)
 
@@ -210,7 +211,7 @@ class HilLink:
         ones read up to and including the first answer for that time (the rest stay in the socket for the
         next call: the lockstep loop then does not pay a last ``recvfrom`` that finds nothing, ~4 µs)."""
         out: list[ActuatorCommand] = []
-        buf = bytearray(65536)
+        buf = self._rx
         for n in self.datagrams(buf):
             for cmd in self.decode(bytes(buf[:n])):
                 out.append(cmd)

@@ -138,7 +138,7 @@ def _rounded(x):
 def _parse_answer(data, n, payload, controls):
     """(1, time_usec, mode) when ``data[:n]`` is one clean HIL_ACTUATOR_CONTROLS frame with finite controls
     (then in ``controls``), else (0, 0, 0): the caller's slow path decides (pymavlink, injections, junk)."""
-    if frame_payload(data, n, AC_ID, AC_CRC, AC_SIZE, payload) < 0:
+    if not frame_payload(data, n, AC_ID, AC_CRC, AC_SIZE, payload):
         return 0, 0, 0
     for i in range(AC_CONTROL_COUNT):
         c = np.float64(payload[AC_CONTROLS + 4 * i:AC_CONTROLS + 4 * i + 4].view(np.float32)[0])
@@ -279,6 +279,12 @@ def _tick_kernel(stages, ints, params, time_us, controls, x, cmd, stopped, wind,
                  gps_vel, voltage, current, consumed)
 
 
+def _rates(period_us: int) -> tuple[int, int]:
+    """(ticks a simulated second: one HEARTBEAT each, ticks between two BATTERY_STATUS)."""
+    ticks_per_s = int(round(1e6 / period_us))
+    return ticks_per_s, max(1, ticks_per_s // BATTERY_RATE_HZ)
+
+
 class Answer:
     """An accepted HIL_ACTUATOR_CONTROLS for the tick waited for: its controls are in the tick's buffer
     (:attr:`LockstepTick.controls`); ``injections`` are the INJECT_FAILUREs the datagram carried."""
@@ -327,9 +333,7 @@ class LockstepTick:
             sim.substeps, int(sim.config.ground), bs.cells, s.gps_satellites, 3, link.mav.srcSystem,
             link.mav.srcComponent, m.n_rotors)
         self.ints = ints
-        ticks_per_s = int(round(1e6 / sim.period_us))
-        self._ticks_per_s = ticks_per_s
-        self._battery_every = max(1, ticks_per_s // BATTERY_RATE_HZ)
+        self._ticks_per_s, self._battery_every = _rates(sim.period_us)
         # the arrays the Simulation's own objects hand on (sense() replaces some of them: here in place)
         self.noise = np.empty((1, NOISE_COLUMNS))
         self.gnoise = np.zeros((1, HIST_COLUMNS))
@@ -338,10 +342,7 @@ class LockstepTick:
         self.imu_scratch = np.zeros((3, 1, 3))  # a frozen IMU's accel, gyro; the gyro's truth
         self.mag = np.array(sensors._mag, dtype=float).reshape(1, 3)
         sensors._mag = self.mag
-        p, alt, temp = sensors._baro
-        self.baro = np.zeros((3, 1))
-        self.baro[:, 0] = (float(np.asarray(p).ravel()[0]), float(np.asarray(alt).ravel()[0]),
-                           float(np.asarray(temp).ravel()[0]))
+        self.baro = np.array(sensors._baro, dtype=float).reshape(3, 1)  # pressure, its altitude, temperature
         sensors._baro = (self.baro[0], self.baro[1], self.baro[2])
         self.gps_fix = np.zeros((3, 1))
         self.gps_vel = np.zeros((1, 3))
@@ -436,9 +437,7 @@ class LockstepTick:
                 bias = faults.mag_bias_gauss
             ints[I_MAG_BIAS] = faults.mag_bias_gauss is not None
             ints[I_SEQ] = self.link.mav.seq
-        if stages & ADVANCE:
-            ints[I_LEVELLED] = 0
-        else:
+        if not stages & ADVANCE:  # (an advance sets it for the sensing that follows)
             ints[I_LEVELLED] = sim._levelled
         mass, inertia, inertia_inv, taus, cgs = self._body
         bat = sim.battery
@@ -467,9 +466,9 @@ def reference_datagram(sim: Simulation, link: HilLink) -> bytes:
     frame = sim.sense()
     x0, lay = sim.x[0], sim.layout
     truth = Truth(x0[lay.pos], x0[lay.vel], x0[lay.quat], x0[lay.omega], sim.accel_ned_m_s2[0])
-    ticks_per_s = int(round(1e6 / sim.period_us))
+    ticks_per_s, battery_every = _rates(sim.period_us)
     battery = None
-    if sim.tick % max(1, ticks_per_s // BATTERY_RATE_HZ) == 0:
+    if sim.tick % battery_every == 0:
         b = sim.battery
         battery = BatteryReading(float(b.voltage_v[0]), float(b.current_a[0]), float(b.consumed_mah[0]),
                                  float(b.remaining[0]), sim.vehicle.battery.cells)

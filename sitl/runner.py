@@ -167,7 +167,7 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
         next_us = t_us + sim.period_us
         if end_us is not None and next_us >= end_us:
             tick.advance(reply)  # the last tick: nothing is sensed after it
-        elif faults.events and faults.events[0].t_us <= next_us:
+        elif faults.pending_at(next_us):
             tick.advance(reply)  # a fault due at the next tick acts before its sensors are read
             before_sensing()
             tick.sense()

@@ -137,34 +137,48 @@ def put_frame(out, pos, payload, size, seq, sysid, compid, msgid, crc_extra):
 
 
 @numba.njit(cache=True)
-def frame_payload(data, n, msgid, crc_extra, size, payload):
-    """The payload of ``data[:n]`` when it is exactly one clean frame of ``msgid``, else -1.
+def frame_msgid(data, pos, n):
+    """The message id of the unsigned MAVLink 2 frame header at ``data[pos:n]``, else -1 (too short, not
+    MAVLink 2, or incompatibility flags set: signed)."""
+    if n - pos < HEADER_LEN + CRC_LEN or data[pos] != MAGIC_V2 or data[pos + 2] != 0:
+        return -1
+    return np.int64(data[pos + 7]) | (np.int64(data[pos + 8]) << 8) | (np.int64(data[pos + 9]) << 16)
+
+
+@numba.njit(cache=True)
+def frame_at(data, pos, n, msgid, crc_extra, size, payload):
+    """The position after the clean frame of ``msgid`` at ``data[pos:n]``, else -1.
 
     Clean: unsigned MAVLink 2 (no incompatibility flags), a payload no longer than the
-    message's ``size``, nothing after the frame, and a good CRC. The payload is copied into
-    ``payload`` and zero-extended to ``size`` (MAVLink 2's trimmed trailing zeros). Returns
-    the frame's system id (0–255). Anything else is the caller's slow path (pymavlink).
+    message's ``size``, within ``n``, and a good CRC. The payload is copied into ``payload``
+    and zero-extended to ``size`` (MAVLink 2's trimmed trailing zeros). Anything else is the
+    caller's slow path (pymavlink).
     """
-    if n < HEADER_LEN + CRC_LEN or data[0] != MAGIC_V2 or data[2] != 0:
+    if frame_msgid(data, pos, n) != msgid:
         return -1
-    mlen = np.int64(data[1])
-    if mlen > size or n != HEADER_LEN + mlen + CRC_LEN:
-        return -1
-    if (np.int64(data[7]) | (np.int64(data[8]) << 8) | (np.int64(data[9]) << 16)) != msgid:
+    mlen = np.int64(data[pos + 1])
+    end = pos + HEADER_LEN + mlen
+    if mlen > size or end + CRC_LEN > n:
         return -1
     crc = 0xFFFF
-    for i in range(1, HEADER_LEN + mlen):
+    for i in range(pos + 1, end):
         crc = mcrf4xx_update(crc, data[i])
     crc = mcrf4xx_update(crc, crc_extra)
-    end = HEADER_LEN + mlen
     if (np.int64(data[end]) | (np.int64(data[end + 1]) << 8)) != crc:
         return -1
     for i in range(mlen):
-        payload[i] = data[HEADER_LEN + i]
+        payload[i] = data[pos + HEADER_LEN + i]
     for i in range(mlen, size):
         payload[i] = 0
-    return np.int64(data[5])
+    return end + CRC_LEN
 
 
-__all__ = ["CRC_LEN", "HEADER_LEN", "Layout", "MAGIC_V2", "MAX_PAYLOAD", "frame_payload", "layout",
-           "mcrf4xx_update", "put_fields", "put_frame"]
+@numba.njit(cache=True)
+def frame_payload(data, n, msgid, crc_extra, size, payload):
+    """True when ``data[:n]`` is exactly one clean frame of ``msgid`` (:func:`frame_at`, nothing after
+    it); its payload is then in ``payload``."""
+    return frame_at(data, 0, n, msgid, crc_extra, size, payload) == n
+
+
+__all__ = ["CRC_LEN", "HEADER_LEN", "Layout", "MAGIC_V2", "MAX_PAYLOAD", "frame_at", "frame_msgid", "frame_payload",
+           "layout", "mcrf4xx_update", "put_fields", "put_frame"]
