@@ -89,6 +89,10 @@ class FlightCore:
         self._no_force = np.zeros((n, 4), dtype=np.bool_)
         self._tol = np.empty(6)  # the phase tolerances, packed for the kernel
         self._tol_of = None  # the PhaseConfig _tol was packed from
+        # the arrays a step's kernel writes, two sets used in turn (_Slot): a step's outputs keep their values
+        # through the next step, which reads them as its state, and are written again by the step after it
+        self._slots = (_Slot.new(self.law, n, self.allocator.n_rotors), _Slot.new(self.law, n, self.allocator.n_rotors))
+        self._slot = 0  # the set the next step writes
         self._prep: _Prepared | None = None  # the next run's arguments (prepare)
         self._ran: tuple | None = None  # what finish() completes (run)
         self._generation = 0  # counts configure() calls: a preparation made before one is stale
@@ -166,15 +170,12 @@ class FlightCore:
         if c is not self._tol_of:  # packed once per configuration (a test may set phases.config itself)
             tol[:] = (c.alt_tol_m, c.vz_tol_m_s, c.yaw_tol_rad, c.yaw_rate_tol_rad_s, c.y_tol_m, c.vy_tol_m_s)
             self._tol_of = c
-        out = law.new_output()
-        phase = np.empty(n, np.int64)  # new arrays: outputs handed out earlier keep their values
-        newly = np.zeros((n, n_rot), dtype=np.bool_)
-        d_hat = np.empty((n, n_rot))
-        torque = np.empty((n, 3))
-        f = np.empty((n, n_rot))
-        alloc_cmd = np.empty((n, n_rot))
-        cmd = np.empty((n, n_rot))
-        alt_int_start = np.empty(n)
+        slot = self._slots[self._slot]
+        if slot.cmd.shape != (n, n_rot):  # (a configure() for another rotor count)
+            slot = self._slots[self._slot] = _Slot.new(law, n, n_rot)
+        out, phase, newly, d_hat, torque = slot.out, slot.phase, slot.newly, slot.d_hat, slot.torque
+        f, alloc_cmd, cmd, alt_int_start = slot.f, slot.alloc_cmd, slot.cmd, slot.alt_int_start
+        newly[:] = False  # (the detector only marks the rotors it declares)
         use_avail = available is not None
         avail = _bool(available) if use_avail else self._all_avail
         mid = (_f64(sp.pos_ned_m), _f64(sp.vel_ned_m_s), _f64(sp.yaw_rad), flying_b, armed_b,
@@ -249,7 +250,30 @@ class FlightCore:
         self._thrust_n = p.out.thrust_n
         self._thrust_manual = _bool(overrides.thrust_on).copy() if overrides is not None else self._no_vehicle
         self._last_cmd = p.cmd
+        self._slot ^= 1  # the next step writes the other set: this step's outputs are now the state it reads
         return CoreOutput(p.cmd, p.phase, p.out, result, health)
+
+
+@dataclass(slots=True, eq=False)
+class _Slot:
+    """One set of the arrays a step's kernel writes (FlightCore keeps two and uses them in turn: allocating
+    them anew each tick cost more than the rest of the preparation)."""
+
+    out: LawOutput
+    phase: np.ndarray
+    newly: np.ndarray
+    d_hat: np.ndarray
+    torque: np.ndarray
+    f: np.ndarray
+    alloc_cmd: np.ndarray
+    cmd: np.ndarray
+    alt_int_start: np.ndarray
+
+    @staticmethod
+    def new(law: ControlLaw, n: int, n_rot: int) -> _Slot:
+        return _Slot(law.new_output(), np.zeros(n, np.int64), np.zeros((n, n_rot), dtype=np.bool_),
+                     np.zeros((n, n_rot)), np.zeros((n, 3)), np.zeros((n, n_rot)), np.zeros((n, n_rot)),
+                     np.zeros((n, n_rot)), np.zeros(n))
 
 
 @dataclass(slots=True, eq=False)  # compared by identity, as any object
