@@ -172,3 +172,26 @@ def test_prepare_run_finish_flies_as_step_and_a_stale_preparation_is_not_used():
         for k, (got, want) in enumerate(zip(fly_ticks(way), reference, strict=True)):
             for g, w in zip(got, want, strict=True):
                 np.testing.assert_array_equal(g, w, err_msg=f"{way}, tick {k}")
+
+
+def test_a_steps_outputs_keep_their_values_through_the_next_step():
+    """The kernel writes two preallocated sets of output arrays in turn: the output of a step is
+    untouched by the step after it (which reads it as its state, and the commander and the log read it
+    in between), and the step after that writes the same arrays again."""
+    n = 2
+    core = _core(n)
+    flying = armed = np.ones(n, dtype=bool)
+    outs, copies = [], []
+    for k in range(3):
+        out = core.step(_est(n, TICK_US * (k + 1), euler=(0.02 * k, -0.01, 0.05 * k), omega=(0.0, 0.04 * k, 0.0)),
+                        _sp(np.tile([0.3 * k, 0.0, -10.0 + 0.2 * k], (n, 1)), np.full(n, 0.1 * k)), flying, armed, DT_S)
+        outs.append(out)
+        copies.append((out.motor_cmd.copy(), out.law.thrust_n.copy(), out.law.torque_frd_n_m.copy(), out.phase.copy()))
+        if k >= 1:  # the previous step's output, after this step ran
+            prev, kept = outs[k - 1], copies[k - 1]
+            assert prev.motor_cmd is not out.motor_cmd and prev.law.thrust_n is not out.law.thrust_n
+            for got, want in zip((prev.motor_cmd, prev.law.thrust_n, prev.law.torque_frd_n_m, prev.phase), kept,
+                                 strict=True):
+                np.testing.assert_array_equal(got, want)
+    assert outs[2].motor_cmd is outs[0].motor_cmd  # two sets, in turn
+    assert not np.array_equal(copies[0][2], copies[1][2])  # (the steps did differ)
