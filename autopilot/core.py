@@ -185,10 +185,11 @@ class FlightCore:
                no_position is not None, self._no_vehicle if no_position is None else _bool(no_position),
                overrides is not None, _f64(ov.tilt_sp_rad), _bool(ov.tilt_on), _f64(ov.yaw_rate_sp_rad_s),
                _bool(ov.yaw_rate_on), _f64(ov.thrust_n), _bool(ov.thrust_on),
-               self._thrust_manual, self._thrust_n, _bool(self._thrust_limited),
-               law._k, law._levels, law._inertia, _f64(law.alt_int_n), _f64(law.dist_ned_m_s2),
-               _f64(law.xy_int_ned_m_s), _f64(law.dist_arm_frd_m), _f64(law.prev_omega_frd_rad_s),
-               _f64(law.applied_torque_frd_n_m), _f64(law.prev_thrust_n))
+               self._thrust_manual, self._thrust_n, self._thrust_limited,
+               # (the law's state: arrays this core's kernel wrote, or the law's own, already float64)
+               law._k, law._levels, law._inertia, law.alt_int_n, law.dist_ned_m_s2,
+               law.xy_int_ned_m_s, law.dist_arm_frd_m, law.prev_omega_frd_rad_s,
+               law.applied_torque_frd_n_m, law.prev_thrust_n)
         tail = (detecting, det._b, det.weights, det._informed_n, det.group, det._rotor_w, det._prev_w2,
                 det._prev_omega, det._prev_fz, det._primed, det._r, det._g, det._f, det._w_gr, det._w_gg,
                 det._since_us, det._cand, det.failed, det.h, self._last_cmd,

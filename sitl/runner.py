@@ -6,7 +6,10 @@ has arrived. If no answer arrives within ``resend_s`` of wall-clock time it
 resends the very same datagram; answers for other times are ignored. So a
 lost datagram in either direction costs a little wall time and changes
 nothing, and the run cannot deadlock. Pacing (``speed``) only delays
-sending; it never alters what is computed.
+sending; it never alters what is computed. Paced, the loop reads an answer
+at the next tick's deadline, not when it arrives: one wake-up a tick (see
+run_lockstep), and the autopilot is not preempted by a SITL woken by its
+answer (bench/realtime_cpu.py, README "Performance").
 
 Faults (:mod:`sitl.faults`): the schedule's events due at a tick are applied
 before its sensors are read. An INJECT_FAILURE the autopilot forwarded in
@@ -118,15 +121,20 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
         for event in faults.apply_due(sim):
             say(f"sitl: fault at {event.describe()}")
 
+    paced = config.speed != float("inf")
+
+    def deadline(t_us: int) -> float:  # when the datagram of the tick at t_us is due (paced)
+        return wall0 + t_us * 1e-6 / config.speed
+
     say(f"sitl: sending sensors to {link.autopilot}, waiting for the autopilot")
     before_sensing()
     tick.sense()
     while (end_us is None or sim.time_us < end_us) and not should_stop():
         datagram = tick.datagram
         flat_out = True  # not pacing: spin for the answer (mav6.link.waiting) rather than block
-        if config.speed != float("inf"):
-            ahead = wall0 + sim.time_us * 1e-6 / config.speed - time.monotonic()
-            if ahead > 0:
+        if paced:
+            ahead = deadline(sim.time_us) - time.monotonic()
+            if ahead > 0:  # (the first tick; else only when the last answer came after its deadline)
                 time.sleep(ahead)
                 flat_out = False
         link.send(datagram)
@@ -136,6 +144,16 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
         last_answer_wall = sent_at
         warned = False
         reply = None
+        if paced:
+            # Paced, the loop sleeps to the NEXT tick's deadline before it reads this tick's answer (which
+            # waits in the socket meanwhile), then steps and sends at once: it wakes once a tick instead of
+            # twice (once for the answer, once for the deadline), the same datagrams sent a step's compute
+            # later (~0.1 ms). The sleep is cut at the resend time, so a lost datagram is resent as before.
+            ahead = min(deadline(t_us + sim.period_us) - sent_at, config.resend_s)
+            if ahead > 0:
+                time.sleep(ahead)
+                flat_out = False
+                reply = tick.receive(t_us)
         while reply is None:
             if should_stop():
                 write_pending()
