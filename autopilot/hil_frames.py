@@ -193,14 +193,16 @@ def parse_tick(data, n, payload, values, ints):
 
 
 @numba.njit(cache=True)
-def pack_answer(out, payload, time_us, controls, mode, flags, seq, sysid, compid):
-    """The HIL_ACTUATOR_CONTROLS frame into ``out``; returns its length."""
+def pack_answer(out, payload, time_us, motor_cmd, armed, mode, flags, seq, sysid, compid):
+    """The HIL_ACTUATOR_CONTROLS frame into ``out``; returns its length. Its controls are ``motor_cmd``
+    (float64, as float32) when ``armed``, the slots past it and every slot when disarmed 0."""
     f32, u64 = payload.view(np.float32), payload.view(np.uint64)
     payload[:AC_SIZE] = 0
     u64[AC_TIME // 8] = time_us
     u64[AC_FLAGS // 8] = flags
-    for i in range(AC_CONTROL_COUNT):
-        f32[AC_CONTROLS // 4 + i] = controls[i]
+    if armed:
+        for i in range(min(motor_cmd.shape[0], AC_CONTROL_COUNT)):
+            f32[AC_CONTROLS // 4 + i] = motor_cmd[i]
     payload[AC_MODE] = mode
     return put_frame(out, 0, payload, np.int64(AC_SIZE), seq, sysid, compid, np.int64(AC_ID), np.int64(AC_CRC))
 

@@ -44,7 +44,6 @@ ARMED_FLAG = 128  # MAV_MODE_FLAG_SAFETY_ARMED
 LOCKSTEP_FLAG = 1  # HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
 MODE_CUSTOM = 1  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 INJECT_FAILURE_CMD = 420  # MAV_CMD_INJECT_FAILURE
-CONTROL_SLOTS = 16  # HIL_ACTUATOR_CONTROLS.controls
 MAX_DATAGRAMS_PER_RECEIVE = 1000
 
 
@@ -118,7 +117,6 @@ class SimLink:
         self._rx_array = np.frombuffer(self._rx, dtype=np.uint8)
         self._payload = F.new_payload()
         self._tx = np.zeros(F.MAX_PAYLOAD + 16, dtype=np.uint8)
-        self._controls = np.zeros(CONTROL_SLOTS, dtype=np.float32)
         v = self._values = np.zeros(F.VALUES)
         i = self._ints = np.zeros(F.INTS, dtype=np.int64)
         self._accel, self._gyro = v[F.V_ACC:F.V_ACC + 3].reshape(1, 3), v[F.V_GYR:F.V_GYR + 3].reshape(1, 3)
@@ -280,17 +278,12 @@ class SimLink:
         ``injections``: MAV_CMD_INJECT_FAILURE (unit, type, instance) to forward to the SITL,
         packed as COMMAND_LONG to its component into the same datagram (and so into the
         stored answer: a resend carries them again, and the SITL applies them once)."""
-        controls = self._controls
-        controls[:] = 0.0
-        if armed:
-            k = min(len(motor_cmd), CONTROL_SLOTS)
-            controls[:k] = motor_cmd[:k]
         mode = MODE_CUSTOM | (ARMED_FLAG if armed else 0)
         mav = self.mav
         # packed in compiled code: pymavlink's bytes (tests/unit/test_hil_frames.py; the simulator link is
         # never signed, PROTOCOL.md)
-        n = F.pack_answer(self._tx, self._payload, time_us, controls, mode, LOCKSTEP_FLAG, mav.seq, mav.srcSystem,
-                          mav.srcComponent)
+        n = F.pack_answer(self._tx, self._payload, time_us, np.ascontiguousarray(motor_cmd, dtype=np.float64),
+                          bool(armed), mode, LOCKSTEP_FLAG, mav.seq, mav.srcSystem, mav.srcComponent)
         buf = self._tx[:n].tobytes()
         advance_seq(mav)
         for unit, ftype, instance in injections:

@@ -93,7 +93,7 @@ def everything(rotors, params) -> None:
 
 def link_codec() -> None:
     """The simulator link's compiled codec (``autopilot.hil_frames``) on a datagram as the SITL sends it,
-    with the argument types ``SimLink`` passes (a bytearray's buffer, float32 controls)."""
+    with the argument types ``SimLink`` passes (a bytearray's buffer, float64 motor commands)."""
     from autopilot import hil_frames
     from mav6.link.fast_mavlink import frame
     from mav6.link.mavlink_io import new_codec
@@ -104,5 +104,5 @@ def link_codec() -> None:
     payload = hil_frames.new_payload()
     hil_frames.parse_tick(np.frombuffer(data, dtype=np.uint8), len(data), payload, np.zeros(hil_frames.VALUES),
                           np.zeros(hil_frames.INTS, dtype=np.int64))
-    hil_frames.pack_answer(np.zeros(hil_frames.MAX_PAYLOAD + 16, dtype=np.uint8), payload, 4000,
-                           np.zeros(16, dtype=np.float32), 129, 1, 0, 1, 1)
+    hil_frames.pack_answer(np.zeros(hil_frames.MAX_PAYLOAD + 16, dtype=np.uint8), payload, 4000, np.zeros(6), True,
+                           129, 1, 0, 1, 1)
