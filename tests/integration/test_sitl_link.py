@@ -130,7 +130,8 @@ def feedback_policy(msg) -> float:
     return HOVER_CMD * (1.0 + 0.02 * np.tanh(-(msg.zacc + 9.80665))) + 1e-3 * np.sin(msg.time_usec * 1e-6)
 
 
-def run_flight(tmp_path, name: str, loss: float) -> tuple[bytes, list[int]]:
+def run_flight(tmp_path, name: str, loss: float, speed: str = "max", duration_s: float = 4.0
+               ) -> tuple[bytes, list[int]]:
     import threading
 
     n = free_instance()
@@ -141,8 +142,8 @@ def run_flight(tmp_path, name: str, loss: float) -> tuple[bytes, list[int]]:
     if loss > 0:
         relay = LossyRelay(ports.sim, ports.sim + 1, loss, seed=3)  # the autopilot listens one port up
         target = ports.sim + 1
-    sitl = start("sitl", "--autopilot", f"udpout:127.0.0.1:{ports.sim}", "--speed", "max", "--duration", "4",
-                 "--seed", "11", "--log", str(log), "--resend-ms", "5")
+    sitl = start("sitl", "--autopilot", f"udpout:127.0.0.1:{ports.sim}", "--speed", speed,
+                 "--duration", f"{duration_s:g}", "--seed", "11", "--log", str(log), "--resend-ms", "5")
     if relay is not None:
         done = threading.Event()
 
@@ -169,3 +170,14 @@ def test_five_percent_loss_each_way_gives_a_bit_identical_flight(tmp_path):
     assert dropped[0] > 20 and dropped[1] > 20  # losses really happened, both ways
     assert len(clean.splitlines()) == 1001  # header + 1000 ticks
     assert lossy == clean
+
+
+def test_paced_with_loss_each_way_flies_the_flat_out_flight(tmp_path):
+    """Paced, the SITL reads each answer at the next tick's deadline (one wake-up a tick): at --speed 2
+    with 5 % of the datagrams lost each way (each loss resent after 5 ms) the flight is bit for bit the
+    one flown flat out without loss."""
+    clean, _ = run_flight(tmp_path, "flat_out", 0.0, duration_s=1.5)
+    paced, dropped = run_flight(tmp_path, "paced", 0.05, speed="2", duration_s=1.5)
+    assert dropped[0] > 5 and dropped[1] > 5  # losses really happened, both ways
+    assert len(clean.splitlines()) == 376  # header + 375 ticks
+    assert paced == clean
