@@ -12,6 +12,10 @@ The baseline, measured in the same run over the same window, is the floor of any
 lockstep pair written in Python: two processes that exchange one small UDP datagram a tick,
 paced by the sender's clock (a sleep to each tick's deadline), and do nothing else.
 
+It also prints each process's context switches a tick (``/proc/PID/task/*/status``): one voluntary
+switch a tick (the wait for the next datagram) is each side's floor, and an involuntary one is a
+preemption; unlike CPU time on a shared VM, the counts are the same from one minute to the next.
+
 With ``--repeats N`` the stack and the baseline run N times, interleaved, and the figures are
 medians (this VM's CPU per tick moves by ±20 % from one minute to the next; each repeat is printed).
 
@@ -45,7 +49,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # run as a script from any directory
 
-from procs import child, cpu_s, free_instance  # noqa: E402 - bench/procs.py
+from procs import child, context_switches, cpu_s, free_instance  # noqa: E402 - bench/procs.py
 
 from mav6.link.ports import Ports  # noqa: E402
 
@@ -82,13 +86,17 @@ def echo(port: int) -> None:
             pass
 
 
-def measure(pids: dict[str, int], window_s: float) -> dict[str, float]:
-    """Each process's CPU over ``window_s`` wall seconds, in % of one core."""
+def measure(pids: dict[str, int], window_s: float) -> tuple[dict[str, float], dict[str, tuple[float, float]]]:
+    """Each process's CPU over ``window_s`` wall seconds, in % of one core, and its (voluntary,
+    involuntary) context switches per second over the same window."""
     c0 = {k: cpu_s(p) for k, p in pids.items()}
+    s0 = {k: context_switches(p) for k, p in pids.items()}
     t0 = time.monotonic()
     time.sleep(window_s)  # a measuring window of wall time: what is measured is the processes' pace
     dt = time.monotonic() - t0
-    return {k: 100.0 * (cpu_s(p) - c0[k]) / dt for k, p in pids.items()}
+    s1 = {k: context_switches(p) for k, p in pids.items()}
+    cpu = {k: 100.0 * (cpu_s(p) - c0[k]) / dt for k, p in pids.items()}
+    return cpu, {k: ((s1[k][0] - s0[k][0]) / dt, (s1[k][1] - s0[k][1]) / dt) for k in pids}
 
 
 # perf's shared objects, grouped by what they are (the first pattern a name contains wins)
@@ -128,7 +136,7 @@ def where(pids: dict[str, int], window_s: float) -> dict[str, dict[str, float]] 
 
 
 def run_stack(warmup_s: float, window_s: float, gcs: bool, speed: float = 1.0,
-              where_too: bool = False) -> tuple[dict[str, float], dict | str | None]:
+              where_too: bool = False) -> tuple[dict[str, float], dict | str | None, dict]:
     n = free_instance(320)
     autopilot = child("-m", "autopilot", "-i", str(n), "--goto", "15,20,30")
     procs = [autopilot]
@@ -149,9 +157,9 @@ def run_stack(warmup_s: float, window_s: float, gcs: bool, speed: float = 1.0,
         pids = {"autopilot": autopilot.pid, "sitl": sitl.pid}
         if client is not None:
             pids["gcs"] = client.pid
-        cpu = measure(pids, window_s)
+        cpu, switches = measure(pids, window_s)
         kinds = where({k: v for k, v in pids.items() if k != "gcs"}, window_s) if where_too else None
-        return cpu, kinds
+        return cpu, kinds, switches
     finally:
         for p in reversed(procs):
             p.terminate()
@@ -168,7 +176,7 @@ def run_baseline(window_s: float, speed: float) -> dict[str, float]:
     send = child(__file__, "--pacer", str(port), "--window", str(window_s + 2.0), "--speed", f"{speed:g}")
     try:
         time.sleep(1.0)
-        return measure({"sender": send.pid, "echo": answer.pid}, window_s)
+        return measure({"sender": send.pid, "echo": answer.pid}, window_s)[0]
     finally:
         send.wait(timeout=window_s + 30)
         answer.terminate()
@@ -195,8 +203,11 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     runs = []
     kinds = None
+    switch_runs = []
     for k in range(max(args.repeats, 1)):
-        stack, found = run_stack(args.warmup, args.window, args.gcs, args.speed, where_too=args.where and k == 0)
+        stack, found, switches = run_stack(args.warmup, args.window, args.gcs, args.speed,
+                                           where_too=args.where and k == 0)
+        switch_runs.append(switches)
         kinds = found if k == 0 else kinds
         base = run_baseline(args.window, args.speed)
         runs.append((stack, base))
@@ -216,6 +227,14 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  together  {ours:5.1f} %   (target at --speed 1: < 10 %)")
     if "gcs" in stack:
         print(f"  the ground station itself {stack['gcs']:.1f} %")
+    # Context switches a tick: 1 voluntary (the wait for the next datagram) is the floor of each side; an
+    # involuntary one is a preemption (before the sixth session of 2026-12-18 the SITL woken by the
+    # answer preempted the autopilot at every tick). Counts, unlike CPU time, do not move with the VM.
+    ticks_per_s = 250.0 * args.speed
+    for name in switch_runs[0]:
+        vol = statistics.median(r[name][0] for r in switch_runs) / ticks_per_s
+        invol = statistics.median(r[name][1] for r in switch_runs) / ticks_per_s
+        print(f"  context switches a tick, {name}: {vol:.2f} voluntary, {invol:.2f} involuntary")
     print(f"  baseline, a bare {250 * args.speed:g} Hz UDP exchange between two Python processes: {floor:.1f} % "
           f"(ours / baseline = {ours / floor:.1f})")
     if isinstance(kinds, str):
