@@ -431,6 +431,13 @@ class GcsLink:
 
         ``events`` None: this link drains the vehicle's events itself (a single
         link); GcsLinkSet drains once and passes them to every link."""
+        self.udp.begin_batch()  # what this service sends goes several frames to a datagram (transport)
+        try:
+            self._service(now_wall_s, events)
+        finally:
+            self.udp.flush()
+
+    def _service(self, now_wall_s: float, events: Iterable[VehicleEvent] | None) -> None:
         self._now_wall_s = now_wall_s
         if events is None:
             events = self.vehicle.drain_events()

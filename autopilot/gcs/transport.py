@@ -2,8 +2,10 @@
 
 The socket is non-blocking and bound to the local address; datagrams go to
 the configured remote and, like PX4, also to whichever address last sent us
-a packet (so a client on another port works). Each datagram is parsed on its
-own by pymavlink in robust mode (``mav6.link.mavlink_io.parse_frames``): garbage,
+a packet (so a client on another port works). What a link sends in one
+service (its streams, events, paced lists) goes several frames to a datagram
+(``begin_batch`` / ``flush``), as PX4 does; answers go at once, one a datagram.
+Each datagram is parsed on its own by pymavlink in robust mode (``mav6.link.mavlink_io.parse_frames``): garbage,
 truncated frames, wrong CRCs and unknown ids come out as bad data and are
 counted, never raised.
 
@@ -44,6 +46,9 @@ from mav6.link.mavlink_io import is_good, pack_frame, parse_frames
 Address = tuple[str, int]
 
 MAX_DATAGRAM_BYTES = 65535
+# A batch's datagram stays under an Ethernet payload (1472 bytes of UDP), so a ground station on another
+# host gets it unfragmented; a MAVLink 2 frame is at most 280 bytes.
+BATCH_BYTES = 1400
 MAX_DATAGRAMS_PER_POLL = 1000  # a bound so a flood cannot starve the runner (a datagram costs <= ~2 ms)
 SIGNING_KEY_BYTES = 32
 SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01T00:00:00Z, the signing timestamp's origin
@@ -143,6 +148,7 @@ class UdpMavlink:
         self.local = local
         self.remote = remote
         self.last_sender: Address | None = None
+        self._batch: dict[Address, list[bytes]] | None = None  # begin_batch .. flush
         self.stats = LinkStats()
         self.mav = mavlink.MAVLink(_NullFile(), srcSystem=sysid, srcComponent=compid)
         self._parser = _Parser(_NullFile(), srcSystem=sysid, srcComponent=compid)
@@ -260,26 +266,51 @@ class UdpMavlink:
             self.mav.signing.timestamp = max(self.mav.signing.timestamp, signing_timestamp_now())
         return bytes(pack_frame(self.mav, msg))
 
+    def begin_batch(self) -> None:
+        """Until :meth:`flush`, frames sent are packed several to a datagram per destination (up to
+        :data:`BATCH_BYTES`), as PX4 packs its streams: a link's service then costs the ground
+        station one wake-up, not one per message, and this process one ``sendto`` per destination."""
+        if self._batch is None:
+            self._batch = {}
+
+    def flush(self) -> None:
+        """Send what :meth:`begin_batch` held, and send frames one a datagram again."""
+        batch, self._batch = self._batch, None
+        for addr, frames in (batch or {}).items():
+            if frames:
+                self._send_datagram(b"".join(frames), addr)
+
     def send(self, msg: mavlink.MAVLink_message, to: Address | None = None) -> None:
-        """Send to ``to``, or to every destination when None."""
+        """Send to ``to``, or to every destination when None (held for the batch's datagram, if one is open)."""
         buf = self.encode(msg)
+        batch = self._batch
         for addr in [to] if to is not None else self.destinations():
-            # a refused destination is tried again with every datagram it still gets (a HEARTBEAT a second):
-            # without a new refusal right after it (loopback answers at once), it counts as listening again
-            probing = addr in self._refused
-            if probing:
-                self._refused.discard(addr)
-            for attempt in (0, 1):
-                try:
-                    self.sock.sendto(buf, addr)
-                    self.stats.datagrams_out += 1
-                    break
-                except ConnectionRefusedError:  # an earlier datagram's ICMP error, reported on this call
-                    self._drain_errors()
-                    if attempt:
-                        self.stats.send_errors += 1
-                except OSError:  # full buffer, unreachable: UDP drops, so do we
-                    self.stats.send_errors += 1
-                    break
-            if probing:
+            if batch is None:
+                self._send_datagram(buf, addr)
+                continue
+            frames = batch.setdefault(addr, [])
+            if frames and sum(map(len, frames)) + len(buf) > BATCH_BYTES:
+                self._send_datagram(b"".join(frames), addr)
+                frames.clear()
+            frames.append(buf)
+
+    def _send_datagram(self, buf: bytes, addr: Address) -> None:
+        # a refused destination is tried again with every datagram it still gets (a HEARTBEAT a second):
+        # without a new refusal right after it (loopback answers at once), it counts as listening again
+        probing = addr in self._refused
+        if probing:
+            self._refused.discard(addr)
+        for attempt in (0, 1):
+            try:
+                self.sock.sendto(buf, addr)
+                self.stats.datagrams_out += 1
+                break
+            except ConnectionRefusedError:  # an earlier datagram's ICMP error, reported on this call
                 self._drain_errors()
+                if attempt:
+                    self.stats.send_errors += 1
+            except OSError:  # full buffer, unreachable: UDP drops, so do we
+                self.stats.send_errors += 1
+                break
+        if probing:
+            self._drain_errors()

@@ -586,3 +586,33 @@ def test_streams_cost_nothing_until_somebody_binds_the_port_and_then_flow():
         assert sum(m.get_type() == "ATTITUDE" for m in msgs) >= 15  # 20 Hz from the second HEARTBEAT on
     finally:
         link.close()
+
+
+def test_a_service_sends_its_frames_several_to_a_datagram_in_order_and_answers_go_at_once():
+    """What one service of the link sends (the first: every stream due at once) goes in few datagrams,
+    none over transport.BATCH_BYTES, holding the frames in the order sent; a command's answer, sent
+    outside a service, goes at once in a datagram of its own."""
+    import socket
+
+    from autopilot.gcs.transport import BATCH_BYTES
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as listener:
+        listener.bind(("127.0.0.1", 0))
+        listener.settimeout(2.0)
+        link = GcsLink(FakeVehicle(), ("127.0.0.1", 0), listener.getsockname())
+        try:
+            link.tick(100.0)
+            sent = link.udp.stats.datagrams_out
+            got = [listener.recv(65535) for _ in range(sent)]
+            msgs = [m for d in got for m in mavlink.MAVLink(None).parse_buffer(d) or []]
+            assert len(msgs) >= 3 * sent  # (about fifteen streams, in one or two datagrams)
+            assert max(map(len, got)) <= BATCH_BYTES
+            seqs = [m.get_seq() for m in msgs]
+            assert seqs == [(seqs[0] + k) % 256 for k in range(len(seqs))]  # every frame, in order
+            assert {"HEARTBEAT", "ATTITUDE", "GLOBAL_POSITION_INT", "SYS_STATUS"} <= {m.get_type() for m in msgs}
+            link.udp.send(link.mav.command_ack_encode(400, 0))  # an answer: alone, at once
+            assert link.udp.stats.datagrams_out == sent + 1
+            (ack,) = mavlink.MAVLink(None).parse_buffer(listener.recv(65535))
+            assert ack.get_type() == "COMMAND_ACK"
+        finally:
+            link.close()
