@@ -146,7 +146,7 @@ class FlightCore:
 
     # A step in three parts, so that a tick's critical path is the kernel call alone (the flight process:
     # autopilot.pipeline). prepare() does what needs the decision but not the estimate (conversions, the
-    # step's new output arrays, the kernel's arguments), once the commanders have decided; run() calls the
+    # kernel's arguments with the output set it writes), once the commanders have decided; run() calls the
     # kernel with the estimate and returns the motor commands; finish() does what only the next step and
     # the commanders need (the law's and the phases' new state, the records of CoreOutput), once the
     # answer is out. step() is run() then finish(): the same operations in the same order, so the same
@@ -200,8 +200,7 @@ class FlightCore:
                 out.dist_limited, out.dist_arm_frd_m, newly, d_hat, torque, f, alloc_cmd, cmd)
         self._prep = _Prepared((sp, flying, armed, overrides, available, force_loops, no_position, ground_contact),
                                self._generation,
-                               flying_b, armed_b, _all(armed_b), out, phase, newly, d_hat, torque, f, alloc_cmd, cmd,
-                               alt_int_start, use_avail, avail, available, mid, tail)
+                               flying_b, armed_b, _all(armed_b), slot, use_avail, avail, available, mid, tail)
 
     def run(self, est: EstimatedState, sp: Setpoint, flying: np.ndarray, armed: np.ndarray, dt_s: float,
             overrides: AxisOverrides | None = None, available: np.ndarray | None = None,
@@ -223,11 +222,12 @@ class FlightCore:
             _f64(est.euler_rad), est_omega, _f64(est.accel_ned_m_s2), *p.mid, det.prepare(dt_s), *p.tail)
         health = result = None
         if not fast:
-            health = det.health(p.newly, p.d_hat)
-            result = self.allocator.allocate(p.out.thrust_n, p.torque, p.available, health.effectiveness)
-            _command_kernel(p.flying_b, p.armed_b, _f64(result.command), self.idle_cmd, p.use_avail, p.avail, p.cmd)
+            o = p.slot
+            health = det.health(o.newly, o.d_hat)
+            result = self.allocator.allocate(o.out.thrust_n, o.torque, p.available, health.effectiveness)
+            _command_kernel(p.flying_b, p.armed_b, _f64(result.command), self.idle_cmd, p.use_avail, p.avail, o.cmd)
         self._ran = (p, sp, overrides, est_omega, health, result)
-        return p.cmd
+        return p.slot.cmd
 
     def finish(self) -> CoreOutput:
         """The last :meth:`run`'s output, and the state the next step starts from."""
@@ -237,22 +237,23 @@ class FlightCore:
         self._prep = None  # prepared from the state before this finish: stale
         law, det, ph = self.law, self.detector, self.phases
         self._prev_sp = sp
-        ph.phase = p.phase
-        law.alt_int_n = p.alt_int_start  # (the bumpless preset stays the integral where CTL_AZ_I = 0 freezes it)
-        law.commit(p.out, est_omega)
-        law.applied_torque_frd_n_m = p.torque  # what the angular disturbance estimate compares next tick
+        o = p.slot
+        ph.phase = o.phase
+        law.alt_int_n = o.alt_int_start  # (the bumpless preset stays the integral where CTL_AZ_I = 0 freezes it)
+        law.commit(o.out, est_omega)
+        law.applied_torque_frd_n_m = o.torque  # what the angular disturbance estimate compares next tick
         if health is None:
-            health = det.health(p.newly, p.d_hat)
+            health = det.health(o.newly, o.d_hat)
         if result is None:
-            result = self.allocator.fast_result(p.alloc_cmd, p.f, p.out.thrust_n, p.torque)
+            result = self.allocator.fast_result(o.alloc_cmd, o.f, o.out.thrust_n, o.torque)
         self._thrust_limited = result.thrust_limited
         if not _all(p.flying_b):
             law.reset(~p.flying_b)  # no integral wind-up on the ground
-        self._thrust_n = p.out.thrust_n
+        self._thrust_n = o.out.thrust_n
         self._thrust_manual = _bool(overrides.thrust_on).copy() if overrides is not None else self._no_vehicle
-        self._last_cmd = p.cmd
+        self._last_cmd = o.cmd
         self._slot ^= 1  # the next step writes the other set: this step's outputs are now the state it reads
-        return CoreOutput(p.cmd, p.phase, p.out, result, health)
+        return CoreOutput(o.cmd, o.phase, o.out, result, health)
 
 
 @dataclass(slots=True, eq=False)
@@ -286,15 +287,7 @@ class _Prepared:
     flying_b: np.ndarray
     armed_b: np.ndarray
     all_armed: bool
-    out: LawOutput  # the step's new output arrays, which the kernel writes
-    phase: np.ndarray
-    newly: np.ndarray
-    d_hat: np.ndarray
-    torque: np.ndarray
-    f: np.ndarray
-    alloc_cmd: np.ndarray
-    cmd: np.ndarray
-    alt_int_start: np.ndarray
+    slot: _Slot  # the output arrays the step's kernel writes
     use_avail: bool
     avail: np.ndarray
     available: np.ndarray | None
