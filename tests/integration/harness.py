@@ -145,7 +145,11 @@ class Stack:
         deadline = time.monotonic() + 60.0
         while self.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1, each=stream) != M.MAV_RESULT_ACCEPTED:
             assert time.monotonic() < deadline, "the vehicle never became ready to arm"
-            self.wait("SYS_STATUS", each=stream)  # the next report, a simulated second later
+            # retried at the next ATTITUDE (20 Hz of wall time): streams are paced on the wall clock, and
+            # at --speed max the next SYS_STATUS (1 Hz) came 6-13 simulated seconds later, so the flight
+            # armed anywhere between 2 and 15 s and test_envelope's gust at 50 s sometimes met it still
+            # on its way (0.55-8.8 m from the point where it asked < 0.5)
+            self.wait("ATTITUDE", each=stream)
         origin = self.origin(each=stream)
         while self.sitl.poll() is None:
             stream()
