@@ -91,7 +91,7 @@ class FlightCore:
         self._tol_of = None  # the PhaseConfig _tol was packed from
         # the arrays a step's kernel writes, two sets used in turn (_Slot): a step's outputs keep their values
         # through the next step, which reads them as its state, and are written again by the step after it
-        self._slots = (_Slot.new(self.law, n, self.allocator.n_rotors), _Slot.new(self.law, n, self.allocator.n_rotors))
+        self._slots = tuple(_Slot.new(self.law, n, self.allocator.n_rotors) for _ in range(2))
         self._slot = 0  # the set the next step writes
         self._prep: _Prepared | None = None  # the next run's arguments (prepare)
         self._ran: tuple | None = None  # what finish() completes (run)
@@ -159,7 +159,6 @@ class FlightCore:
         or after :meth:`configure`, prepares itself again."""
         if self._ran is not None:  # the last step's state is not final before its finish()
             self.finish()
-        n, n_rot = self.n, self.allocator.n_rotors
         law, det, alloc, ph = self.law, self.detector, self.allocator, self.phases
         flying_b, armed_b = _bool(flying), _bool(armed)
         detecting = flying_b if ground_contact is None else flying_b & ~_bool(ground_contact)
@@ -170,9 +169,7 @@ class FlightCore:
         if c is not self._tol_of:  # packed once per configuration (a test may set phases.config itself)
             tol[:] = (c.alt_tol_m, c.vz_tol_m_s, c.yaw_tol_rad, c.yaw_rate_tol_rad_s, c.y_tol_m, c.vy_tol_m_s)
             self._tol_of = c
-        slot = self._slots[self._slot]
-        if slot.cmd.shape != (n, n_rot):  # (a configure() for another rotor count)
-            slot = self._slots[self._slot] = _Slot.new(law, n, n_rot)
+        slot = self._slots[self._slot]  # (configure() keeps the rotors, so the slots' shapes hold)
         out, phase, newly, d_hat, torque = slot.out, slot.phase, slot.newly, slot.d_hat, slot.torque
         f, alloc_cmd, cmd, alt_int_start = slot.f, slot.alloc_cmd, slot.cmd, slot.alt_int_start
         newly[:] = False  # (the detector only marks the rotors it declares)

@@ -33,7 +33,7 @@ import numpy as np
 from autopilot import hil_frames as F
 from autopilot.messages import BaroSample, GpsSample, ImuSample, MagSample
 from mav6.link.fast_mavlink import parse as parse_tick
-from mav6.link.mavlink_io import advance_seq, new_codec, pack_frame
+from mav6.link.mavlink_io import advance_seq, new_codec, pack_frame, read_datagrams
 from mav6.link.ports import AUTOPILOT_COMPONENT_ID, SITL_COMPONENT_ID, SYSTEM_ID
 from mav6.link.urls import UdpAddress
 from mav6.records import record
@@ -44,7 +44,6 @@ ARMED_FLAG = 128  # MAV_MODE_FLAG_SAFETY_ARMED
 LOCKSTEP_FLAG = 1  # HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP
 MODE_CUSTOM = 1  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 INJECT_FAILURE_CMD = 420  # MAV_CMD_INJECT_FAILURE
-MAX_DATAGRAMS_PER_RECEIVE = 1000
 
 
 @dataclass(frozen=True)
@@ -143,13 +142,7 @@ class SimLink:
         returned."""
         ticks: list[SimTick] = []
         rx = self._rx
-        for _ in range(MAX_DATAGRAMS_PER_RECEIVE):  # a flood must not starve the ground-station links
-            try:
-                n, addr = self.sock.recvfrom_into(rx)
-            except (BlockingIOError, InterruptedError):
-                return ticks
-            except OSError:
-                return ticks
+        for n, addr in read_datagrams(self.sock, rx):  # (bounded: a flood must not starve the links)
             if self.peer is not None and (addr[0], addr[1]) != self.peer:
                 self.foreign_datagrams += 1
                 continue

@@ -32,7 +32,7 @@ from mav6.atmosphere import GRAVITY_M_S2
 from mav6.geo import GeoOrigin
 from mav6.link.fast_mavlink import frame as frame_of
 from mav6.link.fast_mavlink import parse as parse_tick
-from mav6.link.mavlink_io import new_codec
+from mav6.link.mavlink_io import new_codec, read_datagrams
 from mav6.link.ports import SITL_COMPONENT_ID, SYSTEM_ID
 from mav6.link.urls import UdpAddress
 from mav6.link.waiting import DEFAULT_BUDGET_S, SpinWait
@@ -48,7 +48,6 @@ PRESSURE_ALT_BIT = 1 << 11
 TEMPERATURE_BIT = 1 << 12
 
 HIL_ACTUATOR_LOCKSTEP_FLAG = 1
-MAX_DATAGRAMS_PER_RECEIVE = 1000
 ARMED_MODE_FLAG = mavlink.MAV_MODE_FLAG_SAFETY_ARMED  # 128
 
 # HIL_GPS carries UNIX time: the simulated clock starts at this fixed instant
@@ -222,13 +221,7 @@ class HilLink:
     def datagrams(self, buf: bytearray):
         """The lengths of the autopilot's datagrams waiting in the socket, each read into ``buf`` in turn
         (the caller reads it before asking for the next); others are counted and dropped unread."""
-        for _ in range(MAX_DATAGRAMS_PER_RECEIVE):  # a flood cannot keep us here; the rest waits
-            try:
-                n, addr = self.sock.recvfrom_into(buf)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError:  # e.g. ICMP port unreachable reported on a later call
-                return
+        for n, addr in read_datagrams(self.sock, buf):
             if not self.from_autopilot(addr):
                 self.foreign_datagrams += 1
                 continue

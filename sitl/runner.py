@@ -134,7 +134,8 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
         flat_out = True  # not pacing: spin for the answer (mav6.link.waiting) rather than block
         if paced:
             ahead = deadline(sim.time_us) - time.monotonic()
-            if ahead > 0:  # (the first tick; else only when the last answer came after its deadline)
+            if ahead > 0:  # (the first tick, a pace slower than resend_s a tick cut the sleep below short,
+                # or the answer came late; else the sleep after the last send reached this deadline)
                 time.sleep(ahead)
                 flat_out = False
         link.send(datagram)

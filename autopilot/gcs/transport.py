@@ -148,7 +148,7 @@ class UdpMavlink:
         self.local = local
         self.remote = remote
         self.last_sender: Address | None = None
-        self._batch: dict[Address, list[bytes]] | None = None  # begin_batch .. flush
+        self._batch: dict[Address, bytearray] | None = None  # begin_batch .. flush
         self.stats = LinkStats()
         self.mav = mavlink.MAVLink(_NullFile(), srcSystem=sysid, srcComponent=compid)
         self._parser = _Parser(_NullFile(), srcSystem=sysid, srcComponent=compid)
@@ -278,7 +278,7 @@ class UdpMavlink:
         batch, self._batch = self._batch, None
         for addr, frames in (batch or {}).items():
             if frames:
-                self._send_datagram(b"".join(frames), addr)
+                self._send_datagram(bytes(frames), addr)
 
     def send(self, msg: mavlink.MAVLink_message, to: Address | None = None) -> None:
         """Send to ``to``, or to every destination when None (held for the batch's datagram, if one is open)."""
@@ -288,11 +288,11 @@ class UdpMavlink:
             if batch is None:
                 self._send_datagram(buf, addr)
                 continue
-            frames = batch.setdefault(addr, [])
-            if frames and sum(map(len, frames)) + len(buf) > BATCH_BYTES:
-                self._send_datagram(b"".join(frames), addr)
+            frames = batch.setdefault(addr, bytearray())  # the frames held for addr, back to back
+            if frames and len(frames) + len(buf) > BATCH_BYTES:
+                self._send_datagram(bytes(frames), addr)
                 frames.clear()
-            frames.append(buf)
+            frames += buf
 
     def _send_datagram(self, buf: bytes, addr: Address) -> None:
         # a refused destination is tried again with every datagram it still gets (a HEARTBEAT a second):
