@@ -44,9 +44,10 @@ def context_switches(pid: int) -> tuple[int, int]:
     return vol, invol
 
 
-def child(*args: str, stdout=subprocess.PIPE, stderr=subprocess.PIPE) -> subprocess.Popen:
-    """``python ARGS`` from the project's root, unbuffered, text pipes (by default)."""
-    return subprocess.Popen([sys.executable, *args], cwd=ROOT, env=dict(os.environ, PYTHONUNBUFFERED="1"),
+def child(*args: str, stdout=subprocess.PIPE, stderr=subprocess.PIPE, cwd: Path = ROOT) -> subprocess.Popen:
+    """``python ARGS`` from the project's root (or another source tree: ``python -m`` runs the packages of
+    its working directory), unbuffered, text pipes (by default)."""
+    return subprocess.Popen([sys.executable, *args], cwd=cwd, env=dict(os.environ, PYTHONUNBUFFERED="1"),
                             stdout=stdout, stderr=stderr, text=True)
 
 

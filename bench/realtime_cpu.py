@@ -32,6 +32,15 @@ Target (issue "Lockstep on any machine"): autopilot and SITL together under 10 %
     .venv/bin/python bench/realtime_cpu.py --window 20 --gcs
     .venv/bin/python bench/realtime_cpu.py --window 10 --repeats 3
     .venv/bin/python bench/realtime_cpu.py --window 10 --where
+    .venv/bin/python bench/realtime_cpu.py --window 10 --repeats 4 --against HEAD~3
+
+With ``--against REV`` it compares this tree with git revision REV (checked out in a temporary worktree,
+its kernels compiled first): both stacks fly at the same time, on other instances, and are measured over
+the same window, N times. Measured one after the other, two runs of the same tree differ by up to 20 %
+on this VM. Flown together the pairs alternate which stack starts first, as the first one is favoured by
+a few percent: HEAD against itself (2026-12-18, AMD EPYC, 4 pairs) gave ratios 0.93, 1.19, 1.00 and 1.06,
+a median of 1.03, so a median of 4 pairs resolves about 5 %. Each stack is then cheaper than alone (the
+cores are busier, and a busy core wakes faster), so the ratio is the finding, not the figures.
 """
 
 from __future__ import annotations
@@ -135,35 +144,122 @@ def where(pids: dict[str, int], window_s: float) -> dict[str, dict[str, float]] 
     return out
 
 
-def run_stack(warmup_s: float, window_s: float, gcs: bool, speed: float = 1.0,
-              where_too: bool = False) -> tuple[dict[str, float], dict | str | None, dict]:
-    n = free_instance(320)
-    autopilot = child("-m", "autopilot", "-i", str(n), "--goto", "15,20,30")
+def _launch(cwd: Path, n: int, gcs: bool, speed: float, duration_s: float) -> tuple[list, dict[str, int]]:
+    """The stack of the source tree ``cwd`` as instance ``n`` (and a ground station with ``gcs``): its
+    processes (to stop, last first) and their pids by name."""
+    autopilot = child("-m", "autopilot", "-i", str(n), "--goto", "15,20,30", cwd=cwd)
     procs = [autopilot]
+    pids = {"autopilot": autopilot.pid}
     try:
-        client = None
         if gcs:
             client = child(str(ROOT / "bench" / "loop.py"), "--gcs-client", str(Ports(n).gcs_remote))
             procs.append(client)
+            pids["gcs"] = client.pid
             if client.stdout.readline().strip() != "listening":
                 raise RuntimeError("the ground-station process did not start")
-        sitl = child("-m", "sitl", "-i", str(n), "--speed", f"{speed:g}",
-                      "--duration", str((warmup_s + 2 * window_s + 30.0) * speed))
+        sitl = child("-m", "sitl", "-i", str(n), "--speed", f"{speed:g}", "--duration", str(duration_s * speed),
+                     cwd=cwd)
         procs.append(sitl)
+        pids["sitl"] = sitl.pid
+    except BaseException:
+        _stop(procs)
+        raise
+    return procs, pids
+
+
+def _stop(procs: list) -> None:
+    for p in reversed(procs):
+        p.terminate()
+        p.wait(timeout=10)
+
+
+def _check_running(procs: list) -> None:
+    for p in procs:
+        if p.poll() is not None:
+            raise RuntimeError(f"a process ended early: {p.args}\n{p.stderr.read()}")
+
+
+def run_stack(warmup_s: float, window_s: float, gcs: bool, speed: float = 1.0,
+              where_too: bool = False) -> tuple[dict[str, float], dict | str | None, dict]:
+    procs, pids = _launch(ROOT, free_instance(320), gcs, speed, warmup_s + 2 * window_s + 30.0)
+    try:
         time.sleep(warmup_s)  # start-up and take-off are not what is measured
-        for p in procs:
-            if p.poll() is not None:
-                raise RuntimeError(f"a process ended early: {p.args}\n{p.stderr.read()}")
-        pids = {"autopilot": autopilot.pid, "sitl": sitl.pid}
-        if client is not None:
-            pids["gcs"] = client.pid
+        _check_running(procs)
         cpu, switches = measure(pids, window_s)
         kinds = where({k: v for k, v in pids.items() if k != "gcs"}, window_s) if where_too else None
         return cpu, kinds, switches
     finally:
-        for p in reversed(procs):
-            p.terminate()
-            p.wait(timeout=10)
+        _stop(procs)
+
+
+def against_tree(rev: str, parent: Path) -> Path:
+    """A checkout of git revision ``rev`` of this repository (a detached worktree in ``parent``) with its
+    kernels compiled, so that its first start loads them as this tree's does."""
+    tree = parent / "against"
+    add = subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", "--force", str(tree), rev],
+                         capture_output=True, text=True)
+    if add.returncode != 0:
+        raise RuntimeError(f"cannot check out {rev!r}: {add.stderr.strip()}")
+    build = subprocess.run([sys.executable, "-m", "mav6.kernels"], cwd=tree, capture_output=True, text=True)
+    if build.returncode != 0:
+        raise RuntimeError(f"{rev}: python -m mav6.kernels failed: {build.stderr.strip()[-500:]}")
+    return tree
+
+
+def remove_tree(tree: Path) -> None:
+    subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)], capture_output=True)
+
+
+def run_pair(other: Path, warmup_s: float, window_s: float, gcs: bool, speed: float,
+             other_first: bool = False) -> dict[str, dict[str, float]]:
+    """This tree's stack and ``other``'s flown at the same time and measured over the same window:
+    {"this": cpu, "other": cpu}, each as :func:`measure`'s. Both see the same minute of the VM, whose
+    pace moves by ±20 % from one minute to the next (a paired comparison of trees that differ by
+    less than that needs this); each is cheaper than alone, as busier cores wake faster, so only
+    the ratio of the two is a finding. Which stack starts first sets where in the other's 4 ms tick
+    its ticks fall, which favours one of the two by a few percent: callers alternate ``other_first``."""
+    duration_s = warmup_s + window_s + 30.0
+    trees = [("other", other), ("this", ROOT)] if other_first else [("this", ROOT), ("other", other)]
+    started: list[tuple[str, list, dict[str, int]]] = []
+    try:
+        for k, (side, tree) in enumerate(trees):
+            procs, pids = _launch(tree, free_instance(320 + 300 * k), gcs, speed, duration_s)
+            started.append((side, procs, pids))
+        time.sleep(warmup_s)
+        _check_running([p for _, procs, _ in started for p in procs])
+        cpu, _ = measure({f"{side}/{k}": v for side, _, pids in started for k, v in pids.items()}, window_s)
+    finally:
+        for _, procs, _ in reversed(started):
+            _stop(procs)
+    return {side: {k.split("/")[1]: v for k, v in cpu.items() if k.startswith(side + "/")}
+            for side in ("this", "other")}
+
+
+def compare(rev: str, args) -> int:
+    """``--against REV``: paired runs of this tree and REV (see run_pair), their figures and ratio."""
+    with tempfile.TemporaryDirectory(prefix="mav6-against-") as tmp:
+        other = against_tree(rev, Path(tmp))
+        try:
+            pairs = []
+            for k in range(max(args.repeats, 1)):
+                pair = run_pair(other, args.warmup, args.window, args.gcs, args.speed, other_first=k % 2 == 1)
+                pairs.append(pair)
+                this, then = (pair[s]["autopilot"] + pair[s]["sitl"] for s in ("this", "other"))
+                print(f"  pair {k + 1}: this tree {this:.1f} % (autopilot {pair['this']['autopilot']:.1f}), {rev} "
+                      f"{then:.1f} % (autopilot {pair['other']['autopilot']:.1f}): ratio {this / then:.2f}", flush=True)
+        finally:
+            remove_tree(other)
+    print(f"--speed {args.speed:g}, {args.window:g} s window, this tree and {rev} flown at the same time, "
+          f"medians of {len(pairs)} pairs (each stack cheaper than alone: the ratios are the finding):")
+    for name in ("autopilot", "sitl"):
+        a = statistics.median(p["this"][name] for p in pairs)
+        b = statistics.median(p["other"][name] for p in pairs)
+        r = statistics.median(p["this"][name] / p["other"][name] for p in pairs)
+        print(f"  {name:9} {a:5.1f} % against {b:5.1f} %: ratio {r:.2f}")
+    both = statistics.median((p["this"]["autopilot"] + p["this"]["sitl"]) / (p["other"]["autopilot"]
+                                                                                + p["other"]["sitl"]) for p in pairs)
+    print(f"  together ratio {both:.2f}")
+    return 0
 
 
 def run_baseline(window_s: float, speed: float) -> dict[str, float]:
@@ -192,6 +288,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=1, help="stack and baseline runs, interleaved; medians (default 1)")
     p.add_argument("--where", action="store_true",
                    help="also sample the first run with Linux perf and print where its CPU goes (see above)")
+    p.add_argument("--against", metavar="REV", default=None,
+                   help="paired runs: this tree and git revision REV flown at the same time (see above)")
     p.add_argument("--echo", type=int, default=None, help=argparse.SUPPRESS)
     p.add_argument("--pacer", type=int, default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -201,6 +299,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.pacer is not None:
         pacer(args.pacer, args.window, args.speed)
         return 0
+    if args.against is not None:
+        return compare(args.against, args)
     runs = []
     kinds = None
     switch_runs = []
