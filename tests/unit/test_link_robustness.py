@@ -360,9 +360,19 @@ def test_signing_key_files(tmp_path):
         load_signing_key(tmp_path / "missing")
 
 
-def test_mavutil_signs_as_the_readme_says():
-    c = mavutil.mavlink_connection("udpout:127.0.0.1:9", source_system=255)
-    c.setup_signing(KEY, sign_outgoing=True)
-    buf = c.mav.heartbeat_encode(6, 8, 0, 0, 0).pack(c.mav)
-    assert buf[2] & M.MAVLINK_IFLAG_SIGNED and len(buf) == struct.calcsize("<BBBBBBBHB") + 9 + 2 + 13
-    c.close()
+def test_mavutil_signs_as_the_readme_says(monkeypatch):
+    # MAVLink 2 from the start, as the README tells a pymavlink user (mavutil's default is MAVLink 1 until it
+    # hears a MAVLink 2 frame; this test hears none): on its own this test once relied on another module
+    # having set MAVLINK20 before mavutil was first imported
+    before = mavutil.current_dialect
+    monkeypatch.setenv("MAVLINK20", "1")
+    mavutil.set_dialect("common")
+    try:
+        c = mavutil.mavlink_connection("udpout:127.0.0.1:9", source_system=255)
+        c.setup_signing(KEY, sign_outgoing=True)
+        buf = c.mav.heartbeat_encode(6, 8, 0, 0, 0).pack(c.mav)
+        assert buf[2] & M.MAVLINK_IFLAG_SIGNED and len(buf) == struct.calcsize("<BBBBBBBHB") + 9 + 2 + 13
+        c.close()
+    finally:
+        monkeypatch.undo()
+        mavutil.set_dialect(before)  # (the dialect of the environment the other tests of this worker chose)
