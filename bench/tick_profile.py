@@ -82,8 +82,9 @@ def main(argv: list[str] | None = None) -> int:
     timed(ap_link, "_decode", "ap/receive/slow _decode (typed samples)")
     timed(process.pipeline, "fly", "ap/fly")
     ekf = process.ekf
+    timed(ekf, "step", "ap/fly/ekf.step (predict+state one call; or the fusions' ticks below)")
     for name in ("predict", "fuse_mag", "fuse_baro", "fuse_gps", "state"):
-        timed(ekf, name, f"ap/fly/ekf.{name}")
+        timed(ekf, name, f"ap/fly/ekf.step/{name}")
     timed(process.pipeline.truth, "update", "ap/fly/truth.update")
     timed(process.commander, "on_estimate", "ap/after the answer (commander, log)/commander.on_estimate")
     timed(process.core, "step", "ap/fly/core.step")

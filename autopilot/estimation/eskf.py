@@ -94,7 +94,8 @@ from the injected :class:`~autopilot.estimation.config.EstimatorConfig`.
 Speed: each public method is one compiled kernel of
 :mod:`autopilot.estimation.eskf_kernels` that loops over the N vehicles (numpy's
 per-call overhead dominated at N = 1, the dense batched products at N = 1000);
-alignment, origin averaging and configuration stay in numpy here.
+alignment, origin averaging and configuration stay in numpy here. :meth:`Estimator.step`
+runs a tick's prediction and read-out as one call, on the state's arenas (:mod:`mav6.arena`).
 
 Callers pass each magnetometer/baro/GPS sample once (when HIL_SENSOR's
 ``fields_updated`` says it is new); a repeated ``time_us`` is ignored.
@@ -122,6 +123,7 @@ from autopilot.estimation.eskf_kernels import (  # the error-state layout (decla
 )
 from autopilot.messages import BaroSample, EstimatedState, GpsSample, ImuSample, MagSample
 from mav6 import atmosphere
+from mav6.arena import Arena
 from mav6.geo import GeoOrigin, wgs84_radii_m
 from mav6.quat import dcm_from_euler, quat_from_euler, quat_to_dcm
 
@@ -145,6 +147,13 @@ _FAKE_POS_PERIOD_US = 100_000  # fake-position fusion at 10 Hz (PX4's rate)
 _GRAVITY_NED_M_S2 = np.array([0.0, 0.0, atmosphere.GRAVITY_M_S2])
 
 
+def _state_arrays(n: int) -> tuple[np.ndarray, ...]:
+    """New arrays for the fields of one :class:`EstimatedState` but its time, in their order."""
+    return (np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 4)), np.empty((n, 3)), np.empty((n, 3)),
+            np.empty((n, 3)), np.empty((n, 3)), np.empty(n, bool), np.empty(n, bool), np.empty(n, bool),
+            np.empty(n, bool))
+
+
 class Estimator:
     """Error-state EKF over a batch of ``n`` vehicles (see the module docstring).
 
@@ -161,38 +170,28 @@ class Estimator:
             raise ValueError(f"Estimator needs n >= 1 vehicles, not {n}")
         self.n = n
         self._next_state: tuple[np.ndarray, ...] | None = None  # the next state()'s arrays (prepare_state)
-        # nominal state
-        self._pos = np.zeros((n, 3))
-        self._vel = np.zeros((n, 3))
-        self._q = np.zeros((n, 4))
-        self._q[:, 0] = 1.0
-        self._bg = np.zeros((n, 3))
-        self._ba = np.zeros((n, 3))
-        # covariance and propagation work buffers (P is updated in place, never rebound)
-        self._P = np.zeros((n, ERROR_STATE_DIM, ERROR_STATE_DIM))
-        self._P_diag = self._P.reshape(n, ERROR_STATE_DIM**2)[:, :: ERROR_STATE_DIM + 1]
-        assert np.shares_memory(self._P_diag, self._P)
+        self._no_state = _state_arrays(n)  # what a call without the read-out passes for its arrays (never written)
+        # The state the tick's kernel reads and writes lives in three arenas (mav6.arena; the fields:
+        # eskf_kernels.FLOAT_FIELDS, INT_FIELDS, BOOL_FIELDS): the attributes below are views into them,
+        # so they are written in place and never rebound. The float arena holds the delay buffer, whose
+        # length is configuration: the config setter builds it (and again when the buffer must grow).
+        self._f: Arena | None = None
         self._buf_t = np.zeros(0, np.int64)  # sized by the config setter
-        self._buf_pos = self._buf_vel = np.zeros((0, n, 3))
         self._buf_head = 0
+        ints = Arena(np.int64, {name: (n,) for name in eskf_kernels.INT_FIELDS})
+        bools = Arena(np.bool_, {name: (n,) for name in eskf_kernels.BOOL_FIELDS})
+        self._i, self._b = ints, bools
         self.config = config  # derives the constants below (and again on every later assignment)
-        self._P_diag[:] = self._p0_diag
+        # nominal state (pos, vel, q, gyro and accel biases; zero but the unit quaternion)
+        self._q[:, 0] = 1.0
+        self._P_diag[:] = self._p0_diag  # (P is updated in place, never rebound)
         # time and last inputs
         self._t_us: int | None = None
-        self._accel_frd = np.zeros((n, 3))
-        self._gyro_frd = np.zeros((n, 3))
         self._have_imu = False
-        self._acc_ned = np.zeros((n, 3))
-        # alignment
-        self._aligned = np.zeros(n, bool)
+        # alignment (self._aligned, self._yaw_aligned: the bool arena)
         self._all_aligned = False  # Python copy of _aligned.all(): the alignment path is skipped once True
-        self._yaw_aligned = np.zeros(n, bool)
         self._t_aligned = np.full(n, _NEVER_US, np.int64)
-        # delay buffer holds (state − cumulative correction): see the module docstring
-        self._corr_pos = np.zeros((n, 3))
-        self._corr_vel = np.zeros((n, 3))
-        # origin and baro reference
-        self._origin_set = np.zeros(n, bool)
+        # origin and baro reference (self._origin_set: the bool arena)
         self._all_origins_set = False  # Python copy of _origin_set.all()
         self._none_mask = np.zeros(n, bool)  # read-only "no vehicle"
         self._origin_lat = np.full(n, np.nan)
@@ -207,13 +206,9 @@ class Estimator:
         self._sum_baro = np.zeros(n)
         self._n_baro = np.zeros(n, np.int64)
         self._baro_ref_m = np.full(n, np.nan)
-        # aiding bookkeeping (µs)
-        self._t_pos_fused = np.full(n, _NEVER_US, np.int64)
-        self._t_vel_fused = np.full(n, _NEVER_US, np.int64)
-        self._t_hdg_fused = np.full(n, _NEVER_US, np.int64)
-        self._t_baro_fused = np.full(n, _NEVER_US, np.int64)
+        # aiding bookkeeping (µs; self._t_*_fused: the int arena)
+        ints.buffer[:] = _NEVER_US
         self._t_fake_us = _NEVER_US
-        self._pos_last_aided = np.zeros((n, 3))
         self._last_gps_us: int | None = None
         self._last_mag_us: int | None = None
         self._last_baro_us: int | None = None
@@ -235,12 +230,17 @@ class Estimator:
     @config.setter
     def config(self, c: EstimatorConfig) -> None:
         self._config = c
+        length = int(math.ceil(c.gps_delay_s * _BUFFER_RATE_MAX_HZ)) + _BUFFER_MARGIN
+        if length > self._buf_t.shape[0]:  # grow (history lost: fixes wait until it refills)
+            self._buf_t = np.full(length, _NEVER_US, np.int64)
+            self._float_arena(length)
+            self._buf_head = 0
         q_rate = np.zeros(ERROR_STATE_DIM)
         q_rate[VEL] = c.accel_noise_m_s2_rthz**2
         q_rate[ATT] = c.gyro_noise_rad_s_rthz**2
         q_rate[GYRO_BIAS] = c.gyro_bias_rw_rad_s2_rthz**2
         q_rate[ACCEL_BIAS] = c.accel_bias_rw_m_s3_rthz**2
-        self._q_rate = q_rate  # variance per second of each error state
+        self._q_rate[:] = q_rate  # variance per second of each error state
         self._p0_diag = np.zeros(ERROR_STATE_DIM)
         self._p0_diag[POS] = c.init_pos_m**2
         self._p0_diag[VEL] = c.init_vel_m_s**2
@@ -248,12 +248,6 @@ class Estimator:
         self._p0_diag[GYRO_BIAS] = c.gyro_bias_init_rad_s**2
         self._p0_diag[ACCEL_BIAS] = c.accel_bias_init_m_s2**2
         self._delay_us = int(round(c.gps_delay_s * _US))
-        length = int(math.ceil(c.gps_delay_s * _BUFFER_RATE_MAX_HZ)) + _BUFFER_MARGIN
-        if length > self._buf_t.shape[0]:  # grow (history lost: fixes wait until it refills)
-            self._buf_t = np.full(length, _NEVER_US, np.int64)
-            self._buf_pos = np.zeros((length, self.n, 3))
-            self._buf_vel = np.zeros((length, self.n, 3))
-            self._buf_head = 0
         self._aid_tout_us = int(round(c.aid_timeout_s * _US))
         self._reset_tout_us = int(round(c.reset_timeout_s * _US))
         # gates (chi-square thresholds on the normalised innovation squared)
@@ -271,7 +265,34 @@ class Estimator:
         self._gps_cfg = np.array([c.gps_vel_noise_m_s**2, c.gps_pos_noise_m, c.gps_alt_noise_m, c.gps_req_eph_m,
                                   self._gate_vel, self._gate_pos_h, self._gate_pos_v, self._tilt_align_var])
         assert len(self._gps_cfg) == len(eskf_kernels.GPS_CFG_COLUMNS)
-        self._ok = np.array([c.ok_tilt_rad, c.ok_yaw_rad, c.ok_vel_m_s, c.ok_pos_m])
+        self._ok[:] = (c.ok_tilt_rad, c.ok_yaw_rad, c.ok_vel_m_s, c.ok_pos_m)
+
+    def _float_arena(self, buffer_rows: int) -> None:
+        """(Re)build the float arena with a delay buffer of ``buffer_rows`` rows (zero), keeping every other
+        field's values; point the attributes at its views."""
+        n = self.n
+        shapes = {"pos": (n, 3), "vel": (n, 3), "q": (n, 4), "bg": (n, 3), "ba": (n, 3), "accel": (n, 3),
+                  "gyro": (n, 3), "P": (n, ERROR_STATE_DIM, ERROR_STATE_DIM), "q_rate": (ERROR_STATE_DIM,),
+                  "acc_ned": (n, 3), "corr_pos": (n, 3), "corr_vel": (n, 3), "buf_pos": (buffer_rows, n, 3),
+                  "buf_vel": (buffer_rows, n, 3), "pos_last_aided": (n, 3), "ok": (4,)}
+        arena = Arena(np.float64, {name: shapes[name] for name in eskf_kernels.FLOAT_FIELDS})
+        if self._f is not None:
+            for name in arena.names:
+                if not name.startswith("buf_"):
+                    arena[name][...] = self._f[name]
+        self._f = arena
+        f, i, b = arena.views, self._i.views, self._b.views
+        self._pos, self._vel, self._q, self._bg, self._ba = f["pos"], f["vel"], f["q"], f["bg"], f["ba"]
+        self._accel_frd, self._gyro_frd, self._P, self._q_rate = f["accel"], f["gyro"], f["P"], f["q_rate"]
+        # (the delay buffer holds state − cumulative correction, corr_pos/corr_vel: see the module docstring)
+        self._acc_ned, self._corr_pos, self._corr_vel = f["acc_ned"], f["corr_pos"], f["corr_vel"]
+        self._buf_pos, self._buf_vel, self._pos_last_aided, self._ok = f["buf_pos"], f["buf_vel"], \
+            f["pos_last_aided"], f["ok"]
+        self._P_diag = self._P.reshape(n, ERROR_STATE_DIM**2)[:, :: ERROR_STATE_DIM + 1]
+        assert np.shares_memory(self._P_diag, self._P)
+        self._t_pos_fused, self._t_vel_fused = i["t_pos_fused"], i["t_vel_fused"]
+        self._t_hdg_fused, self._t_baro_fused = i["t_hdg_fused"], i["t_baro_fused"]
+        self._aligned, self._yaw_aligned, self._origin_set = b["aligned"], b["yaw_aligned"], b["origin_set"]
 
     # ------------------------------------------------------------------ properties
     @property
@@ -322,31 +343,62 @@ class Estimator:
         ``dt`` is the difference of successive ``time_us`` (the first sample only
         sets the clock; a non-increasing time is ignored; a gap is capped at 0.1 s).
         """
-        np.copyto(self._accel_frd, imu.accel_frd_m_s2)
-        np.copyto(self._gyro_frd, imu.gyro_frd_rad_s)
-        self._have_imu = True
-        t = int(imu.time_us)
-        if self._t_us is None:
-            self._t_us = t
-            return
-        dt = (t - self._t_us) * 1e-6
-        if dt <= 0.0:
-            return
-        dt = min(dt, _DT_MAX_S)
-        self._t_us = t
-        h = self._buf_head
-        self._buf_t[h] = t
-        self._buf_head = (h + 1) % self._buf_t.shape[0]
-        fake_due = t - self._t_fake_us >= _FAKE_POS_PERIOD_US
-        if fake_due:
-            self._t_fake_us = t
-        # nominal state, F P Fᵀ + Q blockwise, the delay-buffer row, and the fake position when due
-        eskf_kernels.predict(
-            self._pos, self._vel, self._q, self._bg, self._ba, self._accel_frd, self._gyro_frd,
-            _GRAVITY_NED_M_S2[NED_D], self._P, self._q_rate, dt, self._acc_ned, self._corr_pos, self._corr_vel,
-            self._buf_pos[h], self._buf_vel[h], fake_due, t, self._aligned, self._yaw_aligned,
-            self._t_pos_fused, self._t_baro_fused, self._aid_tout_us, self._pos_last_aided, self._noaid_var,
-            self._tilt_align_var)
+        self._tick(imu, eskf_kernels.PREDICT)
+
+    def step(self, imu: ImuSample, mag: MagSample | None = None, baro: BaroSample | None = None,
+             gps: GpsSample | None = None) -> EstimatedState:
+        """One tick: :meth:`predict`, the fusions of the samples that came, then :meth:`state`. Without
+        any (four ticks in five at 250 Hz), predict and state are one compiled call."""
+        if mag is None and baro is None and gps is None:
+            return self._tick(imu, eskf_kernels.PREDICT | eskf_kernels.STATE)
+        self.predict(imu)
+        if mag is not None:
+            self.fuse_mag(mag)
+        if baro is not None:
+            self.fuse_baro(baro)
+        if gps is not None:
+            self.fuse_gps(gps)
+        return self.state()
+
+    def _tick(self, imu: ImuSample | None, stages: int) -> EstimatedState | None:
+        """The prediction to ``imu`` (``stages & PREDICT``) and/or the read-out (``& STATE``), in one call of
+        :func:`eskf_kernels.tick`; the read-out's estimate, or None."""
+        dt, h, fake_due = 0.0, 0, False
+        if imu is not None:
+            np.copyto(self._accel_frd, imu.accel_frd_m_s2)
+            np.copyto(self._gyro_frd, imu.gyro_frd_rad_s)
+            self._have_imu = True
+            t = int(imu.time_us)
+            dt = (t - self._t_us) * 1e-6 if self._t_us is not None else 0.0
+            if self._t_us is None:
+                self._t_us = t
+            if dt <= 0.0:  # (the first sample only sets the clock; a non-increasing time is ignored)
+                stages &= ~eskf_kernels.PREDICT
+            else:
+                dt = min(dt, _DT_MAX_S)
+                self._t_us = t
+                h = self._buf_head
+                self._buf_t[h] = t
+                self._buf_head = (h + 1) % self._buf_t.shape[0]
+                fake_due = t - self._t_fake_us >= _FAKE_POS_PERIOD_US
+                if fake_due:
+                    self._t_fake_us = t
+        t_us = self._t_us if self._t_us is not None else 0
+        out = None
+        if stages & eskf_kernels.STATE:
+            if self._next_state is None:
+                self.prepare_state()
+            arrays, self._next_state = self._next_state, None
+            out = EstimatedState(t_us, *arrays)  # the field order of EstimatedState
+        else:
+            arrays = self._no_state
+        if stages:
+            # nominal state, F P Fᵀ + Q blockwise, the delay-buffer row, the fake position when due; the read-out
+            f, i, b = self._f, self._i, self._b
+            eskf_kernels.tick(f.buffer, f.offsets, i.buffer, i.offsets, b.buffer, b.offsets, self.n,
+                              self._buf_t.shape[0], stages, _GRAVITY_NED_M_S2[NED_D], dt, h, fake_due, t_us,
+                              self._aid_tout_us, self._noaid_var, self._tilt_align_var, *arrays)
+        return out
 
     # ------------------------------------------------------------------ magnetometer
     def fuse_mag(self, mag: MagSample) -> None:
@@ -510,22 +562,8 @@ class Estimator:
     def prepare_state(self) -> None:
         """Allocate the next :meth:`state`'s arrays now (the flight process: once a tick's answer is out),
         so that the tick's critical path does not. Each state() still gets arrays of its own."""
-        n = self.n
-        self._next_state = (np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 4)), np.empty((n, 3)),
-                            np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3)), np.empty(n, bool),
-                            np.empty(n, bool), np.empty(n, bool), np.empty(n, bool))
+        self._next_state = _state_arrays(self.n)
 
     def state(self) -> EstimatedState:
         """Current estimate (copies) with health flags; see :class:`autopilot.messages.EstimatedState`."""
-        t = self._t_us if self._t_us is not None else 0
-        if self._next_state is None:
-            self.prepare_state()
-        arrays, self._next_state = self._next_state, None
-        out = EstimatedState(t, *arrays)  # the field order of EstimatedState
-        eskf_kernels.state(
-            self._pos, self._vel, self._q, self._gyro_frd, self._bg, self._acc_ned, self._P, self._aligned,
-            self._yaw_aligned, self._origin_set, self._t_vel_fused, self._t_pos_fused, self._t_hdg_fused, t,
-            self._aid_tout_us, self._ok, out.pos_ned_m, out.vel_ned_m_s, out.q_ned_frd, out.euler_rad,
-            out.omega_frd_rad_s, out.accel_ned_m_s2, out.gyro_bias_frd_rad_s, out.attitude_ok, out.velocity_ok,
-            out.position_ok, out.heading_ok)
-        return out
+        return self._tick(None, eskf_kernels.STATE)

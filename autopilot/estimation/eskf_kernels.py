@@ -487,3 +487,57 @@ def state(pos, vel, q, gyro, bg, acc_ned, P, aligned, yaw_aligned, origin_set, t
         vel_ok[v] = al and (t_us - t_vel_fused[v]) <= aid_tout_us and vel_sd < ok[2]
         pos_ok[v] = al and origin_set[v] and (t_us - t_pos_fused[v]) <= aid_tout_us and pos_sd < ok[3]
         hdg_ok[v] = al and yaw_aligned[v] and (t_us - t_hdg_fused[v]) <= aid_tout_us and yaw_sd < ok[1]
+
+
+# ------------------------------------------------------------------ the tick on the state's arenas
+# The estimator keeps the state its tick reads and writes in three arenas (mav6.arena), one buffer per
+# dtype: a call then unboxes three buffers and their offsets instead of ~40 arrays (in a flight that
+# was 8.1 of the 11 µs that predict and state cost a tick, README "Performance"). The fields, in the
+# order of the arenas' declaration (autopilot.estimation.eskf builds them from these names):
+FLOAT_FIELDS = ("pos", "vel", "q", "bg", "ba", "accel", "gyro", "P", "q_rate", "acc_ned", "corr_pos", "corr_vel",
+                "buf_pos", "buf_vel", "pos_last_aided", "ok")
+INT_FIELDS = ("t_pos_fused", "t_vel_fused", "t_hdg_fused", "t_baro_fused")
+BOOL_FIELDS = ("aligned", "yaw_aligned", "origin_set")
+(_F_POS, _F_VEL, _F_Q, _F_BG, _F_BA, _F_ACCEL, _F_GYRO, _F_P, _F_Q_RATE, _F_ACC_NED, _F_CORR_POS, _F_CORR_VEL,
+ _F_BUF_POS, _F_BUF_VEL, _F_POS_LAST_AIDED, _F_OK) = range(len(FLOAT_FIELDS))
+_I_T_POS, _I_T_VEL, _I_T_HDG, _I_T_BARO = range(len(INT_FIELDS))
+_B_ALIGNED, _B_YAW_ALIGNED, _B_ORIGIN_SET = range(len(BOOL_FIELDS))
+PREDICT, STATE = 1, 2  # the stages of a tick() call
+
+
+@register_jitable(inline="always")
+def _rows(buf, off, k, n, width):
+    """Field ``k`` of an arena as its (n, width) view."""
+    return buf[off[k]:off[k] + n * width].reshape((n, width))
+
+
+@numba.njit(cache=True)
+def tick(f, f_off, i, i_off, b, b_off, n, n_buf, stages, gravity_d, dt, h, fake_due, t_us, aid_tout_us, noaid_var,
+         tilt_align_var, pos_out, vel_out, q_out, euler_out, omega_out, acc_out, bg_out, att_ok, vel_ok, pos_ok,
+         hdg_ok):
+    """:func:`predict` (``stages & PREDICT``: from the IMU sample in the arena, delay-buffer row ``h``) then
+    :func:`state` (``stages & STATE``) on the estimator's arenas: ``f``, ``i``, ``b`` with the offsets
+    of their fields (``FLOAT_FIELDS``, ``INT_FIELDS``, ``BOOL_FIELDS``), ``n`` vehicles, ``n_buf`` rows
+    in the delay buffer. The same arithmetic as the two kernels called apart (they are these)."""
+    pos, vel, q = _rows(f, f_off, _F_POS, n, 3), _rows(f, f_off, _F_VEL, n, 3), _rows(f, f_off, _F_Q, n, 4)
+    bg, ba, acc_ned = _rows(f, f_off, _F_BG, n, 3), _rows(f, f_off, _F_BA, n, 3), _rows(f, f_off, _F_ACC_NED, n, 3)
+    gyro = _rows(f, f_off, _F_GYRO, n, 3)
+    P = f[f_off[_F_P]:f_off[_F_P] + n * ERROR_STATE_DIM * ERROR_STATE_DIM].reshape(
+        (n, ERROR_STATE_DIM, ERROR_STATE_DIM))
+    aligned = b[b_off[_B_ALIGNED]:b_off[_B_ALIGNED] + n]
+    yaw_aligned = b[b_off[_B_YAW_ALIGNED]:b_off[_B_YAW_ALIGNED] + n]
+    t_pos_fused = i[i_off[_I_T_POS]:i_off[_I_T_POS] + n]
+    if stages & PREDICT:
+        accel = _rows(f, f_off, _F_ACCEL, n, 3)
+        buf_pos = f[f_off[_F_BUF_POS]:f_off[_F_BUF_POS] + n_buf * n * 3].reshape((n_buf, n, 3))
+        buf_vel = f[f_off[_F_BUF_VEL]:f_off[_F_BUF_VEL] + n_buf * n * 3].reshape((n_buf, n, 3))
+        predict(pos, vel, q, bg, ba, accel, gyro, gravity_d, P, f[f_off[_F_Q_RATE]:f_off[_F_Q_RATE] + ERROR_STATE_DIM],
+                dt, acc_ned, _rows(f, f_off, _F_CORR_POS, n, 3), _rows(f, f_off, _F_CORR_VEL, n, 3), buf_pos[h],
+                buf_vel[h], fake_due, t_us, aligned, yaw_aligned, t_pos_fused,
+                i[i_off[_I_T_BARO]:i_off[_I_T_BARO] + n], aid_tout_us, _rows(f, f_off, _F_POS_LAST_AIDED, n, 3),
+                noaid_var, tilt_align_var)
+    if stages & STATE:
+        state(pos, vel, q, gyro, bg, acc_ned, P, aligned, yaw_aligned,
+              b[b_off[_B_ORIGIN_SET]:b_off[_B_ORIGIN_SET] + n], i[i_off[_I_T_VEL]:i_off[_I_T_VEL] + n], t_pos_fused,
+              i[i_off[_I_T_HDG]:i_off[_I_T_HDG] + n], t_us, aid_tout_us, f[f_off[_F_OK]:f_off[_F_OK] + 4], pos_out,
+              vel_out, q_out, euler_out, omega_out, acc_out, bg_out, att_ok, vel_ok, pos_ok, hdg_ok)

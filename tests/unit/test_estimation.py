@@ -395,3 +395,46 @@ def test_chi2_gates_equal_scipy():
         for dof in (1, 2, 3):
             ref = float(stats.chi2.isf(float(special.erfc(sd / math.sqrt(2.0))), dof))
             assert abs(chi2_gate(sd, dof) - ref) <= 1e-12 * ref
+
+
+def _samples_at_rest(k: int, rng: np.random.Generator):
+    """Tick ``k``'s samples of a vehicle at rest at HOME (noisy): IMU every tick, magnetometer and baro every
+    5th, GPS every 25th (None when not due)."""
+    t_us = (k + 1) * 4000
+    imu = ImuSample(t_us, np.array([[0.0, 0.0, -G]]) + 0.02 * rng.standard_normal((1, 3)),
+                    1e-3 * rng.standard_normal((1, 3)))
+    mag = MagSample(t_us, FIELD_NED_GAUSS[None, :] + 0.005 * rng.standard_normal((1, 3))) if k % 5 == 0 else None
+    baro = BaroSample(t_us, np.array([atmosphere.pressure_hpa(HOME.alt_m) + 0.01 * rng.standard_normal()]),
+                      np.array([15.0])) if k % 5 == 0 else None
+    gps = None
+    if k % 25 == 0:
+        lat, lon, alt = ned_to_lla(HOME, 0.3 * rng.standard_normal((1, 3)))
+        gps = GpsSample(t_us, lat, lon, alt, 0.05 * rng.standard_normal((1, 3)), np.array([3]), np.array([10]),
+                        np.array([0.5]), np.array([0.8]))
+    return imu, mag, baro, gps
+
+
+def test_a_step_is_predict_the_fusions_and_state_bit_for_bit():
+    """Estimator.step (predict and state in one compiled call on the ticks without a fusion) gives what the
+    calls one by one give, every field of every tick, also across a configuration that grows the delay
+    buffer (the state's float arena is rebuilt then, its values kept)."""
+    one_call, by_parts = (Estimator(1, EstimatorConfig()) for _ in range(2))
+    rng_a, rng_b = np.random.default_rng(5), np.random.default_rng(5)
+    for k in range(800):
+        if k == 400:
+            pos_before = one_call.state().pos_ned_m.copy()
+            for est in (one_call, by_parts):
+                est.config = EstimatorConfig(gps_delay_s=0.3)
+            np.testing.assert_array_equal(one_call.state().pos_ned_m, pos_before)
+        a = one_call.step(*_samples_at_rest(k, rng_a))
+        imu, mag, baro, gps = _samples_at_rest(k, rng_b)
+        by_parts.predict(imu)
+        for fuse, sample in ((by_parts.fuse_mag, mag), (by_parts.fuse_baro, baro), (by_parts.fuse_gps, gps)):
+            if sample is not None:
+                fuse(sample)
+        b = by_parts.state()
+        assert a.time_us == b.time_us
+        for name in ("pos_ned_m", "vel_ned_m_s", "q_ned_frd", "euler_rad", "omega_frd_rad_s", "accel_ned_m_s2",
+                     "gyro_bias_frd_rad_s", "attitude_ok", "velocity_ok", "position_ok", "heading_ok"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=f"{name} at tick {k}")
+    assert a.position_ok[0] and a.heading_ok[0]  # (the run got as far as an aligned, aided filter)
