@@ -8,8 +8,8 @@ its own, and parameters are read, never written.
 
 ``estimator`` and ``core`` are the two groups that ``mav6.kernels`` compiles
 in parallel processes, one per core (their CPU is about equal: 7.2 and 6.4 s
-at NUMBA_OPT=1 on the AMD EPYC machines; the estimator's barometer update and
-read-out ride with the core to balance them); ``everything`` is what the flight process itself
+at NUMBA_OPT=1 on the AMD EPYC machines; the estimator's barometer update rides
+with the core to balance them); ``everything`` is what the flight process itself
 runs once the cache is warm.
 """
 
@@ -38,18 +38,20 @@ def _estimator():
 
 
 def estimator() -> None:
-    """The prediction and the magnetometer and GPS updates (they share their sub-kernels)."""
+    """The tick's prediction and read-out (one kernel, ``eskf_kernels.tick``) and the magnetometer and GPS
+    updates (they share their sub-kernels)."""
     ekf = _estimator()
     for k in (1, 2):
         imu, mag, _, gps = _samples(k * 4000)
         ekf.predict(imu)
         ekf.fuse_mag(mag)
         ekf.fuse_gps(gps)
+    ekf.state()
 
 
 def core() -> None:
     """Phases, law, allocation, failure detector and the core's glue, on a vehicle hovering at rest;
-    and the estimator's barometer update and state read-out (here to balance the two groups' compile time)."""
+    and the estimator's barometer update (here to balance the two groups' compile time)."""
     from autopilot.commander import Commander
     from autopilot.core import FlightCore
     from autopilot.registry import build_registry
@@ -66,7 +68,6 @@ def core() -> None:
     ekf = _estimator()
     for k in (1, 2):  # (the kernel runs whatever the filter's state: no prediction needed)
         ekf.fuse_baro(_samples(k * 4000)[2])
-    ekf.state()
     decision = commander.on_estimate(est, None, 8000, 0.0)
     for _ in range(2):
         fc.step(est, decision.setpoint, ok, ok, 0.004, decision.overrides, decision.available,
