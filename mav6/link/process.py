@@ -12,6 +12,10 @@ def sigterm_as_interrupt() -> None:
     closes its logs and sockets cleanly (the ``finally`` blocks run)."""
 
     def _raise(signum, frame):  # noqa: ARG001 - signal handler signature
+        # once: a second SIGTERM while the process stops (a supervisor that signals twice, or pkill matching
+        # a wrapper too) would raise again in whatever runs then, the interpreter's exit handlers included,
+        # and print their traceback
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, _raise)
