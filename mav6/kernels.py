@@ -40,6 +40,8 @@ class KernelGroup:
     name: str
     modules: tuple[str, ...]  # the modules whose njit kernels this group's warm-up compiles
     warm_up: str  # "module:function", called with no arguments
+    # (module, kernel names): of a module another group shares, the only kernels this group's warm-up runs
+    only: tuple[tuple[str, tuple[str, ...]], ...] = ()
 
 
 GROUPS: dict[str, KernelGroup] = {g.name: g for g in (
@@ -47,7 +49,10 @@ GROUPS: dict[str, KernelGroup] = {g.name: g for g in (
     KernelGroup("core", ("autopilot.control.law", "autopilot.control.phases", "autopilot.allocation",
                          "autopilot.fault_detection", "autopilot.core", "autopilot.estimation.eskf_kernels",
                          "autopilot.hil_frames", "mav6.link.wire_arrays"),
-                "autopilot.warmup:core"),
+                "autopilot.warmup:core",
+                # the autopilot's codec packs and reads frames; the SITL's own kernels there are the SITL's (counted
+                # for the autopilot they stayed cold, and every start of it said it was compiling 2 kernels)
+                only=(("mav6.link.wire_arrays", ("put_frame", "frame_at", "frame_msgid")),)),
     KernelGroup("sitl", ("sitl.dynamics", "sitl.sensors", "sitl.simulation", "sitl.battery", "sitl.lockstep_tick",
                          "mav6.link.wire_arrays"),
                 "sitl.runner:warm_up_default"),
@@ -82,10 +87,21 @@ def _cached(dispatcher) -> bool:
         return False
 
 
+def group_dispatchers(group_names: Sequence[str]) -> list:
+    """The dispatchers of these groups' kernels: their modules' (``dispatchers``), less what ``only`` leaves out."""
+    seen: dict[int, object] = {}
+    for g in group_names:
+        only = dict(GROUPS[g].only)
+        for d in dispatchers(GROUPS[g].modules):
+            names = only.get(d.py_func.__module__)
+            if names is None or d.py_func.__name__ in names:
+                seen[id(d)] = d
+    return list(seen.values())
+
+
 def cold_kernels(group_names: Sequence[str]) -> list[str]:
     """Names of the groups' kernels that numba would have to compile (empty: a warm start)."""
-    mods = sorted({m for g in group_names for m in GROUPS[g].modules})
-    return [f"{d.py_func.__module__}.{d.py_func.__name__}" for d in dispatchers(mods) if not _cached(d)]
+    return [f"{d.py_func.__module__}.{d.py_func.__name__}" for d in group_dispatchers(group_names) if not _cached(d)]
 
 
 def run_warm_up(group: KernelGroup) -> None:

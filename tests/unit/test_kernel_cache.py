@@ -86,3 +86,17 @@ def test_an_edit_of_the_shared_helpers_recompiles_the_kernels_that_inline_them(t
     helpers.write_text(edited)
     assert jumped() == "True"  # the cached kernel was dropped and compiled again from the edit
     assert jumped() == "True"  # (and cached again)
+
+
+def test_the_autopilot_alone_leaves_none_of_its_kernels_cold(tmp_path):
+    """A cache the autopilot's own groups filled (its first start on a cold cache does that) holds every
+    kernel it counts: before the core group named the codec's few kernels of mav6.link.wire_arrays, the
+    SITL's two there stayed cold for it, and every start said it was compiling them."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path))
+    r = subprocess.run([sys.executable, "-m", "mav6.kernels", "--side", "autopilot"], cwd=ROOT, env=env,
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    probe = "from mav6.kernels import AUTOPILOT, cold_kernels; print(cold_kernels(AUTOPILOT))"
+    left = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, env=env, capture_output=True, text=True,
+                          check=True).stdout.strip()
+    assert left == "[]"
