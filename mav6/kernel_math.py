@@ -9,9 +9,12 @@ calls it, before optimisation, so a kernel runs exactly the operations it ran wh
 formula out itself (same IEEE operations in the same order: the same bits), with no call. An
 inlined helper is never compiled or cached on its own (``mav6.kernels.dispatchers`` skips it).
 Numba's cache checks only the stamp of a kernel's *own* file, so a kernel that inlines a helper
-from here would keep its old machine code after an edit of this file: on import, this module
-compares its source with the digest it last saw and, when it changed, drops every cached kernel
-of the project (:func:`drop_stale_kernel_caches`); they compile again on first use.
+from here, or calls a kernel of another file (the flight core calls the law's, the phases', the
+detector's; the SITL's tick the physics' and sensors'), would keep its old machine code after an
+edit of that file: its cache still holds the callee it was compiled with. So on import this module
+compares the project's kernel sources (every file of ``PACKAGES`` that defines one) with the
+digest it last saw and, when one changed, drops every cached kernel of the project
+(:func:`drop_stale_kernel_caches`); they compile again on first use.
 
 The helpers take and return scalars (tuples for several values), so a kernel keeps its own
 loops and arrays. Those written with arithmetic and numpy ufuncs only are ``register_jitable``:
@@ -34,18 +37,31 @@ TWO_PI = 2.0 * math.pi
 PACKAGES = ("autopilot", "sitl", "mav6", "gcs_tools")  # whose kernels may inline these helpers
 
 
+def kernel_sources_digest(root: Path) -> str:
+    """SHA-256 of the project's kernel sources: every ``.py`` file of ``PACKAGES`` under ``root`` that
+    defines or inlines a compiled kernel (its text names ``njit`` or ``register_jitable``), with its
+    path. Reading them costs ~10 ms at a process's start."""
+    h = hashlib.sha256()
+    for pkg in PACKAGES:
+        for f in sorted((root / pkg).rglob("*.py")):
+            text = f.read_bytes()
+            if b"njit" in text or b"register_jitable" in text:
+                h.update(str(f.relative_to(root)).encode() + b"\0" + text + b"\0")
+    return h.hexdigest()
+
+
 def drop_stale_kernel_caches(source: Path = Path(__file__)) -> bool:
-    """Delete numba's cache of every kernel of the project when this file's source changed since the
-    last call (its digest is kept beside the cache). Returns True when it did. Never raises: a cache
-    it cannot touch is left as it is (a read-only install has none of ours to go stale)."""
+    """Delete numba's cache of every kernel of the project when one of its kernel sources changed since
+    the last call (:func:`kernel_sources_digest`, kept beside the cache). Returns True when it did. Never
+    raises: a cache it cannot touch is left as it is (a read-only install has none of ours to go stale)."""
     try:
-        digest = hashlib.sha256(source.read_bytes()).hexdigest()
+        root = source.resolve().parents[1]
+        digest = kernel_sources_digest(root)
         cache_dir = numba.config.CACHE_DIR  # NUMBA_CACHE_DIR: one cache for all, the digest kept in it
-        stamp = Path(cache_dir) / f"{source.stem}.digest" if cache_dir else \
-            source.parent / "__pycache__" / f"{source.stem}.digest"
+        stamp = Path(cache_dir) / "kernels.digest" if cache_dir else \
+            source.parent / "__pycache__" / "kernels.digest"
         if stamp.exists() and stamp.read_text() == digest:
             return False
-        root = source.resolve().parents[1]
         dirs = [Path(cache_dir)] if cache_dir else [root / p for p in PACKAGES]
         for d in dirs:
             for f in [*d.rglob("*.nbi"), *d.rglob("*.nbc")]:

@@ -100,3 +100,35 @@ def test_the_autopilot_alone_leaves_none_of_its_kernels_cold(tmp_path):
     left = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, env=env, capture_output=True, text=True,
                           check=True).stdout.strip()
     assert left == "[]"
+
+
+def test_an_edit_of_any_kernel_file_drops_every_cached_kernel(tmp_path, monkeypatch):
+    """Numba's cache checks only a kernel's own file: the flight core's cached kernel kept the law's old code
+    after an edit of law.py (seen: a law made to add 100 N still flew 15.69 N). So an edit of any file
+    that defines a kernel drops them all; an edit of a file without one does not."""
+    import numba
+
+    from mav6.kernel_math import drop_stale_kernel_caches
+
+    monkeypatch.setattr(numba.config, "CACHE_DIR", "")  # (the caches beside the sources, as by default)
+    (tmp_path / "mav6").mkdir()
+    (tmp_path / "autopilot" / "__pycache__").mkdir(parents=True)
+    source = tmp_path / "mav6" / "kernel_math.py"
+    source.write_text("# helpers\n")
+    law = tmp_path / "autopilot" / "law.py"
+    law.write_text("@numba.njit(cache=True)\ndef k(x):\n    return x\n")
+    plain = tmp_path / "autopilot" / "commander.py"
+    plain.write_text("x = 1\n")
+    cached = tmp_path / "autopilot" / "__pycache__" / "core._core_kernel-1.py311.nbi"
+
+    def cache_file_left_after(edit) -> bool:
+        cached.write_bytes(b"index")
+        edit()
+        drop_stale_kernel_caches(source)
+        return cached.exists()
+
+    assert not cache_file_left_after(lambda: None)  # the first call: no digest yet, dropped
+    assert cache_file_left_after(lambda: None)  # nothing changed: kept
+    assert cache_file_left_after(lambda: plain.write_text("x = 2\n"))  # no kernel in it: kept
+    assert not cache_file_left_after(lambda: law.write_text(law.read_text().replace("return x", "return x + 100")))
+    assert cache_file_left_after(lambda: None)
