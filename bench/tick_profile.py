@@ -87,10 +87,13 @@ def main(argv: list[str] | None = None) -> int:
         timed(ekf, name, f"ap/fly/ekf.step/{name}")
     timed(process.pipeline.truth, "update", "ap/fly/truth.update")
     timed(process.commander, "on_estimate", "ap/after the answer (commander, log)/commander.on_estimate")
-    timed(process.core, "step", "ap/fly/core.step")
-    # (phases, law, detector and the fast allocation are one compiled call inside core.step; the general
-    # allocator, numpy, runs only for a saturated wrench or a failed rotor)
-    timed(process.core.allocator, "allocate", "ap/fly/core.step/allocator.allocate (general path)")
+    # the flight core's step in its three parts (FlightCore.run on the critical path; finish and the next
+    # tick's prepare after the answer). Phases, law, detector and the fast allocation are one compiled call
+    # inside run; the general allocator, numpy, runs only for a saturated wrench or a failed rotor.
+    timed(process.core, "run", "ap/fly/core.run (the kernel call)")
+    timed(process.core, "finish", "ap/after the answer (commander, log)/core.finish")
+    timed(process.core, "prepare", "ap/after the answer (commander, log)/core.prepare (the next tick's)")
+    timed(process.core.allocator, "allocate", "ap/fly/core.run/allocator.allocate (general path)")
     timed(process.commander, "on_output", "ap/after the answer (commander, log)/commander.on_output")
     timed(ap_link, "answer", "ap/answer (encode+send)")
     timed(ap_link, "_send", "ap/answer/sendto")
@@ -157,6 +160,11 @@ def main(argv: list[str] | None = None) -> int:
         per_call = totals[label] / max(calls[label], 1) * 1e6
         print(f"  {'  ' * depth}{label[3:]:<44}{totals[label] / n * 1e6:8.1f}   ({calls[label] / n:.2f}, "
               f"{per_call:.1f} per call)")
+    hot = sitl_total / n * 1e6 + totals["ap"] / n * 1e6
+    # README "Performance", the seventh session of 2026-12-18: each process at --speed 1 costs a wake-up
+    # floor (~50 µs) plus 2-2.5 times its hot µs here, so < 10 % of a core together needs ~125 µs here
+    print(f"  both sides, hot: {hot:.0f} µs a tick (the --speed 1 target of < 10 % of a core needs ~125, the "
+          "real loops' own included, which this does not count)")
     return 0
 
 
