@@ -144,6 +144,7 @@ def run_session(vehicle, script: Script, rate_hz: float, csv_path: Path | None) 
         for k, step in enumerate(script.steps):
             say(f"  t = {vehicle.time_s:6.1f} s  step {k + 1}: {step.line}")
             end = vehicle.time_s + step.duration_s
+            next_send = 0.0  # a step's sticks go at once (as a ground station sends a moved stick), then steadily
             while vehicle.time_s < end:
                 now = time.monotonic()
                 if step.channels and now >= next_send:

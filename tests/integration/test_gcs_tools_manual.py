@@ -21,10 +21,11 @@ def test_scripted_stick_session_moves_y_and_records_it(tmp_path):
     script = tmp_path / "sticks.txt"
     script.write_text(SCRIPT)
     out = tmp_path / "session.csv"
-    # at 4x real time, as the tool's docstring asks of a stick session (at max speed a step ends as late as
-    # this loaded machine lets the tool fall behind the vehicle's messages)
+    # at 2x real time, within what the tool's docstring asks of a stick session (a step ends as late as this
+    # loaded machine lets the tool fall behind the vehicle's messages, times the speed: at 4x a CI run held
+    # the stick 2.68 s)
     stack = Stack(tmp_path, logs=False, autopilot_args=("--goto", "0,0,10"), duration_s=60, connect=False,
-                  speed="4")
+                  speed="2")
     try:
         r = subprocess.run([sys.executable, "-m", "gcs_tools", "manual", str(script), "-i", str(stack.instance),
                             "--csv", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=180)
