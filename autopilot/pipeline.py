@@ -272,15 +272,10 @@ class TickPipeline:
         """Steps 1-2: the estimate after this tick's samples (None: truth asked for and none came)."""
         if self.params.version != self._param_version:
             self.on_params_changed()
+        est = self.ekf.step(tick.imu, tick.mag, tick.baro, tick.gps)
         if self.estimator_kind != "truth":
-            return self.ekf.step(tick.imu, tick.mag, tick.baro, tick.gps)
-        self.ekf.predict(tick.imu)  # (the filter runs beside the truth, which is for debugging only)
-        if tick.mag is not None:
-            self.ekf.fuse_mag(tick.mag)
-        if tick.baro is not None:
-            self.ekf.fuse_baro(tick.baro)
-        if tick.gps is not None:
-            self.ekf.fuse_gps(tick.gps)
+            return est
+        # (the filter runs beside the truth, which is for debugging only)
         if tick.truth is not None:
             self.truth.update(tick.truth)
         return self.truth.state()

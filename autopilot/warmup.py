@@ -7,10 +7,10 @@ function below runs on throw-away state: the real FlightProcess starts from
 its own, and parameters are read, never written.
 
 ``estimator`` and ``core`` are the two groups that ``mav6.kernels`` compiles
-in parallel processes, one per core (their CPU is about equal: 7.2 and 6.4 s
-at NUMBA_OPT=1 on the AMD EPYC machines; the estimator's barometer update rides
-with the core to balance them); ``everything`` is what the flight process itself
-runs once the cache is warm.
+in parallel processes, one per core (10.6–11.5 and 12.1–12.8 s of CPU on an empty cache,
+AMD EPYC, 2026-12-18: the estimator's tick kernel made its group the larger
+until its barometer update, which used to ride with the core, came back to it);
+``everything`` is what the flight process itself runs once the cache is warm.
 """
 
 from __future__ import annotations
@@ -38,20 +38,20 @@ def _estimator():
 
 
 def estimator() -> None:
-    """The tick's prediction and read-out (one kernel, ``eskf_kernels.tick``) and the magnetometer and GPS
-    updates (they share their sub-kernels)."""
+    """The tick's prediction and read-out (one kernel, ``eskf_kernels.tick``) and the magnetometer, baro and
+    GPS updates (they share their sub-kernels)."""
     ekf = _estimator()
     for k in (1, 2):
-        imu, mag, _, gps = _samples(k * 4000)
+        imu, mag, baro, gps = _samples(k * 4000)
         ekf.predict(imu)
         ekf.fuse_mag(mag)
+        ekf.fuse_baro(baro)
         ekf.fuse_gps(gps)
     ekf.state()
 
 
 def core() -> None:
-    """Phases, law, allocation, failure detector and the core's glue, on a vehicle hovering at rest;
-    and the estimator's barometer update (here to balance the two groups' compile time)."""
+    """Phases, law, allocation, failure detector and the core's glue, on a vehicle hovering at rest."""
     from autopilot.commander import Commander
     from autopilot.core import FlightCore
     from autopilot.registry import build_registry
@@ -65,9 +65,6 @@ def core() -> None:
     est = EstimatedState(time_us=8000, pos_ned_m=z3, vel_ned_m_s=z3, q_ned_frd=np.array([[1.0, 0, 0, 0]]),
                          euler_rad=z3, omega_frd_rad_s=z3, accel_ned_m_s2=z3, gyro_bias_frd_rad_s=z3,
                          attitude_ok=ok, velocity_ok=ok, position_ok=ok, heading_ok=ok)
-    ekf = _estimator()
-    for k in (1, 2):  # (the kernel runs whatever the filter's state: no prediction needed)
-        ekf.fuse_baro(_samples(k * 4000)[2])
     decision = commander.on_estimate(est, None, 8000, 0.0)
     for _ in range(2):
         fc.step(est, decision.setpoint, ok, ok, 0.004, decision.overrides, decision.available,

@@ -162,7 +162,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{per_call:.1f} per call)")
     hot = sitl_total / n * 1e6 + totals["ap"] / n * 1e6
     # README "Performance", the seventh session of 2026-12-18: each process at --speed 1 costs a wake-up
-    # floor (~50 µs) plus 2-2.5 times its hot µs here, so < 10 % of a core together needs ~125 µs here
+    # floor (12-57 µs by the VM's hour, bench/wake_cost.py) plus 1.5-2.5 times its hot µs here, so < 10 % of
+    # a core together needs ~125 µs here in a slow hour
     print(f"  both sides, hot: {hot:.0f} µs a tick (the --speed 1 target of < 10 % of a core needs ~125, the "
           "real loops' own included, which this does not count)")
     return 0

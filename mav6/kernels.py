@@ -10,8 +10,8 @@ of that is numba's type inference and lowering, not LLVM's optimiser
 groups of kernels at the same time, one process each, on both cores.
 
 The groups: the estimator's kernels and the flight core's (law, phases,
-allocation, failure detector, plus the estimator's read-out, to balance the
-two) for the autopilot, and the physics and sensors for the SITL. Three
+allocation, failure detector, the simulator link's codec) for the autopilot,
+and the physics and sensors for the SITL. Three
 groups on two cores (as before) finished at 13.4 s; two balanced ones, one per
 core, do better (README "Start-up"). Each group's warm-up function runs its
 kernels once on scratch state; a child process (``python -m mav6.kernels
@@ -47,8 +47,8 @@ class KernelGroup:
 GROUPS: dict[str, KernelGroup] = {g.name: g for g in (
     KernelGroup("estimator", ("autopilot.estimation.eskf_kernels",), "autopilot.warmup:estimator"),
     KernelGroup("core", ("autopilot.control.law", "autopilot.control.phases", "autopilot.allocation",
-                         "autopilot.fault_detection", "autopilot.core", "autopilot.estimation.eskf_kernels",
-                         "autopilot.hil_frames", "mav6.link.wire_arrays"),
+                         "autopilot.fault_detection", "autopilot.core", "autopilot.hil_frames",
+                         "mav6.link.wire_arrays"),
                 "autopilot.warmup:core",
                 # the autopilot's codec packs and reads frames; the SITL's own kernels there are the SITL's (counted
                 # for the autopilot they stayed cold, and every start of it said it was compiling 2 kernels)

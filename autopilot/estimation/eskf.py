@@ -369,13 +369,13 @@ class Estimator:
             np.copyto(self._gyro_frd, imu.gyro_frd_rad_s)
             self._have_imu = True
             t = int(imu.time_us)
-            dt = (t - self._t_us) * 1e-6 if self._t_us is not None else 0.0
-            if self._t_us is None:
+            if self._t_us is None:  # the first sample only sets the clock
                 self._t_us = t
-            if dt <= 0.0:  # (the first sample only sets the clock; a non-increasing time is ignored)
+                stages &= ~eskf_kernels.PREDICT
+            elif t <= self._t_us:  # a non-increasing time is ignored
                 stages &= ~eskf_kernels.PREDICT
             else:
-                dt = min(dt, _DT_MAX_S)
+                dt = min((t - self._t_us) * 1e-6, _DT_MAX_S)
                 self._t_us = t
                 h = self._buf_head
                 self._buf_t[h] = t

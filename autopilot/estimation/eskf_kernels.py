@@ -506,9 +506,15 @@ PREDICT, STATE = 1, 2  # the stages of a tick() call
 
 
 @register_jitable(inline="always")
+def _field(buf, off, k, size):
+    """Field ``k`` of an arena (``size`` elements) as a 1-D view."""
+    return buf[off[k]:off[k] + size]
+
+
+@register_jitable(inline="always")
 def _rows(buf, off, k, n, width):
     """Field ``k`` of an arena as its (n, width) view."""
-    return buf[off[k]:off[k] + n * width].reshape((n, width))
+    return _field(buf, off, k, n * width).reshape((n, width))
 
 
 @numba.njit(cache=True)
@@ -522,22 +528,19 @@ def tick(f, f_off, i, i_off, b, b_off, n, n_buf, stages, gravity_d, dt, h, fake_
     pos, vel, q = _rows(f, f_off, _F_POS, n, 3), _rows(f, f_off, _F_VEL, n, 3), _rows(f, f_off, _F_Q, n, 4)
     bg, ba, acc_ned = _rows(f, f_off, _F_BG, n, 3), _rows(f, f_off, _F_BA, n, 3), _rows(f, f_off, _F_ACC_NED, n, 3)
     gyro = _rows(f, f_off, _F_GYRO, n, 3)
-    P = f[f_off[_F_P]:f_off[_F_P] + n * ERROR_STATE_DIM * ERROR_STATE_DIM].reshape(
-        (n, ERROR_STATE_DIM, ERROR_STATE_DIM))
-    aligned = b[b_off[_B_ALIGNED]:b_off[_B_ALIGNED] + n]
-    yaw_aligned = b[b_off[_B_YAW_ALIGNED]:b_off[_B_YAW_ALIGNED] + n]
-    t_pos_fused = i[i_off[_I_T_POS]:i_off[_I_T_POS] + n]
+    P = _field(f, f_off, _F_P, n * ERROR_STATE_DIM * ERROR_STATE_DIM).reshape((n, ERROR_STATE_DIM, ERROR_STATE_DIM))
+    aligned, yaw_aligned = _field(b, b_off, _B_ALIGNED, n), _field(b, b_off, _B_YAW_ALIGNED, n)
+    t_pos_fused = _field(i, i_off, _I_T_POS, n)
     if stages & PREDICT:
-        accel = _rows(f, f_off, _F_ACCEL, n, 3)
-        buf_pos = f[f_off[_F_BUF_POS]:f_off[_F_BUF_POS] + n_buf * n * 3].reshape((n_buf, n, 3))
-        buf_vel = f[f_off[_F_BUF_VEL]:f_off[_F_BUF_VEL] + n_buf * n * 3].reshape((n_buf, n, 3))
-        predict(pos, vel, q, bg, ba, accel, gyro, gravity_d, P, f[f_off[_F_Q_RATE]:f_off[_F_Q_RATE] + ERROR_STATE_DIM],
-                dt, acc_ned, _rows(f, f_off, _F_CORR_POS, n, 3), _rows(f, f_off, _F_CORR_VEL, n, 3), buf_pos[h],
-                buf_vel[h], fake_due, t_us, aligned, yaw_aligned, t_pos_fused,
-                i[i_off[_I_T_BARO]:i_off[_I_T_BARO] + n], aid_tout_us, _rows(f, f_off, _F_POS_LAST_AIDED, n, 3),
+        buf_pos = _field(f, f_off, _F_BUF_POS, n_buf * n * 3).reshape((n_buf, n, 3))
+        buf_vel = _field(f, f_off, _F_BUF_VEL, n_buf * n * 3).reshape((n_buf, n, 3))
+        predict(pos, vel, q, bg, ba, _rows(f, f_off, _F_ACCEL, n, 3), gyro, gravity_d, P,
+                _field(f, f_off, _F_Q_RATE, ERROR_STATE_DIM), dt, acc_ned, _rows(f, f_off, _F_CORR_POS, n, 3),
+                _rows(f, f_off, _F_CORR_VEL, n, 3), buf_pos[h], buf_vel[h], fake_due, t_us, aligned, yaw_aligned,
+                t_pos_fused, _field(i, i_off, _I_T_BARO, n), aid_tout_us, _rows(f, f_off, _F_POS_LAST_AIDED, n, 3),
                 noaid_var, tilt_align_var)
     if stages & STATE:
-        state(pos, vel, q, gyro, bg, acc_ned, P, aligned, yaw_aligned,
-              b[b_off[_B_ORIGIN_SET]:b_off[_B_ORIGIN_SET] + n], i[i_off[_I_T_VEL]:i_off[_I_T_VEL] + n], t_pos_fused,
-              i[i_off[_I_T_HDG]:i_off[_I_T_HDG] + n], t_us, aid_tout_us, f[f_off[_F_OK]:f_off[_F_OK] + 4], pos_out,
-              vel_out, q_out, euler_out, omega_out, acc_out, bg_out, att_ok, vel_ok, pos_ok, hdg_ok)
+        state(pos, vel, q, gyro, bg, acc_ned, P, aligned, yaw_aligned, _field(b, b_off, _B_ORIGIN_SET, n),
+              _field(i, i_off, _I_T_VEL, n), t_pos_fused, _field(i, i_off, _I_T_HDG, n), t_us, aid_tout_us,
+              _field(f, f_off, _F_OK, 4), pos_out, vel_out, q_out, euler_out, omega_out, acc_out, bg_out, att_ok,
+              vel_ok, pos_ok, hdg_ok)
