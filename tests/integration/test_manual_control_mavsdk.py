@@ -29,7 +29,11 @@ from tests.support import ROOT, mavsdk3_python  # noqa: E402
 
 FLIGHT_TIMEOUT_S = 150.0  # wall clock, the whole client script
 DURATION_S = 120.0  # simulated; the client ends the flight long before
-OTHERS_HOLD_M = 0.6  # the coordinates not flown stay this close (heading: OTHERS_HOLD_DEG)
+# The coordinates not flown stay this close (heading: OTHERS_HOLD_DEG). The yaw segment's turn of ~100°
+# at the full yaw rate strays most: 0.47-0.48 m on a quiet machine, 0.61 m in a fresh-clone CI beside
+# the other tests' stacks (2026-12-24, AMD EPYC), where the segment's start and end are judged on telemetry
+# that arrives late.
+OTHERS_HOLD_M = 0.75
 OTHERS_HOLD_DEG = 5.0
 # MANUAL_CONTROL's loss timeout counts wall-clock time: on a loaded machine (two cores shared by several
 # flights) a process descheduled for over PX4's 0.5 s would end Position mode; that is not this test's subject

@@ -384,8 +384,11 @@ def test_do_change_speed_and_nav_delay(mission_flight):
     t = [_pos_before(recs, r).time_boot_ms for r in reached]
     pos = _of(recs, "LOCAL_POSITION_NED")
     first_leg = max(_speed(m) for m in pos if m.time_boot_ms <= t[0])
-    # from a second after DO_CHANGE_SPEED: the vehicle first slows down from the first leg's speed
-    slow_legs = max(_speed(m) for m in pos if t[1] + 1000 < m.time_boot_ms <= t[4])
+    # from two seconds after DO_CHANGE_SPEED: the vehicle first slows down from the first leg's speed, and
+    # t[1] is the last position sample before the wall-clock MISSION_ITEM_REACHED, which on a loaded machine
+    # can be a few samples (0.4 s of flight each at --speed 4) older than the event (a fresh-clone CI on
+    # 2026-12-24 saw 1.51 m/s from one second after; 1.32 m/s on a quiet machine)
+    slow_legs = max(_speed(m) for m in pos if t[1] + 2000 < m.time_boot_ms <= t[4])
     print(f"\ntop speed {first_leg:.2f} m/s before DO_CHANGE_SPEED, {slow_legs:.2f} m/s after (1 m/s asked); "
           f"NAV_DELAY held {(t[3] - t[2]) / 1000:.2f} s")
     assert first_leg > 1.5
