@@ -202,12 +202,12 @@ class Estimator:
         self._sum_lat = np.zeros(n)
         self._sum_lon = np.zeros(n)
         self._sum_alt = np.zeros(n)
-        self._n_fixes = np.zeros(n, np.int64)
-        self._sum_baro = np.zeros(n)
-        self._n_baro = np.zeros(n, np.int64)
-        self._baro_ref_m = np.full(n, np.nan)
+        # (self._n_fixes, self._n_baro: the int arena; self._sum_baro, self._baro_ref_m: the float arena)
+        self._baro_ref_m[:] = np.nan
         # aiding bookkeeping (µs; self._t_*_fused: the int arena)
         ints.buffer[:] = _NEVER_US
+        self._n_fixes[:] = 0
+        self._n_baro[:] = 0
         self._t_fake_us = _NEVER_US
         self._last_gps_us: int | None = None
         self._last_mag_us: int | None = None
@@ -218,8 +218,8 @@ class Estimator:
         self.gps_vel_nis = np.full(n, np.nan)
         self.gps_pos_h_nis = np.full(n, np.nan)
         self.gps_accepted = np.zeros(n, bool)
-        self.hdg_innov_rad = np.full(n, np.nan)
-        self.baro_innov_m = np.full(n, np.nan)
+        self._hdg_innov[:] = np.nan  # (the last heading and baro innovations: the float arena)
+        self._baro_innov[:] = np.nan
 
     # ------------------------------------------------------------------ configuration
     @property
@@ -265,6 +265,8 @@ class Estimator:
         self._gps_cfg = np.array([c.gps_vel_noise_m_s**2, c.gps_pos_noise_m, c.gps_alt_noise_m, c.gps_req_eph_m,
                                   self._gate_vel, self._gate_pos_h, self._gate_pos_v, self._tilt_align_var])
         assert len(self._gps_cfg) == len(eskf_kernels.GPS_CFG_COLUMNS)
+        self._fuse_cfg[:] = (self._mag_var, self._min_h2, c.mag_decl_rad, self._gate_hdg, self._baro_var,
+                             self._gate_baro)  # (eskf_kernels.FUSE_CFG_COLUMNS)
         self._ok[:] = (c.ok_tilt_rad, c.ok_yaw_rad, c.ok_vel_m_s, c.ok_pos_m)
 
     def _float_arena(self, buffer_rows: int) -> None:
@@ -274,7 +276,9 @@ class Estimator:
         shapes = {"pos": (n, 3), "vel": (n, 3), "q": (n, 4), "bg": (n, 3), "ba": (n, 3), "accel": (n, 3),
                   "gyro": (n, 3), "P": (n, ERROR_STATE_DIM, ERROR_STATE_DIM), "q_rate": (ERROR_STATE_DIM,),
                   "acc_ned": (n, 3), "corr_pos": (n, 3), "corr_vel": (n, 3), "buf_pos": (buffer_rows, n, 3),
-                  "buf_vel": (buffer_rows, n, 3), "pos_last_aided": (n, 3), "ok": (4,)}
+                  "buf_vel": (buffer_rows, n, 3), "pos_last_aided": (n, 3), "ok": (4,), "mag_in": (n, 3),
+                  "alt_in": (n,), "sum_baro": (n,), "baro_ref": (n,), "hdg_innov": (n,), "baro_innov": (n,),
+                  "fuse_cfg": (len(eskf_kernels.FUSE_CFG_COLUMNS),)}
         arena = Arena(np.float64, {name: shapes[name] for name in eskf_kernels.FLOAT_FIELDS})
         if self._f is not None:
             for name in arena.names:
@@ -293,6 +297,10 @@ class Estimator:
         self._t_pos_fused, self._t_vel_fused = i["t_pos_fused"], i["t_vel_fused"]
         self._t_hdg_fused, self._t_baro_fused = i["t_hdg_fused"], i["t_baro_fused"]
         self._aligned, self._yaw_aligned, self._origin_set = b["aligned"], b["yaw_aligned"], b["origin_set"]
+        self._mag_in, self._alt_in, self._fuse_cfg = f["mag_in"], f["alt_in"], f["fuse_cfg"]
+        self._sum_baro, self._baro_ref_m, self._n_fixes, self._n_baro = f["sum_baro"], f["baro_ref"], \
+            i["n_fixes"], i["n_baro"]
+        self._hdg_innov, self._baro_innov = f["hdg_innov"], f["baro_innov"]
 
     # ------------------------------------------------------------------ properties
     @property
@@ -321,6 +329,16 @@ class Estimator:
         return self._baro_ref_m.copy()
 
     @property
+    def hdg_innov_rad(self) -> np.ndarray:
+        """``(N,)`` the last magnetic heading fusion's innovation, rad (NaN where not fused)."""
+        return self._hdg_innov.copy()
+
+    @property
+    def baro_innov_m(self) -> np.ndarray:
+        """``(N,)`` the last baro fusion's innovation, m (NaN where not fused)."""
+        return self._baro_innov.copy()
+
+    @property
     def covariance(self) -> np.ndarray:
         """``(N, 15, 15)`` error-state covariance (a copy); layout :data:`POS` … :data:`ACCEL_BIAS`."""
         return self._P.copy()
@@ -347,18 +365,48 @@ class Estimator:
 
     def step(self, imu: ImuSample, mag: MagSample | None = None, baro: BaroSample | None = None,
              gps: GpsSample | None = None) -> EstimatedState:
-        """One tick: :meth:`predict`, the fusions of the samples that came, then :meth:`state`. Without
-        any (four ticks in five at 250 Hz), predict and state are one compiled call."""
+        """One tick: :meth:`predict`, the fusions of the samples that came, then :meth:`state`, in one compiled
+        call (``eskf_kernels.tick``) but on the ticks with a GPS fix (one in 25 at 250 Hz: its fusion is a call
+        of its own) and until the heading is aligned (the alignment is Python)."""
+        k = eskf_kernels
         if mag is None and baro is None and gps is None:
-            return self._tick(imu, eskf_kernels.PREDICT | eskf_kernels.STATE)
-        self.predict(imu)
-        if mag is not None:
-            self.fuse_mag(mag)
-        if baro is not None:
-            self.fuse_baro(baro)
-        if gps is not None:
-            self.fuse_gps(gps)
+            return self._tick(imu, k.PREDICT | k.STATE)
+        if not self._all_aligned:  # (the alignment, Python, runs before the heading's first fusion)
+            self.predict(imu)
+            if mag is not None:
+                self.fuse_mag(mag)
+            if baro is not None:
+                self.fuse_baro(baro)
+            if gps is not None:
+                self.fuse_gps(gps)
+            return self.state()
+        # the magnetometer and the barometer fuse in the tick's call (the GPS, one tick in 25, apart)
+        stages = k.PREDICT | (k.MAG if mag is not None and self._take_mag(mag) else 0) \
+            | (k.BARO if baro is not None and self._take_baro(baro) else 0)
+        if gps is None:
+            return self._tick(imu, stages | k.STATE)
+        self._tick(imu, stages)
+        self.fuse_gps(gps)
         return self.state()
+
+    def _take_mag(self, mag: MagSample) -> bool:
+        """A new magnetometer sample into the arena for the tick's MAG stage (False: already fused)."""
+        t = int(mag.time_us)
+        if t == self._last_mag_us:
+            return False
+        self._last_mag_us = t
+        np.copyto(self._mag_in, mag.field_frd_gauss)
+        return True
+
+    def _take_baro(self, baro: BaroSample) -> bool:
+        """A new barometer sample's altitude into the arena for the tick's BARO stage (False: already fused)."""
+        t = int(baro.time_us)
+        if t == self._last_baro_us:
+            return False
+        self._last_baro_us = t
+        # numpy's pow, as fuse_baro (the kernel takes the altitude)
+        np.copyto(self._alt_in, atmosphere.altitude_m(np.asarray(baro.pressure_hpa, dtype=float)))
+        return True
 
     def _tick(self, imu: ImuSample | None, stages: int) -> EstimatedState | None:
         """The prediction to ``imu`` (``stages & PREDICT``) and/or the read-out (``& STATE``), in one call of
@@ -397,7 +445,8 @@ class Estimator:
             f, i, b = self._f, self._i, self._b
             eskf_kernels.tick(f.buffer, f.offsets, i.buffer, i.offsets, b.buffer, b.offsets, self.n,
                               self._buf_t.shape[0], stages, _GRAVITY_NED_M_S2[NED_D], dt, h, fake_due, t_us,
-                              self._aid_tout_us, self._noaid_var, self._tilt_align_var, *arrays)
+                              self._aid_tout_us, self._noaid_var, self._tilt_align_var, self._last_mag_us or 0,
+                              self._last_baro_us or 0, self._reset_tout_us, *arrays)
         return out
 
     # ------------------------------------------------------------------ magnetometer
@@ -414,11 +463,10 @@ class Estimator:
             new = ~self._aligned & finite
             if new.any() and self._have_imu:
                 self._align(new, np.where(finite[:, None], m_frd, 0.0))
-        self.hdg_innov_rad = np.empty(self.n)
         eskf_kernels.fuse_mag(
             m_frd, t, self._P, self._pos, self._vel, self._corr_pos, self._corr_vel, self._q, self._bg, self._ba,
             self._aligned, self._yaw_aligned, self._t_hdg_fused, self._mag_var, self._min_h2, c.mag_decl_rad,
-            self._tilt_align_var, self._gate_hdg, self._reset_tout_us, self.hdg_innov_rad)
+            self._tilt_align_var, self._gate_hdg, self._reset_tout_us, self._hdg_innov)
 
     def _align(self, mask: np.ndarray, m_frd: np.ndarray) -> None:
         """Level from the last accel sample and take yaw from the field, for vehicles in ``mask``."""
@@ -486,12 +534,11 @@ class Estimator:
         # numpy's pow, as before (the kernel takes the altitude)
         alt = np.ascontiguousarray(atmosphere.altitude_m(np.asarray(baro.pressure_hpa, dtype=float)),
                                    dtype=np.float64)
-        self.baro_innov_m = np.empty(self.n)
         # reference window: the baro samples while the GPS origin window is open
         eskf_kernels.fuse_baro(
             alt, t, self._P, self._pos, self._vel, self._corr_pos, self._corr_vel, self._q, self._bg, self._ba,
             self._aligned, self._origin_set, self._n_fixes, self._sum_baro, self._n_baro, self._baro_ref_m,
-            self._t_baro_fused, self._baro_var, self._gate_baro, self.baro_innov_m)
+            self._t_baro_fused, self._baro_var, self._gate_baro, self._baro_innov)
 
     # ------------------------------------------------------------------ GPS
     def fuse_gps(self, gps: GpsSample) -> None:
@@ -554,7 +601,7 @@ class Estimator:
             self._r_north = np.where(done, r_n, self._r_north)
             self._r_east = np.where(done, r_e, self._r_east)
             have_baro = done & (self._n_baro > 0)
-            self._baro_ref_m = np.where(have_baro, self._sum_baro / np.maximum(self._n_baro, 1), self._baro_ref_m)
+            self._baro_ref_m[:] = np.where(have_baro, self._sum_baro / np.maximum(self._n_baro, 1), self._baro_ref_m)
             self._origin_set |= done
         return done
 

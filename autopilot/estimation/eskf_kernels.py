@@ -494,15 +494,21 @@ def state(pos, vel, q, gyro, bg, acc_ned, P, aligned, yaw_aligned, origin_set, t
 # dtype: a call then unboxes three buffers and their offsets instead of ~40 arrays (in a flight that
 # was 8.1 of the 11 µs that predict and state cost a tick, README "Performance"). The fields, in the
 # order of the arenas' declaration (autopilot.estimation.eskf builds them from these names):
+# The magnetometer's and the barometer's samples and their fusions' bookkeeping are fields too, so that a
+# tick with them (one in five at 250 Hz) is one call as well ("mag_in", "alt_in": the samples; "fuse_cfg":
+# mag_var, min_h2, the declination, the heading gate, baro_var, the baro gate).
 FLOAT_FIELDS = ("pos", "vel", "q", "bg", "ba", "accel", "gyro", "P", "q_rate", "acc_ned", "corr_pos", "corr_vel",
-                "buf_pos", "buf_vel", "pos_last_aided", "ok")
-INT_FIELDS = ("t_pos_fused", "t_vel_fused", "t_hdg_fused", "t_baro_fused")
+                "buf_pos", "buf_vel", "pos_last_aided", "ok", "mag_in", "alt_in", "sum_baro", "baro_ref",
+                "hdg_innov", "baro_innov", "fuse_cfg")
+INT_FIELDS = ("t_pos_fused", "t_vel_fused", "t_hdg_fused", "t_baro_fused", "n_fixes", "n_baro")
 BOOL_FIELDS = ("aligned", "yaw_aligned", "origin_set")
 (_F_POS, _F_VEL, _F_Q, _F_BG, _F_BA, _F_ACCEL, _F_GYRO, _F_P, _F_Q_RATE, _F_ACC_NED, _F_CORR_POS, _F_CORR_VEL,
- _F_BUF_POS, _F_BUF_VEL, _F_POS_LAST_AIDED, _F_OK) = range(len(FLOAT_FIELDS))
-_I_T_POS, _I_T_VEL, _I_T_HDG, _I_T_BARO = range(len(INT_FIELDS))
+ _F_BUF_POS, _F_BUF_VEL, _F_POS_LAST_AIDED, _F_OK, _F_MAG_IN, _F_ALT_IN, _F_SUM_BARO, _F_BARO_REF,
+ _F_HDG_INNOV, _F_BARO_INNOV, _F_FUSE_CFG) = range(len(FLOAT_FIELDS))
+_I_T_POS, _I_T_VEL, _I_T_HDG, _I_T_BARO, _I_N_FIXES, _I_N_BARO = range(len(INT_FIELDS))
 _B_ALIGNED, _B_YAW_ALIGNED, _B_ORIGIN_SET = range(len(BOOL_FIELDS))
-PREDICT, STATE = 1, 2  # the stages of a tick() call
+FUSE_CFG_COLUMNS = ("mag_var", "min_h2", "mag_decl_rad", "gate_hdg", "baro_var", "gate_baro")
+PREDICT, STATE, MAG, BARO = 1, 2, 4, 8  # the stages of a tick() call, in the order they run: PREDICT, MAG, BARO, STATE
 
 
 @register_jitable(inline="always")
@@ -519,12 +525,14 @@ def _rows(buf, off, k, n, width):
 
 @numba.njit(cache=True)
 def tick(f, f_off, i, i_off, b, b_off, n, n_buf, stages, gravity_d, dt, h, fake_due, t_us, aid_tout_us, noaid_var,
-         tilt_align_var, pos_out, vel_out, q_out, euler_out, omega_out, acc_out, bg_out, att_ok, vel_ok, pos_ok,
-         hdg_ok):
-    """:func:`predict` (``stages & PREDICT``: from the IMU sample in the arena, delay-buffer row ``h``) then
-    :func:`state` (``stages & STATE``) on the estimator's arenas: ``f``, ``i``, ``b`` with the offsets
-    of their fields (``FLOAT_FIELDS``, ``INT_FIELDS``, ``BOOL_FIELDS``), ``n`` vehicles, ``n_buf`` rows
-    in the delay buffer. The same arithmetic as the two kernels called apart (they are these)."""
+         tilt_align_var, t_mag_us, t_baro_us, reset_tout_us, pos_out, vel_out, q_out, euler_out, omega_out, acc_out,
+         bg_out, att_ok, vel_ok, pos_ok, hdg_ok):
+    """:func:`predict` (``stages & PREDICT``: from the IMU sample in the arena, delay-buffer row ``h``),
+    :func:`fuse_mag` (``& MAG``: the field in "mag_in", its time ``t_mag_us``), :func:`fuse_baro` (``& BARO``:
+    the altitude in "alt_in", ``t_baro_us``), then :func:`state` (``& STATE``) on the estimator's arenas:
+    ``f``, ``i``, ``b`` with the offsets of their fields (``FLOAT_FIELDS``, ``INT_FIELDS``, ``BOOL_FIELDS``),
+    ``n`` vehicles, ``n_buf`` rows in the delay buffer. The same arithmetic as the kernels called apart (they
+    are these), in the same order."""
     pos, vel, q = _rows(f, f_off, _F_POS, n, 3), _rows(f, f_off, _F_VEL, n, 3), _rows(f, f_off, _F_Q, n, 4)
     bg, ba, acc_ned = _rows(f, f_off, _F_BG, n, 3), _rows(f, f_off, _F_BA, n, 3), _rows(f, f_off, _F_ACC_NED, n, 3)
     gyro = _rows(f, f_off, _F_GYRO, n, 3)
@@ -539,6 +547,19 @@ def tick(f, f_off, i, i_off, b, b_off, n, n_buf, stages, gravity_d, dt, h, fake_
                 _rows(f, f_off, _F_CORR_VEL, n, 3), buf_pos[h], buf_vel[h], fake_due, t_us, aligned, yaw_aligned,
                 t_pos_fused, _field(i, i_off, _I_T_BARO, n), aid_tout_us, _rows(f, f_off, _F_POS_LAST_AIDED, n, 3),
                 noaid_var, tilt_align_var)
+    if stages & (MAG | BARO):
+        cfg = _field(f, f_off, _F_FUSE_CFG, 6)
+        corr_pos, corr_vel = _rows(f, f_off, _F_CORR_POS, n, 3), _rows(f, f_off, _F_CORR_VEL, n, 3)
+        if stages & MAG:
+            fuse_mag(_rows(f, f_off, _F_MAG_IN, n, 3), t_mag_us, P, pos, vel, corr_pos, corr_vel, q, bg, ba, aligned,
+                     yaw_aligned, _field(i, i_off, _I_T_HDG, n), cfg[0], cfg[1], cfg[2], tilt_align_var, cfg[3],
+                     reset_tout_us, _field(f, f_off, _F_HDG_INNOV, n))
+        if stages & BARO:
+            fuse_baro(_field(f, f_off, _F_ALT_IN, n), t_baro_us, P, pos, vel, corr_pos, corr_vel, q, bg, ba, aligned,
+                      _field(b, b_off, _B_ORIGIN_SET, n), _field(i, i_off, _I_N_FIXES, n),
+                      _field(f, f_off, _F_SUM_BARO, n), _field(i, i_off, _I_N_BARO, n),
+                      _field(f, f_off, _F_BARO_REF, n), _field(i, i_off, _I_T_BARO, n), cfg[4], cfg[5],
+                      _field(f, f_off, _F_BARO_INNOV, n))
     if stages & STATE:
         state(pos, vel, q, gyro, bg, acc_ned, P, aligned, yaw_aligned, _field(b, b_off, _B_ORIGIN_SET, n),
               _field(i, i_off, _I_T_VEL, n), t_pos_fused, _field(i, i_off, _I_T_HDG, n), t_us, aid_tout_us,

@@ -415,9 +415,10 @@ def _samples_at_rest(k: int, rng: np.random.Generator):
 
 
 def test_a_step_is_predict_the_fusions_and_state_bit_for_bit():
-    """Estimator.step (predict and state in one compiled call on the ticks without a fusion) gives what the
-    calls one by one give, every field of every tick, also across a configuration that grows the delay
-    buffer (the state's float arena is rebuilt then, its values kept)."""
+    """Estimator.step (predict, the magnetometer's and the barometer's fusions once aligned, and state in one
+    compiled call; the GPS apart) gives what the calls one by one give, every field and innovation of every
+    tick, also across a configuration that grows the delay buffer (the state's float arena is rebuilt then,
+    its values kept)."""
     one_call, by_parts = (Estimator(1, EstimatorConfig()) for _ in range(2))
     rng_a, rng_b = np.random.default_rng(5), np.random.default_rng(5)
     for k in range(800):
@@ -437,4 +438,6 @@ def test_a_step_is_predict_the_fusions_and_state_bit_for_bit():
         for name in ("pos_ned_m", "vel_ned_m_s", "q_ned_frd", "euler_rad", "omega_frd_rad_s", "accel_ned_m_s2",
                      "gyro_bias_frd_rad_s", "attitude_ok", "velocity_ok", "position_ok", "heading_ok"):
             np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=f"{name} at tick {k}")
+        for name in ("hdg_innov_rad", "baro_innov_m", "baro_ref_alt_m"):
+            np.testing.assert_array_equal(getattr(one_call, name), getattr(by_parts, name), err_msg=f"{name} at {k}")
     assert a.position_ok[0] and a.heading_ok[0]  # (the run got as far as an aligned, aided filter)
