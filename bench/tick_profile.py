@@ -82,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     timed(ap_link, "_decode", "ap/receive/slow _decode (typed samples)")
     timed(process.pipeline, "fly", "ap/fly")
     ekf = process.ekf
-    timed(ekf, "step", "ap/fly/ekf.step (predict+state one call; or the fusions' ticks below)")
+    timed(ekf, "step", "ap/fly/ekf.step (one call; with a GPS fix or before the heading is aligned, the calls below)")
     for name in ("predict", "fuse_mag", "fuse_baro", "fuse_gps", "state"):
         timed(ekf, name, f"ap/fly/ekf.step/{name}")
     timed(process.pipeline.truth, "update", "ap/fly/truth.update")
