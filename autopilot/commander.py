@@ -498,7 +498,8 @@ class Commander:
     def _wants_down(self, direct: bool) -> bool:
         """Does the setpoint ask to go down? A manual or offboard thrust flown (``direct``, the land detector
         then judges the thrust): yes."""
-        return direct or bool(self._z_sp() > self._est_pos()[2] + AIR_MARGIN_M)
+        z_m = float(self.est.pos_ned_m[0, 2]) if self.est is not None else 0.0
+        return direct or bool(self._z_sp() > z_m + AIR_MARGIN_M)
 
     def _descending(self) -> bool:
         """Does the setpoint descend at about the landing speed (a landing, or a descent that the ground stops)?"""
@@ -510,7 +511,9 @@ class Commander:
         if self.landed or self.est is None:
             return
         direct = self._direct_thrust() is not None  # (asked once: wants_down and the detector both need it)
-        x = LandDetectorInputs(self.est.vel_ned_m_s[0], self._thrust_n, self._hover_thrust_n,
+        # (the velocity as Python floats: the same numbers, and the detector's arithmetic on them is a
+        # fraction of numpy scalars')
+        x = LandDetectorInputs(self.est.vel_ned_m_s[0].tolist(), self._thrust_n, self._hover_thrust_n,
                                self._wants_down(direct), self._blind, direct, self._descending())
         if self.land_detector.update(x, self.time_us, self.params):
             self.say("Landing detected")

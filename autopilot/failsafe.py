@@ -139,40 +139,48 @@ class Failsafes:
         """Conditions that started this tick (``p``: the parameter registry)."""
         out: list[Trigger] = []
         airborne = x.armed and x.flying
-
-        dll = p["NAV_DLL_ACT"]
+        # the conditions first: most ticks none holds and none was active, and then nothing is to do
         lost = airborne and math.isfinite(x.gcs_heartbeat_wall_s) \
             and x.now_wall_s - x.gcs_heartbeat_wall_s > p["COM_DL_LOSS_T"]
-        if self._edge("gcs", lost) and dll in _DLL_ACTIONS:
-            out.append(Trigger("gcs", _DLL_ACTIONS[int(dll)], "Failsafe: ground station link lost"))
-
         of_lost = airborne and x.mode == FlightMode.OFFBOARD \
             and x.now_wall_s - x.offboard_setpoint_wall_s > p["COM_OF_LOSS_T"]
-        if self._edge("offboard", of_lost):
-            out.append(Trigger("offboard", _OBL_ACTIONS.get(int(p["COM_OBL_RC_ACT"]), Action.HOLD),
-                               "Failsafe: offboard setpoints lost"))
-
-        if self._edge("position", airborne and not x.position_ok):
-            out.append(Trigger("position", Action.LAND_BLIND, "Failsafe: position lost, landing"))
-
+        pos_lost = airborne and not x.position_ok
         r = x.battery_remaining
-        if math.isfinite(r) and x.armed:
-            act = int(p["COM_LOW_BAT_ACT"])
-            if self._edge("bat_low", r < p["BAT_LOW_THR"]):
-                out.append(Trigger("bat_low", Action.WARN, f"Low battery: {100 * r:.0f}% left", Severity.WARNING))
-            if self._edge("bat_crit", r < p["BAT_CRIT_THR"]):
-                action = {2: Action.LAND, 3: Action.RETURN}.get(act, Action.WARN)
-                out.append(Trigger("bat_crit", action if airborne else Action.WARN,
-                                   f"Critical battery: {100 * r:.0f}% left"))
-            if self._edge("bat_emerg", r < p["BAT_EMERGEN_THR"]):
-                action = Action.LAND if act in (2, 3) else Action.WARN
-                out.append(Trigger("bat_emerg", action if airborne else Action.WARN,
-                                   f"Emergency battery: {100 * r:.0f}% left", Severity.EMERGENCY))
-
+        battery = math.isfinite(r) and x.armed  # (the battery's edges are judged only then)
+        bat_low = battery and r < p["BAT_LOW_THR"]
+        bat_crit = battery and r < p["BAT_CRIT_THR"]
+        bat_emerg = battery and r < p["BAT_EMERGEN_THR"]
         gf = int(p["GF_ACTION"])
         h_max, v_max = p["GF_MAX_HOR_DIST"], p["GF_MAX_VER_DIST"]
         breach = airborne and gf != 0 and ((h_max > 0 and x.dist_from_home_m > h_max)
                                            or (v_max > 0 and x.alt_above_home_m > v_max) or x.fence_breached)
+        if not (self._active or lost or of_lost or pos_lost or bat_low or bat_crit or bat_emerg or breach):
+            return out
+
+        dll = p["NAV_DLL_ACT"]
+        if self._edge("gcs", lost) and dll in _DLL_ACTIONS:
+            out.append(Trigger("gcs", _DLL_ACTIONS[int(dll)], "Failsafe: ground station link lost"))
+
+        if self._edge("offboard", of_lost):
+            out.append(Trigger("offboard", _OBL_ACTIONS.get(int(p["COM_OBL_RC_ACT"]), Action.HOLD),
+                               "Failsafe: offboard setpoints lost"))
+
+        if self._edge("position", pos_lost):
+            out.append(Trigger("position", Action.LAND_BLIND, "Failsafe: position lost, landing"))
+
+        if battery:
+            act = int(p["COM_LOW_BAT_ACT"])
+            if self._edge("bat_low", bat_low):
+                out.append(Trigger("bat_low", Action.WARN, f"Low battery: {100 * r:.0f}% left", Severity.WARNING))
+            if self._edge("bat_crit", bat_crit):
+                action = {2: Action.LAND, 3: Action.RETURN}.get(act, Action.WARN)
+                out.append(Trigger("bat_crit", action if airborne else Action.WARN,
+                                   f"Critical battery: {100 * r:.0f}% left"))
+            if self._edge("bat_emerg", bat_emerg):
+                action = Action.LAND if act in (2, 3) else Action.WARN
+                out.append(Trigger("bat_emerg", action if airborne else Action.WARN,
+                                   f"Emergency battery: {100 * r:.0f}% left", Severity.EMERGENCY))
+
         if self._edge("geofence", breach) and gf in _GF_ACTIONS:
             out.append(Trigger("geofence", _GF_ACTIONS[gf], "Geofence breached"))
         if out:

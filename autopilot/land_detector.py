@@ -19,6 +19,8 @@ motor-failure detector holds then, or the ground's push reads as a lost rotor.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from autopilot.params import ParamDef
@@ -35,7 +37,7 @@ LOW_THRUST_FRACTION = 0.85  # of the hover thrust: below it the vehicle is not h
 
 @record
 class LandDetectorInputs:
-    vel_ned_m_s: np.ndarray  # (3,) estimated velocity
+    vel_ned_m_s: np.ndarray | Sequence[float]  # (3,) estimated velocity (the commander's: a list of floats)
     thrust_n: float  # the collective thrust the law asked in the previous tick
     hover_thrust_n: float  # MDL_MASS · g
     wants_down: bool  # the setpoint is below the vehicle, or a manual/offboard thrust is flown
