@@ -33,7 +33,7 @@ import numpy as np
 from autopilot import hil_frames as F
 from autopilot.messages import BaroSample, GpsSample, ImuSample, MagSample
 from mav6.link.fast_mavlink import parse as parse_tick
-from mav6.link.mavlink_io import advance_seq, new_codec, pack_frame, read_datagrams
+from mav6.link.mavlink_io import MAX_DATAGRAMS_PER_READ, advance_seq, new_codec, pack_frame, read_datagram
 from mav6.link.ports import AUTOPILOT_COMPONENT_ID, SITL_COMPONENT_ID, SYSTEM_ID
 from mav6.link.urls import UdpAddress
 from mav6.records import record
@@ -142,7 +142,11 @@ class SimLink:
         returned."""
         ticks: list[SimTick] = []
         rx = self._rx
-        for n, addr in read_datagrams(self.sock, rx):  # (bounded: a flood must not starve the links)
+        for _ in range(MAX_DATAGRAMS_PER_READ):  # (bounded: a flood must not starve the links)
+            got = read_datagram(self.sock, rx)
+            if got is None:
+                break
+            n, addr = got
             if self.peer is not None and (addr[0], addr[1]) != self.peer:
                 self.foreign_datagrams += 1
                 continue

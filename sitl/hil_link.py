@@ -32,7 +32,7 @@ from mav6.atmosphere import GRAVITY_M_S2
 from mav6.geo import GeoOrigin
 from mav6.link.fast_mavlink import frame as frame_of
 from mav6.link.fast_mavlink import parse as parse_tick
-from mav6.link.mavlink_io import new_codec, read_datagrams
+from mav6.link.mavlink_io import MAX_DATAGRAMS_PER_READ, new_codec, read_datagram
 from mav6.link.ports import SITL_COMPONENT_ID, SYSTEM_ID
 from mav6.link.urls import UdpAddress
 from mav6.link.waiting import DEFAULT_BUDGET_S, SpinWait
@@ -218,13 +218,26 @@ class HilLink:
                     return out
         return out
 
+    def next_datagram(self, buf: bytearray) -> int | None:
+        """The length of the autopilot's next datagram waiting in the socket, read into ``buf``; others
+        before it are counted and dropped unread. None when none waits (at most MAX_DATAGRAMS_PER_READ
+        are read: a flood of foreign ones cannot hold the loop)."""
+        for _ in range(MAX_DATAGRAMS_PER_READ):
+            got = read_datagram(self.sock, buf)
+            if got is None:
+                return None
+            if self.from_autopilot(got[1]):
+                return got[0]
+            self.foreign_datagrams += 1
+        return None
+
     def datagrams(self, buf: bytearray):
         """The lengths of the autopilot's datagrams waiting in the socket, each read into ``buf`` in turn
-        (the caller reads it before asking for the next); others are counted and dropped unread."""
-        for n, addr in read_datagrams(self.sock, buf):
-            if not self.from_autopilot(addr):
-                self.foreign_datagrams += 1
-                continue
+        (the caller reads it before asking for the next): :meth:`next_datagram` until none waits."""
+        for _ in range(MAX_DATAGRAMS_PER_READ):
+            n = self.next_datagram(buf)
+            if n is None:
+                return
             yield n
 
     def decode(self, data: bytes) -> list[ActuatorCommand]:

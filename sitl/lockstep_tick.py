@@ -36,6 +36,7 @@ import math
 import numba
 import numpy as np
 
+from mav6.link.mavlink_io import MAX_DATAGRAMS_PER_READ
 from mav6.link.wire_arrays import MAX_PAYLOAD, frame_payload, layout, put_fields, put_frame
 from sitl.battery import _battery_kernel
 from sitl.dynamics import OMEGA, POS, QUAT, VEL, _step_period
@@ -364,8 +365,11 @@ class LockstepTick:
     # --- the answer --------------------------------------------------------------------------
     def receive(self, t_us: int) -> Answer | None:
         """Read the socket up to the answer for ``t_us`` (None: not (yet) there; others are dropped)."""
-        rx = self.rx
-        for n in self.link.datagrams(rx):
+        rx, link = self.rx, self.link
+        for _ in range(MAX_DATAGRAMS_PER_READ):
+            n = link.next_datagram(rx)
+            if n is None:
+                return None
             ok, time_us, mode = self.parse(n)
             if ok:
                 if time_us == t_us:

@@ -13,12 +13,11 @@ would otherwise cost 20 000 decodes (about 0.2 s of CPU) each.
 from __future__ import annotations
 
 import socket
-from collections.abc import Iterator
 
 from pymavlink.dialects.v20 import common as mavlink
 
 MAX_ITEMS_PER_DATAGRAM = 64
-MAX_DATAGRAMS_PER_READ = 1000  # a flood cannot keep a reader in read_datagrams: the rest waits in the socket
+MAX_DATAGRAMS_PER_READ = 1000  # a flood cannot keep a reader reading: the rest waits in the socket
 
 
 def new_codec(system_id: int, component_id: int) -> mavlink.MAVLink:
@@ -28,17 +27,15 @@ def new_codec(system_id: int, component_id: int) -> mavlink.MAVLink:
     return mav
 
 
-def read_datagrams(sock: socket.socket, buf: bytearray,
-                   limit: int = MAX_DATAGRAMS_PER_READ) -> Iterator[tuple[int, tuple]]:
-    """(length, sender) of each datagram waiting in the non-blocking ``sock``, read into ``buf`` in turn
-    (the caller reads it before asking for the next), at most ``limit``; ends when the socket is empty
-    or reports an error (e.g. an earlier datagram's ICMP port unreachable)."""
-    for _ in range(limit):
-        try:
-            n, addr = sock.recvfrom_into(buf)
-        except OSError:  # (BlockingIOError, InterruptedError: nothing more now)
-            return
-        yield n, addr
+def read_datagram(sock: socket.socket, buf: bytearray) -> tuple[int, tuple] | None:
+    """(length, sender) of the next datagram waiting in the non-blocking ``sock``, read into ``buf``; None
+    when the socket is empty or reports an error (e.g. an earlier datagram's ICMP port unreachable). The
+    lockstep loops call it in a plain loop, at most MAX_DATAGRAMS_PER_READ times a turn (a generator
+    started and closed each tick cost ~1 µs more)."""
+    try:
+        return sock.recvfrom_into(buf)
+    except OSError:  # (BlockingIOError, InterruptedError: nothing more now)
+        return None
 
 
 def advance_seq(mav: mavlink.MAVLink) -> None:
