@@ -409,8 +409,9 @@ class Estimator:
         return True
 
     def _tick(self, imu: ImuSample | None, stages: int) -> EstimatedState | None:
-        """The prediction to ``imu`` (``stages & PREDICT``) and/or the read-out (``& STATE``), in one call of
-        :func:`eskf_kernels.tick`; the read-out's estimate, or None."""
+        """The prediction to ``imu`` (``stages & PREDICT``), the fusions of the samples :meth:`_take_mag` and
+        :meth:`_take_baro` put in the arena (``& MAG``, ``& BARO``) and/or the read-out (``& STATE``), in one
+        call of :func:`eskf_kernels.tick`; the read-out's estimate, or None."""
         dt, h, fake_due = 0.0, 0, False
         if imu is not None:
             np.copyto(self._accel_frd, imu.accel_frd_m_s2)
