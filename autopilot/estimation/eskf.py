@@ -390,7 +390,8 @@ class Estimator:
         return self.state()
 
     def _take_mag(self, mag: MagSample) -> bool:
-        """A new magnetometer sample into the arena for the tick's MAG stage (False: already fused)."""
+        """A new magnetometer sample into the arena ("mag_in"), for the tick's MAG stage or :meth:`fuse_mag`
+        (False: already fused)."""
         t = int(mag.time_us)
         if t == self._last_mag_us:
             return False
@@ -399,12 +400,13 @@ class Estimator:
         return True
 
     def _take_baro(self, baro: BaroSample) -> bool:
-        """A new barometer sample's altitude into the arena for the tick's BARO stage (False: already fused)."""
+        """A new barometer sample's altitude into the arena ("alt_in"), for the tick's BARO stage or
+        :meth:`fuse_baro` (False: already fused)."""
         t = int(baro.time_us)
         if t == self._last_baro_us:
             return False
         self._last_baro_us = t
-        # numpy's pow, as fuse_baro (the kernel takes the altitude)
+        # numpy's pow (the kernel takes the altitude)
         np.copyto(self._alt_in, atmosphere.altitude_m(np.asarray(baro.pressure_hpa, dtype=float)))
         return True
 
@@ -453,19 +455,18 @@ class Estimator:
     # ------------------------------------------------------------------ magnetometer
     def fuse_mag(self, mag: MagSample) -> None:
         """Align (first call after an IMU sample) or fuse magnetic heading (see module docstring)."""
-        t = int(mag.time_us)
-        if t == self._last_mag_us:
+        if not self._take_mag(mag):
             return
-        self._last_mag_us = t
         c = self.config
-        m_frd = np.ascontiguousarray(mag.field_frd_gauss, dtype=np.float64)
+        m_frd = self._mag_in
         if not self._all_aligned:
             finite = np.all(np.isfinite(m_frd), axis=1)
             new = ~self._aligned & finite
             if new.any() and self._have_imu:
                 self._align(new, np.where(finite[:, None], m_frd, 0.0))
         eskf_kernels.fuse_mag(
-            m_frd, t, self._P, self._pos, self._vel, self._corr_pos, self._corr_vel, self._q, self._bg, self._ba,
+            m_frd, self._last_mag_us, self._P, self._pos, self._vel, self._corr_pos, self._corr_vel, self._q,
+            self._bg, self._ba,
             self._aligned, self._yaw_aligned, self._t_hdg_fused, self._mag_var, self._min_h2, c.mag_decl_rad,
             self._tilt_align_var, self._gate_hdg, self._reset_tout_us, self._hdg_innov)
 
@@ -528,16 +529,12 @@ class Estimator:
     # ------------------------------------------------------------------ barometer
     def fuse_baro(self, baro: BaroSample) -> None:
         """Fuse baro height ``−pos_d = alt(p) − ref`` (ISA pressure altitude; not delayed)."""
-        t = int(baro.time_us)
-        if t == self._last_baro_us:
+        if not self._take_baro(baro):
             return
-        self._last_baro_us = t
-        # numpy's pow, as before (the kernel takes the altitude)
-        alt = np.ascontiguousarray(atmosphere.altitude_m(np.asarray(baro.pressure_hpa, dtype=float)),
-                                   dtype=np.float64)
         # reference window: the baro samples while the GPS origin window is open
         eskf_kernels.fuse_baro(
-            alt, t, self._P, self._pos, self._vel, self._corr_pos, self._corr_vel, self._q, self._bg, self._ba,
+            self._alt_in, self._last_baro_us, self._P, self._pos, self._vel, self._corr_pos, self._corr_vel,
+            self._q, self._bg, self._ba,
             self._aligned, self._origin_set, self._n_fixes, self._sum_baro, self._n_baro, self._baro_ref_m,
             self._t_baro_fused, self._baro_var, self._gate_baro, self._baro_innov)
 
