@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from autopilot.allocation import AllocationResult, Allocator, _fast_kernel
+from autopilot.allocation import N_WRENCH, AllocationResult, Allocator, _fast_kernel
 from autopilot.control import (
     AxisOverrides,
     ControlLaw,
@@ -41,11 +41,14 @@ from autopilot.control import (
     Phases,
     Setpoint,
 )
-from autopilot.control.law import K_AZ1, K_AZ2, K_AZ_I_MAX, K_MG, K_TILT_CMIN, N_CHAINS, _law_kernel
+from autopilot.control.law import K_AZ1, K_AZ2, K_AZ_I_MAX, K_INT_GAIN, K_MG, K_TILT_CMIN, N_CHAINS, _law_kernel
+from autopilot.control.law import K_COLUMNS as LAW_COLUMNS
 from autopilot.control.phases import PHASE_ALT, PHASE_OFF, PHASE_PITCH_X, _phases_kernel
 from autopilot.fault_detection import FD_PARAMS, DetectorConfig, MotorFailureDetector, MotorHealth, _detector_kernel
+from autopilot.fault_detection import K_COLUMNS as DET_COLUMNS
 from autopilot.messages import EstimatedState
 from autopilot.params import ParamDef
+from mav6.arena import SlotArena, field, rows
 from mav6.kernel_math import wrap_pi
 from mav6.records import record
 from mav6.vehicle import RotorSpec
@@ -67,45 +70,141 @@ class CoreOutput:
     motor_health: MotorHealth
 
 
+# --- the core's arrays, in three arenas (mav6.arena): what its one kernel call takes ------------------------
+# (name, shape): "n" is the number of vehicles, "r" of rotors. Constants (copied in again by configure()),
+# the decision (written by prepare()), the state the kernel reads and writes back, and the outputs, which are
+# slotted: a step writes one set, and the set the step before wrote keeps its values for its readers.
+F_FIELDS: tuple[tuple[str, tuple], ...] = (
+    ("law_k", (LAW_COLUMNS,)), ("levels", (4, N_CHAINS)), ("inertia", (3,)), ("tol", (6,)),
+    ("det_k", (DET_COLUMNS,)), ("det_b", (N_WRENCH, "r")), ("det_weights", (N_WRENCH,)), ("informed_n", (2, "r")),
+    ("pu", ("r",)), ("pt", (3, "r")), ("f_half", ("r",)), ("f_max", ("r",)), ("inv_f_max", ("r",)),
+    ("scalars", (2,)),
+    ("sp_pos", ("n", 3)), ("sp_vel", ("n", 3)), ("sp_yaw", ("n",)), ("tilt_sp", ("n", N_CHAINS)),
+    ("yaw_rate_sp", ("n",)), ("thrust_sp", ("n",)),
+    ("prev_pos", ("n", 3)), ("prev_yaw", ("n",)), ("thrust_prev", ("n",)), ("alt_int", ("n",)),
+    ("dist", ("n", N_CHAINS)), ("xyi", ("n", N_CHAINS)), ("dist_arm", ("n", 3)), ("prev_omega", ("n", 3)),
+    ("applied_torque", ("n", 3)), ("prev_u", ("n",)), ("rotor_w", ("n", "r")), ("prev_w2", ("n", "r")),
+    ("det_prev_omega", ("n", 3)), ("prev_fz", ("n",)), ("r_f", ("n", N_WRENCH)), ("g_f", ("n", N_WRENCH, "r")),
+    ("f_f", ("n", "r")), ("w_gr", ("n", "r")), ("w_gg", ("n", "r")), ("h", ("n", "r")), ("last_cmd", ("n", "r")),
+    ("ai", ("n",)), ("u", ("n",)), ("torque_law", ("n", 3)), ("tau", ("n", 3)), ("d1", ("n",)),
+    ("alt_int_out", ("n",)), ("dist_out", ("n", N_CHAINS)), ("xyi_out", ("n", N_CHAINS)), ("arm_out", ("n", 3)),
+    ("d_hat", ("n", "r")), ("torque", ("n", 3)), ("f_out", ("n", "r")), ("alloc_cmd", ("n", "r")),
+    ("cmd", ("n", "r")),
+)
+(F_LAW_K, F_LEVELS, F_INERTIA, F_TOL, F_DET_K, F_DET_B, F_DET_WEIGHTS, F_INFORMED_N, F_PU, F_PT, F_F_HALF, F_F_MAX,
+ F_INV_F_MAX, F_SCALARS,
+ F_SP_POS, F_SP_VEL, F_SP_YAW, F_TILT_SP, F_YAW_RATE_SP, F_THRUST_SP,
+ F_PREV_POS, F_PREV_YAW, F_THRUST_PREV, F_ALT_INT, F_DIST, F_XYI, F_DIST_ARM, F_PREV_OMEGA, F_APPLIED_TORQUE,
+ F_PREV_U, F_ROTOR_W, F_PREV_W2, F_DET_PREV_OMEGA, F_PREV_FZ, F_R_F, F_G_F, F_F_F, F_W_GR, F_W_GG, F_H,
+ F_LAST_CMD,
+ F_AI, F_U, F_TORQUE_LAW, F_TAU, F_D1, F_ALT_INT_OUT, F_DIST_OUT, F_XYI_OUT, F_ARM_OUT, F_D_HAT, F_TORQUE,
+ F_F_OUT, F_ALLOC_CMD, F_CMD) = range(len(F_FIELDS))
+I_FIELDS: tuple[tuple[str, tuple], ...] = (
+    ("group", ("r",)), ("flags", (8,)), ("since_us", ("n",)), ("cand", ("n",)), ("recover_until_us", ("n",)),
+    ("phase", ("n",)), ("phase_out", ("n",)),
+)
+I_GROUP, I_FLAGS, I_SINCE_US, I_CAND, I_RECOVER_UNTIL_US, I_PHASE, I_PHASE_OUT = range(len(I_FIELDS))
+B_FIELDS: tuple[tuple[str, tuple], ...] = (
+    ("flying", ("n",)), ("armed", ("n",)), ("force_loops", ("n", 4)), ("no_position", ("n",)),
+    ("tilt_on", ("n", N_CHAINS)), ("yaw_rate_on", ("n",)), ("thrust_on", ("n",)), ("detecting", ("n",)),
+    ("avail", ("n", "r")),
+    ("thrust_manual", ("n",)), ("thrust_limited", ("n",)), ("primed", ("n",)), ("failed", ("n", "r")),
+    ("d1_limited", ("n",)), ("thrust_clamped", ("n",)), ("chain_saturated", ("n", N_CHAINS)),
+    ("dist_limited", ("n",)), ("newly", ("n", "r")),
+)
+(B_FLYING, B_ARMED, B_FORCE_LOOPS, B_NO_POSITION, B_TILT_ON, B_YAW_RATE_ON, B_THRUST_ON, B_DETECTING, B_AVAIL,
+ B_THRUST_MANUAL, B_THRUST_LIMITED, B_PRIMED, B_FAILED,
+ B_D1_LIMITED, B_THRUST_CLAMPED, B_CHAIN_SATURATED, B_DIST_LIMITED, B_NEWLY) = range(len(B_FIELDS))
+SLOTTED = ("ai", "u", "torque_law", "tau", "d1", "alt_int_out", "dist_out", "xyi_out", "arm_out", "d_hat", "torque",
+           "f_out", "alloc_cmd", "cmd", "phase_out", "d1_limited", "thrust_clamped", "chain_saturated",
+           "dist_limited", "newly")
+# "flags": whether a step ran before (the setpoint-jump test has a previous setpoint), the phases are on, and
+# which parts of the decision are given; then FD_REC_TIME in µs. "scalars": FD_REC_DAMP, MOT_SPIN_ARM.
+FL_HAS_PREV, FL_PHASED, FL_USE_FORCE, FL_USE_NOPOS, FL_USE_OV, FL_USE_AVAIL, FL_REC_US = range(7)
+SC_REC_DAMP, SC_IDLE_CMD = range(2)
+
+
+def _arena(dtype, fields, n: int, r: int) -> SlotArena:
+    dims = {"n": n, "r": r}
+    shapes = {name: tuple(dims.get(d, d) for d in shape) for name, shape in fields}
+    return SlotArena(dtype, shapes, tuple(name for name in SLOTTED if name in shapes))
+
+
 class FlightCore:
     def __init__(self, rotors: tuple[RotorSpec, ...], params: Mapping[str, float], n: int = 1) -> None:
         self.rotors, self.n = tuple(rotors), n
         self.law = ControlLaw(LawGains.from_params(params, self.rotors), n)
         self.phases = Phases(PhaseConfig.from_params(params), n)
         self.allocator = Allocator.from_params(self.rotors, params)
-        self.idle_cmd = float(params["MOT_SPIN_ARM"])
-        self._prev_sp: Setpoint | None = None
-        self._thrust_limited = np.zeros(n, dtype=bool)
-        self._thrust_n = np.zeros(n)
-        self._thrust_manual = np.zeros(n, dtype=np.bool_)
         self.detector = MotorFailureDetector(self.allocator, float(params["MDL_OMEGA_MAX"]),
                                              DetectorConfig.from_params(params), n)
-        self._last_cmd = np.zeros((n, self.allocator.n_rotors))
-        self._recover_until_us = np.full(n, -1, dtype=np.int64)
+        r = self.n_rotors = self.allocator.n_rotors
+        self._prev_sp: Setpoint | None = None  # the last step's setpoint (_jumped, for tests)
+        # Every array the kernel reads or writes lives in these arenas; the law's, the phases', the detector's
+        # and the allocator's attributes of the same names are views into them (adopted below: their values
+        # copied in, the attribute then the view), so those objects still show the state, and the core never
+        # rebinds them (its kernel writes them in place).
+        self._f, self._i, self._b = (_arena(np.float64, F_FIELDS, n, r), _arena(np.int64, I_FIELDS, n, r),
+                                     _arena(np.bool_, B_FIELDS, n, r))
+        f, i, b = self._f.view, self._i.view, self._b.view
+        law, det = self.law, self.detector
+        for attr, name in (("alt_int_n", "alt_int"), ("dist_ned_m_s2", "dist"), ("xy_int_ned_m_s", "xyi"),
+                           ("dist_arm_frd_m", "dist_arm"), ("prev_omega_frd_rad_s", "prev_omega"),
+                           ("applied_torque_frd_n_m", "applied_torque"), ("prev_thrust_n", "prev_u")):
+            _adopt(law, attr, f(name))
+        for attr, name in (("_rotor_w", "rotor_w"), ("_prev_w2", "prev_w2"), ("_prev_omega", "det_prev_omega"),
+                           ("_prev_fz", "prev_fz"), ("_r", "r_f"), ("_g", "g_f"), ("_f", "f_f"), ("_w_gr", "w_gr"),
+                           ("_w_gg", "w_gg"), ("h", "h"), ("weights", "det_weights")):
+            _adopt(det, attr, f(name))
+        for attr, name in (("_since_us", "since_us"), ("_cand", "cand")):
+            _adopt(det, attr, i(name))
+        for attr, name in (("_primed", "primed"), ("failed", "failed")):
+            _adopt(det, attr, b(name))
+        _adopt(self.phases, "phase", i("phase"))
+        self._recover_until_us = i("recover_until_us")
+        self._recover_until_us[:] = -1
+        self._tol = f("tol")  # the phase tolerances, packed for the kernel
+        self._tol_of = None  # the PhaseConfig _tol was packed from
+        self._flags, self._scalars = i("flags"), f("scalars")
+        self._generation = 0  # counts configure() calls: a preparation made before one is stale
+        self._adopt_constants(params)
+        self._dec = _Decision(*(f(k) for k in ("sp_pos", "sp_vel", "sp_yaw", "tilt_sp", "yaw_rate_sp", "thrust_sp")),
+                              *(b(k) for k in ("flying", "armed", "force_loops", "no_position", "tilt_on",
+                                               "yaw_rate_on", "thrust_on", "detecting", "avail")))
+        self._all_avail = np.ones((1, r), dtype=np.bool_)
+        self._thrust_limited = b("thrust_limited")  # (the general allocator's flag, written back after it)
+        # the two slots of the outputs: a step's outputs keep their values through the next step (its readers: the
+        # commander, the log), and the step after it writes the same arrays again
+        self._slots = tuple(_Slot.new(s, self._f, self._i, self._b) for s in (0, 1))
+        self._slot = 0  # the set the next step writes
+        self._prep: _Prepared | None = None  # the next run's decision (prepare)
+        self._ran: tuple | None = None  # what finish() completes (run)
+
+    def _adopt_constants(self, params: Mapping[str, float]) -> None:
+        """The law's, the detector's and the allocator's constants (new objects after a parameter change)
+        into the arenas, and the scalars of the recovery and of the idle spin."""
+        f = self._f.view
+        law, det, alloc = self.law, self.detector, self.allocator
+        for obj, attr, name in ((law, "_k", "law_k"), (law, "_levels", "levels"), (law, "_inertia", "inertia"),
+                                (det, "_k", "det_k"), (det, "_b", "det_b"), (det, "_informed_n", "informed_n"),
+                                (alloc, "_pu", "pu"), (alloc, "_pt", "pt"), (alloc, "_f_half", "f_half"),
+                                (alloc, "f_max_n", "f_max"), (alloc, "_inv_f_max", "inv_f_max")):
+            _adopt(obj, attr, f(name))
+        _adopt(det, "group", self._i.view("group"))
+        det.f_max_n = alloc.f_max_n  # (the detector's reference to the allocator's array, now the view)
+        self.idle_cmd = float(params["MOT_SPIN_ARM"])
         self._rec_damp = float(params["FD_REC_DAMP"])
         self._rec_us = int(round(params["FD_REC_TIME"] * 1e6))
-        self._all_avail = np.ones((1, self.allocator.n_rotors), dtype=np.bool_)
-        self._no_vehicle = np.zeros(n, dtype=np.bool_)  # (never written: a stand-in for "none")
-        self._no_force = np.zeros((n, 4), dtype=np.bool_)
-        self._tol = np.empty(6)  # the phase tolerances, packed for the kernel
-        self._tol_of = None  # the PhaseConfig _tol was packed from
-        # the arrays a step's kernel writes, two sets used in turn (_Slot): a step's outputs keep their values
-        # through the next step, which reads them as its state, and are written again by the step after it
-        self._slots = tuple(_Slot.new(self.law, n, self.allocator.n_rotors) for _ in range(2))
-        self._slot = 0  # the set the next step writes
-        self._prep: _Prepared | None = None  # the next run's arguments (prepare)
-        self._ran: tuple | None = None  # what finish() completes (run)
-        self._generation = 0  # counts configure() calls: a preparation made before one is stale
+        self._scalars[SC_REC_DAMP], self._scalars[SC_IDLE_CMD] = self._rec_damp, self.idle_cmd
+        self._flags[FL_REC_US] = self._rec_us
 
     def configure(self, params: Mapping[str, float]) -> None:
         """Rebuild gains, tolerances and the allocator after a parameter change (in flight too)."""
         self.law.set_gains(LawGains.from_params(params, self.rotors))
         self.phases.config = PhaseConfig.from_params(params)
         self.allocator = Allocator.from_params(self.rotors, params)
-        self.idle_cmd = float(params["MOT_SPIN_ARM"])
         self.detector.configure(self.allocator, float(params["MDL_OMEGA_MAX"]), DetectorConfig.from_params(params))
-        self._rec_damp = float(params["FD_REC_DAMP"])
-        self._rec_us = int(round(params["FD_REC_TIME"] * 1e6))
+        self._adopt_constants(params)
         self._generation += 1
 
     def _jumped(self, sp: Setpoint) -> np.ndarray:
@@ -123,7 +222,7 @@ class FlightCore:
              overrides: AxisOverrides | None = None, available: np.ndarray | None = None,
              force_loops: np.ndarray | None = None, no_position: np.ndarray | None = None,
              ground_contact: np.ndarray | None = None) -> CoreOutput:
-        """One control step: ONE compiled call (``_core_kernel``) for the phases, the law, the failure
+        """One control step: ONE compiled call (``_core_step``) for the phases, the law, the failure
         detector, the recovery damping, the allocation and the motor commands, in that order; the
         general allocator (numpy) only where the fast one cannot serve (a saturated wrench, a weak or
         unavailable rotor). :meth:`run` then :meth:`finish`.
@@ -145,59 +244,51 @@ class FlightCore:
         return self.finish()
 
     # A step in three parts, so that a tick's critical path is the kernel call alone (the flight process:
-    # autopilot.pipeline). prepare() does what needs the decision but not the estimate (conversions, the
-    # kernel's arguments with the output set it writes), once the commanders have decided; run() calls the
-    # kernel with the estimate and returns the motor commands; finish() does what only the next step and
-    # the commanders need (the law's and the phases' new state, the records of CoreOutput), once the
-    # answer is out. step() is run() then finish(): the same operations in the same order, so the same
-    # numbers, whichever way a caller steps.
+    # autopilot.pipeline). prepare() copies the decision into the core's arenas once the commanders have
+    # decided; run() makes ONE compiled call with the estimate and the arenas (``_core_step``: the phases, the
+    # law, the detector, the allocation, the motor commands, and the state the step leaves, written in place)
+    # and returns the motor commands; finish() makes the step's records (CoreOutput, views of the slot it
+    # wrote) once the answer is out. step() is run() then finish(): the same numbers whichever way a caller
+    # steps.
 
     def prepare(self, sp: Setpoint, flying: np.ndarray, armed: np.ndarray, overrides: AxisOverrides | None = None,
                 available: np.ndarray | None = None, force_loops: np.ndarray | None = None,
                 no_position: np.ndarray | None = None, ground_contact: np.ndarray | None = None) -> None:
-        """Get the next :meth:`run` with this decision ready (see above). A run with another decision,
-        or after :meth:`configure`, prepares itself again."""
-        if self._ran is not None:  # the last step's state is not final before its finish()
+        """Get the next :meth:`run` with this decision ready (see above): its values copied into the arenas.
+        A run with another decision, or after :meth:`configure`, prepares itself again."""
+        if self._ran is not None:  # the last step's outputs are not handed out before its finish()
             self.finish()
-        law, det, alloc, ph = self.law, self.detector, self.allocator, self.phases
-        flying_b, armed_b = _bool(flying), _bool(armed)
-        detecting = flying_b if ground_contact is None else flying_b & ~_bool(ground_contact)
-        ov = overrides if overrides is not None else law._no_overrides
-        prev = self._prev_sp if self._prev_sp is not None else sp
-        c = ph.config
-        tol = self._tol
+        d, fl = self._dec, self._flags
+        d.sp_pos[...] = sp.pos_ned_m
+        d.sp_vel[...] = sp.vel_ned_m_s
+        d.sp_yaw[...] = sp.yaw_rad
+        d.flying[...] = flying
+        d.armed[...] = armed
+        d.detecting[...] = flying
+        if ground_contact is not None:
+            d.detecting &= ~_bool(ground_contact)
+        # (a part of the decision that is not given is not read by the kernel: its flag says so)
+        if force_loops is not None:
+            d.force_loops[...] = force_loops
+        if no_position is not None:
+            d.no_position[...] = no_position
+        if overrides is not None:
+            d.tilt_sp[...], d.tilt_on[...] = overrides.tilt_sp_rad, overrides.tilt_on
+            d.yaw_rate_sp[...], d.yaw_rate_on[...] = overrides.yaw_rate_sp_rad_s, overrides.yaw_rate_on
+            d.thrust_sp[...], d.thrust_on[...] = overrides.thrust_n, overrides.thrust_on
+        if available is not None:
+            d.avail[...] = available
+        c = self.phases.config
         if c is not self._tol_of:  # packed once per configuration (a test may set phases.config itself)
-            tol[:] = (c.alt_tol_m, c.vz_tol_m_s, c.yaw_tol_rad, c.yaw_rate_tol_rad_s, c.y_tol_m, c.vy_tol_m_s)
+            self._tol[:] = (c.alt_tol_m, c.vz_tol_m_s, c.yaw_tol_rad, c.yaw_rate_tol_rad_s, c.y_tol_m, c.vy_tol_m_s)
             self._tol_of = c
-        slot = self._slots[self._slot]  # (configure() keeps the rotors, so the slots' shapes hold)
-        out, phase, newly, d_hat, torque = slot.out, slot.phase, slot.newly, slot.d_hat, slot.torque
-        f, alloc_cmd, cmd, alt_int_start = slot.f, slot.alloc_cmd, slot.cmd, slot.alt_int_start
-        newly[:] = False  # (the detector only marks the rotors it declares)
-        use_avail = available is not None
-        avail = _bool(available) if use_avail else self._all_avail
-        mid = (_f64(sp.pos_ned_m), _f64(sp.vel_ned_m_s), _f64(sp.yaw_rad), flying_b, armed_b,
-               self._prev_sp is not None, _f64(prev.pos_ned_m), _f64(prev.yaw_rad),
-               bool(c.phased), tol, _i64(ph.phase),
-               force_loops is not None, self._no_force if force_loops is None else _bool(force_loops),
-               no_position is not None, self._no_vehicle if no_position is None else _bool(no_position),
-               overrides is not None, _f64(ov.tilt_sp_rad), _bool(ov.tilt_on), _f64(ov.yaw_rate_sp_rad_s),
-               _bool(ov.yaw_rate_on), _f64(ov.thrust_n), _bool(ov.thrust_on),
-               self._thrust_manual, self._thrust_n, self._thrust_limited,
-               # (the law's state: arrays this core's kernel wrote, or the law's own, already float64)
-               law._k, law._levels, law._inertia, law.alt_int_n, law.dist_ned_m_s2,
-               law.xy_int_ned_m_s, law.dist_arm_frd_m, law.prev_omega_frd_rad_s,
-               law.applied_torque_frd_n_m, law.prev_thrust_n)
-        tail = (detecting, det._b, det.weights, det._informed_n, det.group, det._rotor_w, det._prev_w2,
-                det._prev_omega, det._prev_fz, det._primed, det._r, det._g, det._f, det._w_gr, det._w_gg,
-                det._since_us, det._cand, det.failed, det.h, self._last_cmd,
-                self._rec_us, self._recover_until_us, self._rec_damp,
-                use_avail, avail, alloc._pu, alloc._pt, alloc._f_half, alloc.f_max_n, alloc._inv_f_max, self.idle_cmd,
-                alt_int_start, phase, out.thrust_n, out.torque_frd_n_m, out.tau_tilde, out.d1_n, out.alt_int_n,
-                out.d1_limited, out.thrust_clamped, out.chain_saturated, out.dist_ned_m_s2, out.xy_int_ned_m_s,
-                out.dist_limited, out.dist_arm_frd_m, newly, d_hat, torque, f, alloc_cmd, cmd)
+        fl[FL_PHASED] = bool(c.phased)
+        fl[FL_USE_FORCE] = force_loops is not None
+        fl[FL_USE_NOPOS] = no_position is not None
+        fl[FL_USE_OV] = overrides is not None
+        fl[FL_USE_AVAIL] = available is not None
         self._prep = _Prepared((sp, flying, armed, overrides, available, force_loops, no_position, ground_contact),
-                               self._generation,
-                               flying_b, armed_b, _all(armed_b), slot, use_avail, avail, available, mid, tail)
+                               self._generation, _all(d.armed), self._slots[self._slot], available)
 
     def run(self, est: EstimatedState, sp: Setpoint, flying: np.ndarray, armed: np.ndarray, dt_s: float,
             overrides: AxisOverrides | None = None, available: np.ndarray | None = None,
@@ -212,52 +303,76 @@ class FlightCore:
         self._prep = None
         det = self.detector
         if not p.all_armed:
-            det.reset(~p.armed_b)  # a failure stays latched until disarmed
+            det.reset(~self._dec.armed)  # a failure stays latched until disarmed
+        det.prepare(dt_s)  # (the detector's scalars for this dt, in its arena field)
+        o = p.slot
         est_omega = _f64(est.omega_frd_rad_s)
-        fast = _core_kernel(
-            int(est.time_us), dt_s, _f64(est.pos_ned_m), _f64(est.vel_ned_m_s), _f64(est.q_ned_frd),
-            _f64(est.euler_rad), est_omega, _f64(est.accel_ned_m_s2), *p.mid, det.prepare(dt_s), *p.tail)
+        f, i, b = self._f.buffer, self._i.buffer, self._b.buffer
+        fast = _core_step(int(est.time_us), dt_s, _f64(est.pos_ned_m), _f64(est.vel_ned_m_s), _f64(est.q_ned_frd),
+                          _f64(est.euler_rad), est_omega, _f64(est.accel_ned_m_s2), f, o.f_off, i, o.i_off, b,
+                          o.b_off, self.n, self.n_rotors)
         health = result = None
-        if not fast:
-            o = p.slot
+        if not fast:  # the general allocator (numpy), then the motor commands and the state the step leaves
+            d = self._dec
             health = det.health(o.newly, o.d_hat)
             result = self.allocator.allocate(o.out.thrust_n, o.torque, p.available, health.effectiveness)
-            _command_kernel(p.flying_b, p.armed_b, _f64(result.command), self.idle_cmd, p.use_avail, p.avail, o.cmd)
-        self._ran = (p, sp, overrides, est_omega, health, result)
-        return p.slot.cmd
+            use_avail = p.available is not None
+            _command_kernel(d.flying, d.armed, _f64(result.command), self.idle_cmd, use_avail,
+                            d.avail if use_avail else self._all_avail, o.cmd)
+            _core_commit(est_omega, f, o.f_off, i, o.i_off, b, o.b_off, self.n, self.n_rotors)
+            self._thrust_limited[...] = result.thrust_limited
+        self._ran = (p, sp, health, result)
+        return o.cmd
 
     def finish(self) -> CoreOutput:
-        """The last :meth:`run`'s output, and the state the next step starts from."""
+        """The last :meth:`run`'s output (the state the next step starts from is already written)."""
         if self._ran is None:
             raise RuntimeError("FlightCore.finish() without a run()")
-        (p, sp, overrides, est_omega, health, result), self._ran = self._ran, None
-        self._prep = None  # prepared from the state before this finish: stale
-        law, det, ph = self.law, self.detector, self.phases
+        (p, sp, health, result), self._ran = self._ran, None
+        self._prep = None  # (a preparation is for the step after this one: made once this is finished)
         self._prev_sp = sp
         o = p.slot
-        ph.phase = o.phase
-        law.alt_int_n = o.alt_int_start  # (the bumpless preset stays the integral where CTL_AZ_I = 0 freezes it)
-        law.commit(o.out, est_omega)
-        law.applied_torque_frd_n_m = o.torque  # what the angular disturbance estimate compares next tick
         if health is None:
-            health = det.health(o.newly, o.d_hat)
-        if result is None:
-            result = self.allocator.fast_result(o.alloc_cmd, o.f, o.out.thrust_n, o.torque)
-        self._thrust_limited = result.thrust_limited
-        if not _all(p.flying_b):
-            law.reset(~p.flying_b)  # no integral wind-up on the ground
-        self._thrust_n = o.out.thrust_n
-        self._thrust_manual = _bool(overrides.thrust_on).copy() if overrides is not None else self._no_vehicle
-        self._last_cmd = o.cmd
-        self._slot ^= 1  # the next step writes the other set: this step's outputs are now the state it reads
-        return CoreOutput(o.cmd, o.phase, o.out, result, health)
+            health = self.detector.health(o.newly, o.d_hat)
+        self._slot ^= 1  # the next step writes the other set: this step's outputs keep their values through it
+        return CoreOutput(o.cmd, o.phase, o.out, o.fast_result if result is None else result, health)
+
+
+def _adopt(owner: object, attr: str, view: np.ndarray) -> None:
+    """``owner.attr``'s values into ``view``, and ``owner.attr`` the view from now on."""
+    view[...] = getattr(owner, attr)
+    setattr(owner, attr, view)
+
+
+@dataclass(slots=True, eq=False)
+class _Decision:
+    """The decision's fields in the core's arenas (written by :meth:`FlightCore.prepare`)."""
+
+    sp_pos: np.ndarray
+    sp_vel: np.ndarray
+    sp_yaw: np.ndarray
+    tilt_sp: np.ndarray
+    yaw_rate_sp: np.ndarray
+    thrust_sp: np.ndarray
+    flying: np.ndarray
+    armed: np.ndarray
+    force_loops: np.ndarray
+    no_position: np.ndarray
+    tilt_on: np.ndarray
+    yaw_rate_on: np.ndarray
+    thrust_on: np.ndarray
+    detecting: np.ndarray
+    avail: np.ndarray
 
 
 @dataclass(slots=True, eq=False)
 class _Slot:
-    """One set of the arrays a step's kernel writes (FlightCore keeps two and uses them in turn: allocating
-    them anew each tick cost more than the rest of the preparation)."""
+    """One set of the arrays a step's kernel writes (views into the arenas), and the offset rows that
+    make the kernel write them."""
 
+    f_off: np.ndarray
+    i_off: np.ndarray
+    b_off: np.ndarray
     out: LawOutput
     phase: np.ndarray
     newly: np.ndarray
@@ -266,13 +381,18 @@ class _Slot:
     f: np.ndarray
     alloc_cmd: np.ndarray
     cmd: np.ndarray
-    alt_int_start: np.ndarray
+    fast_result: AllocationResult  # what a step the fast allocation served delivered (always these arrays)
 
     @staticmethod
-    def new(law: ControlLaw, n: int, n_rot: int) -> _Slot:
-        return _Slot(law.new_output(), np.zeros(n, np.int64), np.zeros((n, n_rot), dtype=np.bool_),
-                     np.zeros((n, n_rot)), np.zeros((n, 3)), np.zeros((n, n_rot)), np.zeros((n, n_rot)),
-                     np.zeros((n, n_rot)), np.zeros(n))
+    def new(s: int, fa: SlotArena, ia: SlotArena, ba: SlotArena) -> _Slot:
+        f, b = (lambda k: fa.view(k, s)), (lambda k: ba.view(k, s))
+        out = LawOutput(thrust_n=f("u"), torque_frd_n_m=f("torque_law"), tau_tilde=f("tau"), d1_n=f("d1"),
+                        alt_int_n=f("alt_int_out"), d1_limited=b("d1_limited"), thrust_clamped=b("thrust_clamped"),
+                        chain_saturated=b("chain_saturated"), dist_ned_m_s2=f("dist_out"),
+                        xy_int_ned_m_s=f("xyi_out"), dist_limited=b("dist_limited"), dist_arm_frd_m=f("arm_out"))
+        return _Slot(fa.offsets[s], ia.offsets[s], ba.offsets[s], out, ia.view("phase_out", s), b("newly"),
+                     f("d_hat"), f("torque"), f("f_out"), f("alloc_cmd"), f("cmd"),
+                     Allocator.fast_result(f("alloc_cmd"), f("f_out"), out.thrust_n, f("torque")))
 
 
 @dataclass(slots=True, eq=False)  # compared by identity, as any object
@@ -281,15 +401,9 @@ class _Prepared:
 
     decision: tuple  # the objects it was made for (made_for)
     generation: int  # FlightCore._generation then
-    flying_b: np.ndarray
-    armed_b: np.ndarray
     all_armed: bool
     slot: _Slot  # the output arrays the step's kernel writes
-    use_avail: bool
-    avail: np.ndarray
     available: np.ndarray | None
-    mid: tuple  # the kernel's arguments between the estimate's and the detector's step scalars
-    tail: tuple  # ... and after those
 
     def made_for(self, sp, flying, armed, overrides, available, force_loops, no_position, ground_contact) -> bool:
         """Prepared for exactly these objects (a decision is a value: the pipeline makes a new one a tick)."""
@@ -430,3 +544,93 @@ def _core_kernel(time_us, dt_s, pos, vel, q, eul, omega, accel, sp_pos, sp_vel, 
         return False
     _command_kernel(flying, armed, alloc_cmd_out, idle_cmd, use_avail, available, cmd_out)
     return True
+
+
+@numba.njit(cache=True)
+def _core_step(time_us, dt_s, pos, vel, q, eul, omega, accel, f, fo, i, io, b, bo, n, r):
+    """:meth:`FlightCore.run`'s one call: ``_core_kernel`` on the arrays of the core's arenas (``f``, ``i``,
+    ``b``: float64, int64, bool; ``fo``, ``io``, ``bo`` the offset rows of the slot this step writes), then,
+    when the fast allocation served every vehicle, the state the step leaves (:func:`_core_commit`).
+    Returns False when the general allocator must run (the caller allocates, commands and commits)."""
+    fl = field(i, io, I_FLAGS, 8)
+    sc = field(f, fo, F_SCALARS, 2)
+    rows(b, bo, B_NEWLY, n, r)[:] = False  # (the detector only marks the rotors it declares)
+    fast = _core_kernel(
+        time_us, dt_s, pos, vel, q, eul, omega, accel,
+        rows(f, fo, F_SP_POS, n, 3), rows(f, fo, F_SP_VEL, n, 3), field(f, fo, F_SP_YAW, n),
+        field(b, bo, B_FLYING, n), field(b, bo, B_ARMED, n),
+        fl[FL_HAS_PREV] != 0, rows(f, fo, F_PREV_POS, n, 3), field(f, fo, F_PREV_YAW, n),
+        fl[FL_PHASED] != 0, field(f, fo, F_TOL, 6), field(i, io, I_PHASE, n),
+        fl[FL_USE_FORCE] != 0, rows(b, bo, B_FORCE_LOOPS, n, 4),
+        fl[FL_USE_NOPOS] != 0, field(b, bo, B_NO_POSITION, n),
+        fl[FL_USE_OV] != 0, rows(f, fo, F_TILT_SP, n, N_CHAINS), rows(b, bo, B_TILT_ON, n, N_CHAINS),
+        field(f, fo, F_YAW_RATE_SP, n), field(b, bo, B_YAW_RATE_ON, n), field(f, fo, F_THRUST_SP, n),
+        field(b, bo, B_THRUST_ON, n),
+        field(b, bo, B_THRUST_MANUAL, n), field(f, fo, F_THRUST_PREV, n), field(b, bo, B_THRUST_LIMITED, n),
+        field(f, fo, F_LAW_K, LAW_COLUMNS), rows(f, fo, F_LEVELS, 4, N_CHAINS), field(f, fo, F_INERTIA, 3),
+        field(f, fo, F_ALT_INT, n), rows(f, fo, F_DIST, n, N_CHAINS), rows(f, fo, F_XYI, n, N_CHAINS),
+        rows(f, fo, F_DIST_ARM, n, 3), rows(f, fo, F_PREV_OMEGA, n, 3), rows(f, fo, F_APPLIED_TORQUE, n, 3),
+        field(f, fo, F_PREV_U, n),
+        field(f, fo, F_DET_K, DET_COLUMNS), field(b, bo, B_DETECTING, n), rows(f, fo, F_DET_B, N_WRENCH, r),
+        field(f, fo, F_DET_WEIGHTS, N_WRENCH), rows(f, fo, F_INFORMED_N, 2, r), field(i, io, I_GROUP, r),
+        rows(f, fo, F_ROTOR_W, n, r), rows(f, fo, F_PREV_W2, n, r), rows(f, fo, F_DET_PREV_OMEGA, n, 3),
+        field(f, fo, F_PREV_FZ, n), field(b, bo, B_PRIMED, n), rows(f, fo, F_R_F, n, N_WRENCH),
+        field(f, fo, F_G_F, n * N_WRENCH * r).reshape((n, N_WRENCH, r)), rows(f, fo, F_F_F, n, r),
+        rows(f, fo, F_W_GR, n, r), rows(f, fo, F_W_GG, n, r), field(i, io, I_SINCE_US, n), field(i, io, I_CAND, n),
+        rows(b, bo, B_FAILED, n, r), rows(f, fo, F_H, n, r), rows(f, fo, F_LAST_CMD, n, r),
+        fl[FL_REC_US], field(i, io, I_RECOVER_UNTIL_US, n), sc[SC_REC_DAMP],
+        fl[FL_USE_AVAIL] != 0, rows(b, bo, B_AVAIL, n, r), field(f, fo, F_PU, r), rows(f, fo, F_PT, 3, r),
+        field(f, fo, F_F_HALF, r), field(f, fo, F_F_MAX, r), field(f, fo, F_INV_F_MAX, r), sc[SC_IDLE_CMD],
+        field(f, fo, F_AI, n),
+        field(i, io, I_PHASE_OUT, n), field(f, fo, F_U, n), rows(f, fo, F_TORQUE_LAW, n, 3), rows(f, fo, F_TAU, n, 3),
+        field(f, fo, F_D1, n), field(f, fo, F_ALT_INT_OUT, n), field(b, bo, B_D1_LIMITED, n),
+        field(b, bo, B_THRUST_CLAMPED, n), rows(b, bo, B_CHAIN_SATURATED, n, N_CHAINS),
+        rows(f, fo, F_DIST_OUT, n, N_CHAINS), rows(f, fo, F_XYI_OUT, n, N_CHAINS), field(b, bo, B_DIST_LIMITED, n),
+        rows(f, fo, F_ARM_OUT, n, 3), rows(b, bo, B_NEWLY, n, r), rows(f, fo, F_D_HAT, n, r),
+        rows(f, fo, F_TORQUE, n, 3), rows(f, fo, F_F_OUT, n, r), rows(f, fo, F_ALLOC_CMD, n, r),
+        rows(f, fo, F_CMD, n, r))
+    if fast:
+        _core_commit(omega, f, fo, i, io, b, bo, n, r)
+    return fast
+
+
+@numba.njit(cache=True)
+def _core_commit(omega, f, fo, i, io, b, bo, n, r):
+    """The state a step leaves for the next one, from its outputs (the slot of ``fo``, ``io``, ``bo``) and
+    its decision: the setpoint it flew (the next jump test's), the phases, the law's integrals and
+    disturbance estimates (zeroed on the ground: no wind-up), what the torque-disturbance estimate compares
+    next (this body rate, the torque applied with its damping, the thrust), the pilot's thrust flag and the
+    motor commands (what the detector compares next). The thrust-limited flag is False (the fast allocation
+    limits nothing; the caller writes the general allocator's after this)."""
+    fl = field(i, io, I_FLAGS, 8)
+    rows(f, fo, F_PREV_POS, n, 3)[:] = rows(f, fo, F_SP_POS, n, 3)
+    field(f, fo, F_PREV_YAW, n)[:] = field(f, fo, F_SP_YAW, n)
+    fl[FL_HAS_PREV] = 1
+    field(i, io, I_PHASE, n)[:] = field(i, io, I_PHASE_OUT, n)
+    integrate = field(f, fo, F_LAW_K, LAW_COLUMNS)[K_INT_GAIN] > 0.0  # (CTL_AZ_I = 0 keeps the bumpless preset)
+    alt_int = field(f, fo, F_ALT_INT, n)
+    alt_int[:] = field(f, fo, F_ALT_INT_OUT, n) if integrate else field(f, fo, F_AI, n)
+    dist, xyi = rows(f, fo, F_DIST, n, N_CHAINS), rows(f, fo, F_XYI, n, N_CHAINS)
+    dist_arm = rows(f, fo, F_DIST_ARM, n, 3)
+    dist[:] = rows(f, fo, F_DIST_OUT, n, N_CHAINS)
+    xyi[:] = rows(f, fo, F_XYI_OUT, n, N_CHAINS)
+    dist_arm[:] = rows(f, fo, F_ARM_OUT, n, 3)
+    rows(f, fo, F_PREV_OMEGA, n, 3)[:] = omega
+    rows(f, fo, F_APPLIED_TORQUE, n, 3)[:] = rows(f, fo, F_TORQUE, n, 3)
+    u = field(f, fo, F_U, n)
+    field(f, fo, F_PREV_U, n)[:] = u
+    field(f, fo, F_THRUST_PREV, n)[:] = u
+    field(b, bo, B_THRUST_LIMITED, n)[:] = False
+    flying, thrust_on = field(b, bo, B_FLYING, n), field(b, bo, B_THRUST_ON, n)
+    use_ov = fl[FL_USE_OV] != 0
+    thrust_manual = field(b, bo, B_THRUST_MANUAL, n)
+    for v in range(n):
+        thrust_manual[v] = use_ov and thrust_on[v]
+        if not flying[v]:
+            alt_int[v] = 0.0
+            for j in range(N_CHAINS):
+                dist[v, j] = 0.0
+                xyi[v, j] = 0.0
+            for j in range(3):
+                dist_arm[v, j] = 0.0
+    rows(f, fo, F_LAST_CMD, n, r)[:] = rows(f, fo, F_CMD, n, r)

@@ -9,7 +9,10 @@ An :class:`Arena` lays named arrays end to end in one buffer; :attr:`Arena.views
 the Python code uses, views into the buffer, so they must be written in place (``a[...] = x``,
 ``a |= m``) and never rebound. A kernel takes the buffer and :attr:`Arena.offsets` and makes the
 same views itself (``buf[off[k]:off[k] + size].reshape(shape)``, free in compiled code), in the
-order the fields were declared.
+order the fields were declared (:func:`field`, :func:`rows`).
+
+A :class:`SlotArena` holds some of its fields twice, for state that a step writes into one set
+while the set the step before wrote keeps its values (outputs handed out to readers).
 """
 
 from __future__ import annotations
@@ -18,8 +21,9 @@ import math
 from collections.abc import Mapping
 
 import numpy as np
+from numba.extending import register_jitable
 
-__all__ = ["Arena"]
+__all__ = ["Arena", "SlotArena", "field", "rows"]
 
 
 class Arena:
@@ -37,3 +41,46 @@ class Arena:
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.views[name]
+
+
+class SlotArena:
+    """An :class:`Arena` whose ``slotted`` fields exist twice, as slots 0 and 1.
+
+    :attr:`offsets` is (2, fields): row ``s`` is the offset of each field, in declaration order, with the
+    slotted ones of slot ``s`` (the others are the same in both rows). A kernel given row ``s`` reads and
+    writes slot ``s``; the caller alternates ``s`` from step to step."""
+
+    def __init__(self, dtype, shapes: Mapping[str, tuple[int, ...]], slotted: tuple[str, ...]) -> None:
+        unknown = set(slotted) - set(shapes)
+        if unknown:
+            raise ValueError(f"slotted fields not declared: {sorted(unknown)}")
+        self.names = tuple(shapes)
+        self.slotted = frozenset(slotted)
+        physical: dict[str, tuple[int, ...]] = {}
+        for name in self.names:
+            for key in ((f"{name}@0", f"{name}@1") if name in self.slotted else (name,)):
+                physical[key] = shapes[name]
+        self.arena = Arena(dtype, physical)
+        self.buffer = self.arena.buffer
+        start = dict(zip(self.arena.names, self.arena.offsets.tolist(), strict=True))
+        self.offsets = np.array([[start[self._key(name, s)] for name in self.names] for s in (0, 1)],
+                                dtype=np.int64)
+
+    def _key(self, name: str, slot: int) -> str:
+        return f"{name}@{slot}" if name in self.slotted else name
+
+    def view(self, name: str, slot: int = 0) -> np.ndarray:
+        """Field ``name`` (of slot ``slot`` when it is slotted) as the array the Python code uses."""
+        return self.arena[self._key(name, slot)]
+
+
+@register_jitable(inline="always")
+def field(buf, off, k, size):
+    """In a kernel: field ``k`` of an arena (``size`` elements) as a 1-D view."""
+    return buf[off[k]:off[k] + size]
+
+
+@register_jitable(inline="always")
+def rows(buf, off, k, n, width):
+    """In a kernel: field ``k`` of an arena as its (n, width) view."""
+    return field(buf, off, k, n * width).reshape((n, width))

@@ -31,6 +31,8 @@ import numba
 import numpy as np
 from numba.extending import register_jitable
 
+from mav6.arena import field as _field
+from mav6.arena import rows as _rows
 from mav6.kernel_math import quat_mul, quat_to_dcm, quat_to_euler, wrap_pi
 
 # --- the error-state layout: its one definition (autopilot.estimation.eskf imports it) ---
@@ -509,18 +511,6 @@ _I_T_POS, _I_T_VEL, _I_T_HDG, _I_T_BARO, _I_N_FIXES, _I_N_BARO = range(len(INT_F
 _B_ALIGNED, _B_YAW_ALIGNED, _B_ORIGIN_SET = range(len(BOOL_FIELDS))
 FUSE_CFG_COLUMNS = ("mag_var", "min_h2", "mag_decl_rad", "gate_hdg", "baro_var", "gate_baro")
 PREDICT, STATE, MAG, BARO = 1, 2, 4, 8  # the stages of a tick() call, in the order they run: PREDICT, MAG, BARO, STATE
-
-
-@register_jitable(inline="always")
-def _field(buf, off, k, size):
-    """Field ``k`` of an arena (``size`` elements) as a 1-D view."""
-    return buf[off[k]:off[k] + size]
-
-
-@register_jitable(inline="always")
-def _rows(buf, off, k, n, width):
-    """Field ``k`` of an arena as its (n, width) view."""
-    return _field(buf, off, k, n * width).reshape((n, width))
 
 
 @numba.njit(cache=True)

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
-from mav6.arena import Arena
+from mav6.arena import Arena, SlotArena
 
 
 def test_the_views_are_the_buffer_in_the_declared_order():
@@ -24,3 +25,22 @@ def test_the_views_are_the_buffer_in_the_declared_order():
 def test_fields_of_other_dtypes_start_zero():
     a = Arena(np.bool_, {"m": (3,), "n": (2,)})
     assert a.buffer.dtype == np.bool_ and not a.buffer.any() and a["n"].shape == (2,)
+
+
+def test_a_slot_arena_holds_its_slotted_fields_twice_and_its_offset_rows_pick_a_slot():
+    a = SlotArena(np.float64, {"k": (2,), "out": (3,), "s": (1,)}, ("out",))
+    assert a.buffer.shape == (2 + 3 + 3 + 1,)
+    assert a.offsets.tolist() == [[0, 2, 8], [0, 5, 8]]  # k, out@0 / out@1, s
+    a.view("out", 0)[...] = 1.0
+    a.view("out", 1)[...] = 2.0
+    a.view("k")[...] = 7.0
+    for s in (0, 1):  # what a kernel given row s reads
+        row = a.offsets[s]
+        assert a.buffer[row[1]:row[1] + 3].tolist() == [1.0 + s] * 3
+        assert a.buffer[row[0]:row[0] + 2].tolist() == [7.0, 7.0]
+    assert a.view("k", 1) is a.view("k", 0)  # (a field that is not slotted is one array)
+
+
+def test_a_slotted_field_that_is_not_declared_is_refused():
+    with pytest.raises(ValueError, match="not declared"):
+        SlotArena(np.float64, {"k": (2,)}, ("out",))

@@ -195,3 +195,36 @@ def test_a_steps_outputs_keep_their_values_through_the_next_step():
                 np.testing.assert_array_equal(got, want)
     assert outs[2].motor_cmd is outs[0].motor_cmd  # two sets, in turn
     assert not np.array_equal(copies[0][2], copies[1][2])  # (the steps did differ)
+
+
+def test_the_core_kernels_field_numbers_are_their_tables_order():
+    """``_core_step`` finds each array by its number in its arena's table (F_*, I_*, B_*): each number is
+    its field's position, and every field of the core's arrays has one."""
+    import autopilot.core as core_module
+
+    for prefix, fields in (("F_", core_module.F_FIELDS), ("I_", core_module.I_FIELDS), ("B_", core_module.B_FIELDS)):
+        for k, (name, _) in enumerate(fields):
+            assert getattr(core_module, prefix + name.upper()) == k, name
+    names = {name for fields in (core_module.F_FIELDS, core_module.I_FIELDS, core_module.B_FIELDS)
+             for name, _ in fields}
+    assert set(core_module.SLOTTED) <= names
+
+
+def test_the_law_detector_and_allocator_show_the_state_the_core_writes():
+    """Their state and constants are views of the core's arenas, also after configure() (new gains and a
+    new allocator): what a step writes is what they show, and the kernel flies their current constants."""
+    core = _core(1)
+    flying = armed = np.ones(1, dtype=bool)
+    params = {**build_registry().values(), "MDL_K": build_registry().values()["MDL_K"] * 1.1}
+    for k in range(4):
+        if k == 2:
+            core.configure(params)
+        out = core.step(_est(1, TICK_US * (k + 1), euler=(0.02, 0.0, 0.0), omega=(0.1, 0.0, 0.0)),
+                        _sp([[0.0, 0.0, -10.0]], [0.0]), flying, armed, DT_S)
+        np.testing.assert_array_equal(core.law.prev_thrust_n, out.law.thrust_n)
+        np.testing.assert_array_equal(core.law.prev_omega_frd_rad_s, [[0.1, 0.0, 0.0]])
+        np.testing.assert_array_equal(core.phases.phase, out.phase)
+        for arr in (core.law.alt_int_n, core.law._k, core.detector._rotor_w, core.detector._k, core.detector.h,
+                    core.allocator._pu, core.allocator.f_max_n):
+            assert any(np.shares_memory(arr, a.buffer) for a in (core._f, core._i, core._b))
+    np.testing.assert_allclose(core.allocator.f_max_n, core.allocator.k_i * params["MDL_OMEGA_MAX"] ** 2)
