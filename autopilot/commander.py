@@ -93,6 +93,13 @@ COMMANDER_PARAMS: tuple[ParamDef, ...] = (
 # COM_ACT_FAIL_ACT's numbering
 _MOTOR_FAIL_ACTIONS = {0: Action.WARN, 1: Action.HOLD, 2: Action.LAND, 3: Action.RETURN, 4: Action.TERMINATE}
 
+# The members the per-tick path compares, as module constants compared with ``is`` (members are singletons):
+# reading one through its class costs ~0.27 µs on Python 3.11 (EnumType's __getattr__ hook), ``is`` 0.03
+_OFFBOARD, _AUTO_LOITER = FlightMode.OFFBOARD, FlightMode.AUTO_LOITER
+_AUTO_FOLLOW_TARGET = FlightMode.AUTO_FOLLOW_TARGET
+_SEMI = AxisMode.SEMI  # (an IntEnum: compared with ==, C's int comparison, as a mode may come as an int)
+_FENCE, _RALLY = MissionType.FENCE, MissionType.RALLY
+
 AIR_MARGIN_M = 0.3  # the setpoint this far above (below) the vehicle asks to fly (to land)
 IDLE_THRUST_FRACTION = 0.3  # a manual or offboard thrust above this fraction of hover asks to fly
 REPOSITION_MAX_M = 10_000.0  # a DO_REPOSITION farther than this is refused
@@ -100,9 +107,9 @@ REPOSITION_MAX_M = 10_000.0  # a DO_REPOSITION farther than this is refused
 
 def _semi_mask(modes) -> np.ndarray | None:
     """(1, 4) bool of the semi-automatic axes, None when there are none (the core skips the mask)."""
-    if AxisMode.SEMI not in modes:
+    if _SEMI not in modes:
         return None
-    return np.array([[m == AxisMode.SEMI for m in modes]])
+    return np.array([[m == _SEMI for m in modes]])
 
 
 @record
@@ -207,7 +214,7 @@ class Commander:
     def _ctx(self) -> NavContext:
         """The vehicle as the navigator sees it now."""
         return NavContext(self.time_us, self._dt_s, self.est, self.params, self.armed, self.landed,
-                          self.origin, self.home, self._plans[MissionType.RALLY], self.now_wall_s)
+                          self.origin, self.home, self._plans[_RALLY], self.now_wall_s)
 
     def _est_pos(self) -> np.ndarray:
         return self.est.pos_ned_m[0].copy() if self.est is not None else np.zeros(3)
@@ -270,8 +277,7 @@ class Commander:
         # (views: the manual output's arrays are its own, made this tick, and nothing writes them after)
         sp = Setpoint(mo.pos_ned_m.reshape(1, 3), mo.vel_ned_m_s.reshape(1, 3), np.array([mo.yaw_rad]))
         force = _semi_mask(mo.modes)
-        if (self.navigator.orbit.active and self.mode == FlightMode.AUTO_LOITER) \
-                or self.mode == FlightMode.AUTO_FOLLOW_TARGET:
+        if (self.navigator.orbit.active and self.mode is _AUTO_LOITER) or self.mode is _AUTO_FOLLOW_TARGET:
             # a continuous trajectory whose heading turns with it: every loop stays closed, as for a pilot's
             # semi-automatic axis (the yaw phase would otherwise never settle on a turning heading)
             force = np.ones((1, 4), dtype=bool)
@@ -282,7 +288,7 @@ class Commander:
 
     def _update_mode(self) -> None:
         """The active mode's setpoint for this tick: offboard's own, or the navigator's."""
-        if self.mode == FlightMode.OFFBOARD:
+        if self.mode is _OFFBOARD:
             if self._offboard_fresh():  # when stale, the offboard failsafe acts (autopilot.failsafe)
                 eul = self.est.euler_rad[0] if self.est is not None else np.zeros(3)
                 out = self._ofb.step(self._offboard, self._est_pos(), eul, self._dt_s, self.params)
@@ -323,7 +329,7 @@ class Commander:
         return self._fence
 
     def _fence_breached(self) -> bool:
-        if not self._plans[MissionType.FENCE] or self.origin is None or self.est is None:
+        if not self._plans[_FENCE] or self.origin is None or self.est is None:
             return False
         return self._fence_plan().breached(self.est.pos_ned_m[0])
 
@@ -424,7 +430,7 @@ class Commander:
     def _offboard_overrides(self) -> AxisOverrides | None:
         """The attitude and rate forms of offboard fly the law's inner loop alone (autopilot.offboard)."""
         o = self._ofb_out
-        if o is None or o.tilt_rad is None or self.mode != FlightMode.OFFBOARD:
+        if o is None or o.tilt_rad is None or self.mode is not _OFFBOARD:
             return None
         return AxisOverrides(
             tilt_sp_rad=np.array([o.tilt_rad]), tilt_on=np.ones((1, 2), dtype=bool),
@@ -474,7 +480,7 @@ class Commander:
     def _direct_thrust(self) -> float | None:
         """The manual or offboard thrust flown instead of an altitude setpoint, None when there is none."""
         o = self._ofb_out
-        if self.mode == FlightMode.OFFBOARD and o is not None and o.thrust_n is not None:
+        if self.mode is _OFFBOARD and o is not None and o.thrust_n is not None:
             return o.thrust_n
         mo = self._manual_out
         if mo is not None and mo.thrust_n is not None:

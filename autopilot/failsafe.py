@@ -110,6 +110,7 @@ RCL_ACTIONS = _DLL_ACTIONS  # NAV_RCL_ACT has NAV_DLL_ACT's values (applied in t
 # without them PX4's fallback applies: hold.
 _OBL_ACTIONS = {0: Action.HOLD, 1: Action.HOLD, 2: Action.HOLD, 3: Action.RETURN, 4: Action.LAND,
                 5: Action.HOLD, 6: Action.TERMINATE, 7: Action.TERMINATE}
+_OFFBOARD = FlightMode.OFFBOARD  # (compared with ``is``, per tick: autopilot.commander says why)
 _GF_ACTIONS = {1: Action.WARN, 2: Action.HOLD, 3: Action.RETURN, 4: Action.TERMINATE, 5: Action.LAND}
 
 
@@ -142,7 +143,7 @@ class Failsafes:
         # the conditions first: most ticks none holds and none was active, and then nothing is to do
         lost = airborne and math.isfinite(x.gcs_heartbeat_wall_s) \
             and x.now_wall_s - x.gcs_heartbeat_wall_s > p["COM_DL_LOSS_T"]
-        of_lost = airborne and x.mode == FlightMode.OFFBOARD \
+        of_lost = airborne and x.mode is _OFFBOARD \
             and x.now_wall_s - x.offboard_setpoint_wall_s > p["COM_OF_LOSS_T"]
         pos_lost = airborne and not x.position_ok
         r = x.battery_remaining

@@ -58,6 +58,10 @@ class FlightMode(enum.Enum):
     OFFBOARD = "OFFBOARD"
     AUTO_FOLLOW_TARGET = "AUTO_FOLLOW_TARGET"
 
+    # Members are singletons, so a hash by identity is a true one, and it is C (Enum's own, of the name, is a
+    # Python call, ~0.25 µs: the commander looks modes up in dicts and sets several times a tick)
+    __hash__ = object.__hash__
+
 
 class LandedState(enum.IntEnum):
     """MAV_LANDED_STATE (EXTENDED_SYS_STATE.landed_state)."""

@@ -90,7 +90,8 @@ class Navigator:
         natural = GRAVITY_M_S2 * p["CTL_ROLL_SAT4"] * p["CTL_TSCALE"]  # the law's own top speed
         dt_s = ctx.dt_s
         if speed >= natural or dt_s <= 0:
-            if not np.array_equal(self.sp.pos_ned_m, target) or self.sp.yaw_rad != yaw:
+            # (the same test as np.array_equal, which costs ~2.5 µs a tick here: floats compared one by one)
+            if np.asarray(self.sp.pos_ned_m).tolist() != np.asarray(target).tolist() or self.sp.yaw_rad != yaw:
                 self.set_target(ctx, target, yaw)
             return
         d = target[:2] - self.sp.pos_ned_m[:2]
