@@ -601,36 +601,32 @@ def _core_commit(omega, f, fo, i, io, b, bo, n, r):
     disturbance estimates (zeroed on the ground: no wind-up), what the torque-disturbance estimate compares
     next (this body rate, the torque applied with its damping, the thrust), the pilot's thrust flag and the
     motor commands (what the detector compares next). The thrust-limited flag is False (the fast allocation
-    limits nothing; the caller writes the general allocator's after this)."""
+    limits nothing; the caller writes the general allocator's after this). (Element by element, on the
+    buffers: numba's slice assignments made this 8 times the machine code, read cold each tick.)"""
     fl = field(i, io, I_FLAGS, 8)
-    rows(f, fo, F_PREV_POS, n, 3)[:] = rows(f, fo, F_SP_POS, n, 3)
-    field(f, fo, F_PREV_YAW, n)[:] = field(f, fo, F_SP_YAW, n)
     fl[FL_HAS_PREV] = 1
-    field(i, io, I_PHASE, n)[:] = field(i, io, I_PHASE_OUT, n)
-    integrate = field(f, fo, F_LAW_K, LAW_COLUMNS)[K_INT_GAIN] > 0.0  # (CTL_AZ_I = 0 keeps the bumpless preset)
-    alt_int = field(f, fo, F_ALT_INT, n)
-    alt_int[:] = field(f, fo, F_ALT_INT_OUT, n) if integrate else field(f, fo, F_AI, n)
-    dist, xyi = rows(f, fo, F_DIST, n, N_CHAINS), rows(f, fo, F_XYI, n, N_CHAINS)
-    dist_arm = rows(f, fo, F_DIST_ARM, n, 3)
-    dist[:] = rows(f, fo, F_DIST_OUT, n, N_CHAINS)
-    xyi[:] = rows(f, fo, F_XYI_OUT, n, N_CHAINS)
-    dist_arm[:] = rows(f, fo, F_ARM_OUT, n, 3)
-    rows(f, fo, F_PREV_OMEGA, n, 3)[:] = omega
-    rows(f, fo, F_APPLIED_TORQUE, n, 3)[:] = rows(f, fo, F_TORQUE, n, 3)
-    u = field(f, fo, F_U, n)
-    field(f, fo, F_PREV_U, n)[:] = u
-    field(f, fo, F_THRUST_PREV, n)[:] = u
-    field(b, bo, B_THRUST_LIMITED, n)[:] = False
-    flying, thrust_on = field(b, bo, B_FLYING, n), field(b, bo, B_THRUST_ON, n)
+    integrate = f[fo[F_LAW_K] + K_INT_GAIN] > 0.0  # (CTL_AZ_I = 0 keeps the bumpless preset)
     use_ov = fl[FL_USE_OV] != 0
-    thrust_manual = field(b, bo, B_THRUST_MANUAL, n)
     for v in range(n):
-        thrust_manual[v] = use_ov and thrust_on[v]
-        if not flying[v]:
-            alt_int[v] = 0.0
-            for j in range(N_CHAINS):
-                dist[v, j] = 0.0
-                xyi[v, j] = 0.0
-            for j in range(3):
-                dist_arm[v, j] = 0.0
-    rows(f, fo, F_LAST_CMD, n, r)[:] = rows(f, fo, F_CMD, n, r)
+        flying = b[bo[B_FLYING] + v]
+        for j in range(3):
+            f[fo[F_PREV_POS] + 3 * v + j] = f[fo[F_SP_POS] + 3 * v + j]
+            f[fo[F_PREV_OMEGA] + 3 * v + j] = omega[v, j]
+            f[fo[F_APPLIED_TORQUE] + 3 * v + j] = f[fo[F_TORQUE] + 3 * v + j]
+            f[fo[F_DIST_ARM] + 3 * v + j] = f[fo[F_ARM_OUT] + 3 * v + j] if flying else 0.0
+        for j in range(N_CHAINS):
+            f[fo[F_DIST] + N_CHAINS * v + j] = f[fo[F_DIST_OUT] + N_CHAINS * v + j] if flying else 0.0
+            f[fo[F_XYI] + N_CHAINS * v + j] = f[fo[F_XYI_OUT] + N_CHAINS * v + j] if flying else 0.0
+        f[fo[F_PREV_YAW] + v] = f[fo[F_SP_YAW] + v]
+        i[io[I_PHASE] + v] = i[io[I_PHASE_OUT] + v]
+        if not flying:
+            f[fo[F_ALT_INT] + v] = 0.0
+        else:
+            f[fo[F_ALT_INT] + v] = f[fo[F_ALT_INT_OUT] + v] if integrate else f[fo[F_AI] + v]
+        u = f[fo[F_U] + v]
+        f[fo[F_PREV_U] + v] = u
+        f[fo[F_THRUST_PREV] + v] = u
+        b[bo[B_THRUST_LIMITED] + v] = False
+        b[bo[B_THRUST_MANUAL] + v] = use_ov and b[bo[B_THRUST_ON] + v]
+        for k in range(r):
+            f[fo[F_LAST_CMD] + r * v + k] = f[fo[F_CMD] + r * v + k]
