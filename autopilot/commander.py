@@ -213,7 +213,7 @@ class Commander:
 
     def _ctx(self) -> NavContext:
         """The vehicle as the navigator sees it now."""
-        return NavContext(self.time_us, self._dt_s, self.est, self.params, self.armed, self.landed,
+        return NavContext(self.time_us, self._dt_s, self.est, self.params, self.armed, self.land_detector.landed,
                           self.origin, self.home, self._plans[_RALLY], self.now_wall_s)
 
     def _est_pos(self) -> np.ndarray:
@@ -267,24 +267,33 @@ class Commander:
         self._update_mode()
         mo = self._manual_step()
         self._failsafe_step()
-        flying = self.armed and self._wants_air()
-        if flying and self.landed:
-            self.land_detector.took_off()
+        # (each helper below is called only when its own first test would not return at once: a Python call
+        # costs the most on the caches a 4 ms sleep left cold, README "Performance")
+        ld = self.land_detector
+        flying = self.armed and (not ld.landed or self._wants_air())
+        if flying and ld.landed:
+            ld.took_off()
             self._has_flown = True
-        self._land_detector()
-        self._auto_disarm()
-        flying = self.armed and not self.landed
+        if not ld.landed and self.est is not None:
+            self._land_detector()
+        if self.armed and ld.landed:
+            self._auto_disarm()
+        flying = self.armed and not ld.landed
         # (views: the manual output's arrays are its own, made this tick, and nothing writes them after)
         sp = Setpoint(mo.pos_ned_m.reshape(1, 3), mo.vel_ned_m_s.reshape(1, 3), np.array([mo.yaw_rad]))
-        force = _semi_mask(mo.modes)
-        if (self.navigator.orbit.active and self.mode is _AUTO_LOITER) or self.mode is _AUTO_FOLLOW_TARGET:
+        force = _semi_mask(mo.modes) if _SEMI in mo.modes else None
+        if (self.navigator.orbit.circle is not None and self.mode is _AUTO_LOITER) or self.mode is _AUTO_FOLLOW_TARGET:
             # a continuous trajectory whose heading turns with it: every loop stays closed, as for a pilot's
             # semi-automatic axis (the yaw phase would otherwise never settle on a turning heading)
             force = np.ones((1, 4), dtype=bool)
-        return TickDecision(sp, _YES if flying else _NO, _YES if self.armed else _NO,
-                            self._offboard_overrides() or self._overrides(mo), None,
+        o = self._ofb_out
+        overrides = self._offboard_overrides() if o is not None and o.tilt_rad is not None else None
+        if overrides is None and not (mo.thrust_n is None and mo.tilt_sp_rad == (None, None)
+                                      and mo.yaw_rate_sp_rad_s is None):
+            overrides = self._overrides(mo)
+        return TickDecision(sp, _YES if flying else _NO, _YES if self.armed else _NO, overrides, None,
                             force, np.array([True]) if self._blind else None,
-                            _YES if self.land_detector.ground_contact and flying else None)
+                            _YES if ld.ground_contact and flying else None)
 
     def _update_mode(self) -> None:
         """The active mode's setpoint for this tick: offboard's own, or the navigator's."""
@@ -310,14 +319,14 @@ class Commander:
         north, east, down = e.pos_ned_m[0].tolist() if e is not None else (0.0, 0.0, 0.0)
         home_n, home_e, home_d = self.home.pos_ned_m if self.home is not None else (0.0, 0.0, 0.0)
         x = FailsafeInputs(
-            armed=self.armed, flying=not self.landed, mode=self.mode, now_wall_s=self.now_wall_s,
+            armed=self.armed, flying=not self.land_detector.landed, mode=self.mode, now_wall_s=self.now_wall_s,
             gcs_heartbeat_wall_s=self._gcs_heartbeat_wall_s,
             offboard_setpoint_wall_s=self._offboard.received_wall_s if self._offboard else -math.inf,
             position_ok=bool(e is not None and e.position_ok[0] and e.velocity_ok[0]),
             battery_remaining=self.battery.remaining_pct / 100.0,
             dist_from_home_m=math.hypot(north - home_n, east - home_e), alt_above_home_m=home_d - down,
-            fence_breached=self._fence_breached())
-        for trig in self.failsafes.update(x, self.params):
+            fence_breached=bool(self._plans[_FENCE]) and self._fence_breached())
+        for trig in self.failsafes.update(x, self.params.table):
             self.say(trig.text, trig.severity)
             self._failsafe_action(trig.action)
 
@@ -382,12 +391,13 @@ class Commander:
 
     def _manual_step(self) -> ManualOutput:
         now = self.now_wall_s
-        self.rc.settle(now, self.params["RC_SW_DEBOUNCE"])
+        p = self.params.table  # (C lookups: see ParamRegistry.table)
+        self.rc.settle(now, p["RC_SW_DEBOUNCE"])
         # The loss is judged at the previous tick's wall time: every stick message that arrived before it
         # has been read since (the runner polls the links after each tick), so an autopilot that was
         # itself descheduled does not take a queue it has not read yet for a lost pilot.
         polled, self._rc_polled_wall_s = self._rc_polled_wall_s, now
-        lost = self.rc.check_loss(polled, self.params["COM_RC_LOSS_T"], int(self.params["COM_RC_IN_MODE"]))
+        lost = self.rc.check_loss(polled, p["COM_RC_LOSS_T"], int(p["COM_RC_IN_MODE"]))
         if lost is not None:  # every channel released: the axes go back to the flight mode's preset
             if self.mode in self._PILOT_MODES or any(m != AxisMode.AUTO for m in self.manual.modes):
                 self.say(f"{lost.label} lost: every axis auto, holding", Severity.WARNING)
@@ -402,8 +412,10 @@ class Commander:
             self._thrust_max_version = self.params.version
             self._thrust_max_n = self.params["MDL_K"] * self.params["MDL_OMEGA_MAX"] ** 2 * self.n_rotors
         thrust_max = self._thrust_max_n
-        nav = self.nav
-        mo = self.manual.step(self.rc, self.mode, self.params, self._est_pos(), self._est_yaw(),
+        nav, est = self.navigator.sp, self.est  # (self.nav, _est_pos() and _est_yaw() without their calls)
+        est_pos = est.pos_ned_m[0].copy() if est is not None else np.zeros(3)
+        est_yaw = float(est.euler_rad[0, 2]) if est is not None else 0.0
+        mo = self.manual.step(self.rc, self.mode, self.params, est_pos, est_yaw,
                               nav.pos_ned_m, nav.vel_ned_m_s, nav.yaw_rad, self._dt_s,
                               self._hover_thrust_n, thrust_max)
         if self.mode in self._HOLD_MODES and self.navigator.goal is None:
@@ -439,7 +451,7 @@ class Commander:
 
     def on_output(self, out: CoreOutput) -> None:
         self.last_output = out
-        if np.count_nonzero(out.motor_health.newly_failed):  # (numpy's any() costs 3x as much)
+        if True in out.motor_health.newly_failed:  # (C: numpy's any() and count_nonzero() are Python calls)
             self._motor_failure(out)
         self._thrust_n = float(out.law.thrust_n[0])
         self._watch_wind(bool(out.law.dist_limited[0]))
@@ -494,7 +506,7 @@ class Commander:
 
     def _wants_air(self) -> bool:
         """Is the target above where the vehicle is, or the manual throttle up (so the law should fly)?"""
-        if not self.landed:
+        if not self.land_detector.landed:
             return True
         thrust = self._direct_thrust()
         if thrust is not None:
@@ -511,23 +523,23 @@ class Commander:
         """Does the setpoint descend at about the landing speed (a landing, or a descent that the ground stops)?"""
         mo = self._manual_out
         vz = mo.vel_ned_m_s[2] if mo is not None else self.nav.vel_ned_m_s[2]
-        return bool(vz >= 0.9 * self.params["MPC_LAND_SPEED"])
+        return bool(vz >= 0.9 * self.params.table["MPC_LAND_SPEED"])
 
     def _land_detector(self) -> None:
-        if self.landed or self.est is None:
+        if self.land_detector.landed or self.est is None:
             return
         direct = self._direct_thrust() is not None  # (asked once: wants_down and the detector both need it)
         # (the velocity as Python floats: the same numbers, and the detector's arithmetic on them is a
         # fraction of numpy scalars')
         x = LandDetectorInputs(self.est.vel_ned_m_s[0].tolist(), self._thrust_n, self._hover_thrust_n,
                                self._wants_down(direct), self._blind, direct, self._descending())
-        if self.land_detector.update(x, self.time_us, self.params):
+        if self.land_detector.update(x, self.time_us, self.params.table):
             self.say("Landing detected")
             if self.mode == FlightMode.AUTO_MISSION:
                 self._navigate()  # a LAND item is reached at touchdown: report it in this tick
 
     def _auto_disarm(self) -> None:
-        if not (self.armed and self.landed):
+        if not (self.armed and self.land_detector.landed):
             return
         why = auto_disarm_reason(self.time_us, self.land_detector.landed_since_us, self._armed_since_us,
                                  self._has_flown, not self._has_flown and self._wants_air(), self.params)
@@ -629,7 +641,7 @@ class Commander:
 
     def _offboard_fresh(self) -> bool:
         sp = self._offboard
-        return sp is not None and self.now_wall_s - sp.received_wall_s <= self.params["COM_OF_LOSS_T"]
+        return sp is not None and self.now_wall_s - sp.received_wall_s <= self.params.table["COM_OF_LOSS_T"]
 
     def set_mode(self, mode: FlightMode) -> CommandOutcome:
         if mode == self.mode:

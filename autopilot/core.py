@@ -296,21 +296,24 @@ class FlightCore:
             ground_contact: np.ndarray | None = None) -> np.ndarray:
         """The step's motor commands (N, n) (arguments as :meth:`step`); :meth:`finish` gives the rest."""
         p = self._prep
-        if p is None or p.generation != self._generation or not p.made_for(
-                sp, flying, armed, overrides, available, force_loops, no_position, ground_contact):
+        d = p.decision if p is not None else None  # (made_for, inline)
+        if p is None or p.generation != self._generation or not (
+                sp is d[0] and flying is d[1] and armed is d[2] and overrides is d[3] and available is d[4]
+                and force_loops is d[5] and no_position is d[6] and ground_contact is d[7]):
             self.prepare(sp, flying, armed, overrides, available, force_loops, no_position, ground_contact)
             p = self._prep
         self._prep = None
         det = self.detector
         if not p.all_armed:
             det.reset(~self._dec.armed)  # a failure stays latched until disarmed
-        det.prepare(dt_s)  # (the detector's scalars for this dt, in its arena field)
+        det.prepare(dt_s)  # the detector's scalars for this dt, in its arena field
         o = p.slot
-        est_omega = _f64(est.omega_frd_rad_s)
+        asc = np.ascontiguousarray  # (as _f64, without a Python call each)
+        est_omega = asc(est.omega_frd_rad_s, _F8)
         f, i, b = self._f.buffer, self._i.buffer, self._b.buffer
-        fast = _core_step(int(est.time_us), dt_s, _f64(est.pos_ned_m), _f64(est.vel_ned_m_s), _f64(est.q_ned_frd),
-                          _f64(est.euler_rad), est_omega, _f64(est.accel_ned_m_s2), f, o.f_off, i, o.i_off, b,
-                          o.b_off, self.n, self.n_rotors)
+        fast = _core_step(int(est.time_us), dt_s, asc(est.pos_ned_m, _F8), asc(est.vel_ned_m_s, _F8),
+                          asc(est.q_ned_frd, _F8), asc(est.euler_rad, _F8), est_omega, asc(est.accel_ned_m_s2, _F8),
+                          f, o.f_off, i, o.i_off, b, o.b_off, self.n, self.n_rotors)
         health = result = None
         if not fast:  # the general allocator (numpy), then the motor commands and the state the step leaves
             d = self._dec
@@ -410,6 +413,9 @@ class _Prepared:
         d = self.decision
         return (sp is d[0] and flying is d[1] and armed is d[2] and overrides is d[3] and available is d[4]
                 and force_loops is d[5] and no_position is d[6] and ground_contact is d[7])
+
+
+_F8 = np.float64
 
 
 def _f64(a) -> np.ndarray:

@@ -137,7 +137,7 @@ class Failsafes:
         self._active.discard(name)
 
     def update(self, x: FailsafeInputs, p) -> list[Trigger]:
-        """Conditions that started this tick (``p``: the parameter registry)."""
+        """Conditions that started this tick (``p``: the parameter registry, or its ``table``)."""
         out: list[Trigger] = []
         airborne = x.armed and x.flying
         # the conditions first: most ticks none holds and none was active, and then nothing is to do

@@ -140,6 +140,7 @@ class MotorFailureDetector:
         k[K_LOSS_THR], k[K_ENABLED] = config.loss_threshold, float(config.enabled)
         k[K_PERSIST_US] = int(round(config.persist_s * 1e6))
         self._k = k
+        self._prepared: tuple = (None, None, None)  # the (dt, config, _k) prepare() last made its scalars for
 
     def reset(self, mask: np.ndarray) -> None:
         """Forget everything (filters and latched failures) for the vehicles in ``mask``."""
@@ -196,6 +197,9 @@ class MotorFailureDetector:
         """The kernel's scalars for a step of ``dt_s`` (``FlightCore`` calls the kernel itself)."""
         c = self.config
         k = self._k
+        if dt_s == self._prepared[0] and c is self._prepared[1] and k is self._prepared[2]:
+            return k  # (made for this dt already: the same dt every tick, two exp() less)
+        self._prepared = (dt_s, c, k)
         # Motor lag model: exact discretisation of ω̇ = (ω_max·c − ω)/τ over the tick.
         k[K_A_MOTOR] = 1.0 if c.motor_tau_s <= 0 else 1.0 - math.exp(-dt_s / c.motor_tau_s)
         k[K_A_FILTER] = 1.0 - math.exp(-dt_s / c.tau_s)

@@ -110,6 +110,9 @@ class ParamRegistry:
             self._defs[d.name] = d
         self._order = sorted(self._defs)  # index order of PARAM_VALUE: stable, alphabetical
         self._values = {n: float(d.default) for n, d in self._defs.items()}
+        # the name -> value dict itself, for per-tick readers (read it, never write it: changes go through set());
+        # indexing it is C, the registry's [] a Python call. The same dict for the registry's life.
+        self.table: Mapping[str, float] = self._values
         self.version = 0
         self.autosave_path: Path | None = None  # saved here at every accepted change (save_to)
 
@@ -182,7 +185,7 @@ class ParamRegistry:
             pass  # a read-only file must not stop a flight; the value still applies
 
     def reset_defaults(self) -> None:
-        self._values = {n: float(d.default) for n, d in self._defs.items()}
+        self._values.update({n: float(d.default) for n, d in self._defs.items()})  # (in place: table)
         self.version += 1
         self._autosave()
 

@@ -396,7 +396,7 @@ class Estimator:
         if t == self._last_mag_us:
             return False
         self._last_mag_us = t
-        np.copyto(self._mag_in, mag.field_frd_gauss)
+        self._mag_in[...] = mag.field_frd_gauss  # (np.copyto is a Python-level wrapper: a call more a tick)
         return True
 
     def _take_baro(self, baro: BaroSample) -> bool:
@@ -407,7 +407,7 @@ class Estimator:
             return False
         self._last_baro_us = t
         # numpy's pow (the kernel takes the altitude)
-        np.copyto(self._alt_in, atmosphere.altitude_m(np.asarray(baro.pressure_hpa, dtype=float)))
+        self._alt_in[...] = atmosphere.altitude_m(np.asarray(baro.pressure_hpa, dtype=float))
         return True
 
     def _tick(self, imu: ImuSample | None, stages: int) -> EstimatedState | None:
@@ -416,8 +416,8 @@ class Estimator:
         call of :func:`eskf_kernels.tick`; the read-out's estimate, or None."""
         dt, h, fake_due = 0.0, 0, False
         if imu is not None:
-            np.copyto(self._accel_frd, imu.accel_frd_m_s2)
-            np.copyto(self._gyro_frd, imu.gyro_frd_rad_s)
+            self._accel_frd[...] = imu.accel_frd_m_s2
+            self._gyro_frd[...] = imu.gyro_frd_rad_s
             self._have_imu = True
             t = int(imu.time_us)
             if self._t_us is None:  # the first sample only sets the clock

@@ -21,7 +21,7 @@ class Loiter(NavigatorMode):
         nav.goal = (target_ned_m, yaw_rad if math.isfinite(yaw_rad) else nav.sp.yaw_rad)
 
     def on_active(self, ctx: NavContext) -> FlightMode | None:
-        if self.nav.orbit.active:
+        if self.nav.orbit.circle is not None:  # (orbit.active without its property call, per tick)
             self.nav.orbit.on_active(ctx)
         else:
             self.nav.approach_step(ctx)
