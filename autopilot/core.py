@@ -89,7 +89,7 @@ F_FIELDS: tuple[tuple[str, tuple], ...] = (
     ("ai", ("n",)), ("u", ("n",)), ("torque_law", ("n", 3)), ("tau", ("n", 3)), ("d1", ("n",)),
     ("alt_int_out", ("n",)), ("dist_out", ("n", N_CHAINS)), ("xyi_out", ("n", N_CHAINS)), ("arm_out", ("n", 3)),
     ("d_hat", ("n", "r")), ("torque", ("n", 3)), ("f_out", ("n", "r")), ("alloc_cmd", ("n", "r")),
-    ("cmd", ("n", "r")),
+    ("cmd", ("n", "r")), ("h_out", ("n", "r")),
 )
 (F_LAW_K, F_LEVELS, F_INERTIA, F_TOL, F_DET_K, F_DET_B, F_DET_WEIGHTS, F_INFORMED_N, F_PU, F_PT, F_F_HALF, F_F_MAX,
  F_INV_F_MAX, F_SCALARS,
@@ -98,7 +98,7 @@ F_FIELDS: tuple[tuple[str, tuple], ...] = (
  F_PREV_U, F_ROTOR_W, F_PREV_W2, F_DET_PREV_OMEGA, F_PREV_FZ, F_R_F, F_G_F, F_F_F, F_W_GR, F_W_GG, F_H,
  F_LAST_CMD,
  F_AI, F_U, F_TORQUE_LAW, F_TAU, F_D1, F_ALT_INT_OUT, F_DIST_OUT, F_XYI_OUT, F_ARM_OUT, F_D_HAT, F_TORQUE,
- F_F_OUT, F_ALLOC_CMD, F_CMD) = range(len(F_FIELDS))
+ F_F_OUT, F_ALLOC_CMD, F_CMD, F_H_OUT) = range(len(F_FIELDS))
 I_FIELDS: tuple[tuple[str, tuple], ...] = (
     ("group", ("r",)), ("flags", (8,)), ("since_us", ("n",)), ("cand", ("n",)), ("recover_until_us", ("n",)),
     ("phase", ("n",)), ("phase_out", ("n",)),
@@ -110,14 +110,14 @@ B_FIELDS: tuple[tuple[str, tuple], ...] = (
     ("avail", ("n", "r")),
     ("thrust_manual", ("n",)), ("thrust_limited", ("n",)), ("primed", ("n",)), ("failed", ("n", "r")),
     ("d1_limited", ("n",)), ("thrust_clamped", ("n",)), ("chain_saturated", ("n", N_CHAINS)),
-    ("dist_limited", ("n",)), ("newly", ("n", "r")),
+    ("dist_limited", ("n",)), ("newly", ("n", "r")), ("failed_out", ("n", "r")),
 )
 (B_FLYING, B_ARMED, B_FORCE_LOOPS, B_NO_POSITION, B_TILT_ON, B_YAW_RATE_ON, B_THRUST_ON, B_DETECTING, B_AVAIL,
  B_THRUST_MANUAL, B_THRUST_LIMITED, B_PRIMED, B_FAILED,
- B_D1_LIMITED, B_THRUST_CLAMPED, B_CHAIN_SATURATED, B_DIST_LIMITED, B_NEWLY) = range(len(B_FIELDS))
+ B_D1_LIMITED, B_THRUST_CLAMPED, B_CHAIN_SATURATED, B_DIST_LIMITED, B_NEWLY, B_FAILED_OUT) = range(len(B_FIELDS))
 SLOTTED = ("ai", "u", "torque_law", "tau", "d1", "alt_int_out", "dist_out", "xyi_out", "arm_out", "d_hat", "torque",
            "f_out", "alloc_cmd", "cmd", "phase_out", "d1_limited", "thrust_clamped", "chain_saturated",
-           "dist_limited", "newly")
+           "dist_limited", "newly", "h_out", "failed_out")
 # "flags": whether a step ran before (the setpoint-jump test has a previous setpoint), the phases are on, and
 # which parts of the decision are given; then FD_REC_TIME in µs. "scalars": FD_REC_DAMP, MOT_SPIN_ARM.
 FL_HAS_PREV, FL_PHASED, FL_USE_FORCE, FL_USE_NOPOS, FL_USE_OV, FL_USE_AVAIL, FL_REC_US = range(7)
@@ -335,10 +335,9 @@ class FlightCore:
         self._prep = None  # (a preparation is for the step after this one: made once this is finished)
         self._prev_sp = sp
         o = p.slot
-        if health is None:
-            health = self.detector.health(o.newly, o.d_hat)
         self._slot ^= 1  # the next step writes the other set: this step's outputs keep their values through it
-        return CoreOutput(o.cmd, o.phase, o.out, o.fast_result if result is None else result, health)
+        return CoreOutput(o.cmd, o.phase, o.out, o.fast_result if result is None else result,
+                          o.health if health is None else health)
 
 
 def _adopt(owner: object, attr: str, view: np.ndarray) -> None:
@@ -385,6 +384,7 @@ class _Slot:
     alloc_cmd: np.ndarray
     cmd: np.ndarray
     fast_result: AllocationResult  # what a step the fast allocation served delivered (always these arrays)
+    health: MotorHealth  # the detector's belief after the step (the latched state copied into the slot)
 
     @staticmethod
     def new(s: int, fa: SlotArena, ia: SlotArena, ba: SlotArena) -> _Slot:
@@ -395,7 +395,8 @@ class _Slot:
                         xy_int_ned_m_s=f("xyi_out"), dist_limited=b("dist_limited"), dist_arm_frd_m=f("arm_out"))
         return _Slot(fa.offsets[s], ia.offsets[s], ba.offsets[s], out, ia.view("phase_out", s), b("newly"),
                      f("d_hat"), f("torque"), f("f_out"), f("alloc_cmd"), f("cmd"),
-                     Allocator.fast_result(f("alloc_cmd"), f("f_out"), out.thrust_n, f("torque")))
+                     Allocator.fast_result(f("alloc_cmd"), f("f_out"), out.thrust_n, f("torque")),
+                     MotorHealth(f("h_out"), b("failed_out"), b("newly"), f("d_hat")))
 
 
 @dataclass(slots=True, eq=False)  # compared by identity, as any object
@@ -606,9 +607,10 @@ def _core_commit(omega, f, fo, i, io, b, bo, n, r):
     its decision: the setpoint it flew (the next jump test's), the phases, the law's integrals and
     disturbance estimates (zeroed on the ground: no wind-up), what the torque-disturbance estimate compares
     next (this body rate, the torque applied with its damping, the thrust), the pilot's thrust flag and the
-    motor commands (what the detector compares next). The thrust-limited flag is False (the fast allocation
-    limits nothing; the caller writes the general allocator's after this). (Element by element, on the
-    buffers: numba's slice assignments made this 8 times the machine code, read cold each tick.)"""
+    motor commands (what the detector compares next); and the detector's latched state copied into the slot
+    (its MotorHealth). The thrust-limited flag is False (the fast allocation limits nothing; the caller
+    writes the general allocator's after this). (Element by element, on the buffers: numba's slice
+    assignments made this 8 times the machine code, read cold each tick.)"""
     fl = field(i, io, I_FLAGS, 8)
     fl[FL_HAS_PREV] = 1
     integrate = f[fo[F_LAW_K] + K_INT_GAIN] > 0.0  # (CTL_AZ_I = 0 keeps the bumpless preset)
@@ -636,3 +638,5 @@ def _core_commit(omega, f, fo, i, io, b, bo, n, r):
         b[bo[B_THRUST_MANUAL] + v] = use_ov and b[bo[B_THRUST_ON] + v]
         for k in range(r):
             f[fo[F_LAST_CMD] + r * v + k] = f[fo[F_CMD] + r * v + k]
+            f[fo[F_H_OUT] + r * v + k] = f[fo[F_H] + r * v + k]  # (MotorHealth: the latched state, copied)
+            b[bo[B_FAILED_OUT] + r * v + k] = b[bo[B_FAILED] + r * v + k]

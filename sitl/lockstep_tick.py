@@ -370,10 +370,10 @@ class LockstepTick:
             n = link.next_datagram(rx)
             if n is None:
                 return None
-            ok, time_us, mode = self.parse(n)
+            ok, time_us, mode = _parse_answer(self._rx_array, n, self._rx_payload, self.controls)  # (parse())
             if ok:
                 if time_us == t_us:
-                    return Answer(bool(mode & ARMED_MODE_FLAG))
+                    return _ARMED if mode & ARMED_MODE_FLAG else _DISARMED
                 continue
             answer = self._slow(bytes(rx[:n]), t_us)  # pymavlink: injections beside it, v1, junk
             if answer is not None:
@@ -461,6 +461,9 @@ class LockstepTick:
             sensors._tick = k + 1
             self.link.mav.seq = int(ints[I_SEQ])
             self.datagram = self._tx_view[:n]
+
+
+_ARMED, _DISARMED = Answer(True), Answer(False)  # the answers without injections (never written: shared)
 
 
 def reference_datagram(sim: Simulation, link: HilLink) -> bytes:

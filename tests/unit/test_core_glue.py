@@ -186,12 +186,14 @@ def test_a_steps_outputs_keep_their_values_through_the_next_step():
         out = core.step(_est(n, TICK_US * (k + 1), euler=(0.02 * k, -0.01, 0.05 * k), omega=(0.0, 0.04 * k, 0.0)),
                         _sp(np.tile([0.3 * k, 0.0, -10.0 + 0.2 * k], (n, 1)), np.full(n, 0.1 * k)), flying, armed, DT_S)
         outs.append(out)
-        copies.append((out.motor_cmd.copy(), out.law.thrust_n.copy(), out.law.torque_frd_n_m.copy(), out.phase.copy()))
+        copies.append((out.motor_cmd.copy(), out.law.thrust_n.copy(), out.law.torque_frd_n_m.copy(), out.phase.copy(),
+                       out.motor_health.effectiveness.copy(), out.motor_health.failed.copy()))
         if k >= 1:  # the previous step's output, after this step ran
             prev, kept = outs[k - 1], copies[k - 1]
             assert prev.motor_cmd is not out.motor_cmd and prev.law.thrust_n is not out.law.thrust_n
-            for got, want in zip((prev.motor_cmd, prev.law.thrust_n, prev.law.torque_frd_n_m, prev.phase), kept,
-                                 strict=True):
+            assert prev.motor_health.effectiveness is not core.detector.h  # (a copy of the latched state)
+            for got, want in zip((prev.motor_cmd, prev.law.thrust_n, prev.law.torque_frd_n_m, prev.phase,
+                                  prev.motor_health.effectiveness, prev.motor_health.failed), kept, strict=True):
                 np.testing.assert_array_equal(got, want)
     assert outs[2].motor_cmd is outs[0].motor_cmd  # two sets, in turn
     assert not np.array_equal(copies[0][2], copies[1][2])  # (the steps did differ)
