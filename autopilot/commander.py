@@ -397,7 +397,9 @@ class Commander:
         # has been read since (the runner polls the links after each tick), so an autopilot that was
         # itself descheduled does not take a queue it has not read yet for a lost pilot.
         polled, self._rc_polled_wall_s = self._rc_polled_wall_s, now
-        lost = self.rc.check_loss(polled, p["COM_RC_LOSS_T"], int(p["COM_RC_IN_MODE"]))
+        # (check_loss returns None at once when no source is chosen: no pilot, most flights)
+        lost = None if self.rc.chosen is None else self.rc.check_loss(polled, p["COM_RC_LOSS_T"],
+                                                                      int(p["COM_RC_IN_MODE"]))
         if lost is not None:  # every channel released: the axes go back to the flight mode's preset
             if self.mode in self._PILOT_MODES or any(m != AxisMode.AUTO for m in self.manual.modes):
                 self.say(f"{lost.label} lost: every axis auto, holding", Severity.WARNING)

@@ -288,7 +288,8 @@ class FlightCore:
         fl[FL_USE_OV] = overrides is not None
         fl[FL_USE_AVAIL] = available is not None
         self._prep = _Prepared((sp, flying, armed, overrides, available, force_loops, no_position, ground_contact),
-                               self._generation, _all(d.armed), self._slots[self._slot], available)
+                               self._generation, bool(d.armed.all()) if self.n > 1 else bool(d.armed[0]),
+                               self._slots[self._slot], available)
 
     def run(self, est: EstimatedState, sp: Setpoint, flying: np.ndarray, armed: np.ndarray, dt_s: float,
             overrides: AxisOverrides | None = None, available: np.ndarray | None = None,
@@ -426,12 +427,6 @@ def _f64(a) -> np.ndarray:
 
 def _bool(a) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.bool_)
-
-
-def _all(a: np.ndarray) -> bool:
-    """``a.all()`` of an (N,) bool array; one element read for the flight process's N = 1 (numpy's
-    ``all`` costs ~2 µs a call there)."""
-    return bool(a[0]) if a.shape[0] == 1 else bool(a.all())
 
 
 def _i64(a) -> np.ndarray:

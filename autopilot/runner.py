@@ -24,7 +24,6 @@ from autopilot.hil_link import SimLink, SimTick
 from autopilot.params import ParamRegistry
 from autopilot.pipeline import Commanders, TickPipeline
 from autopilot.rc import pack_axmode
-from autopilot.ulog import log_wants
 from autopilot.vehicle_status import Severity
 from mav6.geo import GeoOrigin
 from mav6.link.waiting import DEFAULT_BUDGET_S, SpinWait
@@ -54,6 +53,7 @@ class FlightProcess:
         self.ekf, self.core = self.pipeline.ekf, self.pipeline.core
         self.ticks = 0
         self.log = log
+        self._wants_of, self._log_wants = None, None  # the log whose wants() _log_wants is (after)
         self._flown = None  # the tick flown and answered, until after() has run its commander
 
     def _origin(self) -> GeoOrigin | None:
@@ -78,8 +78,10 @@ class FlightProcess:
             return
         d, out = self.pipeline.decision, r.out
         armed = bool(d.armed[0])
-        if log_wants(self.log, r.t_us, armed):  # the row (the ULog takes one tick in five): the tick's estimate,
-            # the decision made from it, what the core did
+        if self.log is not self._wants_of:  # (log_wants(self.log, ...), its lookup once per log)
+            self._wants_of, self._log_wants = self.log, getattr(self.log, "wants", None)
+        # the row (the ULog takes one tick in five): the tick's estimate, the decision made from it, what the core did
+        if self._log_wants is None or self._log_wants(r.t_us, armed):
             self.log.record(r.t_us, r.est, d.setpoint, int(out.phase[0]), armed, bool(d.flying[0]),
                             float(out.law.thrust_n[0]), out.motor_cmd[0], pack_axmode(self.commander.manual.modes))
 

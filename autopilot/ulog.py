@@ -166,10 +166,13 @@ class TeeLog:
 
     def __init__(self, *logs) -> None:
         self.logs = [g for g in logs if g is not None]
+        # each log's own wants (None: one that cannot tell, which wants every tick), looked up once: this is asked
+        # every tick, and each Python call costs most on the caches a 4 ms sleep left cold
+        self._wants = [getattr(g, "wants", None) for g in self.logs]
 
     def wants(self, time_us: int, armed: bool) -> bool:
-        for g in self.logs:  # (a loop, not any() of a generator: this is asked every tick)
-            if log_wants(g, time_us, armed):
+        for wants in self._wants:  # (a loop, not any() of a generator)
+            if wants is None or wants(time_us, armed):
                 return True
         return False
 
