@@ -453,7 +453,9 @@ class Commander:
 
     def on_output(self, out: CoreOutput) -> None:
         self.last_output = out
-        if True in out.motor_health.newly_failed:  # (C: numpy's any() and count_nonzero() are Python calls)
+        # any rotor newly failed: a byte search of the bool array, ~0.15 µs (numpy's any() 3.3 µs and count_nonzero()
+        # 0.9 µs are Python calls; ``True in`` 6.8 µs)
+        if b"\x01" in out.motor_health.newly_failed.tobytes():
             self._motor_failure(out)
         self._thrust_n = float(out.law.thrust_n[0])
         self._watch_wind(bool(out.law.dist_limited[0]))
