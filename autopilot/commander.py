@@ -105,10 +105,9 @@ IDLE_THRUST_FRACTION = 0.3  # a manual or offboard thrust above this fraction of
 REPOSITION_MAX_M = 10_000.0  # a DO_REPOSITION farther than this is refused
 
 
-def _semi_mask(modes) -> np.ndarray | None:
-    """(1, 4) bool of the semi-automatic axes, None when there are none (the core skips the mask)."""
-    if _SEMI not in modes:
-        return None
+def _semi_mask(modes) -> np.ndarray:
+    """(1, 4) bool of the semi-automatic axes of ``modes``, which has one (on_estimate asks; with none, the
+    decision's mask is None and the core skips it)."""
     return np.array([[m == _SEMI for m in modes]])
 
 
@@ -267,10 +266,10 @@ class Commander:
         self._update_mode()
         mo = self._manual_step()
         self._failsafe_step()
-        # (each helper below is called only when its own first test would not return at once: a Python call
-        # costs the most on the caches a 4 ms sleep left cold, README "Performance")
+        # (the helpers below that have this one caller are called only when they have work: their tests are here,
+        # not in them, as a Python call costs the most on the caches a 4 ms sleep left cold, README "Performance")
         ld = self.land_detector
-        flying = self.armed and (not ld.landed or self._wants_air())
+        flying = self.armed and self._wants_air()
         if flying and ld.landed:
             ld.took_off()
             self._has_flown = True
@@ -287,9 +286,10 @@ class Commander:
             # semi-automatic axis (the yaw phase would otherwise never settle on a turning heading)
             force = np.ones((1, 4), dtype=bool)
         o = self._ofb_out
-        overrides = self._offboard_overrides() if o is not None and o.tilt_rad is not None else None
-        if overrides is None and not (mo.thrust_n is None and mo.tilt_sp_rad == (None, None)
-                                      and mo.yaw_rate_sp_rad_s is None):
+        overrides = None
+        if o is not None and o.tilt_rad is not None and self.mode is _OFFBOARD:
+            overrides = self._offboard_overrides(o)
+        elif not (mo.thrust_n is None and mo.tilt_sp_rad == (None, None) and mo.yaw_rate_sp_rad_s is None):
             overrides = self._overrides(mo)
         return TickDecision(sp, _YES if flying else _NO, _YES if self.armed else _NO, overrides, None,
                             force, np.array([True]) if self._blind else None,
@@ -338,7 +338,8 @@ class Commander:
         return self._fence
 
     def _fence_breached(self) -> bool:
-        if not self._plans[_FENCE] or self.origin is None or self.est is None:
+        """Outside the uploaded fence (_failsafe_step asks only when there is one)."""
+        if self.origin is None or self.est is None:
             return False
         return self._fence_plan().breached(self.est.pos_ned_m[0])
 
@@ -397,9 +398,7 @@ class Commander:
         # has been read since (the runner polls the links after each tick), so an autopilot that was
         # itself descheduled does not take a queue it has not read yet for a lost pilot.
         polled, self._rc_polled_wall_s = self._rc_polled_wall_s, now
-        # (check_loss returns None at once when no source is chosen: no pilot, most flights)
-        lost = None if self.rc.chosen is None else self.rc.check_loss(polled, p["COM_RC_LOSS_T"],
-                                                                      int(p["COM_RC_IN_MODE"]))
+        lost = self.rc.check_loss(polled, p["COM_RC_LOSS_T"], int(p["COM_RC_IN_MODE"]))
         if lost is not None:  # every channel released: the axes go back to the flight mode's preset
             if self.mode in self._PILOT_MODES or any(m != AxisMode.AUTO for m in self.manual.modes):
                 self.say(f"{lost.label} lost: every axis auto, holding", Severity.WARNING)
@@ -414,10 +413,8 @@ class Commander:
             self._thrust_max_version = self.params.version
             self._thrust_max_n = self.params["MDL_K"] * self.params["MDL_OMEGA_MAX"] ** 2 * self.n_rotors
         thrust_max = self._thrust_max_n
-        nav, est = self.navigator.sp, self.est  # (self.nav, _est_pos() and _est_yaw() without their calls)
-        est_pos = est.pos_ned_m[0].copy() if est is not None else np.zeros(3)
-        est_yaw = float(est.euler_rad[0, 2]) if est is not None else 0.0
-        mo = self.manual.step(self.rc, self.mode, self.params, est_pos, est_yaw,
+        nav = self.nav
+        mo = self.manual.step(self.rc, self.mode, self.params, self._est_pos(), self._est_yaw(),
                               nav.pos_ned_m, nav.vel_ned_m_s, nav.yaw_rad, self._dt_s,
                               self._hover_thrust_n, thrust_max)
         if self.mode in self._HOLD_MODES and self.navigator.goal is None:
@@ -431,9 +428,8 @@ class Commander:
         self._manual_out = mo
         return mo
 
-    def _overrides(self, mo: ManualOutput) -> AxisOverrides | None:
-        if mo.thrust_n is None and mo.tilt_sp_rad == (None, None) and mo.yaw_rate_sp_rad_s is None:
-            return None
+    def _overrides(self, mo: ManualOutput) -> AxisOverrides:
+        """The pilot's manual axes of ``mo``, which has one (on_estimate asks)."""
         tilt = [0.0 if a is None else a for a in mo.tilt_sp_rad]
         return AxisOverrides(
             tilt_sp_rad=np.array([tilt]), tilt_on=np.array([[a is not None for a in mo.tilt_sp_rad]]),
@@ -441,11 +437,9 @@ class Commander:
             yaw_rate_on=np.array([mo.yaw_rate_sp_rad_s is not None]),
             thrust_n=np.array([mo.thrust_n or 0.0]), thrust_on=np.array([mo.thrust_n is not None]))
 
-    def _offboard_overrides(self) -> AxisOverrides | None:
-        """The attitude and rate forms of offboard fly the law's inner loop alone (autopilot.offboard)."""
-        o = self._ofb_out
-        if o is None or o.tilt_rad is None or self.mode is not _OFFBOARD:
-            return None
+    def _offboard_overrides(self, o: OffboardOutput) -> AxisOverrides:
+        """The attitude and rate forms of offboard fly the law's inner loop alone (autopilot.offboard): ``o``
+        in OFFBOARD with a tilt (on_estimate asks)."""
         return AxisOverrides(
             tilt_sp_rad=np.array([o.tilt_rad]), tilt_on=np.ones((1, 2), dtype=bool),
             yaw_rate_sp_rad_s=np.array([o.yaw_rate_rad_s or 0.0]), yaw_rate_on=np.array([o.yaw_rate_rad_s is not None]),
@@ -530,8 +524,7 @@ class Commander:
         return bool(vz >= 0.9 * self.params.table["MPC_LAND_SPEED"])
 
     def _land_detector(self) -> None:
-        if self.land_detector.landed or self.est is None:
-            return
+        """Flying with an estimate (on_estimate asks): is it down?"""
         direct = self._direct_thrust() is not None  # (asked once: wants_down and the detector both need it)
         # (the velocity as Python floats: the same numbers, and the detector's arithmetic on them is a
         # fraction of numpy scalars')
@@ -543,8 +536,7 @@ class Commander:
                 self._navigate()  # a LAND item is reached at touchdown: report it in this tick
 
     def _auto_disarm(self) -> None:
-        if not (self.armed and self.land_detector.landed):
-            return
+        """Armed on the ground (on_estimate asks): disarm when PX4 would."""
         why = auto_disarm_reason(self.time_us, self.land_detector.landed_since_us, self._armed_since_us,
                                  self._has_flown, not self._has_flown and self._wants_air(), self.params)
         if why is not None:

@@ -193,10 +193,8 @@ class FlightCore:
         _adopt(det, "group", self._i.view("group"))
         det.f_max_n = alloc.f_max_n  # (the detector's reference to the allocator's array, now the view)
         self.idle_cmd = float(params["MOT_SPIN_ARM"])
-        self._rec_damp = float(params["FD_REC_DAMP"])
-        self._rec_us = int(round(params["FD_REC_TIME"] * 1e6))
-        self._scalars[SC_REC_DAMP], self._scalars[SC_IDLE_CMD] = self._rec_damp, self.idle_cmd
-        self._flags[FL_REC_US] = self._rec_us
+        self._scalars[SC_REC_DAMP], self._scalars[SC_IDLE_CMD] = float(params["FD_REC_DAMP"]), self.idle_cmd
+        self._flags[FL_REC_US] = int(round(params["FD_REC_TIME"] * 1e6))
 
     def configure(self, params: Mapping[str, float]) -> None:
         """Rebuild gains, tolerances and the allocator after a parameter change (in flight too)."""
@@ -297,10 +295,8 @@ class FlightCore:
             ground_contact: np.ndarray | None = None) -> np.ndarray:
         """The step's motor commands (N, n) (arguments as :meth:`step`); :meth:`finish` gives the rest."""
         p = self._prep
-        d = p.decision if p is not None else None  # (made_for, inline)
-        if p is None or p.generation != self._generation or not (
-                sp is d[0] and flying is d[1] and armed is d[2] and overrides is d[3] and available is d[4]
-                and force_loops is d[5] and no_position is d[6] and ground_contact is d[7]):
+        if p is None or p.generation != self._generation or not p.made_for(
+                sp, flying, armed, overrides, available, force_loops, no_position, ground_contact):
             self.prepare(sp, flying, armed, overrides, available, force_loops, no_position, ground_contact)
             p = self._prep
         self._prep = None
@@ -427,10 +423,6 @@ def _f64(a) -> np.ndarray:
 
 def _bool(a) -> np.ndarray:
     return np.ascontiguousarray(a, dtype=np.bool_)
-
-
-def _i64(a) -> np.ndarray:
-    return np.ascontiguousarray(a, dtype=np.int64)
 
 
 @numba.njit(cache=True)

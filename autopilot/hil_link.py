@@ -33,7 +33,7 @@ import numpy as np
 from autopilot import hil_frames as F
 from autopilot.messages import BaroSample, GpsSample, ImuSample, MagSample
 from mav6.link.fast_mavlink import parse as parse_tick
-from mav6.link.mavlink_io import MAX_DATAGRAMS_PER_READ, new_codec, pack_frame
+from mav6.link.mavlink_io import MAX_DATAGRAMS_PER_READ, advance_seq, new_codec, pack_frame, read_datagram
 from mav6.link.ports import AUTOPILOT_COMPONENT_ID, SITL_COMPONENT_ID, SYSTEM_ID
 from mav6.link.urls import UdpAddress
 from mav6.records import record
@@ -141,12 +141,12 @@ class SimLink:
         finds nothing, ~4 µs). A tick already answered is answered again from the store here and not
         returned."""
         ticks: list[SimTick] = []
-        rx, sock = self._rx, self.sock
+        rx = self._rx
         for _ in range(MAX_DATAGRAMS_PER_READ):  # (bounded: a flood must not starve the links)
-            try:  # (read_datagram inline: a Python call a tick less)
-                n, addr = sock.recvfrom_into(rx)
-            except OSError:  # (BlockingIOError, InterruptedError: nothing more now; an ICMP error)
+            got = read_datagram(self.sock, rx)
+            if got is None:
                 break
+            n, addr = got
             if self.peer is not None and (addr[0], addr[1]) != self.peer:
                 self.foreign_datagrams += 1
                 continue
@@ -282,7 +282,7 @@ class SimLink:
         n = F.pack_answer(self._tx, self._payload, time_us, np.ascontiguousarray(motor_cmd, dtype=np.float64),
                           bool(armed), mode, LOCKSTEP_FLAG, mav.seq, mav.srcSystem, mav.srcComponent)
         buf = self._tx[:n].tobytes()
-        mav.seq = (mav.seq + 1) % 256  # (advance_seq inline)
+        advance_seq(mav)
         for unit, ftype, instance in injections:
             buf += pack_frame(mav, mav.command_long_encode(SYSTEM_ID, SITL_COMPONENT_ID, INJECT_FAILURE_CMD, 0,
                                                            float(unit), float(ftype), float(instance), 0, 0, 0, 0))

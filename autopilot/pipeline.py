@@ -147,9 +147,8 @@ class Commanders:
         if self.n == 1:  # the flight process: the tick's records are the vehicle's own
             c = self.each[0]
             c.on_sensors(tick.imu, tick.mag, tick.baro)  # for HIGHRES_IMU (issue 18)
-            return c.on_estimate(est, origins[0] if origins else None, t_us, now_wall_s,
-                                 None if tick.gps is None else _gps_raw(tick, 0),
-                                 None if tick.battery is None else _battery(tick))
+            return c.on_estimate(est, origins[0] if origins else None, t_us, now_wall_s, _gps_raw(tick, 0),
+                                 _battery(tick))
         battery = _battery(tick)
         decisions = [c.on_estimate(row(est, i), origins[i] if origins else None, t_us, now_wall_s,
                                    _gps_raw(tick, i), battery) for i, c in enumerate(self.each)]
@@ -299,13 +298,12 @@ class TickPipeline:
         back without waiting for the commanders (Python) to run. None when there is no estimate to fly
         on (the motors stay off)."""
         t_us = int(tick.imu.time_us)
-        last = self._last_t_us  # (tick_dt_s and the decision property, without their calls)
-        dt_s = DT_DEFAULT_S if last is None else min(max((t_us - last) * 1e-6, DT_MIN_S), DT_MAX_S)
+        dt_s = tick_dt_s(t_us, self._last_t_us)
         self._last_t_us = t_us
         est = self.estimate(tick)
         if est is None:
             return None
-        d = self._decision if self._decision is not None else self.idle_decision()
+        d = self.decision
         cmd = self.core.run(est, d.setpoint, d.flying, d.armed, dt_s, d.overrides, d.available, d.force_loops,
                             d.no_position, d.ground_contact)
         return TickResult(cmd, d.armed.copy(), est, d, tick, t_us)

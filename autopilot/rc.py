@@ -279,7 +279,7 @@ class RcInput:
         return any(self.channels_us[:8])
 
     def axis_modes(self, mode: FlightMode) -> tuple[AxisMode, ...]:
-        base = _PRESETS.get(mode, _AUTO)  # (preset(mode) without the call)
+        base = preset(mode)
         if self._switch.count(None) == N_AXES:  # no switch set: the mode's preset
             return base
         return tuple(base[a] if self._switch[a] is None else self._switch[a] for a in range(N_AXES))

@@ -32,7 +32,7 @@ from mav6.atmosphere import GRAVITY_M_S2
 from mav6.geo import GeoOrigin
 from mav6.link.fast_mavlink import frame as frame_of
 from mav6.link.fast_mavlink import parse as parse_tick
-from mav6.link.mavlink_io import MAX_DATAGRAMS_PER_READ, new_codec
+from mav6.link.mavlink_io import MAX_DATAGRAMS_PER_READ, new_codec, read_datagram
 from mav6.link.ports import SITL_COMPONENT_ID, SYSTEM_ID
 from mav6.link.urls import UdpAddress
 from mav6.link.waiting import DEFAULT_BUDGET_S, SpinWait
@@ -231,14 +231,12 @@ class HilLink:
         """The length of the autopilot's next datagram waiting in the socket, read into ``buf``; others
         before it are counted and dropped unread. None when none waits (at most MAX_DATAGRAMS_PER_READ
         are read: a flood of foreign ones cannot hold the loop)."""
-        sock, ap = self.sock, self._autopilot
         for _ in range(MAX_DATAGRAMS_PER_READ):
-            try:  # (read_datagram and from_autopilot inline: two Python calls a tick less)
-                n, addr = sock.recvfrom_into(buf)
-            except OSError:  # (BlockingIOError, InterruptedError: nothing more now; an ICMP error)
+            got = read_datagram(self.sock, buf)
+            if got is None:
                 return None
-            if addr[1] == ap.port and (addr[0] == ap.host or ap.host == "0.0.0.0"):
-                return n
+            if self.from_autopilot(got[1]):
+                return got[0]
             self.foreign_datagrams += 1
         return None
 

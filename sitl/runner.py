@@ -123,9 +123,8 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
 
     paced = config.speed != float("inf")
 
-    # (paced) when the datagram of the tick at t_us is due: wall0 + t_us * 1e-6 / speed, written out in the loop
-    # below, as is sim.time_us once a turn: each Python call costs most on the caches a 4 ms sleep left cold
-    speed = config.speed
+    def deadline(t_us: int) -> float:  # when the datagram of the tick at t_us is due (paced)
+        return wall0 + t_us * 1e-6 / config.speed
 
     say(f"sitl: sending sensors to {link.autopilot}, waiting for the autopilot")
     before_sensing()
@@ -137,7 +136,7 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
         datagram = tick.datagram
         flat_out = True  # not pacing: spin for the answer (mav6.link.waiting) rather than block
         if paced:
-            ahead = wall0 + t_us * 1e-6 / speed - time.monotonic()
+            ahead = deadline(t_us) - time.monotonic()
             if ahead > 0:  # (the first tick, a pace slower than resend_s a tick cut the sleep below short,
                 # or the answer came late; else the sleep after the last send reached this deadline)
                 time.sleep(ahead)
@@ -154,7 +153,7 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
             # waits in the socket meanwhile), then steps and sends at once: it wakes once a tick instead of
             # twice (once for the answer, once for the deadline), the same datagrams sent a step's compute
             # later (~0.1 ms). The sleep is cut at the resend time, so a lost datagram is resent as before.
-            ahead = min(wall0 + (t_us + sim.period_us) * 1e-6 / speed - sent_at, config.resend_s)
+            ahead = min(deadline(t_us + sim.period_us) - sent_at, config.resend_s)
             if ahead > 0:
                 time.sleep(ahead)
                 flat_out = False
