@@ -169,6 +169,7 @@ class Commander:
         self._telemetry_key: tuple | None = None  # telemetry(): the snapshot of the last key
         self._telemetry: Telemetry | None = None
         self._last_phase = 0
+        self._failed_seen = bytes(n_rotors)  # the detector's latched failed set at the last on_output
         self._wind_limited_since_us: int | None = None
         self._wind_ok_since_us = 0
         self._wind_warned = False
@@ -447,16 +448,20 @@ class Commander:
 
     def on_output(self, out: CoreOutput) -> None:
         self.last_output = out
-        # any rotor newly failed: a byte search of the bool array, ~0.15 µs (numpy's any() 3.3 µs and count_nonzero()
-        # 0.9 µs are Python calls; ``True in`` 6.8 µs)
-        if b"\x01" in out.motor_health.newly_failed.tobytes():
-            self._motor_failure(out)
+        # any rotor failed since the last decision: the detector's latched set changed (a byte compare, ~0.2 µs). The
+        # commander decides every few ticks (COM_RATE_HZ), so a rotor declared at a tick between two decisions is
+        # in the set, not in that tick's newly_failed; the set empties when the vehicle disarms.
+        failed = out.motor_health.failed.tobytes()
+        if failed != self._failed_seen:
+            seen, self._failed_seen = self._failed_seen, failed
+            if any(now and not before for now, before in zip(failed, seen, strict=True)):
+                self._motor_failure(out, seen)
         self._thrust_n = float(out.law.thrust_n[0])
         self._watch_wind(bool(out.law.dist_limited[0]))
         phase = int(out.phase[0])
         if phase != self._last_phase:
             # Table I stays visible: every phase that begins is announced, in order, also those
-            # that begin and end in the same tick because their axis had already settled
+            # that begin and end before the next decision because their axis had already settled
             first = self._last_phase + 1 if phase > self._last_phase else phase
             for p in range(max(first, 1), phase + 1):
                 settled = " (already settled)" if p < phase else ""
@@ -798,10 +803,11 @@ class Commander:
         out, self._sim_injections = self._sim_injections, []
         return out
 
-    def _motor_failure(self, out: CoreOutput) -> None:
-        """A motor failure was just detected (autopilot.fault_detection): tell, then COM_ACT_FAIL_ACT."""
+    def _motor_failure(self, out: CoreOutput, seen: bytes) -> None:
+        """A motor failure was detected since the last decision (autopilot.fault_detection; ``seen``: the
+        latched set the last decision knew, one byte a rotor): tell, then COM_ACT_FAIL_ACT."""
         health = out.motor_health
-        for i in np.flatnonzero(health.newly_failed[0]):
+        for i in np.flatnonzero(health.failed[0] & ~np.frombuffer(seen, dtype=bool)):
             left = 100.0 * float(health.effectiveness[0, i])
             self.say(f"Motor {i + 1} failure detected: {left:.0f}% thrust left", Severity.CRITICAL)
         action = _MOTOR_FAIL_ACTIONS.get(int(self.params["COM_ACT_FAIL_ACT"]), Action.LAND)

@@ -286,8 +286,7 @@ class FlightCore:
         fl[FL_USE_OV] = overrides is not None
         fl[FL_USE_AVAIL] = available is not None
         self._prep = _Prepared((sp, flying, armed, overrides, available, force_loops, no_position, ground_contact),
-                               self._generation, bool(d.armed.all()) if self.n > 1 else bool(d.armed[0]),
-                               self._slots[self._slot], available)
+                               self._generation, bool(d.armed.all()) if self.n > 1 else bool(d.armed[0]), available)
 
     def run(self, est: EstimatedState, sp: Setpoint, flying: np.ndarray, armed: np.ndarray, dt_s: float,
             overrides: AxisOverrides | None = None, available: np.ndarray | None = None,
@@ -299,12 +298,13 @@ class FlightCore:
                 sp, flying, armed, overrides, available, force_loops, no_position, ground_contact):
             self.prepare(sp, flying, armed, overrides, available, force_loops, no_position, ground_contact)
             p = self._prep
-        self._prep = None
+        # (the preparation stays: the kernel only reads the decision's arena fields, so a run with the same
+        # decision again, as the pipeline makes between two of the commanders' decisions, needs none)
         det = self.detector
         if not p.all_armed:
             det.reset(~self._dec.armed)  # a failure stays latched until disarmed
         det.prepare(dt_s)  # the detector's scalars for this dt, in its arena field
-        o = p.slot
+        o = self._slots[self._slot]  # (a run never finished is overwritten: its outputs were never handed out)
         asc = np.ascontiguousarray  # (as _f64, without a Python call each)
         est_omega = asc(est.omega_frd_rad_s, _F8)
         f, i, b = self._f.buffer, self._i.buffer, self._b.buffer
@@ -321,17 +321,15 @@ class FlightCore:
                             d.avail if use_avail else self._all_avail, o.cmd)
             _core_commit(est_omega, f, o.f_off, i, o.i_off, b, o.b_off, self.n, self.n_rotors)
             self._thrust_limited[...] = result.thrust_limited
-        self._ran = (p, sp, health, result)
+        self._ran = (o, sp, health, result)
         return o.cmd
 
     def finish(self) -> CoreOutput:
         """The last :meth:`run`'s output (the state the next step starts from is already written)."""
         if self._ran is None:
             raise RuntimeError("FlightCore.finish() without a run()")
-        (p, sp, health, result), self._ran = self._ran, None
-        self._prep = None  # (a preparation is for the step after this one: made once this is finished)
+        (o, sp, health, result), self._ran = self._ran, None
         self._prev_sp = sp
-        o = p.slot
         self._slot ^= 1  # the next step writes the other set: this step's outputs keep their values through it
         return CoreOutput(o.cmd, o.phase, o.out, o.fast_result if result is None else result,
                           o.health if health is None else health)
@@ -403,7 +401,6 @@ class _Prepared:
     decision: tuple  # the objects it was made for (made_for)
     generation: int  # FlightCore._generation then
     all_armed: bool
-    slot: _Slot  # the output arrays the step's kernel writes
     available: np.ndarray | None
 
     def made_for(self, sp, flying, armed, overrides, available, force_loops, no_position, ground_contact) -> bool:

@@ -23,6 +23,20 @@ PX4, whose rate and attitude controllers fly the last setpoint the commander and
 navigator published. The commanders are Python (~55 µs a tick); the lockstep
 answer does not wait for them (README "Performance").
 
+The commanders decide at ``COM_RATE_HZ`` (50 Hz by default: every fifth
+250 Hz tick), the estimator and the flight core at every tick, as PX4 runs
+its flight-mode manager and land detector at 50 Hz and its estimator and
+controllers at the sensors' rate. Between two decisions the core flies the
+last one again (prepared once: ``FlightCore.run``) and nothing of the
+commanders runs; the samples that came between (a GPS fix, the battery, the
+magnetometer and barometer for HIGHRES_IMU) reach them with the next decision,
+and a motor failure declared between is seen from the detector's latched set.
+Which ticks decide depends on simulated time only, so a batch and the flight
+process decide at the same ticks, and a flight is as reproducible as before.
+Why: at ``--speed 1`` the commanders' Python was half of the flight process's
+CPU (README "Performance"), for decisions that a pilot, a mission or a
+failsafe does not need 250 times a second.
+
 It is called by the flight process (``autopilot.runner``, N = 1, samples
 decoded from the wire), by the batch (``gcs_tools.batch``, N vehicles, the
 same samples rounded as the wire rounds them, ``mav6.hil_wire``) and by the
@@ -55,13 +69,25 @@ from autopilot.estimation import Estimator, EstimatorConfig
 from autopilot.gcs.interface import BatteryState, GpsRaw
 from autopilot.hil_link import SimTick
 from autopilot.messages import EstimatedState
-from autopilot.params import ParamRegistry
+from autopilot.params import ParamDef, ParamRegistry
 from autopilot.truth_estimator import TruthEstimator
 from mav6.geo import GeoOrigin
 from mav6.vehicle import RotorSpec
 
 DT_DEFAULT_S = 0.004  # the first tick's dt (one 250 Hz period)
 DT_MIN_S, DT_MAX_S = 1e-4, 0.1  # a tick's dt is clamped to this: a stalled or repeated tick cannot kick the law
+
+PIPELINE_PARAMS: tuple[ParamDef, ...] = (
+    ParamDef("COM_RATE_HZ", 50.0, 10.0, 1000.0, "Hz",
+             "Rate of the commander's decisions (modes, navigator, pilot's axes, failsafes, land detector); the "
+             "estimator and the control law run at every simulator tick. At or above the tick rate (250 Hz): "
+             "every tick"),
+)
+
+
+def decision_period_ticks(rate_hz: float, dt_s: float) -> int:
+    """How many ticks of ``dt_s`` a decision at ``rate_hz`` lasts (at least one)."""
+    return max(1, round(1.0 / (rate_hz * dt_s)))
 
 
 def tick_dt_s(t_us: int, last_t_us: int | None) -> float:
@@ -253,7 +279,11 @@ class TickPipeline:
         self.core = FlightCore(rotors, params, self.n)
         self._param_version = params.version
         self._last_t_us: int | None = None
-        self._decision: TickDecision | None = None  # the commanders' decision after the last tick
+        self._dt_s = DT_DEFAULT_S  # the last tick's (fly)
+        self._decision: TickDecision | None = None  # the commanders' latest decision (decide)
+        self._ticks_to_decision = 0  # ticks until the commanders decide again (0: at the next decide)
+        # the samples of the ticks since the last decision, for the next (None: none came)
+        self._held_mag = self._held_baro = self._held_gps = self._held_battery = None
         self._origins_done = False  # every commander has its origin (decide)
 
     def origins(self) -> list[GeoOrigin | None]:
@@ -298,7 +328,7 @@ class TickPipeline:
         back without waiting for the commanders (Python) to run. None when there is no estimate to fly
         on (the motors stay off)."""
         t_us = int(tick.imu.time_us)
-        dt_s = tick_dt_s(t_us, self._last_t_us)
+        dt_s = self._dt_s = tick_dt_s(t_us, self._last_t_us)
         self._last_t_us = t_us
         est = self.estimate(tick)
         if est is None:
@@ -308,13 +338,28 @@ class TickPipeline:
                             d.no_position, d.ground_contact)
         return TickResult(cmd, d.armed.copy(), est, d, tick, t_us)
 
-    def decide(self, r: TickResult, now_wall_s: float) -> None:
-        """Steps 5 and 3, once the tick's answer is out: the commanders hear what the core did (phase
-        changes, a failed motor; a motor-failure action may disarm), then decide the next tick's
-        setpoint from this tick's estimate; the core gets the next tick ready for that decision
+    def decide(self, r: TickResult, now_wall_s: float) -> bool:
+        """Steps 5 and 3, once the tick's answer is out, at ``COM_RATE_HZ`` (see the module docstring;
+        returns whether the commanders decided at this tick): the commanders hear what the core did
+        (phase changes, a failed motor; a motor-failure action may disarm), then decide the next
+        ticks' setpoint from this tick's estimate; the core gets the next tick ready for that decision
         (``FlightCore.prepare``), so the next tick's critical path is its kernel call."""
-        if r.out is None:
-            r.out = self.core.finish()
+        if self._ticks_to_decision > 1 and self._decision is not None:
+            self._ticks_to_decision -= 1
+            tick = r.tick  # (held for the next decision; a tick without a sample leaves the last held)
+            if tick.mag is not None:
+                self._held_mag = tick.mag
+            if tick.baro is not None:
+                self._held_baro = tick.baro
+            if tick.gps is not None:
+                self._held_gps = tick.gps
+            if tick.battery is not None:
+                self._held_battery = tick.battery
+            self.ekf.prepare_state()
+            return False
+        self._ticks_to_decision = decision_period_ticks(self.params.table["COM_RATE_HZ"], self._dt_s)
+        tick = self._with_held(r.tick)
+        self.output(r)
         self.commanders.on_output(r.out)
         # the origin is looked up only until each commander has its own (it keeps the first, and never gives
         # it back: once none needs one, the question is not asked again)
@@ -324,19 +369,38 @@ class TickPipeline:
                 origins = self.origins()
             else:
                 self._origins_done = True
-        d = self._decision = self.commanders.decide(r.tick, r.est, origins, r.t_us, now_wall_s)
+        d = self._decision = self.commanders.decide(tick, r.est, origins, r.t_us, now_wall_s)
         self.core.prepare(d.setpoint, d.flying, d.armed, d.overrides, d.available, d.force_loops, d.no_position,
                           d.ground_contact)
         self.ekf.prepare_state()
+        return True
+
+    def _with_held(self, tick: SimTick) -> SimTick:
+        """``tick`` with the samples held since the last decision where it has none of its own."""
+        mag, baro, gps, battery = self._held_mag, self._held_baro, self._held_gps, self._held_battery
+        if mag is None and baro is None and gps is None and battery is None:
+            return tick
+        self._held_mag = self._held_baro = self._held_gps = self._held_battery = None
+        return SimTick(tick.imu, mag if tick.mag is None else tick.mag, baro if tick.baro is None else tick.baro,
+                       gps if tick.gps is None else tick.gps, tick.truth,
+                       battery if tick.battery is None else tick.battery)
+
+    def output(self, r: TickResult) -> CoreOutput:
+        """The tick's whole core output (``FlightCore.finish``): made by :meth:`decide` when the
+        commanders decide, else now, for a caller that wants it (the log, a batch)."""
+        if r.out is None:
+            r.out = self.core.finish()
+        return r.out
 
     def step(self, tick: SimTick, now_wall_s: float) -> TickResult | None:
         """One tick where nothing waits for its answer (a batch, the in-process tests): :meth:`fly`,
-        then :meth:`decide`."""
+        then :meth:`decide`; the result's output is complete."""
         r = self.fly(tick)
         if r is not None:
             self.decide(r, now_wall_s)
+            self.output(r)
         return r
 
 
-__all__ = ["CommanderSet", "Commanders", "ScriptedGotos", "TickPipeline", "TickResult", "row", "stack_decisions",
-           "tick_dt_s"]
+__all__ = ["PIPELINE_PARAMS", "CommanderSet", "Commanders", "ScriptedGotos", "TickPipeline", "TickResult",
+           "decision_period_ticks", "row", "stack_decisions", "tick_dt_s"]

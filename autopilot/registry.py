@@ -10,11 +10,12 @@ from autopilot.follow_target import FOLLOW_PARAMS
 from autopilot.gcs.px4_params import GCS_PX4_PARAMS
 from autopilot.offboard import OFFBOARD_PARAMS
 from autopilot.params import ParamDef, ParamRegistry
+from autopilot.pipeline import PIPELINE_PARAMS
 from autopilot.rc import RC_PARAMS
 
 ALL_PARAMS: tuple[ParamDef, ...] = (
     CONTROL_PARAMS + CORE_PARAMS + ESTIMATOR_PARAMS + COMMANDER_PARAMS + RC_PARAMS + GCS_PX4_PARAMS
-    + OFFBOARD_PARAMS + FOLLOW_PARAMS
+    + OFFBOARD_PARAMS + FOLLOW_PARAMS + PIPELINE_PARAMS  # (new ones last: the others keep their indices)
 )
 
 

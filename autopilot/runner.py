@@ -76,19 +76,24 @@ class FlightProcess:
         self.ticks += 1
         if self.log is None:
             return
-        d, out = self.pipeline.decision, r.out
+        d = self.pipeline.decision
         armed = bool(d.armed[0])
         if self.log is not self._wants_of:  # (log_wants(self.log, ...), its lookup once per log)
             self._wants_of, self._log_wants = self.log, getattr(self.log, "wants", None)
-        # the row (the ULog takes one tick in five): the tick's estimate, the decision made from it, what the core did
+        # the row (the ULog takes one tick in five): the tick's estimate, the latest decision, what the core did
         if self._log_wants is None or self._log_wants(r.t_us, armed):
+            out = self.pipeline.output(r)
             self.log.record(r.t_us, r.est, d.setpoint, int(out.phase[0]), armed, bool(d.flying[0]),
                             float(out.law.thrust_n[0]), out.motor_cmd[0], pack_axmode(self.commander.manual.modes))
 
     def step(self, tick: SimTick, now_wall_s: float) -> tuple[np.ndarray, bool]:
-        """:meth:`fly` then :meth:`after`, for callers with nobody waiting on the answer."""
+        """:meth:`fly` then :meth:`after`, for callers with nobody waiting on the answer (the core's output
+        made at every tick, as ``TickPipeline.step`` makes it: the in-process tests read it)."""
         answer = self.fly(tick)
+        r = self._flown
         self.after(now_wall_s)
+        if r is not None:
+            self.pipeline.output(r)
         return answer
 
 

@@ -109,7 +109,7 @@ class PointMass:
         c.on_output(SimpleNamespace(
             phase=np.array([4 if bool(d.flying[0]) else 0]), motor_cmd=np.zeros((1, N_ROTORS)),
             law=SimpleNamespace(thrust_n=np.array([thrust]), dist_limited=np.array([False])),
-            motor_health=SimpleNamespace(newly_failed=np.zeros((1, N_ROTORS), bool),
+            motor_health=SimpleNamespace(failed=np.zeros((1, N_ROTORS), bool),
                                          effectiveness=np.ones((1, N_ROTORS)))))
         self.last_events = c.drain_events()  # this tick's
         self.events += self.last_events

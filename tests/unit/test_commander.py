@@ -281,7 +281,7 @@ def test_geofence_terminate_disarms_in_the_air():
 def test_motor_failure_takes_com_act_fail_act():
     v = _airborne()
     c = v.commander
-    health = SimpleNamespace(newly_failed=np.array([[False, True, False, False, False, False]]),
+    health = SimpleNamespace(failed=np.array([[False, True, False, False, False, False]]),
                              effectiveness=np.array([[1.0, 0.4, 1.0, 1.0, 1.0, 1.0]]))
     c.on_output(SimpleNamespace(phase=np.array([4]), law=SimpleNamespace(thrust_n=np.array([20.0]),
                                                                         dist_limited=np.array([False])),

@@ -257,7 +257,7 @@ def test_xy_integral_refused_where_the_chain_would_go_unstable():
 def _output(phase: int, limited: bool = False):
     return SimpleNamespace(phase=np.array([phase]), law=SimpleNamespace(thrust_n=np.array([15.0]),
                                                                         dist_limited=np.array([limited])),
-                           motor_health=SimpleNamespace(newly_failed=np.zeros(1, bool)))
+                           motor_health=SimpleNamespace(failed=np.zeros((1, 6), bool)))
 
 
 def test_every_phase_is_announced_in_order_even_when_several_begin_at_once():
