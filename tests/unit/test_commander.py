@@ -291,6 +291,29 @@ def test_motor_failure_takes_com_act_fail_act():
     assert c.mode == FlightMode.AUTO_LAND
 
 
+def test_a_motor_failure_is_told_once_from_the_latched_set():
+    """The commander hears the detector's latched set at each decision (every few ticks, COM_RATE_HZ): a
+    rotor is told when it enters the set, not again while it stays; a set that empties (disarmed) and
+    fills again is a new failure."""
+    c = Commander(build_registry(), N_ROTORS)
+
+    def output(*failed_rotors):
+        failed = np.zeros((1, N_ROTORS), bool)
+        failed[0, list(failed_rotors)] = True
+        c.on_output(SimpleNamespace(phase=np.array([0]), law=SimpleNamespace(thrust_n=np.array([0.0]),
+                                                                            dist_limited=np.array([False])),
+                                    motor_health=SimpleNamespace(failed=failed, effectiveness=np.ones((1, N_ROTORS))),
+                                    motor_cmd=np.zeros((1, N_ROTORS))))
+        return [e.text for e in c.drain_events() if hasattr(e, "text") and "failure detected" in e.text]
+
+    assert output() == []
+    assert output(1) == ["Motor 2 failure detected: 100% thrust left"]
+    assert output(1) == []
+    assert output(1, 4) == ["Motor 5 failure detected: 100% thrust left"]  # only the new one
+    assert output() == []
+    assert output(4) == ["Motor 5 failure detected: 100% thrust left"]
+
+
 def _lla(north: float, east: float, down: float):
     from mav6.geo import ned_to_lla
     return ned_to_lla(ORIGIN, np.array([north, east, down]))

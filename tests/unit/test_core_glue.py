@@ -127,6 +127,36 @@ def test_recovery_damping_follows_a_declared_failure_for_its_time():
     assert damped == int(round(rec_time_s / DT_S))
 
 
+def test_a_decision_prepared_once_flies_its_ticks_as_one_prepared_each_tick():
+    """Between two of the commanders' decisions (COM_RATE_HZ) the pipeline runs the core again with the same
+    decision, prepared once, and finishes only the steps whose output someone reads: the motor commands
+    and the state the steps leave are those of preparing and finishing at every tick, bit for bit."""
+    n = 2
+    flying = armed = np.ones(n, dtype=bool)
+
+    def sp_of(k):  # a new decision every fifth tick
+        d = k // 5
+        return _sp(np.tile([0.3 * d, -0.2 * d, -10.0 + 0.1 * d], (n, 1)), np.full(n, 0.02 * d))
+
+    def est(k):
+        return _est(n, TICK_US * (k + 1), euler=(0.01 * k, -0.02, 0.1), omega=(0.0, 0.03 * k, 0.0), z=-10.0 + 0.05 * k)
+
+    each, once = _core(n), _core(n)
+    decisions = {}
+    for k in range(20):
+        want = each.step(est(k), sp_of(k), flying, armed, DT_S)  # a new (equal) decision object each tick
+        sp = decisions.setdefault(k // 5, sp_of(k))  # the same object for five ticks
+        if k % 5 == 0:
+            once.prepare(sp, flying, armed)
+        got_cmd = once.run(est(k), sp, flying, armed, DT_S).copy()
+        np.testing.assert_array_equal(got_cmd, want.motor_cmd, err_msg=f"tick {k}")
+        if k % 5 == 4:  # finished only at the decisions' last ticks
+            got = once.finish()
+            np.testing.assert_array_equal(got.law.thrust_n, want.law.thrust_n)
+            np.testing.assert_array_equal(got.phase, want.phase)
+    assert not np.array_equal(sp_of(0).pos_ned_m, sp_of(19).pos_ned_m)
+
+
 def test_prepare_run_finish_flies_as_step_and_a_stale_preparation_is_not_used():
     """Four ways to fly the same ten ticks give the same numbers bit for bit: step(); prepare() then
     run() then finish(); run() then finish() with no prepare(); and a prepare() made for a decision that
