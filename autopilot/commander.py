@@ -123,6 +123,7 @@ class TickDecision:
     force_loops: np.ndarray | None = None  # (1, 4) bool: semi axes keep their loops closed (rc.ALT, ...)
     no_position: np.ndarray | None = None  # (1,) bool: no position estimate, x/y loops open
     ground_contact: np.ndarray | None = None  # (1,) bool: touching down (the motor-failure detector holds)
+    every_tick: bool = False  # decide again at the next tick, not at COM_RATE_HZ: a touchdown may be near
 
 
 # (1,) flags shared by every decision: the core, the pipeline and the batch only read a decision's arrays
@@ -279,6 +280,11 @@ class Commander:
         if self.armed and ld.landed:
             self._auto_disarm()
         flying = self.armed and not ld.landed
+        # a touchdown may be near (asked down, touching, or a thrust flown without an altitude setpoint): decide
+        # at every tick, so that the ground contact holds the motor-failure detector from the first tick the
+        # ground pushes (autopilot.pipeline, COM_RATE_HZ)
+        every_tick = flying and (ld.ground_contact or mo.vel_ned_m_s[2] > 0.0 or self._direct_thrust() is not None
+                                 or mo.pos_ned_m[2] > self.est.pos_ned_m[0, 2] + AIR_MARGIN_M)
         # (views: the manual output's arrays are its own, made this tick, and nothing writes them after)
         sp = Setpoint(mo.pos_ned_m.reshape(1, 3), mo.vel_ned_m_s.reshape(1, 3), np.array([mo.yaw_rad]))
         force = _semi_mask(mo.modes) if _SEMI in mo.modes else None
@@ -294,7 +300,7 @@ class Commander:
             overrides = self._overrides(mo)
         return TickDecision(sp, _YES if flying else _NO, _YES if self.armed else _NO, overrides, None,
                             force, np.array([True]) if self._blind else None,
-                            _YES if ld.ground_contact and flying else None)
+                            _YES if ld.ground_contact and flying else None, bool(every_tick))
 
     def _update_mode(self) -> None:
         """The active mode's setpoint for this tick: offboard's own, or the navigator's."""

@@ -324,13 +324,18 @@ class FlightCore:
         self._ran = (o, sp, health, result)
         return o.cmd
 
-    def finish(self) -> CoreOutput:
-        """The last :meth:`run`'s output (the state the next step starts from is already written)."""
+    def finish(self, kept: bool = True) -> CoreOutput:
+        """The last :meth:`run`'s output (the state the next step starts from is already written). Kept (the
+        default), its values stay through the next step and until another kept output is made (the next
+        steps write the other slot); ``kept=False``, only until the next run (its slot is written again):
+        the output of a tick between two of the commanders' decisions, read in its tick (the log, a batch),
+        while the commander's last output stays as it was."""
         if self._ran is None:
             raise RuntimeError("FlightCore.finish() without a run()")
         (o, sp, health, result), self._ran = self._ran, None
         self._prev_sp = sp
-        self._slot ^= 1  # the next step writes the other set: this step's outputs keep their values through it
+        if kept:
+            self._slot ^= 1  # the next steps write the other set: this step's outputs keep their values
         return CoreOutput(o.cmd, o.phase, o.out, o.fast_result if result is None else result,
                           o.health if health is None else health)
 

@@ -31,6 +31,10 @@ last one again (prepared once: ``FlightCore.run``) and nothing of the
 commanders runs; the samples that came between (a GPS fix, the battery, the
 magnetometer and barometer for HIGHRES_IMU) reach them with the next decision,
 and a motor failure declared between is seen from the detector's latched set.
+While a touchdown may be near (flying and asked down, touching, or a pilot's
+or offboard thrust flown) the commander asks to decide at every tick
+(``TickDecision.every_tick``): the land detector's ground contact must hold
+the motor-failure detector from the first tick the ground pushes on the gear.
 Which ticks decide depends on simulated time only, so a batch and the flight
 process decide at the same ticks, and a flight is as reproducible as before.
 Why: at ``--speed 1`` the commanders' Python was half of the flight process's
@@ -211,7 +215,8 @@ def stack_decisions(decisions: Sequence[TickDecision], n_rotors: int) -> TickDec
                         cat(lambda d: d.available, lambda: np.ones((1, n_rotors), dtype=bool)),
                         cat(lambda d: d.force_loops, lambda: np.zeros((1, 4), dtype=bool)),
                         cat(lambda d: d.no_position, lambda: np.zeros(1, dtype=bool)),
-                        cat(lambda d: d.ground_contact, lambda: np.zeros(1, dtype=bool)))
+                        cat(lambda d: d.ground_contact, lambda: np.zeros(1, dtype=bool)),
+                        any(d.every_tick for d in decisions))
 
 
 class ScriptedGotos:
@@ -259,6 +264,7 @@ class TickResult:
     tick: SimTick
     t_us: int
     out: CoreOutput | None = None  # the core's whole output: set by TickPipeline.decide (FlightCore.finish)
+    decided: bool = False  # the commanders decided at this tick (TickPipeline.decide)
 
 
 class TickPipeline:
@@ -355,10 +361,10 @@ class TickPipeline:
                 self._held_gps = tick.gps
             if tick.battery is not None:
                 self._held_battery = tick.battery
-            self.ekf.prepare_state()
+            self.ekf.prepare_state(kept=self._ticks_to_decision == 1)  # (kept: the next tick's decision keeps it)
             return False
-        self._ticks_to_decision = decision_period_ticks(self.params.table["COM_RATE_HZ"], self._dt_s)
         tick = self._with_held(r.tick)
+        r.decided = True
         self.output(r)
         self.commanders.on_output(r.out)
         # the origin is looked up only until each commander has its own (it keeps the first, and never gives
@@ -370,9 +376,11 @@ class TickPipeline:
             else:
                 self._origins_done = True
         d = self._decision = self.commanders.decide(tick, r.est, origins, r.t_us, now_wall_s)
+        self._ticks_to_decision = 1 if d.every_tick else decision_period_ticks(self.params.table["COM_RATE_HZ"],
+                                                                               self._dt_s)
         self.core.prepare(d.setpoint, d.flying, d.armed, d.overrides, d.available, d.force_loops, d.no_position,
                           d.ground_contact)
-        self.ekf.prepare_state()
+        self.ekf.prepare_state(kept=self._ticks_to_decision == 1)
         return True
 
     def _with_held(self, tick: SimTick) -> SimTick:
@@ -387,9 +395,10 @@ class TickPipeline:
 
     def output(self, r: TickResult) -> CoreOutput:
         """The tick's whole core output (``FlightCore.finish``): made by :meth:`decide` when the
-        commanders decide, else now, for a caller that wants it (the log, a batch)."""
+        commanders decide (kept: the commanders hold it until their next decision), else now, for a
+        caller that reads it in its tick (the log, a batch)."""
         if r.out is None:
-            r.out = self.core.finish()
+            r.out = self.core.finish(kept=r.decided)
         return r.out
 
     def step(self, tick: SimTick, now_wall_s: float) -> TickResult | None:

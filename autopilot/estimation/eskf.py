@@ -171,6 +171,7 @@ class Estimator:
         self.n = n
         self._next_state: tuple[np.ndarray, ...] | None = None  # the next state()'s arrays (prepare_state)
         self._no_state = _state_arrays(n)  # what a call without the read-out passes for its arrays (never written)
+        self._scratch_state = _state_arrays(n)  # the arrays of every estimate nobody keeps (prepare_state)
         # The state the tick's kernel reads and writes lives in three arenas (mav6.arena; the fields:
         # eskf_kernels.FLOAT_FIELDS, INT_FIELDS, BOOL_FIELDS): the attributes below are views into them,
         # so they are written in place and never rebound. The float arena holds the delay buffer, whose
@@ -604,10 +605,13 @@ class Estimator:
         return done
 
     # ------------------------------------------------------------------ output
-    def prepare_state(self) -> None:
+    def prepare_state(self, kept: bool = True) -> None:
         """Allocate the next :meth:`state`'s arrays now (the flight process: once a tick's answer is out),
-        so that the tick's critical path does not. Each state() still gets arrays of its own."""
-        self._next_state = _state_arrays(self.n)
+        so that the tick's critical path does not. Each state() gets arrays of its own, but one prepared
+        with ``kept=False``: its estimate is read in its tick and not kept past it (the pipeline's ticks
+        between two decisions, whose estimates no commander sees), and it is written in the arrays of the
+        last such estimate."""
+        self._next_state = _state_arrays(self.n) if kept else self._scratch_state
 
     def state(self) -> EstimatedState:
         """Current estimate (copies) with health flags; see :class:`autopilot.messages.EstimatedState`."""

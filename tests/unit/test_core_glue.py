@@ -103,8 +103,8 @@ def test_recovery_damping_follows_a_declared_failure_for_its_time():
             flown.append(est)
             return real_run(est, *args, **kwargs)
 
-        def finish():
-            out, est = real_finish(), flown.pop()
+        def finish(*args, **kwargs):
+            out, est = real_finish(*args, **kwargs), flown.pop()
             steps.append((int(est.time_us), out.law.torque_frd_n_m[0].copy(), out.alloc.torque_asked_frd_n_m[0].copy(),
                           np.array(est.omega_frd_rad_s[0]), bool(out.motor_health.newly_failed.any())))
             return out
