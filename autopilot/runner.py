@@ -33,6 +33,8 @@ from mav6.vehicle import RotorSpec
 class Links(Protocol):
     """The ground-station links (``autopilot.gcs.link.GcsLinkSet``)."""
 
+    next_service_wall_s: float  # when they next have something to do (set by tick and poll)
+
     def filenos(self) -> list[int]: ...
     def poll(self, now_wall_s: float) -> int: ...
     def tick(self, now_wall_s: float) -> None: ...
@@ -180,10 +182,12 @@ def prepare_kernels(process: FlightProcess, links: Links | None, rotors: tuple[R
 
 
 SIM_SILENCE_S = 1.0  # wall-clock silence after which the simulator link counts as lost
-# The ground-station links' streams and paced lists are serviced at most this often (wall clock): at
-# --speed max the loop turns every ~0.5 ms, and servicing them at each turn cost ~35 % of the autopilot's
-# time with a ground station connected (bench/loop.py --gcs). A 1 ms jitter on a 50 Hz stream is nothing;
-# what arrives on a link socket is still handled as soon as the socket is readable.
+# The ground-station links' streams and paced lists are serviced when they have something to do (a stream
+# due, the 10 ms change check while somebody listens, a paced list: GcsLinkSet.next_service_wall_s, so with
+# nobody connected a second's HEARTBEAT alone), and at most this often (wall clock): at --speed max the loop
+# turns every ~0.5 ms, and servicing them at each turn cost ~35 % of the autopilot's time with a ground
+# station connected (bench/loop.py --gcs). A 1 ms jitter on a 50 Hz stream is nothing; what arrives on a
+# link socket is still handled as soon as the socket is readable, and the links are served right after.
 LINK_SERVICE_S = 0.001
 
 
@@ -205,7 +209,7 @@ def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
     sim_fd = sim.fileno()
     link_fds = set(links.filenos()) if links is not None else set()
     fds = [sim_fd] + sorted(link_fds)
-    next_service = -float("inf")
+    next_allowed = -float("inf")  # the links' next service, at the earliest (LINK_SERVICE_S)
     waiter = SpinWait(spin_budget_s)
     last_tick_wall = None
     answered_at = None  # perf_counter of the last answer sent
@@ -233,9 +237,9 @@ def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
         if links is not None:
             if link_fds.intersection(ready):
                 links.poll(now)
-            if now >= next_service or sim_lost or sim_fd not in ready:
+            if sim_lost or sim_fd not in ready or now >= max(next_allowed, links.next_service_wall_s):
                 links.tick(now)
-                next_service = now + LINK_SERVICE_S
+                next_allowed = now + LINK_SERVICE_S
 
 
 __all__ = ["FlightProcess", "Links", "prepare_kernels", "run", "warm_up"]

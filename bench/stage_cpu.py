@@ -3,7 +3,8 @@
 ``bench/tick_profile.py`` runs both sides in one process, where each side's caches stay warm for
 the other; on this project's VMs the real processes pay up to twice that. This bench starts the
 real ``python -m autopilot -i N --goto 15,20,30 --no-gcs`` and ``python -m sitl -i N --speed S
---duration D`` (``--gcs``: the autopilot's links on and ``bench/loop.py``'s ground station
+--duration D`` (``--links``: the autopilot's links on, nobody connected, as ``bench/realtime_cpu.py``
+runs it; ``--gcs``: the links on and ``bench/loop.py``'s ground station
 attached), each through a probe that wraps the stages below with a thread-CPU clock
 (``time.thread_time_ns``, ~1 µs a wrapped call on this VM) and prints, at exit, µs of CPU per tick
 for each. The first ``SKIP_CALLS`` calls of every stage (the warm-up's scratch runs and the first
@@ -132,13 +133,13 @@ def probe(side: str, out_path: str, argv: list[str]) -> int:
 
 # --- the bench ------------------------------------------------------------------------------------
 
-def run(duration_s: float, speed: str, gcs: bool) -> tuple[dict, dict, str]:
+def run(duration_s: float, speed: str, gcs: bool, links: bool = False) -> tuple[dict, dict, str]:
     from mav6.link.ports import Ports
 
     n = free_instance(330)
     with tempfile.TemporaryDirectory() as tmp:
         ap_json, sitl_json = str(Path(tmp) / "ap.json"), str(Path(tmp) / "sitl.json")
-        ap_args = ["-i", str(n), "--goto", "15,20,30"] + ([] if gcs else ["--no-gcs"])
+        ap_args = ["-i", str(n), "--goto", "15,20,30"] + ([] if gcs or links else ["--no-gcs"])
         ap_err = open(Path(tmp) / "ap.err", "w+")  # noqa: SIM115 - closed with the directory
         autopilot = child(__file__, "--probe", "autopilot", ap_json, "--", *ap_args, stdout=subprocess.DEVNULL,
                           stderr=ap_err)
@@ -171,9 +172,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=30.0, help="simulated seconds (default 30)")
     p.add_argument("--speed", default="max", help="the SITL's --speed (default max)")
     p.add_argument("--gcs", action="store_true", help="links on, a pymavlink ground station attached")
+    p.add_argument("--links", action="store_true", help="links on, nobody connected (as bench/realtime_cpu.py)")
     args = p.parse_args(argv)
-    ap, sim, summary = run(args.duration, args.speed, args.gcs)
-    print(f"--speed {args.speed}{', a ground station attached' if args.gcs else ''}: {summary.strip()}")
+    ap, sim, summary = run(args.duration, args.speed, args.gcs, args.links)
+    attached = ", a ground station attached" if args.gcs else ", links on" if args.links else ""
+    print(f"--speed {args.speed}{attached}: {summary.strip()}")
     for name, side in (("autopilot", ap), ("SITL", sim)):
         print(f"{name}, µs of thread CPU a tick ({side['ticks']} ticks counted; calls a tick):")
         for label, us, calls in side["rows"]:

@@ -462,6 +462,20 @@ class GcsLink:
         self._send_manual_rejected()
         self.logs.tick()
 
+    def next_service_wall_s(self) -> float:
+        """When this link next has something to do (wall; -inf: at once): a paced list or log transfer, a stream
+        due, the change check (only while somebody listens: to nobody only the HEARTBEAT goes, and the events
+        wait for it), a mission upload's timeout, the gathered MANUAL_CONTROL warning. What arrives on the
+        socket is handled when it arrives (poll), and the runner serves the links after it."""
+        if self.params.busy or self.logs.busy:
+            return -math.inf
+        if self.udp.listening():
+            t = min(self.schedule.earliest_due_wall_s, self._next_change_check_wall_s)
+        else:
+            t = self.schedule.next_due_wall_s(M.MAVLINK_MSG_ID_HEARTBEAT)
+        t = min(t, self.missions.next_timeout_wall_s())
+        return t if self._manual_warn_due_wall_s is None else min(t, self._manual_warn_due_wall_s)
+
     def _send_changes_and_streams(self, tel: Telemetry, due: list[int], now_wall_s: float) -> None:
         identity = (tel.mode, tel.armed)
         if identity != self._last_identity:
@@ -493,6 +507,9 @@ class GcsLinkSet:
     def __init__(self, vehicle: VehicleInterface, links: Sequence[GcsLink]) -> None:
         self.vehicle = vehicle
         self.links = list(links)
+        # When the links next have something to do (wall, GcsLink.next_service_wall_s): the runner serves them
+        # then, not at every turn of its loop (at --speed 1 a service of nothing cost ~30 µs a tick, 2026-12-24)
+        self.next_service_wall_s = -math.inf
 
     @classmethod
     def for_instance(
@@ -521,7 +538,10 @@ class GcsLinkSet:
         return [link.fileno() for link in self.links]
 
     def poll(self, now_wall_s: float) -> int:
-        return sum(link.poll(now_wall_s) for link in self.links)
+        n = sum(link.poll(now_wall_s) for link in self.links)
+        if n:
+            self.next_service_wall_s = -math.inf  # (a request may have started a list, or a client appeared)
+        return n
 
     def tick(self, now_wall_s: float) -> None:
         events = self.vehicle.drain_events()
@@ -533,6 +553,7 @@ class GcsLinkSet:
                     link.echo_params(others)
         for link in self.links:
             link.tick(now_wall_s, events)
+        self.next_service_wall_s = min(link.next_service_wall_s() for link in self.links)
 
     def close(self) -> None:
         for link in self.links:

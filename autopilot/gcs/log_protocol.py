@@ -72,6 +72,11 @@ class LogServer:
         self._xfer = None
         self._store.erase()
 
+    @property
+    def busy(self) -> bool:
+        """A log is being sent (paced by :meth:`tick`)."""
+        return self._xfer is not None
+
     def tick(self) -> None:
         if self._xfer is None:
             return

@@ -178,6 +178,10 @@ class MissionServer:
         if up is not None and msg.get_srcSystem() == up.client_sys and msg.mission_type == up.mission_type:
             self._upload = None  # the client cancelled (or gave up) its upload: old mission kept
 
+    def next_timeout_wall_s(self) -> float:
+        """When :meth:`tick` next has to act (an upload's item timeout; inf: none in progress)."""
+        return math.inf if self._upload is None else self._upload.last_activity_wall_s + ITEM_TIMEOUT_S
+
     def tick(self, now_wall_s: float) -> None:
         up = self._upload
         if up is None or now_wall_s - up.last_activity_wall_s < ITEM_TIMEOUT_S:

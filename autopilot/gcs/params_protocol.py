@@ -136,6 +136,11 @@ class ParamServer:
         self._send(self.param_value(name), None)  # every set of a known name is echoed, to all
 
     # --- paced list -----------------------------------------------------------
+    @property
+    def busy(self) -> bool:
+        """A list is being sent (paced by :meth:`tick`)."""
+        return bool(self._pending)
+
     def tick(self, now_wall_s: float) -> None:
         if not self._pending:  # nothing to pace: the bucket is refilled (and capped) when a list starts
             return

@@ -111,6 +111,16 @@ class StreamSchedule:
         s.next_due_wall_s = now_wall_s
         self._earliest_due_wall_s = min(self._earliest_due_wall_s, now_wall_s)
 
+    @property
+    def earliest_due_wall_s(self) -> float:
+        """No stream is due before this (wall)."""
+        return self._earliest_due_wall_s
+
+    def next_due_wall_s(self, msg_id: int) -> float:
+        """When stream ``msg_id`` is due next (inf: it does not stream)."""
+        s = self._streams[msg_id]
+        return math.inf if s.interval_s is None else s.next_due_wall_s
+
     def due(self, now_wall_s: float) -> list[int]:
         """Ids due now; each is rescheduled one interval later (no catch-up bursts)."""
         if now_wall_s < self._earliest_due_wall_s:  # the links ask every millisecond: most often, nothing
