@@ -112,7 +112,7 @@ def _run(args) -> int:
             except OSError as e:
                 return fail(f"cannot write parameter file {params_file}: {e.strerror}")
     from autopilot.flight_log import FlightLog
-    from autopilot.ulog import FlightUlog, LogStore, TeeLog
+    from autopilot.ulog import FlightUlog, LogStore, tee
 
     try:
         log = FlightLog(args.log, len(vehicle.rotors)) if args.log else None
@@ -121,7 +121,7 @@ def _run(args) -> int:
         log_store = LogStore(log_dir)
     except OSError as e:
         return fail(f"cannot write log {e.filename}: {e.strerror}")
-    log = TeeLog(log, FlightUlog(log_store, params, len(vehicle.rotors)))  # per-flight ULog (issue 18)
+    log = tee(log, FlightUlog(log_store, params, len(vehicle.rotors)))  # per-flight ULog (issue 18)
     process = FlightProcess(vehicle.rotors, params, args.estimator, params_file, log)  # runs no kernel yet
     if args.goto is not None:
         x, y, h, yaw = args.goto

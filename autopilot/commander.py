@@ -174,7 +174,7 @@ class Commander:
         self._wind_limited_since_us: int | None = None
         self._wind_ok_since_us = 0
         self._wind_warned = False
-        self._sim_injections: list[tuple[int, int, int]] = []  # INJECT_FAILURE for the SITL, next tick
+        self.sim_injections: list[tuple[int, int, int]] = []  # INJECT_FAILURE for the SITL, next tick
         self.failsafes = Failsafes()
         self._blind = False  # landing without a position estimate: lateral loops open, attitude level
         self._sensors: tuple = (None, None, None)  # latest (ImuSample, MagSample, BaroSample), for telemetry
@@ -800,13 +800,13 @@ class Commander:
         fault = map_inject_failure(unit, failure_type, instance, self.n_rotors)
         if not isinstance(fault, InjectedFault):
             return CommandOutcome.unsupported(f"Failure injection: {fault}")
-        self._sim_injections.append((unit, failure_type, instance))
+        self.sim_injections.append((unit, failure_type, instance))
         self.say(f"Failure injected: {fault.text}", Severity.WARNING)
         return CommandOutcome.ok()
 
     def take_sim_injections(self) -> list[tuple[int, int, int]]:
         """The INJECT_FAILURE (unit, type, instance) to send to the SITL now (the runner's)."""
-        out, self._sim_injections = self._sim_injections, []
+        out, self.sim_injections = self.sim_injections, []
         return out
 
     def _motor_failure(self, out: CoreOutput, seen: bytes) -> None:

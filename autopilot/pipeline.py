@@ -286,7 +286,10 @@ class TickPipeline:
         self._param_version = params.version
         self._last_t_us: int | None = None
         self._dt_s = DT_DEFAULT_S  # the last tick's (fly)
-        self._decision: TickDecision | None = None  # the commanders' latest decision (decide)
+        # the commanders' latest decision (decide), which the next tick flies; before their first, nothing
+        # (an attribute, not a property: it is read twice a tick, and a Python call costs most at --speed 1)
+        self.decision: TickDecision = self.idle_decision()
+        self._decided = False  # the commanders decided once
         self._ticks_to_decision = 0  # ticks until the commanders decide again (0: at the next decide)
         # the samples of the ticks since the last decision, for the next (None: none came)
         self._held_mag = self._held_baro = self._held_gps = self._held_battery = None
@@ -315,11 +318,6 @@ class TickPipeline:
         if tick.truth is not None:
             self.truth.update(tick.truth)
         return self.truth.state()
-
-    @property
-    def decision(self) -> TickDecision:
-        """The commanders' latest decision (from the last tick's estimate), which the next tick flies."""
-        return self._decision if self._decision is not None else self.idle_decision()
 
     def idle_decision(self) -> TickDecision:
         """What the core flies before the commanders' first decision: nothing (disarmed, not flying)."""
@@ -350,7 +348,7 @@ class TickPipeline:
         (phase changes, a failed motor; a motor-failure action may disarm), then decide the next
         ticks' setpoint from this tick's estimate; the core gets the next tick ready for that decision
         (``FlightCore.prepare``), so the next tick's critical path is its kernel call."""
-        if self._ticks_to_decision > 1 and self._decision is not None:
+        if self._ticks_to_decision > 1 and self._decided:
             self._ticks_to_decision -= 1
             tick = r.tick  # (held for the next decision; a tick without a sample leaves the last held)
             if tick.mag is not None:
@@ -375,7 +373,8 @@ class TickPipeline:
                 origins = self.origins()
             else:
                 self._origins_done = True
-        d = self._decision = self.commanders.decide(tick, r.est, origins, r.t_us, now_wall_s)
+        d = self.decision = self.commanders.decide(tick, r.est, origins, r.t_us, now_wall_s)
+        self._decided = True
         self._ticks_to_decision = 1 if d.every_tick else decision_period_ticks(self.params.table["COM_RATE_HZ"],
                                                                                self._dt_s)
         self.core.prepare(d.setpoint, d.flying, d.armed, d.overrides, d.available, d.force_loops, d.no_position,

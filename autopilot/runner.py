@@ -82,8 +82,9 @@ class FlightProcess:
         armed = bool(d.armed[0])
         if self.log is not self._wants_of:  # (log_wants(self.log, ...), its lookup once per log)
             self._wants_of, self._log_wants = self.log, getattr(self.log, "wants", None)
-        # the row (the ULog takes one tick in five): the tick's estimate, the latest decision, what the core did
-        if self._log_wants is None or self._log_wants(r.t_us, armed):
+        # the row (the ULog takes the ticks the commanders decide at, at most 50 Hz): the estimate, the latest
+        # decision, what the core did
+        if self._log_wants is None or self._log_wants(r.t_us, armed, r.decided):
             out = self.pipeline.output(r)
             self.log.record(r.t_us, r.est, d.setpoint, int(out.phase[0]), armed, bool(d.flying[0]),
                             float(out.law.thrust_n[0]), out.motor_cmd[0], pack_axmode(self.commander.manual.modes))
@@ -192,9 +193,9 @@ LINK_SERVICE_S = 0.001
 
 
 def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
-        should_stop: Callable[[], bool] = lambda: False, idle_s: float = 0.02,
+        should_stop: Callable[[], bool] | None = None, idle_s: float = 0.02,
         spin_budget_s: float = DEFAULT_BUDGET_S) -> None:
-    """Serve the simulator and the links until ``should_stop()``.
+    """Serve the simulator and the links until ``should_stop()`` (None: until stopped by a signal).
 
     When the SITL falls silent the autopilot says so once (STATUSTEXT) and
     simply has nothing to command: it never steps without sensor data. It
@@ -215,7 +216,7 @@ def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
     answered_at = None  # perf_counter of the last answer sent
     sitl_turnaround_s = float("inf")  # from our answer to the SITL's next tick
     sim_lost = False
-    while not should_stop():
+    while should_stop is None or not should_stop():
         ready = waiter.wait(fds, idle_s, spin=sitl_turnaround_s < 0.5 * waiter.budget_s)
         now = time.monotonic()
         if sim_fd in ready:
@@ -224,7 +225,9 @@ def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
                 answered_at = None
             for tick in sim.receive(limit=1):  # one a turn: more waiting make the next wait return at once
                 cmd, armed = process.fly(tick)
-                sim.answer(tick.imu.time_us, cmd, armed, process.commander.take_sim_injections())
+                commander = process.commander
+                sim.answer(tick.imu.time_us, cmd, armed,
+                           commander.take_sim_injections() if commander.sim_injections else ())
                 answered_at = time.perf_counter()
                 process.after(now)  # the commander and the log, while the SITL integrates
                 last_tick_wall = now

@@ -124,12 +124,14 @@ class FlightUlog:
         self._w = w
         self._next_us = t_us
 
-    def wants(self, time_us: int, armed: bool) -> bool:
+    def wants(self, time_us: int, armed: bool, decided: bool = True) -> bool:
         """Would :meth:`record` do anything with this tick? (It writes at ULOG_RATE_HZ while armed: the
-        caller then builds a row one tick in five, not every tick.)"""
+        caller then builds a row one tick in five, not every tick.) ``decided``: the commanders decided
+        at this tick (autopilot.pipeline, COM_RATE_HZ); a row is written only then, when the tick's
+        output is made anyway and the decision it records is new (at most ULOG_RATE_HZ)."""
         if self._w is None:
             return armed
-        return not armed or time_us >= self._next_us
+        return not armed or (decided and time_us >= self._next_us)
 
     def record(self, time_us: int, est, sp, phase: int, armed: bool, flying: bool, thrust_n: float,
                motor_cmd: np.ndarray, axmode: int = 0) -> None:
@@ -161,6 +163,12 @@ class FlightUlog:
             self.current = None
 
 
+def tee(*logs):
+    """The logs given (None: none) fed as one: the one log itself, or a :class:`TeeLog` of them."""
+    present = [g for g in logs if g is not None]
+    return present[0] if len(present) == 1 else TeeLog(*present)
+
+
 class TeeLog:
     """Feeds every per-tick record to several logs (the CSV ``--log`` and the ULog folder)."""
 
@@ -170,9 +178,9 @@ class TeeLog:
         # every tick, and each Python call costs most on the caches a 4 ms sleep left cold
         self._wants = [getattr(g, "wants", None) for g in self.logs]
 
-    def wants(self, time_us: int, armed: bool) -> bool:
+    def wants(self, time_us: int, armed: bool, decided: bool = True) -> bool:
         for wants in self._wants:  # (a loop, not any() of a generator)
-            if wants is None or wants(time_us, armed):
+            if wants is None or wants(time_us, armed, decided):
                 return True
         return False
 
@@ -191,4 +199,4 @@ def log_wants(log, time_us: int, armed: bool) -> bool:
     return True if wants is None else wants(time_us, armed)
 
 
-__all__ = ["FlightUlog", "LogStore", "TeeLog", "ULOG_RATE_HZ", "log_wants"]
+__all__ = ["FlightUlog", "LogStore", "TeeLog", "ULOG_RATE_HZ", "log_wants", "tee"]
