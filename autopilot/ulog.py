@@ -69,6 +69,19 @@ class _Writer:
         msg_id, st = self._ids[name]
         self._msg(b"D", st.pack(msg_id, t_us, *values))
 
+    def row_format(self, names: tuple[str, ...]) -> tuple[struct.Struct, tuple[tuple[int, int, int], ...]]:
+        """One struct for a data message of each of ``names``, back to back, and each one's (size, kind, id)
+        header: :meth:`data` of each, in one pack and one write (the same bytes)."""
+        heads, codes = [], "<"
+        for name in names:
+            msg_id, st = self._ids[name]
+            heads.append((st.size, ord("D"), msg_id))
+            codes += "HB" + st.format.lstrip("<")
+        return struct.Struct(codes), tuple(heads)
+
+    def write(self, data: bytes) -> None:
+        self.fh.write(data)
+
     def close(self) -> None:
         self.fh.close()
 
@@ -90,6 +103,10 @@ class LogStore:
     def erase(self) -> None:
         for p in self.files():
             p.unlink(missing_ok=True)
+
+
+_ROW_TOPICS = ("vehicle_local_position", "vehicle_attitude", "vehicle_local_position_setpoint", "actuator_outputs",
+               "mav6_phase")  # a row's topics, in its order (FlightUlog.record)
 
 
 class FlightUlog:
@@ -121,6 +138,7 @@ class FlightUlog:
                                                                       f"{self.n_rotors}f")])
         w.topic("mav6_phase", [("uint8_t", "phase", "B"), ("uint8_t", "axmode", "B"), ("uint8_t", "flying", "B")])
         w.start_data()
+        self._row, self._heads = w.row_format(_ROW_TOPICS)
         self._w = w
         self._next_us = t_us
 
@@ -144,13 +162,15 @@ class FlightUlog:
             self._open(time_us)
         w = self._w
         self._next_us = time_us + int(1e6 / ULOG_RATE_HZ)
-        # (tolist: each array's numbers as Python floats in one call)
-        w.data("vehicle_local_position", time_us, *est.pos_ned_m[0].tolist(), *est.vel_ned_m_s[0].tolist())
-        w.data("vehicle_attitude", time_us, *est.q_ned_frd[0].tolist())
-        w.data("vehicle_local_position_setpoint", time_us, *sp.pos_ned_m[0].tolist(), float(sp.yaw_rad[0]))
-        w.data("actuator_outputs", time_us, self.n_rotors,
-               *np.asarray(motor_cmd[: self.n_rotors], dtype=float).tolist())
-        w.data("mav6_phase", time_us, int(phase), int(axmode) & 0xFF, int(flying))
+        # one data message a topic (_ROW_TOPICS), in one pack and one write (tolist: each array's numbers as
+        # Python floats in one call)
+        h = self._heads
+        w.write(self._row.pack(
+            *h[0], time_us, *est.pos_ned_m[0].tolist(), *est.vel_ned_m_s[0].tolist(),
+            *h[1], time_us, *est.q_ned_frd[0].tolist(),
+            *h[2], time_us, *sp.pos_ned_m[0].tolist(), float(sp.yaw_rad[0]),
+            *h[3], time_us, self.n_rotors, *np.asarray(motor_cmd[: self.n_rotors], dtype=float).tolist(),
+            *h[4], time_us, int(phase), int(axmode) & 0xFF, int(flying)))
 
     def flush(self) -> None:
         if self._w is not None:

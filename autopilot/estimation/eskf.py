@@ -407,8 +407,11 @@ class Estimator:
         if t == self._last_baro_us:
             return False
         self._last_baro_us = t
-        # numpy's pow (the kernel takes the altitude)
-        self._alt_in[...] = atmosphere.altitude_m(np.asarray(baro.pressure_hpa, dtype=float))
+        # (the kernel takes the altitude; one vehicle's in Python floats: the same number, atmosphere.altitude_m_float)
+        if self.n == 1:
+            self._alt_in[0] = atmosphere.altitude_m_float(float(baro.pressure_hpa[0]))
+        else:
+            self._alt_in[...] = atmosphere.altitude_m(np.asarray(baro.pressure_hpa, dtype=float))
         return True
 
     def _tick(self, imu: ImuSample | None, stages: int) -> EstimatedState | None:

@@ -441,3 +441,16 @@ def test_a_step_is_predict_the_fusions_and_state_bit_for_bit():
         for name in ("hdg_innov_rad", "baro_innov_m", "baro_ref_alt_m"):
             np.testing.assert_array_equal(getattr(one_call, name), getattr(by_parts, name), err_msg=f"{name} at {k}")
     assert a.position_ok[0] and a.heading_ok[0]  # (the run got as far as an aligned, aided filter)
+
+
+def test_one_pressure_in_floats_is_the_arrays_altitude_bit_for_bit():
+    """The estimator turns one vehicle's pressure into altitude with Python floats (atmosphere.altitude_m_float):
+    the same number as numpy's altitude_m, over the whole range a flight reads."""
+    from mav6 import atmosphere
+
+    pressures = np.concatenate([np.linspace(300.0, 1100.0, 4001), 1013.25 + np.random.default_rng(1).normal(0, 5, 2000),
+                                [0.0, -5.0, np.nan, np.inf, 1e-300]])  # (and what a garbled datagram may hold)
+    with np.errstate(invalid="ignore"):
+        ref = atmosphere.altitude_m(pressures)
+    got = np.array([atmosphere.altitude_m_float(float(p)) for p in pressures])
+    assert np.array_equal(got, ref, equal_nan=True)
