@@ -157,9 +157,11 @@ def test_follow_me_mavsdk4_and_a_nan_target_from_pymavlink(tmp_path):
     assert said[:2] == ["Follow me: waiting for the target, holding", "Follow me: following the target"], said
     assert out["bad"] == ["Follow target: latitude -2147483648 invalid",
                           "Follow target: longitude 2147483647 invalid"], out["bad"]
-    # untouched: still following, still where it was
+    # untouched: still following, still where it was (within the 1 m the station itself is judged to above: a fix
+    # taken for a target would have sent the vehicle kilometres away; the two samples are a wall-clock interval
+    # apart, which flat out is several simulated seconds of the estimate's noise, more as the lockstep gets faster)
     assert out["mode_after_bad"] == "FOLLOW_ME"
-    assert math.dist(out["after_bad"]["ne"], out["at_rest"]["ne"]) < 0.5, out
+    assert math.dist(out["after_bad"]["ne"], out["at_rest"]["ne"]) < 1.0, out
 
 
 def test_follow_me_mavsdk3(tmp_path):
