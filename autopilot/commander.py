@@ -148,7 +148,9 @@ class Commander:
         self.est: EstimatedState | None = None
         self.origin: GeoOrigin | None = None
         self.home: HomePosition | None = None
-        self._events: list[VehicleEvent] = []
+        # what the links tell the ground stations (drain_events); the runner serves the links at once while it is
+        # not empty, so an event (a STATUSTEXT, a phase begun) goes out with the tick it came in
+        self.events: list[VehicleEvent] = []
         self.navigator = Navigator(self._emit)
         self.land_detector = LandDetector()
         self._offboard: OffboardSetpoint | None = None
@@ -207,10 +209,10 @@ class Commander:
     # --- helpers -------------------------------------------------------------
     def say(self, text: str, severity: Severity = Severity.INFO) -> None:
         # whole: the link splits a text over 50 bytes into chunks (id, chunk_seq) that clients join
-        self._events.append(StatusTextEvent(severity, text))
+        self.events.append(StatusTextEvent(severity, text))
 
     def _emit(self, event: VehicleEvent) -> None:
-        self._events.append(event)
+        self.events.append(event)
 
     def _ctx(self) -> NavContext:
         """The vehicle as the navigator sees it now."""
@@ -472,7 +474,7 @@ class Commander:
             for p in range(max(first, 1), phase + 1):
                 settled = " (already settled)" if p < phase else ""
                 self.say(f"Table I phase {p}: {PHASE_NAMES[p - 1]}{settled}")
-                self._events.append(PhaseBeganEvent(p))
+                self.events.append(PhaseBeganEvent(p))
             self._last_phase = phase
 
     WIND_WARN_S = 2.0  # the disturbance needs more tilt than CTL_DOB_TILT for this long: say so
@@ -851,7 +853,7 @@ class Commander:
         return self.navigator.mission.seq
 
     def drain_events(self) -> list[VehicleEvent]:
-        ev, self._events = self._events, []
+        ev, self.events = self.events, []
         return ev
 
     def gcs_heartbeat(self, received_wall_s: float) -> None:

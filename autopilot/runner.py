@@ -185,7 +185,8 @@ def prepare_kernels(process: FlightProcess, links: Links | None, rotors: tuple[R
 SIM_SILENCE_S = 1.0  # wall-clock silence after which the simulator link counts as lost
 # The ground-station links' streams and paced lists are serviced when they have something to do (a stream
 # due, the 10 ms change check while somebody listens, a paced list: GcsLinkSet.next_service_wall_s, so with
-# nobody connected a second's HEARTBEAT alone), and at most this often (wall clock): at --speed max the loop
+# nobody connected a second's HEARTBEAT alone) or the vehicle has an event to tell (at once: a STATUSTEXT, a phase
+# begun, as before), and at most this often (wall clock) otherwise: at --speed max the loop
 # turns every ~0.5 ms, and servicing them at each turn cost ~35 % of the autopilot's time with a ground
 # station connected (bench/loop.py --gcs). A 1 ms jitter on a 50 Hz stream is nothing; what arrives on a
 # link socket is still handled as soon as the socket is readable, and the links are served right after.
@@ -240,7 +241,8 @@ def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
         if links is not None:
             if link_fds.intersection(ready):
                 links.poll(now)
-            if sim_lost or sim_fd not in ready or now >= max(next_allowed, links.next_service_wall_s):
+            if sim_lost or sim_fd not in ready or process.commander.events \
+                    or now >= max(next_allowed, links.next_service_wall_s):
                 links.tick(now)
                 next_allowed = now + LINK_SERVICE_S
 
