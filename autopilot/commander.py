@@ -285,8 +285,8 @@ class Commander:
         # a touchdown may be near (asked down, touching, or a thrust flown without an altitude setpoint): decide
         # at every tick, so that the ground contact holds the motor-failure detector from the first tick the
         # ground pushes (autopilot.pipeline, COM_RATE_HZ)
-        every_tick = flying and (ld.ground_contact or mo.vel_ned_m_s[2] > 0.0 or self._direct_thrust() is not None
-                                 or mo.pos_ned_m[2] > self.est.pos_ned_m[0, 2] + AIR_MARGIN_M)
+        every_tick = flying and (ld.ground_contact or mo.vel_ned_m_s[2] > 0.0
+                                 or self._wants_down(self._direct_thrust() is not None))
         # (views: the manual output's arrays are its own, made this tick, and nothing writes them after)
         sp = Setpoint(mo.pos_ned_m.reshape(1, 3), mo.vel_ned_m_s.reshape(1, 3), np.array([mo.yaw_rad]))
         force = _semi_mask(mo.modes) if _SEMI in mo.modes else None

@@ -289,8 +289,7 @@ class TickPipeline:
         # the commanders' latest decision (decide), which the next tick flies; before their first, nothing
         # (an attribute, not a property: it is read twice a tick, and a Python call costs most at --speed 1)
         self.decision: TickDecision = self.idle_decision()
-        self._decided = False  # the commanders decided once
-        self._ticks_to_decision = 0  # ticks until the commanders decide again (0: at the next decide)
+        self._ticks_to_decision = 0  # ticks until the commanders decide again (0: none yet, at the next decide)
         # the samples of the ticks since the last decision, for the next (None: none came)
         self._held_mag = self._held_baro = self._held_gps = self._held_battery = None
         self._origins_done = False  # every commander has its origin (decide)
@@ -342,13 +341,13 @@ class TickPipeline:
                             d.no_position, d.ground_contact)
         return TickResult(cmd, d.armed.copy(), est, d, tick, t_us)
 
-    def decide(self, r: TickResult, now_wall_s: float) -> bool:
+    def decide(self, r: TickResult, now_wall_s: float) -> None:
         """Steps 5 and 3, once the tick's answer is out, at ``COM_RATE_HZ`` (see the module docstring;
-        returns whether the commanders decided at this tick): the commanders hear what the core did
+        ``r.decided`` says whether the commanders decided at this tick): the commanders hear what the core did
         (phase changes, a failed motor; a motor-failure action may disarm), then decide the next
         ticks' setpoint from this tick's estimate; the core gets the next tick ready for that decision
         (``FlightCore.prepare``), so the next tick's critical path is its kernel call."""
-        if self._ticks_to_decision > 1 and self._decided:
+        if self._ticks_to_decision > 1:
             self._ticks_to_decision -= 1
             tick = r.tick  # (held for the next decision; a tick without a sample leaves the last held)
             if tick.mag is not None:
@@ -360,7 +359,7 @@ class TickPipeline:
             if tick.battery is not None:
                 self._held_battery = tick.battery
             self.ekf.prepare_state(kept=self._ticks_to_decision == 1)  # (kept: the next tick's decision keeps it)
-            return False
+            return
         tick = self._with_held(r.tick)
         r.decided = True
         self.output(r)
@@ -374,13 +373,11 @@ class TickPipeline:
             else:
                 self._origins_done = True
         d = self.decision = self.commanders.decide(tick, r.est, origins, r.t_us, now_wall_s)
-        self._decided = True
         self._ticks_to_decision = 1 if d.every_tick else decision_period_ticks(self.params.table["COM_RATE_HZ"],
                                                                                self._dt_s)
         self.core.prepare(d.setpoint, d.flying, d.armed, d.overrides, d.available, d.force_loops, d.no_position,
                           d.ground_contact)
         self.ekf.prepare_state(kept=self._ticks_to_decision == 1)
-        return True
 
     def _with_held(self, tick: SimTick) -> SimTick:
         """``tick`` with the samples held since the last decision where it has none of its own."""

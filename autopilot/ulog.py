@@ -213,10 +213,10 @@ class TeeLog:
             g.close()
 
 
-def log_wants(log, time_us: int, armed: bool) -> bool:
+def log_wants(log, time_us: int, armed: bool, decided: bool = True) -> bool:
     """``log.wants(...)`` for a log that can tell; a log that cannot (the CSV ``--log``) wants every tick."""
     wants = getattr(log, "wants", None)
-    return True if wants is None else wants(time_us, armed)
+    return True if wants is None else wants(time_us, armed, decided)
 
 
 __all__ = ["FlightUlog", "LogStore", "TeeLog", "ULOG_RATE_HZ", "log_wants", "tee"]

@@ -464,9 +464,9 @@ class GcsLink:
 
     def next_service_wall_s(self) -> float:
         """When this link next has something to do (wall; -inf: at once): a paced list or log transfer, a stream
-        due, the change check (only while somebody listens: to nobody only the HEARTBEAT goes, and the events
-        wait for it), a mission upload's timeout, the gathered MANUAL_CONTROL warning. What arrives on the
-        socket is handled when it arrives (poll), and the runner serves the links after it."""
+        due, the change check (only while somebody listens: to nobody only the HEARTBEAT goes), a mission
+        upload's timeout, the gathered MANUAL_CONTROL warning. What arrives on the socket is handled when it
+        arrives (poll), and the runner serves the links after it and whenever the vehicle has events."""
         if self.params.busy or self.logs.busy:
             return -math.inf
         if self.udp.listening():
