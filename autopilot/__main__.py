@@ -59,6 +59,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "US/2), poll for the next tick up to US microseconds before blocking; 0 never spins "
                         "(default 1000)")
     p.add_argument("--no-gcs", action="store_true", help="no ground-station or API link (simulator only)")
+    p.add_argument("--no-one-call", action="store_true",
+                   help="fly every tick through the general path (typed samples, a kernel call per stage) "
+                        "instead of one compiled call a tick: the same numbers, more CPU (for comparison)")
     p.add_argument("--signing-key", metavar="FILE", default=None,
                    help="MAVLink 2 signing on the ground-station and API links with the 32-byte secret in "
                         "FILE (64 hex digits or 32 raw bytes): outgoing frames signed, unsigned commands, "
@@ -159,7 +162,7 @@ def _run(args) -> int:
           f"ground station {gcs_addr.host}:{gcs_addr.port}, API {api_addr.host}:{api_addr.port}",
           file=sys.stderr, flush=True)
     try:
-        run(process, sim, links, spin_budget_s=max(args.spin_us, 0.0) * 1e-6)
+        run(process, sim, links, spin_budget_s=max(args.spin_us, 0.0) * 1e-6, one_call=not args.no_one_call)
     except KeyboardInterrupt:
         print("autopilot: stopped", file=sys.stderr)
     finally:

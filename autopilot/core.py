@@ -312,17 +312,24 @@ class FlightCore:
                           asc(est.q_ned_frd, _F8), asc(est.euler_rad, _F8), est_omega, asc(est.accel_ned_m_s2, _F8),
                           f, o.f_off, i, o.i_off, b, o.b_off, self.n, self.n_rotors)
         health = result = None
-        if not fast:  # the general allocator (numpy), then the motor commands and the state the step leaves
-            d = self._dec
-            health = det.health(o.newly, o.d_hat)
-            result = self.allocator.allocate(o.out.thrust_n, o.torque, p.available, health.effectiveness)
-            use_avail = p.available is not None
-            _command_kernel(d.flying, d.armed, _f64(result.command), self.idle_cmd, use_avail,
-                            d.avail if use_avail else self._all_avail, o.cmd)
-            _core_commit(est_omega, f, o.f_off, i, o.i_off, b, o.b_off, self.n, self.n_rotors)
-            self._thrust_limited[...] = result.thrust_limited
+        if not fast:
+            health, result = self.general_allocation(o, p, est_omega)
         self._ran = (o, sp, health, result)
         return o.cmd
+
+    def general_allocation(self, o: _Slot, p: _Prepared, est_omega: np.ndarray) -> tuple[MotorHealth, AllocationResult]:
+        """What a run does when ``_core_step`` returned False: the general allocator (numpy), then the motor
+        commands and the state the step leaves (also the flight process's compiled tick's, autopilot.wire_tick)."""
+        d = self._dec
+        health = self.detector.health(o.newly, o.d_hat)
+        result = self.allocator.allocate(o.out.thrust_n, o.torque, p.available, health.effectiveness)
+        use_avail = p.available is not None
+        _command_kernel(d.flying, d.armed, _f64(result.command), self.idle_cmd, use_avail,
+                        d.avail if use_avail else self._all_avail, o.cmd)
+        _core_commit(est_omega, self._f.buffer, o.f_off, self._i.buffer, o.i_off, self._b.buffer, o.b_off, self.n,
+                     self.n_rotors)
+        self._thrust_limited[...] = result.thrust_limited
+        return health, result
 
     def finish(self, kept: bool = True) -> CoreOutput:
         """The last :meth:`run`'s output (the state the next step starts from is already written). Kept (the

@@ -84,6 +84,15 @@ class SimLinkError(OSError):
     pass
 
 
+CLK_LAST_TIME_US, CLK_LAST_GPS_US, CLK_FLAGS = range(3)  # SimLink.clock
+
+
+def _int64(time_usec: int) -> int:
+    """A uint64 time_usec as the compiled parser reads it (int64, ``hil_frames.parse_tick``) and the link's
+    clock holds it: one past 2^63 is negative, so never a new tick."""
+    return time_usec - (1 << 64) if time_usec >= 1 << 63 else time_usec
+
+
 def _finite(*values: float) -> bool:
     return all(map(math.isfinite, values))
 
@@ -104,8 +113,10 @@ class SimLink:
         self.mav = new_codec(SYSTEM_ID, AUTOPILOT_COMPONENT_ID)
         self.peer: tuple[str, int] | None = None
         self._answers: OrderedDict[int, bytes] = OrderedDict()
-        self.last_time_us = -1
-        self._last_gps_time_us = -1
+        # the last tick's and the last GPS fix's time_usec (-1: none yet), in an array that the flight
+        # process's compiled tick reads and writes too (autopilot.wire_tick; CLK_*), and the flags that
+        # parse_tick gave its datagram
+        self.clock = np.array([-1, -1, 0], dtype=np.int64)
         self.bad_datagrams = 0
         self.foreign_datagrams = 0  # from an address other than the SITL's: dropped unread
         self.repeats = 0
@@ -125,6 +136,11 @@ class SimLink:
                      v[F.V_VEL:F.V_VEL + 3].reshape(1, 3), i[F.I_FIX:F.I_FIX + 1], i[F.I_SATS:F.I_SATS + 1],
                      v[F.V_EPH:F.V_EPH + 1], v[F.V_EPV:F.V_EPV + 1])
 
+    last_time_us = property(lambda self: int(self.clock[CLK_LAST_TIME_US]),
+                            lambda self, v: self.clock.__setitem__(CLK_LAST_TIME_US, v))
+    _last_gps_time_us = property(lambda self: int(self.clock[CLK_LAST_GPS_US]),
+                                 lambda self, v: self.clock.__setitem__(CLK_LAST_GPS_US, v))
+
     def fileno(self) -> int:
         return self.sock.fileno()
 
@@ -141,29 +157,40 @@ class SimLink:
         finds nothing, ~4 µs). A tick already answered is answered again from the store here and not
         returned."""
         ticks: list[SimTick] = []
-        rx = self._rx
         for _ in range(MAX_DATAGRAMS_PER_READ):  # (bounded: a flood must not starve the links)
-            got = read_datagram(self.sock, rx)
+            got = self.read()
             if got is None:
                 break
-            n, addr = got
-            if self.peer is not None and (addr[0], addr[1]) != self.peer:
-                self.foreign_datagrams += 1
-                continue
-            flags = F.parse_tick(self._rx_array, n, self._payload, self._values, self._ints)
-            if flags != F.NOT_FAST:
-                tick = self._from_arrays(flags, addr)
-            else:  # anything the compiled parser refuses: pymavlink, field by field as it reads them
-                msgs = parse_tick(self.mav, bytes(rx[:n]))  # mav6.link.fast_mavlink, then pymavlink
-                if not msgs:
-                    self.bad_datagrams += 1
-                    continue
-                tick = self._decode(msgs, addr)
+            tick = self.tick_from(*got)
             if tick is not None:
                 ticks.append(tick)
                 if len(ticks) == limit:
                     return ticks
         return ticks
+
+    def read(self) -> tuple[int, tuple[str, int]] | None:
+        """The next datagram into the receive buffer: (its length, its sender), or None when none waits."""
+        return read_datagram(self.sock, self._rx)
+
+    def from_peer(self, addr: tuple[str, int]) -> bool:
+        """Whether a datagram from ``addr`` is the SITL's (before the first tick: anyone's)."""
+        return self.peer is None or (addr[0], addr[1]) == self.peer
+
+    def tick_from(self, n: int, addr: tuple[str, int]) -> SimTick | None:
+        """The tick of the datagram of ``n`` bytes in the receive buffer (None: not a new tick from the SITL;
+        a resend is answered again here). Another sender's is counted and dropped unread."""
+        if not self.from_peer(addr):
+            self.foreign_datagrams += 1
+            return None
+        flags = F.parse_tick(self._rx_array, n, self._payload, self._values, self._ints)
+        if flags != F.NOT_FAST:
+            return self._from_arrays(flags, addr)
+        # anything the compiled parser refuses: pymavlink, field by field as it reads them
+        msgs = parse_tick(self.mav, bytes(self._rx[:n]))  # mav6.link.fast_mavlink, then pymavlink
+        if not msgs:
+            self.bad_datagrams += 1
+            return None
+        return self._decode(msgs, addr)
 
     def _accept(self, t_us: int, addr: tuple[str, int]) -> bool:
         """A HIL_SENSOR with a finite IMU for ``t_us`` came from ``addr``: is it a new tick? (A resend of
@@ -190,13 +217,19 @@ class SimLink:
         t_us = int(ints[F.T_SENSOR])
         if not self._accept(t_us, addr):
             return None
+        gps_new = flags & F.GPS_OK and ints[F.T_GPS] != self._last_gps_time_us
+        if gps_new:
+            self._last_gps_time_us = int(ints[F.T_GPS])
+        return self.samples(flags, t_us, bool(gps_new))
+
+    def samples(self, flags: int, t_us: int, gps_new: bool) -> SimTick:
+        """The typed samples of the tick ``parse_tick`` read into the arrays with these ``flags`` (its GPS fix
+        when ``gps_new``): views of the arrays (see __init__), but the truth's and the battery's."""
         imu = ImuSample(t_us, self._accel, self._gyro)
         mag = MagSample(t_us, self._mag) if flags & F.MAG_OK else None
         baro = BaroSample(t_us, self._pressure, self._temp) if flags & F.BARO_OK else None
-        gps = None
-        if flags & F.GPS_OK and ints[F.T_GPS] != self._last_gps_time_us:
-            self._last_gps_time_us = int(ints[F.T_GPS])
-            gps = GpsSample(t_us, *self._gps)
+        gps = GpsSample(t_us, *self._gps) if gps_new else None
+        ints = self._ints
         truth = battery = None
         v = self._values
         if flags & F.TRUTH_OK and self.want_truth:
@@ -227,7 +260,7 @@ class SimLink:
         if not all(map(math.isfinite, vals)):
             self.bad_datagrams += 1
             return None
-        t_us = int(sensor.time_usec)
+        t_us = _int64(sensor.time_usec)
         if not self._accept(t_us, addr):
             return None
         imu = ImuSample(t_us, np.array([[sensor.xacc, sensor.yacc, sensor.zacc]]),
@@ -238,9 +271,9 @@ class SimLink:
         if sensor.fields_updated & ABS_PRESSURE_BIT and _finite(sensor.abs_pressure, sensor.temperature):
             baro = BaroSample(t_us, np.array([sensor.abs_pressure]), np.array([sensor.temperature]))
         gps_sample = None
-        if gps is not None and gps.time_usec != self._last_gps_time_us and gps.fix_type >= 2 \
+        if gps is not None and _int64(gps.time_usec) != self._last_gps_time_us and gps.fix_type >= 2 \
                 and abs(gps.lat) <= 90 * 10**7 and abs(gps.lon) <= 180 * 10**7:
-            self._last_gps_time_us = gps.time_usec
+            self._last_gps_time_us = _int64(gps.time_usec)
             gps_sample = GpsSample(
                 time_us=t_us, lat_deg=np.array([gps.lat * 1e-7]), lon_deg=np.array([gps.lon * 1e-7]),
                 alt_amsl_m=np.array([gps.alt * 1e-3]),
@@ -281,6 +314,12 @@ class SimLink:
         # never signed, PROTOCOL.md)
         n = F.pack_answer(self._tx, self._payload, time_us, np.ascontiguousarray(motor_cmd, dtype=np.float64),
                           bool(armed), mode, LOCKSTEP_FLAG, mav.seq, mav.srcSystem, mav.srcComponent)
+        self.send_answer(time_us, n, injections)
+
+    def send_answer(self, time_us: int, n: int, injections: Sequence[tuple[int, int, int]] = ()) -> None:
+        """Send (and store) the HIL_ACTUATOR_CONTROLS of ``n`` bytes packed in the send buffer (``pack_answer``,
+        with the codec's sequence number), and the ``injections`` after it (see :meth:`answer`)."""
+        mav = self.mav
         buf = self._tx[:n].tobytes()
         advance_seq(mav)
         for unit, ftype, instance in injections:

@@ -284,8 +284,10 @@ class TickPipeline:
         self.truth = TruthEstimator()
         self.core = FlightCore(rotors, params, self.n)
         self._param_version = params.version
-        self._last_t_us: int | None = None
-        self._dt_s = DT_DEFAULT_S  # the last tick's (fly)
+        # the last tick's time (-1: none yet) and control step (fly), in arrays that the flight process's
+        # compiled tick writes too (autopilot.wire_tick); _last_t_us and _dt_s are properties over them
+        self.clock = np.array([-1], dtype=np.int64)
+        self.dt = np.array([DT_DEFAULT_S])
         # the commanders' latest decision (decide), which the next tick flies; before their first, nothing
         # (an attribute, not a property: it is read twice a tick, and a Python call costs most at --speed 1)
         self.decision: TickDecision = self.idle_decision()
@@ -293,6 +295,10 @@ class TickPipeline:
         # the samples of the ticks since the last decision, for the next (None: none came)
         self._held_mag = self._held_baro = self._held_gps = self._held_battery = None
         self._origins_done = False  # every commander has its origin (decide)
+
+    _last_t_us = property(lambda self: None if self.clock[0] < 0 else int(self.clock[0]),
+                          lambda self, v: self.clock.__setitem__(0, -1 if v is None else v))
+    _dt_s = property(lambda self: float(self.dt[0]), lambda self, v: self.dt.__setitem__(0, v))
 
     def origins(self) -> list[GeoOrigin | None]:
         """Each vehicle's estimator origin (home), None until it is set."""

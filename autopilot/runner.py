@@ -25,7 +25,9 @@ from autopilot.params import ParamRegistry
 from autopilot.pipeline import Commanders, TickPipeline
 from autopilot.rc import pack_axmode
 from autopilot.vehicle_status import Severity
+from autopilot.wire_tick import WireTick
 from mav6.geo import GeoOrigin
+from mav6.link.mavlink_io import MAX_DATAGRAMS_PER_READ
 from mav6.link.waiting import DEFAULT_BUDGET_S, SpinWait
 from mav6.vehicle import RotorSpec
 
@@ -195,7 +197,7 @@ LINK_SERVICE_S = 0.001
 
 def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
         should_stop: Callable[[], bool] | None = None, idle_s: float = 0.02,
-        spin_budget_s: float = DEFAULT_BUDGET_S) -> None:
+        spin_budget_s: float = DEFAULT_BUDGET_S, one_call: bool = True) -> None:
     """Serve the simulator and the links until ``should_stop()`` (None: until stopped by a signal).
 
     When the SITL falls silent the autopilot says so once (STATUSTEXT) and
@@ -207,7 +209,13 @@ def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
     for the next tick spins before it blocks (``mav6.link.waiting``). A paced SITL
     (``--speed 1``, or 4: a tick every 1 ms of wall) sleeps between ticks and
     is never waited for by spinning.
+
+    With ``one_call`` (the default) a tick is flown in one compiled call when it can be
+    (:mod:`autopilot.wire_tick`: the same numbers as the general path, ``--no-one-call``).
     """
+    wire = WireTick(process, sim) if one_call else None
+    if wire is not None and not wire.usable:
+        wire = None
     sim_fd = sim.fileno()
     link_fds = set(links.filenos()) if links is not None else set()
     fds = [sim_fd] + sorted(link_fds)
@@ -224,17 +232,29 @@ def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
             if answered_at is not None:
                 sitl_turnaround_s = time.perf_counter() - answered_at
                 answered_at = None
-            for tick in sim.receive(limit=1):  # one a turn: more waiting make the next wait return at once
-                cmd, armed = process.fly(tick)
-                commander = process.commander
-                sim.answer(tick.imu.time_us, cmd, armed,
-                           commander.take_sim_injections() if commander.sim_injections else ())
+            # one tick a turn (more waiting make the next wait return at once), bounded: a flood of datagrams
+            # that are not ticks must not starve the links
+            for _ in range(MAX_DATAGRAMS_PER_READ):
+                got = sim.read()
+                if got is None:
+                    break
+                n, addr = got
+                # the tick in one compiled call when it can be (autopilot.wire_tick), else the general path
+                if wire is None or sim.peer is None or not sim.from_peer(addr) or wire.fly(n) is None:
+                    tick = sim.tick_from(n, addr)
+                    if tick is None:
+                        continue
+                    cmd, armed = process.fly(tick)
+                    commander = process.commander
+                    sim.answer(tick.imu.time_us, cmd, armed,
+                               commander.take_sim_injections() if commander.sim_injections else ())
                 answered_at = time.perf_counter()
                 process.after(now)  # the commander and the log, while the SITL integrates
                 last_tick_wall = now
                 if sim_lost:
                     sim_lost = False
                     process.commander.say("Simulator link regained")
+                break
         if last_tick_wall is not None and not sim_lost and now - last_tick_wall > SIM_SILENCE_S:
             sim_lost = True
             process.commander.say("Simulator link lost: no sensor data", Severity.CRITICAL)

@@ -87,6 +87,40 @@ def everything(rotors, params) -> None:
     scratch.core.step(est, decision.setpoint, yes, yes, 0.004, decision.overrides, decision.available,
                       decision.force_loops, decision.no_position, decision.ground_contact)
     link_codec()
+    _fly_wire(FlightProcess(rotors, params, "ekf"))
+
+
+def wire() -> None:
+    """The flight process's tick in one call (``autopilot.wire_tick``), which calls the estimator's and the
+    core's kernels (compiled first: ``mav6.kernels``' "wire" group needs theirs)."""
+    from autopilot.registry import build_registry
+    from autopilot.runner import FlightProcess
+    from mav6.vehicle import DEFAULT_VEHICLE, load_vehicle
+
+    params = build_registry()
+    _fly_wire(FlightProcess(load_vehicle(DEFAULT_VEHICLE).rotors, params, "ekf"))
+
+
+def _fly_wire(scratch) -> None:
+    """``WireTick.fly`` of a scratch flight process (made ready by a few ticks of the general path) on a
+    SITL datagram in a real ``SimLink``'s buffer: the argument types the flight process passes. Its
+    socket is bound to an ephemeral port and sends nothing (no SITL is its peer)."""
+    from autopilot.hil_link import SimLink, SimTick
+    from autopilot.wire_tick import WireTick
+    from mav6.link.fast_mavlink import frame
+    from mav6.link.urls import UdpAddress
+
+    for k in range(3):
+        scratch.step(SimTick(*_samples((k + 1) * 4000), None, None), 0.0)
+    link = SimLink(UdpAddress("in", "127.0.0.1", 0), want_truth=False)
+    try:
+        link.last_time_us = 3 * 4000
+        data = frame(link.mav, "HIL_SENSOR", 4 * 4000, 0.0, 0.0, -GRAVITY_M_S2, 0.0, 0.0, 0.0, 0.21, 0.0, 0.43,
+                     1013.25, 0.0, 0.0, 15.0, 0x1FFF, 0)
+        link._rx[:len(data)] = data
+        WireTick(scratch, link).fly(len(data))
+    finally:
+        link.close()
 
 
 def link_codec() -> None:

@@ -42,6 +42,9 @@ class KernelGroup:
     warm_up: str  # "module:function", called with no arguments
     # (module, kernel names): of a module another group shares, the only kernels this group's warm-up runs
     only: tuple[tuple[str, tuple[str, ...]], ...] = ()
+    # groups whose kernels this one's call (compiled first: this group then loads them from the cache and
+    # compiles its own code only, in the calling process, once the others are done)
+    needs: tuple[str, ...] = ()
 
 
 GROUPS: dict[str, KernelGroup] = {g.name: g for g in (
@@ -53,13 +56,15 @@ GROUPS: dict[str, KernelGroup] = {g.name: g for g in (
                 # the autopilot's codec packs and reads frames; the SITL's own kernels there are the SITL's (counted
                 # for the autopilot they stayed cold, and every start of it said it was compiling 2 kernels)
                 only=(("mav6.link.wire_arrays", ("put_frame", "frame_at", "frame_msgid")),)),
+    # the flight process's tick in one call (autopilot.wire_tick): the estimator's and the core's kernels, called
+    KernelGroup("wire", ("autopilot.wire_tick",), "autopilot.warmup:wire", needs=("estimator", "core")),
     KernelGroup("sitl", ("sitl.dynamics", "sitl.sensors", "sitl.simulation", "sitl.battery", "sitl.lockstep_tick",
                          "mav6.link.wire_arrays"),
                 "sitl.runner:warm_up_default"),
 )}
-AUTOPILOT = ("estimator", "core")  # two groups of about equal compile time, one per core
+AUTOPILOT = ("estimator", "core", "wire")  # two groups of about equal compile time, one per core; then the third
 SITL = ("sitl",)
-ALL = ("estimator", "core", "sitl")
+ALL = ("estimator", "core", "sitl", "wire")
 
 
 def dispatchers(module_names: Sequence[str]) -> list:
@@ -136,7 +141,9 @@ def compile_groups(group_names: Sequence[str], jobs: int = 2, progress: Progress
     progress = progress if progress is not None else Progress()
     cold = {g: cold_kernels([g]) for g in group_names}
     todo = [g for g in group_names if cold[g]]
-    progress.total = len({k for g in todo for k in cold[g]})
+    later = [g for g in todo if GROUPS[g].needs]  # (run once every other group is done)
+    todo = [g for g in todo if g not in later]
+    progress.total = len({k for g in todo + later for k in cold[g]})
     local = here if here in todo and jobs >= 2 else None
     names_done: set[str] = set()
     lock = threading.Lock()
@@ -167,16 +174,7 @@ def compile_groups(group_names: Sequence[str], jobs: int = 2, progress: Progress
             t.start()
             running.append((proc, t, g))
 
-    start_children()
-    if local is not None:
-        on_each_compiled(GROUPS[local].modules, lambda k: mark(k) if k in cold[local] else None)
-        run_warm_up(GROUPS[local])  # errors here are real ones: raised to the caller
-    while pending or running:
-        start_children()
-        finished = next(((p, th, name) for p, th, name in running if p.poll() is not None), None)
-        if finished is None:
-            time.sleep(0.05)  # polling child processes, not synchronising with a flight
-            continue
+    def reap(finished: tuple[subprocess.Popen, threading.Thread, str]) -> None:
         proc, t, g = finished
         t.join()
         err = proc.stderr.read()
@@ -184,6 +182,27 @@ def compile_groups(group_names: Sequence[str], jobs: int = 2, progress: Progress
         if proc.returncode != 0 and progress.error is None:
             progress.error = f"group {g}: exit {proc.returncode}: {err.strip().splitlines()[-1:] or ''}"
         running.remove(finished)
+
+    start_children()
+    if local is not None:
+        on_each_compiled(GROUPS[local].modules, lambda k: mark(k) if k in cold[local] else None)
+        run_warm_up(GROUPS[local])  # errors here are real ones: raised to the caller
+    def drain() -> None:
+        while pending or running:
+            start_children()
+            finished = next(((p, th, name) for p, th, name in running if p.poll() is not None), None)
+            if finished is None:
+                time.sleep(0.05)  # polling child processes, not synchronising with a flight
+                continue
+            reap(finished)
+
+    drain()
+    if later and progress.error is None:
+        # then the groups that call the others' kernels, in children too: a fresh process loads their
+        # callees from the cache as machine code and compiles its own code only (~5 s); where a callee was
+        # compiled in this process its code is linked as LLVM IR and optimised again (the core's: ~40 s)
+        pending.extend(later)
+        drain()
     progress.finished = True
     return progress
 

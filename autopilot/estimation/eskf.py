@@ -146,12 +146,26 @@ _FAKE_POS_PERIOD_US = 100_000  # fake-position fusion at 10 Hz (PX4's rate)
 
 _GRAVITY_NED_M_S2 = np.array([0.0, 0.0, atmosphere.GRAVITY_M_S2])
 
+# The estimator's clock and the scalars its tick kernel takes, in two small arrays (``Estimator.clock``,
+# ``Estimator.constants``), so that a compiled caller reads and writes them as the Python methods do: the
+# flight process's one call a tick (autopilot.wire_tick). The Python attributes of the same names (_t_us,
+# _buf_head, ...) are properties over them; "none yet" is _NEVER_US.
+(CLK_T_US, CLK_BUF_HEAD, CLK_T_FAKE_US, CLK_LAST_MAG_US, CLK_LAST_BARO_US, CLK_HAVE_IMU, CLK_AID_TOUT_US,
+ CLK_RESET_TOUT_US, CLOCK_SIZE) = range(9)
+CON_GRAVITY_D, CON_NOAID_VAR, CON_TILT_ALIGN_VAR, CONSTANTS_SIZE = range(4)
+STATE_FLOATS = 22  # an estimate's float fields but its time (_state_arrays), per vehicle
+STATE_BOOLS = 4
+
 
 def _state_arrays(n: int) -> tuple[np.ndarray, ...]:
-    """New arrays for the fields of one :class:`EstimatedState` but its time, in their order."""
-    return (np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 4)), np.empty((n, 3)), np.empty((n, 3)),
-            np.empty((n, 3)), np.empty((n, 3)), np.empty(n, bool), np.empty(n, bool), np.empty(n, bool),
-            np.empty(n, bool))
+    """New arrays for the fields of one :class:`EstimatedState` but its time, in their order: views of two
+    new buffers, one float (``STATE_FLOATS * n``: pos, vel, q, euler, omega, accel, gyro bias, field after
+    field) and one bool (``STATE_BOOLS * n``), each view's ``base``, which a compiled caller takes instead
+    of the eleven arrays (autopilot.wire_tick)."""
+    f, b = np.empty(STATE_FLOATS * n), np.empty(STATE_BOOLS * n, bool)
+    return (f[:3 * n].reshape(n, 3), f[3 * n:6 * n].reshape(n, 3), f[6 * n:10 * n].reshape(n, 4),
+            f[10 * n:13 * n].reshape(n, 3), f[13 * n:16 * n].reshape(n, 3), f[16 * n:19 * n].reshape(n, 3),
+            f[19 * n:].reshape(n, 3), b[:n], b[n:2 * n], b[2 * n:3 * n], b[3 * n:])
 
 
 class Estimator:
@@ -178,6 +192,8 @@ class Estimator:
         # length is configuration: the config setter builds it (and again when the buffer must grow).
         self._f: Arena | None = None
         self._buf_t = np.zeros(0, np.int64)  # sized by the config setter
+        self.clock = np.full(CLOCK_SIZE, _NEVER_US, np.int64)  # (see CLK_*; the properties below)
+        self.constants = np.zeros(CONSTANTS_SIZE)
         self._buf_head = 0
         ints = Arena(np.int64, {name: (n,) for name in eskf_kernels.INT_FIELDS})
         bools = Arena(np.bool_, {name: (n,) for name in eskf_kernels.BOOL_FIELDS})
@@ -186,8 +202,8 @@ class Estimator:
         # nominal state (pos, vel, q, gyro and accel biases; zero but the unit quaternion)
         self._q[:, 0] = 1.0
         self._P_diag[:] = self._p0_diag  # (P is updated in place, never rebound)
-        # time and last inputs
-        self._t_us: int | None = None
+        # time and last inputs (in self.clock: properties)
+        self._t_us = None
         self._have_imu = False
         # alignment (self._aligned, self._yaw_aligned: the bool arena)
         self._all_aligned = False  # Python copy of _aligned.all(): the alignment path is skipped once True
@@ -211,8 +227,8 @@ class Estimator:
         self._n_baro[:] = 0
         self._t_fake_us = _NEVER_US
         self._last_gps_us: int | None = None
-        self._last_mag_us: int | None = None
-        self._last_baro_us: int | None = None
+        self._last_mag_us = None
+        self._last_baro_us = None
         # diagnostics of the last fusion of each kind (NaN where not fused)
         self.gps_vel_innov_m_s = np.full((n, 3), np.nan)
         self.gps_pos_innov_m = np.full((n, 3), np.nan)
@@ -221,6 +237,26 @@ class Estimator:
         self.gps_accepted = np.zeros(n, bool)
         self._hdg_innov[:] = np.nan  # (the last heading and baro innovations: the float arena)
         self._baro_innov[:] = np.nan
+
+    # ------------------------------------------------------------------ the clock (self.clock)
+    def _clock_get(k: int, optional: bool = True):  # noqa: N805 - a property factory, called in the class body
+        def get(self):
+            v = int(self.clock[k])
+            return None if optional and v == _NEVER_US else v
+
+        def put(self, v) -> None:
+            self.clock[k] = _NEVER_US if v is None else v
+
+        return property(get, put)
+
+    _t_us = _clock_get(CLK_T_US)  # the last IMU sample's time (None before the first)
+    _buf_head = _clock_get(CLK_BUF_HEAD, optional=False)  # the delay buffer's next row
+    _t_fake_us = _clock_get(CLK_T_FAKE_US, optional=False)  # the last fake-position fusion
+    _last_mag_us = _clock_get(CLK_LAST_MAG_US)  # the last magnetometer / barometer sample taken
+    _last_baro_us = _clock_get(CLK_LAST_BARO_US)
+    _have_imu = property(lambda self: bool(self.clock[CLK_HAVE_IMU] == 1),
+                         lambda self, v: self.clock.__setitem__(CLK_HAVE_IMU, 1 if v else 0))
+    del _clock_get
 
     # ------------------------------------------------------------------ configuration
     @property
@@ -251,6 +287,7 @@ class Estimator:
         self._delay_us = int(round(c.gps_delay_s * _US))
         self._aid_tout_us = int(round(c.aid_timeout_s * _US))
         self._reset_tout_us = int(round(c.reset_timeout_s * _US))
+        self.clock[CLK_AID_TOUT_US], self.clock[CLK_RESET_TOUT_US] = self._aid_tout_us, self._reset_tout_us
         # gates (chi-square thresholds on the normalised innovation squared)
         self._gate_vel = chi2_gate(c.gps_vel_gate_sd, 3)
         self._gate_pos_h = chi2_gate(c.gps_pos_gate_sd, 2)
@@ -263,6 +300,7 @@ class Estimator:
         self._tilt_align_var = c.tilt_align_rad**2
         self._baro_var = c.baro_noise_m**2
         self._noaid_var = c.noaid_noise_m**2
+        self.constants[:] = (_GRAVITY_NED_M_S2[NED_D], self._noaid_var, self._tilt_align_var)  # (CON_*)
         self._gps_cfg = np.array([c.gps_vel_noise_m_s**2, c.gps_pos_noise_m, c.gps_alt_noise_m, c.gps_req_eph_m,
                                   self._gate_vel, self._gate_pos_h, self._gate_pos_v, self._tilt_align_var])
         assert len(self._gps_cfg) == len(eskf_kernels.GPS_CFG_COLUMNS)
