@@ -354,17 +354,8 @@ class TickPipeline:
         ticks' setpoint from this tick's estimate; the core gets the next tick ready for that decision
         (``FlightCore.prepare``), so the next tick's critical path is its kernel call."""
         if self._ticks_to_decision > 1:
-            self._ticks_to_decision -= 1
-            tick = r.tick  # (held for the next decision; a tick without a sample leaves the last held)
-            if tick.mag is not None:
-                self._held_mag = tick.mag
-            if tick.baro is not None:
-                self._held_baro = tick.baro
-            if tick.gps is not None:
-                self._held_gps = tick.gps
-            if tick.battery is not None:
-                self._held_battery = tick.battery
-            self.ekf.prepare_state(kept=self._ticks_to_decision == 1)  # (kept: the next tick's decision keeps it)
+            tick = r.tick
+            self.between_decisions(tick.mag, tick.baro, tick.gps, tick.battery)
             return
         tick = self._with_held(r.tick)
         r.decided = True
@@ -383,6 +374,26 @@ class TickPipeline:
                                                                                self._dt_s)
         self.core.prepare(d.setpoint, d.flying, d.armed, d.overrides, d.available, d.force_loops, d.no_position,
                           d.ground_contact)
+        self.ekf.prepare_state(kept=self._ticks_to_decision == 1)
+
+    @property
+    def deciding_next(self) -> bool:
+        """Whether the commanders decide after the next tick flown (:meth:`decide`)."""
+        return self._ticks_to_decision <= 1
+
+    def between_decisions(self, mag, baro, gps, battery) -> None:
+        """:meth:`decide` at a tick between two decisions (``not deciding_next`` before it), given the tick's
+        samples (None: none came): they are held for the next decision (a tick without a sample leaves the
+        last held), and the next estimate's arrays made ready (kept when the next tick decides)."""
+        self._ticks_to_decision -= 1
+        if mag is not None:
+            self._held_mag = mag
+        if baro is not None:
+            self._held_baro = baro
+        if gps is not None:
+            self._held_gps = gps
+        if battery is not None:
+            self._held_battery = battery
         self.ekf.prepare_state(kept=self._ticks_to_decision == 1)
 
     def _with_held(self, tick: SimTick) -> SimTick:

@@ -82,14 +82,20 @@ class FlightProcess:
             return
         d = self.pipeline.decision
         armed = bool(d.armed[0])
-        if self.log is not self._wants_of:  # (log_wants(self.log, ...), its lookup once per log)
-            self._wants_of, self._log_wants = self.log, getattr(self.log, "wants", None)
         # the row (the ULog takes the ticks the commanders decide at, at most 50 Hz): the estimate, the latest
         # decision, what the core did
-        if self._log_wants is None or self._log_wants(r.t_us, armed, r.decided):
+        if self.log_wants(r.t_us, armed, r.decided):
             out = self.pipeline.output(r)
             self.log.record(r.t_us, r.est, d.setpoint, int(out.phase[0]), armed, bool(d.flying[0]),
                             float(out.law.thrust_n[0]), out.motor_cmd[0], pack_axmode(self.commander.manual.modes))
+
+    def log_wants(self, t_us: int, armed: bool, decided: bool) -> bool:
+        """Whether the log wants this tick's row (``ulog.log_wants``, its lookup once per log); False: no log."""
+        if self.log is None:
+            return False
+        if self.log is not self._wants_of:
+            self._wants_of, self._log_wants = self.log, getattr(self.log, "wants", None)
+        return self._log_wants is None or self._log_wants(t_us, armed, decided)
 
     def step(self, tick: SimTick, now_wall_s: float) -> tuple[np.ndarray, bool]:
         """:meth:`fly` then :meth:`after`, for callers with nobody waiting on the answer (the core's output
@@ -240,7 +246,10 @@ def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
                     break
                 n, addr = got
                 # the tick in one compiled call when it can be (autopilot.wire_tick), else the general path
-                if wire is None or sim.peer is None or not sim.from_peer(addr) or wire.fly(n) is None:
+                if wire is not None and addr == sim.peer and wire.fly(n):
+                    answered_at = time.perf_counter()
+                    wire.after(now)  # the commander and the log, while the SITL integrates
+                else:
                     tick = sim.tick_from(n, addr)
                     if tick is None:
                         continue
@@ -248,8 +257,8 @@ def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
                     commander = process.commander
                     sim.answer(tick.imu.time_us, cmd, armed,
                                commander.take_sim_injections() if commander.sim_injections else ())
-                answered_at = time.perf_counter()
-                process.after(now)  # the commander and the log, while the SITL integrates
+                    answered_at = time.perf_counter()
+                    process.after(now)  # the commander and the log, while the SITL integrates
                 last_tick_wall = now
                 if sim_lost:
                     sim_lost = False

@@ -56,14 +56,15 @@ _altitude_m = register_jitable(atmosphere.altitude_m_float)  # (the estimator's 
 
 
 @numba.njit(cache=True)
-def wire_tick(rx, n_bytes, payload, values, ints, link_clock, ef, efo, ei, eio, eb, ebo, buf_t, est_clock, est_const,
-              state_f, state_b, cf, cfo, ci, cio, cb, cbo, n_rotors, pipe_clock, pipe_dt, det_dt, tx, armed, mode,
-              hil_flags, seq, sysid, compid):
+def wire_tick(rx, payload, values, ints, link_clock, ef, efo, ei, eio, eb, ebo, buf_t, est_clock, est_const, cf, ci,
+              cb, n_rotors, pipe_clock, pipe_dt, tx, hil_flags, sysid, compid,
+              cfo, cio, cbo, n_bytes, state_f, state_b, det_dt, armed, mode, seq):
     """One tick of the flight process (see the module docstring): returns the answer's length in ``tx``,
     :data:`BAIL` or :data:`ALLOC`. ``ef``/``efo`` … the estimator's arenas, ``state_f``/``state_b`` the buffers of
     the next estimate's arrays (``eskf._state_arrays``), ``cf``/``cfo`` … the core's with the offset rows of the
     slot this step writes; ``det_dt`` the step the failure detector's scalars are made for; ``armed``, ``mode``,
-    ``hil_flags``, ``seq``, ``sysid``, ``compid`` the answer's.
+    ``hil_flags``, ``seq``, ``sysid``, ``compid`` the answer's. (The arguments up to ``compid`` are the same from
+    tick to tick: :class:`WireTick` passes them as one tuple.)
 
     (The number of vehicles, one, is the estimate's buffer's length over its fields', and the answer's flags an
     argument: a constant passed to another kernel is typed as a literal, which would make numba compile that
@@ -139,18 +140,21 @@ class WireTick:
         # one vehicle, the filter flying (the truth estimator reads HIL_STATE_QUATERNION: the general path's)
         self.usable = pipe.n == 1 and pipe.estimator_kind == "ekf" and not link.want_truth
         self._ready = None  # what fly() last found the core and its detector prepared for (see there)
+        self._flown = None  # what after() needs of the tick fly() answered
+        self._static = ()  # wire_tick's arguments that stay, and what the decision fly() checked makes them
+        self._armed, self._mode, self._det_dt = False, 0, np.nan
         self.ticks = 0  # counters: ticks served here (of which completed by the general allocator), declined
         self.allocated = 0
         self.declined = 0
 
-    def fly(self, n_bytes: int) -> TickResult | None:
-        """Fly and answer the SITL's datagram of ``n_bytes`` in the link's receive buffer; the tick's result
-        (``TickPipeline.fly``'s, for ``FlightProcess.after``), or None when the general path must take it."""
+    def fly(self, n_bytes: int) -> bool:
+        """Fly and answer the SITL's datagram of ``n_bytes`` in the link's receive buffer (then :meth:`after`);
+        False when the general path must take it (nothing done)."""
         process = self.process
         pipe, ekf, core = process.pipeline, process.ekf, process.core
         if not ekf._all_aligned or pipe.params.version != pipe._param_version:
             self.declined += 1
-            return None
+            return False
         d = pipe.decision
         p = core._prep
         det = core.detector
@@ -164,8 +168,12 @@ class WireTick:
                     d.setpoint, d.flying, d.armed, d.overrides, d.available, d.force_loops, d.no_position,
                     d.ground_contact) or prepared[1] is not det.config or prepared[2] is not det._k:
                 self.declined += 1
-                return None
+                return False
             self._ready = (p, d, core._generation, prepared)
+            self._static = self._static_args()  # (an arena rebuilt by a configuration: a new generation too)
+            self._armed = armed = bool(d.armed[0])
+            self._mode = MODE_CUSTOM | (ARMED_FLAG if armed else 0)
+            self._det_dt = np.nan if prepared[0] is None else prepared[0]
         if not p.all_armed:
             det.reset(~core._dec.armed)  # (as FlightCore.run; the same again if the kernel declines)
         arrays = ekf._next_state
@@ -174,18 +182,12 @@ class WireTick:
             arrays = ekf._next_state
         o = core._slots[core._slot]
         link = self.link
-        mav = link.mav
-        armed = bool(d.armed[0])
-        mode = MODE_CUSTOM | (ARMED_FLAG if armed else 0)
-        ef, ei, eb, cf, ci, cb = ekf._f, ekf._i, ekf._b, core._f, core._i, core._b
-        got = wire_tick(link._rx_array, n_bytes, link._payload, link._values, link._ints, link.clock, ef.buffer,
-                        ef.offsets, ei.buffer, ei.offsets, eb.buffer, eb.offsets, ekf._buf_t, ekf.clock, ekf.constants,
-                        arrays[0].base, arrays[7].base, cf.buffer, o.f_off, ci.buffer, o.i_off, cb.buffer, o.b_off,
-                        core.n_rotors, pipe.clock, pipe.dt, np.nan if prepared[0] is None else prepared[0],
-                        link._tx, armed, mode, LOCKSTEP_FLAG, mav.seq, mav.srcSystem, mav.srcComponent)
+        armed, mode = self._armed, self._mode
+        got = wire_tick(*self._static, o.f_off, o.i_off, o.b_off, n_bytes, arrays[0].base, arrays[7].base,
+                        self._det_dt, armed, mode, link.mav.seq)
         if got == BAIL:
             self.declined += 1
-            return None
+            return False
         self.ticks += 1
         ekf._next_state = None  # (taken, as Estimator._tick takes it)
         t_us = int(link._ints[F.T_SENSOR])
@@ -193,14 +195,51 @@ class WireTick:
         if got == ALLOC:
             self.allocated += 1
             health, result = core.general_allocation(o, p, arrays[4])
+            mav = link.mav
             got = F.pack_answer(link._tx, link._payload, t_us, o.cmd[0], armed, mode, LOCKSTEP_FLAG, mav.seq,
                                 mav.srcSystem, mav.srcComponent)
         core._ran = (o, d.setpoint, health, result)
         commander = process.commander
         link.send_answer(t_us, got, commander.take_sim_injections() if commander.sim_injections else ())
-        tick = link.samples(int(link.clock[CLK_FLAGS]), t_us, False)
-        r = process._flown = TickResult(o.cmd, d.armed.copy(), EstimatedState(t_us, *arrays), d, tick, t_us)
-        return r
+        self._flown = (t_us, arrays, o, d, armed)
+        return True
+
+    def _static_args(self) -> tuple:
+        """:func:`wire_tick`'s arguments that stay from tick to tick (up to ``compid``)."""
+        link, ekf, core, pipe = self.link, self.process.ekf, self.process.core, self.process.pipeline
+        ef, ei, eb = ekf._f, ekf._i, ekf._b
+        mav = link.mav
+        return (link._rx_array, link._payload, link._values, link._ints, link.clock, ef.buffer, ef.offsets, ei.buffer,
+                ei.offsets, eb.buffer, eb.offsets, ekf._buf_t, ekf.clock, ekf.constants, core._f.buffer,
+                core._i.buffer, core._b.buffer, core.n_rotors, pipe.clock, pipe.dt, link._tx, LOCKSTEP_FLAG,
+                mav.srcSystem, mav.srcComponent)
+
+    def after(self, now_wall_s: float) -> None:
+        """``FlightProcess.after`` for the tick :meth:`fly` answered. At a tick between two of the commanders'
+        decisions whose row the log does not want (the ULog's are at the decisions) nothing of the records is
+        made: the samples that came are held for the next decision (``TickPipeline.between_decisions``), as
+        the general path does. Else the tick's records are made from the arrays (``SimLink.samples``, the
+        estimate's views) and ``FlightProcess.after`` runs on them."""
+        t_us, arrays, o, d, armed = self._flown
+        process, link = self.process, self.link
+        pipe = process.pipeline
+        flags = int(link.clock[CLK_FLAGS])
+        # (pipe.deciding_next, read here without its call: a Python call a tick costs most at --speed 1)
+        if pipe._ticks_to_decision > 1 and not process.log_wants(t_us, armed, False):
+            process._flown = None
+            process.ticks += 1
+            if flags & _HELD:
+                tick = link.samples(flags, t_us, False)
+                pipe.between_decisions(tick.mag, tick.baro, None, tick.battery)
+            else:
+                pipe.between_decisions(None, None, None, None)
+            return
+        process._flown = TickResult(o.cmd, d.armed.copy(), EstimatedState(t_us, *arrays), d,
+                                    link.samples(flags, t_us, False), t_us)
+        process.after(now_wall_s)
+
+
+_HELD = F.MAG_OK | F.BARO_OK | F.BATTERY  # the samples a tick between two decisions holds for the next
 
 
 __all__ = ["ALLOC", "BAIL", "WireTick", "wire_tick"]

@@ -65,14 +65,16 @@ def flown():
             data = bytes(tick.datagram)
             for link in (wlink, glink):
                 link._rx[:len(data)] = data
-            if wlink.peer is None or wire.fly(len(data)) is None:
+            if wlink.peer is not None and wire.fly(len(data)):
+                wire.after(0.0)
+            else:
                 _general(wired, wlink, len(data))
+                wired.after(0.0)
             _general(general, glink, len(data))
+            general.after(0.0)
             a, b = wlink._answers[t_us], glink._answers[t_us]
             if a != b:
                 differing.append(t_us)
-            for process in (wired, general):
-                process.after(0.0)
             tick.rx[:len(a)] = a
             ok, time_us, mode = tick.parse(len(a))
             assert ok and time_us == t_us
