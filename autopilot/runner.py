@@ -28,6 +28,7 @@ from autopilot.vehicle_status import Severity
 from autopilot.wire_tick import WireTick
 from mav6.geo import GeoOrigin
 from mav6.link.mavlink_io import MAX_DATAGRAMS_PER_READ
+from mav6.link.process import freeze_startup_objects
 from mav6.link.waiting import DEFAULT_BUDGET_S, SpinWait
 from mav6.vehicle import RotorSpec
 
@@ -219,6 +220,7 @@ def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
     With ``one_call`` (the default) a tick is flown in one compiled call when it can be
     (:mod:`autopilot.wire_tick`: the same numbers as the general path, ``--no-one-call``).
     """
+    freeze_startup_objects()
     wire = WireTick(process, sim) if one_call else None
     if wire is not None and not wire.usable:
         wire = None

@@ -115,7 +115,10 @@ SENSE = 2  # the sensors of the (new) current tick and its datagram
 # its integer inputs (``ints``): fixed ones, then what Python sets each tick
 (I_SUBSTEPS, I_GROUND, I_CELLS, I_SATS, I_FIX, I_SYSID, I_COMPID, I_N_ROTORS,
  I_TICK, I_HIST_ROW, I_GPS_ROW, I_MAG_DUE, I_BARO_DUE, I_GPS_DUE, I_HEARTBEAT, I_BATTERY_DUE, I_FREEZE_IMU,
- I_MAG_BIAS, I_ARMED, I_LEVELLED, I_SEQ, I_COUNT) = range(22)
+ I_MAG_BIAS, I_ARMED, I_LEVELLED, I_SEQ,
+ I_SIM_TICK, I_HIST_LEN, I_GPS_DELAY, I_MAG_EVERY, I_BARO_EVERY, I_TICKS_PER_S, I_BATTERY_EVERY, I_COUNT) = range(29)
+# (I_TICK, the sensors' count, and I_SIM_TICK, the simulation's, are written each tick; the rows and the
+# "due" flags of a sensed tick are the kernel's arithmetic on them and the constants after I_SIM_TICK)
 
 
 @numba.njit(cache=True)
@@ -256,6 +259,13 @@ def _tick_kernel(stages, ints, params, time_us, controls, x, cmd, stopped, wind,
                         params[P_BAT_R], current, consumed, voltage)
     if not stages & SENSE:
         return 0
+    k, tick = ints[I_TICK], ints[I_SIM_TICK]  # (LockstepTick._call's rows and rates, as Simulation.sense has them)
+    ints[I_HIST_ROW] = k % ints[I_HIST_LEN]
+    ints[I_GPS_ROW] = max(k - ints[I_GPS_DELAY], 0) % ints[I_HIST_LEN]
+    ints[I_MAG_DUE] = 1 if k % ints[I_MAG_EVERY] == 0 else 0
+    ints[I_BARO_DUE] = 1 if k % ints[I_BARO_EVERY] == 0 else 0
+    ints[I_HEARTBEAT] = 1 if tick % ints[I_TICKS_PER_S] == 0 else 0
+    ints[I_BATTERY_DUE] = 1 if tick % ints[I_BATTERY_EVERY] == 0 else 0
     omega = imu_scratch[2]  # the gyro's truth: ω, plus the touchdown's levelling rate (Simulation.sense)
     for j in range(3):
         omega[0, j] = x[0, OMEGA + j] + level[0, j] if ints[I_LEVELLED] else x[0, OMEGA + j]
@@ -333,8 +343,11 @@ class LockstepTick:
         ints[[I_SUBSTEPS, I_GROUND, I_CELLS, I_SATS, I_FIX, I_SYSID, I_COMPID, I_N_ROTORS]] = (
             sim.substeps, int(sim.config.ground), bs.cells, s.gps_satellites, 3, link.mav.srcSystem,
             link.mav.srcComponent, m.n_rotors)
-        self.ints = ints
         self._ticks_per_s, self._battery_every = _rates(sim.period_us)
+        ints[[I_HIST_LEN, I_GPS_DELAY, I_MAG_EVERY, I_BARO_EVERY, I_TICKS_PER_S, I_BATTERY_EVERY]] = (
+            len(sensors._hist), sensors.gps_delay_ticks, sensors.mag_every, sensors.baro_every, self._ticks_per_s,
+            self._battery_every)
+        self.ints = ints
         # the arrays the Simulation's own objects hand on (sense() replaces some of them: here in place)
         self.noise = np.empty((1, NOISE_COLUMNS))
         self.gnoise = np.zeros((1, HIST_COLUMNS))
@@ -429,13 +442,8 @@ class LockstepTick:
             if gps_due:
                 rng.standard_normal(out=self.gnoise)
             ints[I_TICK] = k
-            ints[I_HIST_ROW] = k % len(sensors._hist)
-            ints[I_GPS_ROW] = max(k - sensors.gps_delay_ticks, 0) % len(sensors._hist)
-            ints[I_MAG_DUE] = k % sensors.mag_every == 0
-            ints[I_BARO_DUE] = k % sensors.baro_every == 0
+            ints[I_SIM_TICK] = tick
             ints[I_GPS_DUE] = gps_due
-            ints[I_HEARTBEAT] = tick % self._ticks_per_s == 0
-            ints[I_BATTERY_DUE] = tick % self._battery_every == 0
             ints[I_FREEZE_IMU] = faults.freeze_imu
             if faults.mag_bias_gauss is not None:
                 bias = faults.mag_bias_gauss

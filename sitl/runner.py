@@ -28,6 +28,7 @@ import numpy as np
 
 from mav6.failures import InjectedFault, map_inject_failure
 from mav6.link.fast_mavlink import frame
+from mav6.link.process import freeze_startup_objects
 from mav6.link.urls import parse_udp_url
 from mav6.vehicle import VehicleConfig
 from sitl.faults import FaultSchedule, parse_spec
@@ -88,7 +89,7 @@ class RunStats:
 
 def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLog | None = None,
                  say: Callable[[str], None] = lambda s: print(s, file=sys.stderr, flush=True),
-                 should_stop: Callable[[], bool] = lambda: False,
+                 should_stop: Callable[[], bool] | None = None,
                  on_tick: Callable[[Simulation], None] | None = None,
                  faults: FaultSchedule | None = None) -> RunStats:
     """Run until ``duration_s`` of simulated time (or forever); returns counters.
@@ -122,21 +123,22 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
             say(f"sitl: fault at {event.describe()}")
 
     paced = config.speed != float("inf")
+    wall_per_us = 1e-6 / config.speed  # paced: the datagram of the tick at t_us is due at wall0 + t_us * wall_per_us
+    period_us, resend_s = sim.period_us, config.resend_s
+    # (locals, and no call that a line can do: at --speed 1 each Python call costs most, on cold caches)
 
-    def deadline(t_us: int) -> float:  # when the datagram of the tick at t_us is due (paced)
-        return wall0 + t_us * 1e-6 / config.speed
-
+    freeze_startup_objects()
     say(f"sitl: sending sensors to {link.autopilot}, waiting for the autopilot")
     before_sensing()
     tick.sense()
     while True:
-        t_us = sim.time_us
-        if (end_us is not None and t_us >= end_us) or should_stop():
+        t_us = sim.tick * period_us  # (sim.time_us)
+        if (end_us is not None and t_us >= end_us) or (should_stop is not None and should_stop()):
             break
         datagram = tick.datagram
         flat_out = True  # not pacing: spin for the answer (mav6.link.waiting) rather than block
         if paced:
-            ahead = deadline(t_us) - time.monotonic()
+            ahead = wall0 + t_us * wall_per_us - time.monotonic()
             if ahead > 0:  # (the first tick, a pace slower than resend_s a tick cut the sleep below short,
                 # or the answer came late; else the sleep after the last send reached this deadline)
                 time.sleep(ahead)
@@ -153,18 +155,18 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
             # waits in the socket meanwhile), then steps and sends at once: it wakes once a tick instead of
             # twice (once for the answer, once for the deadline), the same datagrams sent a step's compute
             # later (~0.1 ms). The sleep is cut at the resend time, so a lost datagram is resent as before.
-            ahead = min(deadline(t_us + sim.period_us) - sent_at, config.resend_s)
+            ahead = min(wall0 + (t_us + period_us) * wall_per_us - sent_at, resend_s)
             if ahead > 0:
                 time.sleep(ahead)
                 flat_out = False
                 reply = tick.receive(t_us)
         while reply is None:
-            if should_stop():
+            if should_stop is not None and should_stop():
                 write_pending()
                 return stats
-            if link.wait(config.resend_s - (time.monotonic() - sent_at), spin=flat_out):
+            if link.wait(resend_s - (time.monotonic() - sent_at), spin=flat_out):
                 reply = tick.receive(t_us)
-            if reply is None and time.monotonic() - sent_at >= config.resend_s:
+            if reply is None and time.monotonic() - sent_at >= resend_s:
                 link.send(datagram)
                 stats.resends += 1
                 sent_at = time.monotonic()
@@ -180,16 +182,16 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
         for unit, ftype, instance in reply.injections:
             fault = map_inject_failure(unit, ftype, instance, n_rot)
             if isinstance(fault, InjectedFault):
-                faults.add(parse_spec(fault.spec, n_rot, default_t_s=(t_us + sim.period_us) * 1e-6))
+                faults.add(parse_spec(fault.spec, n_rot, default_t_s=(t_us + period_us) * 1e-6))
             else:
                 say(f"sitl: INJECT_FAILURE ignored: {fault}")
         if log is not None:  # the state at t_k (the tick changes sim.x in place), written after the next send
             cmd = np.clip(tick.controls[:n_rot], 0.0, 1.0) if reply.armed else np.zeros(n_rot)
             pending_row = (t_us, sim.x[0].copy(), cmd, reply.armed, bool(sim.on_ground[0]))
-        next_us = t_us + sim.period_us
+        next_us = t_us + period_us
         if end_us is not None and next_us >= end_us:
             tick.advance(reply)  # the last tick: nothing is sensed after it
-        elif faults.pending_at(next_us):
+        elif faults.events and faults.pending_at(next_us):  # (the test's first half, without a call)
             tick.advance(reply)  # a fault due at the next tick acts before its sensors are read
             before_sensing()
             tick.sense()

@@ -34,6 +34,18 @@ def run_stoppable(name: str, run, args) -> int:
         return 0
 
 
+def freeze_startup_objects() -> None:
+    """Move every object the start-up made (modules, numba's dispatchers and types, the kernels' arrays,
+    ~125,000 in the autopilot) out of the cyclic garbage collector's generations (``gc.freeze``): they live
+    as long as the process, and each full collection scanned them all, ~45 ms in the autopilot at --speed 1
+    (AMD EPYC, 2026-12-24), twice the lockstep's resend time. Called by both lockstep loops before their
+    first tick; the flight's own garbage is collected as before."""
+    import gc
+
+    gc.collect()
+    gc.freeze()
+
+
 _MADV_DONTNEED = 4  # <sys/mman.h> on Linux
 _SMAPS_RANGE = re.compile(r"([0-9a-f]+)-([0-9a-f]+) (\S+) \S+ \S+ \S+\s*(.*)$")
 
