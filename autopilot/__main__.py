@@ -171,6 +171,11 @@ def _run(args) -> int:
             links.close()
         if log is not None:
             log.close()
+        w = process.wire
+        if process.ticks:
+            how = f": {w.ticks:,} in one compiled call ({w.looped:,} of them in its loop), the rest by the " \
+                  "general path" if w is not None else " by the general path"
+            print(f"autopilot: {process.ticks:,} ticks flown{how}", file=sys.stderr)
     return 0
 
 

@@ -127,6 +127,10 @@ class SimLink:
         self._rx_array = np.frombuffer(self._rx, dtype=np.uint8)
         self._payload = F.new_payload()
         self._tx = np.zeros(F.MAX_PAYLOAD + 16, dtype=np.uint8)
+        # the last answers the flight process's compiled loop sent (its own store: time, length, bytes)
+        self.ring_t = np.full(64, -1, dtype=np.int64)
+        self.ring_n = np.zeros(64, dtype=np.int64)
+        self.ring = np.zeros((64, len(self._tx)), dtype=np.uint8)
         v = self._values = np.zeros(F.VALUES)
         i = self._ints = np.zeros(F.INTS, dtype=np.int64)
         self._accel, self._gyro = v[F.V_ACC:F.V_ACC + 3].reshape(1, 3), v[F.V_GYR:F.V_GYR + 3].reshape(1, 3)
@@ -199,6 +203,10 @@ class SimLink:
             self.peer = (addr[0], addr[1])
         if t_us <= self.last_time_us:
             stored = self._answers.get(t_us)
+            if stored is None:  # (or one the compiled loop sent: autopilot.wire_tick.serve_ticks)
+                row = np.flatnonzero(self.ring_t == t_us)
+                if len(row):
+                    stored = self.ring[row[0], :self.ring_n[row[0]]].tobytes()
             if stored is not None:  # a resend: same answer, no second step
                 self.repeats += 1
                 self._send(stored)

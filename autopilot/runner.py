@@ -25,7 +25,7 @@ from autopilot.params import ParamRegistry
 from autopilot.pipeline import Commanders, TickPipeline
 from autopilot.rc import pack_axmode
 from autopilot.vehicle_status import Severity
-from autopilot.wire_tick import WireTick
+from autopilot.wire_tick import WHY_ALLOC, WHY_DATAGRAM, WHY_DONE, WireTick
 from mav6.geo import GeoOrigin
 from mav6.link.mavlink_io import MAX_DATAGRAMS_PER_READ
 from mav6.link.process import freeze_startup_objects
@@ -60,6 +60,7 @@ class FlightProcess:
         self.log = log
         self._wants_of, self._log_wants = None, None  # the log whose wants() _log_wants is (after)
         self._flown = None  # the tick flown and answered, until after() has run its commander
+        self.wire = None  # the run's autopilot.wire_tick.WireTick (run() sets it; its counters say what flew how)
 
     def _origin(self) -> GeoOrigin | None:
         return self.pipeline.origins()[0]
@@ -224,6 +225,7 @@ def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
     wire = WireTick(process, sim) if one_call else None
     if wire is not None and not wire.usable:
         wire = None
+    process.wire = wire
     sim_fd = sim.fileno()
     link_fds = set(links.filenos()) if links is not None else set()
     fds = [sim_fd] + sorted(link_fds)
@@ -233,8 +235,28 @@ def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
     answered_at = None  # perf_counter of the last answer sent
     sitl_turnaround_s = float("inf")  # from our answer to the SITL's next tick
     sim_lost = False
+    sorted_link_fds = sorted(link_fds)
     while should_stop is None or not should_stop():
-        ready = waiter.wait(fds, idle_s, spin=sitl_turnaround_s < 0.5 * waiter.budget_s)
+        spin = sitl_turnaround_s < 0.5 * waiter.budget_s
+        ready = left = None
+        if wire is not None and not spin and not sim_lost and (links is None or not process.commander.events):
+            # a paced SITL: the ticks up to the commanders' next decision in one compiled loop, which waits for
+            # them itself (autopilot.wire_tick.serve_ticks), until the links have something to do
+            due = time.monotonic() + idle_s
+            if links is not None:
+                due = min(due, max(next_allowed, links.next_service_wall_s))
+            why = wire.serve(due, sorted_link_fds)
+            if why is not None:
+                if wire.served:
+                    last_tick_wall = time.monotonic()
+                    answered_at = None  # (the turnaround is measured at the ticks the loop below answers)
+                if why == WHY_DATAGRAM or why == WHY_ALLOC:
+                    left = wire.left
+                    ready = [sim_fd]
+                elif why != WHY_DONE:  # the links' readiness, or the time for their service
+                    ready = waiter.wait(fds, 0.0, spin=False)
+        if ready is None:
+            ready = waiter.wait(fds, idle_s, spin=spin)
         now = time.monotonic()
         if sim_fd in ready:
             if answered_at is not None:
@@ -243,7 +265,16 @@ def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
             # one tick a turn (more waiting make the next wait return at once), bounded: a flood of datagrams
             # that are not ticks must not starve the links
             for _ in range(MAX_DATAGRAMS_PER_READ):
-                got = sim.read()
+                if left is not None:  # (the compiled loop's: in the buffer already)
+                    got, left = left, None
+                    if why == WHY_ALLOC:  # flown by the loop up to its allocation
+                        wire.complete()
+                        answered_at = time.perf_counter()
+                        wire.after(now)
+                        last_tick_wall = now
+                        break
+                else:
+                    got = sim.read()
                 if got is None:
                     break
                 n, addr = got

@@ -118,7 +118,9 @@ def _fly_wire(scratch) -> None:
         data = frame(link.mav, "HIL_SENSOR", 4 * 4000, 0.0, 0.0, -GRAVITY_M_S2, 0.0, 0.0, 0.0, 0.21, 0.0, 0.43,
                      1013.25, 0.0, 0.0, 15.0, 0x1FFF, 0)
         link._rx[:len(data)] = data
-        WireTick(scratch, link).fly(len(data))
+        wire = WireTick(scratch, link)
+        wire.fly(len(data))
+        wire.warm_up_loop()
     finally:
         link.close()
 

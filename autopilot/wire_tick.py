@@ -44,14 +44,16 @@ from autopilot.core import _core_step as core_step
 from autopilot.estimation import eskf, eskf_kernels
 from autopilot.estimation.eskf_kernels import _F_ACCEL, _F_ALT_IN, _F_GYRO, _F_MAG_IN, BARO, MAG, PREDICT, STATE
 from autopilot.hil_link import ARMED_FLAG, CLK_FLAGS, CLK_LAST_GPS_US, CLK_LAST_TIME_US, LOCKSTEP_FLAG, MODE_CUSTOM
-from autopilot.messages import EstimatedState
+from autopilot.messages import BaroSample, EstimatedState, MagSample
 from autopilot.pipeline import DT_DEFAULT_S, DT_MAX_S, DT_MIN_S, TickResult
 from mav6 import atmosphere
+from mav6.link import libc
 
 BAIL = 0  # not served: nothing done but the parse, the general path takes the datagram
 ALLOC = -1  # estimated and the core's kernel run, but the general allocator must complete the step
 
 _NEVER_US = eskf._NEVER_US
+_HELD = F.MAG_OK | F.BARO_OK | F.BATTERY  # the samples a tick between two decisions holds for the next
 _altitude_m = register_jitable(atmosphere.altitude_m_float)  # (the estimator's own function, compiled here too)
 
 
@@ -130,6 +132,92 @@ def wire_tick(rx, payload, values, ints, link_clock, ef, efo, ei, eio, eb, ebo, 
     return F.pack_answer(tx, payload, t, cmd, armed, mode, hil_flags, seq, sysid, compid)
 
 
+# serve_ticks' out array and why it returned
+(OUT_SERVED, OUT_WHY, OUT_BYTES, OUT_SEQ, OUT_HELD, OUT_T_MAG, OUT_T_BARO, OUT_T_BATTERY, OUT_RING,
+ OUT_SIZE) = range(10)
+WHY_DONE = 0  # the ticks asked for are served (the next decides)
+WHY_TIME = 1  # the deadline came (the links' service) or poll() returned nothing or an error
+WHY_LINKS = 2  # a ground-station link's socket is readable
+WHY_DATAGRAM = 3  # a datagram the loop does not serve is in the buffer (OUT_BYTES long; from the peer or not)
+WHY_ALLOC = 4  # a tick estimated and run by the core needs the general allocator (its datagram OUT_BYTES long)
+RING = 64  # answers kept for resends (SimLink keeps 64 too)
+
+
+@numba.njit(cache=True, nogil=True)  # (the GIL released while it waits: another thread may run)
+def serve_ticks(rx, payload, values, ints, link_clock, ef, efo, ei, eio, eb, ebo, buf_t, est_clock, est_const, cf, ci,
+                cb, n_rotors, pipe_clock, pipe_dt, tx, hil_flags, sysid, compid,
+                cfo, cio, cbo, state_f, state_b, det_dt, armed, mode, seq,
+                fds, sim_fd, peer, src, src_len, timespec, deadline_ns, max_ticks, ring_t, ring_n, ring, out):
+    """Up to ``max_ticks`` ticks between two of the commanders' decisions, each as :func:`wire_tick` flies it,
+    waiting for their datagrams and sending their answers here (``poll``, ``recvfrom``, ``sendto``:
+    :mod:`mav6.link.libc`), until ``deadline_ns`` (``time.monotonic``'s clock). ``fds``: the simulator's socket,
+    then the links' (``libc.pollfds``); ``peer``: the SITL's address. Each answer is kept in the ring (time,
+    length, bytes; ``out[OUT_RING]`` the next row) for a resend. ``out``: the ticks served, why it returned
+    (``WHY_*``), the length of a datagram left in ``rx`` for Python, the sequence number after, and the samples
+    the ticks brought for the next decision (their flags OR-ed, the last magnetometer's, barometer's and
+    battery's tick times). The estimate of each tick is written in ``state_f``/``state_b`` (the scratch set:
+    nobody keeps it)."""
+    out[OUT_SERVED] = 0
+    out[OUT_BYTES] = 0
+    out[OUT_WHY] = WHY_DONE
+    nfds = fds.shape[0] // 4
+    served = 0
+    while served < max_ticks:
+        now = libc.monotonic_ns(timespec)
+        if now >= deadline_ns:
+            out[OUT_WHY] = WHY_TIME
+            break
+        ready = libc.poll(fds, nfds, (deadline_ns - now + 999_999) // 1_000_000)
+        if ready <= 0:
+            out[OUT_WHY] = WHY_TIME
+            break
+        links = False
+        for k in range(1, nfds):
+            if fds[4 * k + 3] != 0:
+                links = True
+        if links:
+            out[OUT_WHY] = WHY_LINKS
+            break
+        src_len[0] = src.shape[0]
+        n = libc.recvfrom(sim_fd, rx, libc.MSG_DONTWAIT, src, src_len)
+        if n < 0:
+            out[OUT_WHY] = WHY_TIME
+            break
+        foreign = False
+        for j in range(8):  # (family, port, address)
+            if src[j] != peer[j]:
+                foreign = True
+        got = BAIL if foreign else wire_tick(
+            rx, payload, values, ints, link_clock, ef, efo, ei, eio, eb, ebo, buf_t, est_clock, est_const, cf, ci,
+            cb, n_rotors, pipe_clock, pipe_dt, tx, hil_flags, sysid, compid, cfo, cio, cbo, n, state_f, state_b,
+            det_dt, armed, mode, seq)
+        if got <= 0:
+            out[OUT_BYTES] = n
+            out[OUT_WHY] = WHY_DATAGRAM if got == BAIL else WHY_ALLOC
+            break
+        libc.sendto(sim_fd, tx, got, 0, peer)  # (an error: the SITL resends, as SimLink._send lets it)
+        h = out[OUT_RING]
+        ring_t[h] = ints[F.T_SENSOR]
+        ring_n[h] = got
+        ring[h, :got] = tx[:got]
+        out[OUT_RING] = (h + 1) % ring_t.shape[0]
+        seq = (seq + 1) % 256
+        flags = link_clock[CLK_FLAGS]
+        out[OUT_HELD] |= flags & _HELD
+        t = ints[F.T_SENSOR]
+        if flags & F.MAG_OK:
+            out[OUT_T_MAG] = t
+        if flags & F.BARO_OK:
+            out[OUT_T_BARO] = t
+        if flags & F.BATTERY:
+            out[OUT_T_BATTERY] = t
+        served += 1
+        out[OUT_WHY] = WHY_DONE
+    out[OUT_SERVED] = served
+    out[OUT_SEQ] = seq
+    return served
+
+
 class WireTick:
     """The flight process's ticks through :func:`wire_tick` when they can be (see the module docstring)."""
 
@@ -143,18 +231,26 @@ class WireTick:
         self._flown = None  # what after() needs of the tick fly() answered
         self._static = ()  # wire_tick's arguments that stay, and what the decision fly() checked makes them
         self._armed, self._mode, self._det_dt = False, 0, np.nan
-        self.ticks = 0  # counters: ticks served here (of which completed by the general allocator), declined
-        self.allocated = 0
+        self.ticks = 0  # counters: ticks served here (of which completed by the general allocator; in the
+        self.allocated = 0  # compiled loop), declined
+        self.looped = 0
         self.declined = 0
+        # serve(): its buffers, the peer's address and the descriptors it polls, what it served and left
+        self._out = np.zeros(OUT_SIZE, dtype=np.int64)
+        self._src, self._src_len, self._timespec = np.zeros(16, np.uint8), np.zeros(1, np.int32), np.zeros(2, np.int64)
+        self._peer, self._peer_sockaddr = None, None
+        self._fds_of, self._fds = None, None
+        self._alloc = None
+        self.served = 0
+        self.left: tuple[int, tuple[str, int]] | None = None
 
-    def fly(self, n_bytes: int) -> bool:
-        """Fly and answer the SITL's datagram of ``n_bytes`` in the link's receive buffer (then :meth:`after`);
-        False when the general path must take it (nothing done)."""
+    def _prepared(self):
+        """The core's preparation when the compiled call can fly the commanders' current decision (see the
+        module docstring), else None."""
         process = self.process
         pipe, ekf, core = process.pipeline, process.ekf, process.core
         if not ekf._all_aligned or pipe.params.version != pipe._param_version:
-            self.declined += 1
-            return False
+            return None
         d = pipe.decision
         p = core._prep
         det = core.detector
@@ -167,42 +263,130 @@ class WireTick:
             if p is None or p.generation != core._generation or not p.made_for(
                     d.setpoint, d.flying, d.armed, d.overrides, d.available, d.force_loops, d.no_position,
                     d.ground_contact) or prepared[1] is not det.config or prepared[2] is not det._k:
-                self.declined += 1
-                return False
+                return None
             self._ready = (p, d, core._generation, prepared)
             self._static = self._static_args()  # (an arena rebuilt by a configuration: a new generation too)
             self._armed = armed = bool(d.armed[0])
             self._mode = MODE_CUSTOM | (ARMED_FLAG if armed else 0)
             self._det_dt = np.nan if prepared[0] is None else prepared[0]
+        return p
+
+    def fly(self, n_bytes: int) -> bool:
+        """Fly and answer the SITL's datagram of ``n_bytes`` in the link's receive buffer (then :meth:`after`);
+        False when the general path must take it (nothing done)."""
+        p = self._prepared()
+        if p is None:
+            self.declined += 1
+            return False
+        ekf, core = self.process.ekf, self.process.core
         if not p.all_armed:
-            det.reset(~core._dec.armed)  # (as FlightCore.run; the same again if the kernel declines)
+            core.detector.reset(~core._dec.armed)  # (as FlightCore.run; the same again if the kernel declines)
         arrays = ekf._next_state
         if arrays is None:
             ekf.prepare_state()
             arrays = ekf._next_state
         o = core._slots[core._slot]
-        link = self.link
-        armed, mode = self._armed, self._mode
         got = wire_tick(*self._static, o.f_off, o.i_off, o.b_off, n_bytes, arrays[0].base, arrays[7].base,
-                        self._det_dt, armed, mode, link.mav.seq)
+                        self._det_dt, self._armed, self._mode, self.link.mav.seq)
         if got == BAIL:
             self.declined += 1
             return False
+        self._answer(got, p, o, arrays)
+        return True
+
+    def _answer(self, got: int, p, o, arrays) -> None:
+        """The answer of a tick the kernel flew (``got``: its length, or :data:`ALLOC`: the general allocator
+        completes the step first), sent and kept for a resend; what :meth:`after` needs of the tick."""
+        process, link = self.process, self.link
+        core, d = process.core, process.pipeline.decision
         self.ticks += 1
-        ekf._next_state = None  # (taken, as Estimator._tick takes it)
+        process.ekf._next_state = None  # (taken, as Estimator._tick takes it)
         t_us = int(link._ints[F.T_SENSOR])
         health = result = None
         if got == ALLOC:
             self.allocated += 1
             health, result = core.general_allocation(o, p, arrays[4])
             mav = link.mav
-            got = F.pack_answer(link._tx, link._payload, t_us, o.cmd[0], armed, mode, LOCKSTEP_FLAG, mav.seq,
-                                mav.srcSystem, mav.srcComponent)
+            got = F.pack_answer(link._tx, link._payload, t_us, o.cmd[0], self._armed, self._mode, LOCKSTEP_FLAG,
+                                mav.seq, mav.srcSystem, mav.srcComponent)
         core._ran = (o, d.setpoint, health, result)
         commander = process.commander
         link.send_answer(t_us, got, commander.take_sim_injections() if commander.sim_injections else ())
-        self._flown = (t_us, arrays, o, d, armed)
-        return True
+        self._flown = (t_us, arrays, o, d, self._armed)
+
+    def serve(self, deadline_wall_s: float, link_fds: list[int]) -> int | None:
+        """The ticks up to the commanders' next decision in one compiled loop (:func:`serve_ticks`: it waits
+        for each datagram itself, until ``deadline_wall_s`` of ``time.monotonic``), when it can: a decision
+        the compiled call flies, every vehicle armed, the log wanting no row of a tick between two decisions,
+        nothing for the SITL (an INJECT_FAILURE) to send first (and, the runner's part, no event for the links). Returns why it stopped
+        (``WHY_*``: a datagram it leaves in the buffer is :attr:`left`, (length, sender); a tick of
+        ``WHY_ALLOC`` is answered by :meth:`complete` and then :meth:`after`), or None when it cannot run; the
+        ticks it served are :attr:`served` and are done (held samples, the next estimate's arrays)."""
+        self.served = 0
+        process, link = self.process, self.link
+        pipe, ekf, core, commander = process.pipeline, process.ekf, process.core, process.commander
+        ttd = pipe._ticks_to_decision
+        if ttd <= 1 or link.peer is None or commander.sim_injections \
+                or ekf._next_state is not ekf._scratch_state:
+            return None
+        p = self._prepared()
+        if p is None or not p.all_armed or process.log_wants(link.last_time_us, self._armed, False):
+            return None
+        o = core._slots[core._slot]
+        served = self._loop(o, link_fds, int(deadline_wall_s * 1e9), ttd - 1)
+        out = self._out
+        why = int(out[OUT_WHY])
+        if served:
+            self.served = served
+            self.ticks += served
+            self.looped += served
+            process.ticks += served
+            pipe._ticks_to_decision -= served
+            held = int(out[OUT_HELD])
+            if held & F.MAG_OK:
+                pipe._held_mag = MagSample(int(out[OUT_T_MAG]), link._mag)
+            if held & F.BARO_OK:
+                pipe._held_baro = BaroSample(int(out[OUT_T_BARO]), link._pressure, link._temp)
+            if held & F.BATTERY:
+                pipe._held_battery = link.samples(F.BATTERY, int(out[OUT_T_BATTERY]), False).battery
+            core._ran = (o, pipe.decision.setpoint, None, None)
+            ekf.prepare_state(kept=pipe._ticks_to_decision == 1)
+        if why == WHY_ALLOC:
+            self._alloc = (p, o, ekf._next_state)
+        if why in (WHY_DATAGRAM, WHY_ALLOC):
+            self.left = (int(out[OUT_BYTES]), libc.address_of(self._src))
+        return why
+
+    def _loop(self, o, link_fds: list[int], deadline_ns: int, max_ticks: int) -> int:
+        """:func:`serve_ticks` on the core's slot ``o`` and the estimator's scratch estimate (see :meth:`serve`)."""
+        link = self.link
+        if self._peer is not link.peer:
+            self._peer, self._peer_sockaddr = link.peer, libc.sockaddr_in(*link.peer)
+        if self._fds_of != link_fds:
+            self._fds_of, self._fds = list(link_fds), libc.pollfds([link.fileno(), *link_fds])
+        arrays = self.process.ekf._scratch_state
+        out = self._out
+        out[OUT_HELD] = 0
+        served = serve_ticks(*self._static, o.f_off, o.i_off, o.b_off, arrays[0].base, arrays[7].base, self._det_dt,
+                             self._armed, self._mode, link.mav.seq, self._fds, link.fileno(), self._peer_sockaddr,
+                             self._src, self._src_len, self._timespec, deadline_ns, max_ticks, link.ring_t,
+                             link.ring_n, link.ring, out)
+        link.mav.seq = int(out[OUT_SEQ])
+        return served
+
+    def warm_up_loop(self) -> None:
+        """:func:`serve_ticks` called once to serve nothing (max_ticks 0), with the argument types of
+        :meth:`serve` (numba loads or compiles it before the clock starts)."""
+        if self.link.peer is None:
+            self.link.peer = ("127.0.0.1", 9)
+        self._static = self._static or self._static_args()
+        self._loop(self.process.core._slots[0], [], 0, 0)
+
+    def complete(self) -> None:
+        """Answer the tick :meth:`serve` stopped at with ``WHY_ALLOC`` (the general allocator first)."""
+        p, o, arrays = self._alloc
+        self._alloc = None
+        self._answer(ALLOC, p, o, arrays)
 
     def _static_args(self) -> tuple:
         """:func:`wire_tick`'s arguments that stay from tick to tick (up to ``compid``)."""
@@ -237,9 +421,6 @@ class WireTick:
         process._flown = TickResult(o.cmd, d.armed.copy(), EstimatedState(t_us, *arrays), d,
                                     link.samples(flags, t_us, False), t_us)
         process.after(now_wall_s)
-
-
-_HELD = F.MAG_OK | F.BARO_OK | F.BATTERY  # the samples a tick between two decisions holds for the next
 
 
 __all__ = ["ALLOC", "BAIL", "WireTick", "wire_tick"]
