@@ -318,7 +318,8 @@ class WireTick:
         """The ticks up to the commanders' next decision in one compiled loop (:func:`serve_ticks`: it waits
         for each datagram itself, until ``deadline_wall_s`` of ``time.monotonic``), when it can: a decision
         the compiled call flies, every vehicle armed, the log wanting no row of a tick between two decisions,
-        nothing for the SITL (an INJECT_FAILURE) to send first (and, the runner's part, no event for the links). Returns why it stopped
+        nothing for the SITL (an INJECT_FAILURE) to send first (and, the runner's part, no event for the
+        links). Returns why it stopped
         (``WHY_*``: a datagram it leaves in the buffer is :attr:`left`, (length, sender); a tick of
         ``WHY_ALLOC`` is answered by :meth:`complete` and then :meth:`after`), or None when it cannot run; the
         ticks it served are :attr:`served` and are done (held samples, the next estimate's arrays)."""
