@@ -36,6 +36,7 @@ import math
 import numba
 import numpy as np
 
+from mav6.link import libc
 from mav6.link.mavlink_io import MAX_DATAGRAMS_PER_READ
 from mav6.link.wire_arrays import MAX_PAYLOAD, frame_payload, layout, put_fields, put_frame
 from sitl.battery import _battery_kernel
@@ -373,6 +374,11 @@ class LockstepTick:
         self._rx_payload = np.zeros(MAX_PAYLOAD + 1, dtype=np.uint8)
         self._no_bias = np.zeros(3)
         self._values = np.zeros(32)  # one message's field values (_pack)
+        # exchange(): the autopilot's address and the buffers of its call
+        self._ap_sockaddr, self._ap_any_host = None, False
+        self._src, self._src_len, self._timespec = np.zeros(16, np.uint8), np.zeros(1, np.int32), np.zeros(2, np.int64)
+        self._exchange_out = np.zeros(EX_SIZE, dtype=np.int64)
+        self.sent_ns = 0
         self._wind = np.array(np.broadcast_to(sim.wind_ned_m_s, (1, 3)), dtype=float)
 
     # --- the answer --------------------------------------------------------------------------
@@ -404,6 +410,33 @@ class LockstepTick:
                 k = min(len(cmd.motor_cmd), len(self.controls))
                 self.controls[:k] = cmd.motor_cmd[:k]
                 return Answer(cmd.armed, cmd.injections)
+        return None
+
+    def exchange(self, t_us: int, wake_ns: int, resend_ns: int) -> Answer | None:
+        """Paced, in one compiled call (:func:`_exchange_kernel`): send :attr:`datagram` (the tick at ``t_us``),
+        sleep to ``wake_ns`` (``time.monotonic``'s clock, in ns; at most ``resend_ns`` after the send), and read
+        the socket as :meth:`receive` does (another sender's datagrams counted and dropped, answers for other
+        ticks dropped); the answer for ``t_us``, or None (not yet there: the caller waits and resends from
+        :attr:`sent_ns`). A datagram the compiled parser refuses (injections beside the answer, MAVLink 1,
+        junk) is read by the slow path here, as :meth:`receive` reads it."""
+        link = self.link
+        if self._ap_sockaddr is None:
+            host, port = link._autopilot_addr
+            self._ap_sockaddr, self._ap_any_host = libc.sockaddr_in(host, port), host == "0.0.0.0"
+        out = self._exchange_out
+        got = _exchange_kernel(link.sock.fileno(), len(self.datagram), self.tx, self._ap_sockaddr, self._ap_any_host,
+                               wake_ns, resend_ns, t_us, self._rx_array, self._rx_payload, self.controls, self._src,
+                               self._src_len, self._timespec, out)
+        if out[EX_FOREIGN]:
+            link.foreign_datagrams += int(out[EX_FOREIGN])
+        self.sent_ns = int(out[EX_SENT_NS])
+        if got == EX_ARMED:
+            return _ARMED
+        if got == EX_DISARMED:
+            return _DISARMED
+        if got == EX_SLOW:
+            answer = self._slow(bytes(self.rx[:out[EX_BYTES]]), t_us)
+            return answer if answer is not None else self.receive(t_us)
         return None
 
     # --- the tick ----------------------------------------------------------------------------
@@ -472,6 +505,46 @@ class LockstepTick:
 
 
 _ARMED, _DISARMED = Answer(True), Answer(False)  # the answers without injections (never written: shared)
+
+EX_NONE, EX_ARMED, EX_DISARMED, EX_SLOW = range(4)  # _exchange_kernel's result
+EX_BYTES, EX_SENT_NS, EX_FOREIGN, EX_SIZE = range(4)  # its out array
+
+
+@numba.njit(cache=True)
+def _exchange_kernel(fd, n_datagram, tx, ap_addr, ap_any_host, wake_ns, resend_ns, t_us, rx, rx_payload, controls,
+                     src, src_len, timespec, out):
+    """:meth:`LockstepTick.exchange`: the send (``sendto``), the sleep (``clock_nanosleep`` to ``wake_ns``, at most
+    ``resend_ns`` after the send), the answer's read (``recvfrom``: :mod:`mav6.link.libc`). Returns ``EX_ARMED`` /
+    ``EX_DISARMED`` (the answer for ``t_us``, its controls in ``controls``), ``EX_SLOW`` (a datagram the compiled
+    parser refuses, ``out[EX_BYTES]`` long, in ``rx``) or ``EX_NONE``."""
+    out[EX_FOREIGN] = 0
+    out[EX_BYTES] = 0
+    libc.sendto(fd, tx, n_datagram, 0, ap_addr)  # (an error: the resend covers it, as HilLink.send lets it)
+    sent = libc.monotonic_ns(timespec)
+    out[EX_SENT_NS] = sent
+    wake = min(wake_ns, sent + resend_ns)
+    if wake > sent:
+        libc.sleep_until_ns(wake, timespec)
+    for _ in range(MAX_DATAGRAMS_PER_READ):
+        src_len[0] = src.shape[0]
+        n = libc.recvfrom(fd, rx, libc.MSG_DONTWAIT, src, src_len)
+        if n < 0:
+            return EX_NONE
+        ours = src[2] == ap_addr[2] and src[3] == ap_addr[3]  # (HilLink.from_autopilot: the port, then the host)
+        if ours and not ap_any_host:
+            for j in range(4, 8):
+                if src[j] != ap_addr[j]:
+                    ours = False
+        if not ours:
+            out[EX_FOREIGN] += 1
+            continue
+        ok, time_answered, mode = _parse_answer(rx, n, rx_payload, controls)
+        if not ok:
+            out[EX_BYTES] = n
+            return EX_SLOW
+        if time_answered == t_us:
+            return EX_ARMED if mode & ARMED_MODE_FLAG else EX_DISARMED
+    return EX_NONE
 
 
 def reference_datagram(sim: Simulation, link: HilLink) -> bytes:

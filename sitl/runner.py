@@ -51,6 +51,7 @@ def warm_up(vehicle: VehicleConfig, config: SimConfig) -> None:
     try:
         tick = LockstepTick(scratch, link)
         tick.sense()
+        tick.exchange(-1, 0, 0)  # (its datagram to the discard port; no sleep, no answer)
         answer = frame(link.mav, "HIL_ACTUATOR_CONTROLS", 0, [0.5] * 16, 0, 1)
         tick.rx[:len(answer)] = answer
         tick.parse(len(answer))
@@ -125,6 +126,7 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
     paced = config.speed != float("inf")
     wall_per_us = 1e-6 / config.speed  # paced: the datagram of the tick at t_us is due at wall0 + t_us * wall_per_us
     period_us, resend_s = sim.period_us, config.resend_s
+    resend_ns = int(resend_s * 1e9)
     # (locals, and no call that a line can do: at --speed 1 each Python call costs most, on cold caches)
 
     freeze_startup_objects()
@@ -143,23 +145,30 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
                 # or the answer came late; else the sleep after the last send reached this deadline)
                 time.sleep(ahead)
                 flat_out = False
-        link.send(datagram)
-        if pending_row is not None:
-            write_pending()
-        sent_at = time.monotonic()
+        # Paced, the loop sleeps to the NEXT tick's deadline before it reads this tick's answer (which
+        # waits in the socket meanwhile), then steps and sends at once: it wakes once a tick instead of
+        # twice (once for the answer, once for the deadline), the same datagrams sent a step's compute
+        # later (~0.1 ms). The sleep is cut at the resend time, so a lost datagram is resent as before.
+        if paced and log is None:  # (with a log its row is written between the send and the sleep)
+            # the send, the sleep and the answer's read in one compiled call (LockstepTick.exchange)
+            wake_ns = int((wall0 + (t_us + period_us) * wall_per_us) * 1e9)
+            reply = tick.exchange(t_us, wake_ns, resend_ns)
+            sent_at = tick.sent_ns * 1e-9
+            flat_out = flat_out and wake_ns <= tick.sent_ns  # (it slept: the resend loop blocks)
+        else:
+            link.send(datagram)
+            if pending_row is not None:
+                write_pending()
+            sent_at = time.monotonic()
+            reply = None
+            if paced:
+                ahead = min(wall0 + (t_us + period_us) * wall_per_us - sent_at, resend_s)
+                if ahead > 0:
+                    time.sleep(ahead)
+                    flat_out = False
+                    reply = tick.receive(t_us)
         last_answer_wall = sent_at
         warned = False
-        reply = None
-        if paced:
-            # Paced, the loop sleeps to the NEXT tick's deadline before it reads this tick's answer (which
-            # waits in the socket meanwhile), then steps and sends at once: it wakes once a tick instead of
-            # twice (once for the answer, once for the deadline), the same datagrams sent a step's compute
-            # later (~0.1 ms). The sleep is cut at the resend time, so a lost datagram is resent as before.
-            ahead = min(wall0 + (t_us + period_us) * wall_per_us - sent_at, resend_s)
-            if ahead > 0:
-                time.sleep(ahead)
-                flat_out = False
-                reply = tick.receive(t_us)
         while reply is None:
             if should_stop is not None and should_stop():
                 write_pending()

@@ -95,6 +95,27 @@ def monotonic_ns(typingctx, scratch):
     return sig, codegen
 
 
+@intrinsic
+def sleep_until_ns(typingctx, t_ns, scratch):
+    """``clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)`` to ``t_ns`` of :func:`monotonic_ns`'s clock (``scratch``: an
+    int64 array of two); returns its result (0, or an error number: EINTR on a signal)."""
+    sig = types.int64(types.int64, scratch)
+
+    def codegen(context, builder, signature, args):
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(_I32, [_I32, _I32, _PTR, _PTR]),
+                                            "clock_nanosleep")
+        ary = context.make_array(signature.args[1])(context, builder, args[1])
+        ts = builder.bitcast(ary.data, _I64.as_pointer())
+        billion = ir.Constant(_I64, 1_000_000_000)
+        builder.store(builder.sdiv(args[0], billion), ts)
+        builder.store(builder.srem(args[0], billion), builder.gep(ts, [ir.Constant(_I32, 1)]))
+        null = ir.Constant(_PTR, None)
+        r = builder.call(fn, [ir.Constant(_I32, 1), ir.Constant(_I32, 1), builder.bitcast(ary.data, _PTR), null])
+        return builder.sext(r, _I64)
+
+    return sig, codegen
+
+
 def sockaddr_in(host: str, port: int) -> np.ndarray:
     """The ``struct sockaddr_in`` of an IPv4 address (Linux: family, port in network order, address, zeros)."""
     out = np.zeros(SOCKADDR_IN_SIZE, dtype=np.uint8)
@@ -118,4 +139,4 @@ def pollfds(fds: list[int]) -> np.ndarray:
 
 
 __all__ = ["MSG_DONTWAIT", "POLLIN", "address_of", "monotonic_ns", "poll", "pollfds", "recvfrom", "sendto",
-           "sockaddr_in"]
+           "sleep_until_ns", "sockaddr_in"]
