@@ -1,8 +1,11 @@
 """Where one lockstep tick's time goes, SITL side and autopilot side, in µs per tick.
 
 Runs the real ``sitl.runner.run_lockstep`` and the autopilot's per-tick
-service (``SimLink.receive`` → ``FlightProcess.step`` → ``SimLink.answer``,
-the body of ``autopilot.runner.run``) in ONE process over real UDP
+service (``SimLink.read`` → ``WireTick.fly``, its one compiled call, or the
+general path ``SimLink.tick_from`` → ``FlightProcess.fly`` → ``SimLink.answer``;
+then the commander: the body of ``autopilot.runner.run`` but its compiled loop,
+``serve_ticks``, which waits for datagrams itself and so cannot share one
+process with the SITL; ``--no-one-call``: the general path only) in ONE process over real UDP
 loopback sockets: whenever the SITL waits for its answer, the autopilot
 side is served first. The flight is ``--goto 15,20,30`` with the EKF, as
 ``bench/loop.py`` flies it. Each stage is wrapped with a perf_counter
@@ -24,10 +27,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run as a script 
 
 import autopilot.hil_frames as ap_frames  # noqa: E402
 import autopilot.hil_link as ap_hil  # noqa: E402
+import autopilot.wire_tick as ap_wire  # noqa: E402
 import sitl.hil_link as sitl_hil  # noqa: E402
 from autopilot.hil_link import SimLink  # noqa: E402
 from autopilot.registry import build_registry  # noqa: E402
 from autopilot.runner import FlightProcess  # noqa: E402
+from autopilot.wire_tick import WireTick  # noqa: E402
 from mav6.geo import GeoOrigin  # noqa: E402
 from mav6.link.ports import Ports  # noqa: E402
 from mav6.link.urls import UdpAddress  # noqa: E402
@@ -63,6 +68,8 @@ def timed(owner: object, attr: str, label: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--duration", type=float, default=20.0, help="simulated seconds (default 20)")
+    p.add_argument("--no-one-call", action="store_true",
+                   help="the autopilot's general path at every tick (as python -m autopilot --no-one-call)")
     args = p.parse_args(argv)
 
     vehicle = load_vehicle()
@@ -75,7 +82,8 @@ def main(argv: list[str] | None = None) -> int:
     process.commander.script_goto(GOTO_NED_M, math.radians(0.0))
 
     # autopilot side, nested labels "ap/..."
-    timed(ap_link, "receive", "ap/receive (recvfrom+parse+decode)")
+    timed(ap_link, "read", "ap/receive (recvfrom)")
+    timed(ap_link, "tick_from", "ap/tick_from (the general path: parse, typed samples)")
     timed(ap_frames, "parse_tick", "ap/receive/parse (autopilot.hil_frames, compiled)")
     timed(ap_link, "_from_arrays", "ap/receive/_from_arrays (typed samples)")
     timed(ap_hil, "parse_tick", "ap/receive/slow parse (mav6.link.fast_mavlink, pymavlink)")
@@ -98,20 +106,40 @@ def main(argv: list[str] | None = None) -> int:
     timed(ap_link, "answer", "ap/answer (encode+send)")
     timed(ap_link, "_send", "ap/answer/sendto")
 
+    wire = None if args.no_one_call else WireTick(process, ap_link)
+    if wire is not None:
+        timed(wire, "fly", "ap/one compiled call (WireTick.fly: parse, estimator, core, answer packed and sent)")
+        timed(ap_wire, "wire_tick", "ap/one compiled call (WireTick.fly: parse, estimator, core, answer packed and "
+                                    "sent)/the kernel (wire_tick)")
+        timed(ap_link, "send_answer", "ap/one compiled call (WireTick.fly: parse, estimator, core, answer packed and "
+                                      "sent)/send_answer")
+        timed(wire, "after", "ap/after the answer (commander, log)")
+
     def serve_autopilot() -> None:
-        """The body of autopilot.runner.run for the simulator socket."""
+        """The body of autopilot.runner.run for the simulator socket (but its compiled loop: see the docstring)."""
         t_start = t0 = time.perf_counter()
         now = time.monotonic()
-        for tick in ap_link.receive():
-            cmd, armed = process.fly(tick)
-            ap_link.answer(tick.imu.time_us, cmd, armed)
-            t1 = time.perf_counter()
+        for _ in range(8):
+            got = ap_link.read()
+            if got is None:
+                break
+            n, addr = got
+            if wire is not None and addr == ap_link.peer and wire.fly(n):
+                t1 = time.perf_counter()
+                wire.after(now)
+            else:
+                tick = ap_link.tick_from(n, addr)
+                if tick is None:
+                    continue
+                cmd, armed = process.fly(tick)
+                ap_link.answer(tick.imu.time_us, cmd, armed)
+                t1 = time.perf_counter()
+                process.after(now)
+                totals["ap/after the answer (commander, log)"] += time.perf_counter() - t1
+                calls["ap/after the answer (commander, log)"] += 1
             totals["ap/critical path (receive + fly + answer)"] += t1 - t0
             calls["ap/critical path (receive + fly + answer)"] += 1
-            process.after(now)
-            t0 = time.perf_counter()
-            totals["ap/after the answer (commander, log)"] += t0 - t1
-            calls["ap/after the answer (commander, log)"] += 1
+            break
         totals["ap"] += time.perf_counter() - t_start
 
     # SITL side, nested labels "sitl/..."
