@@ -265,8 +265,9 @@ def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
             # one tick a turn (more waiting make the next wait return at once), bounded: a flood of datagrams
             # that are not ticks must not starve the links
             for _ in range(MAX_DATAGRAMS_PER_READ):
+                declined = False  # (the compiled loop's datagram: its kernel declined it, or another sent it)
                 if left is not None:  # (the compiled loop's: in the buffer already)
-                    got, left = left, None
+                    got, left, declined = left, None, True
                     if why == WHY_ALLOC:  # flown by the loop up to its allocation
                         wire.complete()
                         answered_at = time.perf_counter()
@@ -279,7 +280,7 @@ def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
                     break
                 n, addr = got
                 # the tick in one compiled call when it can be (autopilot.wire_tick), else the general path
-                if wire is not None and addr == sim.peer and wire.fly(n):
+                if wire is not None and not declined and addr == sim.peer and wire.fly(n):
                     answered_at = time.perf_counter()
                     wire.after(now)  # the commander and the log, while the SITL integrates
                 else:
