@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import random
+import re
 import select
 import socket
 
@@ -181,3 +182,50 @@ def test_paced_with_loss_each_way_flies_the_flat_out_flight(tmp_path):
     assert dropped[0] > 5 and dropped[1] > 5  # losses really happened, both ways
     assert len(clean.splitlines()) == 376  # header + 375 ticks
     assert paced == clean
+
+
+def _real_flight(tmp_path, name: str, loss: float, speed: str, duration_s: float) -> tuple[bytes, list[int], str]:
+    """The real autopilot (``--goto``) against the SITL, through the lossy relay when ``loss``: the SITL's
+    truth log, the datagrams dropped each way, the autopilot's stderr."""
+    import threading
+
+    ports = Ports(free_instance())
+    log = tmp_path / f"{name}.csv"
+    autopilot_port = ports.sim + 1 if loss > 0 else ports.sim
+    autopilot = start("autopilot", "--sim", f"udpin:127.0.0.1:{autopilot_port}", "--no-gcs", "--goto", "15,20,30")
+    relay = LossyRelay(ports.sim, autopilot_port, loss, seed=5) if loss > 0 else None
+    done = threading.Event()
+
+    def pump():
+        while not done.is_set():
+            relay.pump(0.05)
+
+    th = threading.Thread(target=pump, daemon=True)
+    if relay is not None:
+        th.start()
+    sitl = start("sitl", "--autopilot", f"udpout:127.0.0.1:{ports.sim}", "--speed", speed, "--duration",
+                 f"{duration_s:g}", "--seed", "11", "--log", str(log), "--resend-ms", "5")
+    try:
+        sitl.wait(timeout=300)
+    finally:
+        done.set()
+        if relay is not None:
+            th.join()
+        _, sitl_err = stop(sitl)
+        _, autopilot_err = stop(autopilot)
+    assert sitl.returncode == 0, sitl_err
+    return log.read_bytes(), (relay.dropped if relay else [0, 0]), autopilot_err
+
+
+def test_the_autopilots_compiled_loop_under_loss_flies_the_lossless_flight(tmp_path):
+    """The real autopilot, paced (--speed 4: its compiled loop serves the ticks between two decisions, and
+    the SITL its send, sleep and read in one call), with 5 % of the datagrams lost each way: a lost answer's
+    tick is resent and answered again from the loop's store (SimLink's ring), a lost tick's resend is served
+    as the tick, and the flight is bit for bit the one flown flat out without loss."""
+    clean, _, _ = _real_flight(tmp_path, "clean", 0.0, "max", 6.0)
+    lossy, dropped, autopilot_err = _real_flight(tmp_path, "lossy", 0.05, "4", 6.0)
+    assert dropped[0] > 20 and dropped[1] > 20  # losses really happened, both ways
+    assert len(clean.splitlines()) == 1501  # header + 1500 ticks
+    assert lossy == clean
+    looped = re.search(r"\(([\d,]+) of them in its loop\)", autopilot_err)
+    assert looped and int(looped.group(1).replace(",", "")) > 300, autopilot_err[-2000:]  # (~1,000 alone)
