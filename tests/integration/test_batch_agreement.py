@@ -21,19 +21,24 @@ from tests.support import free_instance, start, stop
 DURATION_S = 30.0  # take-off, Table I phases 1-3 and most of the y leg
 
 
-def test_batch_flight_equals_the_lockstep_mavlink_flight(tmp_path):
+def _lockstep_flight(tmp_path, speed: str, duration_s: float) -> tuple[dict, str]:
+    """The real processes' ``--goto 15,20,30`` flight (seed 4): the SITL's truth log, the autopilot's stderr."""
     n = free_instance()
-    log = tmp_path / "lockstep.csv"
+    log = tmp_path / f"lockstep-{speed}.csv"
     autopilot = start("autopilot", "-i", str(n), "--no-gcs", "--goto", "15,20,30")
-    sitl = start("sitl", "-i", str(n), "--speed", "max", "--duration", str(DURATION_S), "--seed", "4",
+    sitl = start("sitl", "-i", str(n), "--speed", speed, "--duration", str(duration_s), "--seed", "4",
                  "--log", str(log))
     try:
         sitl.wait(timeout=300)
     finally:
         _, sitl_err = stop(sitl)
-        stop(autopilot)
+        _, autopilot_err = stop(autopilot)
     assert sitl.returncode == 0, sitl_err
-    truth = read_log(log)
+    return read_log(log), autopilot_err
+
+
+def test_batch_flight_equals_the_lockstep_mavlink_flight(tmp_path):
+    truth, _ = _lockstep_flight(tmp_path, "max", DURATION_S)
     lockstep = np.stack([truth["x_m"], truth["y_m"], truth["z_m"]], axis=1)
     lockstep_att = np.stack([truth["qw"], truth["qx"], truth["qy"], truth["qz"]], axis=1)
 
@@ -56,19 +61,8 @@ def test_a_paced_flight_through_the_compiled_loop_equals_the_batch(tmp_path):
     the commanders' decisions in its compiled loop (autopilot.wire_tick.serve_ticks: it waits, reads, flies
     and answers in compiled code), the others in one compiled call or the general path: the flight is the
     batch's, bit for bit, and the loop served most of it (the autopilot's last line says how)."""
-    n = free_instance()
-    log = tmp_path / "paced.csv"
     duration_s = 12.0
-    autopilot = start("autopilot", "-i", str(n), "--no-gcs", "--goto", "15,20,30")
-    sitl = start("sitl", "-i", str(n), "--speed", "4", "--duration", str(duration_s), "--seed", "4",
-                 "--log", str(log))
-    try:
-        sitl.wait(timeout=300)
-    finally:
-        _, sitl_err = stop(sitl)
-        _, autopilot_err = stop(autopilot)
-    assert sitl.returncode == 0, sitl_err
-    truth = read_log(log)
+    truth, autopilot_err = _lockstep_flight(tmp_path, "4", duration_s)
     lockstep = np.stack([truth["x_m"], truth["y_m"], truth["z_m"]], axis=1)
     batch = run_batch(BatchConfig(n=1, duration_s=duration_s, seed=4, record_every=1))
     assert len(lockstep) == int(duration_s * 250) and np.max(np.abs(lockstep[:, 2])) > 5.0
