@@ -376,16 +376,12 @@ class TickPipeline:
                           d.ground_contact)
         self.ekf.prepare_state(kept=self._ticks_to_decision == 1)
 
-    @property
-    def deciding_next(self) -> bool:
-        """Whether the commanders decide after the next tick flown (:meth:`decide`)."""
-        return self._ticks_to_decision <= 1
-
-    def between_decisions(self, mag, baro, gps, battery) -> None:
-        """:meth:`decide` at a tick between two decisions (``not deciding_next`` before it), given the tick's
-        samples (None: none came): they are held for the next decision (a tick without a sample leaves the
-        last held), and the next estimate's arrays made ready (kept when the next tick decides)."""
-        self._ticks_to_decision -= 1
+    def between_decisions(self, mag, baro, gps, battery, ticks: int = 1) -> None:
+        """:meth:`decide` at ``ticks`` ticks between two decisions (``_ticks_to_decision`` above ``ticks`` before
+        them), given the last sample of each kind they brought (None: none came): held for the next decision (a
+        tick without a sample leaves the last held), and the next estimate's arrays made ready (kept when the
+        next tick decides)."""
+        self._ticks_to_decision -= ticks
         if mag is not None:
             self._held_mag = mag
         if baro is not None:

@@ -183,11 +183,7 @@ def serve_ticks(rx, payload, values, ints, link_clock, ef, efo, ei, eio, eb, ebo
         if n < 0:
             out[OUT_WHY] = WHY_TIME
             break
-        foreign = False
-        for j in range(8):  # (family, port, address)
-            if src[j] != peer[j]:
-                foreign = True
-        got = BAIL if foreign else wire_tick(
+        got = BAIL if not libc.same_address(src, peer, False) else wire_tick(
             rx, payload, values, ints, link_clock, ef, efo, ei, eio, eb, ebo, buf_t, est_clock, est_const, cf, ci,
             cb, n_rotors, pipe_clock, pipe_dt, tx, hil_flags, sysid, compid, cfo, cio, cbo, n, state_f, state_b,
             det_dt, armed, mode, seq)
@@ -342,16 +338,13 @@ class WireTick:
             self.ticks += served
             self.looped += served
             process.ticks += served
-            pipe._ticks_to_decision -= served
             held = int(out[OUT_HELD])
-            if held & F.MAG_OK:
-                pipe._held_mag = MagSample(int(out[OUT_T_MAG]), link._mag)
-            if held & F.BARO_OK:
-                pipe._held_baro = BaroSample(int(out[OUT_T_BARO]), link._pressure, link._temp)
-            if held & F.BATTERY:
-                pipe._held_battery = link.samples(F.BATTERY, int(out[OUT_T_BATTERY]), False).battery
             core._ran = (o, pipe.decision.setpoint, None, None)
-            ekf.prepare_state(kept=pipe._ticks_to_decision == 1)
+            pipe.between_decisions(
+                MagSample(int(out[OUT_T_MAG]), link._mag) if held & F.MAG_OK else None,
+                BaroSample(int(out[OUT_T_BARO]), link._pressure, link._temp) if held & F.BARO_OK else None, None,
+                link.samples(F.BATTERY, int(out[OUT_T_BATTERY]), False).battery if held & F.BATTERY else None,
+                ticks=served)
         if why == WHY_ALLOC:
             self._alloc = (p, o, ekf._next_state)
         if why in (WHY_DATAGRAM, WHY_ALLOC):
@@ -409,7 +402,7 @@ class WireTick:
         process, link = self.process, self.link
         pipe = process.pipeline
         flags = int(link.clock[CLK_FLAGS])
-        # (pipe.deciding_next, read here without its call: a Python call a tick costs most at --speed 1)
+        # (the commanders do not decide after this tick; read without a call: each costs most at --speed 1)
         if pipe._ticks_to_decision > 1 and not process.log_wants(t_us, armed, False):
             process._flown = None
             process.ticks += 1

@@ -344,10 +344,8 @@ class LockstepTick:
         ints[[I_SUBSTEPS, I_GROUND, I_CELLS, I_SATS, I_FIX, I_SYSID, I_COMPID, I_N_ROTORS]] = (
             sim.substeps, int(sim.config.ground), bs.cells, s.gps_satellites, 3, link.mav.srcSystem,
             link.mav.srcComponent, m.n_rotors)
-        self._ticks_per_s, self._battery_every = _rates(sim.period_us)
         ints[[I_HIST_LEN, I_GPS_DELAY, I_MAG_EVERY, I_BARO_EVERY, I_TICKS_PER_S, I_BATTERY_EVERY]] = (
-            len(sensors._hist), sensors.gps_delay_ticks, sensors.mag_every, sensors.baro_every, self._ticks_per_s,
-            self._battery_every)
+            len(sensors._hist), sensors.gps_delay_ticks, sensors.mag_every, sensors.baro_every, *_rates(sim.period_us))
         self.ints = ints
         # the arrays the Simulation's own objects hand on (sense() replaces some of them: here in place)
         self.noise = np.empty((1, NOISE_COLUMNS))
@@ -530,12 +528,7 @@ def _exchange_kernel(fd, n_datagram, tx, ap_addr, ap_any_host, wake_ns, resend_n
         n = libc.recvfrom(fd, rx, libc.MSG_DONTWAIT, src, src_len)
         if n < 0:
             return EX_NONE
-        ours = src[2] == ap_addr[2] and src[3] == ap_addr[3]  # (HilLink.from_autopilot: the port, then the host)
-        if ours and not ap_any_host:
-            for j in range(4, 8):
-                if src[j] != ap_addr[j]:
-                    ours = False
-        if not ours:
+        if not libc.same_address(src, ap_addr, ap_any_host):  # (HilLink.from_autopilot)
             out[EX_FOREIGN] += 1
             continue
         ok, time_answered, mode = _parse_answer(rx, n, rx_payload, controls)

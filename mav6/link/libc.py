@@ -14,7 +14,7 @@ import numpy as np
 from llvmlite import ir
 from numba import types
 from numba.core import cgutils
-from numba.extending import intrinsic
+from numba.extending import intrinsic, register_jitable
 
 _I32, _I64 = ir.IntType(32), ir.IntType(64)
 _PTR = ir.IntType(8).as_pointer()
@@ -116,6 +116,19 @@ def sleep_until_ns(typingctx, t_ns, scratch):
     return sig, codegen
 
 
+@register_jitable
+def same_address(src, addr, any_host: bool) -> bool:
+    """Whether the ``struct sockaddr_in`` ``src`` (a datagram's sender) is ``addr``: its port, and its host unless
+    ``any_host`` (an address of 0.0.0.0, which any local address reaches)."""
+    if src[2] != addr[2] or src[3] != addr[3]:
+        return False
+    if not any_host:
+        for j in range(4, 8):
+            if src[j] != addr[j]:
+                return False
+    return True
+
+
 def sockaddr_in(host: str, port: int) -> np.ndarray:
     """The ``struct sockaddr_in`` of an IPv4 address (Linux: family, port in network order, address, zeros)."""
     out = np.zeros(SOCKADDR_IN_SIZE, dtype=np.uint8)
@@ -138,5 +151,5 @@ def pollfds(fds: list[int]) -> np.ndarray:
     return out
 
 
-__all__ = ["MSG_DONTWAIT", "POLLIN", "address_of", "monotonic_ns", "poll", "pollfds", "recvfrom", "sendto",
-           "sleep_until_ns", "sockaddr_in"]
+__all__ = ["MSG_DONTWAIT", "POLLIN", "address_of", "monotonic_ns", "poll", "pollfds", "recvfrom", "same_address",
+           "sendto", "sleep_until_ns", "sockaddr_in"]

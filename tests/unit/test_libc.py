@@ -62,3 +62,12 @@ def test_nothing_waiting_times_out_and_reads_nothing(pair):
 def test_addresses_round_trip():
     for host, port in (("127.0.0.1", 14550), ("10.0.0.254", 1), ("192.168.1.20", 65535)):
         assert libc.address_of(libc.sockaddr_in(host, port)) == (host, port)
+
+
+def test_a_sender_is_its_address_by_port_and_host_or_port_alone_for_any_host():
+    a = libc.sockaddr_in("127.0.0.1", 4560)
+    assert libc.same_address(a, libc.sockaddr_in("127.0.0.1", 4560), False)
+    assert not libc.same_address(a, libc.sockaddr_in("127.0.0.1", 4561), False)
+    assert not libc.same_address(a, libc.sockaddr_in("10.0.0.1", 4560), False)
+    assert libc.same_address(a, libc.sockaddr_in("0.0.0.0", 4560), True)
+    assert not libc.same_address(a, libc.sockaddr_in("0.0.0.0", 4561), True)
