@@ -77,7 +77,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="integrator rate in Hz, a whole multiple of --rate (default 500)")
     p.add_argument("--speed", type=parse_speed, default=1.0, metavar="1|N|max",
                    help="pacing: 1 = real time (for a person with QGroundControl), N = N times faster, "
-                        "max = as fast as lockstep allows (default 1)")
+                        "max = as fast as lockstep allows (default 1). A ceiling: over 0.1 s behind it (a "
+                        "loaded machine, a stalled autopilot), the pace starts again from then, no burst")
     p.add_argument("--seed", type=int, default=0, help="seed of the one random generator (sensor noise, "
                                                        "turbulence); same seed and inputs, same flight")
     p.add_argument("--wind", default=None, metavar="SPEED[,FROM_DEG[,TURB]]",
@@ -175,7 +176,9 @@ def _run(args) -> int:
         release_llvm_pages()  # every per-tick kernel is loaded: LLVM is not needed again
         stats = run_lockstep(sim, link, config, log, faults=faults, on_tick=truth.on_tick if truth else None)
         print(f"sitl: ran {stats.ticks} steps ({stats.ticks * sim.period_us * 1e-6:.1f} s simulated) in "
-              f"{stats.wall_s:.2f} s wall, {stats.resends} resends", file=sys.stderr)
+              f"{stats.wall_s:.2f} s wall, {stats.resends} resends"
+              + (f", {stats.pace_restarts} times behind the pace by over {config.pace_slack_s:g} s (paced again "
+                 "from then)" if stats.pace_restarts else ""), file=sys.stderr)
     except KeyboardInterrupt:
         print(f"sitl: stopped at t = {sim.time_us * 1e-6:.3f} s", file=sys.stderr)
     finally:

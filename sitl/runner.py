@@ -79,6 +79,12 @@ class RunConfig:
     duration_s: float = 0.0  # simulated seconds to run; 0 = until stopped
     resend_s: float = 0.02  # wall-clock wait before resending a tick (≤ 0.1 s, PROTOCOL.md)
     silent_warn_s: float = 2.0  # say so when the autopilot has not answered for this long
+    # Paced and further behind the pace than this (wall clock), the pace starts again from now rather than
+    # catching up: the speed is a ceiling, not a debt. Else a stall (the autopilot held in a debugger, a
+    # loaded machine) was repaid flat out, seconds of simulated time in a burst, while a pilot's sticks
+    # and a script's timers ran on the wall clock (Gazebo's real-time factor just drops, too).
+    # Under it, the jitter of a sleep is caught up, and the mean pace stays exact.
+    pace_slack_s: float = 0.1
 
 
 @dataclass
@@ -86,6 +92,7 @@ class RunStats:
     ticks: int = 0
     resends: int = 0
     wall_s: float = 0.0
+    pace_restarts: int = 0  # paced: times the loop was over pace_slack_s behind and paced again from then
 
 
 def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLog | None = None,
@@ -104,7 +111,7 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
     end_us = int(round(config.duration_s * 1e6)) if config.duration_s > 0 else None
     tick = LockstepTick(sim, link)
     n_rot = sim.model.n_rotors
-    wall0 = time.monotonic()
+    wall0 = start_wall = time.monotonic()  # wall0: when simulated time 0 is due (moved on by a pace restart)
     connected = False
     # The log row of the tick just answered is written once the next tick's datagram is out, while the
     # autopilot computes: the row (and every 500 rows a CSV write of ~15 ms) is then off the lockstep's
@@ -125,7 +132,7 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
 
     paced = config.speed != float("inf")
     wall_per_us = 1e-6 / config.speed  # paced: the datagram of the tick at t_us is due at wall0 + t_us * wall_per_us
-    period_us, resend_s = sim.period_us, config.resend_s
+    period_us, resend_s, slack_s = sim.period_us, config.resend_s, config.pace_slack_s
     resend_ns = int(resend_s * 1e9)
     # (locals, and no call that a line can do: at --speed 1 each Python call costs most, on cold caches)
 
@@ -141,6 +148,10 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
         flat_out = True  # not pacing: spin for the answer (mav6.link.waiting) rather than block
         if paced:
             ahead = wall0 + t_us * wall_per_us - time.monotonic()
+            if ahead < -slack_s:  # far behind: pace from now (RunConfig.pace_slack_s)
+                wall0 -= ahead
+                ahead = 0.0
+                stats.pace_restarts += 1
             if ahead > 0:  # (the first tick, a pace slower than resend_s a tick cut the sleep below short,
                 # or the answer came late; else the sleep after the last send reached this deadline)
                 time.sleep(ahead)
@@ -210,5 +221,5 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
                 on_tick(sim)
         stats.ticks += 1
     write_pending()
-    stats.wall_s = time.monotonic() - wall0
+    stats.wall_s = time.monotonic() - start_wall
     return stats

@@ -77,17 +77,21 @@ def fly(tmp_path):
         stack.wait("HEARTBEAT", timeout_s=60)
         api.wait_heartbeat(timeout=30)
         while stack.sitl.poll() is None:
-            m = stack.pump(0.005)
             a = api.recv_match(type="STATUSTEXT", blocking=False)
             if a is not None:
                 api_texts.append(a.text)
-            if m is not None:
+            # every datagram waiting, not one: the vehicle's clock as of now, not of a backlog (the SITL
+            # paces on the wall clock whether this loop keeps up or not; one message a turn fell a whole
+            # simulated second behind on a loaded machine, and the switches went out that late)
+            m = stack.pump(0.005)
+            while m is not None:
                 if hasattr(m, "time_boot_ms"):
                     t_sim = max(t_sim, m.time_boot_ms * 1e-3)
                 if m.get_type() == "STATUSTEXT":
                     texts.append((t_sim, m.text))
                 elif m.get_type() == "NAMED_VALUE_INT" and m.name == "AXMODE":
                     axmodes.append((t_sim, m.value))
+                m = stack.pump(0.0)
             if origin is None and t_sim > SETTLE_S - 4.0:  # the estimator has its origin by then (armed)
                 origin = stack.origin()
             step = next((s for s in reversed(SCRIPT) if t_sim >= t[s[0]]), None)

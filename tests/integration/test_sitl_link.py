@@ -229,3 +229,49 @@ def test_the_autopilots_compiled_loop_under_loss_flies_the_lossless_flight(tmp_p
     assert lossy == clean
     looped = re.search(r"\(([\d,]+) of them in its loop\)", autopilot_err)
     assert looped and int(looped.group(1).replace(",", "")) > 300, autopilot_err[-2000:]  # (~1,000 alone)
+
+
+def test_a_stall_is_not_repaid_in_a_burst(tmp_path):
+    """Paced (--speed 1), an autopilot silent for 1 s holds the clock (the SITL resends), and once it answers
+    again the simulated time goes on at the pace from then, not flat out until it has caught up the second
+    it lost (RunConfig.pace_slack_s): a pilot's sticks and a script's timers run on the wall clock.
+
+    One-sided on the wall clock (a loaded machine is only slower): caught up, the half second of ticks
+    after the stall took ~0.05 s."""
+    import time
+
+    ports = Ports(free_instance())
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", ports.sim))
+    sitl = start("sitl", "--autopilot", f"udpout:127.0.0.1:{ports.sim}", "--speed", "1", "--duration", "2",
+                 "--seed", "11")
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    mav.robust_parsing = True
+    first_wall_s: dict[int, float] = {}  # time_usec -> when it first arrived
+    stall_us, stall_s, silent_until = 1_000_000, 1.0, None
+    try:
+        while sitl.poll() is None:
+            r, _, _ = select.select([sock], [], [], 0.2)
+            if not r:
+                continue
+            data, addr = sock.recvfrom(65536)
+            now = time.monotonic()
+            mav.buf, mav.buf_index = bytearray(), 0
+            for msg in mav.parse_buffer(data) or []:
+                if msg.get_type() != "HIL_SENSOR":
+                    continue
+                first_wall_s.setdefault(msg.time_usec, now)
+                if msg.time_usec == stall_us and silent_until is None:
+                    silent_until = now + stall_s
+                if silent_until is not None and now < silent_until:
+                    continue  # silent: the SITL resends this tick meanwhile
+                sock.sendto(reply(mav, msg, HOVER_CMD), addr)
+    finally:
+        sock.close()
+        _, err = stop(sitl)
+    assert sitl.returncode == 0, err
+    after = first_wall_s[stall_us + 500_000] - first_wall_s[stall_us + 4_000]
+    before = first_wall_s[stall_us] - first_wall_s[stall_us - 496_000]
+    print(f"\nthe half second of ticks before a 1 s stall took {before:.3f} s wall, after it {after:.3f} s")
+    assert after > 0.4 and before > 0.4, (before, after)
+    assert "times behind the pace" in err, err
