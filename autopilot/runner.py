@@ -37,6 +37,7 @@ class Links(Protocol):
     """The ground-station links (``autopilot.gcs.link.GcsLinkSet``)."""
 
     next_service_wall_s: float  # when they next have something to do (set by tick and poll)
+    coalesce_s: float  # how late the compiled loop may hand back for that service (wall)
 
     def filenos(self) -> list[int]: ...
     def poll(self, now_wall_s: float) -> int: ...
@@ -201,6 +202,10 @@ SIM_SILENCE_S = 1.0  # wall-clock silence after which the simulator link counts 
 # station connected (bench/loop.py --gcs). A 1 ms jitter on a 50 Hz stream is nothing; what arrives on a
 # link socket is still handled as soon as the socket is readable, and the links are served right after.
 LINK_SERVICE_S = 0.001
+# The longest the compiled loop waits for ticks before it hands back (wall; the links' service and a decision
+# end it sooner): the simulator's silence is told after SIM_SILENCE_S. Not idle_s (20 ms), which at --speed 1
+# raced the decisions, 20 ms apart, and lost a third of the time (2026-12-25).
+LOOP_IDLE_S = 0.1
 
 
 def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
@@ -242,9 +247,9 @@ def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
         if wire is not None and not spin and not sim_lost and (links is None or not process.commander.events):
             # a paced SITL: the ticks up to the commanders' next decision in one compiled loop, which waits for
             # them itself (autopilot.wire_tick.serve_ticks), until the links have something to do
-            due = time.monotonic() + idle_s
-            if links is not None:
-                due = min(due, max(next_allowed, links.next_service_wall_s))
+            due = time.monotonic() + LOOP_IDLE_S
+            if links is not None:  # (a service due before the next decision waits for it: Links.coalesce_s)
+                due = min(due, max(next_allowed, links.next_service_wall_s + links.coalesce_s))
             why = wire.serve(due, sorted_link_fds)
             if why is not None:
                 if wire.served:

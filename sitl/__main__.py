@@ -174,11 +174,13 @@ def _run(args) -> int:
         say_progress("sitl", cold_kernels(SITL), lambda t: print(t, file=sys.stderr, flush=True))
         warm_up(vehicle, sim.config)
         release_llvm_pages()  # every per-tick kernel is loaded: LLVM is not needed again
-        stats = run_lockstep(sim, link, config, log, faults=faults, on_tick=truth.on_tick if truth else None)
+        stats = run_lockstep(sim, link, config, log, faults=faults, on_tick=truth.on_tick if truth else None,
+                             on_tick_due=truth.next_turn_wall_s if truth else None)
         print(f"sitl: ran {stats.ticks} steps ({stats.ticks * sim.period_us * 1e-6:.1f} s simulated) in "
-              f"{stats.wall_s:.2f} s wall, {stats.resends} resends"
-              + (f", {stats.pace_restarts} times behind the pace by over {config.pace_slack_s:g} s (paced again "
-                 "from then)" if stats.pace_restarts else ""), file=sys.stderr)
+              f"{stats.wall_s:.2f} s wall, {stats.resends} resends, {stats.looped} in the compiled loop"
+              + (f", behind the pace by over {config.pace_slack_s:g} s {stats.pace_restarts} "
+                 f"time{'s' if stats.pace_restarts > 1 else ''} (paced again from then)" if stats.pace_restarts
+                 else ""), file=sys.stderr)
     except KeyboardInterrupt:
         print(f"sitl: stopped at t = {sim.time_us * 1e-6:.3f} s", file=sys.stderr)
     finally:

@@ -376,6 +376,8 @@ class LockstepTick:
         self._ap_sockaddr, self._ap_any_host = None, False
         self._src, self._src_len, self._timespec = np.zeros(16, np.uint8), np.zeros(1, np.int32), np.zeros(2, np.int64)
         self._exchange_out = np.zeros(EX_SIZE, dtype=np.int64)
+        self._serve_out, self._wall0 = np.zeros(SV_SIZE, dtype=np.int64), np.zeros(1)
+        self._normals = np.empty(SERVE_MAX_TICKS * (NOISE_COLUMNS + HIST_COLUMNS))
         self.sent_ns = 0
         self._wind = np.array(np.broadcast_to(sim.wind_ned_m_s, (1, 3)), dtype=float)
 
@@ -421,6 +423,7 @@ class LockstepTick:
         if self._ap_sockaddr is None:
             host, port = link._autopilot_addr
             self._ap_sockaddr, self._ap_any_host = libc.sockaddr_in(host, port), host == "0.0.0.0"
+            self._pollfd = libc.pollfds([link.sock.fileno()])
         out = self._exchange_out
         got = _exchange_kernel(link.sock.fileno(), len(self.datagram), self.tx, self._ap_sockaddr, self._ap_any_host,
                                wake_ns, resend_ns, t_us, self._rx_array, self._rx_payload, self.controls, self._src,
@@ -436,6 +439,79 @@ class LockstepTick:
             answer = self._slow(bytes(self.rx[:out[EX_BYTES]]), t_us)
             return answer if answer is not None else self.receive(t_us)
         return None
+
+    def servable(self) -> bool:
+        """Can :meth:`serve` fly the next ticks? Not with turbulence (its draws interleave each tick's, and
+        its state is Python's) nor before the first exchange (:meth:`exchange` learns the address)."""
+        return self._ap_sockaddr is not None and not self.sim.wind.config.turbulence_m_s > 0
+
+    def serve(self, n_max: int, wall0_s: float, wall_per_us: float, slack_s: float, resend_ns: int,
+              handback_s: float) -> tuple[int, int, Answer | None, float, int]:
+        """Paced, no log: up to ``n_max`` ticks (each as :meth:`exchange` then :meth:`step`) in one compiled call
+        (:func:`_serve_kernel`), the first at the current tick, whose :attr:`datagram` is not sent yet; none of
+        them may have a fault due nor end the run (the caller counts). Returns (ticks stepped, pace restarts,
+        the answer (or None) for the tick it stopped at without stepping (sent at :attr:`sent_ns`; ``why`` not
+        ``SV_DONE``), the pace's ``wall0`` (moved on by restarts), ``why``).
+
+        The generator's draws for all ``n_max`` ticks are taken at once, which gives the very numbers the
+        ticks one by one take (numpy's normals are a stream); when fewer ticks are stepped, the generator is
+        put back and advanced by what they used, so the next tick draws what it would have."""
+        sim, sensors, link = self.sim, self.sim.sensors, self.link
+        rng, faults, ints = sim.rng, sensors.faults, self.ints
+        k = sensors._tick
+        if faults.gps_silent:
+            fixes = 0
+        else:  # (the multiples of gps_every in [k, k + n_max))
+            fixes = (k + n_max - 1) // sensors.gps_every - (k - 1) // sensors.gps_every
+        drawn = n_max * NOISE_COLUMNS + fixes * HIST_COLUMNS
+        if self._normals.shape[0] < drawn:
+            self._normals = np.empty(drawn)
+        state = rng.bit_generator.state
+        normals = self._normals[:drawn]
+        rng.standard_normal(out=normals)
+        wind = self._wind
+        wind[:] = sim.wind.step(sim.period_us * 1e-6, rng)  # (calm: no draw, the same wind each tick until a fault)
+        sim.wind_ned_m_s = wind
+        ints[I_FREEZE_IMU] = faults.freeze_imu
+        bias = self._no_bias if faults.mag_bias_gauss is None else faults.mag_bias_gauss
+        ints[I_MAG_BIAS] = faults.mag_bias_gauss is not None
+        ints[I_SEQ] = link.mav.seq
+        mass, inertia, inertia_invs, taus, cgs = self._body
+        bat, out, ex_out = sim.battery, self._serve_out, self._exchange_out
+        handback_ns = int(handback_s * 1e9) if handback_s < NEVER_S else NEVER_NS
+        why = _serve_kernel(n_max, sim.period_us, sim.tick, k, wall0_s, wall_per_us, int(slack_s * 1e9), resend_ns,
+                            handback_ns, len(self.datagram), normals, sensors.gps_every, faults.gps_silent,
+                            link.sock.fileno(), self._pollfd, self._ap_sockaddr, self._ap_any_host, self._rx_array,
+                            self._rx_payload, self._src, self._src_len, self._timespec, ex_out, out, self._wall0,
+                            ints, self.params, self.controls, sim.x, sim.motor_cmd, sim.motor_stopped, wind,
+                            sim.thrust_scale, sim.on_ground, sim.accel_ned_m_s2, sim.level_rate_frd_rad_s, mass,
+                            inertia, inertia_invs, self._wrench, taus, cgs, self._drag_lin, self._drag_ang,
+                            bat.consumed_mah, bat.sag_v, bat.current_a, bat.voltage_v, self.noise, sensors.gyro_bias,
+                            sensors.accel_bias, sensors.field_ned_gauss, sensors.noise_scale, self.accel, self.gyro,
+                            self.imu_scratch, self.mag, bias, sensors._hist, self.baro, faults.baro_offset_hpa,
+                            self.gnoise, self.gps_fix, self.gps_vel, self.tx, self._payload, self._values)
+        served, used = int(out[SV_SERVED]), int(out[SV_NORMALS])
+        if ex_out[EX_FOREIGN]:
+            link.foreign_datagrams += int(ex_out[EX_FOREIGN])
+        if used < drawn:  # put the generator back, then draw what the ticks stepped used
+            rng.bit_generator.state = state
+            if used:
+                rng.standard_normal(out=normals[:used])
+        if served:
+            sim.tick += served
+            sensors._tick = k + served
+            sim._levelled = bool(ints[I_LEVELLED])
+            link.mav.seq = int(ints[I_SEQ])
+            self.datagram = self._tx_view[:int(out[SV_BYTES])]
+        answer = None
+        if why != SV_DONE:
+            self.sent_ns = int(ex_out[EX_SENT_NS])
+            if why == SV_SLOW:  # (as exchange() reads it)
+                t_us = sim.tick * sim.period_us
+                answer = self._slow(bytes(self.rx[:ex_out[EX_BYTES]]), t_us)
+                if answer is None:
+                    answer = self.receive(t_us)
+        return served, int(out[SV_RESTARTS]), answer, float(self._wall0[0]), why
 
     # --- the tick ----------------------------------------------------------------------------
     def step(self, answer: Answer) -> None:
@@ -523,6 +599,13 @@ def _exchange_kernel(fd, n_datagram, tx, ap_addr, ap_any_host, wake_ns, resend_n
     wake = min(wake_ns, sent + resend_ns)
     if wake > sent:
         libc.sleep_until_ns(wake, timespec)
+    return _read_answer(fd, ap_addr, ap_any_host, t_us, rx, rx_payload, controls, src, src_len, out)
+
+
+@numba.njit(cache=True)
+def _read_answer(fd, ap_addr, ap_any_host, t_us, rx, rx_payload, controls, src, src_len, out):
+    """The socket read of :func:`_exchange_kernel` (its result; another sender's datagrams counted in
+    ``out[EX_FOREIGN]``)."""
     for _ in range(MAX_DATAGRAMS_PER_READ):
         src_len[0] = src.shape[0]
         n = libc.recvfrom(fd, rx, libc.MSG_DONTWAIT, src, src_len)
@@ -538,6 +621,81 @@ def _exchange_kernel(fd, n_datagram, tx, ap_addr, ap_any_host, wake_ns, resend_n
         if time_answered == t_us:
             return EX_ARMED if mode & ARMED_MODE_FLAG else EX_DISARMED
     return EX_NONE
+
+
+SV_DONE, SV_UNANSWERED, SV_SLOW = range(3)  # _serve_kernel's result
+SV_SERVED, SV_NORMALS, SV_BYTES, SV_RESTARTS, SV_SIZE = range(5)  # its out array (ex_out: _exchange_kernel's)
+NEVER_S, NEVER_NS = 9e9, 9 * 10**18  # a hand-back time that never comes (inf does not fit the kernel's int64)
+SERVE_MAX_TICKS = 64  # at most a serve() call (0.26 s at --speed 1): a Ctrl-C waits for its end
+
+
+@numba.njit(cache=True)
+def _serve_kernel(n_max, period_us, sim_tick, k, wall0, wall_per_us, slack_ns, resend_ns, handback_ns, n_datagram,
+                  normals, gps_every, gps_silent, fd, pollfd, ap_addr, ap_any_host, rx, rx_payload, src, src_len,
+                  timespec, ex_out, out, wall0_out,
+                  ints, params, controls, x, cmd, stopped, wind, tscale, on_ground, accel_ned, level, masses,
+                  inertias, inertia_invs, wrench, taus, cgs, drag_lin, drag_ang, consumed, sag, current, voltage, noise,
+                  gyro_bias, accel_bias, field, noise_scale, accel, gyro, imu_scratch, mag, mag_bias, hist, baro,
+                  baro_offset_hpa, gnoise, gps_fix, gps_vel, tx, payload, values):
+    """:meth:`LockstepTick.serve`: up to ``n_max`` paced ticks, each as the runner's loop flies it when paced and
+    without a log: the pace (a restart when over ``slack_ns`` behind), the exchange (:func:`_exchange_kernel`),
+    then :func:`_tick_kernel` (advance and sense) with the noise of that tick taken from ``normals`` (the random
+    generator's draws for the ticks to come, in its order: the 16 of each tick, the GPS's 6 after them on a tick
+    a fix is due). Hands back early after a tick once the wall clock passes ``handback_ns`` (the truth stream's
+    turn), or at a tick not answered by its resend time (``SV_UNANSWERED``: sent; an answer that comes after the
+    next tick's deadline is waited for with ``poll``, as the runner's loop does) or answered by a datagram the
+    compiled parser refuses (``SV_SLOW``: ``ex_out[EX_BYTES]`` of it in ``rx``)."""
+    served, used, restarts, foreign = 0, 0, 0, 0
+    n_dg = n_datagram
+    why = SV_DONE
+    for _ in range(n_max):
+        t_us = sim_tick * period_us
+        now = libc.monotonic_ns(timespec)
+        due = np.int64((wall0 + t_us * wall_per_us) * 1e9)
+        if now - due > slack_ns:  # far behind: pace from now (RunConfig.pace_slack_s)
+            wall0 += (now - due) * 1e-9
+            restarts += 1
+        elif due > now:
+            libc.sleep_until_ns(due, timespec)
+        wake = np.int64((wall0 + (t_us + period_us) * wall_per_us) * 1e9)
+        got = _exchange_kernel(fd, n_dg, tx, ap_addr, ap_any_host, wake, resend_ns, t_us, rx, rx_payload, controls,
+                               src, src_len, timespec, ex_out)
+        resend_at = ex_out[EX_SENT_NS] + resend_ns
+        while got == EX_NONE:  # late (a decision, a loaded machine): wait for it up to the resend time
+            now = libc.monotonic_ns(timespec)
+            if now >= resend_at or libc.poll(pollfd, 1, (resend_at - now + 999_999) // 1_000_000) < 0:
+                break  # (the resend, or a signal: the caller's)
+            got = _read_answer(fd, ap_addr, ap_any_host, t_us, rx, rx_payload, controls, src, src_len, ex_out)
+        foreign += ex_out[EX_FOREIGN]
+        if got != EX_ARMED and got != EX_DISARMED:
+            why = SV_SLOW if got == EX_SLOW else SV_UNANSWERED
+            break
+        ints[I_ARMED] = 1 if got == EX_ARMED else 0
+        sim_tick += 1
+        for j in range(NOISE_COLUMNS):  # (LockstepTick._call's draws)
+            noise[0, j] = normals[used + j]
+        used += NOISE_COLUMNS
+        gps_due = k % gps_every == 0 and not gps_silent
+        if gps_due:
+            for j in range(HIST_COLUMNS):
+                gnoise[0, j] = normals[used + j]
+            used += HIST_COLUMNS
+        ints[I_TICK] = k
+        ints[I_SIM_TICK] = sim_tick
+        ints[I_GPS_DUE] = 1 if gps_due else 0
+        n_dg = _tick_kernel(ADVANCE | SENSE, ints, params, sim_tick * period_us, controls, x, cmd, stopped, wind,
+                            tscale, on_ground, accel_ned, level, masses, inertias, inertia_invs, wrench, taus, cgs,
+                            drag_lin, drag_ang, consumed, sag, current, voltage, noise, gyro_bias, accel_bias, field,
+                            noise_scale, accel, gyro, imu_scratch, mag, mag_bias, hist, baro, baro_offset_hpa, gnoise,
+                            gps_fix, gps_vel, tx, payload, values)
+        k += 1
+        served += 1
+        if libc.monotonic_ns(timespec) >= handback_ns:
+            break
+    out[SV_SERVED], out[SV_NORMALS], out[SV_BYTES], out[SV_RESTARTS] = served, used, n_dg, restarts
+    ex_out[EX_FOREIGN] = foreign
+    wall0_out[0] = wall0
+    return why
 
 
 def reference_datagram(sim: Simulation, link: HilLink) -> bytes:

@@ -19,6 +19,7 @@ the same datagram and is consumed once, with its tick).
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from collections.abc import Callable
@@ -33,7 +34,7 @@ from mav6.link.urls import parse_udp_url
 from mav6.vehicle import VehicleConfig
 from sitl.faults import FaultSchedule, parse_spec
 from sitl.hil_link import HilLink
-from sitl.lockstep_tick import Answer, LockstepTick
+from sitl.lockstep_tick import SERVE_MAX_TICKS, SV_DONE, Answer, LockstepTick
 from sitl.log import TruthLog
 from sitl.simulation import SimConfig, Simulation
 
@@ -52,6 +53,7 @@ def warm_up(vehicle: VehicleConfig, config: SimConfig) -> None:
         tick = LockstepTick(scratch, link)
         tick.sense()
         tick.exchange(-1, 0, 0)  # (its datagram to the discard port; no sleep, no answer)
+        tick.serve(1, time.monotonic() - 1.0, 0.0, 0.1, 0, math.inf)  # (the same, through the compiled loop)
         answer = frame(link.mav, "HIL_ACTUATOR_CONTROLS", 0, [0.5] * 16, 0, 1)
         tick.rx[:len(answer)] = answer
         tick.parse(len(answer))
@@ -93,12 +95,14 @@ class RunStats:
     resends: int = 0
     wall_s: float = 0.0
     pace_restarts: int = 0  # paced: times the loop was over pace_slack_s behind and paced again from then
+    looped: int = 0  # ticks flown by the compiled loop (LockstepTick.serve)
 
 
 def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLog | None = None,
                  say: Callable[[str], None] = lambda s: print(s, file=sys.stderr, flush=True),
                  should_stop: Callable[[], bool] | None = None,
                  on_tick: Callable[[Simulation], None] | None = None,
+                 on_tick_due: Callable[[], float] | None = None,
                  faults: FaultSchedule | None = None) -> RunStats:
     """Run until ``duration_s`` of simulated time (or forever); returns counters.
 
@@ -131,6 +135,9 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
             say(f"sitl: fault at {event.describe()}")
 
     paced = config.speed != float("inf")
+    # Paced, without a log and a stop callback, the ticks go in runs through one compiled call; a hook wants
+    # ``on_tick_due`` (the wall time of its next turn, time.monotonic's clock) for the loop to hand back then.
+    serving = paced and log is None and should_stop is None and (on_tick is None or on_tick_due is not None)
     wall_per_us = 1e-6 / config.speed  # paced: the datagram of the tick at t_us is due at wall0 + t_us * wall_per_us
     period_us, resend_s, slack_s = sim.period_us, config.resend_s, config.pace_slack_s
     resend_ns = int(resend_s * 1e9)
@@ -145,8 +152,30 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
         if (end_us is not None and t_us >= end_us) or (should_stop is not None and should_stop()):
             break
         datagram = tick.datagram
-        flat_out = True  # not pacing: spin for the answer (mav6.link.waiting) rather than block
-        if paced:
+        reply, handed_back = None, False
+        if serving and connected and tick.servable():
+            # the ticks up to the next fault, the run's end or the truth stream's turn in one compiled call
+            # (LockstepTick.serve): each as below, paced, without a log
+            limit_us = end_us if end_us is not None else math.inf
+            if faults.events:
+                limit_us = min(limit_us, faults.events[0].t_us)
+            n = SERVE_MAX_TICKS if limit_us == math.inf else min(SERVE_MAX_TICKS, (limit_us - t_us - 1) // period_us)
+            if n >= 1:
+                served, restarts, reply, wall0, why = tick.serve(n, wall0, wall_per_us, slack_s, resend_ns,
+                                                                  on_tick_due() if on_tick_due else math.inf)
+                stats.ticks += served
+                stats.looped += served
+                stats.pace_restarts += restarts
+                if served and on_tick is not None:
+                    on_tick(sim)
+                if why == SV_DONE:
+                    continue
+                # it stopped at a tick it sent and slept after, unanswered: that tick goes on below
+                t_us, datagram = sim.tick * period_us, tick.datagram
+                sent_at, flat_out, handed_back = tick.sent_ns * 1e-9, False, True
+        if not handed_back:
+            flat_out = True  # not pacing: spin for the answer (mav6.link.waiting) rather than block
+        if paced and not handed_back:
             ahead = wall0 + t_us * wall_per_us - time.monotonic()
             if ahead < -slack_s:  # far behind: pace from now (RunConfig.pace_slack_s)
                 wall0 -= ahead
@@ -160,7 +189,9 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
         # waits in the socket meanwhile), then steps and sends at once: it wakes once a tick instead of
         # twice (once for the answer, once for the deadline), the same datagrams sent a step's compute
         # later (~0.1 ms). The sleep is cut at the resend time, so a lost datagram is resent as before.
-        if paced and log is None:  # (with a log its row is written between the send and the sleep)
+        if handed_back:
+            pass
+        elif paced and log is None:  # (with a log its row is written between the send and the sleep)
             # the send, the sleep and the answer's read in one compiled call (LockstepTick.exchange)
             wake_ns = int((wall0 + (t_us + period_us) * wall_per_us) * 1e9)
             reply = tick.exchange(t_us, wake_ns, resend_ns)

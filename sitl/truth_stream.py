@@ -70,6 +70,11 @@ class TruthStream:
         for addr in [a for a, heard in self.viewers.items() if now - heard > LEASE_S]:
             del self.viewers[addr]
 
+    def next_turn_wall_s(self) -> float:
+        """When :meth:`on_tick` next has something to do (time.monotonic): the SITL's compiled loop hands back
+        then (``run_lockstep(on_tick_due=)``)."""
+        return min(self._next_poll, self._next_send) if self.viewers else self._next_poll
+
     def on_tick(self, sim) -> None:
         """Called once per lockstep tick, before its sensors are read (``run_lockstep(on_tick=)``)."""
         now = time.monotonic()

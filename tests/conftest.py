@@ -17,7 +17,14 @@ All three run at once, and are idempotent and quick when already done (under a s
 
 from __future__ import annotations
 
-import subprocess
+import os
+
+# MAVLink 2 for every pymavlink connection of the session: mavutil takes its dialect from the environment
+# when it is first imported, and whichever test module a worker imported first decided it (a worker that
+# began with one that does not set it ran test_sensor_streams on MAVLink 1 and found no ODOMETRY).
+os.environ.setdefault("MAVLINK20", "1")
+
+import subprocess  # noqa: E402
 import sys
 from concurrent.futures import ThreadPoolExecutor
 

@@ -58,6 +58,7 @@ UINT16_MAX = 0xFFFF
 STATUSTEXT_LEN = 50
 _OFFBOARD_WARN_INTERVAL_S = 5.0
 _REFUSED_WARN_INTERVAL_S = 5.0
+COALESCE_S = 0.02  # wall: the most a service waits for the next tick's (GcsLinkSet.coalesce_s)
 CHANGE_CHECK_S = 0.01  # wall: how often a link compares the snapshot for changes when nothing else is due
 # "MANUAL_CONTROL ignored: <counts>": once a burst of bad input has had this long to arrive (so one
 # line sums it up), and then at most every _MANUAL_REJECT_WARN_INTERVAL_S while it goes on
@@ -510,6 +511,12 @@ class GcsLinkSet:
         # When the links next have something to do (wall, GcsLink.next_service_wall_s): the runner serves them
         # then, not at every turn of its loop (at --speed 1 a service of nothing cost ~30 µs a tick, 2026-12-24)
         self.next_service_wall_s = -math.inf
+        # How late a service may be (wall), so that it goes with the next tick's: the runner's compiled loop
+        # (autopilot.wire_tick) hands back at each decision, 50 Hz of simulated time, and a service when it
+        # is due between two of them cost a hand-back of its own: 77 a second at --speed 1 with a ground
+        # station, ~40 % of the autopilot's CPU there (2026-12-25). Half the shortest stream's interval at
+        # most, so every stream keeps its rate (due times advance by the interval, not from the send).
+        self.coalesce_s = 0.0
 
     @classmethod
     def for_instance(
@@ -554,6 +561,7 @@ class GcsLinkSet:
         for link in self.links:
             link.tick(now_wall_s, events)
         self.next_service_wall_s = min(link.next_service_wall_s() for link in self.links)
+        self.coalesce_s = min(COALESCE_S, 0.5 * min(link.schedule.shortest_interval_s for link in self.links))
 
     def close(self) -> None:
         for link in self.links:

@@ -92,6 +92,10 @@ class StreamSchedule:
             self._defaults[mid] = 1.0 / hz if hz > 0 else None
         self._streams = {mid: _Stream(iv) for mid, iv in self._defaults.items()}
         self._earliest_due_wall_s = -math.inf  # no stream is due before this (a lower bound)
+        self.shortest_interval_s = self._shortest()  # of the streams on (inf: none)
+
+    def _shortest(self) -> float:
+        return min((s.interval_s for s in self._streams.values() if s.interval_s is not None), default=math.inf)
 
     def streamable(self, msg_id: int) -> bool:
         return msg_id in self._streams
@@ -109,6 +113,7 @@ class StreamSchedule:
         else:
             s.interval_s = interval_us * 1e-6
         s.next_due_wall_s = now_wall_s
+        self.shortest_interval_s = self._shortest()
         self._earliest_due_wall_s = min(self._earliest_due_wall_s, now_wall_s)
 
     @property

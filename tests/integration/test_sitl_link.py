@@ -6,6 +6,7 @@ import random
 import re
 import select
 import socket
+from typing import NamedTuple
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -131,20 +132,28 @@ def feedback_policy(msg) -> float:
     return HOVER_CMD * (1.0 + 0.02 * np.tanh(-(msg.zacc + 9.80665))) + 1e-3 * np.sin(msg.time_usec * 1e-6)
 
 
-def run_flight(tmp_path, name: str, loss: float, speed: str = "max", duration_s: float = 4.0
-               ) -> tuple[bytes, list[int]]:
+class Flight(NamedTuple):
+    log: bytes  # the SITL's truth log (b"" without one)
+    dropped: list[int]  # datagrams the relay dropped, up and down
+    seen: dict  # what the stand-in autopilot received (standin_autopilot)
+    err: str  # the SITL's stderr
+
+
+def run_flight(tmp_path, name: str, loss: float, speed: str = "max", duration_s: float = 4.0, log: bool = True,
+               sitl_args: tuple[str, ...] = ()) -> Flight:
     import threading
 
     n = free_instance()
     ports = Ports(n)
-    log = tmp_path / f"{name}.csv"
+    log_path = tmp_path / f"{name}.csv"
     relay = None
     target = ports.sim
     if loss > 0:
         relay = LossyRelay(ports.sim, ports.sim + 1, loss, seed=3)  # the autopilot listens one port up
         target = ports.sim + 1
     sitl = start("sitl", "--autopilot", f"udpout:127.0.0.1:{ports.sim}", "--speed", speed,
-                 "--duration", f"{duration_s:g}", "--seed", "11", "--log", str(log), "--resend-ms", "5")
+                 "--duration", f"{duration_s:g}", "--seed", "11", "--resend-ms", "5",
+                 *(("--log", str(log_path)) if log else ()), *sitl_args)
     if relay is not None:
         done = threading.Event()
 
@@ -155,19 +164,19 @@ def run_flight(tmp_path, name: str, loss: float, speed: str = "max", duration_s:
         th = threading.Thread(target=pump, daemon=True)
         th.start()
     try:
-        standin_autopilot(target, sitl, feedback_policy)
+        seen = standin_autopilot(target, sitl, feedback_policy)
     finally:
         if relay is not None:
             done.set()
             th.join()
     _, err = stop(sitl)
     assert sitl.returncode == 0, err
-    return log.read_bytes(), (relay.dropped if relay else [0, 0])
+    return Flight(log_path.read_bytes() if log else b"", relay.dropped if relay else [0, 0], seen, err)
 
 
 def test_five_percent_loss_each_way_gives_a_bit_identical_flight(tmp_path):
-    clean, _ = run_flight(tmp_path, "clean", 0.0)
-    lossy, dropped = run_flight(tmp_path, "lossy", 0.05)
+    clean, _, _, _ = run_flight(tmp_path, "clean", 0.0)
+    lossy, dropped, _, _ = run_flight(tmp_path, "lossy", 0.05)
     assert dropped[0] > 20 and dropped[1] > 20  # losses really happened, both ways
     assert len(clean.splitlines()) == 1001  # header + 1000 ticks
     assert lossy == clean
@@ -177,11 +186,30 @@ def test_paced_with_loss_each_way_flies_the_flat_out_flight(tmp_path):
     """Paced, the SITL reads each answer at the next tick's deadline (one wake-up a tick): at --speed 2
     with 5 % of the datagrams lost each way (each loss resent after 5 ms) the flight is bit for bit the
     one flown flat out without loss."""
-    clean, _ = run_flight(tmp_path, "flat_out", 0.0, duration_s=1.5)
-    paced, dropped = run_flight(tmp_path, "paced", 0.05, speed="2", duration_s=1.5)
+    clean, _, _, _ = run_flight(tmp_path, "flat_out", 0.0, duration_s=1.5)
+    paced, dropped, _, _ = run_flight(tmp_path, "paced", 0.05, speed="2", duration_s=1.5)
     assert dropped[0] > 5 and dropped[1] > 5  # losses really happened, both ways
     assert len(clean.splitlines()) == 376  # header + 375 ticks
     assert paced == clean
+
+
+def test_the_sitls_compiled_loop_sends_the_flat_out_flights_sensors(tmp_path):
+    """Paced without a log, the SITL flies its ticks in runs through one compiled call (LockstepTick.serve),
+    its random generator's draws taken for a run at once: at --speed 4 with 5 % of the datagrams lost each
+    way (a run then stops at an unanswered tick, and the generator is put back by what it did not use),
+    two faults on the way (the runs stop before them) and a GPS fix every 25th tick, every sensor message
+    the stand-in autopilot received is the one the flat-out flight without loss sent, bit for bit."""
+    faults = ("--fault", "t=0.9 motor=2 thrust=0.6", "--fault", "t=1.7 mag_bias_gauss=0.05,0,0")
+    clean = run_flight(tmp_path, "flat_out", 0.0, duration_s=2.5, log=False, sitl_args=faults)
+    looped = run_flight(tmp_path, "looped", 0.05, speed="4", duration_s=2.5, log=False, sitl_args=faults)
+    assert looped.dropped[0] > 10 and looped.dropped[1] > 10  # losses really happened, both ways
+    n_loop = re.search(r"(\d+) in the compiled loop", looped.err)
+    assert n_loop and int(n_loop.group(1)) > 400, looped.err  # of 625 ticks; flat out, none:
+    assert re.search(r" 0 in the compiled loop", clean.err), clean.err
+    for kind in ("HIL_SENSOR", "HIL_GPS"):
+        sent, got = clean.seen[kind], looped.seen[kind]
+        assert len(sent) == (625 if kind == "HIL_SENSOR" else 25) and sorted(got) == sorted(sent), kind
+        assert all(got[t].get_payload() == sent[t].get_payload() for t in sent), kind
 
 
 def _real_flight(tmp_path, name: str, loss: float, speed: str, duration_s: float) -> tuple[bytes, list[int], str]:
@@ -274,4 +302,4 @@ def test_a_stall_is_not_repaid_in_a_burst(tmp_path):
     before = first_wall_s[stall_us] - first_wall_s[stall_us - 496_000]
     print(f"\nthe half second of ticks before a 1 s stall took {before:.3f} s wall, after it {after:.3f} s")
     assert after > 0.4 and before > 0.4, (before, after)
-    assert "times behind the pace" in err, err
+    assert "behind the pace by over 0.1 s" in err, err
