@@ -309,8 +309,9 @@ def run(process: FlightProcess, sim: SimLink, links: Links | None = None,
         if links is not None:
             if link_fds.intersection(ready):
                 links.poll(now)
-            if sim_lost or sim_fd not in ready or process.commander.events \
-                    or now >= max(next_allowed, links.next_service_wall_s):
+            # (after a poll only when what came asks for it: GcsLinkSet.poll; 20 Hz of offboard setpoints made
+            # as many services of nothing)
+            if sim_lost or process.commander.events or now >= max(next_allowed, links.next_service_wall_s):
                 links.tick(now)
                 next_allowed = now + LINK_SERVICE_S
 

@@ -59,7 +59,12 @@ STATUSTEXT_LEN = 50
 _OFFBOARD_WARN_INTERVAL_S = 5.0
 _REFUSED_WARN_INTERVAL_S = 5.0
 COALESCE_S = 0.02  # wall: the most a service waits for the next tick's (GcsLinkSet.coalesce_s)
-CHANGE_CHECK_S = 0.01  # wall: how often a link compares the snapshot for changes when nothing else is due
+# wall: how often a link compares the snapshot for changes when nothing else is due. 50 ms: the default streams
+# are due at multiples of 50 ms (20 Hz at most), so a service goes 20 times a second and each compares too; at
+# 10 ms the check alone made one at every decision of the flight (50 a second at --speed 1), ~8 ms of CPU a
+# second more with a ground station (2026-12-25). A phase or axis-mode change is told within 50 ms; a mode or
+# arming change by command or failsafe comes with its event and goes at once, as before.
+CHANGE_CHECK_S = 0.05
 # "MANUAL_CONTROL ignored: <counts>": once a burst of bad input has had this long to arrive (so one
 # line sums it up), and then at most every _MANUAL_REJECT_WARN_INTERVAL_S while it goes on
 _MANUAL_REJECT_GATHER_S = 1.0
@@ -546,8 +551,12 @@ class GcsLinkSet:
 
     def poll(self, now_wall_s: float) -> int:
         n = sum(link.poll(now_wall_s) for link in self.links)
-        if n:
-            self.next_service_wall_s = -math.inf  # (a request may have started a list, or a client appeared)
+        if n:  # what the messages asked for: a list started (-inf), a client appeared (its streams), a set echoed
+            if any(link.params.changed for link in self.links):
+                self.next_service_wall_s = -math.inf
+            else:
+                self.next_service_wall_s = min(self.next_service_wall_s,
+                                               *(link.next_service_wall_s() for link in self.links))
         return n
 
     def tick(self, now_wall_s: float) -> None:
