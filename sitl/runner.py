@@ -175,7 +175,7 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
                 sent_at, flat_out, handed_back = tick.sent_ns * 1e-9, False, True
         if not handed_back:
             flat_out = True  # not pacing: spin for the answer (mav6.link.waiting) rather than block
-        if paced and not handed_back:
+        if paced and not handed_back:  # (the compiled loop paces its own ticks)
             ahead = wall0 + t_us * wall_per_us - time.monotonic()
             if ahead < -slack_s:  # far behind: pace from now (RunConfig.pace_slack_s)
                 wall0 -= ahead
@@ -190,7 +190,7 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
         # twice (once for the answer, once for the deadline), the same datagrams sent a step's compute
         # later (~0.1 ms). The sleep is cut at the resend time, so a lost datagram is resent as before.
         if handed_back:
-            pass
+            pass  # (sent by the compiled loop: sent_at, datagram and reply are its)
         elif paced and log is None:  # (with a log its row is written between the send and the sleep)
             # the send, the sleep and the answer's read in one compiled call (LockstepTick.exchange)
             wake_ns = int((wall0 + (t_us + period_us) * wall_per_us) * 1e9)
@@ -228,6 +228,7 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
         if not connected:
             connected = True
             say(f"sitl: autopilot connected at t = {t_us * 1e-6:.3f} s")
+            wall0 = time.monotonic() - t_us * wall_per_us  # the pace starts here (its start-up is not a stall)
         elif warned:
             say("sitl: autopilot answering again")
         for unit, ftype, instance in reply.injections:
