@@ -26,12 +26,15 @@ def reply(mav, msg, cmd: float) -> bytes:
     return mav.hil_actuator_controls_encode(msg.time_usec, controls, 1 | 128, 1).pack(mav)
 
 
-def standin_autopilot(port: int, sitl: object, policy) -> dict:
-    """Answer every HIL_SENSOR until the SITL exits; return what was received.
+def standin_autopilot(port: int, sitl: object, policy, silent=None) -> dict:
+    """Answer every HIL_SENSOR until the SITL exits; return what was received (and, as "first_wall_s", when
+    each HIL_SENSOR's time_usec first arrived, ``time.monotonic``).
 
     ``policy(msg) -> command`` must depend on the message only, so a repeated
-    time_usec gets the same answer (PROTOCOL.md).
+    time_usec gets the same answer (PROTOCOL.md). ``silent(msg, now) -> bool``: leave it unanswered.
     """
+    import time
+
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", port))
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
@@ -39,13 +42,14 @@ def standin_autopilot(port: int, sitl: object, policy) -> dict:
     # The other messages are kept by the tick (its HIL_SENSOR's time) they came with: a tick the SITL
     # resent because this stand-in answered late (a loaded machine) counts once.
     seen = {"HIL_SENSOR": {}, "HIL_GPS": {}, "HIL_STATE_QUATERNION": set(), "HEARTBEAT": set(),
-            "BATTERY_STATUS": set()}
+            "BATTERY_STATUS": set(), "first_wall_s": {}}
     try:
         while sitl.poll() is None:
             r, _, _ = select.select([sock], [], [], 0.2)
             if not r:
                 continue
             data, addr = sock.recvfrom(65536)
+            now = time.monotonic()
             mav.buf, mav.buf_index = bytearray(), 0
             msgs = mav.parse_buffer(data) or []
             tick_us = next((m.time_usec for m in msgs if m.get_type() == "HIL_SENSOR"), None)
@@ -53,7 +57,9 @@ def standin_autopilot(port: int, sitl: object, policy) -> dict:
                 t = msg.get_type()
                 if t == "HIL_SENSOR":
                     seen["HIL_SENSOR"][msg.time_usec] = msg
-                    sock.sendto(reply(mav, msg, policy(msg)), addr)
+                    seen["first_wall_s"].setdefault(msg.time_usec, now)
+                    if silent is None or not silent(msg, now):
+                        sock.sendto(reply(mav, msg, policy(msg)), addr)
                 elif t == "HIL_GPS":
                     seen["HIL_GPS"][msg.time_usec] = msg
                 elif t in seen:
@@ -266,36 +272,19 @@ def test_a_stall_is_not_repaid_in_a_burst(tmp_path):
 
     One-sided on the wall clock (a loaded machine is only slower): caught up, the half second of ticks
     after the stall took ~0.05 s."""
-    import time
-
     ports = Ports(free_instance())
-    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    sock.bind(("127.0.0.1", ports.sim))
     sitl = start("sitl", "--autopilot", f"udpout:127.0.0.1:{ports.sim}", "--speed", "1", "--duration", "2",
                  "--seed", "11")
-    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-    mav.robust_parsing = True
-    first_wall_s: dict[int, float] = {}  # time_usec -> when it first arrived
-    stall_us, stall_s, silent_until = 1_000_000, 1.0, None
+    stall_us, stall_s, silent_until = 1_000_000, 1.0, []
+
+    def silent(msg, now: float) -> bool:
+        if msg.time_usec == stall_us and not silent_until:
+            silent_until.append(now + stall_s)
+        return bool(silent_until) and now < silent_until[0]  # the SITL resends this tick meanwhile
+
     try:
-        while sitl.poll() is None:
-            r, _, _ = select.select([sock], [], [], 0.2)
-            if not r:
-                continue
-            data, addr = sock.recvfrom(65536)
-            now = time.monotonic()
-            mav.buf, mav.buf_index = bytearray(), 0
-            for msg in mav.parse_buffer(data) or []:
-                if msg.get_type() != "HIL_SENSOR":
-                    continue
-                first_wall_s.setdefault(msg.time_usec, now)
-                if msg.time_usec == stall_us and silent_until is None:
-                    silent_until = now + stall_s
-                if silent_until is not None and now < silent_until:
-                    continue  # silent: the SITL resends this tick meanwhile
-                sock.sendto(reply(mav, msg, HOVER_CMD), addr)
+        first_wall_s = standin_autopilot(ports.sim, sitl, lambda msg: HOVER_CMD, silent)["first_wall_s"]
     finally:
-        sock.close()
         _, err = stop(sitl)
     assert sitl.returncode == 0, err
     after = first_wall_s[stall_us + 500_000] - first_wall_s[stall_us + 4_000]
