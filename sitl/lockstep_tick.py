@@ -626,7 +626,9 @@ def _read_answer(fd, ap_addr, ap_any_host, t_us, rx, rx_payload, controls, src, 
 SV_DONE, SV_UNANSWERED, SV_SLOW = range(3)  # _serve_kernel's result
 SV_SERVED, SV_NORMALS, SV_BYTES, SV_RESTARTS, SV_SIZE = range(5)  # its out array (ex_out: _exchange_kernel's)
 NEVER_S, NEVER_NS = 9e9, 9 * 10**18  # a hand-back time that never comes (inf does not fit the kernel's int64)
-SERVE_MAX_TICKS = 64  # at most a serve() call (0.26 s at --speed 1): a Ctrl-C waits for its end
+# At most a serve() call: 64 ticks, and 0.25 s of the pace's wall clock (a Ctrl-C waits for the call's end; the
+# signal cuts one sleep short, not the call)
+SERVE_MAX_TICKS, SERVE_MAX_WALL_S = 64, 0.25
 
 
 @numba.njit(cache=True)

@@ -34,7 +34,7 @@ from mav6.link.urls import parse_udp_url
 from mav6.vehicle import VehicleConfig
 from sitl.faults import FaultSchedule, parse_spec
 from sitl.hil_link import HilLink
-from sitl.lockstep_tick import SERVE_MAX_TICKS, SV_DONE, Answer, LockstepTick
+from sitl.lockstep_tick import SERVE_MAX_TICKS, SERVE_MAX_WALL_S, SV_DONE, Answer, LockstepTick
 from sitl.log import TruthLog
 from sitl.simulation import SimConfig, Simulation
 
@@ -140,6 +140,7 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
     serving = paced and log is None and should_stop is None and (on_tick is None or on_tick_due is not None)
     wall_per_us = 1e-6 / config.speed  # paced: the datagram of the tick at t_us is due at wall0 + t_us * wall_per_us
     period_us, resend_s, slack_s = sim.period_us, config.resend_s, config.pace_slack_s
+    max_run = max(1, min(SERVE_MAX_TICKS, int(SERVE_MAX_WALL_S / (period_us * wall_per_us)))) if paced else 0
     resend_ns = int(resend_s * 1e9)
     # (locals, and no call that a line can do: at --speed 1 each Python call costs most, on cold caches)
 
@@ -159,7 +160,7 @@ def run_lockstep(sim: Simulation, link: HilLink, config: RunConfig, log: TruthLo
             limit_us = end_us if end_us is not None else math.inf
             if faults.events:
                 limit_us = min(limit_us, faults.events[0].t_us)
-            n = SERVE_MAX_TICKS if limit_us == math.inf else min(SERVE_MAX_TICKS, (limit_us - t_us - 1) // period_us)
+            n = max_run if limit_us == math.inf else min(max_run, (limit_us - t_us - 1) // period_us)
             if n >= 1:
                 served, restarts, reply, wall0, why = tick.serve(n, wall0, wall_per_us, slack_s, resend_ns,
                                                                   on_tick_due() if on_tick_due else math.inf)
