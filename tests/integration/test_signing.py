@@ -34,7 +34,9 @@ def collect(stack: Stack, seconds: float, each=None) -> list:
 def test_signed_link_refuses_keyless_commands_and_accepts_signed_ones(tmp_path):
     key_file = tmp_path / "signing.key"
     key_file.write_text(KEY.hex() + "\n")
-    stack = Stack(tmp_path, logs=False, autopilot_args=("--signing-key", str(key_file)), duration_s=120.0)
+    # (a bound: the SITL flat out, the test's ~10 s of wall clock are 100-200 simulated seconds, and a wait
+    # ends at once when the SITL has exited; 120 s was too short once the stack got faster, 2026-12-25)
+    stack = Stack(tmp_path, logs=False, autopilot_args=("--signing-key", str(key_file)), duration_s=900.0)
     try:
         hb = stack.wait("HEARTBEAT", lambda m: m.get_srcComponent() == 1, timeout_s=30.0)
         assert hb._header.incompat_flags & M.MAVLINK_IFLAG_SIGNED  # signed, and readable without the key
