@@ -15,7 +15,7 @@ MODES = ["MANUAL", "STABILIZED", "ALTCTL", "POSCTL", "LOITER", "TAKEOFF", "LAND"
 
 @pytest.fixture(scope="module")
 def ground_stack(tmp_path_factory):
-    stack = Stack(tmp_path_factory.mktemp("modes"), logs=False, duration_s=120.0)
+    stack = Stack(tmp_path_factory.mktemp("modes"), logs=False, duration_s=600.0)  # a bound: see test_signing.py
     try:
         stack.wait("HEARTBEAT", timeout_s=30.0)
         home = stack.home()  # RTL needs a home; MISSION needs a mission
